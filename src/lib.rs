@@ -1,1 +1,12 @@
+//! iar — inertially aided robotics: an accelerometer on a robot's end-effector,
+//! filtered, digitised and integrated twice in real time to measure its position.
+//!
+//! Modules:
+//! - [`dsp`]: the pure signal core (integrators, filters, quantiser, decimator,
+//!   counter/timer quantisation).
+//! - [`study`]: the report's numerical studies (Table 9, Fig. 40, §5.1 sweeps).
+//! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
+
+pub mod bench;
 pub mod dsp;
+pub mod study;

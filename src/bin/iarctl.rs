@@ -1,1 +1,327 @@
-fn main(){}
+//! iarctl: offline tools (studies, benchmarks) and, later, the daemon's client.
+
+use clap::{Args, Parser, Subcommand};
+use iar::bench;
+use iar::dsp::ParamError;
+use iar::study::{self, das, output::Format};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "iarctl",
+    version,
+    about = "iar tools: the report's studies, benchmarks"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The report's numerical studies, offline.
+    #[command(subcommand)]
+    Study(StudyCommand),
+    /// Throughput figures.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Args)]
+struct OutputArgs {
+    /// Output format.
+    #[arg(long, value_enum, default_value = "table")]
+    format: Format,
+    /// Also draw the report's figure to FILE (.svg or .png).
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum StudyCommand {
+    /// Table 9: RSS error of each integrator on sampled unit sinusoids, 5 Hz steps.
+    Integrators {
+        /// Sampling rate.
+        #[arg(long, value_name = "HZ", default_value = "100", allow_hyphen_values = true, value_parser = positive)]
+        fs: f64,
+        /// Length of each sinusoid.
+        #[arg(long, value_name = "S", default_value = "1", allow_hyphen_values = true, value_parser = positive)]
+        duration: f64,
+        #[command(flatten)]
+        out: OutputArgs,
+    },
+    /// Fig. 40: magnitude and phase of each integrator and of 1/(jω).
+    Response {
+        #[arg(long, value_name = "HZ", default_value = "100", allow_hyphen_values = true, value_parser = positive)]
+        fs: f64,
+        /// Frequencies from fs/2/POINTS to fs/2.
+        #[arg(long, default_value = "50", value_parser = clap::value_parser!(u32).range(1..=100_000))]
+        points: u32,
+        #[command(flatten)]
+        out: OutputArgs,
+    },
+    /// §5.1 / Appendix B: position error of a DAS on the jerk-limited move.
+    Das {
+        /// Sweep one parameter (Figs. 34–39); without it, run the single point given.
+        #[arg(long, value_enum)]
+        sweep: Option<SweepArg>,
+        /// Sampling rate (Table 8 default 4 kHz).
+        #[arg(long, value_name = "HZ", allow_hyphen_values = true, value_parser = positive)]
+        fs: Option<f64>,
+        /// Filter bandwidth (Table 8 default 1 kHz).
+        #[arg(long, value_name = "HZ", allow_hyphen_values = true, value_parser = positive)]
+        fc: Option<f64>,
+        /// Resolution (Table 8 default 32).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..=64))]
+        bits: Option<u32>,
+        /// Length of the move.
+        #[arg(long, value_name = "IN", default_value = "5", allow_hyphen_values = true, value_parser = positive)]
+        distance_in: f64,
+        #[command(flatten)]
+        out: OutputArgs,
+    },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SweepArg {
+    Bandwidth,
+    Rate,
+    Bits,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Single-thread throughput of the signal core, beside a scipy/numpy baseline.
+    Dsp {
+        #[arg(long, default_value = "4000000", value_parser = clap::value_parser!(u64).range(1000..=200_000_000))]
+        samples: u64,
+        /// table or json.
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
+        /// Python used for the baseline (needs numpy and scipy).
+        #[arg(long, default_value = "python3")]
+        python: String,
+        /// Skip the baseline.
+        #[arg(long)]
+        no_baseline: bool,
+    },
+}
+
+fn positive(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(_) => Err("must be a positive finite number".into()),
+        Err(_) => Err("not a number".into()),
+    }
+}
+
+/// A failure to report: usage errors exit 2, others 1.
+enum Failure {
+    Usage(String),
+    Other(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Other(e)
+    }
+}
+
+impl From<std::io::Error> for Failure {
+    fn from(e: std::io::Error) -> Self {
+        Failure::Other(e.into())
+    }
+}
+
+impl From<study::plot::PlotError> for Failure {
+    fn from(e: study::plot::PlotError) -> Self {
+        Failure::Other(e.into())
+    }
+}
+
+/// Names the flag behind a library parameter.
+fn usage(e: ParamError) -> Failure {
+    let flag = match e.name {
+        "fs_hz" => "--fs",
+        "fc_hz" => "--fc",
+        "bits" => "--bits",
+        "distance_in" => "--distance-in",
+        "duration_s" => "--duration",
+        other => other,
+    };
+    Failure::Usage(format!(
+        "invalid value '{}' for '{flag}': {}",
+        e.value, e.reason
+    ))
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            if !e.use_stderr() {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            // One line: clap's first line names the flag and the value.
+            let text = e.render().to_string();
+            eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Usage(m)) => {
+            eprintln!("error: {m}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Other(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn emit<T: serde::Serialize>(
+    rows: &[T],
+    format: Format,
+    table: impl Fn(&[T]) -> String,
+) -> Result<(), Failure> {
+    let stdout = std::io::stdout();
+    let mut w = stdout.lock();
+    match format {
+        Format::Table => w.write_all(table(rows).as_bytes())?,
+        Format::Json => study::output::write_json(rows, &mut w)?,
+        Format::Csv => study::output::write_csv(rows, &mut w)?,
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Study(StudyCommand::Integrators { fs, duration, out }) => {
+            let rows = study::integrators::table(fs, duration).map_err(usage)?;
+            if rows.is_empty() {
+                return Err(Failure::Usage(format!(
+                    "invalid value '{fs}' for '--fs': the folding frequency must reach 5 Hz"
+                )));
+            }
+            emit(&rows, out.format, study::output::integrators_table)?;
+            if let Some(p) = out.plot {
+                study::plot::integrators(&rows, &p)?;
+            }
+        }
+        Command::Study(StudyCommand::Response { fs, points, out }) => {
+            let rows = study::response::table(fs, points as usize).map_err(usage)?;
+            emit(&rows, out.format, study::output::response_table)?;
+            if let Some(p) = out.plot {
+                study::plot::response(&rows, &p)?;
+            }
+        }
+        Command::Study(StudyCommand::Das {
+            sweep,
+            fs,
+            fc,
+            bits,
+            distance_in,
+            out,
+        }) => {
+            let defaults = das::DasPoint::default();
+            let base = das::DasPoint {
+                fs_hz: fs.unwrap_or(defaults.fs_hz),
+                fc_hz: fc.unwrap_or(defaults.fc_hz),
+                bits: bits.unwrap_or(defaults.bits),
+                distance_in,
+            };
+            let conflict = |flag: &str, why: &str| {
+                Failure::Usage(format!("'{flag}' cannot be used with '--sweep {why}'"))
+            };
+            let rows = match sweep {
+                None => vec![das::simulate(&base, "point").map_err(usage)?],
+                Some(SweepArg::Bandwidth) => {
+                    if fc.is_some() {
+                        return Err(conflict("--fc", "bandwidth' (it sweeps fc"));
+                    }
+                    das::validate(&das::DasPoint {
+                        fc_hz: das::BANDWIDTHS_HZ[0],
+                        ..base
+                    })
+                    .map_err(usage)?;
+                    das::sweep(das::Sweep::Bandwidth, &base).map_err(usage)?
+                }
+                Some(SweepArg::Rate) => {
+                    if fs.is_some() || fc.is_some() {
+                        return Err(conflict("--fs/--fc", "rate' (it sweeps fs with fc = fs/4"));
+                    }
+                    das::sweep(das::Sweep::Rate, &base).map_err(usage)?
+                }
+                Some(SweepArg::Bits) => {
+                    if bits.is_some() {
+                        return Err(conflict("--bits", "bits' (it sweeps bits"));
+                    }
+                    das::validate(&base).map_err(usage)?;
+                    das::sweep(das::Sweep::Bits, &base).map_err(usage)?
+                }
+            };
+            emit(&rows, out.format, study::output::das_table)?;
+            if let Some(p) = out.plot {
+                study::plot::das(&rows, &p)?;
+            }
+        }
+        Command::Bench(BenchCommand::Dsp {
+            samples,
+            format,
+            python,
+            no_baseline,
+        }) => {
+            let mut figs = bench::dsp(samples as usize);
+            let mut note = None;
+            if !no_baseline {
+                match bench::python_baseline(&python, samples as usize) {
+                    Ok(b) => figs.extend(b),
+                    Err(why) => note = Some(why),
+                }
+            }
+            match format {
+                Format::Json => study::output::write_json(&figs, std::io::stdout().lock())?,
+                Format::Csv => study::output::write_csv(&figs, std::io::stdout().lock())?,
+                Format::Table => {
+                    println!(
+                        "{:<44} {:>10} {:>12} {:>16}  source",
+                        "kernel", "samples", "seconds", "samples/s"
+                    );
+                    for f in &figs {
+                        let rate = f
+                            .samples_per_s
+                            .map_or("-".into(), |r| format!("{:.1} M", r / 1e6));
+                        println!(
+                            "{:<44} {:>10} {:>12.6} {:>16}  {}",
+                            f.kernel, f.samples, f.seconds, rate, f.source
+                        );
+                    }
+                    if let Some(why) = &note {
+                        println!("baseline unavailable: {why}");
+                    }
+                    for f in figs.iter().filter(|f| f.source.starts_with("baseline:")) {
+                        let ours = figs
+                            .iter()
+                            .find(|o| o.kernel == f.kernel && o.source == "iar");
+                        if let (Some(o), Some(b)) =
+                            (ours.and_then(|o| o.samples_per_s), f.samples_per_s)
+                        {
+                            println!(
+                                "{}: {:.2}x {}",
+                                f.kernel,
+                                o / b,
+                                &f.source["baseline:".len()..]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}

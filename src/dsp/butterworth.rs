@@ -63,7 +63,13 @@ impl AnalogButterworth4 {
         );
         let b = Vector4::new(0.0, wc, 0.0, 0.0);
         let nominal = Self::discretise(&a, &b, nominal_step_s);
-        Ok(Self { fc_hz, a, b, x: Vector4::zeros(), nominal })
+        Ok(Self {
+            fc_hz,
+            a,
+            b,
+            x: Vector4::zeros(),
+            nominal,
+        })
     }
 
     fn discretise(a: &Matrix4<f64>, b: &Vector4<f64>, h_s: f64) -> Step {
@@ -200,11 +206,10 @@ impl DigitalButterworth4 {
             ));
         }
         Ok(Self {
-            sections: [Biquad::lowpass(fc_hz, fs_hz, 1.0 / DAMPING[0]), Biquad::lowpass(
-                fc_hz,
-                fs_hz,
-                1.0 / DAMPING[1],
-            )],
+            sections: [
+                Biquad::lowpass(fc_hz, fs_hz, 1.0 / DAMPING[0]),
+                Biquad::lowpass(fc_hz, fs_hz, 1.0 / DAMPING[1]),
+            ],
         })
     }
 
@@ -271,7 +276,11 @@ mod tests {
         }
         let t = n as f64 * h;
         let lag = t - f.output();
-        assert!((lag - 2.6131 / wc).abs() < 1e-4 / wc, "lag {lag}, want {}", 2.6131 / wc);
+        assert!(
+            (lag - 2.6131 / wc).abs() < 1e-4 / wc,
+            "lag {lag}, want {}",
+            2.6131 / wc
+        );
         assert!((lag - DC_GROUP_DELAY_OVER_WC / wc).abs() < 1e-12);
     }
 
@@ -357,7 +366,10 @@ mod tests {
                 peak = peak.max(yk.abs());
             }
         }
-        assert!((peak - std::f64::consts::FRAC_1_SQRT_2).abs() < 2e-3, "peak {peak}");
+        assert!(
+            (peak - std::f64::consts::FRAC_1_SQRT_2).abs() < 2e-3,
+            "peak {peak}"
+        );
     }
 
     #[test]

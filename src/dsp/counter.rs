@@ -29,7 +29,10 @@ impl CounterRate {
             ));
         }
         let load = load as u16;
-        Ok(Self { load, actual_hz: COUNTER_CLOCK_HZ / load as f64 })
+        Ok(Self {
+            load,
+            actual_hz: COUNTER_CLOCK_HZ / load as f64,
+        })
     }
 }
 

@@ -13,9 +13,18 @@ pub struct AveragingDecimator {
 impl AveragingDecimator {
     pub fn new(factor: u32) -> Result<Self, ParamError> {
         if factor == 0 {
-            return Err(ParamError::new("decimation_factor", factor, "must be at least 1"));
+            return Err(ParamError::new(
+                "decimation_factor",
+                factor,
+                "must be at least 1",
+            ));
         }
-        Ok(Self { factor, inv: 1.0 / factor as f64, count: 0, sum: 0.0 })
+        Ok(Self {
+            factor,
+            inv: 1.0 / factor as f64,
+            count: 0,
+            sum: 0.0,
+        })
     }
 
     pub fn factor(&self) -> u32 {

@@ -25,8 +25,12 @@ pub enum Method {
 
 impl Method {
     /// Every method, in the order the studies print them.
-    pub const ALL: [Method; 4] =
-        [Method::Trapezoidal, Method::AdamsMoulton3, Method::Simpson13, Method::AdamsBashforthListing];
+    pub const ALL: [Method; 4] = [
+        Method::Trapezoidal,
+        Method::AdamsMoulton3,
+        Method::Simpson13,
+        Method::AdamsBashforthListing,
+    ];
 
     /// Canonical name (CLI, JSON, config).
     pub fn name(self) -> &'static str {
@@ -101,7 +105,6 @@ impl Method {
 pub struct Integrator {
     method: Method,
     weights: [f64; 4],
-    span2: bool,
     /// `x_{k-1}, x_{k-2}, x_{k-3}`.
     x: [f64; 3],
     /// `y_{k-1}`.
@@ -114,11 +117,10 @@ impl Integrator {
     /// An integrator for sample period `dt_s` (not validated here: callers hold a
     /// validated rate).
     pub fn new(method: Method, dt_s: f64) -> Self {
-        let (b, d) = method.rule();
+        let (b, _) = method.rule();
         Self {
             method,
             weights: [b[0] * dt_s, b[1] * dt_s, b[2] * dt_s, b[3] * dt_s],
-            span2: d == 2,
             x: [0.0; 3],
             y1: 0.0,
             y2: 0.0,
@@ -133,9 +135,19 @@ impl Integrator {
     #[inline]
     pub fn step(&mut self, xk: f64) -> f64 {
         let w = &self.weights;
-        let base = if self.span2 { self.y2 } else { self.y1 };
-        let y = base + w[0] * xk + w[1] * self.x[0] + w[2] * self.x[1] + w[3] * self.x[2];
-        self.x = [xk, self.x[0], self.x[1]];
+        let [x1, x2, x3] = self.x;
+        // The increment is formed first so the recurrence through y carries one add,
+        // not a chain of four.
+        let (base, inc) = match self.method {
+            Method::Trapezoidal => (self.y1, w[0] * (xk + x1)),
+            Method::AdamsMoulton3 => (self.y1, w[0] * xk + (w[1] * x1 + w[2] * x2)),
+            Method::Simpson13 => (self.y2, w[0] * (xk + x2) + w[1] * x1),
+            Method::AdamsBashforthListing => {
+                (self.y1, (w[0] * xk + w[1] * x1) + (w[2] * x2 + w[3] * x3))
+            }
+        };
+        let y = base + inc;
+        self.x = [xk, x1, x2];
         self.y2 = self.y1;
         self.y1 = y;
         y
@@ -175,7 +187,10 @@ pub struct DoubleIntegrator {
 
 impl DoubleIntegrator {
     pub fn new(method: Method, dt_s: f64) -> Self {
-        Self { velocity: Integrator::new(method, dt_s), position: Integrator::new(method, dt_s) }
+        Self {
+            velocity: Integrator::new(method, dt_s),
+            position: Integrator::new(method, dt_s),
+        }
     }
 
     #[inline]
@@ -212,19 +227,28 @@ mod tests {
     #[test]
     fn trapezoid_by_hand() {
         // x = 1, 2, 4 at T = 0.5: y = 0.25, 1.0, 2.5 (areas of trapezoids from x_{-1} = 0).
-        assert_eq!(run(Method::Trapezoidal, &[1.0, 2.0, 4.0], 0.5), vec![0.25, 1.0, 2.5]);
+        assert_eq!(
+            run(Method::Trapezoidal, &[1.0, 2.0, 4.0], 0.5),
+            vec![0.25, 1.0, 2.5]
+        );
     }
 
     #[test]
     fn adams_moulton_by_hand() {
         // T = 12: y0 = 5·1 = 5; y1 = 5 + 5·2 + 8·1 = 23; y2 = 23 + 5·4 + 8·2 − 1 = 58.
-        assert_eq!(run(Method::AdamsMoulton3, &[1.0, 2.0, 4.0], 12.0), vec![5.0, 23.0, 58.0]);
+        assert_eq!(
+            run(Method::AdamsMoulton3, &[1.0, 2.0, 4.0], 12.0),
+            vec![5.0, 23.0, 58.0]
+        );
     }
 
     #[test]
     fn simpson_one_third_by_hand() {
         // T = 3: y0 = 0 + 1 = 1; y1 = 0 + 2 + 4 = 6 (y_{-1} = 0); y2 = y0 + 4 + 8 + 1 = 14.
-        assert_eq!(run(Method::Simpson13, &[1.0, 2.0, 4.0], 3.0), vec![1.0, 6.0, 14.0]);
+        assert_eq!(
+            run(Method::Simpson13, &[1.0, 2.0, 4.0], 3.0),
+            vec![1.0, 6.0, 14.0]
+        );
     }
 
     #[test]
@@ -243,7 +267,12 @@ mod tests {
         // zero history has passed). Compare increments with the exact integral.
         let dt = 0.1;
         let cases: [(Method, fn(f64) -> f64, fn(f64) -> f64, usize); 3] = [
-            (Method::Trapezoidal, |t| 3.0 * t + 1.0, |t| 1.5 * t * t + t, 1),
+            (
+                Method::Trapezoidal,
+                |t| 3.0 * t + 1.0,
+                |t| 1.5 * t * t + t,
+                1,
+            ),
             (Method::AdamsMoulton3, |t| t * t, |t| t * t * t / 3.0, 1),
             (Method::Simpson13, |t| t * t, |t| t * t * t / 3.0, 2),
         ];
@@ -273,8 +302,18 @@ mod tests {
 
     #[test]
     fn simpson_one_third_has_a_pole_at_folding() {
-        assert!(Method::Simpson13.frequency_response(50.0, 100.0).norm().is_infinite());
-        assert!(Method::AdamsMoulton3.frequency_response(50.0, 100.0).norm().is_finite());
+        assert!(
+            Method::Simpson13
+                .frequency_response(50.0, 100.0)
+                .norm()
+                .is_infinite()
+        );
+        assert!(
+            Method::AdamsMoulton3
+                .frequency_response(50.0, 100.0)
+                .norm()
+                .is_finite()
+        );
     }
 
     #[test]
@@ -296,7 +335,10 @@ mod tests {
                     let e = Complex64::from_polar(1.0, w * k as f64 * dt);
                     let want = (h * (Complex64::new(1.0, 0.0) - zd) * e).re;
                     let got = ys[k] - ys[k - d];
-                    assert!((got - want).abs() < 1e-12, "{m:?} {f} Hz k={k}: {got} vs {want}");
+                    assert!(
+                        (got - want).abs() < 1e-12,
+                        "{m:?} {f} Hz k={k}: {got} vs {want}"
+                    );
                 }
             }
         }
@@ -308,7 +350,10 @@ mod tests {
             assert_eq!(Method::from_name(m.name()), Some(m));
         }
         assert_eq!(Method::from_name("Simpson"), Some(Method::AdamsMoulton3));
-        assert_eq!(Method::from_name("Adams-Bashforth"), Some(Method::AdamsBashforthListing));
+        assert_eq!(
+            Method::from_name("Adams-Bashforth"),
+            Some(Method::AdamsBashforthListing)
+        );
         assert_eq!(Method::from_name("euler"), None);
     }
 

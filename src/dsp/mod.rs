@@ -32,7 +32,11 @@ pub struct ParamError {
 
 impl ParamError {
     pub(crate) fn new(name: &'static str, value: impl ToString, reason: impl Into<String>) -> Self {
-        Self { name, value: value.to_string(), reason: reason.into() }
+        Self {
+            name,
+            value: value.to_string(),
+            reason: reason.into(),
+        }
     }
 }
 
@@ -41,6 +45,10 @@ pub(crate) fn positive_finite(name: &'static str, value: f64) -> Result<f64, Par
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(ParamError::new(name, value, "must be a positive finite number"))
+        Err(ParamError::new(
+            name,
+            value,
+            "must be a positive finite number",
+        ))
     }
 }

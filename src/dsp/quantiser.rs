@@ -39,7 +39,13 @@ impl Quantiser {
         positive_finite("span", span)?;
         let levels = 2f64.powi(bits as i32);
         let half = levels / 2.0;
-        Ok(Self { bits, resolution: span / levels, min_code: -half, max_code: half - 1.0, rounding })
+        Ok(Self {
+            bits,
+            resolution: span / levels,
+            min_code: -half,
+            max_code: half - 1.0,
+            rounding,
+        })
     }
 
     pub fn bits(&self) -> u32 {
@@ -68,7 +74,11 @@ impl Quantiser {
         } else {
             (c, false)
         };
-        Quantised { code: c as i64, value: c * self.resolution, saturated }
+        Quantised {
+            code: c as i64,
+            value: c * self.resolution,
+            saturated,
+        }
     }
 }
 
@@ -81,7 +91,13 @@ mod tests {
         // 4 bits over 16 → resolution 1, codes −8..=7.
         let q = Quantiser::new(4, 16.0, Rounding::TowardZero).unwrap();
         assert_eq!(q.resolution(), 1.0);
-        for (x, want) in [(2.7, 2.0), (-2.7, -2.0), (0.999, 0.0), (-0.999, 0.0), (7.5, 7.0)] {
+        for (x, want) in [
+            (2.7, 2.0),
+            (-2.7, -2.0),
+            (0.999, 0.0),
+            (-0.999, 0.0),
+            (7.5, 7.0),
+        ] {
             let r = q.step(x);
             assert_eq!(r.value, want, "x = {x}");
             assert!(!r.saturated);
@@ -106,8 +122,17 @@ mod tests {
         let q = Quantiser::new(16, 386.4, Rounding::TowardZero).unwrap();
         assert!((q.resolution() - 386.4 / 65536.0).abs() < 1e-18);
         assert!(Quantiser::new(64, 386.4, Rounding::TowardZero).is_ok());
-        assert_eq!(Quantiser::new(0, 1.0, Rounding::Nearest).unwrap_err().name, "bits");
-        assert_eq!(Quantiser::new(65, 1.0, Rounding::Nearest).unwrap_err().name, "bits");
-        assert_eq!(Quantiser::new(8, -1.0, Rounding::Nearest).unwrap_err().name, "span");
+        assert_eq!(
+            Quantiser::new(0, 1.0, Rounding::Nearest).unwrap_err().name,
+            "bits"
+        );
+        assert_eq!(
+            Quantiser::new(65, 1.0, Rounding::Nearest).unwrap_err().name,
+            "bits"
+        );
+        assert_eq!(
+            Quantiser::new(8, -1.0, Rounding::Nearest).unwrap_err().name,
+            "span"
+        );
     }
 }

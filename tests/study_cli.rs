@@ -1,0 +1,301 @@
+//! End to end through `iarctl study` and `iarctl bench dsp`: the report's numbers,
+//! its §5.1 findings, output formats and bad input.
+
+use serde_json::Value;
+use std::process::{Command, Output};
+
+fn iarctl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args(args)
+        .output()
+        .expect("run iarctl")
+}
+
+fn json(args: &[&str]) -> Vec<Value> {
+    let mut a = args.to_vec();
+    a.extend(["--format", "json"]);
+    let out = iarctl(&a);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice::<Vec<Value>>(&out.stdout).expect("a JSON array")
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"))
+}
+
+/// Table 9's trapezoidal column, from the report.
+const TABLE_9_TRAPEZOIDAL: [(f64, f64); 10] = [
+    (5.0, 0.00321),
+    (10.0, 0.00646),
+    (15.0, 0.00976),
+    (20.0, 0.01318),
+    (25.0, 0.01673),
+    (30.0, 0.02048),
+    (35.0, 0.02449),
+    (40.0, 0.02883),
+    (45.0, 0.03362),
+    (50.0, 0.04502),
+];
+
+#[test]
+fn integrators_reproduce_table_9_trapezoidal_column() {
+    let rows = json(&["study", "integrators"]);
+    assert_eq!(rows.len(), 40);
+    for (freq, want) in TABLE_9_TRAPEZOIDAL {
+        let r = rows
+            .iter()
+            .find(|r| f(r, "freq_hz") == freq && r["method"] == "trapezoidal")
+            .expect("a trapezoidal row");
+        assert!((f(r, "rss_error") - want).abs() <= 0.5e-5, "{freq} Hz: {r}");
+        assert_eq!(f(r, "report_rss_error"), want);
+    }
+}
+
+#[test]
+fn integrators_csv_has_header_and_rows() {
+    let out = iarctl(&["study", "integrators", "--fs", "200", "--format", "csv"]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("freq_hz,method,rss_error,report_rss_error")
+    );
+    // fs = 200 Hz: 5..=100 Hz in 5 Hz steps, four methods, no report column.
+    assert_eq!(lines.clone().count(), 20 * 4);
+    assert!(lines.all(|l| l.ends_with(',')));
+}
+
+#[test]
+fn response_matches_fig_40_claims() {
+    let rows = json(&["study", "response", "--fs", "100", "--points", "10"]);
+    let at = |freq: f64, m: &str| {
+        rows.iter()
+            .find(|r| f(r, "freq_hz") == freq && r["method"] == m)
+            .unwrap()
+            .clone()
+    };
+    // Simpson's rule: infinite gain at the folding frequency (JSON null); trapezoid: zero.
+    assert!(at(50.0, "simpson-1-3")["magnitude"].is_null());
+    assert!(f(&at(50.0, "trapezoidal"), "magnitude") < 1e-15);
+    // Ideal integrator: 1/ω, −90°.
+    let ideal = at(5.0, "ideal");
+    assert!((f(&ideal, "magnitude") - 1.0 / (2.0 * std::f64::consts::PI * 5.0)).abs() < 1e-15);
+    assert_eq!(f(&ideal, "phase_deg"), -90.0);
+}
+
+/// Peak speed of the 5-inch jerk-limited move, derived by hand: T1 = A/S, T2 solves
+/// ¾T2² + 7½T1·T2 + 24T1² = D/A, and the speed at the end of the positive
+/// acceleration is 2A·T1 (ramp to 2A) + A·T2 (2A held T2/2) + 2A·T1 (ramp 2A → 0).
+fn peak_speed_in_s(distance_in: f64) -> f64 {
+    let (a, s) = (30.0, 1600.0);
+    let t1 = a / s;
+    let (qa, qb, qc) = (0.75, 7.5 * t1, 24.0 * t1 * t1 - distance_in / a);
+    let t2 = (-qb + (qb * qb - 4.0 * qa * qc).sqrt()) / (2.0 * qa);
+    4.0 * a * t1 + a * t2
+}
+
+#[test]
+fn bandwidth_sweep_final_error_negligible_and_max_error_is_filter_delay() {
+    let rows = json(&["study", "das", "--sweep", "bandwidth"]);
+    assert!(rows.len() >= 10);
+    let v = peak_speed_in_s(5.0);
+    for r in &rows {
+        // §5.1: bandwidth has a negligible effect on the final error.
+        assert!(f(r, "final_error_in").abs() < 1e-6, "{r}");
+        // The maximum error is the filter's DC group delay (2.6131/ωc) times the peak
+        // speed; sampling and the trapezoid add little at 32 bits and 4 kHz.
+        let tau = 2.6131 / (2.0 * std::f64::consts::PI * f(r, "fc_hz"));
+        let want = tau * v;
+        assert!(
+            (f(r, "max_error_in") - want).abs() < 0.05 * want,
+            "{r} vs {want}"
+        );
+    }
+}
+
+#[test]
+fn rate_sweep_findings() {
+    let rows = json(&["study", "das", "--sweep", "rate"]);
+    for r in &rows {
+        assert_eq!(f(r, "fc_hz"), f(r, "fs_hz") / 4.0);
+        // Negligible effect of the rate on the final error.
+        assert!(f(r, "final_error_in").abs() < 1e-3, "{r}");
+        // §5.1: 0.010 in of maximum error needs fs ≳ 2 kHz (here, with fc = fs/4).
+        let fs = f(r, "fs_hz");
+        if fs >= 3000.0 {
+            assert!(f(r, "max_error_in") < 0.010, "{r}");
+        }
+        if fs <= 1000.0 {
+            assert!(f(r, "max_error_in") > 0.010, "{r}");
+        }
+    }
+}
+
+#[test]
+fn bits_sweep_findings() {
+    let rows = json(&["study", "das", "--sweep", "bits"]);
+    for r in &rows {
+        let bits = f(r, "bits");
+        // §5.1: more than 14 bits → final error below a thousandth of an inch.
+        if bits > 14.0 {
+            assert!(f(r, "final_error_in").abs() < 0.001, "{r}");
+        }
+        // §5.1: at least 12 bits keeps the maximum error near 0.010 in.
+        if bits >= 12.0 {
+            assert!(f(r, "max_error_in") <= 0.010, "{r}");
+        }
+    }
+    let coarse = rows.iter().find(|r| f(r, "bits") == 8.0).unwrap();
+    assert!(f(coarse, "final_error_in").abs() > 0.001);
+}
+
+#[test]
+fn single_point_flags() {
+    let rows = json(&[
+        "study",
+        "das",
+        "--fs",
+        "1000",
+        "--fc",
+        "100",
+        "--bits",
+        "16",
+        "--distance-in",
+        "3",
+    ]);
+    assert_eq!(rows.len(), 1);
+    let r = &rows[0];
+    assert_eq!(
+        (
+            f(r, "fs_hz"),
+            f(r, "fc_hz"),
+            f(r, "bits"),
+            f(r, "distance_in")
+        ),
+        (1000.0, 100.0, 16.0, 3.0)
+    );
+    assert_eq!(r["sweep"], "point");
+}
+
+#[test]
+fn plots_are_written() {
+    let dir = std::env::temp_dir().join(format!("iar-plots-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (args, file) in [
+        (vec!["study", "integrators"], "t9.svg"),
+        (vec!["study", "response"], "f40.png"),
+        (vec!["study", "das", "--sweep", "rate"], "f38.svg"),
+        (vec!["study", "das", "--sweep", "bits"], "f39.png"),
+    ] {
+        let p = dir.join(file);
+        let mut a = args.clone();
+        let ps = p.to_str().unwrap().to_string();
+        a.extend(["--plot", &ps]);
+        let out = iarctl(&a);
+        assert!(
+            out.status.success(),
+            "{a:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let bytes = std::fs::read(&p).unwrap();
+        if file.ends_with(".svg") {
+            assert!(String::from_utf8_lossy(&bytes).contains("<svg"));
+        } else {
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        }
+    }
+    let out = iarctl(&[
+        "study",
+        "integrators",
+        "--plot",
+        dir.join("x.gif").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("x.gif"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_input_is_one_line_naming_flag_and_value_exit_2() {
+    let cases: &[(&[&str], &str, &str)] = &[
+        (&["study", "das", "--fs", "0"], "--fs", "'0'"),
+        (&["study", "das", "--fs", "-5"], "--fs", "'-5'"),
+        (&["study", "integrators", "--fs", "NaN"], "--fs", "'NaN'"),
+        (&["study", "integrators", "--fs", ""], "--fs", "''"),
+        (&["study", "das", "--bits", "0"], "--bits", "'0'"),
+        (&["study", "das", "--bits", "65"], "--bits", "'65'"),
+        (&["study", "das", "--fc", "2000"], "--fc", "'2000'"),
+        (
+            &["study", "das", "--fs", "1000", "--fc", "600"],
+            "--fc",
+            "'600'",
+        ),
+        (
+            &["study", "das", "--sweep", "colour"],
+            "--sweep",
+            "'colour'",
+        ),
+        (
+            &["study", "das", "--distance-in", "0.1"],
+            "--distance-in",
+            "'0.1'",
+        ),
+        (&["study", "response", "--fs", "inf"], "--fs", "'inf'"),
+        (
+            &["study", "das", "--sweep", "rate", "--fs", "100"],
+            "--fs",
+            "rate",
+        ),
+        (
+            &["study", "integrators", "--duration", "0"],
+            "--duration",
+            "'0'",
+        ),
+        (&["study", "integrators", "--fs", "8"], "--fs", "'8'"),
+    ];
+    for (args, flag, value) in cases {
+        let out = iarctl(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(flag) && err.contains(value), "{args:?}: {err}");
+        assert!(!err.contains("panicked"));
+    }
+}
+
+#[test]
+fn bench_dsp_prints_every_kernel() {
+    let out = iarctl(&[
+        "bench",
+        "dsp",
+        "--samples",
+        "20000",
+        "--no-baseline",
+        "--format",
+        "json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let figs: Vec<Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let kernels: Vec<&str> = figs.iter().map(|v| v["kernel"].as_str().unwrap()).collect();
+    for k in [
+        "butterworth4-biquad",
+        "double-integration/trapezoidal",
+        "double-integration/adams-moulton-3",
+        "double-integration/simpson-1-3",
+        "double-integration/adams-bashforth-listing",
+        "quantiser-16bit",
+        "decimator-4to1",
+        "das-sweeps/all-three",
+    ] {
+        assert!(kernels.contains(&k), "{k} missing from {kernels:?}");
+    }
+}
