@@ -10,3 +10,4 @@
 pub mod bench;
 pub mod dsp;
 pub mod study;
+pub mod table;
