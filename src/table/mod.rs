@@ -1,5 +1,10 @@
 //! The Anorad linear table: protocol, simulated controller, serial driver.
 
+pub mod connect;
+pub mod driver;
+pub mod link;
 pub mod protocol;
+pub mod server;
 pub mod sim;
+pub mod transport;
 pub mod units;

@@ -943,3 +943,98 @@ mod tests {
         );
     }
 }
+
+#[cfg(test)]
+mod proptests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn command() -> impl Strategy<Value = Command> {
+        let seven = -9_999_999i32..=9_999_999;
+        let frame = (1u16..=u16::MAX, Frame::ACCEL_FX_MIN..=Frame::ACCEL_FX_MAX).prop_map(
+            |(interrupts, accel_fx)| Frame {
+                interrupts,
+                accel_fx,
+            },
+        );
+        let param = proptest::sample::select(Param::ALL.to_vec())
+            .prop_flat_map(|p| {
+                let (lo, hi) = p.range();
+                (Just(p), lo as i32..=hi as i32)
+            })
+            .prop_map(|(p, v)| Command::Param(p, v));
+        prop_oneof![
+            (1u8..=8).prop_map(Command::Address),
+            seven.clone().prop_map(Command::Absolute),
+            seven.clone().prop_map(Command::Incremental),
+            seven.prop_map(Command::HomeOffset),
+            (0u32..=255).prop_map(Command::EarlyReady),
+            (1u32..=1000).prop_map(Command::MaxVelocity),
+            proptest::collection::vec(frame, 0..8).prop_map(Command::Contour),
+            param,
+            proptest::sample::select(vec![
+                Command::Interpolate,
+                Command::PointToPoint,
+                Command::ServoOffJ,
+                Command::ServoOffR,
+                Command::Home,
+                Command::Zero,
+                Command::OutputPosition,
+                Command::OutputStatus,
+                Command::SyncReadyOn,
+                Command::SyncReadyOff,
+                Command::AbortX,
+                Command::AbortY,
+            ]),
+        ]
+    }
+
+    proptest! {
+        #[test]
+        fn encode_then_decode_returns_the_commands(cmds in proptest::collection::vec(command(), 1..12)) {
+            let mut bytes = Vec::new();
+            for c in &cmds {
+                c.encode(&mut bytes).unwrap();
+            }
+            let mut d = CommandDecoder::new();
+            // Byte at a time: incremental decoding must not depend on chunking.
+            let mut got = Vec::new();
+            for b in &bytes {
+                d.push(&[*b]);
+                while let Some(r) = d.next_command() {
+                    got.push(r.unwrap());
+                }
+            }
+            prop_assert_eq!(&got, &cmds);
+            prop_assert_eq!(parse_commands(std::str::from_utf8(&bytes).unwrap()).unwrap(), cmds);
+        }
+
+        #[test]
+        fn position_and_status_replies_round_trip(p in -(1i32 << 23)..(1i32 << 23), s: u16) {
+            let mut d = ReplyDecoder::new();
+            d.push(&encode_position(p));
+            d.push(&encode_status(Status(s)));
+            prop_assert_eq!(d.next_reply(ReplyKind::Position), Ok(Some(Reply::Position(p))));
+            prop_assert_eq!(d.next_reply(ReplyKind::Status), Ok(Some(Reply::Status(Status(s)))));
+        }
+
+        #[test]
+        fn any_bytes_end_in_values_or_errors(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
+            let mut d = CommandDecoder::new();
+            d.push(&bytes);
+            let mut n = 0;
+            while d.next_command().is_some() {
+                n += 1;
+                prop_assert!(n <= bytes.len());
+            }
+            let _ = parse_commands(&String::from_utf8_lossy(&bytes));
+            let mut r = ReplyDecoder::new();
+            r.push(&bytes);
+            let mut n = 0;
+            while !matches!(r.next_reply(ReplyKind::Position), Ok(None)) {
+                n += 1;
+                prop_assert!(n <= bytes.len());
+            }
+        }
+    }
+}

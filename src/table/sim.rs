@@ -119,6 +119,8 @@ pub struct Controller {
     decoder: CommandDecoder,
     output: Vec<u8>,
     last_error: Option<String>,
+    /// First and one-past-last interrupt of the last contour executed.
+    contour_span: (Option<u64>, Option<u64>),
 }
 
 /// Controller power-on defaults of Appendix D's command summary.
@@ -162,6 +164,7 @@ impl Controller {
             decoder: CommandDecoder::new(),
             output: Vec::new(),
             last_error: None,
+            contour_span: (None, None),
         }
     }
 
@@ -287,6 +290,14 @@ impl Controller {
         }
     }
 
+    /// Interrupts the last completed contour took, counted by the servo.
+    pub fn last_contour_interrupts(&self) -> Option<u64> {
+        match self.contour_span {
+            (Some(a), Some(b)) => Some(b - a),
+            _ => None,
+        }
+    }
+
     /// Servo interrupts since power-on.
     pub fn interrupts(&self) -> u64 {
         self.interrupt
@@ -344,6 +355,7 @@ impl Controller {
                             frame: 0,
                             left: first.interrupts as u32,
                         });
+                        self.contour_span = (Some(self.interrupt), None);
                     }
                 }
                 Command::Contour(frames) => self.frames = frames,
@@ -387,6 +399,7 @@ impl Controller {
                     } else {
                         self.active = None;
                         self.mode = Mode::PointToPoint;
+                        self.contour_span.1 = Some(self.interrupt + 1);
                         // Hold where the contour ends (after this interrupt's motion).
                         self.setpoint = Some(self.x + self.v + a / 2.0);
                         self.speed_limit = units::f_to_counts_per_interrupt(self.max_velocity_f);
@@ -423,12 +436,21 @@ impl Controller {
     /// The acceleration the point-to-point servo applies this interrupt.
     fn point_to_point(&self, target: f64, d: f64) -> f64 {
         let dist = target - self.x;
-        let v_max = self.speed_limit.max(d);
-        // Square-root deceleration: the fastest speed that can still stop at the target
-        // (the discrete form of √(2·a·dist), exact for x += v + a/2 steps).
-        let v_stop = (2.0 * d * dist.abs()).sqrt();
-        let v_target = dist.signum() * v_max.min(v_stop);
-        (v_target - self.v).clamp(-d, d)
+        let s = if dist < 0.0 { -1.0 } else { 1.0 };
+        let (big_d, v) = (dist.abs(), s * self.v);
+        // Square-root deceleration with look-ahead: the fastest speed v' after this
+        // interrupt from which a stop at rate d still fits in the distance left after
+        // it, v'² ≤ 2d·(D − (v + v')/2), i.e. v' ≤ (−d + √(d² + 8dD − 4dv))/2. On the
+        // stopping curve v = √(2dD) this gives exactly v − d, so the axis rides the
+        // curve down instead of overshooting it.
+        let radicand = d * d + 8.0 * d * big_d - 4.0 * d * v;
+        let v_stop = if radicand > 0.0 {
+            ((-d + radicand.sqrt()) / 2.0).max(0.0)
+        } else {
+            0.0
+        };
+        let v_target = self.speed_limit.max(d).min(v_stop);
+        s * (v_target - v).clamp(-d, d)
     }
 
     fn check_limits(&mut self) {
@@ -611,6 +633,40 @@ mod tests {
         c.receive(b"W");
         let _ = c.take_output();
         assert!(!c.status().has(Status::COMMAND_ERROR));
+    }
+
+    #[test]
+    fn point_to_point_never_overshoots() {
+        // Triangular and trapezoidal profiles, both directions, several MA rates: the
+        // axis must arrive exactly and never pass the target on the way.
+        for (start_in, target, f, ma) in [
+            (1.0, 5i32, 1000u32, 7u32),
+            (1.0, 600_000, 1000, 7),
+            (5.0, 64_001, 250, 3),
+            (2.0, 140_000, 1000, 11),
+            (11.0, 10, 700, 0),
+        ] {
+            let mut c = addressed(SimConfig {
+                start_in,
+                ..SimConfig::default()
+            });
+            c.receive(format!("F{f}.MA{ma}.A{target}.").as_bytes());
+            let from = c.x;
+            let toward = (target as f64 - from).signum();
+            for _ in 0..400_000 {
+                c.step();
+                assert!(
+                    (c.x - target as f64) * toward <= 1e-9,
+                    "passed {target} from {from}: {}",
+                    c.x
+                );
+                if c.status().ready() && !c.status().moving() {
+                    break;
+                }
+            }
+            assert_eq!(q(&mut c), target, "MA{ma} F{f}");
+            assert!(!c.status().fault());
+        }
     }
 
     #[test]

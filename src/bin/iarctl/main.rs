@@ -8,6 +8,8 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod table_cmd;
+
 #[derive(Parser)]
 #[command(
     name = "iarctl",
@@ -27,6 +29,71 @@ enum Command {
     /// Throughput figures.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The Anorad table (the ANORAD.BAS equivalent).
+    Table(TableArgs),
+    /// Serves a simulated Anorad controller on a pseudo-terminal until stopped;
+    /// prints the device path to open.
+    TableSim {
+        /// Model 9600-baud 7E2 character time (1.146 ms per character).
+        #[arg(long)]
+        char_timing: bool,
+        /// Machine position at power-on.
+        #[arg(long, value_name = "IN", default_value = "1.0", allow_hyphen_values = true, value_parser = finite)]
+        start_in: f64,
+        /// Upper travel limit (the lower is 0).
+        #[arg(long, value_name = "IN", default_value = "12.0", allow_hyphen_values = true, value_parser = positive)]
+        travel_max_in: f64,
+    },
+}
+
+#[derive(Args)]
+struct TableArgs {
+    /// Serial device of the controller, or `sim` for a simulator in this process.
+    #[arg(long, default_value = "sim")]
+    port: String,
+    #[arg(long, default_value = "9600", value_parser = clap::value_parser!(u32).range(50..=4_000_000))]
+    baud: u32,
+    #[arg(long, default_value = "7", value_parser = clap::value_parser!(u8).range(5..=8))]
+    data_bits: u8,
+    #[arg(long, default_value = "even", value_parser = ["none", "even", "odd"])]
+    parity: String,
+    #[arg(long, default_value = "2", value_parser = clap::value_parser!(u8).range(1..=2))]
+    stop_bits: u8,
+    /// How long to wait for a move to finish before aborting it.
+    #[arg(long, value_name = "S", default_value = "60", value_parser = positive)]
+    timeout: f64,
+    #[command(subcommand)]
+    command: TableCommand,
+}
+
+#[derive(Subcommand)]
+enum TableCommand {
+    /// Reads the position (Q).
+    Position,
+    /// Reads the status word (W).
+    Status,
+    /// Sends the listing's set-up sequence (address, MH, H, E, F, MA) and waits for homing.
+    Setup,
+    /// Homes the axis (H) and waits.
+    Home,
+    /// Moves to a position (A) and waits.
+    MoveAbs {
+        #[arg(value_name = "IN", allow_hyphen_values = true, value_parser = finite)]
+        position_in: f64,
+    },
+    /// Moves by a distance (I) and waits.
+    MoveInc {
+        #[arg(value_name = "IN", allow_hyphen_values = true, value_parser = finite)]
+        distance_in: f64,
+    },
+    /// Runs contour frames (`D…`, optionally ending in G) and waits.
+    Contour { frames: String },
+    /// Runs the experiments' standard move and reports distance and duration.
+    StandardMove,
+    /// Aborts motion with deceleration (X).
+    Abort,
+    /// Sends a command string as typed (validated first); prints Q and W replies.
+    Raw { command: String },
 }
 
 #[derive(Args)]
@@ -107,6 +174,22 @@ enum BenchCommand {
         #[arg(long)]
         no_baseline: bool,
     },
+    /// Position queries per second over a pseudo-terminal, with character timing
+    /// off (protocol and driver overhead) and on (against the physical 9.17 ms).
+    Table {
+        #[arg(long, default_value = "2000", value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+        queries: u32,
+        #[arg(long, default_value = "100", value_parser = clap::value_parser!(u32).range(1..=100_000))]
+        timed_queries: u32,
+    },
+}
+
+fn finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => Err("must be a finite number".into()),
+        Err(_) => Err("not a number".into()),
+    }
 }
 
 fn positive(s: &str) -> Result<f64, String> {
@@ -201,6 +284,16 @@ fn emit<T: serde::Serialize>(
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
+        Command::Table(args) => table_cmd::run(args)?,
+        Command::TableSim {
+            char_timing,
+            start_in,
+            travel_max_in,
+        } => table_cmd::serve_pty(char_timing, start_in, travel_max_in)?,
+        Command::Bench(BenchCommand::Table {
+            queries,
+            timed_queries,
+        }) => table_cmd::bench(queries, timed_queries)?,
         Command::Study(StudyCommand::Integrators { fs, duration, out }) => {
             let rows = study::integrators::table(fs, duration).map_err(usage)?;
             if rows.is_empty() {

@@ -1,0 +1,428 @@
+//! The table driver: commands the controller over a [`Transport`], reads position
+//! and status with timeouts and bounded retries, and waits for moves. Blocking, for
+//! a thread of its own; [`AsyncTable`] wraps it for the daemon.
+
+use super::protocol::{
+    AXIS_ADDRESS, Command, CommandError, Frame, Param, Reply, ReplyDecoder, ReplyError, ReplyKind,
+    Status,
+};
+use super::transport::Transport;
+use super::units::{COUNTS_PER_INCH, counts_to_inches};
+use std::io;
+use std::time::{Duration, Instant};
+
+/// The experiments' standard move (§6.2): 208 interrupts accelerating, 511
+/// coasting, 208 decelerating, then G.
+pub const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriverConfig {
+    /// How long to wait for a reply.
+    pub reply_timeout: Duration,
+    /// Further attempts after a timed-out, garbled or implausible reply.
+    pub retries: u32,
+    /// Positions outside this range (reported inches) are rejected as implausible.
+    pub plausible_min_in: f64,
+    pub plausible_max_in: f64,
+    /// Status polling period while waiting for a move.
+    pub poll_interval: Duration,
+    /// Sent by [`Table::setup`]: the listing's address, MH, H, E, F, MA.
+    pub setup: Vec<Command>,
+}
+
+impl Default for DriverConfig {
+    fn default() -> Self {
+        Self {
+            reply_timeout: Duration::from_millis(250),
+            retries: 3,
+            plausible_min_in: -1.0,
+            plausible_max_in: 13.0,
+            poll_interval: Duration::from_millis(10),
+            setup: vec![
+                Command::Address(AXIS_ADDRESS),
+                Command::Param(Param::Mh, 1000),
+                Command::Home,
+                Command::EarlyReady(13),
+                Command::MaxVelocity(1000),
+                Command::Param(Param::Ma, 7),
+            ],
+        }
+    }
+}
+
+/// Table errors, one per way the link or the controller can fail.
+#[derive(Debug, thiserror::Error)]
+pub enum TableError {
+    #[error("no reply to {what} within {after:?}")]
+    Timeout { what: &'static str, after: Duration },
+    #[error(transparent)]
+    Garbled(#[from] ReplyError),
+    #[error("table link disconnected: {0}")]
+    Disconnected(String),
+    #[error("controller fault: {0:?}")]
+    Fault(Status),
+    #[error("implausible position {position_in} in (expected {min_in}..={max_in} in)")]
+    OutOfRange {
+        position_in: f64,
+        min_in: f64,
+        max_in: f64,
+    },
+    #[error(transparent)]
+    Command(#[from] CommandError),
+}
+
+impl TableError {
+    /// Whether a retry may succeed.
+    fn retryable(&self) -> bool {
+        matches!(
+            self,
+            TableError::Timeout { .. } | TableError::Garbled(_) | TableError::OutOfRange { .. }
+        )
+    }
+}
+
+fn disconnected(e: io::Error) -> TableError {
+    TableError::Disconnected(e.to_string())
+}
+
+/// The blocking driver.
+pub struct Table<T: Transport> {
+    io: T,
+    decoder: ReplyDecoder,
+    cfg: DriverConfig,
+}
+
+impl<T: Transport> Table<T> {
+    pub fn new(io: T, cfg: DriverConfig) -> Self {
+        Self {
+            io,
+            decoder: ReplyDecoder::new(),
+            cfg,
+        }
+    }
+
+    pub fn config(&self) -> &DriverConfig {
+        &self.cfg
+    }
+
+    /// Sends commands (validated before anything is written).
+    pub fn send(&mut self, commands: &[Command]) -> Result<(), TableError> {
+        let mut bytes = Vec::new();
+        for c in commands {
+            c.encode(&mut bytes)?;
+        }
+        self.io.write_all(&bytes).map_err(disconnected)?;
+        self.io.flush().map_err(disconnected)
+    }
+
+    /// The configured set-up sequence.
+    pub fn setup(&mut self) -> Result<(), TableError> {
+        let s = self.cfg.setup.clone();
+        self.send(&s)
+    }
+
+    fn request(
+        &mut self,
+        cmd: Command,
+        kind: ReplyKind,
+        what: &'static str,
+    ) -> Result<Reply, TableError> {
+        // Stale bytes (a late reply to an earlier, timed-out request) must not be
+        // taken for this answer.
+        self.drain_input()?;
+        self.send(&[cmd])?;
+        let deadline = Instant::now() + self.cfg.reply_timeout;
+        let mut buf = [0u8; 64];
+        loop {
+            if let Some(r) = self.decoder.next_reply(kind)? {
+                return Ok(r);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Err(TableError::Timeout {
+                    what,
+                    after: self.cfg.reply_timeout,
+                });
+            }
+            self.io
+                .set_read_timeout(deadline - now)
+                .map_err(disconnected)?;
+            match self.io.read(&mut buf) {
+                Ok(0) => return Err(TableError::Disconnected("end of stream".into())),
+                Ok(n) => self.decoder.push(&buf[..n]),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::TimedOut
+                            | io::ErrorKind::WouldBlock
+                            | io::ErrorKind::Interrupted
+                    ) => {}
+                Err(e) => return Err(disconnected(e)),
+            }
+        }
+    }
+
+    fn drain_input(&mut self) -> Result<(), TableError> {
+        self.decoder.clear();
+        self.io
+            .set_read_timeout(Duration::ZERO)
+            .map_err(disconnected)?;
+        let mut buf = [0u8; 64];
+        loop {
+            match self.io.read(&mut buf) {
+                Ok(0) => return Err(TableError::Disconnected("end of stream".into())),
+                Ok(_) => continue,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::TimedOut | io::ErrorKind::WouldBlock
+                    ) =>
+                {
+                    return Ok(());
+                }
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(disconnected(e)),
+            }
+        }
+    }
+
+    fn with_retries<R>(
+        &mut self,
+        mut f: impl FnMut(&mut Self) -> Result<R, TableError>,
+    ) -> Result<R, TableError> {
+        let mut attempt = 0;
+        loop {
+            match f(self) {
+                Err(e) if e.retryable() && attempt < self.cfg.retries => attempt += 1,
+                r => return r,
+            }
+        }
+    }
+
+    /// Position in counts, as reported (no plausibility check).
+    pub fn position_counts(&mut self) -> Result<i32, TableError> {
+        self.with_retries(|t| {
+            match t.request(Command::OutputPosition, ReplyKind::Position, "Q")? {
+                Reply::Position(p) => Ok(p),
+                Reply::Status(_) => unreachable_reply(),
+            }
+        })
+    }
+
+    /// Position in inches, retried until plausible.
+    pub fn position_in(&mut self) -> Result<f64, TableError> {
+        self.with_retries(|t| {
+            let Reply::Position(p) =
+                t.request(Command::OutputPosition, ReplyKind::Position, "Q")?
+            else {
+                return unreachable_reply();
+            };
+            let position_in = counts_to_inches(p as f64);
+            let (min_in, max_in) = (t.cfg.plausible_min_in, t.cfg.plausible_max_in);
+            if (min_in..=max_in).contains(&position_in) {
+                Ok(position_in)
+            } else {
+                Err(TableError::OutOfRange {
+                    position_in,
+                    min_in,
+                    max_in,
+                })
+            }
+        })
+    }
+
+    pub fn status(&mut self) -> Result<Status, TableError> {
+        self.with_retries(
+            |t| match t.request(Command::OutputStatus, ReplyKind::Status, "W")? {
+                Reply::Status(s) => Ok(s),
+                Reply::Position(_) => unreachable_reply(),
+            },
+        )
+    }
+
+    /// Polls status until the axis is ready and still, or faults, or `timeout`.
+    pub fn wait_until_ready(&mut self, timeout: Duration) -> Result<Status, TableError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let s = self.status()?;
+            if s.fault() {
+                return Err(TableError::Fault(s));
+            }
+            if s.ready() && !s.moving() {
+                return Ok(s);
+            }
+            if Instant::now() >= deadline {
+                return Err(TableError::Timeout {
+                    what: "move completion",
+                    after: timeout,
+                });
+            }
+            std::thread::sleep(self.cfg.poll_interval);
+        }
+    }
+
+    fn counts(inches: f64, what: &str) -> Result<i32, TableError> {
+        let c = (inches * COUNTS_PER_INCH).round();
+        if !c.is_finite() || c.abs() > 9_999_999.0 {
+            return Err(CommandError::Invalid {
+                command: what.into(),
+                reason: format!("{inches} in is beyond the controller's seven digits of counts"),
+            }
+            .into());
+        }
+        Ok(c as i32)
+    }
+
+    pub fn move_absolute_in(&mut self, position_in: f64) -> Result<(), TableError> {
+        let c = Self::counts(position_in, "A")?;
+        self.send(&[Command::Absolute(c)])
+    }
+
+    pub fn move_incremental_in(&mut self, distance_in: f64) -> Result<(), TableError> {
+        let c = Self::counts(distance_in, "I")?;
+        self.send(&[Command::Incremental(c)])
+    }
+
+    pub fn home(&mut self) -> Result<(), TableError> {
+        self.send(&[Command::Home])
+    }
+
+    /// Loads contour frames and executes them (D … then G).
+    pub fn contour(&mut self, frames: Vec<Frame>) -> Result<(), TableError> {
+        self.send(&[Command::Contour(frames), Command::Interpolate])
+    }
+
+    /// X: abort with deceleration.
+    pub fn abort(&mut self) -> Result<(), TableError> {
+        self.send(&[Command::AbortX])
+    }
+
+    /// Gives back the transport.
+    pub fn into_inner(self) -> T {
+        self.io
+    }
+}
+
+fn unreachable_reply<R>() -> Result<R, TableError> {
+    // The decoder only yields the kind it was asked for.
+    Err(TableError::Disconnected("reply of the wrong kind".into()))
+}
+
+/// Frames of a contour string such as [`STANDARD_MOVE`] (`D…` optionally followed
+/// by `G`); anything else is refused with the reason.
+pub fn parse_contour(text: &str) -> Result<Vec<Frame>, CommandError> {
+    let cmds = super::protocol::parse_commands(text)?;
+    match cmds.as_slice() {
+        [Command::Contour(f)] | [Command::Contour(f), Command::Interpolate] => Ok(f.clone()),
+        _ => Err(CommandError::Invalid {
+            command: "contour".into(),
+            reason: format!("{text:?} is not a D frame string (optionally ending in G)"),
+        }),
+    }
+}
+
+/// Distance (counts) and duration (interrupts) of a contour, computed from its frames
+/// with constant acceleration inside each interrupt, starting at rest.
+pub fn contour_extent(frames: &[Frame]) -> (f64, u64) {
+    let (mut x, mut v, mut n) = (0.0, 0.0, 0u64);
+    for f in frames {
+        let a = f.accel_counts_per_int2();
+        let k = f.interrupts as f64;
+        x += v * k + a * k * k / 2.0;
+        v += a * k;
+        n += f.interrupts as u64;
+    }
+    (x, n)
+}
+
+/// The driver on a thread of its own, for async callers (the daemon).
+pub struct AsyncTable {
+    tx: std::sync::mpsc::Sender<Job>,
+}
+
+type Job = Box<dyn FnOnce(&mut dyn TableOps) + Send>;
+
+/// What the async wrapper can ask of the driver, object-safe so the worker thread
+/// can hold a driver over any transport.
+pub trait TableOps {
+    fn position_in(&mut self) -> Result<f64, TableError>;
+    fn status(&mut self) -> Result<Status, TableError>;
+    fn send(&mut self, commands: &[Command]) -> Result<(), TableError>;
+    fn wait_until_ready(&mut self, timeout: Duration) -> Result<Status, TableError>;
+}
+
+impl<T: Transport> TableOps for Table<T> {
+    fn position_in(&mut self) -> Result<f64, TableError> {
+        Table::position_in(self)
+    }
+    fn status(&mut self) -> Result<Status, TableError> {
+        Table::status(self)
+    }
+    fn send(&mut self, commands: &[Command]) -> Result<(), TableError> {
+        Table::send(self, commands)
+    }
+    fn wait_until_ready(&mut self, timeout: Duration) -> Result<Status, TableError> {
+        Table::wait_until_ready(self, timeout)
+    }
+}
+
+impl AsyncTable {
+    /// Moves `table` onto a worker thread.
+    pub fn spawn<T: Transport + 'static>(mut table: Table<T>) -> Self {
+        let (tx, rx) = std::sync::mpsc::channel::<Job>();
+        std::thread::Builder::new()
+            .name("table-driver".into())
+            .spawn(move || {
+                for job in rx {
+                    job(&mut table);
+                }
+            })
+            .expect("spawning a thread");
+        Self { tx }
+    }
+
+    async fn call<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut dyn TableOps) -> Result<R, TableError> + Send + 'static,
+    ) -> Result<R, TableError> {
+        let (done, wait) = tokio::sync::oneshot::channel();
+        let job: Job = Box::new(move |t| {
+            let _ = done.send(f(t));
+        });
+        self.tx
+            .send(job)
+            .map_err(|_| TableError::Disconnected("driver thread ended".into()))?;
+        wait.await
+            .map_err(|_| TableError::Disconnected("driver thread ended".into()))?
+    }
+
+    pub async fn position_in(&self) -> Result<f64, TableError> {
+        self.call(|t| t.position_in()).await
+    }
+
+    pub async fn status(&self) -> Result<Status, TableError> {
+        self.call(|t| t.status()).await
+    }
+
+    pub async fn send(&self, commands: Vec<Command>) -> Result<(), TableError> {
+        self.call(move |t| t.send(&commands)).await
+    }
+
+    pub async fn wait_until_ready(&self, timeout: Duration) -> Result<Status, TableError> {
+        self.call(move |t| t.wait_until_ready(timeout)).await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn standard_move_extent_by_hand() {
+        // 208·719·a counts with a = 0x1881D/65536, over 927 interrupts.
+        let (x, n) = contour_extent(&parse_contour(STANDARD_MOVE).unwrap());
+        assert!((x - 208.0 * 719.0 * 100_381.0 / 65_536.0).abs() < 1e-6);
+        assert_eq!(n, 927);
+        assert!(parse_contour("A5.").is_err());
+    }
+}

@@ -1,0 +1,154 @@
+//! Serves a simulated controller over any [`Transport`] in real time: a pseudo-
+//! terminal for `iarctl table-sim` and the daemon's simulated lab, an in-memory pipe
+//! for in-process use. The same loop for both.
+
+use super::link::LinkTiming;
+use super::sim::{Controller, SimConfig, TrueState};
+use super::transport::Transport;
+use super::units::{CHAR_TIME_S, SERVO_INTERRUPT_S};
+use std::io;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SimOptions {
+    pub config: SimConfig,
+    /// Model 9600-baud 7E2 character time (1.146 ms per character each way).
+    pub char_timing: bool,
+}
+
+/// A running simulated controller.
+pub struct SimHandle {
+    controller: Arc<Mutex<Controller>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<io::Result<()>>>,
+}
+
+fn lock(c: &Mutex<Controller>) -> MutexGuard<'_, Controller> {
+    c.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl SimHandle {
+    /// The table's true motion now.
+    pub fn true_state(&self) -> TrueState {
+        lock(&self.controller).true_state()
+    }
+
+    /// Runs `f` on the controller (for inspection in tests and the simulated lab).
+    pub fn with_controller<R>(&self, f: impl FnOnce(&Controller) -> R) -> R {
+        f(&lock(&self.controller))
+    }
+
+    /// Whether the serving loop has ended (its transport closed or failed).
+    pub fn finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    /// Stops serving and closes the transport; returns how the loop ended.
+    pub fn stop(mut self) -> io::Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(io::Error::other("table simulator thread panicked")),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for SimHandle {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Starts serving a fresh controller over `transport` on its own thread.
+pub fn spawn<T: Transport + 'static>(transport: T, options: SimOptions) -> SimHandle {
+    let controller = Arc::new(Mutex::new(Controller::new(options.config.clone())));
+    let stop = Arc::new(AtomicBool::new(false));
+    let (c, s) = (controller.clone(), stop.clone());
+    let thread = std::thread::Builder::new()
+        .name("table-sim".into())
+        .spawn(move || serve(transport, &c, options.char_timing, &s))
+        .expect("spawning a thread");
+    SimHandle {
+        controller,
+        stop,
+        thread: Some(thread),
+    }
+}
+
+/// The serving loop: steps the controller to wall-clock time, passes bytes through
+/// the line model, and ends on `stop`, end of stream or a transport error.
+pub fn serve<T: Transport>(
+    mut port: T,
+    controller: &Mutex<Controller>,
+    char_timing: bool,
+    stop: &AtomicBool,
+) -> io::Result<()> {
+    let start = Instant::now();
+    let mut link = LinkTiming::new(if char_timing { CHAR_TIME_S } else { 0.0 });
+    let mut buf = [0u8; 256];
+    let idle = Duration::from_millis(1);
+    let mut timeout_set = None;
+    while !stop.load(Ordering::Relaxed) {
+        // Wait for input, or until the next character completes on the line.
+        let now = start.elapsed().as_secs_f64();
+        let wait = match link.next_event_s() {
+            Some(t) if t > now => Duration::from_secs_f64(t - now).min(idle),
+            Some(_) => Duration::ZERO,
+            None => idle,
+        };
+        if wait < idle {
+            std::thread::sleep(wait);
+            if timeout_set != Some(Duration::ZERO) {
+                port.set_read_timeout(Duration::ZERO)?;
+                timeout_set = Some(Duration::ZERO);
+            }
+        } else if timeout_set != Some(idle) {
+            port.set_read_timeout(idle)?;
+            timeout_set = Some(idle);
+        }
+        let incoming = match port.read(&mut buf) {
+            Ok(0) => return Ok(()),
+            Ok(n) => &buf[..n],
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::TimedOut
+                        | io::ErrorKind::WouldBlock
+                        | io::ErrorKind::Interrupted
+                ) =>
+            {
+                &[]
+            }
+            Err(e) => return Err(e),
+        };
+        let now = start.elapsed().as_secs_f64();
+        link.send_in(now, incoming);
+        let out = {
+            let mut c = lock(controller);
+            // Catch the servo up to now before acting on what arrived.
+            let due = (now / SERVO_INTERRUPT_S) as u64;
+            while c.interrupts() < due {
+                c.step();
+            }
+            let received = link.received(now);
+            if !received.is_empty() {
+                c.receive(&received);
+            }
+            c.take_output()
+        };
+        link.send_out(now, &out);
+        let sent = link.sent(now);
+        if !sent.is_empty() {
+            port.write_all(&sent)?;
+            port.flush()?;
+        }
+    }
+    Ok(())
+}
