@@ -4,12 +4,15 @@
 //! Modules:
 //! - [`dsp`]: the pure signal core (integrators, filters, quantiser, decimator,
 //!   counter/timer quantisation).
+//! - [`das`]: data acquisition: the AD1170 pair (real and emulated), the modern
+//!   profile, replay and recording.
 //! - [`sensor`]: the QA2000 accelerometer and the DAS analog chain, simulated.
 //! - [`study`]: the report's numerical studies (Table 9, Fig. 40, §5.1 sweeps).
 //! - [`table`]: the Anorad table: protocol, simulated controller, serial driver.
 //! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
 
 pub mod bench;
+pub mod das;
 pub mod dsp;
 pub mod sensor;
 pub mod study;

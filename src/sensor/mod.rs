@@ -255,8 +255,11 @@ pub struct Qa2000 {
     blue_prev: f64,
     blue_lp_state: f64,
     blue_lp_alpha: f64,
-    /// Up to four lines: (amplitude G, ω, phase).
-    lines: [(f64, f64, f64); 4],
+    /// Up to four lines as rotating phasors: (amplitude G, cos, sin of the phase now,
+    /// cos, sin of one step's rotation). Rotation instead of `sin(ωt + φ)` per step:
+    /// the same values to rounding, a fraction of the cost.
+    lines: [(f64, f64, f64, f64, f64); 4],
+    line_count: usize,
     response: Biquad,
     gravity_g: f64,
     k2: f64,
@@ -290,11 +293,13 @@ impl Qa2000 {
         let blue_sigma_g =
             p.noise.blue_ug_rt_hz_per_hz * 1e-6 * fs * (fs / 2.0).sqrt() / (2.0 * PI);
         let blue_lp_alpha = 1.0 - (-2.0 * PI * p.noise.blue_corner_hz * step_s).exp();
-        let mut lines = [(0.0, 0.0, 0.0); 4];
+        let mut lines = [(0.0, 0.0, 0.0, 0.0, 0.0); 4];
         for (slot, l) in lines.iter_mut().zip(&p.noise.lines) {
             let phase = 2.0 * PI * rng.uniform();
-            *slot = (l.peak_ug * 1e-6, 2.0 * PI * l.freq_hz, phase);
+            let w = 2.0 * PI * l.freq_hz * step_s;
+            *slot = (l.peak_ug * 1e-6, phase.cos(), phase.sin(), w.cos(), w.sin());
         }
+        let line_count = p.noise.lines.len();
         let gravity_g = p.tilt_rad.sin() + p.misalignment_rad * p.tilt_rad.cos();
         let response = Biquad::lowpass(p.bandwidth_hz, fs, 1.0 / SQRT_2);
         let k2 = p.nonlinearity_ug_per_g2 * 1e-6;
@@ -313,6 +318,7 @@ impl Qa2000 {
             blue_lp_state: 0.0,
             blue_lp_alpha,
             lines,
+            line_count,
             response,
             gravity_g,
             k2,
@@ -352,7 +358,7 @@ impl Qa2000 {
 
     /// The noise sample for this step, in G.
     #[inline]
-    fn noise_g(&mut self, t_s: f64) -> f64 {
+    fn noise_g(&mut self) -> f64 {
         let mut n = 0.0;
         if self.white_sigma_g > 0.0 {
             n += self.white_sigma_g * self.rng.next();
@@ -364,10 +370,11 @@ impl Qa2000 {
             self.blue_lp_state += self.blue_lp_alpha * (d - self.blue_lp_state);
             n += self.blue_lp_state;
         }
-        for &(a, w, phi) in &self.lines {
-            if a != 0.0 {
-                n += a * (w * t_s + phi).sin();
-            }
+        for l in &mut self.lines[..self.line_count] {
+            let (a, c, s, cw, sw) = *l;
+            n += a * s;
+            // Advance the phase by one step.
+            *l = (a, c * cw - s * sw, s * cw + c * sw, cw, sw);
         }
         n
     }
@@ -382,7 +389,7 @@ impl Qa2000 {
         let dt = self.temp_c(t_s) - self.p.reference_temp_c;
         let sf = 1.0 + self.sf_error + self.p.sf_tempco_ppm_per_c * 1e-6 * dt;
         let a = accel_g + self.k2 * accel_g * accel_g + self.gravity_g;
-        let m = sf * a + self.bias_g(t_s) + self.noise_g(t_s);
+        let m = sf * a + self.bias_g(t_s) + self.noise_g();
         self.response.step(m) * self.p.scale_factor_ma_per_g * 1e-3
     }
 }

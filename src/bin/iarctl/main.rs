@@ -8,6 +8,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod das_cmd;
 mod table_cmd;
 
 #[derive(Parser)]
@@ -31,6 +32,12 @@ enum Command {
     Bench(BenchCommand),
     /// The Anorad table (the ANORAD.BAS equivalent).
     Table(TableArgs),
+    /// Records samples from a DAS to a file (1170SAMP, without its 2048-sample limit).
+    Record(das_cmd::RecordArgs),
+    /// Replays a recording and summarises it.
+    Replay(das_cmd::ReplayArgs),
+    /// The AD1170 tools of Table 7 (voltmeter, ADCAL, ADSAVE, ADRECAL, 1170STOP).
+    Adc(das_cmd::AdcArgs),
     /// Serves a simulated Anorad controller on a pseudo-terminal until stopped;
     /// prints the device path to open.
     TableSim {
@@ -174,6 +181,12 @@ enum BenchCommand {
         #[arg(long)]
         no_baseline: bool,
     },
+    /// Simulated samples per second for each DAS, against real time.
+    Das {
+        /// Samples per measurement.
+        #[arg(long, default_value = "200000", value_parser = clap::value_parser!(u64).range(100..=100_000_000))]
+        samples: u64,
+    },
     /// Position queries per second over a pseudo-terminal, with character timing
     /// off (protocol and driver overhead) and on (against the physical 9.17 ms).
     Table {
@@ -184,7 +197,7 @@ enum BenchCommand {
     },
 }
 
-fn finite(s: &str) -> Result<f64, String> {
+pub(crate) fn finite(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
         Ok(_) => Err("must be a finite number".into()),
@@ -192,7 +205,7 @@ fn finite(s: &str) -> Result<f64, String> {
     }
 }
 
-fn positive(s: &str) -> Result<f64, String> {
+pub(crate) fn positive(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
         Ok(_) => Err("must be a positive finite number".into()),
@@ -201,7 +214,7 @@ fn positive(s: &str) -> Result<f64, String> {
 }
 
 /// A failure to report: usage errors exit 2, others 1.
-enum Failure {
+pub(crate) enum Failure {
     Usage(String),
     Other(anyhow::Error),
 }
@@ -285,6 +298,10 @@ fn emit<T: serde::Serialize>(
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Table(args) => table_cmd::run(args)?,
+        Command::Record(args) => das_cmd::record(args)?,
+        Command::Replay(args) => das_cmd::replay(args)?,
+        Command::Adc(args) => das_cmd::adc(args)?,
+        Command::Bench(BenchCommand::Das { samples }) => das_cmd::bench(samples)?,
         Command::TableSim {
             char_timing,
             start_in,

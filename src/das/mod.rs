@@ -1,0 +1,147 @@
+//! Data acquisition: the blocking [`Das`] trait the sampling thread reads, and its
+//! implementations — the AD1170 pair at register level (over `/dev/port` or the
+//! emulated card, which is the simulated DAS), the modern 16-bit 20 kHz profile, and
+//! replay of a recording — plus the recording formats.
+//!
+//! Architecture invariant: `Das::read` on the simulated and replayed sources never
+//! allocates; errors on the read path are small `Copy` values.
+
+pub mod ad1170;
+pub mod modern;
+pub mod port;
+pub mod record;
+pub mod replay;
+
+use std::fmt;
+
+/// One sample from a DAS.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample {
+    /// Consecutive from 0 at start; a gap means samples were lost.
+    pub index: u64,
+    /// Sample-clock time since start (index / actual rate).
+    pub time_s: f64,
+    /// Converter input.
+    pub volts: f64,
+    /// Acceleration, from the volts with the nominal analog gain.
+    pub accel_g: f64,
+    /// The converter or the analog chain saturated.
+    pub saturated: bool,
+}
+
+/// What went wrong, as a small `Copy` kind (embedded-hal style).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum DasErrorKind {
+    /// The reader fell behind and data were overwritten.
+    Overrun,
+    /// A value beyond the converter's range.
+    Saturated,
+    /// The hardware did not answer in time.
+    Timeout,
+    /// The source is gone: end of a recording, device closed.
+    Disconnected,
+    /// A rate, range, gain or filter the DAS cannot do.
+    InvalidConfiguration,
+    /// A recording that cannot be parsed.
+    Corrupt,
+}
+
+/// A DAS error: its kind and what to tell the operator.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DasError {
+    pub kind: DasErrorKind,
+    pub message: String,
+}
+
+impl DasError {
+    pub fn new(kind: DasErrorKind, message: impl Into<String>) -> Self {
+        Self {
+            kind,
+            message: message.into(),
+        }
+    }
+    pub fn kind(&self) -> DasErrorKind {
+        self.kind
+    }
+}
+
+impl fmt::Display for DasError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for DasError {}
+
+impl From<crate::dsp::ParamError> for DasError {
+    fn from(e: crate::dsp::ParamError) -> Self {
+        DasError::new(DasErrorKind::InvalidConfiguration, e.to_string())
+    }
+}
+
+/// What a DAS is set up as, for recordings and status.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DasInfo {
+    /// `ad1170`, `modern`, `replay`.
+    pub profile: String,
+    /// Actual sampling rate (after counter quantisation).
+    pub rate_hz: f64,
+    pub requested_rate_hz: f64,
+    /// Full-scale acceleration across ±5 V.
+    pub range_g: f64,
+    pub filter_hz: f64,
+    pub gain_v_per_a: f64,
+    pub seed: Option<u64>,
+}
+
+/// A data acquisition system, read by the sampling thread. Blocking.
+pub trait Das: Send {
+    /// Sets the rate; returns the rate the hardware will actually run at.
+    fn configure(&mut self, rate_hz: f64) -> Result<f64, DasError>;
+
+    /// Starts conversions.
+    fn start(&mut self) -> Result<(), DasError>;
+
+    /// The next sample, waiting for it if need be.
+    fn read(&mut self) -> Result<Sample, DasError>;
+
+    /// Fills `out` with the next samples; returns how many (all of them unless an
+    /// error ends the batch early, in which case the error comes on the next call).
+    fn read_batch(&mut self, out: &mut [Sample]) -> Result<usize, DasError> {
+        for (n, slot) in out.iter_mut().enumerate() {
+            match self.read() {
+                Ok(s) => *slot = s,
+                Err(e) if n == 0 => return Err(e),
+                Err(_) => return Ok(n),
+            }
+        }
+        Ok(out.len())
+    }
+
+    /// Stops conversions.
+    fn stop(&mut self) -> Result<(), DasError>;
+
+    fn info(&self) -> DasInfo;
+}
+
+impl<D: Das + ?Sized> Das for Box<D> {
+    fn configure(&mut self, rate_hz: f64) -> Result<f64, DasError> {
+        (**self).configure(rate_hz)
+    }
+    fn start(&mut self) -> Result<(), DasError> {
+        (**self).start()
+    }
+    fn read(&mut self) -> Result<Sample, DasError> {
+        (**self).read()
+    }
+    fn read_batch(&mut self, out: &mut [Sample]) -> Result<usize, DasError> {
+        (**self).read_batch(out)
+    }
+    fn stop(&mut self) -> Result<(), DasError> {
+        (**self).stop()
+    }
+    fn info(&self) -> DasInfo {
+        (**self).info()
+    }
+}
