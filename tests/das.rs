@@ -589,3 +589,34 @@ fn iarctl_adc_tools_keep_non_volatile_memory_between_runs() {
     let r = iarctl(&["adc", "--nv-file", nv, "stop"]);
     assert!(String::from_utf8_lossy(&r.stderr).contains(nv));
 }
+
+#[test]
+fn null_measures_and_subtracts_an_offset() {
+    let mut d = das(Qa2000Params::default(), Motion::Rest);
+    d.setup_defaults().unwrap();
+    d.port_mut().set_input(Input::External { volts: 0.2 });
+    d.null().unwrap();
+    d.nulen().unwrap();
+    let (v, _) = d.convert_once(Converter::A).unwrap();
+    assert!(v.abs() < 1e-4, "nulled reading {v}");
+    d.nuldi().unwrap();
+    let (v, _) = d.convert_once(Converter::A).unwrap();
+    assert!((v - 0.2).abs() < 1e-3, "{v}");
+}
+
+#[test]
+fn the_simulated_das_is_deterministic_for_a_seed() {
+    let run = |seed| {
+        let mut d = Ad1170Das::new(
+            card(Qa2000Params::default(), Motion::Rest, seed),
+            Ad1170Config::default(),
+        );
+        d.configure(200.0).unwrap();
+        d.start().unwrap();
+        (0..200)
+            .map(|_| d.read().unwrap().volts.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(5), run(5));
+    assert_ne!(run(5), run(6));
+}

@@ -70,3 +70,15 @@ impl PortIo for DevPort {
             })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn permission_error_says_what_is_needed() {
+        let e = PortError::Permission("Permission denied (os error 13)".into());
+        assert!(e.to_string().contains("root or CAP_SYS_RAWIO"));
+        assert!(e.to_string().contains("/dev/port"));
+    }
+}
