@@ -12,8 +12,13 @@
 //! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
 
 pub mod bench;
+pub mod daemon;
 pub mod das;
 pub mod dsp;
+pub mod engine;
+pub mod grpc;
+pub mod lab;
 pub mod sensor;
+pub mod sampler;
 pub mod study;
 pub mod table;

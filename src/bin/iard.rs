@@ -1,32 +1,94 @@
-//! iard: the position service daemon. The service itself (simulated lab, real-time
-//! sampling thread, gRPC API) is issue 5; until then this binary parses its flags and
-//! says that it has nothing to serve.
+//! iard: the position service daemon. Parses flags, reads the config, sets up
+//! logging and signals, binds, and runs `iar::daemon::run`.
 
 use clap::Parser;
+use iar::daemon::config::RawConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use tokio_util::sync::CancellationToken;
 
 #[derive(Parser)]
-#[command(name = "iard", version, about = "iar position service daemon")]
+#[command(name = "iard", version, about = "iar position service daemon (the simulated lab when no hardware is configured)")]
 struct Cli {
-    /// TOML configuration; without one, the simulated lab.
+    /// TOML configuration (every key is documented in deploy/iard.toml).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Allow a non-loopback listen address without operator tokens.
     #[arg(long)]
     insecure: bool,
+    /// Overrides `listen`.
+    #[arg(long, value_name = "ADDR:PORT")]
+    listen: Option<String>,
+    /// Overrides `state_dir`.
+    #[arg(long, value_name = "DIR")]
+    state_dir: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if let Some(path) = &cli.config {
-        if let Err(e) = std::fs::metadata(path) {
-            eprintln!("error: --config {}: {e}", path.display());
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("IARD_LOG").unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let text = match &cli.config {
+        Some(p) => match std::fs::read_to_string(p) {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("error: --config {}: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        },
+        None => String::new(),
+    };
+    let shown = cli.config.as_ref().map_or("(defaults)".to_string(), |p| p.display().to_string());
+    let mut raw = match RawConfig::from_toml(&text) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {shown}: {e}");
             return ExitCode::from(2);
         }
+    };
+    raw.insecure |= cli.insecure;
+    if let Some(l) = cli.listen {
+        raw.listen = l;
     }
-    eprintln!(
-        "iard: the position service is not built yet (issue 5); use `iarctl study` meanwhile"
-    );
-    ExitCode::FAILURE
+    if let Some(d) = cli.state_dir {
+        raw.state_dir = Some(d);
+    }
+    let cfg = match raw.validate() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {shown}: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let rt = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: starting the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(cfg.listen).await.map_err(|e| anyhow::anyhow!("listen {}: {e}", cfg.listen))?;
+        let shutdown = CancellationToken::new();
+        let s = shutdown.clone();
+        tokio::spawn(async move {
+            use tokio::signal::unix::{SignalKind, signal};
+            let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) else {
+                return;
+            };
+            tokio::select! { _ = term.recv() => {}, _ = int.recv() => {} }
+            s.cancel();
+        });
+        iar::daemon::run(cfg, listener, shutdown).await
+    });
+    rt.shutdown_timeout(std::time::Duration::from_millis(200));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

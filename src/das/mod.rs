@@ -123,6 +123,43 @@ pub trait Das: Send {
     fn stop(&mut self) -> Result<(), DasError>;
 
     fn info(&self) -> DasInfo;
+
+    /// How many samples the source holds before a slow reader loses data: the
+    /// AD1170 pair holds one result per converter, a FIFO holds more, a recording
+    /// never loses any.
+    fn buffered_samples(&self) -> u64 {
+        u64::MAX
+    }
+
+    /// Accounts for `n` samples the reader was too late for: they are gone, and the
+    /// next read returns the one after them. By default they are read and dropped.
+    fn skip(&mut self, n: u64) -> Result<(), DasError> {
+        for _ in 0..n {
+            self.read()?;
+        }
+        Ok(())
+    }
+
+    /// ADC calibration (two phases, §6.1), where the DAS has one.
+    fn calibrate_adc(&mut self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, DasError> {
+        let _ = (phase, input_v, save);
+        Err(DasError::new(DasErrorKind::InvalidConfiguration, format!("the {} DAS has no ADC calibration", self.info().profile)))
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AdcPhase {
+    /// The +5 V reference is on the input: run ECAL (and SCAL).
+    ReferenceApplied,
+    /// About 2 V is on the input: read it back.
+    Readback,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AdcReadback {
+    pub reading_a_v: f64,
+    pub reading_b_v: f64,
+    pub nv_writes: u32,
 }
 
 impl<D: Das + ?Sized> Das for Box<D> {
@@ -143,5 +180,14 @@ impl<D: Das + ?Sized> Das for Box<D> {
     }
     fn info(&self) -> DasInfo {
         (**self).info()
+    }
+    fn buffered_samples(&self) -> u64 {
+        (**self).buffered_samples()
+    }
+    fn skip(&mut self, n: u64) -> Result<(), DasError> {
+        (**self).skip(n)
+    }
+    fn calibrate_adc(&mut self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, DasError> {
+        (**self).calibrate_adc(phase, input_v, save)
     }
 }

@@ -37,6 +37,7 @@ pub struct ModernDas {
     rate_hz: f64,
     index: u64,
     running: bool,
+    origin: Option<(std::time::Instant, f64)>,
 }
 
 impl ModernDas {
@@ -57,7 +58,15 @@ impl ModernDas {
             rate_hz: 0.0,
             index: 0,
             running: false,
+            origin: None,
         })
+    }
+
+    /// Puts the front end's clock on the motion's: time since `epoch` − `delay_s` at
+    /// configuration (for a simulated table running in real time).
+    pub fn with_origin(mut self, epoch: std::time::Instant, delay_s: f64) -> Self {
+        self.origin = Some((epoch, delay_s));
+        self
     }
 }
 
@@ -133,6 +142,11 @@ impl Das for ModernDas {
     fn stop(&mut self) -> Result<(), DasError> {
         self.running = false;
         Ok(())
+    }
+
+    /// The profile's converter is assumed to have a 4096-sample FIFO.
+    fn buffered_samples(&self) -> u64 {
+        4096
     }
 
     fn info(&self) -> DasInfo {

@@ -11,6 +11,18 @@ pub const DEFAULT_BASE: u16 = 0x380;
 pub trait PortIo: Send {
     fn inb(&mut self, offset: u16) -> Result<u8, PortError>;
     fn outb(&mut self, offset: u16, value: u8) -> Result<(), PortError>;
+
+    /// Switches the converters' input to an external voltage (SW2), where the card
+    /// can do it itself; `false` when an operator has to (the real card).
+    fn set_external_input(&mut self, volts: Option<f64>) -> bool {
+        let _ = volts;
+        false
+    }
+
+    /// Non-volatile write cycles so far, where known.
+    fn nv_writes(&self) -> Option<u32> {
+        None
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -12,6 +12,7 @@ pub struct FrontEnd {
     sensor: Qa2000,
     chain: AnalogChain,
     step_s: f64,
+    start_s: f64,
     k: u64,
     last: AnalogSample,
 }
@@ -24,11 +25,24 @@ impl FrontEnd {
         step_s: f64,
         seed: u64,
     ) -> Result<Self, ParamError> {
+        Self::starting_at(motion, sensor, analog, step_s, seed, 0.0)
+    }
+
+    /// A front end whose first output is at `start_s` on the motion's clock.
+    pub fn starting_at(
+        motion: Box<dyn MotionSource>,
+        sensor: Qa2000Params,
+        analog: AnalogParams,
+        step_s: f64,
+        seed: u64,
+        start_s: f64,
+    ) -> Result<Self, ParamError> {
         let mut fe = Self {
             motion,
             sensor: Qa2000::new(sensor, step_s, seed)?,
             chain: AnalogChain::new(analog, step_s)?,
             step_s,
+            start_s,
             k: 0,
             last: AnalogSample {
                 volts: 0.0,
@@ -36,7 +50,7 @@ impl FrontEnd {
             },
         };
         // Start settled on the first input, as a system powered up for a while is.
-        let a0 = fe.motion.accel_in_s2(0.0) / G_IN_S2;
+        let a0 = fe.motion.accel_in_s2(start_s) / G_IN_S2;
         let i0 = fe.sensor.step(a0, 0.0);
         fe.chain.settle(i0);
         fe.last = fe.chain.step(i0);
@@ -49,7 +63,7 @@ impl FrontEnd {
 
     /// Time of the current output.
     pub fn time_s(&self) -> f64 {
-        self.k as f64 * self.step_s
+        self.start_s + self.k as f64 * self.step_s
     }
 
     /// The converter's input now.
@@ -61,8 +75,9 @@ impl FrontEnd {
     #[inline]
     pub fn step(&mut self) -> AnalogSample {
         self.k += 1;
+        // The sensor's own clock (temperature, drift) runs from its power-up.
         let t = self.k as f64 * self.step_s;
-        let a_g = self.motion.accel_in_s2(t) / G_IN_S2;
+        let a_g = self.motion.accel_in_s2(self.start_s + t) / G_IN_S2;
         let i = self.sensor.step(a_g, t);
         self.last = self.chain.step(i);
         self.last

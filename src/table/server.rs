@@ -66,31 +66,57 @@ impl Drop for SimHandle {
     }
 }
 
+/// The acceleration the servo applied during one interrupt, published for the
+/// simulated accelerometer.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrajectoryPoint {
+    pub interrupt: u64,
+    pub accel_in_s2: f64,
+}
+
 /// Starts serving a fresh controller over `transport` on its own thread.
 pub fn spawn<T: Transport + 'static>(transport: T, options: SimOptions) -> SimHandle {
+    spawn_with(transport, options, Instant::now(), None)
+}
+
+/// As [`spawn`], with the servo's clock starting at `epoch` and every interrupt's
+/// acceleration pushed to `trajectory` (dropped, not waited for, when it is full).
+pub fn spawn_with<T: Transport + 'static>(
+    transport: T,
+    options: SimOptions,
+    epoch: Instant,
+    trajectory: Option<rtrb::Producer<TrajectoryPoint>>,
+) -> SimHandle {
     let controller = Arc::new(Mutex::new(Controller::new(options.config.clone())));
     let stop = Arc::new(AtomicBool::new(false));
     let (c, s) = (controller.clone(), stop.clone());
     let thread = std::thread::Builder::new()
         .name("table-sim".into())
-        .spawn(move || serve(transport, &c, options.char_timing, &s))
+        .spawn(move || serve_with(transport, &c, options.char_timing, &s, epoch, trajectory))
         .expect("spawning a thread");
-    SimHandle {
-        controller,
-        stop,
-        thread: Some(thread),
-    }
+    SimHandle { controller, stop, thread: Some(thread) }
 }
 
 /// The serving loop: steps the controller to wall-clock time, passes bytes through
 /// the line model, and ends on `stop`, end of stream or a transport error.
 pub fn serve<T: Transport>(
-    mut port: T,
+    port: T,
     controller: &Mutex<Controller>,
     char_timing: bool,
     stop: &AtomicBool,
 ) -> io::Result<()> {
-    let start = Instant::now();
+    serve_with(port, controller, char_timing, stop, Instant::now(), None)
+}
+
+/// The serving loop with the servo clock's epoch and an optional trajectory output.
+pub fn serve_with<T: Transport>(
+    mut port: T,
+    controller: &Mutex<Controller>,
+    char_timing: bool,
+    stop: &AtomicBool,
+    start: Instant,
+    mut trajectory: Option<rtrb::Producer<TrajectoryPoint>>,
+) -> io::Result<()> {
     let mut link = LinkTiming::new(if char_timing { CHAR_TIME_S } else { 0.0 });
     let mut buf = [0u8; 256];
     let idle = Duration::from_millis(1);
@@ -136,6 +162,10 @@ pub fn serve<T: Transport>(
             let due = (now / SERVO_INTERRUPT_S) as u64;
             while c.interrupts() < due {
                 c.step();
+                if let Some(tx) = trajectory.as_mut() {
+                    let p = TrajectoryPoint { interrupt: c.interrupts() - 1, accel_in_s2: c.true_state().accel_in_s2 };
+                    let _ = tx.push(p);
+                }
             }
             let received = link.received(now);
             if !received.is_empty() {

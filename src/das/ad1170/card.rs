@@ -22,8 +22,9 @@ use std::time::Instant;
 pub enum Clock {
     /// Jumps to the next event on a waiting poll: as fast as the CPU allows.
     Virtual,
-    /// Follows the wall clock.
-    RealTime,
+    /// Follows the wall clock: card time = time since `epoch` − `delay`. The delay keeps
+    /// the card behind the simulated table whose motion it reads.
+    RealTime { epoch: Instant, delay: std::time::Duration },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -72,7 +73,6 @@ pub struct EmulatedCard {
     chips: [Chip; 2],
     fe: FrontEnd,
     clock: Clock,
-    started: Instant,
     now: f64,
     load: u16,
     running: bool,
@@ -88,7 +88,11 @@ impl EmulatedCard {
     pub fn new(cfg: CardConfig, motion: Box<dyn MotionSource>) -> Result<Self, ParamError> {
         crate::dsp::positive_finite("analog_rate_hz", cfg.analog_rate_hz)?;
         let h = 1.0 / cfg.analog_rate_hz;
-        let fe = FrontEnd::new(motion, cfg.sensor, cfg.analog, h, cfg.seed)?;
+        let t0 = match cfg.clock {
+            Clock::Virtual => 0.0,
+            Clock::RealTime { epoch, delay } => (epoch.elapsed().as_secs_f64() - delay.as_secs_f64()).max(0.0),
+        };
+        let fe = FrontEnd::starting_at(motion, cfg.sensor, cfg.analog, h, cfg.seed, t0)?;
         let nv = cfg.nv.clone();
         let chips = [
             Chip::new(
@@ -105,15 +109,14 @@ impl EmulatedCard {
             chips,
             fe,
             clock: cfg.clock,
-            started: Instant::now(),
-            now: 0.0,
+            now: t0,
             load: 0,
             running: false,
             counter_start: 0.0,
             triggers: 0,
             latched: 0,
             windows: [None; MAX_WINDOWS],
-            last_step: (0.0, v0, 0.0, v0),
+            last_step: (t0, v0, t0, v0),
             dropped_windows: 0,
         })
     }
@@ -246,9 +249,11 @@ impl EmulatedCard {
     }
 
     fn sync_clock(&mut self) {
-        if self.clock == Clock::RealTime {
-            let t = self.started.elapsed().as_secs_f64();
-            self.advance_to(t);
+        if let Clock::RealTime { epoch, delay } = self.clock {
+            let t = epoch.elapsed().as_secs_f64() - delay.as_secs_f64();
+            if t > self.now {
+                self.advance_to(t);
+            }
         }
     }
 
@@ -334,5 +339,14 @@ impl PortIo for EmulatedCard {
             _ => return Err(PortError::Offset(offset)),
         }
         Ok(())
+    }
+
+    fn set_external_input(&mut self, volts: Option<f64>) -> bool {
+        self.set_input(volts.map_or(Input::Accelerometer, |volts| Input::External { volts }));
+        true
+    }
+
+    fn nv_writes(&self) -> Option<u32> {
+        Some(self.chips[0].nv().writes.max(self.chips[1].nv().writes))
     }
 }

@@ -15,7 +15,7 @@
 
 use super::*;
 use crate::das::port::{PortError, PortIo};
-use crate::das::{Das, DasError, DasErrorKind, DasInfo, Sample};
+use crate::das::{AdcPhase, AdcReadback, Das, DasError, DasErrorKind, DasInfo, Sample};
 use crate::dsp::CounterRate;
 
 /// Time a conversion slot keeps free beyond T(int) + 3 ms.
@@ -340,6 +340,49 @@ impl<P: PortIo> Das for Ad1170Das<P> {
 
     fn stop(&mut self) -> Result<(), DasError> {
         self.stop_counter()
+    }
+
+    /// One result per converter: a reader more than two samples late loses data.
+    fn buffered_samples(&self) -> u64 {
+        2
+    }
+
+    fn skip(&mut self, n: u64) -> Result<(), DasError> {
+        // The lost results were overwritten in the converters; keep the A/B order
+        // and the sample clock.
+        self.index += n;
+        if n % 2 == 1 {
+            self.next = if self.next == Converter::A { Converter::B } else { Converter::A };
+        }
+        Ok(())
+    }
+
+    fn calibrate_adc(&mut self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, DasError> {
+        let rate = self.requested_hz;
+        let result = match phase {
+            AdcPhase::ReferenceApplied => {
+                self.port.set_external_input(Some(input_v.unwrap_or(5.0)));
+                self.setup_for_ecal()?;
+                self.ecal()?;
+                AdcReadback::default()
+            }
+            AdcPhase::Readback => {
+                self.port.set_external_input(Some(input_v.unwrap_or(2.0)));
+                self.stop_counter()?;
+                let (a, _) = self.convert_once(Converter::A)?;
+                let (b, _) = self.convert_once(Converter::B)?;
+                if save {
+                    self.sava()?;
+                }
+                AdcReadback { reading_a_v: a, reading_b_v: b, nv_writes: self.port.nv_writes().unwrap_or(0) }
+            }
+        };
+        self.port.set_external_input(None);
+        // Back to the sampling set-up (ECAL changed SDI/SDC/SDF on the converters).
+        if rate > 0.0 {
+            self.configure(rate)?;
+        }
+        Ok(result)
     }
 
     fn info(&self) -> DasInfo {

@@ -1,0 +1,593 @@
+//! iard's domain core and life cycle: the simulated lab (or the hardware), the
+//! sampling thread, the bridge from it to subscribers, the table, calibration, and
+//! shutdown. The gRPC layer (`grpc::service`) converts messages and calls in here.
+//!
+//! Threads: the sampling thread (real-time, `sampler`), a bridge thread (rtrb →
+//! tokio broadcast/watch; completes pending ZUPT/SetPosition requests), the table
+//! driver's worker thread (`AsyncTable`), the table simulator's thread (simulated lab),
+//! and the tokio runtime.
+
+pub mod config;
+pub mod state;
+
+use crate::das::{AdcPhase, AdcReadback, Das, DasErrorKind, DasInfo};
+use crate::dsp::Method;
+use crate::engine::{Compensation, Engine, EngineCommand, EngineConfig, Estimate, Event};
+use crate::lab::{self, LabConfig, SimLab};
+use crate::sampler::{Sampler, SamplerParts, SamplerShared};
+use crate::table::driver::{AsyncTable, DriverConfig, STANDARD_MOVE, Table, TableError, parse_contour};
+use crate::table::protocol::{AXIS_ADDRESS, Command, Frame, Status};
+use crate::table::transport::{SerialSettings, open_serial};
+use config::Config;
+use state::{PersistedState, StateStore};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::{broadcast, oneshot, watch};
+use tokio_util::sync::CancellationToken;
+
+/// What can go wrong in a request, mapped to one gRPC status each.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CoreError {
+    #[error("invalid {field} = {value}: {reason}")]
+    InvalidArgument { field: &'static str, value: String, reason: String },
+    #[error("{0}")]
+    FailedPrecondition(String),
+    #[error("{0}")]
+    Unavailable(String),
+    #[error("{0}")]
+    DeadlineExceeded(String),
+}
+
+pub fn invalid(field: &'static str, value: impl ToString, reason: impl Into<String>) -> CoreError {
+    CoreError::InvalidArgument { field, value: value.to_string(), reason: reason.into() }
+}
+
+impl From<TableError> for CoreError {
+    fn from(e: TableError) -> Self {
+        match e {
+            TableError::Command(c) => CoreError::InvalidArgument { field: "command", value: String::new(), reason: c.to_string() },
+            other => CoreError::Unavailable(format!("table: {other}")),
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Table status as the API reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TableReport {
+    pub encoder_in: f64,
+    pub status: Status,
+}
+
+/// A progress report from accelerometer calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationStep {
+    pub step: &'static str,
+    pub fraction: f64,
+    pub encoder_distance_in: f64,
+    pub computed_distance_in: f64,
+    pub result: Option<PersistedState>,
+}
+
+pub struct Core {
+    pub cfg: Config,
+    table: AsyncTable,
+    /// Held while a calibration drives the table; motion RPCs then fail fast.
+    table_busy: tokio::sync::Mutex<()>,
+    commands: Mutex<rtrb::Producer<EngineCommand>>,
+    next_id: AtomicU64,
+    pending: Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>>,
+    latest: watch::Receiver<Option<Estimate>>,
+    stream: broadcast::Sender<Estimate>,
+    pub shared: Arc<SamplerShared>,
+    encoder_bits: Arc<AtomicU64>,
+    sampler: tokio::sync::Mutex<Option<Sampler>>,
+    store: StateStore,
+    persisted: Mutex<PersistedState>,
+    das_info: Mutex<DasInfo>,
+    pub subscribers: AtomicU32,
+    started: Instant,
+    pub shutdown: CancellationToken,
+    bridge_stop: Arc<AtomicBool>,
+    bridge: Mutex<Option<std::thread::JoinHandle<()>>>,
+    lab: Mutex<Option<SimLab>>,
+}
+
+impl Core {
+    pub fn simulated(&self) -> bool {
+        self.cfg.hardware.is_none()
+    }
+
+    pub fn uptime_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    pub fn latest(&self) -> Option<Estimate> {
+        *self.latest.borrow()
+    }
+
+    pub fn subscribe(&self) -> broadcast::Receiver<Estimate> {
+        self.stream.subscribe()
+    }
+
+    pub fn das_info(&self) -> DasInfo {
+        lock(&self.das_info).clone()
+    }
+
+    pub fn calibration(&self) -> PersistedState {
+        lock(&self.persisted).clone()
+    }
+
+    pub fn table_path(&self) -> String {
+        match &self.cfg.hardware {
+            Some(h) => h.table_port.clone(),
+            None => lock(&self.lab).as_ref().map(|l| l.table_path.clone()).unwrap_or_default(),
+        }
+    }
+
+    fn persist(&self, f: impl FnOnce(&mut PersistedState)) -> Result<PersistedState, CoreError> {
+        let mut p = lock(&self.persisted);
+        f(&mut p);
+        self.store.save(&p).map_err(CoreError::Unavailable)?;
+        Ok(p.clone())
+    }
+
+    /// Sends a command to the sampling thread and waits for its event.
+    async fn engine_call(&self, make: impl FnOnce(u64) -> EngineCommand, timeout: Duration) -> Result<Event, CoreError> {
+        if !self.shared.running.load(Ordering::Relaxed) {
+            return Err(CoreError::Unavailable("the sampling loop is not running".into()));
+        }
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let (tx, rx) = oneshot::channel();
+        lock(&self.pending).insert(id, tx);
+        if lock(&self.commands).push(make(id)).is_err() {
+            lock(&self.pending).remove(&id);
+            return Err(CoreError::Unavailable("the sampling thread's command queue is full".into()));
+        }
+        match tokio::time::timeout(timeout, rx).await {
+            Ok(Ok(ev)) => Ok(ev),
+            _ => {
+                lock(&self.pending).remove(&id);
+                Err(CoreError::DeadlineExceeded("the sampling thread did not answer in time".into()))
+            }
+        }
+    }
+
+    fn engine_send(&self, c: EngineCommand) -> Result<(), CoreError> {
+        lock(&self.commands)
+            .push(c)
+            .map_err(|_| CoreError::Unavailable("the sampling thread's command queue is full".into()))
+    }
+
+    /// ZUPT: `samples` = 0 takes the configured count. Returns (bias, correction, n).
+    pub async fn zupt(&self, samples: u32) -> Result<(f64, f64, u32), CoreError> {
+        if samples > 1_000_000 {
+            return Err(invalid("samples", samples, "at most 1000000"));
+        }
+        let n = if samples == 0 { self.cfg.zupt_samples } else { samples };
+        let rate = self.das_info().rate_hz.max(1.0);
+        let t = Duration::from_secs_f64(n as f64 / rate + 5.0);
+        match self.engine_call(|id| EngineCommand::Zupt { id, samples: n }, t).await? {
+            Event::ZuptDone { bias_g, correction_in, samples, .. } => {
+                self.persist(|p| p.compensation.bias_g = bias_g)?;
+                Ok((bias_g, correction_in, samples))
+            }
+            other => Err(CoreError::Unavailable(format!("unexpected reply {other:?}"))),
+        }
+    }
+
+    pub async fn set_position(&self, position_in: f64) -> Result<(), CoreError> {
+        if !position_in.is_finite() {
+            return Err(invalid("position_in", position_in, "must be finite"));
+        }
+        self.engine_call(|id| EngineCommand::SetPosition { id, position_in }, Duration::from_secs(5)).await.map(|_| ())
+    }
+
+    pub fn set_method(&self, name: &str) -> Result<PersistedState, CoreError> {
+        let m = Method::from_name(name).ok_or_else(|| {
+            invalid("method", format!("{name:?}"), "use trapezoidal, adams-moulton-3 (simpson), simpson-1-3 or adams-bashforth-listing")
+        })?;
+        self.engine_send(EngineCommand::SetMethod(m))?;
+        self.persist(|p| p.method = m.name().to_string())
+    }
+
+    /// Stops the sampling thread, runs `f` on what it owned, and restarts it.
+    async fn with_sampler_stopped<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut SamplerParts) -> Result<R, CoreError> + Send + 'static,
+    ) -> Result<R, CoreError> {
+        let mut guard = self.sampler.lock().await;
+        let Some(s) = guard.take() else {
+            return Err(CoreError::Unavailable("the sampling loop is not running".into()));
+        };
+        let shared = self.shared.clone();
+        let rt = self.cfg.rt.clone();
+        let (result, restarted) = tokio::task::spawn_blocking(move || {
+            let (mut parts, _) = s.stop();
+            let r = f(&mut parts);
+            let s = Sampler::spawn(parts, shared, rt);
+            (r, s)
+        })
+        .await
+        .map_err(|e| CoreError::Unavailable(format!("sampler task: {e}")))?;
+        *guard = Some(restarted.map_err(|e| CoreError::Unavailable(format!("restarting the sampling thread: {e}")))?);
+        result
+    }
+
+    pub async fn set_rate(&self, rate_hz: f64) -> Result<f64, CoreError> {
+        if !(rate_hz.is_finite() && rate_hz > 0.0) {
+            return Err(invalid("rate_hz", rate_hz, "must be a positive number"));
+        }
+        let old = self.das_info().rate_hz;
+        let (actual, info) = self
+            .with_sampler_stopped(move |p| match p.das.configure(rate_hz) {
+                Ok(actual) => {
+                    p.engine.set_rate(actual);
+                    Ok((actual, p.das.info()))
+                }
+                Err(e) => {
+                    // Back to the rate that worked.
+                    let _ = p.das.configure(old);
+                    Err(invalid("rate_hz", rate_hz, e.message))
+                }
+            })
+            .await?;
+        *lock(&self.das_info) = info;
+        self.persist(|p| p.rate_hz = actual)?;
+        Ok(actual)
+    }
+
+    pub async fn calibrate_adc(&self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, CoreError> {
+        if let Some(v) = input_v {
+            if !(v.is_finite() && v.abs() <= 6.0) {
+                return Err(invalid("input_v", v, "must be within the converter's ±6 V"));
+            }
+        }
+        self.with_sampler_stopped(move |p| {
+            p.das.calibrate_adc(phase, input_v, save).map_err(|e| match e.kind {
+                DasErrorKind::InvalidConfiguration => CoreError::FailedPrecondition(e.message),
+                _ => CoreError::Unavailable(e.message),
+            })
+        })
+        .await
+    }
+
+    fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
+        self.table_busy
+            .try_lock()
+            .map_err(|_| CoreError::FailedPrecondition("the table is busy with a calibration".into()))
+    }
+
+    /// Polls the table until the move ends; aborts it on a timeout.
+    async fn wait_table(&self) -> Result<Status, CoreError> {
+        let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.move_timeout_s);
+        loop {
+            let s = self.table.status().await?;
+            if s.fault() {
+                return Err(CoreError::Unavailable(format!("table fault: {s:?}")));
+            }
+            if s.ready() && !s.moving() {
+                return Ok(s);
+            }
+            if Instant::now() > deadline || self.shutdown.is_cancelled() {
+                let _ = self.table.send(vec![Command::AbortX]).await;
+                return Err(CoreError::DeadlineExceeded("the move did not finish; the table was stopped".into()));
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    pub async fn table_report(&self) -> Result<TableReport, CoreError> {
+        let status = self.table.status().await?;
+        let encoder_in = self.table.position_in().await?;
+        self.encoder_bits.store(encoder_in.to_bits(), Ordering::Relaxed);
+        Ok(TableReport { encoder_in, status })
+    }
+
+    async fn table_move(&self, cmds: Vec<Command>, wait: bool) -> Result<TableReport, CoreError> {
+        let _g = self.table_guard()?;
+        self.run_move(cmds, wait).await
+    }
+
+    async fn run_move(&self, cmds: Vec<Command>, wait: bool) -> Result<TableReport, CoreError> {
+        self.table.send(cmds).await?;
+        if wait {
+            self.wait_table().await?;
+        }
+        self.table_report().await
+    }
+
+    fn counts(field: &'static str, inches: f64) -> Result<i32, CoreError> {
+        let c = (inches * crate::table::units::COUNTS_PER_INCH).round();
+        if !inches.is_finite() || c.abs() > 9_999_999.0 {
+            return Err(invalid(field, inches, "must be finite and within ±156 in (seven digits of counts)"));
+        }
+        Ok(c as i32)
+    }
+
+    pub async fn home(&self, wait: bool) -> Result<TableReport, CoreError> {
+        self.table_move(vec![Command::Home], wait).await
+    }
+
+    pub async fn move_absolute(&self, position_in: f64, wait: bool) -> Result<TableReport, CoreError> {
+        let c = Self::counts("position_in", position_in)?;
+        self.table_move(vec![Command::Absolute(c)], wait).await
+    }
+
+    pub async fn move_incremental(&self, distance_in: f64, wait: bool) -> Result<TableReport, CoreError> {
+        let c = Self::counts("distance_in", distance_in)?;
+        self.table_move(vec![Command::Incremental(c)], wait).await
+    }
+
+    pub async fn contour(&self, frames: &str, wait: bool) -> Result<TableReport, CoreError> {
+        let f = parse_contour(frames).map_err(|e| invalid("frames", format!("{frames:?}"), e.to_string()))?;
+        if f.is_empty() {
+            return Err(invalid("frames", format!("{frames:?}"), "no frames"));
+        }
+        self.table_move(vec![Command::Contour(f), Command::Interpolate], wait).await
+    }
+
+    /// Abort is never refused: it stops the table whoever is driving it.
+    pub async fn abort(&self) -> Result<TableReport, CoreError> {
+        self.table.send(vec![Command::AbortX]).await?;
+        self.table_report().await
+    }
+
+    /// The listing's calibrate_QA2000, reporting each step.
+    pub async fn calibrate_accelerometer(
+        &self,
+        zupt_samples: u32,
+        progress: &tokio::sync::mpsc::Sender<CalibrationStep>,
+    ) -> Result<PersistedState, CoreError> {
+        let _g = self.table_guard()?;
+        let say = |step, fraction, e, c, result| {
+            let _ = progress.try_send(CalibrationStep { step, fraction, encoder_distance_in: e, computed_distance_in: c, result });
+        };
+        say("back to the start (A5.)", 0.0, 0.0, 0.0, None);
+        self.run_move(vec![Command::Absolute(5)], true).await?;
+        say("settling", 0.2, 0.0, 0.0, None);
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        say("zero-velocity update", 0.35, 0.0, 0.0, None);
+        let (bias_g, _, _) = self.zupt(zupt_samples).await?;
+        let p0 = self.table_report().await?.encoder_in;
+        let e0 = self.latest().map_or(0.0, |e| e.position_in);
+        say("standard move", 0.5, 0.0, 0.0, None);
+        let frames: Vec<Frame> = parse_contour(STANDARD_MOVE).map_err(|e| CoreError::Unavailable(e.to_string()))?;
+        self.table.send(vec![Command::Contour(frames), Command::Interpolate]).await?;
+        self.wait_table().await?;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let p1 = self.table_report().await?.encoder_in;
+        let e1 = self.latest().map_or(0.0, |e| e.position_in);
+        let (encoder, computed) = (p1 - p0, e1 - e0);
+        if computed.abs() < 0.1 * encoder.abs().max(0.1) {
+            return Err(CoreError::Unavailable(format!(
+                "calibration failed: computed {computed:.4} in for an encoder distance of {encoder:.4} in"
+            )));
+        }
+        let old = self.calibration().compensation;
+        let comp = Compensation { scale_factor: old.scale_factor * encoder / computed, bias_g, ..old };
+        self.engine_send(EngineCommand::SetCompensation(comp))?;
+        let result = self.persist(|p| p.compensation = comp)?;
+        say("done", 1.0, encoder, computed, Some(result.clone()));
+        Ok(result)
+    }
+
+    /// Stops the table and the sampling thread, ends the bridge.
+    pub async fn stop(&self) {
+        let _ = tokio::time::timeout(Duration::from_millis(300), self.table.send(vec![Command::AbortX])).await;
+        if let Some(s) = self.sampler.lock().await.take() {
+            let _ = tokio::task::spawn_blocking(move || s.stop()).await;
+        }
+        self.bridge_stop.store(true, Ordering::Relaxed);
+        if let Some(b) = lock(&self.bridge).take() {
+            b.thread().unpark();
+            let _ = b.join();
+        }
+        if let Some(lab) = lock(&self.lab).take() {
+            let _ = lab.table.stop();
+        }
+    }
+}
+
+/// The set-up and a running core.
+pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
+    let store = StateStore::new(&cfg.state_dir);
+    let saved = store.load().map_err(|e| anyhow::anyhow!("state: {e}"))?;
+    let mut persisted = saved.unwrap_or(PersistedState {
+        compensation: Compensation::default(),
+        method: cfg.method.name().to_string(),
+        rate_hz: cfg.rate_hz,
+    });
+    let method = Method::from_name(&persisted.method).unwrap_or(cfg.method);
+
+    // The lab or the hardware.
+    let (table_path, mut das, lab): (String, Box<dyn Das>, Option<SimLab>) = match &cfg.hardware {
+        None => {
+            let mut l = lab::build(&LabConfig {
+                das: cfg.das,
+                seed: cfg.seed,
+                char_timing: cfg.char_timing,
+                filter_hz: cfg.filter_hz,
+                gain_v_per_a: cfg.gain_v_per_a,
+                ..LabConfig::default()
+            })
+            .map_err(|e| anyhow::anyhow!("simulated lab: {e}"))?;
+            let das = l.das.take().expect("the lab has its DAS");
+            (l.table_path.clone(), das, Some(l))
+        }
+        Some(h) => {
+            let port = crate::das::port::DevPort::open(h.card_base)?;
+            let dcfg = crate::das::ad1170::driver::Ad1170Config {
+                volts_per_g: cfg.gain_v_per_a * 1.25e-3,
+                filter_hz: cfg.filter_hz,
+                gain_v_per_a: cfg.gain_v_per_a,
+                ..Default::default()
+            };
+            (h.table_port.clone(), Box::new(crate::das::ad1170::driver::Ad1170Das::new(port, dcfg)), None)
+        }
+    };
+    let serial = open_serial(&table_path, &SerialSettings::default()).map_err(|e| anyhow::anyhow!("table: {e}"))?;
+    let mut driver = Table::new(serial, DriverConfig::default());
+    driver.send(&[Command::Address(AXIS_ADDRESS)])?;
+    let table = AsyncTable::spawn(driver);
+    if cfg.table_setup {
+        table.send(DriverConfig::default().setup).await?;
+    }
+
+    // The DAS at the persisted rate (configure waits out the converters' own timing).
+    let rate = persisted.rate_hz;
+    let (das, actual) = tokio::task::spawn_blocking(move || {
+        let r = das.configure(rate);
+        (das, r)
+    })
+    .await?;
+    let actual = actual.map_err(|e| anyhow::anyhow!("das.rate_hz: {}", e.message))?;
+    persisted.rate_hz = actual;
+    let info = das.info();
+
+    let engine = Engine::new(EngineConfig {
+        method,
+        rate_hz: actual,
+        compensation: persisted.compensation,
+        zupt_samples: cfg.zupt_samples,
+        ..EngineConfig::default()
+    });
+    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(256);
+    let (est_tx, mut est_rx) = rtrb::RingBuffer::<Estimate>::new(65_536);
+    let (stream, _) = broadcast::channel(cfg.stream_buffer_samples);
+    let (latest_tx, latest) = watch::channel(None);
+    let pending: Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>> = Arc::default();
+    let encoder_bits = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
+    let bridge_stop = Arc::new(AtomicBool::new(false));
+
+    // The bridge: sampling thread → subscribers.
+    let bridge = {
+        let (stream, pending, encoder_bits, stop) = (stream.clone(), pending.clone(), encoder_bits.clone(), bridge_stop.clone());
+        std::thread::Builder::new().name("iar-bridge".into()).spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                let mut last = None;
+                while let Ok(mut e) = est_rx.pop() {
+                    e.encoder_in = f64::from_bits(encoder_bits.load(Ordering::Relaxed));
+                    if let Some(ev) = e.event {
+                        let id = match ev {
+                            Event::ZuptDone { id, .. } | Event::PositionSet { id } => id,
+                        };
+                        if let Some(tx) = lock(&pending).remove(&id) {
+                            let _ = tx.send(ev);
+                        }
+                    }
+                    let _ = stream.send(e);
+                    last = Some(e);
+                }
+                if last.is_some() {
+                    latest_tx.send_replace(last);
+                }
+                std::thread::park_timeout(Duration::from_millis(20));
+            }
+        })?
+    };
+    let shared = Arc::new(SamplerShared::default());
+    let sampler = Sampler::spawn(
+        SamplerParts { das, engine, commands: cmd_rx, estimates: est_tx, notify: bridge.thread().clone() },
+        shared.clone(),
+        cfg.rt.clone(),
+    )?;
+    store.save(&persisted).map_err(|e| anyhow::anyhow!("state: {e}"))?;
+
+    let core = Arc::new(Core {
+        table,
+        table_busy: tokio::sync::Mutex::new(()),
+        commands: Mutex::new(cmd_tx),
+        next_id: AtomicU64::new(1),
+        pending,
+        latest,
+        stream,
+        shared,
+        encoder_bits,
+        sampler: tokio::sync::Mutex::new(Some(sampler)),
+        store,
+        persisted: Mutex::new(persisted),
+        das_info: Mutex::new(info),
+        subscribers: AtomicU32::new(0),
+        started: Instant::now(),
+        shutdown: CancellationToken::new(),
+        bridge_stop,
+        bridge: Mutex::new(Some(bridge)),
+        lab: Mutex::new(lab),
+        cfg,
+    });
+
+    // Wait for the set-up's homing before taking requests.
+    if core.cfg.table_setup {
+        core.wait_table().await.map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
+    }
+    // Encoder polling, so every sample carries the truth beside the estimate.
+    {
+        let c = core.clone();
+        let period = Duration::from_secs_f64(1.0 / c.cfg.poll_hz);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(period);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            loop {
+                tokio::select! {
+                    _ = c.shutdown.cancelled() => break,
+                    _ = tick.tick() => {
+                        if let Ok(p) = c.table.position_in().await {
+                            c.encoder_bits.store(p.to_bits(), Ordering::Relaxed);
+                        }
+                    }
+                }
+            }
+        });
+    }
+    Ok(core)
+}
+
+/// Runs the daemon on `listener` until `shutdown`: starts the core, serves, tells
+/// systemd when ready, pings the watchdog only while the sampling loop advances,
+/// and on shutdown stops the table, ends every stream and the sampling thread.
+pub async fn run(cfg: Config, listener: tokio::net::TcpListener, shutdown: CancellationToken) -> anyhow::Result<()> {
+    let core = start(cfg).await?;
+    {
+        let (outer, inner) = (shutdown.clone(), core.shutdown.clone());
+        tokio::spawn(async move {
+            outer.cancelled().await;
+            inner.cancel();
+        });
+    }
+    tracing::info!(addr = %listener.local_addr()?, table = %core.table_path(), das = %core.das_info().profile, "serving");
+    let server = tokio::spawn(crate::grpc::service::serve(core.clone(), listener));
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    if let Some(timeout) = sd_notify::watchdog_enabled() {
+        let c = core.clone();
+        tokio::spawn(async move {
+            let period = timeout / 2;
+            let mut last = 0;
+            loop {
+                tokio::select! {
+                    _ = c.shutdown.cancelled() => break,
+                    _ = tokio::time::sleep(period) => {}
+                }
+                let n = c.shared.samples.load(Ordering::Relaxed);
+                if n > last && c.shared.running.load(Ordering::Relaxed) {
+                    let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+                }
+                last = n;
+            }
+        });
+    }
+    core.shutdown.cancelled().await;
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    tracing::info!("shutting down: stopping the table and the sampling thread");
+    core.stop().await;
+    match tokio::time::timeout(Duration::from_millis(700), server).await {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => Err(e.into()),
+        Err(_) => Ok(()),
+    }
+}

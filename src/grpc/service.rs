@@ -1,0 +1,378 @@
+//! The gRPC layer: conversion in, one call into `daemon::Core`, conversion out. Only
+//! this module and `pb` know prost types; `From<CoreError> for Status` decides codes.
+
+use super::pb;
+use crate::daemon::{CalibrationStep, Core, CoreError, TableReport, invalid};
+use crate::das::AdcPhase;
+use crate::engine::{Estimate, MotionState};
+use crate::table::protocol::Status as TableStatusWord;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use tokio::sync::broadcast::error::RecvError;
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status};
+
+impl From<CoreError> for Status {
+    fn from(e: CoreError) -> Self {
+        match e {
+            CoreError::InvalidArgument { .. } => Status::invalid_argument(e.to_string()),
+            CoreError::FailedPrecondition(m) => Status::failed_precondition(m),
+            CoreError::Unavailable(m) => Status::unavailable(m),
+            CoreError::DeadlineExceeded(m) => Status::deadline_exceeded(m),
+        }
+    }
+}
+
+/// Motion and calibration RPCs: a configured operator token, or — with none
+/// configured — a loopback peer.
+fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
+    if core.cfg.tokens.is_empty() {
+        return match req.remote_addr() {
+            Some(a) if a.ip().is_loopback() => Ok(()),
+            Some(a) => Err(Status::permission_denied(format!("{a}: operator RPCs are served to loopback peers only"))),
+            None => Err(Status::permission_denied("operator RPCs need a known loopback peer")),
+        };
+    }
+    let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
+    match given {
+        Some(t) if core.cfg.tokens.iter().any(|k| k == t) => Ok(()),
+        Some(_) => Err(Status::unauthenticated("operator token not recognised")),
+        None => Err(Status::unauthenticated("operator RPC: send 'authorization: Bearer <token>'")),
+    }
+}
+
+fn sample(e: &Estimate) -> pb::PositionSample {
+    pb::PositionSample {
+        sequence: e.sequence,
+        sample_time_s: e.sample_time_s,
+        wall_time_unix_ns: e.wall_time_unix_ns,
+        position_in: e.position_in,
+        velocity_in_s: e.velocity_in_s,
+        accel_in_s2: e.accel_in_s2,
+        bias_g: e.compensation.bias_g,
+        bias_rate_g_per_s: e.compensation.bias_rate_g_per_s,
+        scale_factor: e.compensation.scale_factor,
+        time_since_zupt_s: e.time_since_zupt_s,
+        state: match e.state {
+            MotionState::AtRest => pb::MotionState::AtRest,
+            MotionState::Moving => pb::MotionState::Moving,
+            MotionState::ZuptInProgress => pb::MotionState::ZuptInProgress,
+            MotionState::Fault => pb::MotionState::Fault,
+        } as i32,
+        encoder_in: e.encoder_in.is_finite().then_some(e.encoder_in),
+    }
+}
+
+fn table_status(r: TableReport) -> pb::TableStatus {
+    let s = r.status;
+    let mut faults = Vec::new();
+    for (bit, name) in [
+        (TableStatusWord::POS_LIMIT, "+limit"),
+        (TableStatusWord::NEG_LIMIT, "-limit"),
+        (TableStatusWord::COMMAND_ERROR, "command error"),
+    ] {
+        if s.has(bit) {
+            faults.push(name.to_string());
+        }
+    }
+    pb::TableStatus {
+        encoder_in: r.encoder_in,
+        mode: if s.has(TableStatusWord::CONTOUR_MODE) { "contour" } else { "point-to-point" }.into(),
+        ready: s.ready(),
+        moving: s.moving(),
+        homed: s.has(TableStatusWord::HOMED),
+        faults,
+        status_word: s.0 as u32,
+    }
+}
+
+fn calibration(p: &crate::daemon::state::PersistedState) -> pb::Calibration {
+    pb::Calibration {
+        scale_factor: p.compensation.scale_factor,
+        bias_g: p.compensation.bias_g,
+        bias_rate_g_per_s: p.compensation.bias_rate_g_per_s,
+        integration_method: p.method.clone(),
+        rate_hz: p.rate_hz,
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
+
+#[derive(Clone)]
+pub struct Api(pub Arc<Core>);
+
+/// Counts a subscriber for as long as its stream lives.
+struct Subscriber(Arc<Core>);
+impl Drop for Subscriber {
+    fn drop(&mut self) {
+        self.0.subscribers.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+#[tonic::async_trait]
+impl pb::position_service_server::PositionService for Api {
+    type StreamPositionStream = BoxStream<pb::PositionBatch>;
+
+    async fn stream_position(&self, req: Request<pb::StreamPositionRequest>) -> Result<Response<Self::StreamPositionStream>, Status> {
+        let r = req.into_inner();
+        if !(r.max_rate_hz.is_finite() && r.max_rate_hz >= 0.0) {
+            return Err(invalid("max_rate_hz", r.max_rate_hz, "must be 0 (every sample) or positive").into());
+        }
+        if r.batch_size > 10_000 {
+            return Err(invalid("batch_size", r.batch_size, "at most 10000").into());
+        }
+        let lossless = match pb::LagPolicy::try_from(r.lag_policy) {
+            Ok(pb::LagPolicy::Lossless) => true,
+            Ok(_) => false,
+            Err(_) => return Err(invalid("lag_policy", r.lag_policy, "unknown policy").into()),
+        };
+        let batch = r.batch_size.max(1) as usize;
+        let min_dt = if r.max_rate_hz > 0.0 { 1.0 / r.max_rate_hz } else { 0.0 };
+        let core = self.0.clone();
+        core.subscribers.fetch_add(1, Ordering::Relaxed);
+        let guard = Subscriber(core.clone());
+        let mut rx = core.subscribe();
+        let (tx, out) = tokio::sync::mpsc::channel::<Result<pb::PositionBatch, Status>>(64);
+        tokio::spawn(async move {
+            let _guard = guard;
+            let mut gap: u64 = 0;
+            let mut next_t = f64::NEG_INFINITY;
+            let mut buf = Vec::with_capacity(batch);
+            loop {
+                let e = tokio::select! {
+                    _ = core.shutdown.cancelled() => break,
+                    r = rx.recv() => r,
+                };
+                match e {
+                    Ok(e) => {
+                        if e.sample_time_s + 1e-12 < next_t {
+                            continue; // decimated, as asked
+                        }
+                        next_t = if min_dt > 0.0 { next_t.max(e.sample_time_s - min_dt) + min_dt } else { 0.0 };
+                        buf.push(sample(&e));
+                        if buf.len() < batch {
+                            continue;
+                        }
+                        let msg = pb::PositionBatch { samples: std::mem::replace(&mut buf, Vec::with_capacity(batch)), gap_count: gap };
+                        let n = msg.samples.len() as u64;
+                        if lossless {
+                            tokio::select! {
+                                _ = core.shutdown.cancelled() => break,
+                                r = tx.send(Ok(msg)) => if r.is_err() { break },
+                            }
+                            gap = 0;
+                        } else {
+                            match tx.try_send(Ok(msg)) {
+                                Ok(()) => gap = 0,
+                                Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => gap += n,
+                                Err(_) => break,
+                            }
+                        }
+                    }
+                    Err(RecvError::Lagged(n)) => gap += n,
+                    Err(RecvError::Closed) => break,
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(out))))
+    }
+
+    async fn get_position(&self, _: Request<pb::GetPositionRequest>) -> Result<Response<pb::PositionSample>, Status> {
+        self.0.latest().map(|e| Response::new(sample(&e))).ok_or_else(|| Status::unavailable("no sample yet"))
+    }
+
+    async fn zupt(&self, req: Request<pb::ZuptRequest>) -> Result<Response<pb::ZuptResponse>, Status> {
+        authorize(&self.0, &req)?;
+        let (bias_g, position_correction_in, samples) = self.0.zupt(req.into_inner().samples).await?;
+        Ok(Response::new(pb::ZuptResponse { bias_g, position_correction_in, samples }))
+    }
+
+    async fn set_position(&self, req: Request<pb::SetPositionRequest>) -> Result<Response<pb::SetPositionResponse>, Status> {
+        authorize(&self.0, &req)?;
+        self.0.set_position(req.into_inner().position_in).await?;
+        Ok(Response::new(pb::SetPositionResponse {}))
+    }
+}
+
+#[tonic::async_trait]
+impl pb::calibration_service_server::CalibrationService for Api {
+    type CalibrateAccelerometerStream = BoxStream<pb::CalibrationProgress>;
+
+    async fn calibrate_accelerometer(
+        &self,
+        req: Request<pb::CalibrateAccelerometerRequest>,
+    ) -> Result<Response<Self::CalibrateAccelerometerStream>, Status> {
+        authorize(&self.0, &req)?;
+        let n = req.into_inner().zupt_samples;
+        let core = self.0.clone();
+        let (ptx, mut prx) = tokio::sync::mpsc::channel::<CalibrationStep>(16);
+        let (tx, out) = tokio::sync::mpsc::channel(16);
+        tokio::spawn(async move {
+            let run = core.calibrate_accelerometer(n, &ptx);
+            tokio::pin!(run);
+            let result = loop {
+                tokio::select! {
+                    r = &mut run => break r,
+                    Some(p) = prx.recv() => {
+                        let _ = tx.send(Ok(progress(p))).await;
+                    }
+                }
+            };
+            while let Ok(p) = prx.try_recv() {
+                let _ = tx.send(Ok(progress(p))).await;
+            }
+            if let Err(e) = result {
+                let _ = tx.send(Err(Status::from(e))).await;
+            }
+        });
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(out))))
+    }
+
+    async fn calibrate_adc(&self, req: Request<pb::CalibrateAdcRequest>) -> Result<Response<pb::CalibrateAdcResponse>, Status> {
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        let phase = match pb::AdcPhase::try_from(r.phase) {
+            Ok(pb::AdcPhase::ReferenceApplied) => AdcPhase::ReferenceApplied,
+            Ok(pb::AdcPhase::Readback) => AdcPhase::Readback,
+            _ => return Err(invalid("phase", r.phase, "REFERENCE_APPLIED or READBACK").into()),
+        };
+        let input = (r.input_v != 0.0).then_some(r.input_v);
+        let rb = self.0.calibrate_adc(phase, input, r.save).await?;
+        Ok(Response::new(pb::CalibrateAdcResponse { reading_a_v: rb.reading_a_v, reading_b_v: rb.reading_b_v, nv_writes: rb.nv_writes }))
+    }
+
+    async fn get_calibration(&self, _: Request<pb::GetCalibrationRequest>) -> Result<Response<pb::Calibration>, Status> {
+        Ok(Response::new(calibration(&self.0.calibration())))
+    }
+
+    async fn set_integration_method(&self, req: Request<pb::SetIntegrationMethodRequest>) -> Result<Response<pb::Calibration>, Status> {
+        authorize(&self.0, &req)?;
+        let p = self.0.set_method(&req.into_inner().method)?;
+        Ok(Response::new(calibration(&p)))
+    }
+
+    async fn set_sampling_rate(&self, req: Request<pb::SetSamplingRateRequest>) -> Result<Response<pb::SetSamplingRateResponse>, Status> {
+        authorize(&self.0, &req)?;
+        let actual_rate_hz = self.0.set_rate(req.into_inner().rate_hz).await?;
+        Ok(Response::new(pb::SetSamplingRateResponse { actual_rate_hz }))
+    }
+
+    async fn get_config(&self, _: Request<pb::GetConfigRequest>) -> Result<Response<pb::Config>, Status> {
+        let c = &self.0.cfg;
+        let info = self.0.das_info();
+        Ok(Response::new(pb::Config {
+            das_profile: info.profile,
+            rate_hz: info.rate_hz,
+            filter_hz: info.filter_hz,
+            range_g: info.range_g,
+            listen: c.listen.to_string(),
+            simulated: self.0.simulated(),
+            table_port: self.0.table_path(),
+            zupt_samples: c.zupt_samples,
+        }))
+    }
+}
+
+fn progress(p: CalibrationStep) -> pb::CalibrationProgress {
+    pb::CalibrationProgress {
+        step: p.step.into(),
+        fraction: p.fraction,
+        encoder_distance_in: p.encoder_distance_in,
+        computed_distance_in: p.computed_distance_in,
+        result: p.result.as_ref().map(calibration),
+    }
+}
+
+#[tonic::async_trait]
+impl pb::table_service_server::TableService for Api {
+    async fn home(&self, req: Request<pb::HomeRequest>) -> Result<Response<pb::TableStatus>, Status> {
+        authorize(&self.0, &req)?;
+        Ok(Response::new(table_status(self.0.home(!req.into_inner().no_wait).await?)))
+    }
+
+    async fn move_absolute(&self, req: Request<pb::MoveAbsoluteRequest>) -> Result<Response<pb::TableStatus>, Status> {
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        Ok(Response::new(table_status(self.0.move_absolute(r.position_in, !r.no_wait).await?)))
+    }
+
+    async fn move_incremental(&self, req: Request<pb::MoveIncrementalRequest>) -> Result<Response<pb::TableStatus>, Status> {
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        Ok(Response::new(table_status(self.0.move_incremental(r.distance_in, !r.no_wait).await?)))
+    }
+
+    async fn contour(&self, req: Request<pb::ContourRequest>) -> Result<Response<pb::TableStatus>, Status> {
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        Ok(Response::new(table_status(self.0.contour(&r.frames, !r.no_wait).await?)))
+    }
+
+    async fn abort(&self, req: Request<pb::AbortRequest>) -> Result<Response<pb::TableStatus>, Status> {
+        authorize(&self.0, &req)?;
+        Ok(Response::new(table_status(self.0.abort().await?)))
+    }
+
+    async fn get_table_status(&self, _: Request<pb::GetTableStatusRequest>) -> Result<Response<pb::TableStatus>, Status> {
+        Ok(Response::new(table_status(self.0.table_report().await?)))
+    }
+}
+
+#[tonic::async_trait]
+impl pb::system_service_server::SystemService for Api {
+    async fn get_status(&self, _: Request<pb::GetStatusRequest>) -> Result<Response<pb::SystemStatus>, Status> {
+        let c = &self.0;
+        let sh = &c.shared;
+        let info = c.das_info();
+        let mut faults = Vec::new();
+        if !sh.running.load(Ordering::Relaxed) {
+            faults.push("sampling loop stopped".to_string());
+        }
+        Ok(Response::new(pb::SystemStatus {
+            das_profile: info.profile,
+            rate_hz: info.rate_hz,
+            uptime_s: c.uptime_s(),
+            samples: sh.samples.load(Ordering::Relaxed),
+            overruns: sh.overruns.load(Ordering::Relaxed),
+            lost_samples: sh.lost_samples.load(Ordering::Relaxed),
+            period_error_p50_us: sh.percentile_us(0.5),
+            period_error_p99_us: sh.percentile_us(0.99),
+            period_error_p999_us: sh.percentile_us(0.999),
+            period_error_max_us: sh.max_error_ns.load(Ordering::Relaxed) as f64 / 1e3,
+            subscribers: c.subscribers.load(Ordering::Relaxed),
+            faults,
+            realtime_priority: sh.realtime_priority.load(Ordering::Relaxed),
+            simulated: c.simulated(),
+        }))
+    }
+}
+
+/// Serves the API, health and reflection on `listener` until `shutdown`.
+pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
+    let (health, health_svc) = tonic_health::server::health_reporter();
+    for name in ["iar.v1.PositionService", "iar.v1.CalibrationService", "iar.v1.TableService", "iar.v1.SystemService", ""] {
+        health.set_service_status(name, tonic_health::ServingStatus::Serving).await;
+    }
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
+    let api = Api(core.clone());
+    let shutdown = core.shutdown.clone();
+    tonic::transport::Server::builder()
+        .add_service(health_svc)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(pb::position_service_server::PositionServiceServer::new(api.clone()))
+        .add_service(pb::calibration_service_server::CalibrationServiceServer::new(api.clone()))
+        .add_service(pb::table_service_server::TableServiceServer::new(api.clone()))
+        .add_service(pb::system_service_server::SystemServiceServer::new(api))
+        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .await?;
+    Ok(())
+}

@@ -1,0 +1,152 @@
+//! The simulated lab: the table simulator behind a pseudo-terminal (so the daemon
+//! talks to it with its real serial driver) and a simulated DAS — the emulated AD1170
+//! card or the modern profile — whose accelerometer reads the table's true motion.
+//!
+//! Clocks: the table's servo and the DAS share one epoch. The table publishes every
+//! interrupt's acceleration through a wait-free ring; the DAS runs `delay` behind the
+//! wall clock so the motion it integrates has always been published.
+
+use crate::das::Das;
+use crate::das::ad1170::card::{CardConfig, Clock, EmulatedCard};
+use crate::das::ad1170::driver::{Ad1170Config, Ad1170Das};
+use crate::das::modern::{self, ModernDas};
+use crate::sensor::Qa2000Params;
+use crate::sensor::analog::AnalogParams;
+use crate::sensor::motion::MotionSource;
+use crate::table::server::{self, SimHandle, SimOptions, TrajectoryPoint};
+use crate::table::sim::SimConfig;
+use crate::table::units::SERVO_INTERRUPT_S;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+/// The table's acceleration as the accelerometer feels it, from the published
+/// trajectory. Wait-free; never blocks the sampling thread.
+pub struct TableMotion {
+    rx: rtrb::Consumer<TrajectoryPoint>,
+    current: TrajectoryPoint,
+    /// Times a requested instant was not yet published (the last value was held).
+    underruns: Arc<AtomicU64>,
+}
+
+impl TableMotion {
+    pub fn new(rx: rtrb::Consumer<TrajectoryPoint>, underruns: Arc<AtomicU64>) -> Self {
+        Self { rx, current: TrajectoryPoint::default(), underruns }
+    }
+}
+
+impl MotionSource for TableMotion {
+    fn accel_in_s2(&mut self, t_s: f64) -> f64 {
+        let k = (t_s / SERVO_INTERRUPT_S).floor().max(0.0) as u64;
+        while self.current.interrupt < k {
+            match self.rx.peek() {
+                Ok(p) if p.interrupt <= k => {
+                    self.current = *p;
+                    let _ = self.rx.pop();
+                }
+                Ok(_) => break,
+                Err(_) => {
+                    self.underruns.fetch_add(1, Ordering::Relaxed);
+                    break;
+                }
+            }
+        }
+        self.current.accel_in_s2
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DasProfile {
+    Ad1170,
+    Modern,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabConfig {
+    pub das: DasProfile,
+    pub seed: u64,
+    pub char_timing: bool,
+    pub filter_hz: f64,
+    pub gain_v_per_a: f64,
+    pub sensor: Qa2000Params,
+    pub table: SimConfig,
+    /// How far the DAS runs behind the wall clock.
+    pub delay: Duration,
+}
+
+impl Default for LabConfig {
+    fn default() -> Self {
+        Self {
+            das: DasProfile::Ad1170,
+            seed: 1,
+            char_timing: false,
+            filter_hz: 40.0,
+            gain_v_per_a: 4000.0,
+            sensor: Qa2000Params::default(),
+            table: SimConfig::default(),
+            delay: Duration::from_millis(10),
+        }
+    }
+}
+
+/// A running simulated lab.
+pub struct SimLab {
+    /// The table's device path (the pty's slave side).
+    pub table_path: String,
+    pub table: SimHandle,
+    /// Held open so clients can come and go without hanging up the line.
+    _slave: serialport::TTYPort,
+    pub das: Option<Box<dyn Das>>,
+    pub epoch: Instant,
+    pub underruns: Arc<AtomicU64>,
+    pub analog: AnalogParams,
+}
+
+pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
+    let epoch = Instant::now();
+    let (master, slave) = serialport::TTYPort::pair().map_err(|e| format!("opening a pseudo-terminal: {e}"))?;
+    let table_path = serialport::SerialPort::name(&slave).ok_or("the pseudo-terminal has no name")?;
+    // 2 s of interrupts of slack between the table and the DAS.
+    let (tx, rx) = rtrb::RingBuffer::new(4096);
+    let table = server::spawn_with(
+        master,
+        SimOptions { config: cfg.table.clone(), char_timing: cfg.char_timing },
+        epoch,
+        Some(tx),
+    );
+    let underruns = Arc::new(AtomicU64::new(0));
+    let motion = Box::new(TableMotion::new(rx, underruns.clone()));
+    let (das, analog): (Box<dyn Das>, AnalogParams) = match cfg.das {
+        DasProfile::Ad1170 => {
+            let analog = AnalogParams { filter_hz: cfg.filter_hz, gain_v_per_a: cfg.gain_v_per_a, ..AnalogParams::default() };
+            let card = EmulatedCard::new(
+                CardConfig {
+                    seed: cfg.seed,
+                    sensor: cfg.sensor.clone(),
+                    analog: analog.clone(),
+                    clock: Clock::RealTime { epoch, delay: cfg.delay },
+                    ..CardConfig::default()
+                },
+                motion,
+            )
+            .map_err(|e| e.to_string())?;
+            let dcfg = Ad1170Config {
+                volts_per_g: analog.volts_per_g(),
+                filter_hz: analog.filter_hz,
+                gain_v_per_a: analog.gain_v_per_a,
+                seed: Some(cfg.seed),
+                ..Ad1170Config::default()
+            };
+            (Box::new(Ad1170Das::new(card, dcfg)), analog)
+        }
+        DasProfile::Modern => {
+            let analog = modern::analog_params();
+            let m = ModernDas::new(motion, cfg.sensor.clone(), analog.clone(), cfg.seed)
+                .map_err(|e| e.to_string())?
+                .with_origin(epoch, cfg.delay.as_secs_f64());
+            (Box::new(m), analog)
+        }
+    };
+    Ok(SimLab { table_path, table, _slave: slave, das: Some(das), epoch, underruns, analog })
+}

@@ -1,0 +1,244 @@
+//! The real-time sampling thread: owns the DAS and the position engine, paces
+//! itself by absolute deadlines, and talks to the rest only through wait-free
+//! queues and atomics.
+//!
+//! Architecture invariant: after the loop starts it never allocates, locks, logs or
+//! blocks except for the deadline sleep itself and the DAS read; commands come in on
+//! an `rtrb` ring, estimates go out on another (a full ring is an overrun, counted),
+//! counters are atomics, and the bridge thread is woken with `Thread::unpark`
+//! (an atomic and a futex wake). Set-up (priority, affinity, memory locking) happens
+//! before the loop, where warnings may still be logged.
+//!
+//! Pacing: sample k is due at `w₀ + (t_k − t₀)` (the first sample's wall and sample
+//! times), so the loop follows the DAS's sample clock without drift. A late wake-up
+//! catches up from what the DAS holds; lateness beyond `Das::buffered_samples` means
+//! those samples are gone: they are skipped, counted as lost, and show as a jump in
+//! the sequence numbers.
+
+use crate::das::{Das, DasError, DasErrorKind};
+use crate::engine::{Engine, EngineCommand, Estimate};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::{JoinHandle, Thread};
+use std::time::{Duration, Instant};
+
+/// Log2 buckets of period error in µs: bucket 0 is < 1 µs, bucket i is [2^(i−1), 2^i).
+pub const HISTOGRAM_BUCKETS: usize = 32;
+
+#[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtConfig {
+    /// SCHED_FIFO priority (1–99); 0 to leave the thread as it is.
+    pub priority: i32,
+    /// Pin to this CPU.
+    pub cpu: Option<usize>,
+    /// mlockall, only where CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK allow it.
+    pub lock_memory: bool,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        Self { priority: 80, cpu: None, lock_memory: false }
+    }
+}
+
+/// What the sampling thread reports, lock-free.
+#[derive(Debug, Default)]
+pub struct SamplerShared {
+    pub samples: AtomicU64,
+    pub overruns: AtomicU64,
+    pub lost_samples: AtomicU64,
+    pub late_wakeups: AtomicU64,
+    pub histogram: [AtomicU64; HISTOGRAM_BUCKETS],
+    pub max_error_ns: AtomicU64,
+    pub realtime_priority: AtomicBool,
+    pub running: AtomicBool,
+    /// The kind of the error that stopped the loop, if one did (as `DasErrorKind` index + 1).
+    pub failed: AtomicU64,
+}
+
+impl SamplerShared {
+    /// Period-error percentile in µs (the upper edge of the bucket holding it).
+    pub fn percentile_us(&self, p: f64) -> f64 {
+        let counts: Vec<u64> = self.histogram.iter().map(|c| c.load(Ordering::Relaxed)).collect();
+        let total: u64 = counts.iter().sum();
+        if total == 0 {
+            return 0.0;
+        }
+        let want = (p * total as f64).ceil() as u64;
+        let mut acc = 0;
+        for (i, c) in counts.iter().enumerate() {
+            acc += c;
+            if acc >= want {
+                return if i == 0 { 1.0 } else { (1u64 << i) as f64 };
+            }
+        }
+        (1u64 << (HISTOGRAM_BUCKETS - 1)) as f64
+    }
+
+    fn record(&self, error: Duration) {
+        let us = error.as_micros() as u64;
+        let bucket = if us == 0 { 0 } else { (64 - us.leading_zeros()) as usize };
+        self.histogram[bucket.min(HISTOGRAM_BUCKETS - 1)].fetch_add(1, Ordering::Relaxed);
+        self.max_error_ns.fetch_max(error.as_nanos() as u64, Ordering::Relaxed);
+    }
+}
+
+/// Everything the thread owns, handed back when it stops.
+pub struct SamplerParts {
+    pub das: Box<dyn Das>,
+    pub engine: Engine,
+    pub commands: rtrb::Consumer<EngineCommand>,
+    pub estimates: rtrb::Producer<Estimate>,
+    /// Woken after each estimate.
+    pub notify: Thread,
+}
+
+pub struct Sampler {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<(SamplerParts, Option<DasError>)>>,
+}
+
+/// Applies priority, affinity and memory locking where permitted; returns warnings.
+fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
+    let mut warnings = Vec::new();
+    // SAFETY: plain libc calls on the current thread with valid arguments.
+    unsafe {
+        // Cuts wake-up lateness from ~58 µs to ~9 µs without privileges.
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+        if rt.priority > 0 {
+            let param = libc::sched_param { sched_priority: rt.priority.clamp(1, 99) };
+            let r = libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param);
+            if r == 0 {
+                shared.realtime_priority.store(true, Ordering::Relaxed);
+            } else {
+                warnings.push(format!(
+                    "SCHED_FIFO priority {} refused ({}): sampling runs at normal priority (needs CAP_SYS_NICE or LimitRTPRIO)",
+                    rt.priority,
+                    std::io::Error::from_raw_os_error(r)
+                ));
+            }
+        }
+        if let Some(cpu) = rt.cpu {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                warnings.push(format!("pinning to CPU {cpu} refused: {}", std::io::Error::last_os_error()));
+            }
+        }
+        if rt.lock_memory {
+            let mut lim: libc::rlimit = std::mem::zeroed();
+            libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim);
+            // Locking under a finite limit "succeeds" and then makes later thread spawns
+            // fail: only lock when the limit is unlimited.
+            if lim.rlim_cur == libc::RLIM_INFINITY {
+                if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
+                    warnings.push(format!("mlockall refused: {}", std::io::Error::last_os_error()));
+                }
+            } else {
+                warnings.push("memory not locked: RLIMIT_MEMLOCK is finite (set LimitMEMLOCK=infinity)".into());
+            }
+        }
+    }
+    warnings
+}
+
+fn unix_ns() -> i64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+}
+
+impl Sampler {
+    /// Starts the DAS and the sampling loop on a dedicated thread.
+    pub fn spawn(mut parts: SamplerParts, shared: Arc<SamplerShared>, rt: RtConfig) -> std::io::Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::Builder::new().name("iar-sampler".into()).spawn(move || {
+            for w in make_realtime(&rt, &shared) {
+                tracing::warn!("{w}");
+            }
+            if let Err(e) = parts.das.start() {
+                shared.failed.store(1, Ordering::Relaxed);
+                return (parts, Some(e));
+            }
+            let rate = parts.das.info().rate_hz;
+            let period = 1.0 / rate;
+            let buffered = parts.das.buffered_samples();
+            shared.running.store(true, Ordering::Relaxed);
+            let err = run_loop(&mut parts, &shared, &s, period, buffered);
+            shared.running.store(false, Ordering::Relaxed);
+            let _ = parts.das.stop();
+            if err.is_some() {
+                shared.failed.store(1, Ordering::Relaxed);
+            }
+            (parts, err)
+        })?;
+        Ok(Self { stop, thread: Some(thread) })
+    }
+
+    /// Whether the loop has ended by itself (a DAS error).
+    pub fn finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    /// Stops the loop and hands back what it owned, with the error that ended it.
+    pub fn stop(mut self) -> (SamplerParts, Option<DasError>) {
+        self.stop.store(true, Ordering::Relaxed);
+        let t = self.thread.take().expect("stop is called once");
+        match t.join() {
+            Ok(r) => r,
+            Err(p) => std::panic::resume_unwind(p),
+        }
+    }
+}
+
+fn run_loop(
+    parts: &mut SamplerParts,
+    shared: &SamplerShared,
+    stop: &AtomicBool,
+    period: f64,
+    buffered: u64,
+) -> Option<DasError> {
+    let mut origin: Option<(Instant, f64)> = None;
+    let mut next_time = period;
+    while !stop.load(Ordering::Relaxed) {
+        while let Ok(c) = parts.commands.pop() {
+            parts.engine.apply(c);
+        }
+        if let Some((w0, t0)) = origin {
+            let deadline = w0 + Duration::from_secs_f64((next_time - t0).max(0.0));
+            let now = Instant::now();
+            if now < deadline {
+                std::thread::sleep(deadline - now);
+            }
+            let late = Instant::now().saturating_duration_since(deadline);
+            shared.record(late);
+            let behind = (late.as_secs_f64() / period) as u64;
+            if behind >= 1 {
+                shared.late_wakeups.fetch_add(1, Ordering::Relaxed);
+            }
+            if behind > buffered {
+                let lost = behind - buffered;
+                if let Err(e) = parts.das.skip(lost) {
+                    return Some(e);
+                }
+                shared.lost_samples.fetch_add(lost, Ordering::Relaxed);
+            }
+        }
+        let sample = match parts.das.read() {
+            Ok(s) => s,
+            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => return None,
+            Err(e) => return Some(e),
+        };
+        if origin.is_none() {
+            origin = Some((Instant::now(), sample.time_s));
+        }
+        next_time = sample.time_s + period;
+        let est = parts.engine.step(&sample, unix_ns());
+        if parts.estimates.push(est).is_err() {
+            shared.overruns.fetch_add(1, Ordering::Relaxed);
+        }
+        parts.notify.unpark();
+        shared.samples.fetch_add(1, Ordering::Relaxed);
+    }
+    None
+}
