@@ -35,7 +35,11 @@ pub struct Compensation {
 
 impl Default for Compensation {
     fn default() -> Self {
-        Self { scale_factor: 1.0, bias_g: 0.0, bias_rate_g_per_s: 0.0 }
+        Self {
+            scale_factor: 1.0,
+            bias_g: 0.0,
+            bias_rate_g_per_s: 0.0,
+        }
     }
 }
 
@@ -51,8 +55,15 @@ pub enum EngineCommand {
 /// Something that happened on this sample, for whoever asked.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Event {
-    ZuptDone { id: u64, bias_g: f64, correction_in: f64, samples: u32 },
-    PositionSet { id: u64 },
+    ZuptDone {
+        id: u64,
+        bias_g: f64,
+        correction_in: f64,
+        samples: u32,
+    },
+    PositionSet {
+        id: u64,
+    },
 }
 
 /// One processed sample.
@@ -152,8 +163,18 @@ impl Engine {
     pub fn apply(&mut self, c: EngineCommand) {
         match c {
             EngineCommand::Zupt { id, samples } => {
-                let target = if samples == 0 { self.cfg.zupt_samples } else { samples }.max(1);
-                self.zupt = Some(ZuptRun { id, target, count: 0, sum_g: 0.0 });
+                let target = if samples == 0 {
+                    self.cfg.zupt_samples
+                } else {
+                    samples
+                }
+                .max(1);
+                self.zupt = Some(ZuptRun {
+                    id,
+                    target,
+                    count: 0,
+                    sum_g: 0.0,
+                });
             }
             EngineCommand::SetPosition { id, position_in } => {
                 self.position_in = position_in;
@@ -189,13 +210,19 @@ impl Engine {
                 let b1 = z.sum_g / z.count as f64;
                 let big_t = t - self.last_zupt_s;
                 let b0 = self.bias_g(t);
-                let correction_in = self.comp.scale_factor * (b1 - b0) * G_IN_S2 * big_t * big_t / 6.0;
+                let correction_in =
+                    self.comp.scale_factor * (b1 - b0) * G_IN_S2 * big_t * big_t / 6.0;
                 self.position_in -= correction_in;
                 self.comp.bias_g = b1;
                 self.last_zupt_s = t;
                 self.integ.reset_to(0.0, self.position_in);
                 self.zupt = None;
-                event = Some(Event::ZuptDone { id: z.id, bias_g: b1, correction_in, samples: z.count });
+                event = Some(Event::ZuptDone {
+                    id: z.id,
+                    bias_g: b1,
+                    correction_in,
+                    samples: z.count,
+                });
                 state = MotionState::AtRest;
             } else {
                 self.zupt = Some(z);
@@ -247,7 +274,13 @@ mod tests {
     use super::*;
 
     fn sample(index: u64, rate: f64, accel_g: f64) -> Sample {
-        Sample { index, time_s: (index + 1) as f64 / rate, volts: accel_g * 5.0, accel_g, saturated: false }
+        Sample {
+            index,
+            time_s: (index + 1) as f64 / rate,
+            volts: accel_g * 5.0,
+            accel_g,
+            saturated: false,
+        }
     }
 
     #[test]
@@ -255,7 +288,10 @@ mod tests {
         // 1 mG of uncompensated bias for 2 s: ½·(0.001·386.4)·2² = 0.7728 in (trapezoid is
         // exact for a constant, less its half-sample start: ½a·(t² − ... ) checked below).
         let rate = 100.0;
-        let mut e = Engine::new(EngineConfig { rate_hz: rate, ..EngineConfig::default() });
+        let mut e = Engine::new(EngineConfig {
+            rate_hz: rate,
+            ..EngineConfig::default()
+        });
         let mut last = Estimate::default();
         for k in 0..200 {
             last = e.step(&sample(k, rate, 0.001), 0);
@@ -265,10 +301,17 @@ mod tests {
         // for a = 2; in general p_k = (a/2)·T²·(k² + k + ½) with k = 199.
         let t = 1.0 / rate;
         let want = a / 2.0 * t * t * (199.0f64 * 199.0 + 199.0 + 0.5);
-        assert!((last.position_in - want).abs() < 1e-12, "{} vs {want}", last.position_in);
+        assert!(
+            (last.position_in - want).abs() < 1e-12,
+            "{} vs {want}",
+            last.position_in
+        );
         let mut e = Engine::new(EngineConfig {
             rate_hz: rate,
-            compensation: Compensation { bias_g: 0.001, ..Compensation::default() },
+            compensation: Compensation {
+                bias_g: 0.001,
+                ..Compensation::default()
+            },
             ..EngineConfig::default()
         });
         for k in 0..200 {
@@ -281,7 +324,11 @@ mod tests {
     #[test]
     fn zupt_estimates_bias_and_applies_the_ramp_correction() {
         let rate = 100.0;
-        let mut e = Engine::new(EngineConfig { rate_hz: rate, zupt_samples: 50, ..EngineConfig::default() });
+        let mut e = Engine::new(EngineConfig {
+            rate_hz: rate,
+            zupt_samples: 50,
+            ..EngineConfig::default()
+        });
         // 10 s at rest with 2 mG of bias unknown to the engine, then a ZUPT.
         let mut k = 0;
         let mut last = Estimate::default();
@@ -294,7 +341,13 @@ mod tests {
         let mut done = None;
         while done.is_none() {
             last = e.step(&sample(k, rate, 0.002), 0);
-            if let Some(Event::ZuptDone { id, bias_g, correction_in, samples }) = last.event {
+            if let Some(Event::ZuptDone {
+                id,
+                bias_g,
+                correction_in,
+                samples,
+            }) = last.event
+            {
                 done = Some((id, bias_g, correction_in, samples));
             } else {
                 assert_eq!(last.state, MotionState::ZuptInProgress);
@@ -323,8 +376,14 @@ mod tests {
     fn a_gap_holds_the_acceleration_across_lost_samples() {
         // Constant acceleration with samples 5..9 lost ends where the full run ends.
         let rate = 100.0;
-        let mut full = Engine::new(EngineConfig { rate_hz: rate, ..EngineConfig::default() });
-        let mut gappy = Engine::new(EngineConfig { rate_hz: rate, ..EngineConfig::default() });
+        let mut full = Engine::new(EngineConfig {
+            rate_hz: rate,
+            ..EngineConfig::default()
+        });
+        let mut gappy = Engine::new(EngineConfig {
+            rate_hz: rate,
+            ..EngineConfig::default()
+        });
         let (mut a, mut b) = (Estimate::default(), Estimate::default());
         for k in 0..20 {
             a = full.step(&sample(k, rate, 0.01), 0);
@@ -338,7 +397,10 @@ mod tests {
     #[test]
     fn set_position_and_method_keep_the_state() {
         let mut e = Engine::new(EngineConfig::default());
-        e.apply(EngineCommand::SetPosition { id: 3, position_in: 2.5 });
+        e.apply(EngineCommand::SetPosition {
+            id: 3,
+            position_in: 2.5,
+        });
         let s = e.step(&sample(0, 300.0, 0.0), 0);
         assert_eq!(s.position_in, 2.5);
         assert_eq!(s.event, Some(Event::PositionSet { id: 3 }));

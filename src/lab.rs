@@ -31,7 +31,11 @@ pub struct TableMotion {
 
 impl TableMotion {
     pub fn new(rx: rtrb::Consumer<TrajectoryPoint>, underruns: Arc<AtomicU64>) -> Self {
-        Self { rx, current: TrajectoryPoint::default(), underruns }
+        Self {
+            rx,
+            current: TrajectoryPoint::default(),
+            underruns,
+        }
     }
 }
 
@@ -105,13 +109,18 @@ pub struct SimLab {
 
 pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
     let epoch = Instant::now();
-    let (master, slave) = serialport::TTYPort::pair().map_err(|e| format!("opening a pseudo-terminal: {e}"))?;
-    let table_path = serialport::SerialPort::name(&slave).ok_or("the pseudo-terminal has no name")?;
+    let (master, slave) =
+        serialport::TTYPort::pair().map_err(|e| format!("opening a pseudo-terminal: {e}"))?;
+    let table_path =
+        serialport::SerialPort::name(&slave).ok_or("the pseudo-terminal has no name")?;
     // 2 s of interrupts of slack between the table and the DAS.
     let (tx, rx) = rtrb::RingBuffer::new(4096);
     let table = server::spawn_with(
         master,
-        SimOptions { config: cfg.table.clone(), char_timing: cfg.char_timing },
+        SimOptions {
+            config: cfg.table.clone(),
+            char_timing: cfg.char_timing,
+        },
         epoch,
         Some(tx),
     );
@@ -119,13 +128,20 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
     let motion = Box::new(TableMotion::new(rx, underruns.clone()));
     let (das, analog): (Box<dyn Das>, AnalogParams) = match cfg.das {
         DasProfile::Ad1170 => {
-            let analog = AnalogParams { filter_hz: cfg.filter_hz, gain_v_per_a: cfg.gain_v_per_a, ..AnalogParams::default() };
+            let analog = AnalogParams {
+                filter_hz: cfg.filter_hz,
+                gain_v_per_a: cfg.gain_v_per_a,
+                ..AnalogParams::default()
+            };
             let card = EmulatedCard::new(
                 CardConfig {
                     seed: cfg.seed,
                     sensor: cfg.sensor.clone(),
                     analog: analog.clone(),
-                    clock: Clock::RealTime { epoch, delay: cfg.delay },
+                    clock: Clock::RealTime {
+                        epoch,
+                        delay: cfg.delay,
+                    },
                     ..CardConfig::default()
                 },
                 motion,
@@ -148,5 +164,13 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
             (Box::new(m), analog)
         }
     };
-    Ok(SimLab { table_path, table, _slave: slave, das: Some(das), epoch, underruns, analog })
+    Ok(SimLab {
+        table_path,
+        table,
+        _slave: slave,
+        das: Some(das),
+        epoch,
+        underruns,
+        analog,
+    })
 }

@@ -18,7 +18,7 @@ pub mod dsp;
 pub mod engine;
 pub mod grpc;
 pub mod lab;
-pub mod sensor;
 pub mod sampler;
+pub mod sensor;
 pub mod study;
 pub mod table;

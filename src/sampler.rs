@@ -38,7 +38,11 @@ pub struct RtConfig {
 
 impl Default for RtConfig {
     fn default() -> Self {
-        Self { priority: 80, cpu: None, lock_memory: false }
+        Self {
+            priority: 80,
+            cpu: None,
+            lock_memory: false,
+        }
     }
 }
 
@@ -60,7 +64,11 @@ pub struct SamplerShared {
 impl SamplerShared {
     /// Period-error percentile in µs (the upper edge of the bucket holding it).
     pub fn percentile_us(&self, p: f64) -> f64 {
-        let counts: Vec<u64> = self.histogram.iter().map(|c| c.load(Ordering::Relaxed)).collect();
+        let counts: Vec<u64> = self
+            .histogram
+            .iter()
+            .map(|c| c.load(Ordering::Relaxed))
+            .collect();
         let total: u64 = counts.iter().sum();
         if total == 0 {
             return 0.0;
@@ -78,9 +86,14 @@ impl SamplerShared {
 
     fn record(&self, error: Duration) {
         let us = error.as_micros() as u64;
-        let bucket = if us == 0 { 0 } else { (64 - us.leading_zeros()) as usize };
+        let bucket = if us == 0 {
+            0
+        } else {
+            (64 - us.leading_zeros()) as usize
+        };
         self.histogram[bucket.min(HISTOGRAM_BUCKETS - 1)].fetch_add(1, Ordering::Relaxed);
-        self.max_error_ns.fetch_max(error.as_nanos() as u64, Ordering::Relaxed);
+        self.max_error_ns
+            .fetch_max(error.as_nanos() as u64, Ordering::Relaxed);
     }
 }
 
@@ -107,7 +120,9 @@ fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
         // Cuts wake-up lateness from ~58 µs to ~9 µs without privileges.
         libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
         if rt.priority > 0 {
-            let param = libc::sched_param { sched_priority: rt.priority.clamp(1, 99) };
+            let param = libc::sched_param {
+                sched_priority: rt.priority.clamp(1, 99),
+            };
             let r = libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param);
             if r == 0 {
                 shared.realtime_priority.store(true, Ordering::Relaxed);
@@ -123,7 +138,10 @@ fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
             libc::CPU_SET(cpu, &mut set);
             if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                warnings.push(format!("pinning to CPU {cpu} refused: {}", std::io::Error::last_os_error()));
+                warnings.push(format!(
+                    "pinning to CPU {cpu} refused: {}",
+                    std::io::Error::last_os_error()
+                ));
             }
         }
         if rt.lock_memory {
@@ -133,10 +151,16 @@ fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
             // fail: only lock when the limit is unlimited.
             if lim.rlim_cur == libc::RLIM_INFINITY {
                 if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
-                    warnings.push(format!("mlockall refused: {}", std::io::Error::last_os_error()));
+                    warnings.push(format!(
+                        "mlockall refused: {}",
+                        std::io::Error::last_os_error()
+                    ));
                 }
             } else {
-                warnings.push("memory not locked: RLIMIT_MEMLOCK is finite (set LimitMEMLOCK=infinity)".into());
+                warnings.push(
+                    "memory not locked: RLIMIT_MEMLOCK is finite (set LimitMEMLOCK=infinity)"
+                        .into(),
+                );
             }
         }
     }
@@ -144,35 +168,46 @@ fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
 }
 
 fn unix_ns() -> i64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
 }
 
 impl Sampler {
     /// Starts the DAS and the sampling loop on a dedicated thread.
-    pub fn spawn(mut parts: SamplerParts, shared: Arc<SamplerShared>, rt: RtConfig) -> std::io::Result<Self> {
+    pub fn spawn(
+        mut parts: SamplerParts,
+        shared: Arc<SamplerShared>,
+        rt: RtConfig,
+    ) -> std::io::Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
-        let thread = std::thread::Builder::new().name("iar-sampler".into()).spawn(move || {
-            for w in make_realtime(&rt, &shared) {
-                tracing::warn!("{w}");
-            }
-            if let Err(e) = parts.das.start() {
-                shared.failed.store(1, Ordering::Relaxed);
-                return (parts, Some(e));
-            }
-            let rate = parts.das.info().rate_hz;
-            let period = 1.0 / rate;
-            let buffered = parts.das.buffered_samples();
-            shared.running.store(true, Ordering::Relaxed);
-            let err = run_loop(&mut parts, &shared, &s, period, buffered);
-            shared.running.store(false, Ordering::Relaxed);
-            let _ = parts.das.stop();
-            if err.is_some() {
-                shared.failed.store(1, Ordering::Relaxed);
-            }
-            (parts, err)
-        })?;
-        Ok(Self { stop, thread: Some(thread) })
+        let thread = std::thread::Builder::new()
+            .name("iar-sampler".into())
+            .spawn(move || {
+                for w in make_realtime(&rt, &shared) {
+                    tracing::warn!("{w}");
+                }
+                if let Err(e) = parts.das.start() {
+                    shared.failed.store(1, Ordering::Relaxed);
+                    return (parts, Some(e));
+                }
+                let rate = parts.das.info().rate_hz;
+                let period = 1.0 / rate;
+                let buffered = parts.das.buffered_samples();
+                shared.running.store(true, Ordering::Relaxed);
+                let err = run_loop(&mut parts, &shared, &s, period, buffered);
+                shared.running.store(false, Ordering::Relaxed);
+                let _ = parts.das.stop();
+                if err.is_some() {
+                    shared.failed.store(1, Ordering::Relaxed);
+                }
+                (parts, err)
+            })?;
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
     }
 
     /// Whether the loop has ended by itself (a DAS error).
@@ -226,7 +261,9 @@ fn run_loop(
         }
         let sample = match parts.das.read() {
             Ok(s) => s,
-            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => return None,
+            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => {
+                return None;
+            }
             Err(e) => return Some(e),
         };
         if origin.is_none() {

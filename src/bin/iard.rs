@@ -8,7 +8,11 @@ use std::process::ExitCode;
 use tokio_util::sync::CancellationToken;
 
 #[derive(Parser)]
-#[command(name = "iard", version, about = "iar position service daemon (the simulated lab when no hardware is configured)")]
+#[command(
+    name = "iard",
+    version,
+    about = "iar position service daemon (the simulated lab when no hardware is configured)"
+)]
 struct Cli {
     /// TOML configuration (every key is documented in deploy/iard.toml).
     #[arg(long, value_name = "FILE")]
@@ -27,7 +31,10 @@ struct Cli {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("IARD_LOG").unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("IARD_LOG")
+                .unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     let text = match &cli.config {
@@ -40,7 +47,10 @@ fn main() -> ExitCode {
         },
         None => String::new(),
     };
-    let shown = cli.config.as_ref().map_or("(defaults)".to_string(), |p| p.display().to_string());
+    let shown = cli
+        .config
+        .as_ref()
+        .map_or("(defaults)".to_string(), |p| p.display().to_string());
     let mut raw = match RawConfig::from_toml(&text) {
         Ok(r) => r,
         Err(e) => {
@@ -62,7 +72,11 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let rt = match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+    let rt = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
         Ok(rt) => rt,
         Err(e) => {
             eprintln!("error: starting the runtime: {e}");
@@ -70,12 +84,17 @@ fn main() -> ExitCode {
         }
     };
     let result = rt.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(cfg.listen).await.map_err(|e| anyhow::anyhow!("listen {}: {e}", cfg.listen))?;
+        let listener = tokio::net::TcpListener::bind(cfg.listen)
+            .await
+            .map_err(|e| anyhow::anyhow!("listen {}: {e}", cfg.listen))?;
         let shutdown = CancellationToken::new();
         let s = shutdown.clone();
         tokio::spawn(async move {
             use tokio::signal::unix::{SignalKind, signal};
-            let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) else {
+            let (Ok(mut term), Ok(mut int)) = (
+                signal(SignalKind::terminate()),
+                signal(SignalKind::interrupt()),
+            ) else {
                 return;
             };
             tokio::select! { _ = term.recv() => {}, _ = int.recv() => {} }

@@ -33,7 +33,9 @@ pub struct RawStream {
 
 impl Default for RawStream {
     fn default() -> Self {
-        Self { buffer_samples: 8192 }
+        Self {
+            buffer_samples: 8192,
+        }
     }
 }
 
@@ -64,7 +66,10 @@ pub struct RawLab {
 
 impl Default for RawLab {
     fn default() -> Self {
-        Self { seed: 1, char_timing: false }
+        Self {
+            seed: 1,
+            char_timing: false,
+        }
     }
 }
 
@@ -91,7 +96,12 @@ pub struct RawDas {
 
 impl Default for RawDas {
     fn default() -> Self {
-        Self { profile: DasProfile::Ad1170, rate_hz: 300.0, filter_hz: 40.0, range_g: 1.0 }
+        Self {
+            profile: DasProfile::Ad1170,
+            rate_hz: 300.0,
+            filter_hz: 40.0,
+            range_g: 1.0,
+        }
     }
 }
 
@@ -104,7 +114,10 @@ pub struct RawEngine {
 
 impl Default for RawEngine {
     fn default() -> Self {
-        Self { method: "trapezoidal".into(), zupt_samples: 200 }
+        Self {
+            method: "trapezoidal".into(),
+            zupt_samples: 200,
+        }
     }
 }
 
@@ -121,7 +134,11 @@ pub struct RawTable {
 
 impl Default for RawTable {
     fn default() -> Self {
-        Self { poll_hz: 20.0, setup: true, move_timeout_s: 60.0 }
+        Self {
+            poll_hz: 20.0,
+            setup: true,
+            move_timeout_s: 60.0,
+        }
     }
 }
 
@@ -134,7 +151,10 @@ pub struct ConfigError {
 }
 
 fn err(key: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError { key: key.into(), message: message.into() }
+    ConfigError {
+        key: key.into(),
+        message: message.into(),
+    }
 }
 
 /// The validated configuration.
@@ -170,14 +190,22 @@ impl RawConfig {
                 .strip_prefix("unknown field `")
                 .and_then(|r| r.split('`').next())
                 .map(str::to_string)
-                .unwrap_or_else(|| e.span().map_or("config".into(), |s| text.get(s).unwrap_or("config").to_string()));
+                .unwrap_or_else(|| {
+                    e.span().map_or("config".into(), |s| {
+                        text.get(s).unwrap_or("config").to_string()
+                    })
+                });
             err(&key, msg.trim().to_string())
         })
     }
 
     pub fn validate(self) -> Result<Config, ConfigError> {
-        let listen: SocketAddr =
-            self.listen.parse().map_err(|_| err("listen", format!("{:?} is not an address:port", self.listen)))?;
+        let listen: SocketAddr = self.listen.parse().map_err(|_| {
+            err(
+                "listen",
+                format!("{:?} is not an address:port", self.listen),
+            )
+        })?;
         if !listen.ip().is_loopback() && self.tokens.is_empty() && !self.insecure {
             return Err(err(
                 "listen",
@@ -189,33 +217,66 @@ impl RawConfig {
         }
         let d = &self.das;
         if !(d.rate_hz.is_finite() && d.rate_hz > 0.0) {
-            return Err(err("das.rate_hz", format!("{} must be a positive number", d.rate_hz)));
+            return Err(err(
+                "das.rate_hz",
+                format!("{} must be a positive number", d.rate_hz),
+            ));
         }
         let gain = match (d.profile, d.range_g) {
             (DasProfile::Modern, _) => 2000.0,
             (_, r) if r == 1.0 => 4000.0,
             (_, r) if r == 0.5 => 8000.0,
-            (_, r) => return Err(err("das.range_g", format!("{r}: the AD1170 board's jumpers give 1 or 0.5 G"))),
+            (_, r) => {
+                return Err(err(
+                    "das.range_g",
+                    format!("{r}: the AD1170 board's jumpers give 1 or 0.5 G"),
+                ));
+            }
         };
         if d.profile == DasProfile::Ad1170 && d.filter_hz != 40.0 && d.filter_hz != 80.0 {
-            return Err(err("das.filter_hz", format!("{}: the AD1170 board's jumpers give 40 or 80 Hz", d.filter_hz)));
+            return Err(err(
+                "das.filter_hz",
+                format!(
+                    "{}: the AD1170 board's jumpers give 40 or 80 Hz",
+                    d.filter_hz
+                ),
+            ));
         }
-        let method = Method::from_name(&self.engine.method)
-            .ok_or_else(|| err("engine.method", format!("{:?} is not an integrator", self.engine.method)))?;
+        let method = Method::from_name(&self.engine.method).ok_or_else(|| {
+            err(
+                "engine.method",
+                format!("{:?} is not an integrator", self.engine.method),
+            )
+        })?;
         if self.engine.zupt_samples == 0 {
             return Err(err("engine.zupt_samples", "0: must be at least 1"));
         }
-        if !(self.table.poll_hz.is_finite() && self.table.poll_hz > 0.0 && self.table.poll_hz <= 100.0) {
-            return Err(err("table.poll_hz", format!("{}: must be in (0, 100]", self.table.poll_hz)));
+        if !(self.table.poll_hz.is_finite()
+            && self.table.poll_hz > 0.0
+            && self.table.poll_hz <= 100.0)
+        {
+            return Err(err(
+                "table.poll_hz",
+                format!("{}: must be in (0, 100]", self.table.poll_hz),
+            ));
         }
         if !(self.table.move_timeout_s.is_finite() && self.table.move_timeout_s > 0.0) {
-            return Err(err("table.move_timeout_s", format!("{}: must be positive", self.table.move_timeout_s)));
+            return Err(err(
+                "table.move_timeout_s",
+                format!("{}: must be positive", self.table.move_timeout_s),
+            ));
         }
         if !(0..=99).contains(&self.rt.priority) {
-            return Err(err("rt.priority", format!("{}: must be 0 (off) to 99", self.rt.priority)));
+            return Err(err(
+                "rt.priority",
+                format!("{}: must be 0 (off) to 99", self.rt.priority),
+            ));
         }
         if !(16..=1_000_000).contains(&self.stream.buffer_samples) {
-            return Err(err("stream.buffer_samples", format!("{}: must be 16 to 1000000", self.stream.buffer_samples)));
+            return Err(err(
+                "stream.buffer_samples",
+                format!("{}: must be 16 to 1000000", self.stream.buffer_samples),
+            ));
         }
         let state_dir = self.state_dir.clone().unwrap_or_else(default_state_dir);
         Ok(Config {
@@ -228,7 +289,11 @@ impl RawConfig {
             hardware: self.hardware,
             das: d.profile,
             rate_hz: d.rate_hz,
-            filter_hz: if d.profile == DasProfile::Modern { 2000.0 } else { d.filter_hz },
+            filter_hz: if d.profile == DasProfile::Modern {
+                2000.0
+            } else {
+                d.filter_hz
+            },
             gain_v_per_a: gain,
             method,
             zupt_samples: self.engine.zupt_samples,
@@ -262,19 +327,38 @@ mod tests {
         let c = RawConfig::from_toml("").unwrap().validate().unwrap();
         assert_eq!(c.listen.to_string(), "127.0.0.1:50051");
         assert!(c.hardware.is_none());
-        assert_eq!((c.das, c.rate_hz, c.gain_v_per_a), (DasProfile::Ad1170, 300.0, 4000.0));
+        assert_eq!(
+            (c.das, c.rate_hz, c.gain_v_per_a),
+            (DasProfile::Ad1170, 300.0, 4000.0)
+        );
     }
 
     #[test]
     fn unknown_keys_and_bad_values_are_named() {
-        assert_eq!(RawConfig::from_toml("lisen = \"x\"").unwrap_err().key, "lisen");
-        assert_eq!(RawConfig::from_toml("[das]\nrate = 3").unwrap_err().key, "rate");
+        assert_eq!(
+            RawConfig::from_toml("lisen = \"x\"").unwrap_err().key,
+            "lisen"
+        );
+        assert_eq!(
+            RawConfig::from_toml("[das]\nrate = 3").unwrap_err().key,
+            "rate"
+        );
         let bad = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap_err().key;
         assert_eq!(bad("[das]\nfilter_hz = 60"), "das.filter_hz");
         assert_eq!(bad("[engine]\nmethod = \"euler\""), "engine.method");
         assert_eq!(bad("listen = \"0.0.0.0:50051\""), "listen");
-        assert!(RawConfig::from_toml("listen = \"0.0.0.0:1\"\ninsecure = true").unwrap().validate().is_ok());
-        assert!(RawConfig::from_toml("listen = \"0.0.0.0:1\"\ntokens = [\"s3cret\"]").unwrap().validate().is_ok());
+        assert!(
+            RawConfig::from_toml("listen = \"0.0.0.0:1\"\ninsecure = true")
+                .unwrap()
+                .validate()
+                .is_ok()
+        );
+        assert!(
+            RawConfig::from_toml("listen = \"0.0.0.0:1\"\ntokens = [\"s3cret\"]")
+                .unwrap()
+                .validate()
+                .is_ok()
+        );
         assert!(RawConfig::from_toml("[das]\nrate_hz = \"fast\"").is_err());
     }
 }

@@ -15,7 +15,9 @@ use crate::dsp::Method;
 use crate::engine::{Compensation, Engine, EngineCommand, EngineConfig, Estimate, Event};
 use crate::lab::{self, LabConfig, SimLab};
 use crate::sampler::{Sampler, SamplerParts, SamplerShared};
-use crate::table::driver::{AsyncTable, DriverConfig, STANDARD_MOVE, Table, TableError, parse_contour};
+use crate::table::driver::{
+    AsyncTable, DriverConfig, STANDARD_MOVE, Table, TableError, parse_contour,
+};
 use crate::table::protocol::{AXIS_ADDRESS, Command, Frame, Status};
 use crate::table::transport::{SerialSettings, open_serial};
 use config::Config;
@@ -31,7 +33,11 @@ use tokio_util::sync::CancellationToken;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CoreError {
     #[error("invalid {field} = {value}: {reason}")]
-    InvalidArgument { field: &'static str, value: String, reason: String },
+    InvalidArgument {
+        field: &'static str,
+        value: String,
+        reason: String,
+    },
     #[error("{0}")]
     FailedPrecondition(String),
     #[error("{0}")]
@@ -41,13 +47,21 @@ pub enum CoreError {
 }
 
 pub fn invalid(field: &'static str, value: impl ToString, reason: impl Into<String>) -> CoreError {
-    CoreError::InvalidArgument { field, value: value.to_string(), reason: reason.into() }
+    CoreError::InvalidArgument {
+        field,
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }
 
 impl From<TableError> for CoreError {
     fn from(e: TableError) -> Self {
         match e {
-            TableError::Command(c) => CoreError::InvalidArgument { field: "command", value: String::new(), reason: c.to_string() },
+            TableError::Command(c) => CoreError::InvalidArgument {
+                field: "command",
+                value: String::new(),
+                reason: c.to_string(),
+            },
             other => CoreError::Unavailable(format!("table: {other}")),
         }
     }
@@ -126,7 +140,10 @@ impl Core {
     pub fn table_path(&self) -> String {
         match &self.cfg.hardware {
             Some(h) => h.table_port.clone(),
-            None => lock(&self.lab).as_ref().map(|l| l.table_path.clone()).unwrap_or_default(),
+            None => lock(&self.lab)
+                .as_ref()
+                .map(|l| l.table_path.clone())
+                .unwrap_or_default(),
         }
     }
 
@@ -138,30 +155,40 @@ impl Core {
     }
 
     /// Sends a command to the sampling thread and waits for its event.
-    async fn engine_call(&self, make: impl FnOnce(u64) -> EngineCommand, timeout: Duration) -> Result<Event, CoreError> {
+    async fn engine_call(
+        &self,
+        make: impl FnOnce(u64) -> EngineCommand,
+        timeout: Duration,
+    ) -> Result<Event, CoreError> {
         if !self.shared.running.load(Ordering::Relaxed) {
-            return Err(CoreError::Unavailable("the sampling loop is not running".into()));
+            return Err(CoreError::Unavailable(
+                "the sampling loop is not running".into(),
+            ));
         }
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         let (tx, rx) = oneshot::channel();
         lock(&self.pending).insert(id, tx);
         if lock(&self.commands).push(make(id)).is_err() {
             lock(&self.pending).remove(&id);
-            return Err(CoreError::Unavailable("the sampling thread's command queue is full".into()));
+            return Err(CoreError::Unavailable(
+                "the sampling thread's command queue is full".into(),
+            ));
         }
         match tokio::time::timeout(timeout, rx).await {
             Ok(Ok(ev)) => Ok(ev),
             _ => {
                 lock(&self.pending).remove(&id);
-                Err(CoreError::DeadlineExceeded("the sampling thread did not answer in time".into()))
+                Err(CoreError::DeadlineExceeded(
+                    "the sampling thread did not answer in time".into(),
+                ))
             }
         }
     }
 
     fn engine_send(&self, c: EngineCommand) -> Result<(), CoreError> {
-        lock(&self.commands)
-            .push(c)
-            .map_err(|_| CoreError::Unavailable("the sampling thread's command queue is full".into()))
+        lock(&self.commands).push(c).map_err(|_| {
+            CoreError::Unavailable("the sampling thread's command queue is full".into())
+        })
     }
 
     /// ZUPT: `samples` = 0 takes the configured count. Returns (bias, correction, n).
@@ -169,15 +196,29 @@ impl Core {
         if samples > 1_000_000 {
             return Err(invalid("samples", samples, "at most 1000000"));
         }
-        let n = if samples == 0 { self.cfg.zupt_samples } else { samples };
+        let n = if samples == 0 {
+            self.cfg.zupt_samples
+        } else {
+            samples
+        };
         let rate = self.das_info().rate_hz.max(1.0);
         let t = Duration::from_secs_f64(n as f64 / rate + 5.0);
-        match self.engine_call(|id| EngineCommand::Zupt { id, samples: n }, t).await? {
-            Event::ZuptDone { bias_g, correction_in, samples, .. } => {
+        match self
+            .engine_call(|id| EngineCommand::Zupt { id, samples: n }, t)
+            .await?
+        {
+            Event::ZuptDone {
+                bias_g,
+                correction_in,
+                samples,
+                ..
+            } => {
                 self.persist(|p| p.compensation.bias_g = bias_g)?;
                 Ok((bias_g, correction_in, samples))
             }
-            other => Err(CoreError::Unavailable(format!("unexpected reply {other:?}"))),
+            other => Err(CoreError::Unavailable(format!(
+                "unexpected reply {other:?}"
+            ))),
         }
     }
 
@@ -185,7 +226,12 @@ impl Core {
         if !position_in.is_finite() {
             return Err(invalid("position_in", position_in, "must be finite"));
         }
-        self.engine_call(|id| EngineCommand::SetPosition { id, position_in }, Duration::from_secs(5)).await.map(|_| ())
+        self.engine_call(
+            |id| EngineCommand::SetPosition { id, position_in },
+            Duration::from_secs(5),
+        )
+        .await
+        .map(|_| ())
     }
 
     pub fn set_method(&self, name: &str) -> Result<PersistedState, CoreError> {
@@ -203,7 +249,9 @@ impl Core {
     ) -> Result<R, CoreError> {
         let mut guard = self.sampler.lock().await;
         let Some(s) = guard.take() else {
-            return Err(CoreError::Unavailable("the sampling loop is not running".into()));
+            return Err(CoreError::Unavailable(
+                "the sampling loop is not running".into(),
+            ));
         };
         let shared = self.shared.clone();
         let rt = self.cfg.rt.clone();
@@ -215,13 +263,20 @@ impl Core {
         })
         .await
         .map_err(|e| CoreError::Unavailable(format!("sampler task: {e}")))?;
-        *guard = Some(restarted.map_err(|e| CoreError::Unavailable(format!("restarting the sampling thread: {e}")))?);
+        *guard =
+            Some(restarted.map_err(|e| {
+                CoreError::Unavailable(format!("restarting the sampling thread: {e}"))
+            })?);
         result
     }
 
     pub async fn set_rate(&self, rate_hz: f64) -> Result<f64, CoreError> {
         if !(rate_hz.is_finite() && rate_hz > 0.0) {
             return Err(invalid("rate_hz", rate_hz, "must be a positive number"));
+        }
+        // Refuse what the DAS cannot do before stopping anything.
+        if let Some(reason) = self.rate_problem(rate_hz) {
+            return Err(invalid("rate_hz", rate_hz, reason));
         }
         let old = self.das_info().rate_hz;
         let (actual, info) = self
@@ -242,25 +297,40 @@ impl Core {
         Ok(actual)
     }
 
-    pub async fn calibrate_adc(&self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, CoreError> {
+    fn rate_problem(&self, rate_hz: f64) -> Option<String> {
+        let r = match self.das_info().profile.as_str() {
+            "modern" => crate::das::modern::check_rate(rate_hz),
+            _ => crate::das::ad1170::driver::check_rate(rate_hz),
+        };
+        r.err().map(|e| e.message)
+    }
+
+    pub async fn calibrate_adc(
+        &self,
+        phase: AdcPhase,
+        input_v: Option<f64>,
+        save: bool,
+    ) -> Result<AdcReadback, CoreError> {
         if let Some(v) = input_v {
             if !(v.is_finite() && v.abs() <= 6.0) {
                 return Err(invalid("input_v", v, "must be within the converter's ±6 V"));
             }
         }
         self.with_sampler_stopped(move |p| {
-            p.das.calibrate_adc(phase, input_v, save).map_err(|e| match e.kind {
-                DasErrorKind::InvalidConfiguration => CoreError::FailedPrecondition(e.message),
-                _ => CoreError::Unavailable(e.message),
-            })
+            p.das
+                .calibrate_adc(phase, input_v, save)
+                .map_err(|e| match e.kind {
+                    DasErrorKind::InvalidConfiguration => CoreError::FailedPrecondition(e.message),
+                    _ => CoreError::Unavailable(e.message),
+                })
         })
         .await
     }
 
     fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
-        self.table_busy
-            .try_lock()
-            .map_err(|_| CoreError::FailedPrecondition("the table is busy with a calibration".into()))
+        self.table_busy.try_lock().map_err(|_| {
+            CoreError::FailedPrecondition("the table is busy with a calibration".into())
+        })
     }
 
     /// Polls the table until the move ends; aborts it on a timeout.
@@ -276,7 +346,9 @@ impl Core {
             }
             if Instant::now() > deadline || self.shutdown.is_cancelled() {
                 let _ = self.table.send(vec![Command::AbortX]).await;
-                return Err(CoreError::DeadlineExceeded("the move did not finish; the table was stopped".into()));
+                return Err(CoreError::DeadlineExceeded(
+                    "the move did not finish; the table was stopped".into(),
+                ));
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
@@ -285,7 +357,8 @@ impl Core {
     pub async fn table_report(&self) -> Result<TableReport, CoreError> {
         let status = self.table.status().await?;
         let encoder_in = self.table.position_in().await?;
-        self.encoder_bits.store(encoder_in.to_bits(), Ordering::Relaxed);
+        self.encoder_bits
+            .store(encoder_in.to_bits(), Ordering::Relaxed);
         Ok(TableReport { encoder_in, status })
     }
 
@@ -305,7 +378,11 @@ impl Core {
     fn counts(field: &'static str, inches: f64) -> Result<i32, CoreError> {
         let c = (inches * crate::table::units::COUNTS_PER_INCH).round();
         if !inches.is_finite() || c.abs() > 9_999_999.0 {
-            return Err(invalid(field, inches, "must be finite and within ±156 in (seven digits of counts)"));
+            return Err(invalid(
+                field,
+                inches,
+                "must be finite and within ±156 in (seven digits of counts)",
+            ));
         }
         Ok(c as i32)
     }
@@ -314,22 +391,32 @@ impl Core {
         self.table_move(vec![Command::Home], wait).await
     }
 
-    pub async fn move_absolute(&self, position_in: f64, wait: bool) -> Result<TableReport, CoreError> {
+    pub async fn move_absolute(
+        &self,
+        position_in: f64,
+        wait: bool,
+    ) -> Result<TableReport, CoreError> {
         let c = Self::counts("position_in", position_in)?;
         self.table_move(vec![Command::Absolute(c)], wait).await
     }
 
-    pub async fn move_incremental(&self, distance_in: f64, wait: bool) -> Result<TableReport, CoreError> {
+    pub async fn move_incremental(
+        &self,
+        distance_in: f64,
+        wait: bool,
+    ) -> Result<TableReport, CoreError> {
         let c = Self::counts("distance_in", distance_in)?;
         self.table_move(vec![Command::Incremental(c)], wait).await
     }
 
     pub async fn contour(&self, frames: &str, wait: bool) -> Result<TableReport, CoreError> {
-        let f = parse_contour(frames).map_err(|e| invalid("frames", format!("{frames:?}"), e.to_string()))?;
+        let f = parse_contour(frames)
+            .map_err(|e| invalid("frames", format!("{frames:?}"), e.to_string()))?;
         if f.is_empty() {
             return Err(invalid("frames", format!("{frames:?}"), "no frames"));
         }
-        self.table_move(vec![Command::Contour(f), Command::Interpolate], wait).await
+        self.table_move(vec![Command::Contour(f), Command::Interpolate], wait)
+            .await
     }
 
     /// Abort is never refused: it stops the table whoever is driving it.
@@ -346,7 +433,13 @@ impl Core {
     ) -> Result<PersistedState, CoreError> {
         let _g = self.table_guard()?;
         let say = |step, fraction, e, c, result| {
-            let _ = progress.try_send(CalibrationStep { step, fraction, encoder_distance_in: e, computed_distance_in: c, result });
+            let _ = progress.try_send(CalibrationStep {
+                step,
+                fraction,
+                encoder_distance_in: e,
+                computed_distance_in: c,
+                result,
+            });
         };
         say("back to the start (A5.)", 0.0, 0.0, 0.0, None);
         self.run_move(vec![Command::Absolute(5)], true).await?;
@@ -357,8 +450,11 @@ impl Core {
         let p0 = self.table_report().await?.encoder_in;
         let e0 = self.latest().map_or(0.0, |e| e.position_in);
         say("standard move", 0.5, 0.0, 0.0, None);
-        let frames: Vec<Frame> = parse_contour(STANDARD_MOVE).map_err(|e| CoreError::Unavailable(e.to_string()))?;
-        self.table.send(vec![Command::Contour(frames), Command::Interpolate]).await?;
+        let frames: Vec<Frame> =
+            parse_contour(STANDARD_MOVE).map_err(|e| CoreError::Unavailable(e.to_string()))?;
+        self.table
+            .send(vec![Command::Contour(frames), Command::Interpolate])
+            .await?;
         self.wait_table().await?;
         tokio::time::sleep(Duration::from_millis(300)).await;
         let p1 = self.table_report().await?.encoder_in;
@@ -370,7 +466,11 @@ impl Core {
             )));
         }
         let old = self.calibration().compensation;
-        let comp = Compensation { scale_factor: old.scale_factor * encoder / computed, bias_g, ..old };
+        let comp = Compensation {
+            scale_factor: old.scale_factor * encoder / computed,
+            bias_g,
+            ..old
+        };
         self.engine_send(EngineCommand::SetCompensation(comp))?;
         let result = self.persist(|p| p.compensation = comp)?;
         say("done", 1.0, encoder, computed, Some(result.clone()));
@@ -379,7 +479,11 @@ impl Core {
 
     /// Stops the table and the sampling thread, ends the bridge.
     pub async fn stop(&self) {
-        let _ = tokio::time::timeout(Duration::from_millis(300), self.table.send(vec![Command::AbortX])).await;
+        let _ = tokio::time::timeout(
+            Duration::from_millis(300),
+            self.table.send(vec![Command::AbortX]),
+        )
+        .await;
         if let Some(s) = self.sampler.lock().await.take() {
             let _ = tokio::task::spawn_blocking(move || s.stop()).await;
         }
@@ -428,10 +532,15 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                 gain_v_per_a: cfg.gain_v_per_a,
                 ..Default::default()
             };
-            (h.table_port.clone(), Box::new(crate::das::ad1170::driver::Ad1170Das::new(port, dcfg)), None)
+            (
+                h.table_port.clone(),
+                Box::new(crate::das::ad1170::driver::Ad1170Das::new(port, dcfg)),
+                None,
+            )
         }
     };
-    let serial = open_serial(&table_path, &SerialSettings::default()).map_err(|e| anyhow::anyhow!("table: {e}"))?;
+    let serial = open_serial(&table_path, &SerialSettings::default())
+        .map_err(|e| anyhow::anyhow!("table: {e}"))?;
     let mut driver = Table::new(serial, DriverConfig::default());
     driver.send(&[Command::Address(AXIS_ADDRESS)])?;
     let table = AsyncTable::spawn(driver);
@@ -467,37 +576,52 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
 
     // The bridge: sampling thread → subscribers.
     let bridge = {
-        let (stream, pending, encoder_bits, stop) = (stream.clone(), pending.clone(), encoder_bits.clone(), bridge_stop.clone());
-        std::thread::Builder::new().name("iar-bridge".into()).spawn(move || {
-            while !stop.load(Ordering::Relaxed) {
-                let mut last = None;
-                while let Ok(mut e) = est_rx.pop() {
-                    e.encoder_in = f64::from_bits(encoder_bits.load(Ordering::Relaxed));
-                    if let Some(ev) = e.event {
-                        let id = match ev {
-                            Event::ZuptDone { id, .. } | Event::PositionSet { id } => id,
-                        };
-                        if let Some(tx) = lock(&pending).remove(&id) {
-                            let _ = tx.send(ev);
+        let (stream, pending, encoder_bits, stop) = (
+            stream.clone(),
+            pending.clone(),
+            encoder_bits.clone(),
+            bridge_stop.clone(),
+        );
+        std::thread::Builder::new()
+            .name("iar-bridge".into())
+            .spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    let mut last = None;
+                    while let Ok(mut e) = est_rx.pop() {
+                        e.encoder_in = f64::from_bits(encoder_bits.load(Ordering::Relaxed));
+                        if let Some(ev) = e.event {
+                            let id = match ev {
+                                Event::ZuptDone { id, .. } | Event::PositionSet { id } => id,
+                            };
+                            if let Some(tx) = lock(&pending).remove(&id) {
+                                let _ = tx.send(ev);
+                            }
                         }
+                        let _ = stream.send(e);
+                        last = Some(e);
                     }
-                    let _ = stream.send(e);
-                    last = Some(e);
+                    if last.is_some() {
+                        latest_tx.send_replace(last);
+                    }
+                    std::thread::park_timeout(Duration::from_millis(20));
                 }
-                if last.is_some() {
-                    latest_tx.send_replace(last);
-                }
-                std::thread::park_timeout(Duration::from_millis(20));
-            }
-        })?
+            })?
     };
     let shared = Arc::new(SamplerShared::default());
     let sampler = Sampler::spawn(
-        SamplerParts { das, engine, commands: cmd_rx, estimates: est_tx, notify: bridge.thread().clone() },
+        SamplerParts {
+            das,
+            engine,
+            commands: cmd_rx,
+            estimates: est_tx,
+            notify: bridge.thread().clone(),
+        },
         shared.clone(),
         cfg.rt.clone(),
     )?;
-    store.save(&persisted).map_err(|e| anyhow::anyhow!("state: {e}"))?;
+    store
+        .save(&persisted)
+        .map_err(|e| anyhow::anyhow!("state: {e}"))?;
 
     let core = Arc::new(Core {
         table,
@@ -524,7 +648,9 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
 
     // Wait for the set-up's homing before taking requests.
     if core.cfg.table_setup {
-        core.wait_table().await.map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
+        core.wait_table()
+            .await
+            .map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
     }
     // Encoder polling, so every sample carries the truth beside the estimate.
     {
@@ -551,7 +677,11 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
 /// Runs the daemon on `listener` until `shutdown`: starts the core, serves, tells
 /// systemd when ready, pings the watchdog only while the sampling loop advances,
 /// and on shutdown stops the table, ends every stream and the sampling thread.
-pub async fn run(cfg: Config, listener: tokio::net::TcpListener, shutdown: CancellationToken) -> anyhow::Result<()> {
+pub async fn run(
+    cfg: Config,
+    listener: tokio::net::TcpListener,
+    shutdown: CancellationToken,
+) -> anyhow::Result<()> {
     let core = start(cfg).await?;
     {
         let (outer, inner) = (shutdown.clone(), core.shutdown.clone());

@@ -19,7 +19,9 @@ pub struct StateStore {
 
 impl StateStore {
     pub fn new(dir: &Path) -> Self {
-        Self { path: dir.join("calibration.json") }
+        Self {
+            path: dir.join("calibration.json"),
+        }
     }
 
     pub fn path(&self) -> &Path {
@@ -29,7 +31,9 @@ impl StateStore {
     /// `Ok(None)` when nothing was saved yet; a damaged file is an error naming it.
     pub fn load(&self) -> Result<Option<PersistedState>, String> {
         match std::fs::read_to_string(&self.path) {
-            Ok(t) => serde_json::from_str(&t).map(Some).map_err(|e| format!("{}: {e}", self.path.display())),
+            Ok(t) => serde_json::from_str(&t)
+                .map(Some)
+                .map_err(|e| format!("{}: {e}", self.path.display())),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(format!("{}: {e}", self.path.display())),
         }
@@ -41,7 +45,12 @@ impl StateStore {
         std::fs::create_dir_all(dir).map_err(e)?;
         let tmp = self.path.with_extension("json.tmp");
         let mut f = std::fs::File::create(&tmp).map_err(e)?;
-        f.write_all(serde_json::to_string_pretty(s).map_err(|x| x.to_string())?.as_bytes()).map_err(e)?;
+        f.write_all(
+            serde_json::to_string_pretty(s)
+                .map_err(|x| x.to_string())?
+                .as_bytes(),
+        )
+        .map_err(e)?;
         f.sync_all().map_err(e)?;
         std::fs::rename(&tmp, &self.path).map_err(e)?;
         if let Ok(d) = std::fs::File::open(dir) {

@@ -100,6 +100,12 @@ pub trait Das: Send {
     /// Sets the rate; returns the rate the hardware will actually run at.
     fn configure(&mut self, rate_hz: f64) -> Result<f64, DasError>;
 
+    /// Whether `configure(rate_hz)` would succeed, without touching the hardware.
+    fn check_rate(&self, rate_hz: f64) -> Result<(), DasError> {
+        let _ = rate_hz;
+        Ok(())
+    }
+
     /// Starts conversions.
     fn start(&mut self) -> Result<(), DasError>;
 
@@ -141,9 +147,17 @@ pub trait Das: Send {
     }
 
     /// ADC calibration (two phases, §6.1), where the DAS has one.
-    fn calibrate_adc(&mut self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, DasError> {
+    fn calibrate_adc(
+        &mut self,
+        phase: AdcPhase,
+        input_v: Option<f64>,
+        save: bool,
+    ) -> Result<AdcReadback, DasError> {
         let _ = (phase, input_v, save);
-        Err(DasError::new(DasErrorKind::InvalidConfiguration, format!("the {} DAS has no ADC calibration", self.info().profile)))
+        Err(DasError::new(
+            DasErrorKind::InvalidConfiguration,
+            format!("the {} DAS has no ADC calibration", self.info().profile),
+        ))
     }
 }
 
@@ -166,6 +180,9 @@ impl<D: Das + ?Sized> Das for Box<D> {
     fn configure(&mut self, rate_hz: f64) -> Result<f64, DasError> {
         (**self).configure(rate_hz)
     }
+    fn check_rate(&self, rate_hz: f64) -> Result<(), DasError> {
+        (**self).check_rate(rate_hz)
+    }
     fn start(&mut self) -> Result<(), DasError> {
         (**self).start()
     }
@@ -187,7 +204,12 @@ impl<D: Das + ?Sized> Das for Box<D> {
     fn skip(&mut self, n: u64) -> Result<(), DasError> {
         (**self).skip(n)
     }
-    fn calibrate_adc(&mut self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, DasError> {
+    fn calibrate_adc(
+        &mut self,
+        phase: AdcPhase,
+        input_v: Option<f64>,
+        save: bool,
+    ) -> Result<AdcReadback, DasError> {
         (**self).calibrate_adc(phase, input_v, save)
     }
 }

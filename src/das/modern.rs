@@ -70,18 +70,28 @@ impl ModernDas {
     }
 }
 
+/// Whether the profile can produce `rate_hz` (output rate, at most 20 kHz / 4).
+pub fn check_rate(rate_hz: f64) -> Result<(), DasError> {
+    let max = RAW_RATE_MAX_HZ / DECIMATION as f64;
+    if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= max) {
+        return Err(DasError::new(
+            DasErrorKind::InvalidConfiguration,
+            format!(
+                "rate_hz = {rate_hz}: the modern profile's output rate must be in (0, {max}] Hz (20 kHz raw, 4:1)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl Das for ModernDas {
+    fn check_rate(&self, rate_hz: f64) -> Result<(), DasError> {
+        check_rate(rate_hz)
+    }
+
     /// `rate_hz` is the output rate; the converter runs at 4× it, at most 20 kHz.
     fn configure(&mut self, rate_hz: f64) -> Result<f64, DasError> {
-        let max = RAW_RATE_MAX_HZ / DECIMATION as f64;
-        if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= max) {
-            return Err(DasError::new(
-                DasErrorKind::InvalidConfiguration,
-                format!(
-                    "rate_hz = {rate_hz}: the modern profile's output rate must be in (0, {max}] Hz (20 kHz raw, 4:1)"
-                ),
-            ));
-        }
+        check_rate(rate_hz)?;
         let raw = rate_hz * DECIMATION as f64;
         let Some(motion) = self.motion.take() else {
             return Err(DasError::new(
@@ -89,12 +99,16 @@ impl Das for ModernDas {
                 "the modern DAS can be configured once",
             ));
         };
-        self.fe = Some(FrontEnd::new(
+        let t0 = self
+            .origin
+            .map_or(0.0, |(e, d)| (e.elapsed().as_secs_f64() - d).max(0.0));
+        self.fe = Some(FrontEnd::starting_at(
             motion,
             self.sensor.clone(),
             self.analog.clone(),
             1.0 / raw,
             self.seed,
+            t0,
         )?);
         self.rate_hz = rate_hz;
         Ok(rate_hz)

@@ -30,15 +30,25 @@ fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
     if core.cfg.tokens.is_empty() {
         return match req.remote_addr() {
             Some(a) if a.ip().is_loopback() => Ok(()),
-            Some(a) => Err(Status::permission_denied(format!("{a}: operator RPCs are served to loopback peers only"))),
-            None => Err(Status::permission_denied("operator RPCs need a known loopback peer")),
+            Some(a) => Err(Status::permission_denied(format!(
+                "{a}: operator RPCs are served to loopback peers only"
+            ))),
+            None => Err(Status::permission_denied(
+                "operator RPCs need a known loopback peer",
+            )),
         };
     }
-    let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
+    let given = req
+        .metadata()
+        .get("authorization")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
     match given {
         Some(t) if core.cfg.tokens.iter().any(|k| k == t) => Ok(()),
         Some(_) => Err(Status::unauthenticated("operator token not recognised")),
-        None => Err(Status::unauthenticated("operator RPC: send 'authorization: Bearer <token>'")),
+        None => Err(Status::unauthenticated(
+            "operator RPC: send 'authorization: Bearer <token>'",
+        )),
     }
 }
 
@@ -78,7 +88,12 @@ fn table_status(r: TableReport) -> pb::TableStatus {
     }
     pb::TableStatus {
         encoder_in: r.encoder_in,
-        mode: if s.has(TableStatusWord::CONTOUR_MODE) { "contour" } else { "point-to-point" }.into(),
+        mode: if s.has(TableStatusWord::CONTOUR_MODE) {
+            "contour"
+        } else {
+            "point-to-point"
+        }
+        .into(),
         ready: s.ready(),
         moving: s.moving(),
         homed: s.has(TableStatusWord::HOMED),
@@ -114,10 +129,18 @@ impl Drop for Subscriber {
 impl pb::position_service_server::PositionService for Api {
     type StreamPositionStream = BoxStream<pb::PositionBatch>;
 
-    async fn stream_position(&self, req: Request<pb::StreamPositionRequest>) -> Result<Response<Self::StreamPositionStream>, Status> {
+    async fn stream_position(
+        &self,
+        req: Request<pb::StreamPositionRequest>,
+    ) -> Result<Response<Self::StreamPositionStream>, Status> {
         let r = req.into_inner();
         if !(r.max_rate_hz.is_finite() && r.max_rate_hz >= 0.0) {
-            return Err(invalid("max_rate_hz", r.max_rate_hz, "must be 0 (every sample) or positive").into());
+            return Err(invalid(
+                "max_rate_hz",
+                r.max_rate_hz,
+                "must be 0 (every sample) or positive",
+            )
+            .into());
         }
         if r.batch_size > 10_000 {
             return Err(invalid("batch_size", r.batch_size, "at most 10000").into());
@@ -128,7 +151,11 @@ impl pb::position_service_server::PositionService for Api {
             Err(_) => return Err(invalid("lag_policy", r.lag_policy, "unknown policy").into()),
         };
         let batch = r.batch_size.max(1) as usize;
-        let min_dt = if r.max_rate_hz > 0.0 { 1.0 / r.max_rate_hz } else { 0.0 };
+        let min_dt = if r.max_rate_hz > 0.0 {
+            1.0 / r.max_rate_hz
+        } else {
+            0.0
+        };
         let core = self.0.clone();
         core.subscribers.fetch_add(1, Ordering::Relaxed);
         let guard = Subscriber(core.clone());
@@ -146,15 +173,27 @@ impl pb::position_service_server::PositionService for Api {
                 };
                 match e {
                     Ok(e) => {
-                        if e.sample_time_s + 1e-12 < next_t {
-                            continue; // decimated, as asked
+                        if min_dt > 0.0 {
+                            if e.sample_time_s + 1e-9 < next_t {
+                                continue; // decimated, as asked
+                            }
+                            next_t = if next_t.is_finite() {
+                                next_t + min_dt
+                            } else {
+                                e.sample_time_s + min_dt
+                            };
+                            if next_t <= e.sample_time_s {
+                                next_t = e.sample_time_s + min_dt;
+                            }
                         }
-                        next_t = if min_dt > 0.0 { next_t.max(e.sample_time_s - min_dt) + min_dt } else { 0.0 };
                         buf.push(sample(&e));
                         if buf.len() < batch {
                             continue;
                         }
-                        let msg = pb::PositionBatch { samples: std::mem::replace(&mut buf, Vec::with_capacity(batch)), gap_count: gap };
+                        let msg = pb::PositionBatch {
+                            samples: std::mem::replace(&mut buf, Vec::with_capacity(batch)),
+                            gap_count: gap,
+                        };
                         let n = msg.samples.len() as u64;
                         if lossless {
                             tokio::select! {
@@ -175,20 +214,39 @@ impl pb::position_service_server::PositionService for Api {
                 }
             }
         });
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(out))))
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(out),
+        )))
     }
 
-    async fn get_position(&self, _: Request<pb::GetPositionRequest>) -> Result<Response<pb::PositionSample>, Status> {
-        self.0.latest().map(|e| Response::new(sample(&e))).ok_or_else(|| Status::unavailable("no sample yet"))
+    async fn get_position(
+        &self,
+        _: Request<pb::GetPositionRequest>,
+    ) -> Result<Response<pb::PositionSample>, Status> {
+        self.0
+            .latest()
+            .map(|e| Response::new(sample(&e)))
+            .ok_or_else(|| Status::unavailable("no sample yet"))
     }
 
-    async fn zupt(&self, req: Request<pb::ZuptRequest>) -> Result<Response<pb::ZuptResponse>, Status> {
+    async fn zupt(
+        &self,
+        req: Request<pb::ZuptRequest>,
+    ) -> Result<Response<pb::ZuptResponse>, Status> {
         authorize(&self.0, &req)?;
-        let (bias_g, position_correction_in, samples) = self.0.zupt(req.into_inner().samples).await?;
-        Ok(Response::new(pb::ZuptResponse { bias_g, position_correction_in, samples }))
+        let (bias_g, position_correction_in, samples) =
+            self.0.zupt(req.into_inner().samples).await?;
+        Ok(Response::new(pb::ZuptResponse {
+            bias_g,
+            position_correction_in,
+            samples,
+        }))
     }
 
-    async fn set_position(&self, req: Request<pb::SetPositionRequest>) -> Result<Response<pb::SetPositionResponse>, Status> {
+    async fn set_position(
+        &self,
+        req: Request<pb::SetPositionRequest>,
+    ) -> Result<Response<pb::SetPositionResponse>, Status> {
         authorize(&self.0, &req)?;
         self.0.set_position(req.into_inner().position_in).await?;
         Ok(Response::new(pb::SetPositionResponse {}))
@@ -226,10 +284,15 @@ impl pb::calibration_service_server::CalibrationService for Api {
                 let _ = tx.send(Err(Status::from(e))).await;
             }
         });
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(out))))
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(out),
+        )))
     }
 
-    async fn calibrate_adc(&self, req: Request<pb::CalibrateAdcRequest>) -> Result<Response<pb::CalibrateAdcResponse>, Status> {
+    async fn calibrate_adc(
+        &self,
+        req: Request<pb::CalibrateAdcRequest>,
+    ) -> Result<Response<pb::CalibrateAdcResponse>, Status> {
         authorize(&self.0, &req)?;
         let r = req.into_inner();
         let phase = match pb::AdcPhase::try_from(r.phase) {
@@ -239,26 +302,44 @@ impl pb::calibration_service_server::CalibrationService for Api {
         };
         let input = (r.input_v != 0.0).then_some(r.input_v);
         let rb = self.0.calibrate_adc(phase, input, r.save).await?;
-        Ok(Response::new(pb::CalibrateAdcResponse { reading_a_v: rb.reading_a_v, reading_b_v: rb.reading_b_v, nv_writes: rb.nv_writes }))
+        Ok(Response::new(pb::CalibrateAdcResponse {
+            reading_a_v: rb.reading_a_v,
+            reading_b_v: rb.reading_b_v,
+            nv_writes: rb.nv_writes,
+        }))
     }
 
-    async fn get_calibration(&self, _: Request<pb::GetCalibrationRequest>) -> Result<Response<pb::Calibration>, Status> {
+    async fn get_calibration(
+        &self,
+        _: Request<pb::GetCalibrationRequest>,
+    ) -> Result<Response<pb::Calibration>, Status> {
         Ok(Response::new(calibration(&self.0.calibration())))
     }
 
-    async fn set_integration_method(&self, req: Request<pb::SetIntegrationMethodRequest>) -> Result<Response<pb::Calibration>, Status> {
+    async fn set_integration_method(
+        &self,
+        req: Request<pb::SetIntegrationMethodRequest>,
+    ) -> Result<Response<pb::Calibration>, Status> {
         authorize(&self.0, &req)?;
         let p = self.0.set_method(&req.into_inner().method)?;
         Ok(Response::new(calibration(&p)))
     }
 
-    async fn set_sampling_rate(&self, req: Request<pb::SetSamplingRateRequest>) -> Result<Response<pb::SetSamplingRateResponse>, Status> {
+    async fn set_sampling_rate(
+        &self,
+        req: Request<pb::SetSamplingRateRequest>,
+    ) -> Result<Response<pb::SetSamplingRateResponse>, Status> {
         authorize(&self.0, &req)?;
         let actual_rate_hz = self.0.set_rate(req.into_inner().rate_hz).await?;
-        Ok(Response::new(pb::SetSamplingRateResponse { actual_rate_hz }))
+        Ok(Response::new(pb::SetSamplingRateResponse {
+            actual_rate_hz,
+        }))
     }
 
-    async fn get_config(&self, _: Request<pb::GetConfigRequest>) -> Result<Response<pb::Config>, Status> {
+    async fn get_config(
+        &self,
+        _: Request<pb::GetConfigRequest>,
+    ) -> Result<Response<pb::Config>, Status> {
         let c = &self.0.cfg;
         let info = self.0.das_info();
         Ok(Response::new(pb::Config {
@@ -286,42 +367,71 @@ fn progress(p: CalibrationStep) -> pb::CalibrationProgress {
 
 #[tonic::async_trait]
 impl pb::table_service_server::TableService for Api {
-    async fn home(&self, req: Request<pb::HomeRequest>) -> Result<Response<pb::TableStatus>, Status> {
+    async fn home(
+        &self,
+        req: Request<pb::HomeRequest>,
+    ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        Ok(Response::new(table_status(self.0.home(!req.into_inner().no_wait).await?)))
+        Ok(Response::new(table_status(
+            self.0.home(!req.into_inner().no_wait).await?,
+        )))
     }
 
-    async fn move_absolute(&self, req: Request<pb::MoveAbsoluteRequest>) -> Result<Response<pb::TableStatus>, Status> {
-        authorize(&self.0, &req)?;
-        let r = req.into_inner();
-        Ok(Response::new(table_status(self.0.move_absolute(r.position_in, !r.no_wait).await?)))
-    }
-
-    async fn move_incremental(&self, req: Request<pb::MoveIncrementalRequest>) -> Result<Response<pb::TableStatus>, Status> {
-        authorize(&self.0, &req)?;
-        let r = req.into_inner();
-        Ok(Response::new(table_status(self.0.move_incremental(r.distance_in, !r.no_wait).await?)))
-    }
-
-    async fn contour(&self, req: Request<pb::ContourRequest>) -> Result<Response<pb::TableStatus>, Status> {
+    async fn move_absolute(
+        &self,
+        req: Request<pb::MoveAbsoluteRequest>,
+    ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
         let r = req.into_inner();
-        Ok(Response::new(table_status(self.0.contour(&r.frames, !r.no_wait).await?)))
+        Ok(Response::new(table_status(
+            self.0.move_absolute(r.position_in, !r.no_wait).await?,
+        )))
     }
 
-    async fn abort(&self, req: Request<pb::AbortRequest>) -> Result<Response<pb::TableStatus>, Status> {
+    async fn move_incremental(
+        &self,
+        req: Request<pb::MoveIncrementalRequest>,
+    ) -> Result<Response<pb::TableStatus>, Status> {
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        Ok(Response::new(table_status(
+            self.0.move_incremental(r.distance_in, !r.no_wait).await?,
+        )))
+    }
+
+    async fn contour(
+        &self,
+        req: Request<pb::ContourRequest>,
+    ) -> Result<Response<pb::TableStatus>, Status> {
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        Ok(Response::new(table_status(
+            self.0.contour(&r.frames, !r.no_wait).await?,
+        )))
+    }
+
+    async fn abort(
+        &self,
+        req: Request<pb::AbortRequest>,
+    ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
         Ok(Response::new(table_status(self.0.abort().await?)))
     }
 
-    async fn get_table_status(&self, _: Request<pb::GetTableStatusRequest>) -> Result<Response<pb::TableStatus>, Status> {
+    async fn get_table_status(
+        &self,
+        _: Request<pb::GetTableStatusRequest>,
+    ) -> Result<Response<pb::TableStatus>, Status> {
         Ok(Response::new(table_status(self.0.table_report().await?)))
     }
 }
 
 #[tonic::async_trait]
 impl pb::system_service_server::SystemService for Api {
-    async fn get_status(&self, _: Request<pb::GetStatusRequest>) -> Result<Response<pb::SystemStatus>, Status> {
+    async fn get_status(
+        &self,
+        _: Request<pb::GetStatusRequest>,
+    ) -> Result<Response<pb::SystemStatus>, Status> {
         let c = &self.0;
         let sh = &c.shared;
         let info = c.das_info();
@@ -351,8 +461,16 @@ impl pb::system_service_server::SystemService for Api {
 /// Serves the API, health and reflection on `listener` until `shutdown`.
 pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
     let (health, health_svc) = tonic_health::server::health_reporter();
-    for name in ["iar.v1.PositionService", "iar.v1.CalibrationService", "iar.v1.TableService", "iar.v1.SystemService", ""] {
-        health.set_service_status(name, tonic_health::ServingStatus::Serving).await;
+    for name in [
+        "iar.v1.PositionService",
+        "iar.v1.CalibrationService",
+        "iar.v1.TableService",
+        "iar.v1.SystemService",
+        "",
+    ] {
+        health
+            .set_service_status(name, tonic_health::ServingStatus::Serving)
+            .await;
     }
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
@@ -368,11 +486,18 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .add_service(health_svc)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
-        .add_service(pb::position_service_server::PositionServiceServer::new(api.clone()))
+        .add_service(pb::position_service_server::PositionServiceServer::new(
+            api.clone(),
+        ))
         .add_service(pb::calibration_service_server::CalibrationServiceServer::new(api.clone()))
-        .add_service(pb::table_service_server::TableServiceServer::new(api.clone()))
+        .add_service(pb::table_service_server::TableServiceServer::new(
+            api.clone(),
+        ))
         .add_service(pb::system_service_server::SystemServiceServer::new(api))
-        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .serve_with_incoming_shutdown(
+            tokio_stream::wrappers::TcpListenerStream::new(listener),
+            shutdown.cancelled_owned(),
+        )
         .await?;
     Ok(())
 }

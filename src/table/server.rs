@@ -94,7 +94,11 @@ pub fn spawn_with<T: Transport + 'static>(
         .name("table-sim".into())
         .spawn(move || serve_with(transport, &c, options.char_timing, &s, epoch, trajectory))
         .expect("spawning a thread");
-    SimHandle { controller, stop, thread: Some(thread) }
+    SimHandle {
+        controller,
+        stop,
+        thread: Some(thread),
+    }
 }
 
 /// The serving loop: steps the controller to wall-clock time, passes bytes through
@@ -163,7 +167,10 @@ pub fn serve_with<T: Transport>(
             while c.interrupts() < due {
                 c.step();
                 if let Some(tx) = trajectory.as_mut() {
-                    let p = TrajectoryPoint { interrupt: c.interrupts() - 1, accel_in_s2: c.true_state().accel_in_s2 };
+                    let p = TrajectoryPoint {
+                        interrupt: c.interrupts() - 1,
+                        accel_in_s2: c.true_state().accel_in_s2,
+                    };
                     let _ = tx.push(p);
                 }
             }

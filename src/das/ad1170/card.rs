@@ -24,7 +24,10 @@ pub enum Clock {
     Virtual,
     /// Follows the wall clock: card time = time since `epoch` − `delay`. The delay keeps
     /// the card behind the simulated table whose motion it reads.
-    RealTime { epoch: Instant, delay: std::time::Duration },
+    RealTime {
+        epoch: Instant,
+        delay: std::time::Duration,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -90,7 +93,9 @@ impl EmulatedCard {
         let h = 1.0 / cfg.analog_rate_hz;
         let t0 = match cfg.clock {
             Clock::Virtual => 0.0,
-            Clock::RealTime { epoch, delay } => (epoch.elapsed().as_secs_f64() - delay.as_secs_f64()).max(0.0),
+            Clock::RealTime { epoch, delay } => {
+                (epoch.elapsed().as_secs_f64() - delay.as_secs_f64()).max(0.0)
+            }
         };
         let fe = FrontEnd::starting_at(motion, cfg.sensor, cfg.analog, h, cfg.seed, t0)?;
         let nv = cfg.nv.clone();

@@ -101,6 +101,12 @@ pub fn integration_for_rate(actual_hz: f64) -> Result<(f64, u16), DasError> {
     Ok((tint, (65536.0 - quanta) as u16))
 }
 
+/// Whether the pair can sample at `rate_hz` (counter range and converter timing).
+pub fn check_rate(rate_hz: f64) -> Result<(), DasError> {
+    let r = CounterRate::for_rate(rate_hz)?;
+    integration_for_rate(r.actual_hz).map(|_| ())
+}
+
 pub struct Ad1170Das<P: PortIo> {
     port: P,
     cfg: Ad1170Config,
@@ -294,6 +300,10 @@ impl<P: PortIo> Ad1170Das<P> {
 }
 
 impl<P: PortIo> Das for Ad1170Das<P> {
+    fn check_rate(&self, rate_hz: f64) -> Result<(), DasError> {
+        check_rate(rate_hz)
+    }
+
     fn configure(&mut self, rate_hz: f64) -> Result<f64, DasError> {
         self.setup_defaults()?;
         self.set_rate(rate_hz)
@@ -352,12 +362,21 @@ impl<P: PortIo> Das for Ad1170Das<P> {
         // and the sample clock.
         self.index += n;
         if n % 2 == 1 {
-            self.next = if self.next == Converter::A { Converter::B } else { Converter::A };
+            self.next = if self.next == Converter::A {
+                Converter::B
+            } else {
+                Converter::A
+            };
         }
         Ok(())
     }
 
-    fn calibrate_adc(&mut self, phase: AdcPhase, input_v: Option<f64>, save: bool) -> Result<AdcReadback, DasError> {
+    fn calibrate_adc(
+        &mut self,
+        phase: AdcPhase,
+        input_v: Option<f64>,
+        save: bool,
+    ) -> Result<AdcReadback, DasError> {
         let rate = self.requested_hz;
         let result = match phase {
             AdcPhase::ReferenceApplied => {
@@ -374,7 +393,11 @@ impl<P: PortIo> Das for Ad1170Das<P> {
                 if save {
                     self.sava()?;
                 }
-                AdcReadback { reading_a_v: a, reading_b_v: b, nv_writes: self.port.nv_writes().unwrap_or(0) }
+                AdcReadback {
+                    reading_a_v: a,
+                    reading_b_v: b,
+                    nv_writes: self.port.nv_writes().unwrap_or(0),
+                }
             }
         };
         self.port.set_external_input(None);

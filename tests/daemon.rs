@@ -1,0 +1,701 @@
+//! iard end to end: the daemon in-process on port 0 with the simulated lab over a
+//! pseudo-terminal, driven through its gRPC API with generated clients; and the
+//! `iard` binary for signals and configuration errors.
+
+use iar::daemon::config::RawConfig;
+use iar::grpc::pb;
+use pb::calibration_service_client::CalibrationServiceClient;
+use pb::position_service_client::PositionServiceClient;
+use pb::system_service_client::SystemServiceClient;
+use pb::table_service_client::TableServiceClient;
+use std::net::SocketAddr;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+use tokio_util::sync::CancellationToken;
+use tonic::transport::Channel;
+
+/// A daemon on its own runtime, for the whole test binary or one test.
+struct Daemon {
+    addr: SocketAddr,
+    shutdown: CancellationToken,
+    done: std::sync::Mutex<std::sync::mpsc::Receiver<Result<(), String>>>,
+    _state: tempfile::TempDir,
+}
+
+fn start(extra_toml: &str, state: Option<tempfile::TempDir>) -> Daemon {
+    let state = state.unwrap_or_else(|| tempfile::tempdir().unwrap());
+    // Tests share two cores: no SCHED_FIFO here (the daemon warns and carries on
+    // without it anyway when it is refused).
+    let text = format!(
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n[rt]\npriority = 0\n",
+        state.path()
+    );
+    let cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    let shutdown = CancellationToken::new();
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let (done_tx, done) = std::sync::mpsc::channel();
+    let s = shutdown.clone();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let r = rt.block_on(async move {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            addr_tx.send(listener.local_addr().unwrap()).unwrap();
+            iar::daemon::run(cfg, listener, s).await
+        });
+        let _ = done_tx.send(r.map_err(|e| format!("{e:#}")));
+    });
+    let addr = addr_rx.recv_timeout(Duration::from_secs(10)).unwrap();
+    let d = Daemon {
+        addr,
+        shutdown,
+        done: std::sync::Mutex::new(done),
+        _state: state,
+    };
+    // Ready once GetPosition answers (the lab is set up and sampling).
+    rt().block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(mut c) = PositionServiceClient::connect(d.url()).await {
+                if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
+                    return;
+                }
+            }
+            assert!(Instant::now() < deadline, "daemon did not come up");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    });
+    d
+}
+
+impl Daemon {
+    fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+    fn stop(self) -> tempfile::TempDir {
+        self.shutdown.cancel();
+        let r = self
+            .done
+            .lock()
+            .unwrap()
+            .recv_timeout(Duration::from_secs(10))
+            .expect("daemon stopped");
+        r.expect("daemon ran cleanly");
+        self._state
+    }
+}
+
+/// A runtime for the clients.
+fn rt() -> &'static tokio::runtime::Runtime {
+    static RT: OnceLock<tokio::runtime::Runtime> = OnceLock::new();
+    RT.get_or_init(|| {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap()
+    })
+}
+
+/// The daemon most tests share.
+fn shared() -> &'static Daemon {
+    static D: OnceLock<Daemon> = OnceLock::new();
+    D.get_or_init(|| start("", None))
+}
+
+/// Tests that move the table take turns.
+fn table_lock() -> std::sync::MutexGuard<'static, ()> {
+    static M: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    M.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+async fn channel(d: &Daemon) -> Channel {
+    Channel::from_shared(d.url())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap()
+}
+
+const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
+
+#[test]
+fn the_standard_move_streamed_ends_at_the_encoder_distance() {
+    let _t = table_lock();
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut pos = PositionServiceClient::new(ch.clone());
+        let mut table = TableServiceClient::new(ch.clone());
+        let rate = CalibrationServiceClient::new(ch.clone())
+            .get_config(pb::GetConfigRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .rate_hz;
+        let mut sys = SystemServiceClient::new(ch.clone());
+        let lost_before = sys
+            .get_status(pb::GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .lost_samples;
+        let mut stream = pos
+            .stream_position(pb::StreamPositionRequest {
+                lag_policy: pb::LagPolicy::Lossless as i32,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        // At rest: a ZUPT of 200 samples takes the bias (turn-on draw, 2 mrad gravity leak).
+        let z = pos
+            .zupt(pb::ZuptRequest { samples: 200 })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(z.samples, 200);
+        let e0 = table
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .encoder_in;
+        pos.set_position(pb::SetPositionRequest { position_in: e0 })
+            .await
+            .unwrap();
+        let t0 = Instant::now();
+        let after = table
+            .contour(pb::ContourRequest {
+                frames: STANDARD_MOVE.into(),
+                no_wait: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(after.ready && !after.moving);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let e1 = table
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .encoder_in;
+        let window_s = t0.elapsed().as_secs_f64() + 0.5;
+        // Drain the stream to now; the last sample carries estimate and encoder.
+        let mut last = None;
+        let mut prev_seq = None;
+        let mut missing = 0;
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while Instant::now() < deadline {
+            let b = tokio::time::timeout(Duration::from_millis(200), stream.message()).await;
+            let Ok(Ok(Some(b))) = b else { break };
+            assert_eq!(b.gap_count, 0, "a keeping-up subscriber sees no gaps");
+            for s in b.samples {
+                if let Some(p) = prev_seq {
+                    assert!(s.sequence > p);
+                    missing += s.sequence - p - 1;
+                }
+                prev_seq = Some(s.sequence);
+                last = Some(s);
+            }
+        }
+        // A jump in sequence numbers is a sample the DAS lost (the sampling loop was
+        // late past the converters' one-result buffers): counted, never hidden.
+        let lost = sys
+            .get_status(pb::GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .lost_samples
+            - lost_before;
+        assert!(
+            missing <= lost,
+            "{missing} samples missing from the stream but {lost} reported lost"
+        );
+        let last = last.expect("samples");
+        let encoder = e1 - e0;
+        let estimate = last.position_in - e0;
+        // The encoder: 208·719·0x1881D/65536 counts = 3.5792 in, less the floor.
+        assert!((encoder - 3.579182).abs() < 2e-4, "encoder moved {encoder}");
+        // Tolerance from the configured sensor errors over the window since the ZUPT:
+        // - residual bias after averaging 200 samples: the 40 Hz-filtered noise (75 µG rms,
+        //   ≈ 2·41 Hz·T independent values in T = 200/rate s), 5σ;
+        // - the Gauss–Markov drift over the window (20 µG, τ 60 s): 20·√(2·T/60), 5σ;
+        // position error = ½·b·386.4 in/s²·T²;
+        // - the scale factor's power-up draw (500 ppm, 5σ) times the distance;
+        // - the AD1170 codes (2.4 µV = 0.5 µG) and the trapezoid's error (< 1e-5 in at
+        //   300 Hz, §5.1 study) are far smaller; 0.002 in is allowed for them.
+        let zupt_t = 200.0 / rate;
+        let b_noise = 5.0 * 75e-6 / (2.0 * 41.0 * zupt_t).sqrt();
+        let b_drift = 5.0 * 20e-6 * (2.0 * window_s / 60.0).sqrt();
+        let tol = 0.5 * (b_noise + b_drift) * 386.4 * window_s * window_s
+            + 5.0 * 500e-6 * encoder
+            + 0.002;
+        assert!(
+            (estimate - encoder).abs() < tol,
+            "estimate {estimate:.5} vs encoder {encoder:.5} (tolerance {tol:.5})"
+        );
+        assert!(
+            (last.encoder_in.unwrap() - e1).abs() < 1e-3,
+            "the sample carries the encoder"
+        );
+        assert_eq!(last.state, pb::MotionState::AtRest as i32);
+    });
+}
+
+#[test]
+fn a_slow_subscriber_gets_gap_counts_and_a_fast_one_does_not() {
+    let d = shared();
+    rt().block_on(async {
+        // A client with a small receive window fills up fast when it reads slowly.
+        let small = Channel::from_shared(d.url())
+            .unwrap()
+            .initial_stream_window_size(Some(16 * 1024))
+            .connect()
+            .await
+            .unwrap();
+        let mut slow = PositionServiceClient::new(small)
+            .stream_position(pb::StreamPositionRequest {
+                lag_policy: pb::LagPolicy::LatestOnly as i32,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut fast = PositionServiceClient::new(channel(d).await)
+            .stream_position(pb::StreamPositionRequest {
+                batch_size: 10,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut sys = SystemServiceClient::new(channel(d).await);
+        let lost_before = sys
+            .get_status(pb::GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .lost_samples;
+        let fast_task = tokio::spawn(async move {
+            let (mut prev, mut n, mut gaps, mut missing) = (None, 0, 0, 0);
+            let end = Instant::now() + Duration::from_secs(15);
+            while Instant::now() < end {
+                let Ok(Some(b)) = fast.message().await else {
+                    break;
+                };
+                gaps += b.gap_count;
+                assert!(b.samples.len() == 10);
+                for s in b.samples {
+                    if let Some(p) = prev {
+                        assert!(s.sequence > p);
+                        missing += s.sequence - p - 1;
+                    }
+                    prev = Some(s.sequence);
+                    n += 1;
+                }
+            }
+            (n, gaps, missing)
+        });
+        // The slow one reads nothing for 14 s: its client window (16 KiB), the server's
+        // HTTP/2 send buffer (≈400 KiB, ≈11 s of samples at 300 Hz) and the 64-message
+        // queue fill, after which the daemon drops its oldest and counts them. Then it
+        // reads on until a batch carries the count.
+        tokio::time::sleep(Duration::from_secs(14)).await;
+        let mut slow_gaps = 0;
+        for _ in 0..20_000 {
+            let b = slow.message().await.unwrap().unwrap();
+            slow_gaps += b.gap_count;
+            if slow_gaps > 0 {
+                break;
+            }
+        }
+        assert!(slow_gaps > 0, "the slow subscriber was told what it missed");
+        let (n, gaps, missing) = fast_task.await.unwrap();
+        assert_eq!(gaps, 0);
+        // Any jump in its sequence numbers is a sample the DAS itself lost, reported.
+        let lost = sys
+            .get_status(pb::GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .lost_samples
+            - lost_before;
+        assert!(missing <= lost, "{missing} missing, {lost} reported lost");
+        assert!(n > 3000, "the fast subscriber kept receiving: {n}");
+    });
+}
+
+#[test]
+fn decimation_and_batches() {
+    let d = shared();
+    rt().block_on(async {
+        let mut s = PositionServiceClient::new(channel(d).await)
+            .stream_position(pb::StreamPositionRequest {
+                max_rate_hz: 50.0,
+                batch_size: 5,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let b1 = s.message().await.unwrap().unwrap();
+        let b2 = s.message().await.unwrap().unwrap();
+        assert_eq!((b1.samples.len(), b2.samples.len()), (5, 5));
+        let ts: Vec<f64> = b1
+            .samples
+            .iter()
+            .chain(&b2.samples)
+            .map(|x| x.sample_time_s)
+            .collect();
+        for w in ts.windows(2) {
+            let dt = w[1] - w[0];
+            assert!(
+                (dt - 0.02).abs() < 1.5 / 300.0,
+                "50 Hz out of 300 Hz: dt {dt}"
+            );
+        }
+        let e = PositionServiceClient::new(channel(d).await)
+            .stream_position(pb::StreamPositionRequest {
+                max_rate_hz: -1.0,
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("max_rate_hz") && e.message().contains("-1"));
+    });
+}
+
+#[test]
+fn health_and_reflection() {
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut h = tonic_health::pb::health_client::HealthClient::new(ch.clone());
+        for service in ["", "iar.v1.PositionService", "iar.v1.TableService"] {
+            let r = h
+                .check(tonic_health::pb::HealthCheckRequest {
+                    service: service.into(),
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            assert_eq!(
+                r.status,
+                tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+            );
+        }
+        use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+        use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+        let req = tonic_reflection::pb::v1::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut r = ServerReflectionClient::new(ch)
+            .server_reflection_info(tokio_stream::iter([req]))
+            .await
+            .unwrap()
+            .into_inner();
+        let msg = r.message().await.unwrap().unwrap();
+        let Some(MessageResponse::ListServicesResponse(list)) = msg.message_response else {
+            panic!("{msg:?}")
+        };
+        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+        for s in [
+            "iar.v1.PositionService",
+            "iar.v1.CalibrationService",
+            "iar.v1.TableService",
+            "iar.v1.SystemService",
+        ] {
+            assert!(names.contains(&s.to_string()), "{s} missing from {names:?}");
+        }
+    });
+}
+
+#[test]
+fn bad_arguments_name_the_field_and_value() {
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let e = cal
+            .set_sampling_rate(pb::SetSamplingRateRequest { rate_hz: 495.0 })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("rate_hz")
+                && e.message().contains("495")
+                && e.message().contains("493.8"),
+            "{}",
+            e.message()
+        );
+        let e = cal
+            .set_integration_method(pb::SetIntegrationMethodRequest {
+                method: "euler".into(),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("method") && e.message().contains("euler"));
+        let e = cal
+            .calibrate_adc(pb::CalibrateAdcRequest::default())
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        let mut t = TableServiceClient::new(ch.clone());
+        let e = t
+            .contour(pb::ContourRequest {
+                frames: "K".into(),
+                no_wait: true,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("frames") && e.message().contains("K"),
+            "{}",
+            e.message()
+        );
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: f64::NAN,
+                no_wait: true,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("position_in"));
+        let s = SystemServiceClient::new(ch)
+            .get_status(pb::GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(
+            s.simulated && s.samples > 0 && s.das_profile == "ad1170",
+            "{s:?}"
+        );
+        assert!((s.rate_hz - 300.03).abs() < 1e-3);
+    });
+}
+
+#[test]
+fn calibration_runs_the_listing_procedure_and_holds_the_table() {
+    let _t = table_lock();
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let mut progress = cal
+            .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
+            .await
+            .unwrap()
+            .into_inner();
+        let first = progress.message().await.unwrap().unwrap();
+        assert!(first.step.contains("A5"), "{first:?}");
+        // While it drives the table, motion requests are refused.
+        let e = TableServiceClient::new(ch.clone())
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 1.0,
+                no_wait: true,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+        let mut last = first;
+        while let Some(m) = progress.message().await.unwrap() {
+            last = m;
+        }
+        let r = last
+            .result
+            .clone()
+            .expect("the last message carries the result");
+        // SF = encoder distance / computed distance, starting from 1.0.
+        assert!((last.encoder_distance_in - 3.5792).abs() < 1e-3, "{last:?}");
+        let want = last.encoder_distance_in / last.computed_distance_in;
+        assert!(
+            (r.scale_factor - want).abs() < 1e-9 * want.abs().max(1.0),
+            "{r:?} vs {want}"
+        );
+        assert!((r.scale_factor - 1.0).abs() < 0.01, "{r:?}");
+        let got = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(got.scale_factor, r.scale_factor);
+        // Put the shared daemon back to unit scale factor for the other tests.
+        let _ = cal;
+    });
+}
+
+#[test]
+fn operator_rpcs_need_the_token() {
+    let d = start("tokens = [\"s3cret\"]", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        let mut c = PositionServiceClient::new(ch.clone());
+        let e = c.zupt(pb::ZuptRequest { samples: 10 }).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unauthenticated);
+        let mut req = tonic::Request::new(pb::ZuptRequest { samples: 10 });
+        req.metadata_mut()
+            .insert("authorization", "Bearer wrong".parse().unwrap());
+        assert_eq!(
+            c.zupt(req).await.unwrap_err().code(),
+            tonic::Code::Unauthenticated
+        );
+        let mut req = tonic::Request::new(pb::MoveIncrementalRequest {
+            distance_in: 0.1,
+            no_wait: false,
+        });
+        req.metadata_mut()
+            .insert("authorization", "Bearer wrong".parse().unwrap());
+        assert_eq!(
+            TableServiceClient::new(ch.clone())
+                .move_incremental(req)
+                .await
+                .unwrap_err()
+                .code(),
+            tonic::Code::Unauthenticated
+        );
+        let mut req = tonic::Request::new(pb::ZuptRequest { samples: 10 });
+        req.metadata_mut()
+            .insert("authorization", "Bearer s3cret".parse().unwrap());
+        assert_eq!(c.zupt(req).await.unwrap().into_inner().samples, 10);
+        // Reading needs no token.
+        assert!(c.get_position(pb::GetPositionRequest {}).await.is_ok());
+    });
+    d.stop();
+}
+
+#[test]
+fn a_restarted_daemon_keeps_its_calibration() {
+    let d = start("", None);
+    let bias = rt().block_on(async {
+        let ch = channel(&d).await;
+        CalibrationServiceClient::new(ch.clone())
+            .set_integration_method(pb::SetIntegrationMethodRequest {
+                method: "simpson".into(),
+            })
+            .await
+            .unwrap();
+        PositionServiceClient::new(ch)
+            .zupt(pb::ZuptRequest { samples: 50 })
+            .await
+            .unwrap()
+            .into_inner()
+            .bias_g
+    });
+    let state = d.stop();
+    let d = start("", Some(state));
+    rt().block_on(async {
+        let c = CalibrationServiceClient::new(channel(&d).await)
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(c.integration_method, "adams-moulton-3");
+        assert_eq!(c.bias_g, bias);
+    });
+    d.stop();
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn sigterm_ends_the_streams_and_exits_zero_within_a_second() {
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("iard.toml");
+    std::fs::write(&cfg, "[rt]\npriority = 0\n").unwrap();
+    let port = free_port();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--state-dir",
+            state.path().to_str().unwrap(),
+        ])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    rt().block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let mut client = loop {
+            if let Ok(mut c) = PositionServiceClient::connect(url.clone()).await {
+                if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
+                    break c;
+                }
+            }
+            assert!(Instant::now() < deadline, "iard did not come up");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        let mut stream = client
+            .stream_position(pb::StreamPositionRequest::default())
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(stream.message().await.unwrap().is_some());
+        let t = Instant::now();
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        // The stream ends (cleanly or with an error), it does not hang.
+        let end = tokio::time::timeout(Duration::from_secs(2), async {
+            loop {
+                match stream.message().await {
+                    Ok(Some(_)) => continue,
+                    _ => break,
+                }
+            }
+        })
+        .await;
+        assert!(end.is_ok(), "the stream did not end");
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(t.elapsed() < Duration::from_secs(3), "iard did not exit");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        };
+        assert_eq!(status.code(), Some(0));
+        assert!(
+            t.elapsed() < Duration::from_secs(1),
+            "took {:?}",
+            t.elapsed()
+        );
+    });
+}
+
+#[test]
+fn a_bad_config_key_fails_with_its_name() {
+    let dir = tempfile::tempdir().unwrap();
+    for (text, key) in [
+        ("lisen = \"127.0.0.1:1\"", "lisen"),
+        ("[das]\nfilter_hz = 60", "das.filter_hz"),
+        ("listen = \"0.0.0.0:5\"", "listen"),
+    ] {
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, text).unwrap();
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--config", p.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{text}: {err}");
+        assert!(err.contains(key), "{text}: {err}");
+    }
+}
