@@ -195,8 +195,9 @@ impl Sampler {
                 let rate = parts.das.info().rate_hz;
                 let period = 1.0 / rate;
                 let buffered = parts.das.buffered_samples();
+                let window = parts.das.read_window_s();
                 shared.running.store(true, Ordering::Relaxed);
-                let err = run_loop(&mut parts, &shared, &s, period, buffered);
+                let err = run_loop(&mut parts, &shared, &s, period, buffered, window);
                 shared.running.store(false, Ordering::Relaxed);
                 let _ = parts.das.stop();
                 if err.is_some() {
@@ -232,15 +233,19 @@ fn run_loop(
     stop: &AtomicBool,
     period: f64,
     buffered: u64,
+    window: f64,
 ) -> Option<DasError> {
     let mut origin: Option<(Instant, f64)> = None;
+    // Wake a little after each sample is due, well inside the converters' read window.
+    let offset = (0.25 * period).min(200e-6).min(window / 4.0);
     let mut next_time = period;
     while !stop.load(Ordering::Relaxed) {
         while let Ok(c) = parts.commands.pop() {
             parts.engine.apply(c);
         }
         if let Some((w0, t0)) = origin {
-            let deadline = w0 + Duration::from_secs_f64((next_time - t0).max(0.0));
+            // A little after the sample is due, inside the converters' read window.
+            let deadline = w0 + Duration::from_secs_f64((next_time - t0).max(0.0) + offset);
             let now = Instant::now();
             if now < deadline {
                 std::thread::sleep(deadline - now);
@@ -251,8 +256,19 @@ fn run_loop(
             if behind >= 1 {
                 shared.late_wakeups.fetch_add(1, Ordering::Relaxed);
             }
-            if behind > buffered {
-                let lost = behind - buffered;
+            // One result per converter: a converter's result is gone once its read window
+            // has passed, and it then offers the one two samples later.
+            let lost = if buffered == 2 {
+                let over = late.as_secs_f64() + offset - window;
+                if over > 0.0 {
+                    2 * (over / (2.0 * period)).ceil() as u64
+                } else {
+                    0
+                }
+            } else {
+                behind.saturating_sub(buffered)
+            };
+            if lost > 0 {
                 if let Err(e) = parts.das.skip(lost) {
                     return Some(e);
                 }

@@ -76,8 +76,9 @@ fn setup_sequence_counter_and_eis_as_the_listing() {
         .collect();
     // Each converter gets the listing's set-up in order: RST, SDC|300 ms, SDF (param 1 =
     // 0x0F, 22-bit offset binary), CALDI, NULDI, SCAL; then EIS and SDI 7.
+    // The slot 2/fs holds T(int) + 3 ms + a 1 ms read window (when T(int) stays ≥ 1 ms).
     let slot = 2.0 / actual;
-    let quanta = ((slot - 3e-3 - 50e-6) / 21.333e-6).floor();
+    let quanta = ((slot - 3e-3 - 1e-3) / 21.333e-6).floor();
     let n = (65536.0 - quanta) as u16;
     for base in [0u16, 4] {
         let cmds: Vec<u8> = writes.iter().filter(|w| w.0 == base).map(|w| w.1).collect();
@@ -113,7 +114,7 @@ fn setup_sequence_counter_and_eis_as_the_listing() {
     assert_eq!((writes[low], writes[low + 1]), ((8, 0x0A), (9, 0x1A)));
     // T(int) = (65536 − N)·21.333 µs fits the converter's 2/fs slot with 3 ms to spare.
     assert!((d.tint_s() - quanta * 21.333e-6).abs() < 1e-15);
-    assert!(d.tint_s() + 3e-3 < slot);
+    assert!(d.tint_s() + 3e-3 + 1e-3 <= slot + 1e-12);
 }
 
 #[test]

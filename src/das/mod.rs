@@ -137,6 +137,13 @@ pub trait Das: Send {
         u64::MAX
     }
 
+    /// For a source holding one result per converter (`buffered_samples() == 2`): how
+    /// long after a sample is ready it can still be read before the next conversion
+    /// clears it.
+    fn read_window_s(&self) -> f64 {
+        f64::INFINITY
+    }
+
     /// Accounts for `n` samples the reader was too late for: they are gone, and the
     /// next read returns the one after them. By default they are read and dropped.
     fn skip(&mut self, n: u64) -> Result<(), DasError> {
@@ -203,6 +210,9 @@ impl<D: Das + ?Sized> Das for Box<D> {
     }
     fn skip(&mut self, n: u64) -> Result<(), DasError> {
         (**self).skip(n)
+    }
+    fn read_window_s(&self) -> f64 {
+        (**self).read_window_s()
     }
     fn calibrate_adc(
         &mut self,

@@ -8,6 +8,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod client;
 mod das_cmd;
 mod table_cmd;
 
@@ -15,9 +16,11 @@ mod table_cmd;
 #[command(
     name = "iarctl",
     version,
-    about = "iar tools: the report's studies, benchmarks"
+    about = "iar: the daemon's client, the table and DAS tools, the report's studies, benchmarks"
 )]
 struct Cli {
+    #[command(flatten)]
+    conn: client::Conn,
     #[command(subcommand)]
     command: Command,
 }
@@ -30,7 +33,39 @@ enum Command {
     /// Throughput figures.
     #[command(subcommand)]
     Bench(BenchCommand),
-    /// The Anorad table (the ANORAD.BAS equivalent).
+    /// Live position from the daemon, updating in place.
+    Watch {
+        /// Updates per second.
+        #[arg(long, default_value = "20", allow_hyphen_values = true, value_parser = positive)]
+        rate: f64,
+        /// Exit after this many updates.
+        #[arg(long)]
+        count: Option<u64>,
+    },
+    /// The daemon's status, calibration and configuration.
+    Status,
+    /// Zero-velocity update (the table must be at rest).
+    Zupt {
+        #[arg(long, default_value = "0")]
+        samples: u32,
+    },
+    /// Sets the estimated position.
+    SetPosition {
+        #[arg(value_name = "IN", allow_hyphen_values = true, value_parser = finite)]
+        position_in: f64,
+    },
+    /// Calibration through the daemon.
+    #[command(subcommand)]
+    Calibrate(client::CalibrateCommand),
+    /// Sets the sampling rate (validated for the DAS).
+    SetRate {
+        #[arg(value_name = "HZ", allow_hyphen_values = true, value_parser = positive)]
+        rate_hz: f64,
+    },
+    /// Selects the integrator (trapezoidal, simpson, simpson-1-3, adams-bashforth).
+    SetMethod { method: String },
+    /// The Anorad table (the ANORAD.BAS equivalent): through the daemon, or with
+    /// `--port PATH|sim` directly on a serial line.
     Table(TableArgs),
     /// Records samples from a DAS to a file (1170SAMP, without its 2048-sample limit).
     Record(das_cmd::RecordArgs),
@@ -55,9 +90,10 @@ enum Command {
 
 #[derive(Args)]
 struct TableArgs {
-    /// Serial device of the controller, or `sim` for a simulator in this process.
-    #[arg(long, default_value = "sim")]
-    port: String,
+    /// Serial device of the controller, or `sim` for a simulator in this process;
+    /// without it, the table goes through the daemon.
+    #[arg(long)]
+    port: Option<String>,
     #[arg(long, default_value = "9600", value_parser = clap::value_parser!(u32).range(50..=4_000_000))]
     baud: u32,
     #[arg(long, default_value = "7", value_parser = clap::value_parser!(u8).range(5..=8))]
@@ -74,7 +110,7 @@ struct TableArgs {
 }
 
 #[derive(Subcommand)]
-enum TableCommand {
+pub(crate) enum TableCommand {
     /// Reads the position (Q).
     Position,
     /// Reads the status word (W).
@@ -297,7 +333,17 @@ fn emit<T: serde::Serialize>(
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::Table(args) => table_cmd::run(args)?,
+        Command::Table(args) => match args.port {
+            Some(_) => table_cmd::run(args)?,
+            None => client::table(cli.conn, &args.command)?,
+        },
+        Command::Watch { rate, count } => client::watch(cli.conn, rate, count)?,
+        Command::Status => client::status(cli.conn)?,
+        Command::Zupt { samples } => client::zupt(cli.conn, samples)?,
+        Command::SetPosition { position_in } => client::set_position(cli.conn, position_in)?,
+        Command::Calibrate(c) => client::calibrate(cli.conn, c)?,
+        Command::SetRate { rate_hz } => client::set_rate(cli.conn, rate_hz)?,
+        Command::SetMethod { method } => client::set_method(cli.conn, method)?,
         Command::Record(args) => das_cmd::record(args)?,
         Command::Replay(args) => das_cmd::replay(args)?,
         Command::Adc(args) => das_cmd::adc(args)?,

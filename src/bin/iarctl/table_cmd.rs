@@ -58,7 +58,8 @@ pub fn run(args: TableArgs) -> Result<(), Failure> {
         parity: args.parity.clone(),
         stop_bits: args.stop_bits,
     };
-    let mut conn = connect(&args.port, &settings, DriverConfig::default())?;
+    let port = args.port.clone().unwrap_or_else(|| "sim".into());
+    let mut conn = connect(&port, &settings, DriverConfig::default())?;
     let t = &mut conn.table;
     let timeout = Duration::from_secs_f64(args.timeout);
     match args.command {

@@ -18,8 +18,11 @@ use crate::das::port::{PortError, PortIo};
 use crate::das::{AdcPhase, AdcReadback, Das, DasError, DasErrorKind, DasInfo, Sample};
 use crate::dsp::CounterRate;
 
-/// Time a conversion slot keeps free beyond T(int) + 3 ms.
+/// Time a conversion slot keeps free beyond T(int) + 3 ms, at the least.
 pub const GUARD_S: f64 = 50e-6;
+/// How long a result should stay readable where the rate allows: DATA RDY drops at
+/// the converter's next trigger, so a reader that wakes later than this loses it.
+pub const READ_WINDOW_S: f64 = 1e-3;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Ad1170Config {
@@ -86,7 +89,15 @@ fn port_err(e: PortError) -> DasError {
 pub fn integration_for_rate(actual_hz: f64) -> Result<(f64, u16), DasError> {
     let slot = 2.0 / actual_hz;
     let max_rate = 2.0 / (TINT_MIN_S + COMPUTE_S + GUARD_S);
-    let tmax = (slot - COMPUTE_S - GUARD_S).min(TINT_MAX_S);
+    // Leave the reader a 1 ms window where T(int) can still be ≥ 1 ms; else the guard.
+    let quantised = |t: f64| (t.min(TINT_MAX_S) / EIS_QUANTUM_S).floor() * EIS_QUANTUM_S;
+    let with_window = slot - COMPUTE_S - READ_WINDOW_S;
+    let tmax = if quantised(with_window) >= TINT_MIN_S {
+        with_window
+    } else {
+        slot - COMPUTE_S - GUARD_S
+    }
+    .min(TINT_MAX_S);
     let quanta = (tmax / EIS_QUANTUM_S).floor();
     let tint = quanta * EIS_QUANTUM_S;
     if tint < TINT_MIN_S {
@@ -355,6 +366,12 @@ impl<P: PortIo> Das for Ad1170Das<P> {
     /// One result per converter: a reader more than two samples late loses data.
     fn buffered_samples(&self) -> u64 {
         2
+    }
+
+    fn read_window_s(&self) -> f64 {
+        self.rate.map_or(f64::INFINITY, |r| {
+            2.0 / r.actual_hz - self.tint_s - COMPUTE_S
+        })
     }
 
     fn skip(&mut self, n: u64) -> Result<(), DasError> {

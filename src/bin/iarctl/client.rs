@@ -1,0 +1,380 @@
+//! iarctl as the daemon's client: watch, status, zupt, set-position, calibrate,
+//! set-rate, set-method, and the table through the daemon.
+
+use super::Failure;
+use clap::{Args, Subcommand};
+use iar::grpc::pb;
+use pb::calibration_service_client::CalibrationServiceClient;
+use pb::position_service_client::PositionServiceClient;
+use pb::system_service_client::SystemServiceClient;
+use pb::table_service_client::TableServiceClient;
+use std::io::Write;
+use tonic::transport::Channel;
+
+#[derive(Args, Clone)]
+pub struct Conn {
+    /// The daemon's address.
+    #[arg(
+        long,
+        env = "IAR_ADDR",
+        default_value = "http://127.0.0.1:50051",
+        global = true
+    )]
+    pub addr: String,
+    /// Operator bearer token (for motion and calibration RPCs).
+    #[arg(long, env = "IAR_TOKEN", global = true)]
+    pub token: Option<String>,
+}
+
+#[derive(Subcommand, Clone)]
+pub enum CalibrateCommand {
+    /// The listing's calibrate_QA2000: A5., wait, ZUPT, standard move; SF from the encoder.
+    Accel {
+        #[arg(long, default_value = "0")]
+        zupt_samples: u32,
+    },
+    /// ADC calibration, two phases: `reference` (+5 V applied → ECAL), then `readback`.
+    Adc {
+        #[arg(long, value_parser = ["reference", "readback"])]
+        phase: String,
+        /// Simulated lab: the voltage the lab applies (default 5 V / 2 V).
+        #[arg(long, value_name = "V", allow_hyphen_values = true, value_parser = super::finite)]
+        input: Option<f64>,
+        /// With `readback`: save to the converters' non-volatile memory.
+        #[arg(long)]
+        save: bool,
+    },
+}
+
+impl From<tonic::Status> for Failure {
+    fn from(s: tonic::Status) -> Self {
+        let msg = format!("{:?}: {}", s.code(), s.message());
+        if s.code() == tonic::Code::InvalidArgument {
+            Failure::Usage(msg)
+        } else {
+            Failure::Other(anyhow::anyhow!(msg))
+        }
+    }
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| Failure::Other(e.into()))
+}
+
+async fn connect(c: &Conn) -> Result<Channel, Failure> {
+    let endpoint = Channel::from_shared(c.addr.clone())
+        .map_err(|e| Failure::Usage(format!("invalid value '{}' for '--addr': {e}", c.addr)))?;
+    endpoint
+        .connect()
+        .await
+        .map_err(|e| Failure::Other(anyhow::anyhow!("{}: {e}", c.addr)))
+}
+
+fn req<T>(c: &Conn, msg: T) -> Result<tonic::Request<T>, Failure> {
+    let mut r = tonic::Request::new(msg);
+    if let Some(t) = &c.token {
+        let v = format!("Bearer {t}").parse().map_err(|_| {
+            Failure::Usage("invalid value for '--token': not a header value".into())
+        })?;
+        r.metadata_mut().insert("authorization", v);
+    }
+    Ok(r)
+}
+
+fn state_name(s: i32) -> &'static str {
+    match pb::MotionState::try_from(s) {
+        Ok(pb::MotionState::AtRest) => "at rest",
+        Ok(pb::MotionState::Moving) => "moving",
+        Ok(pb::MotionState::ZuptInProgress) => "ZUPT",
+        Ok(pb::MotionState::Fault) => "FAULT",
+        _ => "?",
+    }
+}
+
+/// Live position, updating in place.
+pub fn watch(c: Conn, rate_hz: f64, count: Option<u64>) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let ch = connect(&c).await?;
+        let mut s = PositionServiceClient::new(ch)
+            .stream_position(pb::StreamPositionRequest { max_rate_hz: rate_hz, batch_size: 1, lag_policy: pb::LagPolicy::LatestOnly as i32 })
+            .await?
+            .into_inner();
+        let (mut n, mut gaps) = (0u64, 0u64);
+        let t0 = std::time::Instant::now();
+        let mut out = std::io::stdout();
+        while let Some(b) = s.message().await? {
+            gaps += b.gap_count;
+            for x in b.samples {
+                n += 1;
+                let enc = x.encoder_in.map_or("   n/a   ".to_string(), |e| format!("{e:9.4}"));
+                let err = x.encoder_in.map_or("   n/a  ".to_string(), |e| format!("{:+8.4}", x.position_in - e));
+                let rate = n as f64 / t0.elapsed().as_secs_f64().max(1e-3);
+                let _ = write!(
+                    out,
+                    "\rposition {:9.4} in  velocity {:+8.3} in/s  encoder {enc} in  error {err} in  {:>7}  {:5.1} Hz  gaps {gaps}   ",
+                    x.position_in,
+                    x.velocity_in_s,
+                    state_name(x.state),
+                    rate
+                );
+                let _ = out.flush();
+                if count.is_some_and(|c| n >= c) {
+                    println!();
+                    return Ok(());
+                }
+            }
+        }
+        println!();
+        Ok(())
+    })
+}
+
+pub fn status(c: Conn) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let ch = connect(&c).await?;
+        let s = SystemServiceClient::new(ch.clone())
+            .get_status(pb::GetStatusRequest {})
+            .await?
+            .into_inner();
+        let cal = CalibrationServiceClient::new(ch.clone())
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await?
+            .into_inner();
+        let cfg = CalibrationServiceClient::new(ch)
+            .get_config(pb::GetConfigRequest {})
+            .await?
+            .into_inner();
+        println!(
+            "das: {} at {:.3} Hz ({}), filter {} Hz, ±{} G",
+            s.das_profile,
+            s.rate_hz,
+            if s.simulated {
+                "simulated lab"
+            } else {
+                "hardware"
+            },
+            cfg.filter_hz,
+            cfg.range_g
+        );
+        println!("table: {}", cfg.table_port);
+        println!(
+            "uptime_s: {:.1}  samples: {}  overruns: {}  lost_samples: {}  subscribers: {}",
+            s.uptime_s, s.samples, s.overruns, s.lost_samples, s.subscribers
+        );
+        println!(
+            "period error p50/p99/p99.9/max: {:.0}/{:.0}/{:.0}/{:.0} µs  realtime priority: {}",
+            s.period_error_p50_us,
+            s.period_error_p99_us,
+            s.period_error_p999_us,
+            s.period_error_max_us,
+            s.realtime_priority
+        );
+        println!(
+            "calibration: SF {:.6}  bias {:+.6} G  B1 {:+.3e} G/s  method {}",
+            cal.scale_factor, cal.bias_g, cal.bias_rate_g_per_s, cal.integration_method
+        );
+        if !s.faults.is_empty() {
+            println!("faults: {}", s.faults.join(", "));
+        }
+        Ok(())
+    })
+}
+
+pub fn zupt(c: Conn, samples: u32) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let r = PositionServiceClient::new(connect(&c).await?)
+            .zupt(req(&c, pb::ZuptRequest { samples })?)
+            .await?
+            .into_inner();
+        println!(
+            "bias_g: {}\nposition_correction_in: {}\nsamples: {}",
+            r.bias_g, r.position_correction_in, r.samples
+        );
+        Ok(())
+    })
+}
+
+pub fn set_position(c: Conn, position_in: f64) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        PositionServiceClient::new(connect(&c).await?)
+            .set_position(req(&c, pb::SetPositionRequest { position_in })?)
+            .await?;
+        println!("position set to {position_in} in");
+        Ok(())
+    })
+}
+
+pub fn set_rate(c: Conn, rate_hz: f64) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let r = CalibrationServiceClient::new(connect(&c).await?)
+            .set_sampling_rate(req(&c, pb::SetSamplingRateRequest { rate_hz })?)
+            .await?
+            .into_inner();
+        println!("actual_rate_hz: {}", r.actual_rate_hz);
+        Ok(())
+    })
+}
+
+pub fn set_method(c: Conn, method: String) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let r = CalibrationServiceClient::new(connect(&c).await?)
+            .set_integration_method(req(&c, pb::SetIntegrationMethodRequest { method })?)
+            .await?
+            .into_inner();
+        println!("integration_method: {}", r.integration_method);
+        Ok(())
+    })
+}
+
+pub fn calibrate(c: Conn, cmd: CalibrateCommand) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let mut cal = CalibrationServiceClient::new(connect(&c).await?);
+        match cmd {
+            CalibrateCommand::Accel { zupt_samples } => {
+                let mut s = cal
+                    .calibrate_accelerometer(req(
+                        &c,
+                        pb::CalibrateAccelerometerRequest { zupt_samples },
+                    )?)
+                    .await?
+                    .into_inner();
+                while let Some(p) = s.message().await? {
+                    println!("[{:3.0}%] {}", p.fraction * 100.0, p.step);
+                    if let Some(r) = p.result {
+                        println!(
+                            "encoder_distance_in: {:.6}\ncomputed_distance_in: {:.6}",
+                            p.encoder_distance_in, p.computed_distance_in
+                        );
+                        println!("scale_factor: {}\nbias_g: {}", r.scale_factor, r.bias_g);
+                    }
+                }
+            }
+            CalibrateCommand::Adc { phase, input, save } => {
+                let phase = if phase == "reference" {
+                    pb::AdcPhase::ReferenceApplied
+                } else {
+                    pb::AdcPhase::Readback
+                };
+                let r = cal
+                    .calibrate_adc(req(
+                        &c,
+                        pb::CalibrateAdcRequest {
+                            phase: phase as i32,
+                            input_v: input.unwrap_or(0.0),
+                            save,
+                        },
+                    )?)
+                    .await?
+                    .into_inner();
+                if phase == pb::AdcPhase::Readback {
+                    println!(
+                        "reading_a_v: {}\nreading_b_v: {}\nnv_writes: {}",
+                        r.reading_a_v, r.reading_b_v, r.nv_writes
+                    );
+                } else {
+                    println!("ECAL done");
+                }
+            }
+        }
+        Ok(())
+    })
+}
+
+fn print_table(s: &pb::TableStatus) {
+    println!(
+        "encoder_in: {:.6}\nmode: {}\nready: {}  moving: {}  homed: {}{}",
+        s.encoder_in,
+        s.mode,
+        s.ready,
+        s.moving,
+        s.homed,
+        if s.faults.is_empty() {
+            String::new()
+        } else {
+            format!("\nfaults: {}", s.faults.join(", "))
+        }
+    );
+}
+
+/// `iarctl table …` without `--port`: through the daemon.
+pub fn table(c: Conn, cmd: &super::TableCommand) -> Result<(), Failure> {
+    use super::TableCommand as T;
+    runtime()?.block_on(async {
+        let mut t = TableServiceClient::new(connect(&c).await?);
+        let s = match cmd {
+            T::Position | T::Status => t
+                .get_table_status(pb::GetTableStatusRequest {})
+                .await?
+                .into_inner(),
+            T::Setup | T::Home => t
+                .home(req(&c, pb::HomeRequest { no_wait: false })?)
+                .await?
+                .into_inner(),
+            T::MoveAbs { position_in } => t
+                .move_absolute(req(
+                    &c,
+                    pb::MoveAbsoluteRequest {
+                        position_in: *position_in,
+                        no_wait: false,
+                    },
+                )?)
+                .await?
+                .into_inner(),
+            T::MoveInc { distance_in } => t
+                .move_incremental(req(
+                    &c,
+                    pb::MoveIncrementalRequest {
+                        distance_in: *distance_in,
+                        no_wait: false,
+                    },
+                )?)
+                .await?
+                .into_inner(),
+            T::Contour { frames } => t
+                .contour(req(
+                    &c,
+                    pb::ContourRequest {
+                        frames: frames.clone(),
+                        no_wait: false,
+                    },
+                )?)
+                .await?
+                .into_inner(),
+            T::StandardMove => {
+                let before = t
+                    .get_table_status(pb::GetTableStatusRequest {})
+                    .await?
+                    .into_inner()
+                    .encoder_in;
+                let start = std::time::Instant::now();
+                let s = t
+                    .contour(req(
+                        &c,
+                        pb::ContourRequest {
+                            frames: iar::table::driver::STANDARD_MOVE.into(),
+                            no_wait: false,
+                        },
+                    )?)
+                    .await?
+                    .into_inner();
+                println!(
+                    "distance_in: {:.6}\nduration_s: {:.3}",
+                    s.encoder_in - before,
+                    start.elapsed().as_secs_f64()
+                );
+                s
+            }
+            T::Abort => t.abort(req(&c, pb::AbortRequest {})?).await?.into_inner(),
+            T::Raw { .. } => {
+                return Err(Failure::Usage(
+                    "'raw' talks to a controller directly: give '--port PATH|sim'".into(),
+                ));
+            }
+        };
+        print_table(&s);
+        Ok(())
+    })
+}
