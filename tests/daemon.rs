@@ -699,3 +699,88 @@ fn a_bad_config_key_fails_with_its_name() {
         assert!(err.contains(key), "{text}: {err}");
     }
 }
+
+// deploy/: the documented configuration is what the daemon accepts and defaults to.
+
+#[test]
+fn deploy_toml_parses_and_matches_the_defaults() {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/iard.toml")).unwrap();
+    let documented = RawConfig::from_toml(&text).unwrap();
+    assert_eq!(
+        documented,
+        RawConfig::default(),
+        "deploy/iard.toml must show every default"
+    );
+    documented.validate().unwrap();
+}
+
+#[test]
+fn the_unit_is_type_notify_with_a_watchdog() {
+    let unit = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/iard.service"))
+        .unwrap();
+    for line in [
+        "Type=notify",
+        "WatchdogSec=",
+        "Restart=on-failure",
+        "LimitRTPRIO=",
+        "LimitMEMLOCK=",
+        "CAP_SYS_NICE",
+        "CAP_IPC_LOCK",
+        "User=iard",
+    ] {
+        assert!(unit.contains(line), "{line} missing");
+    }
+}
+
+fn iarctl(d: &Daemon, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .env("IAR_ADDR", d.url())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn iarctl_drives_the_daemon() {
+    let _t = table_lock();
+    let d = shared();
+    let out = iarctl(d, &["status"]);
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && s.contains("ad1170 at 300.030 Hz (simulated lab)"),
+        "{s}"
+    );
+    let out = iarctl(d, &["zupt", "--samples", "100"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("samples: 100"));
+    let out = iarctl(d, &["table", "standard-move"]);
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // 229 067 whole encoder counts.
+    assert!(
+        s.contains(&format!("distance_in: {:.6}", 229_067.0 / 64_000.0)),
+        "{s}"
+    );
+    let out = iarctl(d, &["watch", "--count", "3", "--rate", "20"]);
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && s.matches("position").count() >= 3 && s.contains("encoder"),
+        "{s}"
+    );
+    let out = iarctl(d, &["set-rate", "495"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("493.8"));
+    let out = iarctl(d, &["table", "move-abs", "20"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("limit"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Back inside the travel for whoever is next.
+    assert!(iarctl(d, &["table", "move-abs", "1"]).status.success());
+}

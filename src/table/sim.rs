@@ -180,7 +180,20 @@ impl Controller {
                 Ok(Command::Address(a)) => self.addressed = a == self.cfg.address,
                 Ok(_) if !self.addressed => {}
                 Ok(c) if c.is_immediate() => self.immediate(c),
-                Ok(c) => self.queue.push_back(c),
+                Ok(c) => {
+                    // A new motion command acknowledges a latched limit fault.
+                    if matches!(
+                        c,
+                        Command::Absolute(_)
+                            | Command::Incremental(_)
+                            | Command::Home
+                            | Command::Interpolate
+                    ) {
+                        self.pos_limit = false;
+                        self.neg_limit = false;
+                    }
+                    self.queue.push_back(c)
+                }
                 Err(e) => {
                     if self.addressed {
                         self.command_error = true;
