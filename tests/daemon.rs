@@ -760,9 +760,20 @@ fn iarctl_drives_the_daemon() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // 229 067 whole encoder counts.
+    // 229 067.68 counts moved; the encoder (floor of the position) shows 229 067 or
+    // 229 068 of them depending on where in a count the table started.
+    let moved: f64 = s
+        .lines()
+        .find_map(|l| l.strip_prefix("distance_in: "))
+        .expect("distance")
+        .trim()
+        .parse()
+        .unwrap();
+    let counts = moved * 64_000.0;
     assert!(
-        s.contains(&format!("distance_in: {:.6}", 229_067.0 / 64_000.0)),
+        [229_067.0, 229_068.0]
+            .iter()
+            .any(|c| (counts - c).abs() < 0.1),
         "{s}"
     );
     let out = iarctl(d, &["watch", "--count", "3", "--rate", "20"]);

@@ -114,6 +114,66 @@ fn calibration(p: &crate::daemon::state::PersistedState) -> pb::Calibration {
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 
+/// One subscriber's position in the broadcast, its decimation and batching.
+struct SubscriberState {
+    rx: tokio::sync::broadcast::Receiver<Estimate>,
+    shutdown: tokio_util::sync::CancellationToken,
+    _guard: Subscriber,
+    gap: u64,
+    next_t: f64,
+    min_dt: f64,
+    batch: usize,
+    lossless: bool,
+}
+
+impl SubscriberState {
+    /// The next batch, or `None` when the daemon shuts down.
+    async fn next_batch(&mut self) -> Option<pb::PositionBatch> {
+        let mut samples = Vec::with_capacity(self.batch);
+        while samples.len() < self.batch {
+            if !self.lossless && samples.is_empty() {
+                // Latest only: skip to the newest batch's worth.
+                while self.rx.len() > self.batch {
+                    match self.rx.try_recv() {
+                        Ok(_) => self.gap += 1,
+                        Err(tokio::sync::broadcast::error::TryRecvError::Lagged(n)) => {
+                            self.gap += n
+                        }
+                        Err(_) => break,
+                    }
+                }
+            }
+            let e = tokio::select! {
+                biased;
+                _ = self.shutdown.cancelled() => return None,
+                r = self.rx.recv() => r,
+            };
+            match e {
+                Ok(e) => {
+                    if self.min_dt > 0.0 {
+                        if e.sample_time_s + 1e-9 < self.next_t {
+                            continue; // decimated, as asked
+                        }
+                        self.next_t = if self.next_t.is_finite() {
+                            self.next_t + self.min_dt
+                        } else {
+                            e.sample_time_s + self.min_dt
+                        };
+                        if self.next_t <= e.sample_time_s {
+                            self.next_t = e.sample_time_s + self.min_dt;
+                        }
+                    }
+                    samples.push(sample(&e));
+                }
+                Err(RecvError::Lagged(n)) => self.gap += n,
+                Err(RecvError::Closed) => return None,
+            }
+        }
+        let gap_count = std::mem::take(&mut self.gap);
+        Some(pb::PositionBatch { samples, gap_count })
+    }
+}
+
 #[derive(Clone)]
 pub struct Api(pub Arc<Core>);
 
@@ -158,65 +218,25 @@ impl pb::position_service_server::PositionService for Api {
         };
         let core = self.0.clone();
         core.subscribers.fetch_add(1, Ordering::Relaxed);
-        let guard = Subscriber(core.clone());
-        let mut rx = core.subscribe();
-        let (tx, out) = tokio::sync::mpsc::channel::<Result<pb::PositionBatch, Status>>(64);
-        tokio::spawn(async move {
-            let _guard = guard;
-            let mut gap: u64 = 0;
-            let mut next_t = f64::NEG_INFINITY;
-            let mut buf = Vec::with_capacity(batch);
-            loop {
-                let e = tokio::select! {
-                    _ = core.shutdown.cancelled() => break,
-                    r = rx.recv() => r,
-                };
-                match e {
-                    Ok(e) => {
-                        if min_dt > 0.0 {
-                            if e.sample_time_s + 1e-9 < next_t {
-                                continue; // decimated, as asked
-                            }
-                            next_t = if next_t.is_finite() {
-                                next_t + min_dt
-                            } else {
-                                e.sample_time_s + min_dt
-                            };
-                            if next_t <= e.sample_time_s {
-                                next_t = e.sample_time_s + min_dt;
-                            }
-                        }
-                        buf.push(sample(&e));
-                        if buf.len() < batch {
-                            continue;
-                        }
-                        let msg = pb::PositionBatch {
-                            samples: std::mem::replace(&mut buf, Vec::with_capacity(batch)),
-                            gap_count: gap,
-                        };
-                        let n = msg.samples.len() as u64;
-                        if lossless {
-                            tokio::select! {
-                                _ = core.shutdown.cancelled() => break,
-                                r = tx.send(Ok(msg)) => if r.is_err() { break },
-                            }
-                            gap = 0;
-                        } else {
-                            match tx.try_send(Ok(msg)) {
-                                Ok(()) => gap = 0,
-                                Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => gap += n,
-                                Err(_) => break,
-                            }
-                        }
-                    }
-                    Err(RecvError::Lagged(n)) => gap += n,
-                    Err(RecvError::Closed) => break,
-                }
-            }
+        // The response stream reads the broadcast directly (no extra task or queue):
+        // tonic pulls as fast as the client's flow control allows; a subscriber that
+        // falls behind the buffer gets `Lagged(n)`, reported as its gap count; with
+        // latest-only it also skips whatever is queued beyond one batch.
+        let st = SubscriberState {
+            rx: core.subscribe(),
+            shutdown: core.shutdown.clone(),
+            _guard: Subscriber(core),
+            gap: 0,
+            next_t: f64::NEG_INFINITY,
+            min_dt,
+            batch,
+            lossless,
+        };
+        let stream = futures_util::stream::unfold(st, |mut st| async move {
+            let b = st.next_batch().await?;
+            Some((Ok(b), st))
         });
-        Ok(Response::new(Box::pin(
-            tokio_stream::wrappers::ReceiverStream::new(out),
-        )))
+        Ok(Response::new(Box::pin(stream)))
     }
 
     async fn get_position(
@@ -483,6 +503,8 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
     let api = Api(core.clone());
     let shutdown = core.shutdown.clone();
     tonic::transport::Server::builder()
+        // Samples are small and latency matters: no Nagle coalescing.
+        .tcp_nodelay(true)
         .add_service(health_svc)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)

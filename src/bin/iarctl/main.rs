@@ -8,6 +8,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod bench_cmd;
 mod client;
 mod das_cmd;
 mod table_cmd;
@@ -195,6 +196,21 @@ enum StudyCommand {
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
+enum DasArg {
+    Ad1170,
+    Modern,
+}
+
+impl From<DasArg> for iar::lab::DasProfile {
+    fn from(d: DasArg) -> Self {
+        match d {
+            DasArg::Ad1170 => iar::lab::DasProfile::Ad1170,
+            DasArg::Modern => iar::lab::DasProfile::Modern,
+        }
+    }
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
 enum SweepArg {
     Bandwidth,
     Rate,
@@ -222,6 +238,31 @@ enum BenchCommand {
         /// Samples per measurement.
         #[arg(long, default_value = "200000", value_parser = clap::value_parser!(u64).range(100..=100_000_000))]
         samples: u64,
+    },
+    /// The sampling loop's period error beside a cyclictest-style baseline, same run.
+    Rt {
+        #[arg(long, default_value = "10", allow_hyphen_values = true, value_parser = positive)]
+        seconds: f64,
+        #[arg(long, value_enum, default_value = "modern")]
+        das: DasArg,
+        /// Sampling (output) rate.
+        #[arg(long, default_value = "5000", allow_hyphen_values = true, value_parser = positive)]
+        rate: f64,
+        /// SCHED_FIFO priority (0: none).
+        #[arg(long, default_value = "80", value_parser = clap::value_parser!(i32).range(0..=99))]
+        priority: i32,
+    },
+    /// Sample-to-client latency and loss with N subscribers on an in-process daemon,
+    /// and the idle RSS of a separate iard.
+    Stream {
+        #[arg(long, default_value = "10", value_parser = clap::value_parser!(u32).range(1..=1000))]
+        subscribers: u32,
+        #[arg(long, default_value = "5000", allow_hyphen_values = true, value_parser = positive)]
+        rate: f64,
+        #[arg(long, default_value = "10", allow_hyphen_values = true, value_parser = positive)]
+        seconds: f64,
+        #[arg(long, value_enum, default_value = "modern")]
+        das: DasArg,
     },
     /// Position queries per second over a pseudo-terminal, with character timing
     /// off (protocol and driver overhead) and on (against the physical 9.17 ms).
@@ -348,6 +389,18 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Replay(args) => das_cmd::replay(args)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Bench(BenchCommand::Das { samples }) => das_cmd::bench(samples)?,
+        Command::Bench(BenchCommand::Rt {
+            seconds,
+            das,
+            rate,
+            priority,
+        }) => bench_cmd::rt(seconds, das.into(), rate, priority)?,
+        Command::Bench(BenchCommand::Stream {
+            subscribers,
+            rate,
+            seconds,
+            das,
+        }) => bench_cmd::stream(subscribers, rate, seconds, das.into())?,
         Command::TableSim {
             char_timing,
             start_in,

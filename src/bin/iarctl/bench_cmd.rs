@@ -1,0 +1,298 @@
+//! `iarctl bench rt` and `iarctl bench stream`: figures printed, nothing asserted.
+
+use super::Failure;
+use iar::daemon::config::RawConfig;
+use iar::engine::{Engine, EngineConfig};
+use iar::grpc::pb;
+use iar::lab::{DasProfile, LabConfig};
+use iar::sampler::{RtConfig, Sampler, SamplerParts, SamplerShared};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+fn other(e: impl std::fmt::Display) -> Failure {
+    Failure::Other(anyhow::anyhow!("{e}"))
+}
+
+fn percentiles(mut v: Vec<f64>) -> (f64, f64, f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0, 0.0, 0.0);
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let at = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    (at(0.5), at(0.99), at(0.999), *v.last().unwrap())
+}
+
+/// Deadline-sleep lateness of a bare loop at `period` — cyclictest's measurement —
+/// on a thread set up like the sampler's.
+fn cyclictest(period: Duration, seconds: f64, rt: &RtConfig) -> Vec<f64> {
+    let rt = rt.clone();
+    std::thread::spawn(move || {
+        // SAFETY: plain libc calls on this thread.
+        unsafe {
+            libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+            if rt.priority > 0 {
+                let p = libc::sched_param {
+                    sched_priority: rt.priority,
+                };
+                libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &p);
+            }
+        }
+        let n = (seconds / period.as_secs_f64()) as usize;
+        let mut late = Vec::with_capacity(n);
+        let start = Instant::now();
+        for k in 1..=n {
+            let deadline = start + period * k as u32;
+            let now = Instant::now();
+            if now < deadline {
+                std::thread::sleep(deadline - now);
+            }
+            late.push(
+                Instant::now()
+                    .saturating_duration_since(deadline)
+                    .as_secs_f64()
+                    * 1e6,
+            );
+        }
+        late
+    })
+    .join()
+    .unwrap_or_default()
+}
+
+pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(), Failure> {
+    let rt = RtConfig {
+        priority,
+        ..RtConfig::default()
+    };
+    let mut lab = iar::lab::build(&LabConfig {
+        das,
+        ..LabConfig::default()
+    })
+    .map_err(other)?;
+    let mut d = lab.das.take().ok_or_else(|| other("no DAS"))?;
+    let actual = d.configure(rate).map_err(|e| other(e.message))?;
+    let (_cmd_tx, cmd_rx) = rtrb::RingBuffer::new(16);
+    let (est_tx, mut est_rx) = rtrb::RingBuffer::new(1 << 16);
+    let shared = Arc::new(SamplerShared::default());
+    let sampler = Sampler::spawn(
+        SamplerParts {
+            das: d,
+            engine: Engine::new(EngineConfig {
+                rate_hz: actual,
+                ..EngineConfig::default()
+            }),
+            commands: cmd_rx,
+            estimates: est_tx,
+            notify: std::thread::current(),
+        },
+        shared.clone(),
+        rt.clone(),
+    )
+    .map_err(other)?;
+    // Drain while it runs, so the ring never fills.
+    let until = Instant::now() + Duration::from_secs_f64(seconds + 2.0);
+    let mut n = 0u64;
+    while Instant::now() < until {
+        while est_rx.pop().is_ok() {
+            n += 1;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (_, err) = sampler.stop();
+    if let Some(e) = err {
+        return Err(other(e.message));
+    }
+    let base = cyclictest(Duration::from_secs_f64(1.0 / actual), seconds, &rt);
+    let (b50, b99, b999, bmax) = percentiles(base);
+    let name = match das {
+        DasProfile::Ad1170 => "emulated AD1170 pair",
+        DasProfile::Modern => "modern profile",
+    };
+    println!(
+        "sampling loop, {name} at {actual:.3} Hz, {n} samples (SCHED_FIFO: {}):",
+        shared.realtime_priority.load(Ordering::Relaxed)
+    );
+    println!(
+        "  period error p50 ≤ {:.0} µs, p99 ≤ {:.0} µs, p99.9 ≤ {:.0} µs, max {:.0} µs (log2 buckets); overruns {}, lost {}, late wake-ups {}",
+        shared.percentile_us(0.5),
+        shared.percentile_us(0.99),
+        shared.percentile_us(0.999),
+        shared.max_error_ns.load(Ordering::Relaxed) as f64 / 1e3,
+        shared.overruns.load(Ordering::Relaxed),
+        shared.lost_samples.load(Ordering::Relaxed),
+        shared.late_wakeups.load(Ordering::Relaxed),
+    );
+    println!("cyclictest-style baseline, same period and priority, same run:");
+    println!(
+        "  wake-up lateness p50 {b50:.0} µs, p99 {b99:.0} µs, p99.9 {b999:.0} µs, max {bmax:.0} µs"
+    );
+    drop(lab);
+    Ok(())
+}
+
+fn rss_kib(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+}
+
+pub fn stream(subscribers: u32, rate: f64, seconds: f64, das: DasProfile) -> Result<(), Failure> {
+    let state = std::env::temp_dir().join(format!("iar-bench-{}", std::process::id()));
+    let profile = match das {
+        DasProfile::Ad1170 => "ad1170",
+        DasProfile::Modern => "modern",
+    };
+    let text = format!(
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n[das]\nprofile = \"{profile}\"\nrate_hz = {rate}\n[stream]\nbuffer_samples = 65536\n",
+        state
+    );
+    let cfg = RawConfig::from_toml(&text)
+        .map_err(other)?
+        .validate()
+        .map_err(other)?;
+    // The daemon on a runtime of its own, as it would be in its own process; the
+    // clients on another.
+    let shutdown = tokio_util::sync::CancellationToken::new();
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let sd = shutdown.clone();
+    let daemon = std::thread::spawn(move || -> Result<(), String> {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(|e| e.to_string())?;
+        rt.block_on(async move {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+                .await
+                .map_err(|e| e.to_string())?;
+            let _ = addr_tx.send(listener.local_addr().map_err(|e| e.to_string())?);
+            iar::daemon::run(cfg, listener, sd)
+                .await
+                .map_err(|e| format!("{e:#}"))
+        })
+    });
+    let addr = addr_rx
+        .recv_timeout(Duration::from_secs(10))
+        .map_err(|_| other("the daemon did not bind"))?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(other)?;
+    let daemon_ref = &daemon;
+    let result = rt.block_on(async move {
+        let url = format!("http://{addr}");
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(mut c) = pb::position_service_client::PositionServiceClient::connect(url.clone()).await {
+                if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
+                    break;
+                }
+            }
+            if daemon_ref.is_finished() {
+                return Err(other("the daemon stopped (see its log)"));
+            }
+            if Instant::now() > deadline {
+                return Err(other("the daemon did not come up"));
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let sys = || pb::system_service_client::SystemServiceClient::connect(url.clone());
+        let lost0 = sys().await.map_err(other)?.get_status(pb::GetStatusRequest {}).await.map_err(other)?.into_inner().lost_samples;
+        let mut tasks = Vec::new();
+        for _ in 0..subscribers {
+            let url = url.clone();
+            tasks.push(tokio::spawn(async move {
+                let ch = tonic::transport::Channel::from_shared(url)
+                    .ok()?
+                    .initial_stream_window_size(Some(1 << 20))
+                    .initial_connection_window_size(Some(1 << 22))
+                    .tcp_nodelay(true)
+                    .connect()
+                    .await
+                    .ok()?;
+                let mut c = pb::position_service_client::PositionServiceClient::new(ch);
+                let mut s = c
+                    .stream_position(pb::StreamPositionRequest { lag_policy: pb::LagPolicy::Lossless as i32, ..Default::default() })
+                    .await
+                    .ok()?
+                    .into_inner();
+                let end = Instant::now() + Duration::from_secs_f64(seconds);
+                let (mut lat, mut gaps, mut missing, mut prev) = (Vec::new(), 0u64, 0u64, None::<u64>);
+                while Instant::now() < end {
+                    let Ok(Some(b)) = s.message().await else { break };
+                    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).ok()?.as_nanos() as i64;
+                    gaps += b.gap_count;
+                    for x in b.samples {
+                        lat.push((now - x.wall_time_unix_ns) as f64 / 1e3);
+                        if let Some(p) = prev {
+                            missing += x.sequence.saturating_sub(p + 1);
+                        }
+                        prev = Some(x.sequence);
+                    }
+                }
+                Some((lat, gaps, missing))
+            }));
+        }
+        let (mut all, mut gaps, mut missing) = (Vec::new(), 0, 0);
+        for t in tasks {
+            if let Ok(Some((l, g, m))) = t.await {
+                all.extend(l);
+                gaps += g;
+                missing += m;
+            }
+        }
+        let st = sys().await.map_err(other)?.get_status(pb::GetStatusRequest {}).await.map_err(other)?.into_inner();
+        let n = all.len();
+        let (p50, p99, p999, max) = percentiles(all);
+        println!("{subscribers} subscribers, {profile} at {:.1} Hz, {seconds} s: {n} samples delivered", st.rate_hz);
+        println!("  sample-to-client latency p50 {p50:.0} µs, p99 {p99:.0} µs, p99.9 {p999:.0} µs, max {max:.0} µs");
+        println!(
+            "  gap counts {gaps}; sequence jumps {missing} against {} samples the DAS lost (reported); overruns {}",
+            st.lost_samples - lost0,
+            st.overruns
+        );
+        Ok::<(), Failure>(())
+    });
+    shutdown.cancel();
+    let _ = daemon.join();
+    let _ = std::fs::remove_dir_all(&state);
+    result?;
+    // Idle RSS of a separate iard process.
+    let exe = std::env::current_exe()
+        .map_err(other)?
+        .with_file_name("iard");
+    if exe.exists() {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .map_err(other)?
+            .local_addr()
+            .map_err(other)?
+            .port();
+        let dir = std::env::temp_dir().join(format!("iar-bench-rss-{}", std::process::id()));
+        let mut child = std::process::Command::new(&exe)
+            .args([
+                "--listen",
+                &format!("127.0.0.1:{port}"),
+                "--state-dir",
+                dir.to_str().unwrap_or("/tmp"),
+            ])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .map_err(other)?;
+        std::thread::sleep(Duration::from_secs(8));
+        let rss = rss_kib(child.id());
+        let _ = child.kill();
+        let _ = child.wait();
+        let _ = std::fs::remove_dir_all(&dir);
+        match rss {
+            Some(k) => println!(
+                "idle iard RSS (simulated lab, 8 s after start): {:.1} MB (target ≤ 30 MB)",
+                k as f64 / 1024.0
+            ),
+            None => println!("idle iard RSS: unavailable"),
+        }
+    }
+    Ok(())
+}
