@@ -285,8 +285,9 @@ mod tests {
 
     #[test]
     fn constant_bias_integrates_to_half_b_t_squared_and_compensation_removes_it() {
-        // 1 mG of uncompensated bias for 2 s: ½·(0.001·386.4)·2² = 0.7728 in (trapezoid is
-        // exact for a constant, less its half-sample start: ½a·(t² − ... ) checked below).
+        // 1 mG of uncompensated bias integrates like any constant acceleration a: with the
+        // trapezoid from zero history p_k = (a/2)·T²·(k² + k + ½) (derived in the dsp
+        // tests for a = 2), here after k = 199 samples.
         let rate = 100.0;
         let mut e = Engine::new(EngineConfig {
             rate_hz: rate,
@@ -297,8 +298,6 @@ mod tests {
             last = e.step(&sample(k, rate, 0.001), 0);
         }
         let a = 0.001 * G_IN_S2;
-        // Trapezoid from zero history: p_k = a·T²·(k² + k + ½)/2... derived in dsp tests
-        // for a = 2; in general p_k = (a/2)·T²·(k² + k + ½) with k = 199.
         let t = 1.0 / rate;
         let want = a / 2.0 * t * t * (199.0f64 * 199.0 + 199.0 + 0.5);
         assert!(
