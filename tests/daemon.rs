@@ -585,6 +585,48 @@ fn a_restarted_daemon_keeps_its_calibration() {
             })
             .await
             .unwrap();
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        // A valid new rate: quantised by the counter (2e6/10000 = 200 Hz exactly) and
+        // persisted; the sampling thread is restarted on it.
+        let r = cal
+            .set_sampling_rate(pb::SetSamplingRateRequest { rate_hz: 200.0 })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(r.actual_rate_hz, 200.0);
+        // ADC calibration in two phases; the simulated lab applies 5 V, then 2 V.
+        let e = cal
+            .calibrate_adc(pb::CalibrateAdcRequest {
+                phase: pb::AdcPhase::ReferenceApplied as i32,
+                ..Default::default()
+            })
+            .await
+            .unwrap();
+        let _ = e;
+        let rb = cal
+            .calibrate_adc(pb::CalibrateAdcRequest {
+                phase: pb::AdcPhase::Readback as i32,
+                save: true,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        // After ECAL on 5 V: 2 V reads back within the ±10 ppm-of-span INL bow (84 µV)
+        // and a few conversion-noise σ (3.5 ppm at T(int) 166.67 ms).
+        for v in [rb.reading_a_v, rb.reading_b_v] {
+            assert!(
+                (v - 2.0).abs() < 84e-6 + 4.0 * 3.5e-6 * 10.0 / 1.96,
+                "{rb:?}"
+            );
+        }
+        assert_eq!(rb.nv_writes, 1);
+        let st = SystemServiceClient::new(ch.clone())
+            .get_status(pb::GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(st.rate_hz, 200.0);
         PositionServiceClient::new(ch)
             .zupt(pb::ZuptRequest { samples: 50 })
             .await
@@ -602,6 +644,7 @@ fn a_restarted_daemon_keeps_its_calibration() {
             .into_inner();
         assert_eq!(c.integration_method, "adams-moulton-3");
         assert_eq!(c.bias_g, bias);
+        assert_eq!(c.rate_hz, 200.0);
     });
     d.stop();
 }

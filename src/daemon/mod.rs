@@ -263,10 +263,17 @@ impl Core {
         })
         .await
         .map_err(|e| CoreError::Unavailable(format!("sampler task: {e}")))?;
-        *guard =
-            Some(restarted.map_err(|e| {
-                CoreError::Unavailable(format!("restarting the sampling thread: {e}"))
-            })?);
+        let restarted = restarted
+            .map_err(|e| CoreError::Unavailable(format!("restarting the sampling thread: {e}")))?;
+        // Answer once sampling has resumed (the converters' start-up takes a while).
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !self.shared.running.load(Ordering::Relaxed)
+            && !restarted.finished()
+            && Instant::now() < deadline
+        {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        *guard = Some(restarted);
         result
     }
 

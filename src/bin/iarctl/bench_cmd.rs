@@ -138,15 +138,21 @@ fn rss_kib(pid: u32) -> Option<u64> {
         .and_then(|v| v.split_whitespace().next()?.parse().ok())
 }
 
-pub fn stream(subscribers: u32, rate: f64, seconds: f64, das: DasProfile) -> Result<(), Failure> {
+pub fn stream(
+    subscribers: u32,
+    rate: f64,
+    seconds: f64,
+    das: DasProfile,
+    priority: i32,
+) -> Result<(), Failure> {
     let state = std::env::temp_dir().join(format!("iar-bench-{}", std::process::id()));
     let profile = match das {
         DasProfile::Ad1170 => "ad1170",
         DasProfile::Modern => "modern",
     };
     let text = format!(
-        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n[das]\nprofile = \"{profile}\"\nrate_hz = {rate}\n[stream]\nbuffer_samples = 65536\n",
-        state
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n[das]\nprofile = \"{profile}\"\nrate_hz = {rate}\n[stream]\nbuffer_samples = 65536\n[rt]\npriority = {}\n",
+        state, priority
     );
     let cfg = RawConfig::from_toml(&text)
         .map_err(other)?

@@ -263,6 +263,9 @@ enum BenchCommand {
         seconds: f64,
         #[arg(long, value_enum, default_value = "modern")]
         das: DasArg,
+        /// The sampling thread's SCHED_FIFO priority (0: none).
+        #[arg(long, default_value = "80", value_parser = clap::value_parser!(i32).range(0..=99))]
+        priority: i32,
     },
     /// Position queries per second over a pseudo-terminal, with character timing
     /// off (protocol and driver overhead) and on (against the physical 9.17 ms).
@@ -400,7 +403,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
             rate,
             seconds,
             das,
-        }) => bench_cmd::stream(subscribers, rate, seconds, das.into())?,
+            priority,
+        }) => bench_cmd::stream(subscribers, rate, seconds, das.into(), priority)?,
         Command::TableSim {
             char_timing,
             start_in,

@@ -273,6 +273,24 @@ impl<P: PortIo> Ad1170Das<P> {
         self.read_converter(c)
     }
 
+    /// A single conversion with a preset integration time (CNVP), as ADCAL's read-back
+    /// uses 166.67 ms (code 5).
+    pub fn convert_preset(&mut self, c: Converter, code: u8) -> Result<(f64, bool), DasError> {
+        self.command(c, op::CNVP | (code & 7), &[])?;
+        self.read_converter(c)
+    }
+
+    /// Back to the sampling set-up without RST (which would restore the non-volatile
+    /// ECAL coefficient over a new, unsaved one).
+    fn restore_sampling(&mut self, rate_hz: f64) -> Result<f64, DasError> {
+        let f = self.cfg.format;
+        self.both(op::SDC | (self.cfg.tcal_code & 7), &[])?;
+        self.both(op::SDF, &[f])?;
+        self.both(op::CALDI, &[])?;
+        self.both(op::NULDI, &[])?;
+        self.set_rate(rate_hz)
+    }
+
     /// ECAL on both (a +5 V reference must be on the input), then SCAL.
     pub fn ecal(&mut self) -> Result<(), DasError> {
         self.both(op::ECAL, &[])?;
@@ -405,8 +423,8 @@ impl<P: PortIo> Das for Ad1170Das<P> {
             AdcPhase::Readback => {
                 self.port.set_external_input(Some(input_v.unwrap_or(2.0)));
                 self.stop_counter()?;
-                let (a, _) = self.convert_once(Converter::A)?;
-                let (b, _) = self.convert_once(Converter::B)?;
+                let (a, _) = self.convert_preset(Converter::A, 5)?;
+                let (b, _) = self.convert_preset(Converter::B, 5)?;
                 if save {
                     self.sava()?;
                 }
@@ -418,9 +436,9 @@ impl<P: PortIo> Das for Ad1170Das<P> {
             }
         };
         self.port.set_external_input(None);
-        // Back to the sampling set-up (ECAL changed SDI/SDC/SDF on the converters).
+        // Back to the sampling set-up (ADCAL changed SDI and SDC on the converters).
         if rate > 0.0 {
-            self.configure(rate)?;
+            self.restore_sampling(rate)?;
         }
         Ok(result)
     }
