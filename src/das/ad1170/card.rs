@@ -287,6 +287,20 @@ impl EmulatedCard {
                 self.now + 1e-3
             };
             self.advance_to(t);
+        } else if waiting {
+            // Real time: a poll loop on the real card spins on the bus; the emulator
+            // sleeps until its next event instead (at most 1 ms), so a waiting driver
+            // does not burn a core the rest of the simulated lab needs.
+            let next = self.next_event_s();
+            let wait = if next.is_finite() {
+                (next - self.now).clamp(0.0, 1e-3)
+            } else {
+                1e-3
+            };
+            if wait > 0.0 {
+                std::thread::sleep(std::time::Duration::from_secs_f64(wait));
+            }
+            self.sync_clock();
         }
         self.chips[chip].status(self.now)
     }
