@@ -21,7 +21,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// The table's acceleration as the accelerometer feels it, from the published
-/// trajectory. Wait-free; never blocks the sampling thread.
+/// trajectory (a wait-free ring). Reading an instant the table has not published yet
+/// waits for it: the DAS read that needs it is allowed to block.
 pub struct TableMotion {
     rx: rtrb::Consumer<TrajectoryPoint>,
     current: TrajectoryPoint,
@@ -42,6 +43,7 @@ impl TableMotion {
 impl MotionSource for TableMotion {
     fn accel_in_s2(&mut self, t_s: f64) -> f64 {
         let k = (t_s / SERVO_INTERRUPT_S).floor().max(0.0) as u64;
+        let mut waited = 0u32;
         while self.current.interrupt < k {
             match self.rx.peek() {
                 Ok(p) if p.interrupt <= k => {
@@ -50,8 +52,15 @@ impl MotionSource for TableMotion {
                 }
                 Ok(_) => break,
                 Err(_) => {
-                    self.underruns.fetch_add(1, Ordering::Relaxed);
-                    break;
+                    // Not published yet (the table's thread is behind): the physical
+                    // motion exists, so wait for it — up to 100 ms, then hold the last
+                    // value and count the underrun.
+                    if waited >= 2000 {
+                        self.underruns.fetch_add(1, Ordering::Relaxed);
+                        break;
+                    }
+                    waited += 1;
+                    std::thread::sleep(std::time::Duration::from_micros(50));
                 }
             }
         }

@@ -235,9 +235,10 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
         let tol = 0.5 * (b_noise + b_drift) * 386.4 * window_s * window_s
             + 5.0 * 500e-6 * encoder
             + 0.002;
+        let lost_now = sys.get_status(pb::GetStatusRequest {}).await.unwrap().into_inner().lost_samples - lost_before;
         assert!(
             (estimate - encoder).abs() < tol,
-            "estimate {estimate:.5} vs encoder {encoder:.5} (tolerance {tol:.5})"
+            "estimate {estimate:.5} vs encoder {encoder:.5} (tolerance {tol:.5}; {lost_now} samples lost meanwhile)"
         );
         assert!(
             (last.encoder_in.unwrap() - e1).abs() < 1e-3,

@@ -597,6 +597,8 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                     while let Ok(mut e) = est_rx.pop() {
                         e.encoder_in = f64::from_bits(encoder_bits.load(Ordering::Relaxed));
                         if let Some(ev) = e.event {
+                            // Whoever is answered reads the state after the event.
+                            latest_tx.send_replace(Some(e));
                             let id = match ev {
                                 Event::ZuptDone { id, .. } | Event::PositionSet { id } => id,
                             };
