@@ -143,11 +143,7 @@ impl SubscriberState {
                     }
                 }
             }
-            let e = tokio::select! {
-                biased;
-                _ = self.shutdown.cancelled() => return None,
-                r = self.rx.recv() => r,
-            };
+            let e = self.rx.recv().await;
             match e {
                 Ok(e) => {
                     if self.min_dt > 0.0 {
@@ -232,10 +228,16 @@ impl pb::position_service_server::PositionService for Api {
             batch,
             lossless,
         };
-        let stream = futures_util::stream::unfold(st, |mut st| async move {
-            let b = st.next_batch().await?;
-            Some((Ok(b), st))
-        });
+        let shutdown = st.shutdown.clone();
+        // One shutdown registration per stream (not one per sample): the stream ends
+        // when the daemon shuts down.
+        let stream = futures_util::StreamExt::take_until(
+            futures_util::stream::unfold(st, |mut st| async move {
+                let b = st.next_batch().await?;
+                Some((Ok(b), st))
+            }),
+            shutdown.cancelled_owned(),
+        );
         Ok(Response::new(Box::pin(stream)))
     }
 
