@@ -519,7 +519,9 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         ))
         .add_service(pb::system_service_server::SystemServiceServer::new(api))
         .serve_with_incoming_shutdown(
-            tokio_stream::wrappers::TcpListenerStream::new(listener),
+            // Accepted sockets get TCP_NODELAY here: the builder's option only applies to
+            // listeners tonic binds itself, and Nagle's algorithm held samples for ~2 ms.
+            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
             shutdown.cancelled_owned(),
         )
         .await?;
