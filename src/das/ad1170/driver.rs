@@ -4,11 +4,13 @@
 //! Set-up follows the listing's `setup_ADC_defaults` (RST, SDC 300 ms, SDF 0x0F for
 //! 22-bit offset binary, CALDI, NULDI, SCAL, on both converters), then the counter
 //! (`load = floor(2 MHz / fs)`) and the integration time. The listing's
-//! `setup_ADC_int_time` is on a page missing from the report; this driver gives each
-//! converter the longest integration its slot allows — each converter has 2/fs per
-//! conversion, which must hold T(int) + 3 ms plus a 50 µs guard — rounded down to
-//! the EIS quantum, loaded with EIS and selected with SDI 7. That puts the top rate
-//! at 2/(1 ms + 3.05 ms) ≈ 493.8 Hz (the menu stops at 490 Hz).
+//! `setup_ADC_int_time` is on a page missing from the report. Each converter has
+//! 2/fs per conversion, which must hold T(int) + 3 ms; its DATA RDY drops at its next
+//! trigger, so what is left over is the window in which the reader must fetch the
+//! result. This driver leaves a 1 ms window where T(int) can still be ≥ 1 ms, else a
+//! 50 µs guard, and gives T(int) the rest, rounded down to the EIS quantum (loaded
+//! with EIS, selected with SDI 7): 2.65 ms at 300 Hz. The top rate is
+//! 2/(1 ms + 3.05 ms) ≈ 493.8 Hz (the menu stops at 490 Hz).
 //!
 //! Samples are read A, B, A, … by polling DATA RDY, high byte first as the listing
 //! does; every poll loop is bounded (`max_polls`) and ends in a timeout error.
