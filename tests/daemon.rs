@@ -488,8 +488,9 @@ fn bad_arguments_name_the_field_and_value() {
 
 #[test]
 fn calibration_runs_the_listing_procedure_and_holds_the_table() {
-    let _t = table_lock();
-    let d = shared();
+    // Its own daemon: the scale factor it sets must not leak into other tests.
+    let daemon = start("", None);
+    let d = &daemon;
     rt().block_on(async {
         let ch = channel(d).await;
         let mut cal = CalibrationServiceClient::new(ch.clone());
@@ -531,9 +532,8 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
             .unwrap()
             .into_inner();
         assert_eq!(got.scale_factor, r.scale_factor);
-        // Put the shared daemon back to unit scale factor for the other tests.
-        let _ = cal;
     });
+    daemon.stop();
 }
 
 #[test]
@@ -596,14 +596,12 @@ fn a_restarted_daemon_keeps_its_calibration() {
             .into_inner();
         assert_eq!(r.actual_rate_hz, 200.0);
         // ADC calibration in two phases; the simulated lab applies 5 V, then 2 V.
-        let e = cal
-            .calibrate_adc(pb::CalibrateAdcRequest {
-                phase: pb::AdcPhase::ReferenceApplied as i32,
-                ..Default::default()
-            })
-            .await
-            .unwrap();
-        let _ = e;
+        cal.calibrate_adc(pb::CalibrateAdcRequest {
+            phase: pb::AdcPhase::ReferenceApplied as i32,
+            ..Default::default()
+        })
+        .await
+        .unwrap();
         let rb = cal
             .calibrate_adc(pb::CalibrateAdcRequest {
                 phase: pb::AdcPhase::Readback as i32,
@@ -838,4 +836,50 @@ fn iarctl_drives_the_daemon() {
     );
     // Back inside the travel for whoever is next.
     assert!(iarctl(d, &["table", "move-abs", "1"]).status.success());
+}
+
+#[test]
+fn the_modern_profile_serves_5_khz() {
+    // The §9 DAS in the daemon: 16-bit, 20 kHz raw, 4:1 to 5 kHz, ±2 G.
+    let d = start("[das]\nprofile = \"modern\"\nrate_hz = 5000", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        let cfg = CalibrationServiceClient::new(ch.clone())
+            .get_config(pb::GetConfigRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (
+                cfg.das_profile.as_str(),
+                cfg.rate_hz,
+                cfg.range_g,
+                cfg.filter_hz
+            ),
+            ("modern", 5000.0, 2.0, 2000.0)
+        );
+        let mut s = PositionServiceClient::new(ch.clone())
+            .stream_position(pb::StreamPositionRequest {
+                batch_size: 500,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let b = s.message().await.unwrap().unwrap();
+        let dt = b.samples[499].sample_time_s - b.samples[0].sample_time_s;
+        assert!((dt - 499.0 / 5000.0).abs() < 1e-9, "{dt}");
+        // Its rate limits are its own: above 5 kHz (20 kHz raw / 4) is refused.
+        let e = CalibrationServiceClient::new(ch)
+            .set_sampling_rate(pb::SetSamplingRateRequest { rate_hz: 6000.0 })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("6000") && e.message().contains("5000"),
+            "{}",
+            e.message()
+        );
+    });
+    d.stop();
 }

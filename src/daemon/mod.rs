@@ -305,9 +305,9 @@ impl Core {
     }
 
     fn rate_problem(&self, rate_hz: f64) -> Option<String> {
-        let r = match self.das_info().profile.as_str() {
-            "modern" => crate::das::modern::check_rate(rate_hz),
-            _ => crate::das::ad1170::driver::check_rate(rate_hz),
+        let r = match self.cfg.das {
+            crate::lab::DasProfile::Modern => crate::das::modern::check_rate(rate_hz),
+            crate::lab::DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(rate_hz),
         };
         r.err().map(|e| e.message)
     }
@@ -332,6 +332,13 @@ impl Core {
                 })
         })
         .await
+    }
+
+    /// Times the simulated accelerometer held a stale table acceleration (0 on hardware).
+    pub fn trajectory_underruns(&self) -> u64 {
+        lock(&self.lab)
+            .as_ref()
+            .map_or(0, |l| l.underruns.load(Ordering::Relaxed))
     }
 
     fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
@@ -383,15 +390,13 @@ impl Core {
     }
 
     fn counts(field: &'static str, inches: f64) -> Result<i32, CoreError> {
-        let c = (inches * crate::table::units::COUNTS_PER_INCH).round();
-        if !inches.is_finite() || c.abs() > 9_999_999.0 {
-            return Err(invalid(
+        crate::table::units::command_counts(inches).ok_or_else(|| {
+            invalid(
                 field,
                 inches,
                 "must be finite and within ±156 in (seven digits of counts)",
-            ));
-        }
-        Ok(c as i32)
+            )
+        })
     }
 
     pub async fn home(&self, wait: bool) -> Result<TableReport, CoreError> {

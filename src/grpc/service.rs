@@ -117,7 +117,6 @@ type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 /// One subscriber's position in the broadcast, its decimation and batching.
 struct SubscriberState {
     rx: tokio::sync::broadcast::Receiver<Estimate>,
-    shutdown: tokio_util::sync::CancellationToken,
     _guard: Subscriber,
     gap: u64,
     next_t: f64,
@@ -218,9 +217,9 @@ impl pb::position_service_server::PositionService for Api {
         // tonic pulls as fast as the client's flow control allows; a subscriber that
         // falls behind the buffer gets `Lagged(n)`, reported as its gap count; with
         // latest-only it also skips whatever is queued beyond one batch.
+        let shutdown = core.shutdown.clone();
         let st = SubscriberState {
             rx: core.subscribe(),
-            shutdown: core.shutdown.clone(),
             _guard: Subscriber(core),
             gap: 0,
             next_t: f64::NEG_INFINITY,
@@ -228,7 +227,6 @@ impl pb::position_service_server::PositionService for Api {
             batch,
             lossless,
         };
-        let shutdown = st.shutdown.clone();
         // One shutdown registration per stream (not one per sample): the stream ends
         // when the daemon shuts down.
         let stream = futures_util::StreamExt::take_until(
@@ -459,7 +457,17 @@ impl pb::system_service_server::SystemService for Api {
         let info = c.das_info();
         let mut faults = Vec::new();
         if !sh.running.load(Ordering::Relaxed) {
-            faults.push("sampling loop stopped".to_string());
+            faults.push(if sh.failed.load(Ordering::Relaxed) != 0 {
+                "sampling loop stopped on a DAS error".to_string()
+            } else {
+                "sampling loop stopped".to_string()
+            });
+        }
+        let underruns = c.trajectory_underruns();
+        if underruns > 0 {
+            faults.push(format!(
+                "simulated table trajectory late {underruns} times (held)"
+            ));
         }
         Ok(Response::new(pb::SystemStatus {
             das_profile: info.profile,

@@ -6,8 +6,8 @@ use super::protocol::{
     AXIS_ADDRESS, Command, CommandError, Frame, Param, Reply, ReplyDecoder, ReplyError, ReplyKind,
     Status,
 };
-use super::transport::Transport;
-use super::units::{COUNTS_PER_INCH, counts_to_inches};
+use super::transport::{Transport, no_data_yet};
+use super::units::counts_to_inches;
 use std::io;
 use std::time::{Duration, Instant};
 
@@ -150,13 +150,7 @@ impl<T: Transport> Table<T> {
             match self.io.read(&mut buf) {
                 Ok(0) => return Err(TableError::Disconnected("end of stream".into())),
                 Ok(n) => self.decoder.push(&buf[..n]),
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        io::ErrorKind::TimedOut
-                            | io::ErrorKind::WouldBlock
-                            | io::ErrorKind::Interrupted
-                    ) => {}
+                Err(e) if no_data_yet(&e) => {}
                 Err(e) => return Err(disconnected(e)),
             }
         }
@@ -262,15 +256,13 @@ impl<T: Transport> Table<T> {
     }
 
     fn counts(inches: f64, what: &str) -> Result<i32, TableError> {
-        let c = (inches * COUNTS_PER_INCH).round();
-        if !c.is_finite() || c.abs() > 9_999_999.0 {
-            return Err(CommandError::Invalid {
+        super::units::command_counts(inches).ok_or_else(|| {
+            CommandError::Invalid {
                 command: what.into(),
                 reason: format!("{inches} in is beyond the controller's seven digits of counts"),
             }
-            .into());
-        }
-        Ok(c as i32)
+            .into()
+        })
     }
 
     pub fn move_absolute_in(&mut self, position_in: f64) -> Result<(), TableError> {

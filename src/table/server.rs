@@ -146,16 +146,7 @@ pub fn serve_with<T: Transport>(
         let incoming = match port.read(&mut buf) {
             Ok(0) => return Ok(()),
             Ok(n) => &buf[..n],
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::TimedOut
-                        | io::ErrorKind::WouldBlock
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
-                &[]
-            }
+            Err(e) if super::transport::no_data_yet(&e) => &[],
             Err(e) => return Err(e),
         };
         let now = start.elapsed().as_secs_f64();

@@ -7,6 +7,15 @@ use std::io::{self, Read, Write};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
+/// Whether a read error only means "no data yet" (timed out, would block,
+/// interrupted) rather than a failed line.
+pub fn no_data_yet(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::TimedOut | io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
+    )
+}
+
 /// A byte stream with a read timeout. A read that times out returns
 /// `ErrorKind::TimedOut` (or `WouldBlock`); end of stream returns `Ok(0)`.
 pub trait Transport: Read + Write + Send {

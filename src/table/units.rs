@@ -21,6 +21,13 @@ pub fn counts_to_inches(counts: f64) -> f64 {
     counts / COUNTS_PER_INCH
 }
 
+/// Inches as a command's count argument (A, I): `None` when not finite or beyond
+/// the controller's seven digits (±9 999 999 counts = ±156 in).
+pub fn command_counts(inches: f64) -> Option<i32> {
+    let c = (inches * COUNTS_PER_INCH).round();
+    (c.is_finite() && c.abs() <= 9_999_999.0).then_some(c as i32)
+}
+
 /// Counts per interrupt at `F` (0.1 % of 10 in/s per unit).
 pub fn f_to_counts_per_interrupt(f: u32) -> f64 {
     f_to_velocity_in_s(f) * COUNTS_PER_INCH * SERVO_INTERRUPT_S
