@@ -16,6 +16,7 @@ pub mod daemon;
 pub mod das;
 pub mod dsp;
 pub mod engine;
+pub mod experiment;
 pub mod grpc;
 pub mod lab;
 pub mod sampler;

@@ -1,0 +1,10 @@
+//! Experiments: the report's six compensation schemes (§6.2, SPEC §6.2/§6.4), run as
+//! sets of runs against a [`scheme::Rig`] (the virtual-time lab or the live daemon),
+//! stored durably, and reported in the Appendix E log format, JSON, CSV and plots.
+//!
+//! - [`record`]: the values a set and its runs are made of, and the set's summary.
+//! - [`store`]: the SQLite run store (WAL, one transaction per run, migrations).
+//! - [`report`]: Appendix E log, JSON, CSV.
+//! - [`plot`]: a set's error histogram and one run's trace against the encoder.
+
+pub mod record;
