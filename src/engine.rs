@@ -50,6 +50,9 @@ pub enum EngineCommand {
     SetPosition { id: u64, position_in: f64 },
     SetMethod(Method),
     SetCompensation(Compensation),
+    /// Velocity 0, position `position_in`, integrator histories restarted from zero
+    /// (the listing's integrate_and_move at each window); the time base restarts.
+    Reset { id: u64, position_in: f64 },
 }
 
 /// Something that happened on this sample, for whoever asked.
@@ -62,6 +65,9 @@ pub enum Event {
         samples: u32,
     },
     PositionSet {
+        id: u64,
+    },
+    Reset {
         id: u64,
     },
 }
@@ -127,6 +133,7 @@ pub struct Engine {
     pending_event: Option<Event>,
     next_index: Option<u64>,
     last_accel_in_s2: f64,
+    last_time_s: f64,
 }
 
 impl Engine {
@@ -142,6 +149,7 @@ impl Engine {
             pending_event: None,
             next_index: None,
             last_accel_in_s2: 0.0,
+            last_time_s: 0.0,
         }
     }
 
@@ -187,6 +195,15 @@ impl Engine {
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
             }
             EngineCommand::SetCompensation(c) => self.comp = c,
+            EngineCommand::Reset { id, position_in } => {
+                self.position_in = position_in;
+                self.velocity_in_s = 0.0;
+                self.integ = DoubleIntegrator::new(self.cfg.method, 1.0 / self.cfg.rate_hz);
+                self.integ.reset_to(0.0, position_in);
+                self.last_zupt_s = self.last_time_s;
+                self.next_index = None;
+                self.pending_event = Some(Event::Reset { id });
+            }
         }
     }
 
@@ -252,6 +269,7 @@ impl Engine {
             };
         }
         self.next_index = Some(s.index + 1);
+        self.last_time_s = t;
         Estimate {
             sequence: s.index,
             sample_time_s: t,

@@ -8,6 +8,7 @@
 //! and the tokio runtime.
 
 pub mod config;
+pub mod rig;
 pub mod state;
 
 use crate::das::{AdcPhase, AdcReadback, Das, DasErrorKind, DasInfo};
@@ -605,7 +606,9 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                             // Whoever is answered reads the state after the event.
                             latest_tx.send_replace(Some(e));
                             let id = match ev {
-                                Event::ZuptDone { id, .. } | Event::PositionSet { id } => id,
+                                Event::ZuptDone { id, .. }
+                                | Event::PositionSet { id }
+                                | Event::Reset { id } => id,
                             };
                             if let Some(tx) = lock(&pending).remove(&id) {
                                 let _ = tx.send(ev);

@@ -8,3 +8,5 @@
 //! - [`plot`]: a set's error histogram and one run's trace against the encoder.
 
 pub mod record;
+pub mod scheme;
+pub mod virtual_rig;

@@ -172,6 +172,11 @@ impl AnalogChain {
         self.filter
             .advance(self.step_s, self.prev_filter_in, self.preamp_v);
         self.prev_filter_in = self.preamp_v;
+        self.output()
+    }
+
+    /// What the converter sees now, from the state after the last step.
+    pub fn output(&self) -> AnalogSample {
         let v = match self.input {
             Input::Accelerometer => self.filter.output(),
             Input::External { volts } => volts,

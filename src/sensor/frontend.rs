@@ -83,8 +83,11 @@ impl FrontEnd {
         self.last
     }
 
+    /// Switches SW2; the output follows at once (the external input bypasses the
+    /// filters, and the accelerometer's filter state is where it was).
     pub fn set_input(&mut self, input: Input) {
         self.chain.set_input(input);
+        self.last = self.chain.output();
     }
 
     pub fn input(&self) -> Input {

@@ -72,6 +72,8 @@ impl Drop for SimHandle {
 pub struct TrajectoryPoint {
     pub interrupt: u64,
     pub accel_in_s2: f64,
+    /// The velocity at the end of the interrupt.
+    pub velocity_in_s: f64,
 }
 
 /// Starts serving a fresh controller over `transport` on its own thread.
@@ -158,9 +160,11 @@ pub fn serve_with<T: Transport>(
             while c.interrupts() < due {
                 c.step();
                 if let Some(tx) = trajectory.as_mut() {
+                    let st = c.true_state();
                     let p = TrajectoryPoint {
                         interrupt: c.interrupts() - 1,
-                        accel_in_s2: c.true_state().accel_in_s2,
+                        accel_in_s2: st.accel_in_s2,
+                        velocity_in_s: st.velocity_in_s,
                     };
                     let _ = tx.push(p);
                 }

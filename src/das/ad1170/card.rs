@@ -143,6 +143,10 @@ impl EmulatedCard {
     /// SW2: the accelerometer, or an external voltage (a reference for ECAL).
     pub fn set_input(&mut self, input: Input) {
         self.fe.set_input(input);
+        // The switch happens now: no part of the last analog step, which carried the
+        // old input, is counted by a window opened after it.
+        let (t, v) = (self.fe.time_s(), self.fe.output().volts);
+        self.last_step = (self.now.min(t), v, t, v);
     }
 
     pub fn front_end(&self) -> &FrontEnd {
@@ -247,6 +251,10 @@ impl EmulatedCard {
                 }
             }
         }
+        // The sensor and whatever moves it do not stop while the converters are idle
+        // (counter stopped, a SCAL running): keep the front end — and the motion it
+        // reads, such as the simulated table — at the card's time.
+        self.run_front_end_to(t);
         self.now = self.now.max(t);
         for c in &mut self.chips {
             c.update(self.now);

@@ -411,6 +411,12 @@ impl Chip {
                 // A calibration measures zero and span with conversion noise of its own.
                 self.offset_v = self.noise_sigma_v(tcal) * self.rng.next() / 2f64.sqrt();
                 self.offset_t = now;
+                // The result register no longer holds a conversion made with the
+                // calibration in force: DATA RDY falls (as EOI drops it), so a reader
+                // after the listing's stop–SCAL–restart waits for a fresh conversion
+                // instead of re-reading the last one.
+                self.data_ready = false;
+                self.unread = false;
                 busy(self, 2.0 * tcal + 9e-3);
             }
             _ => self.cmd_err = true,

@@ -20,12 +20,20 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+pub mod virtual_lab;
+
 /// The table's acceleration as the accelerometer feels it, from the published
 /// trajectory (a wait-free ring). Reading an instant the table has not published yet
 /// waits for it: the DAS read that needs it is allowed to block.
+///
+/// As in the virtual lab (`virtual_lab::ControllerMotion`), the value returned is the
+/// mean acceleration since the previous query (Δv/Δt from the servo's exact
+/// piecewise-linear velocity), so the analog model's interpolation does not misplace
+/// the servo's acceleration jumps.
 pub struct TableMotion {
     rx: rtrb::Consumer<TrajectoryPoint>,
     current: TrajectoryPoint,
+    last: Option<(f64, f64)>,
     /// Times a requested instant was not yet published (the last value was held).
     underruns: Arc<AtomicU64>,
 }
@@ -35,6 +43,7 @@ impl TableMotion {
         Self {
             rx,
             current: TrajectoryPoint::default(),
+            last: None,
             underruns,
         }
     }
@@ -64,7 +73,15 @@ impl MotionSource for TableMotion {
                 }
             }
         }
-        self.current.accel_in_s2
+        let c = self.current;
+        let end_s = (c.interrupt + 1) as f64 * SERVO_INTERRUPT_S;
+        let v = c.velocity_in_s - c.accel_in_s2 * (end_s - t_s).max(0.0);
+        let a = match self.last {
+            Some((t0, v0)) if t_s > t0 => (v - v0) / (t_s - t0),
+            _ => c.accel_in_s2,
+        };
+        self.last = Some((t_s, v));
+        a
     }
 }
 

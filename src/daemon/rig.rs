@@ -1,0 +1,220 @@
+//! The live lab as an experiment [`Rig`]: the same six procedures as the virtual
+//! lab, driven through the daemon's own sampling thread, engine and table driver.
+//!
+//! Runs on a blocking thread (`spawn_blocking`) and waits on the async core with the
+//! runtime's handle. Counting "N samples" follows the sample sequence, so samples the
+//! sampler lost (sequence jumps) or a lagging subscription skipped still count as
+//! time passed.
+
+use super::{Core, CoreError};
+use crate::engine::{Compensation, EngineCommand, Estimate, Event};
+use crate::experiment::scheme::{OnSample, Rig, RigError, Window};
+use crate::table::protocol::parse_commands;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::broadcast::{self, error::RecvError};
+use tokio_util::sync::CancellationToken;
+
+/// How long to wait for the next sample before calling the sampling loop stopped.
+const SAMPLE_TIMEOUT: Duration = Duration::from_secs(3);
+
+pub struct LiveRig {
+    core: Arc<Core>,
+    rt: tokio::runtime::Handle,
+    cancel: CancellationToken,
+    /// The window's subscription and the sequence of its first sample.
+    rx: Option<broadcast::Receiver<Estimate>>,
+    window_first: Option<u64>,
+    window_samples: u64,
+}
+
+fn failed(e: CoreError) -> RigError {
+    RigError::Failed(e.to_string())
+}
+
+impl LiveRig {
+    pub fn new(core: Arc<Core>, rt: tokio::runtime::Handle, cancel: CancellationToken) -> Self {
+        Self {
+            core,
+            rt,
+            cancel,
+            rx: None,
+            window_first: None,
+            window_samples: 0,
+        }
+    }
+
+    fn check(&self) -> Result<(), RigError> {
+        if self.cancel.is_cancelled() || self.core.shutdown.is_cancelled() {
+            Err(RigError::Cancelled)
+        } else {
+            Ok(())
+        }
+    }
+
+    /// The next estimate, or how many were skipped by a lagging subscription.
+    fn next(&mut self, rx: &mut broadcast::Receiver<Estimate>) -> Result<Result<Estimate, u64>, RigError> {
+        self.check()?;
+        let r = self
+            .rt
+            .block_on(async { tokio::time::timeout(SAMPLE_TIMEOUT, rx.recv()).await });
+        match r {
+            Ok(Ok(e)) => Ok(Ok(e)),
+            Ok(Err(RecvError::Lagged(n))) => Ok(Err(n)),
+            Ok(Err(RecvError::Closed)) | Err(_) => Err(RigError::Failed(
+                "no sample from the sampling loop within 3 s".into(),
+            )),
+        }
+    }
+}
+
+impl Rig for LiveRig {
+    fn rate_hz(&self) -> f64 {
+        self.core.das_info().rate_hz
+    }
+
+    fn zupt_samples(&self) -> u32 {
+        self.core.cfg.zupt_samples
+    }
+
+    fn command_table(&mut self, text: &str) -> Result<(), RigError> {
+        self.check()?;
+        let cmds = parse_commands(text)
+            .map_err(|e| RigError::Failed(format!("table command {text:?}: {e}")))?;
+        self.rt
+            .block_on(self.core.table.send(cmds))
+            .map_err(|e| failed(e.into()))
+    }
+
+    fn wait_samples(&mut self, n: u64) -> Result<(), RigError> {
+        let mut rx = self.core.subscribe();
+        let mut seen = 0;
+        let mut first = None;
+        while seen < n {
+            match self.next(&mut rx)? {
+                Ok(e) => {
+                    let f = *first.get_or_insert(e.sequence);
+                    seen = e.sequence - f + 1;
+                }
+                Err(k) => seen += k,
+            }
+        }
+        Ok(())
+    }
+
+    fn self_calibrate(&mut self) -> Result<(), RigError> {
+        self.check()?;
+        // Stopping the sampling thread stops the counter; restarting it runs the
+        // driver's start, which SCALs both converters and re-arms the counter.
+        self.rt
+            .block_on(self.core.with_sampler_stopped(|_| Ok(())))
+            .map_err(failed)
+    }
+
+    fn read_position_in(&mut self) -> Result<f64, RigError> {
+        self.check()?;
+        self.rt
+            .block_on(self.core.table_report())
+            .map(|r| r.encoder_in)
+            .map_err(failed)
+    }
+
+    fn zupt(&mut self, samples: u32) -> Result<f64, RigError> {
+        self.check()?;
+        let rate = self.rate_hz().max(1.0);
+        let t = Duration::from_secs_f64(samples as f64 / rate + 5.0);
+        match self
+            .rt
+            .block_on(
+                self.core
+                    .engine_call(|id| EngineCommand::Zupt { id, samples }, t),
+            )
+            .map_err(failed)?
+        {
+            Event::ZuptDone { bias_g, .. } => Ok(bias_g),
+            other => Err(RigError::Failed(format!("unexpected engine reply {other:?}"))),
+        }
+    }
+
+    fn start_window(&mut self, comp: Compensation, listing_time: bool) -> Result<(), RigError> {
+        self.check()?;
+        // TODO(engine): listing_time selects the listing's dt·i time base.
+        let _ = listing_time;
+        self.core
+            .engine_send(EngineCommand::SetCompensation(comp))
+            .map_err(failed)?;
+        // Subscribe before the reset so the window's first sample is not missed.
+        let rx = self.core.subscribe();
+        self.rt
+            .block_on(self.core.engine_call(
+                |id| EngineCommand::Reset {
+                    id,
+                    position_in: 0.0,
+                },
+                Duration::from_secs(5),
+            ))
+            .map_err(failed)?;
+        self.rx = Some(rx);
+        self.window_first = None;
+        self.window_samples = 0;
+        Ok(())
+    }
+
+    fn integrate(
+        &mut self,
+        n: u64,
+        commands: Option<&str>,
+        on_sample: OnSample<'_>,
+    ) -> Result<Window, RigError> {
+        if let Some(c) = commands {
+            self.command_table(c)?;
+        }
+        let mut rx = self
+            .rx
+            .take()
+            .ok_or_else(|| RigError::Failed("integrate before start_window".into()))?;
+        let rate = self.rate_hz();
+        let target = self.window_samples + n;
+        let mut last = None;
+        let result = loop {
+            if self.window_samples >= target {
+                break Ok(());
+            }
+            match self.next(&mut rx) {
+                Ok(Ok(e)) => {
+                    // Skip what the broadcast still held from before the reset.
+                    if self.window_first.is_none() {
+                        if matches!(e.event, Some(Event::Reset { .. })) {
+                            self.window_first = Some(e.sequence);
+                        } else {
+                            continue;
+                        }
+                    }
+                    let first = self.window_first.unwrap_or(e.sequence);
+                    self.window_samples = e.sequence - first + 1;
+                    on_sample(
+                        self.window_samples as f64 / rate,
+                        e.position_in,
+                        e.encoder_in,
+                    );
+                    last = Some(e);
+                }
+                Ok(Err(k)) => self.window_samples += k,
+                Err(e) => break Err(e),
+            }
+        };
+        self.rx = Some(rx);
+        result?;
+        let e = last.ok_or_else(|| RigError::Failed("no sample in the window".into()))?;
+        Ok(Window {
+            position_in: e.position_in,
+            velocity_in_s: e.velocity_in_s,
+            samples: self.window_samples,
+            elapsed_s: self.window_samples as f64 / rate,
+        })
+    }
+
+    fn cancelled(&self) -> bool {
+        self.cancel.is_cancelled() || self.core.shutdown.is_cancelled()
+    }
+}

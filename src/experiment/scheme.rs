@@ -1,0 +1,437 @@
+//! The six experiment procedures of §6.2 (the listing's exper_1 … exper_6), written
+//! once against a [`Rig`] — the virtual-time lab or the live daemon — in two modes:
+//!
+//! - [`Mode::Correct`] (the default): the mathematics of SPEC §6.4.
+//! - [`Mode::Compat1989`]: the listing exactly, each defect named where it is used.
+//!
+//! Every run starts as the listing's do: `A5.` (back to the start), wait 8 s, stop
+//! the counter, SCAL both converters, restart it, read the start position. "Wait"
+//! and "integrate T seconds" are counted in samples, never in wall time.
+//!
+//! Choices where the report is ambiguous (written down, as the issue asks):
+//! - *Integration windows.* The listing's integrate_and_move restarts position and
+//!   velocity at zero for each 3 s window. Schemes 1, 2 and 6 keep that in both modes
+//!   (their compensation needs nothing across windows). Schemes 3, 4 and 5 estimate
+//!   the bias from the velocity and position errors *over the whole interval from one
+//!   base to the next* (eq. 14–15 with T the whole elapsed time): in `correct` mode
+//!   they integrate continuously from the first base through the wait to the second
+//!   (3 s + 2 s + 3 s), so V, P and T describe one interval; the listing's two
+//!   restarted windows with T = 3 s are `compat-1989`.
+//! - *Unknown versus known base* (identical in the listing). Scheme 3, unknown base:
+//!   the round trip ends where it began, so the position error is the computed net
+//!   displacement (no encoder used by the compensation). Scheme 4, known base: the
+//!   base positions are read (the encoder at both ends), so P = computed − true.
+//! - *Bias drift across runs.* B0, B1 describe the interval just measured; the next
+//!   run starts with the bias at that interval's end (B0 + B1·T) and keeps B1 as the
+//!   drift within its windows.
+//! - *Scheme 5 (M1), correct.* Two forward moves between two known bases give two
+//!   measurements (V, P) for three unknowns (B0, B1, K). The correct mode models a
+//!   constant bias and a scale-factor error: the end velocity carries only the bias
+//!   (the true velocity is zero at both bases), V = b·T, so b = V/T; the rest of the
+//!   position error is the scale factor's, β = true distance / (computed − V·T/2).
+//!   The listing updates B0/B1 from (V, P) *and* K from the same P (compat).
+//! - *The set-up.* A set starts from the listing's calibrate_QA2000 (A5., 6 s, ZUPT,
+//!   SF = 1, integrate 4 s over the standard move, SF = encoder / computed) unless
+//!   the caller supplies a calibration (the live daemon's persisted one).
+
+use super::record::{Mode, RunRecord, TracePoint};
+use crate::engine::Compensation;
+use crate::table::driver::STANDARD_MOVE;
+use crate::table::units::G_IN_S2;
+
+/// The listing's return to the start: absolute 5 counts.
+pub const RETURN_MOVE: &str = "A5.";
+/// integrate_and_move's window (`data_time`).
+pub const WINDOW_S: f64 = 3.0;
+/// The wait after `A5.` before each run.
+pub const SETTLE_S: f64 = 8.0;
+/// The wait between moves.
+pub const BETWEEN_S: f64 = 2.0;
+/// calibrate_QA2000's wait and window.
+pub const CAL_SETTLE_S: f64 = 6.0;
+pub const CAL_WINDOW_S: f64 = 4.0;
+
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum RigError {
+    #[error("{0}")]
+    Failed(String),
+    /// The set was cancelled (the table has been stopped).
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// The end of an integration window, relative to its start.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Window {
+    pub position_in: f64,
+    pub velocity_in_s: f64,
+    /// Samples integrated since the window started.
+    pub samples: u64,
+    pub elapsed_s: f64,
+}
+
+/// One sample seen while integrating: time since the window started, the window's
+/// position, and the encoder's absolute reading (NaN where not known).
+pub type OnSample<'a> = &'a mut dyn FnMut(f64, f64, f64);
+
+/// What an experiment needs of a lab.
+pub trait Rig {
+    /// The DAS's actual sampling rate.
+    fn rate_hz(&self) -> f64;
+    /// Samples a ZUPT averages (the listing's ZUPT_POINTS).
+    fn zupt_samples(&self) -> u32;
+    /// Sends a command string to the table (validated first), without waiting.
+    fn command_table(&mut self, text: &str) -> Result<(), RigError>;
+    /// Lets `n` samples pass.
+    fn wait_samples(&mut self, n: u64) -> Result<(), RigError>;
+    /// Stops the counter, SCALs both converters and restarts it (a no-op for a DAS
+    /// without self-calibration).
+    fn self_calibrate(&mut self) -> Result<(), RigError>;
+    /// The encoder, inches.
+    fn read_position_in(&mut self) -> Result<f64, RigError>;
+    /// Averages `samples` raw samples at rest: the accelerometer's bias now, in G.
+    fn zupt(&mut self, samples: u32) -> Result<f64, RigError>;
+    /// Restarts integration at zero position and velocity under `comp`; the bias
+    /// drift term uses the listing's time base (dt·i, i counting sample pairs) when
+    /// `listing_time`.
+    fn start_window(&mut self, comp: Compensation, listing_time: bool) -> Result<(), RigError>;
+    /// Sends `commands` (if any) and integrates `n` more samples of the window.
+    fn integrate(
+        &mut self,
+        n: u64,
+        commands: Option<&str>,
+        on_sample: OnSample<'_>,
+    ) -> Result<Window, RigError>;
+    /// Whether the caller has asked the set to stop.
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+/// Samples in `seconds`, as integrate_and_move counts them: ⌊T/dt⌋ rounded down to
+/// whole A/B pairs.
+pub fn samples_for(rig: &dyn Rig, seconds: f64) -> u64 {
+    let n = (seconds * rig.rate_hz()).floor() as u64;
+    2 * (n / 2)
+}
+
+fn check(rig: &dyn Rig) -> Result<(), RigError> {
+    if rig.cancelled() {
+        Err(RigError::Cancelled)
+    } else {
+        Ok(())
+    }
+}
+
+/// calibrate_QA2000: the scale factor and bias the set starts from.
+pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
+    rig.command_table(RETURN_MOVE)?;
+    rig.wait_samples(samples_for(rig, CAL_SETTLE_S))?;
+    let start_p = rig.read_position_in()?;
+    let bias_g = rig.zupt(rig.zupt_samples())?;
+    let comp = Compensation {
+        scale_factor: 1.0,
+        bias_g,
+        bias_rate_g_per_s: 0.0,
+    };
+    rig.start_window(comp, false)?;
+    let n = samples_for(rig, CAL_WINDOW_S);
+    let w = rig.integrate(n, Some(STANDARD_MOVE), &mut |_, _, _| {})?;
+    let end_p = rig.read_position_in()?;
+    let dist = end_p - start_p;
+    if !(w.position_in.is_finite() && w.position_in.abs() > 0.1 * dist.abs().max(0.1)) {
+        return Err(RigError::Failed(format!(
+            "calibration failed: computed {:.4} in for an encoder distance of {dist:.4} in",
+            w.position_in
+        )));
+    }
+    Ok(Compensation {
+        scale_factor: dist / w.position_in,
+        ..comp
+    })
+}
+
+/// Collects a run's trace across its windows: run time, the computed distance so
+/// far, the encoder relative to the run's start.
+struct Tracer {
+    on: bool,
+    points: Vec<TracePoint>,
+    t0_s: f64,
+    p0_in: f64,
+    start_p_in: f64,
+    period_s: f64,
+}
+
+impl Tracer {
+    fn sink(&mut self) -> impl FnMut(f64, f64, f64) + '_ {
+        move |t, p, enc| {
+            if self.on {
+                self.points.push(TracePoint {
+                    t_s: self.t0_s + t,
+                    position_in: self.p0_in + p,
+                    encoder_in: enc - self.start_p_in,
+                });
+            }
+        }
+    }
+
+    /// The next window starts `gap` samples after the last one ended, `p0` in along.
+    fn next_window(&mut self, w: &Window, gap_samples: u64, p0_in: f64) {
+        self.t0_s += w.elapsed_s + gap_samples as f64 * self.period_s;
+        self.p0_in = p0_in;
+    }
+}
+
+/// What a run ends with, before it becomes a [`RunRecord`].
+struct Outcome {
+    calc_in: f64,
+    v: f64,
+    p: f64,
+    t: f64,
+}
+
+/// One run of `scheme` (1..=6); `comp` carries the compensation from run to run.
+/// Returns the run's record and, when `trace`, its trace.
+pub fn run_once(
+    rig: &mut dyn Rig,
+    scheme: u8,
+    mode: Mode,
+    run: u32,
+    comp: &mut Compensation,
+    trace: bool,
+) -> Result<(RunRecord, Vec<TracePoint>), RigError> {
+    if !(1..=6).contains(&scheme) {
+        return Err(RigError::Failed(format!(
+            "scheme = {scheme}: must be 1..=6"
+        )));
+    }
+    check(rig)?;
+    let compat = mode == Mode::Compat1989;
+    let win = samples_for(rig, WINDOW_S);
+    let between = samples_for(rig, BETWEEN_S);
+    // Every run: back to the start, settle, SCAL, read the start.
+    rig.command_table(RETURN_MOVE)?;
+    rig.wait_samples(samples_for(rig, SETTLE_S))?;
+    check(rig)?;
+    rig.self_calibrate()?;
+    let start_p = rig.read_position_in()?;
+    let mut tr = Tracer {
+        on: trace,
+        points: Vec::new(),
+        t0_s: 0.0,
+        p0_in: 0.0,
+        start_p_in: start_p,
+        period_s: 1.0 / rig.rate_hz(),
+    };
+    let sf_g = |c: &Compensation| c.scale_factor * G_IN_S2;
+
+    let out = match scheme {
+        1 => {
+            // exper_1: one window over the standard move, no compensation update.
+            rig.start_window(*comp, compat)?;
+            let w = rig.integrate(win, Some(STANDARD_MOVE), &mut tr.sink())?;
+            Outcome {
+                calc_in: w.position_in,
+                v: w.velocity_in_s,
+                p: f64::NAN,
+                t: w.elapsed_s,
+            }
+        }
+        2 | 6 => {
+            // exper_2: ZUPT, move, wait 2 s, ZUPT, move, wait 2 s, ZUPT, move.
+            // exper_6: ZUPT, move, wait 2 s, ZUPT, move (then the M2 update).
+            let moves = if scheme == 2 { 3 } else { 2 };
+            let mut calc = 0.0;
+            let mut last = Window::default();
+            for m in 0..moves {
+                if m > 0 {
+                    rig.wait_samples(between)?;
+                    check(rig)?;
+                }
+                comp.bias_g = rig.zupt(rig.zupt_samples())?;
+                if m > 0 {
+                    let gap = between + rig.zupt_samples() as u64;
+                    tr.next_window(&last, gap, calc);
+                }
+                rig.start_window(*comp, compat)?;
+                last = rig.integrate(win, Some(STANDARD_MOVE), &mut tr.sink())?;
+                calc += last.position_in;
+            }
+            Outcome {
+                calc_in: calc,
+                v: last.velocity_in_s,
+                p: f64::NAN,
+                t: last.elapsed_s,
+            }
+        }
+        3..=5 => {
+            let back = if scheme == 5 { STANDARD_MOVE } else { RETURN_MOVE };
+            if compat {
+                // The listing: two restarted windows, vel_sum = v₁ + v₂.
+                rig.start_window(*comp, true)?;
+                let w1 = rig.integrate(win, Some(STANDARD_MOVE), &mut tr.sink())?;
+                rig.wait_samples(between)?;
+                check(rig)?;
+                tr.next_window(&w1, between, w1.position_in);
+                rig.start_window(*comp, true)?;
+                let w2 = rig.integrate(win, Some(back), &mut tr.sink())?;
+                Outcome {
+                    calc_in: w1.position_in + w2.position_in,
+                    v: w1.velocity_in_s + w2.velocity_in_s,
+                    p: f64::NAN,
+                    // Defect (compat): the 3 s window stands for T.
+                    t: WINDOW_S,
+                }
+            } else {
+                // One interval from base to base: move, wait (still integrating), move.
+                rig.start_window(*comp, false)?;
+                let mut sink = tr.sink();
+                rig.integrate(win, Some(STANDARD_MOVE), &mut sink)?;
+                rig.integrate(between, None, &mut sink)?;
+                let w = rig.integrate(win, Some(back), &mut sink)?;
+                Outcome {
+                    calc_in: w.position_in,
+                    v: w.velocity_in_s,
+                    p: f64::NAN,
+                    t: w.elapsed_s,
+                }
+            }
+        }
+        _ => unreachable!("checked above"),
+    };
+    let end_p = rig.read_position_in()?;
+    let actual = end_p - start_p;
+    let err = out.calc_in - actual;
+    let (v, t) = (out.v, out.t);
+    let mut p = if out.p.is_nan() { err } else { out.p };
+
+    // The compensation update each scheme makes.
+    match (scheme, compat) {
+        (1 | 2, _) => {}
+        (3 | 4, false) => {
+            if scheme == 3 {
+                // Unknown base: back where it started, so all displacement is error.
+                p = out.calc_in;
+            }
+            let (b0, b1) = compensation::round_trip_bias(v, p, t);
+            let k = sf_g(comp);
+            comp.bias_g += (b0 + b1 * t) / k;
+            comp.bias_rate_g_per_s += b1 / k;
+        }
+        (3..=5, true) => {
+            // Defects (compat): +2V/T (eq. 14 has −2V/T), the 3 s window as T, P as
+            // the run's error; the drift applies over dt·i (start_window's listing
+            // time base).
+            let (b0, b1) = compensation::round_trip_bias_listing_1989(v, err, WINDOW_S);
+            let k = sf_g(comp);
+            comp.bias_g += b0 / k;
+            comp.bias_rate_g_per_s += b1 / k;
+            if scheme == 5 {
+                // Defect (compat): M1 on the end position, not the distance moved.
+                if let Some(sf) = compensation::scale_factor_m1(comp.scale_factor, end_p, out.calc_in)
+                {
+                    comp.scale_factor = sf;
+                }
+            }
+        }
+        (5, false) => {
+            // Constant bias + scale factor (see the module doc).
+            let k = sf_g(comp);
+            let b = v / t;
+            let bias_free = out.calc_in - v * t / 2.0;
+            if let Some(sf) = compensation::scale_factor_m1(comp.scale_factor, actual, bias_free) {
+                comp.scale_factor = sf;
+            }
+            comp.bias_g += b / k;
+            p = err;
+        }
+        (6, _) => {
+            // M2. Defect (compat): the listing's β uses the end position.
+            let truth = if compat { end_p } else { actual };
+            if let Some(sf) = compensation::scale_factor_m2(comp.scale_factor, truth, out.calc_in) {
+                comp.scale_factor = sf;
+            }
+        }
+        _ => unreachable!("checked above"),
+    }
+    let record = RunRecord {
+        run,
+        calc_in: out.calc_in,
+        actual_in: actual,
+        err_in: err,
+        velocity_error_in_s: v,
+        position_error_in: p,
+        elapsed_s: t,
+        b0_g: comp.bias_g,
+        b1_g_per_s: comp.bias_rate_g_per_s,
+        scale_factor: comp.scale_factor,
+    };
+    Ok((record, tr.points))
+}
+
+/// Stand-ins until `crate::compensation` lands (same contracts).
+mod compensation {
+    pub fn round_trip_bias(v: f64, p: f64, t: f64) -> (f64, f64) {
+        (-2.0 * v / t + 6.0 * p / (t * t), 6.0 * v / (t * t) - 12.0 * p / (t * t * t))
+    }
+    pub fn round_trip_bias_listing_1989(v: f64, p: f64, t: f64) -> (f64, f64) {
+        (-(2.0 * v / t + 6.0 * p / (t * t)), 6.0 * v / (t * t) - 12.0 * p / (t * t * t))
+    }
+    pub fn scale_factor_m1(k: f64, truth: f64, computed: f64) -> Option<f64> {
+        (computed.is_finite() && computed.abs() > 1e-9).then(|| k * truth / computed)
+    }
+    pub fn scale_factor_m2(k: f64, truth: f64, computed: f64) -> Option<f64> {
+        scale_factor_m1(k, truth, computed).map(|n| (n + k) / 2.0)
+    }
+}
+
+/// A set to run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SetPlan {
+    pub scheme: u8,
+    pub mode: Mode,
+    pub runs: u32,
+    /// Keep each run's trace.
+    pub trace: bool,
+    /// Start from this calibration instead of running calibrate_QA2000.
+    pub calibration: Option<Compensation>,
+}
+
+/// How a set ended early: the error, and the runs completed before it.
+#[derive(Debug)]
+pub struct SetAborted {
+    pub error: RigError,
+    pub completed: Vec<RunRecord>,
+}
+
+/// Runs a set: the set-up calibration (unless given), then `plan.runs` runs, each
+/// handed to `on_run` as soon as it completes (to store it before the next begins).
+pub fn run_set(
+    rig: &mut dyn Rig,
+    plan: &SetPlan,
+    mut on_run: impl FnMut(&RunRecord, &[TracePoint]) -> Result<(), RigError>,
+) -> Result<(Compensation, Vec<RunRecord>), SetAborted> {
+    let mut done = Vec::new();
+    let mut comp = match plan.calibration {
+        Some(c) => c,
+        None => calibrate(rig).map_err(|error| SetAborted {
+            error,
+            completed: Vec::new(),
+        })?,
+    };
+    for run in 1..=plan.runs {
+        let r = run_once(rig, plan.scheme, plan.mode, run, &mut comp, plan.trace)
+            .and_then(|(rec, trace)| on_run(&rec, &trace).map(|_| rec));
+        match r {
+            Ok(rec) => done.push(rec),
+            Err(error) => {
+                return Err(SetAborted {
+                    error,
+                    completed: done,
+                });
+            }
+        }
+    }
+    Ok((comp, done))
+}
+
