@@ -8,3 +8,4 @@
 //! - [`plot`]: a set's error histogram and one run's trace against the encoder.
 
 pub mod record;
+pub mod store;
