@@ -7,6 +7,7 @@
 //! - [`report`]: Appendix E log, JSON, CSV.
 //! - [`plot`]: a set's error histogram and one run's trace against the encoder.
 
+pub mod plot;
 pub mod record;
-pub mod store;
 pub mod report;
+pub mod store;

@@ -21,7 +21,7 @@ pub enum PlotError {
     Empty,
 }
 
-type DrawResult = Result<(), Box<dyn std::error::Error>>;
+pub(crate) type DrawResult = Result<(), Box<dyn std::error::Error>>;
 
 const COLOURS: [RGBColor; 5] = [BLACK, RED, BLUE, GREEN, MAGENTA];
 
@@ -35,7 +35,8 @@ fn colour_of(method: &str) -> RGBColor {
     }
 }
 
-fn register_font() {
+/// Registers the compiled-in DejaVu Sans as `sans-serif` (once).
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // The font is compiled in and known-good; a failure only loses PNG text.
@@ -317,7 +318,8 @@ pub fn das(rows: &[DasRow], path: &Path) -> Result<(), PlotError> {
     render_with(path, (900, 800), |r| d.go(r), |r| d.go(r))
 }
 
-fn render_with(
+/// Draws with `svg` or `png` by `path`'s extension (`.svg`, `.png`), fonts registered.
+pub(crate) fn render_with(
     path: &Path,
     size: (u32, u32),
     svg: impl Fn(DrawingArea<SVGBackend, Shift>) -> DrawResult,
