@@ -11,6 +11,7 @@ use std::process::ExitCode;
 mod bench_cmd;
 mod client;
 mod das_cmd;
+mod experiment_cmd;
 mod table_cmd;
 
 #[derive(Parser)]
