@@ -49,7 +49,7 @@ fn get(store: &Store, db: &Path, id: i64) -> anyhow::Result<(SetRecord, Vec<RunR
 
 /// Unix seconds as RFC 3339 (UTC), or the number where it is no date.
 fn when(t: f64) -> String {
-    if t.is_finite() && t >= 0.0 && t < 1e11 {
+    if (0.0..1e11).contains(&t) {
         let at = std::time::UNIX_EPOCH + std::time::Duration::from_secs_f64(t);
         humantime::format_rfc3339_seconds(at).to_string()
     } else {
