@@ -471,6 +471,23 @@ mod tests {
     }
 
     #[test]
+    fn json_numbers_parse_back_to_the_same_bits() {
+        // 0.0023493194580078126 is a bias a ZUPT produced; serde_json's default fast
+        // float parser reads its shortest form back one ulp off (0.002349319458007813):
+        // the `float_roundtrip` feature is what makes this exact.
+        let mut runs = appendix_e_m2();
+        runs[0].b0_g = 0.0023493194580078126;
+        // The f64 just above 1.
+        runs[1].b1_g_per_s = f64::from_bits(1.0f64.to_bits() + 1);
+        let text = to_json(&set(6, "trapezoidal", 300.03), &runs).to_string();
+        let back: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let got = back["runs"][0]["b0_g"].as_f64().unwrap();
+        assert_eq!(got.to_bits(), 0.0023493194580078126f64.to_bits(), "{got:e}");
+        let got = back["runs"][1]["b1_g_per_s"].as_f64().unwrap();
+        assert_eq!(got.to_bits(), 1.0f64.to_bits() + 1);
+    }
+
+    #[test]
     fn csv_is_a_header_and_one_row_per_run() {
         let mut buf = Vec::new();
         write_csv(&appendix_e_m2()[..2], &mut buf).unwrap();
