@@ -92,7 +92,7 @@ const LEGEND: &str = "\n                     (0-Simp 1-Trap 2-Adam)";
 /// "\nFilter bandwidth = %g (Hz)"
 /// "\nA-to-D Range = %g (Gs)"
 /// "\nIntegration method = %d "
-/// "\n                     (0-Simp 1-Trap 2-Adam)"   see [`LEGEND`]'s note
+/// "\n                     (0-Simp 1-Trap 2-Adam)"   see the `LEGEND` note
 /// "\nNumber of runs = %d "
 /// ```
 ///
