@@ -7,6 +7,13 @@
 //! - [`report`]: Appendix E log, JSON, CSV.
 //! - [`plot`]: a set's error histogram and one run's trace against the encoder.
 
+//! - [`scheme`]: the six procedures against a [`scheme::Rig`], in two modes.
+//! - [`virtual_rig`]: the virtual-time lab as a `Rig` (the live one is
+//!   `daemon::rig::LiveRig`).
+
+pub mod plot;
 pub mod record;
+pub mod report;
 pub mod scheme;
+pub mod store;
 pub mod virtual_rig;
