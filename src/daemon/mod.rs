@@ -8,6 +8,7 @@
 //! and the tokio runtime.
 
 pub mod config;
+pub mod experiments;
 pub mod rig;
 pub mod state;
 
@@ -45,6 +46,8 @@ pub enum CoreError {
     Unavailable(String),
     #[error("{0}")]
     DeadlineExceeded(String),
+    #[error("{0}")]
+    NotFound(String),
 }
 
 pub fn invalid(field: &'static str, value: impl ToString, reason: impl Into<String>) -> CoreError {
@@ -93,7 +96,10 @@ pub struct Core {
     pub cfg: Config,
     table: AsyncTable,
     /// Held while a calibration drives the table; motion RPCs then fail fast.
-    table_busy: tokio::sync::Mutex<()>,
+    table_busy: Arc<tokio::sync::Mutex<()>>,
+    /// The experiment run store (state_dir/experiments.sqlite).
+    experiments: Arc<crate::experiment::store::Store>,
+    running_set: Mutex<Option<experiments::RunningSet>>,
     commands: Mutex<rtrb::Producer<EngineCommand>>,
     next_id: AtomicU64,
     pending: Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>>,
@@ -344,7 +350,7 @@ impl Core {
 
     fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
         self.table_busy.try_lock().map_err(|_| {
-            CoreError::FailedPrecondition("the table is busy with a calibration".into())
+            CoreError::FailedPrecondition("the table is busy (a calibration or an experiment)".into())
         })
     }
 
@@ -514,6 +520,18 @@ impl Core {
 /// The set-up and a running core.
 pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     let store = StateStore::new(&cfg.state_dir);
+    let experiments = {
+        let path = cfg.state_dir.join("experiments.sqlite");
+        let s = crate::experiment::store::Store::open(&path)
+            .map_err(|e| anyhow::anyhow!("experiment store: {e}"))?;
+        if s.interrupted_on_open() > 0 {
+            tracing::warn!(
+                sets = s.interrupted_on_open(),
+                "experiment sets left running by an earlier daemon are marked interrupted"
+            );
+        }
+        Arc::new(s)
+    };
     let saved = store.load().map_err(|e| anyhow::anyhow!("state: {e}"))?;
     let mut persisted = saved.unwrap_or(PersistedState {
         compensation: Compensation::default(),
@@ -642,7 +660,9 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
 
     let core = Arc::new(Core {
         table,
-        table_busy: tokio::sync::Mutex::new(()),
+        table_busy: Arc::new(tokio::sync::Mutex::new(())),
+        experiments,
+        running_set: Mutex::new(None),
         commands: Mutex::new(cmd_tx),
         next_id: AtomicU64::new(1),
         pending,

@@ -14,6 +14,7 @@
 pub mod plot;
 pub mod record;
 pub mod report;
+pub mod runner;
 pub mod scheme;
 pub mod store;
 pub mod virtual_rig;

@@ -1,2 +1,3 @@
 pub mod pb;
+pub mod experiment;
 pub mod service;

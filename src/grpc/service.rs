@@ -20,6 +20,7 @@ impl From<CoreError> for Status {
             CoreError::FailedPrecondition(m) => Status::failed_precondition(m),
             CoreError::Unavailable(m) => Status::unavailable(m),
             CoreError::DeadlineExceeded(m) => Status::deadline_exceeded(m),
+            CoreError::NotFound(m) => Status::not_found(m),
         }
     }
 }
@@ -496,6 +497,7 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         "iar.v1.CalibrationService",
         "iar.v1.TableService",
         "iar.v1.SystemService",
+        "iar.v1.ExperimentService",
         "",
     ] {
         health
@@ -525,6 +527,9 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .add_service(pb::table_service_server::TableServiceServer::new(
             api.clone(),
         ))
+        .add_service(pb::experiment_service_server::ExperimentServiceServer::new(
+            api.clone(),
+        ))
         .add_service(pb::system_service_server::SystemServiceServer::new(api))
         .serve_with_incoming_shutdown(
             // Accepted sockets get TCP_NODELAY here: the builder's option only applies to
@@ -534,4 +539,125 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         )
         .await?;
     Ok(())
+}
+
+#[tonic::async_trait]
+impl pb::experiment_service_server::ExperimentService for Api {
+    type StartExperimentStream = BoxStream<pb::ExperimentEvent>;
+
+    async fn start_experiment(
+        &self,
+        req: Request<pb::StartExperimentRequest>,
+    ) -> Result<Response<Self::StartExperimentStream>, Status> {
+        use crate::daemon::experiments::{ExperimentRequest, SetEvent};
+        use crate::experiment::record::Mode;
+        use super::experiment::{run_to_pb, summary_to_pb};
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        let mode = match pb::ExperimentMode::try_from(r.mode) {
+            Ok(pb::ExperimentMode::Unspecified | pb::ExperimentMode::Correct) => Mode::Correct,
+            Ok(pb::ExperimentMode::Compat1989) => Mode::Compat1989,
+            Err(_) => {
+                return Err(invalid("mode", r.mode, "CORRECT or COMPAT_1989").into());
+            }
+        };
+        let (etx, mut erx) = tokio::sync::mpsc::channel::<SetEvent>(64);
+        self.0.start_experiment(
+            ExperimentRequest {
+                scheme: r.scheme,
+                runs: r.runs,
+                mode,
+                trace: r.trace,
+                recalibrate: r.recalibrate,
+            },
+            etx,
+        )?;
+        let (tx, out) = tokio::sync::mpsc::channel(64);
+        tokio::spawn(async move {
+            loop {
+                let ev = tokio::select! {
+                    ev = erx.recv() => match ev {
+                        Some(ev) => ev,
+                        None => break,
+                    },
+                    // The client went away (or cancelled the call).
+                    _ = tx.closed() => break,
+                };
+                let msg = match ev {
+                    SetEvent::Run { set_id, run } => Ok(pb::ExperimentEvent {
+                        set_id,
+                        event: Some(pb::experiment_event::Event::Run(run_to_pb(&run))),
+                    }),
+                    SetEvent::Done {
+                        set_id,
+                        status,
+                        summary,
+                        error,
+                    } => match error {
+                        Some(e) if status != crate::experiment::record::SetStatus::Completed => {
+                            Err(Status::aborted(format!(
+                                "experiment set {set_id} {}: {e} ({} runs kept)",
+                                status.name(),
+                                summary.runs
+                            )))
+                        }
+                        _ => Ok(pb::ExperimentEvent {
+                            set_id,
+                            event: Some(pb::experiment_event::Event::Summary(summary_to_pb(
+                                &summary,
+                            ))),
+                        }),
+                    },
+                    SetEvent::Failed(e) => Err(Status::from(e)),
+                };
+                let end = msg.is_err() || matches!(&msg, Ok(m) if matches!(m.event, Some(pb::experiment_event::Event::Summary(_))));
+                if tx.send(msg).await.is_err() || end {
+                    break;
+                }
+            }
+            // Dropping `erx` here (the client went away) closes the set's channel,
+            // which cancels it.
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(out),
+        )))
+    }
+
+    async fn list_experiments(
+        &self,
+        _: Request<pb::ListExperimentsRequest>,
+    ) -> Result<Response<pb::ListExperimentsResponse>, Status> {
+        let sets = self.0.list_experiments()?;
+        Ok(Response::new(pb::ListExperimentsResponse {
+            sets: sets.iter().map(super::experiment::set_to_pb).collect(),
+        }))
+    }
+
+    async fn get_experiment(
+        &self,
+        req: Request<pb::GetExperimentRequest>,
+    ) -> Result<Response<pb::Experiment>, Status> {
+        use super::experiment::{run_to_pb, set_to_pb, summary_to_pb};
+        let (set, runs) = self.0.get_experiment(req.into_inner().id)?;
+        let summary = crate::experiment::record::Summary::of(
+            set.scheme,
+            set.mode,
+            set.conditions.rate_hz,
+            &runs,
+        );
+        Ok(Response::new(pb::Experiment {
+            set: Some(set_to_pb(&set)),
+            runs: runs.iter().map(run_to_pb).collect(),
+            summary: Some(summary_to_pb(&summary)),
+        }))
+    }
+
+    async fn cancel_experiment(
+        &self,
+        req: Request<pb::CancelExperimentRequest>,
+    ) -> Result<Response<pb::ExperimentSet>, Status> {
+        authorize(&self.0, &req)?;
+        let set = self.0.cancel_experiment(req.into_inner().id).await?;
+        Ok(Response::new(super::experiment::set_to_pb(&set)))
+    }
 }

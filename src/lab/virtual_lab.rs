@@ -345,6 +345,12 @@ impl VirtualLab {
         self.last
     }
 
+    /// Virtual time since the lab was built: the table's servo clock (it never
+    /// restarts, unlike the DAS's sample clock after a SCAL).
+    pub fn time_total_s(&self) -> f64 {
+        lock(&self.world).controller.true_state().time_s
+    }
+
     /// Samples processed so far.
     pub fn samples(&self) -> u64 {
         self.samples

@@ -57,14 +57,14 @@ impl From<tonic::Status> for Failure {
     }
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| Failure::Other(e.into()))
 }
 
-async fn connect(c: &Conn) -> Result<Channel, Failure> {
+pub(crate) async fn connect(c: &Conn) -> Result<Channel, Failure> {
     let endpoint = Channel::from_shared(c.addr.clone())
         .map_err(|e| Failure::Usage(format!("invalid value '{}' for '--addr': {e}", c.addr)))?;
     endpoint
@@ -73,7 +73,7 @@ async fn connect(c: &Conn) -> Result<Channel, Failure> {
         .map_err(|e| Failure::Other(anyhow::anyhow!("{}: {e}", c.addr)))
 }
 
-fn req<T>(c: &Conn, msg: T) -> Result<tonic::Request<T>, Failure> {
+pub(crate) fn req<T>(c: &Conn, msg: T) -> Result<tonic::Request<T>, Failure> {
     let mut r = tonic::Request::new(msg);
     if let Some(t) = &c.token {
         let v = format!("Bearer {t}").parse().map_err(|_| {

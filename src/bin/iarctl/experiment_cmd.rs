@@ -1,6 +1,5 @@
 //! `iarctl experiment list | show ID | export ID`: a run store's sets as a table,
-//! JSON, CSV or the report's Appendix E log. (Not wired to the command line yet.)
-#![allow(dead_code)]
+//! JSON, CSV or the report's Appendix E log.
 
 use anyhow::{Context, bail};
 use iar::experiment::plot;
@@ -12,14 +11,14 @@ use std::path::Path;
 
 /// The output formats of `list`, `show` and `export`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Format {
+pub(crate) enum Format {
     Table,
     Json,
     Csv,
     Log,
 }
 
-fn parse_format(s: &str) -> anyhow::Result<Format> {
+pub(crate) fn parse_format(s: &str) -> anyhow::Result<Format> {
     Ok(match s {
         "table" => Format::Table,
         "json" => Format::Json,
@@ -155,7 +154,7 @@ fn render_list(db: &Path, format: &str) -> anyhow::Result<String> {
 }
 
 /// What `show` and `export` write for one set.
-fn render_set(set: &SetRecord, runs: &[RunRecord], format: Format) -> anyhow::Result<String> {
+pub(crate) fn render_set(set: &SetRecord, runs: &[RunRecord], format: Format) -> anyhow::Result<String> {
     Ok(match format {
         Format::Table => report::summary_table(set, runs),
         Format::Json => serde_json::to_string_pretty(&report::to_json(set, runs))? + "\n",

@@ -12,6 +12,7 @@ mod bench_cmd;
 mod client;
 mod das_cmd;
 mod experiment_cmd;
+mod experiment_run;
 mod table_cmd;
 
 #[derive(Parser)]
@@ -75,6 +76,9 @@ enum Command {
     Replay(das_cmd::ReplayArgs),
     /// The AD1170 tools of Table 7 (voltmeter, ADCAL, ADSAVE, ADRECAL, 1170STOP).
     Adc(das_cmd::AdcArgs),
+    /// The report's experiments (§6.2, Table 10): run a set, list, show, export.
+    #[command(subcommand)]
+    Experiment(ExperimentCommand),
     /// Serves a simulated Anorad controller on a pseudo-terminal until stopped;
     /// prints the device path to open.
     TableSim {
@@ -87,6 +91,41 @@ enum Command {
         /// Upper travel limit (the lower is 0).
         #[arg(long, value_name = "IN", default_value = "12.0", allow_hyphen_values = true, value_parser = positive)]
         travel_max_in: f64,
+    },
+}
+
+#[derive(Subcommand)]
+enum ExperimentCommand {
+    /// Runs a set of one scheme: in-process under the virtual clock (--virtual) or
+    /// on the daemon's live lab.
+    Run(experiment_run::RunArgs),
+    /// Every set in a run store, newest first.
+    List {
+        #[arg(long, value_name = "FILE")]
+        db: Option<PathBuf>,
+        #[arg(long, default_value = "table")]
+        format: String,
+    },
+    /// One set and its runs.
+    Show {
+        id: i64,
+        #[arg(long, value_name = "FILE")]
+        db: Option<PathBuf>,
+        #[arg(long, default_value = "table")]
+        format: String,
+        /// Draw the set's error histogram to FILE (.svg or .png).
+        #[arg(long, value_name = "FILE")]
+        plot: Option<PathBuf>,
+    },
+    /// One set to a file (or standard output).
+    Export {
+        id: i64,
+        #[arg(long, value_name = "FILE")]
+        db: Option<PathBuf>,
+        #[arg(long, default_value = "log")]
+        format: String,
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
     },
 }
 
@@ -197,7 +236,7 @@ enum StudyCommand {
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
-enum DasArg {
+pub(crate) enum DasArg {
     Ad1170,
     Modern,
 }
@@ -390,6 +429,26 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::SetRate { rate_hz } => client::set_rate(cli.conn, rate_hz)?,
         Command::SetMethod { method } => client::set_method(cli.conn, method)?,
         Command::Record(args) => das_cmd::record(args)?,
+        Command::Experiment(ExperimentCommand::Run(args)) => experiment_run::run(cli.conn, args)?,
+        Command::Experiment(ExperimentCommand::List { db, format }) => {
+            experiment_cmd::list(&db.unwrap_or_else(experiment_run::default_db), &format)?
+        }
+        Command::Experiment(ExperimentCommand::Show { id, db, format, plot }) => {
+            experiment_cmd::show(
+                &db.unwrap_or_else(experiment_run::default_db),
+                id,
+                &format,
+                plot.as_deref(),
+            )?
+        }
+        Command::Experiment(ExperimentCommand::Export { id, db, format, out }) => {
+            experiment_cmd::export(
+                &db.unwrap_or_else(experiment_run::default_db),
+                id,
+                &format,
+                out.as_deref(),
+            )?
+        }
         Command::Replay(args) => das_cmd::replay(args)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Bench(BenchCommand::Das { samples }) => das_cmd::bench(samples)?,

@@ -1,0 +1,197 @@
+//! Experiment sets on the live lab: one at a time, holding the table for the whole
+//! set (motion RPCs get FAILED_PRECONDITION meanwhile), each run committed to the
+//! daemon's run store before it is announced, the daemon's own calibration restored
+//! afterwards (a set measures compensation; it does not recalibrate the daemon).
+
+use super::rig::LiveRig;
+use super::{Core, CoreError, invalid, lock};
+use crate::engine::EngineCommand;
+use crate::experiment::record::{
+    Conditions, Mode, NewSet, RunRecord, SetRecord, SetStatus, Source, Summary,
+};
+use crate::experiment::runner::{run_stored, system_unix_s};
+use crate::experiment::scheme::SetPlan;
+use crate::experiment::store::StoreError;
+use std::sync::Arc;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+/// The most runs one request may ask for.
+pub const MAX_RUNS: u32 = 10_000;
+
+/// What a set reports as it goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SetEvent {
+    Run { set_id: i64, run: RunRecord },
+    Done { set_id: i64, status: SetStatus, summary: Summary, error: Option<String> },
+    Failed(CoreError),
+}
+
+/// The set running now: its id once the store has one, and how to stop it.
+#[derive(Default)]
+pub struct RunningSet {
+    pub id: Option<i64>,
+    pub cancel: CancellationToken,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExperimentRequest {
+    pub scheme: u32,
+    pub runs: u32,
+    pub mode: Mode,
+    pub trace: bool,
+    pub recalibrate: bool,
+}
+
+fn store_error(e: StoreError) -> CoreError {
+    match e {
+        StoreError::NotFound { id } => CoreError::NotFound(format!("no experiment set {id}")),
+        other => CoreError::Unavailable(format!("run store: {other}")),
+    }
+}
+
+impl Core {
+    /// Starts a set; events arrive on `events` until `Done` or `Failed`. Returns the
+    /// set's cancellation token (cancelled also when `events` is closed).
+    pub fn start_experiment(
+        self: &Arc<Self>,
+        req: ExperimentRequest,
+        events: mpsc::Sender<SetEvent>,
+    ) -> Result<CancellationToken, CoreError> {
+        if !(1..=6).contains(&req.scheme) {
+            return Err(invalid("scheme", req.scheme, "must be 1..=6 (the report's menu numbers)"));
+        }
+        if !(1..=MAX_RUNS).contains(&req.runs) {
+            return Err(invalid("runs", req.runs, format!("must be 1..={MAX_RUNS}")));
+        }
+        let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
+            CoreError::FailedPrecondition("the table is busy (a calibration or an experiment)".into())
+        })?;
+        let cancel = CancellationToken::new();
+        *lock(&self.running_set) = Some(RunningSet {
+            id: None,
+            cancel: cancel.clone(),
+        });
+        let info = self.das_info();
+        let persisted = self.calibration();
+        let set = NewSet {
+            scheme: req.scheme as u8,
+            mode: req.mode,
+            runs_asked: req.runs,
+            conditions: Conditions {
+                rate_hz: info.rate_hz,
+                filter_hz: info.filter_hz,
+                range_g: info.range_g,
+                method: persisted.method.clone(),
+                das_profile: info.profile.clone(),
+                seed: self.simulated().then_some(self.cfg.seed),
+                source: Source::Live,
+            },
+            software_version: env!("CARGO_PKG_VERSION").to_string(),
+        };
+        let plan = SetPlan {
+            scheme: req.scheme as u8,
+            mode: req.mode,
+            runs: req.runs,
+            trace: req.trace,
+            calibration: (!req.recalibrate).then_some(persisted.compensation),
+        };
+        // The client going away cancels the set.
+        {
+            let (events, cancel) = (events.clone(), cancel.clone());
+            tokio::spawn(async move {
+                tokio::select! {
+                    _ = events.closed() => cancel.cancel(),
+                    _ = cancel.cancelled() => {}
+                }
+            });
+        }
+        let core = self.clone();
+        let rt = tokio::runtime::Handle::current();
+        let token = cancel.clone();
+        tokio::task::spawn_blocking(move || {
+            let _guard = guard;
+            let mut rig = LiveRig::new(core.clone(), rt, cancel.clone());
+            let tx = events.clone();
+            let outcome = run_stored(
+                &mut rig,
+                &plan,
+                &core.experiments,
+                &set,
+                &system_unix_s,
+                |id| {
+                    if let Some(r) = lock(&core.running_set).as_mut() {
+                        r.id = Some(id);
+                    }
+                },
+                |set_id, run| {
+                    let _ = tx.blocking_send(SetEvent::Run { set_id, run: *run });
+                },
+            );
+            if cancel.is_cancelled() {
+                // Whoever cancelled, the table stops.
+                let _ = rig_abort(&core);
+            }
+            // Back to the daemon's own calibration.
+            let _ = core.engine_send(EngineCommand::SetCompensation(
+                core.calibration().compensation,
+            ));
+            *lock(&core.running_set) = None;
+            let ev = match outcome {
+                Ok(o) => SetEvent::Done {
+                    set_id: o.set_id,
+                    status: o.status,
+                    summary: Summary::of(set.scheme, set.mode, set.conditions.rate_hz, &o.runs),
+                    error: o.error,
+                },
+                Err(e) => SetEvent::Failed(store_error(e)),
+            };
+            let _ = events.blocking_send(ev);
+        });
+        Ok(token)
+    }
+
+    /// Cancels the running set `id`: the table is stopped, completed runs are kept.
+    pub async fn cancel_experiment(&self, id: i64) -> Result<SetRecord, CoreError> {
+        let token = match lock(&self.running_set).as_ref() {
+            Some(r) if r.id == Some(id) => r.cancel.clone(),
+            _ => {
+                // Known but not running, or unknown.
+                let (set, _) = self.experiments.get_set(id).map_err(store_error)?;
+                return Err(CoreError::FailedPrecondition(format!(
+                    "experiment set {id} is not running (it is {})",
+                    set.status.name()
+                )));
+            }
+        };
+        token.cancel();
+        let _ = self.abort().await;
+        // The set is marked once its thread has seen the cancellation.
+        for _ in 0..500 {
+            let (set, _) = self.experiments.get_set(id).map_err(store_error)?;
+            if set.status != SetStatus::Running {
+                return Ok(set);
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+        }
+        Err(CoreError::DeadlineExceeded(format!(
+            "experiment set {id} did not stop within 5 s; the table was stopped"
+        )))
+    }
+
+    pub fn list_experiments(&self) -> Result<Vec<SetRecord>, CoreError> {
+        self.experiments.list_sets().map_err(store_error)
+    }
+
+    pub fn get_experiment(&self, id: i64) -> Result<(SetRecord, Vec<RunRecord>), CoreError> {
+        self.experiments.get_set(id).map_err(store_error)
+    }
+}
+
+/// Stops the table from the set's blocking thread.
+fn rig_abort(core: &Arc<Core>) -> Result<(), CoreError> {
+    let handle = tokio::runtime::Handle::current();
+    handle
+        .block_on(core.table.send(vec![crate::table::protocol::Command::AbortX]))
+        .map_err(CoreError::from)
+}
