@@ -9,9 +9,12 @@
 //! - [`sensor`]: the QA2000 accelerometer and the DAS analog chain, simulated.
 //! - [`study`]: the report's numerical studies (Table 9, Fig. 40, §5.1 sweeps).
 //! - [`table`]: the Anorad table: protocol, simulated controller, serial driver.
+//! - [`compensation`]: the compensation mathematics of §6 (ZUPT models, round trip,
+//!   two known bases) as pure functions with their derivations.
 //! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
 
 pub mod bench;
+pub mod compensation;
 pub mod daemon;
 pub mod das;
 pub mod dsp;
