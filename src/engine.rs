@@ -1,16 +1,87 @@
 //! The position engine, run per sample on the sampling thread: scale-factor and bias
-//! (B0 + B1·t) compensation, the selected integrator applied twice, ZUPTs with the
-//! listing's free-run correction, set/reset position, and a rest detector.
+//! (B0 + B1·τ) compensation, the selected integrator applied twice, ZUPTs, resets and
+//! set-position, honest handling of lost samples, and a rest detector on the signal.
 //!
-//! Architecture invariant: pure and allocation-free per sample; commands arrive as
-//! values and results leave in the returned [`Estimate`].
+//! Architecture invariant: pure and allocation-free per sample (fixed-size arrays only:
+//! no allocation, lock, log or blocking call in [`Engine::step`] or [`Engine::apply`]);
+//! commands arrive as values and results leave in the returned [`Estimate`].
 //!
-//! ZUPT (the listing's free-run display, with the time base taken from the sample
-//! clock): average the raw acceleration over N samples at rest → new bias b₁; model
-//! the bias as having ramped from the old value b₀ to b₁ across the T seconds since the
-//! last ZUPT, whose uncompensated part integrates twice to SF·(b₁ − b₀)·T²/6 of
-//! position; subtract that, zero the velocity, and carry on with B0 = b₁.
+//! # The interval since the last reset
+//!
+//! A *reset* is a moment when the state is known: the start, a completed ZUPT,
+//! [`EngineCommand::Reset`] and [`EngineCommand::SetPosition`]. The compensation models
+//! of [`crate::compensation`] work on the interval since then: `T` = time since the
+//! reset, `V` = velocity error accrued since it. A reset happens between two samples;
+//! the engine takes its instant as half a sample period before the first sample
+//! integrated after it, which is where the trapezoid started from a zero history puts
+//! the origin of a constant input (`v_k = a·(k + ½)·dt`, `p_k = a/2·((k + ½)·dt)² +
+//! a·dt²/8`; AM3 matches from its second sample).
+//!
+//! # ZUPT
+//!
+//! At the first sample of a ZUPT record the engine takes `V` (the velocity estimate less
+//! the velocity it had at the reset: it should be zero) and `T` (from the reset to the
+//! last integrated sample); it then holds the position, reports zero velocity and
+//! averages the raw acceleration for `n` samples (→ new bias `b₁`, in G). At the end it
+//! subtracts the position error the configured [`ZuptModel`] infers from `V`, `T` and
+//! the residual `r_T = SF·(b₁ − bias in use at the end of the interval)·G`, zeroes the
+//! velocity, sets `bias_g = b₁` (B1 is left as configured), restarts the integrators at
+//! (0, position) and starts a new interval.
+//!
+//! The live engine defaults to [`ZuptModel::ConstantBias`] (`P = V·T/2`): it needs only
+//! `V` and `T`, which the integration itself provides, and no averaged bias at all. The
+//! ramp model `P = 2VT/3 − r_T·T²/6` multiplies the error of the averaged bias by
+//! `T²/6`: 75 µG rms over 200 samples averages to 75/√200 = 5.3 µG if the samples were
+//! independent (≈10 µG for 40 Hz-filtered samples at 300 Hz, which carry ≈2·41 Hz·0.67 s
+//! ≈ 55 independent values), i.e. 5.3e-6·386.4·5²/6 = 8.5 mil (≈16 mil) at T = 5 s, four
+//! times that at 10 s. The constant model's own noise term is the accelerometer's white
+//! floor (4.32 µG/√Hz one-sided) seen through `∫₀ᵀ(T/2 − s)·n(s) ds`: rms
+//! `n₀·G·√(T³/24)` = 3.8 mil at T = 5 s (the ramp model's is `√(T³/18)`, 4.4 mil, before
+//! the bias term). A residual that drifts within one interval is better served by the
+//! round trip (experiments), not by a single ZUPT.
+//!
+//! [`ZuptModel::Listing1989`] reproduces the listing's free-run correction as this engine
+//! had it: `r_T·T²/6` with `T` from the end of the previous ZUPT (or t = 0) to the end of
+//! this one. (The listing's own `tot_time = d_cnt·dt·2` counts only integrated samples,
+//! so it leaves the ZUPT window out of `T`.)
+//!
+//! # Bias time base
+//!
+//! [`BiasTime::SinceReset`]: bias(t) = B0 + B1·τ with τ = time since the last reset.
+//! [`BiasTime::Listing1989`]: τ = dt·⌊k/2⌋ with k counting samples since the reset from
+//! 0: the listing's `bias_time*dt*i`, `i` counting A/B pairs, so the ramp runs at half
+//! the elapsed time (2·dt·i).
+//!
+//! # Lost samples
+//!
+//! An index gap is integrated over (the time base is kept). At rest, a gap of at most
+//! [`EngineConfig::max_bridged_gap_samples`] is bridged with the rest window's mean
+//! acceleration (the best estimate of the residual there). A gap while not at rest, or a
+//! longer one, puts the estimate in [`MotionState::Degraded`] on every sample until the
+//! next completed ZUPT, Reset or SetPosition; [`Estimate::gap_samples`] and
+//! [`Estimate::degraded_since_s`] say where and since when.
+//!
+//! # Rest detector
+//!
+//! On the compensated acceleration, never on the drifting velocity: a window of
+//! `rest_window_samples` (default 0.1 s worth, at most [`REST_WINDOW_MAX_SAMPLES`]) is
+//! quiet when `|mean| ≤ rest_accel_mean_in_s2` and `std ≤ rest_accel_std_in_s2`. Both
+//! default to 5σ of the sensor noise after the 40 Hz filter (σ = 75 µG = 0.029 in/s²,
+//! threshold 0.145 in/s²): at rest the window's std exceeds it only if the sample
+//! variance is 25 times its expectation (χ²₂₉ > 725 for 30 samples, χ²₇ > 175 even if
+//! the filter left only ≈8 independent values; both < 1e-30), and the mean, whose σ is
+//! at most the per-sample σ, only at 5σ (P < 6e-7) with ≈300 µG of room left for a
+//! residual bias (Gauss–Markov 20 µG, 30 µG/°C). A sensor not yet aligned (500 µG turn-on
+//! draw) reads Moving until its first ZUPT. A table coasting at constant velocity has a
+//! quiet acceleration too (the standard move coasts 0.25 s at 10 in/s): once a window
+//! is not quiet the state is Moving, and it returns to AtRest when the window is quiet
+//! again *and* the velocity has come back within `rest_coast_velocity_in_s` of the
+//! velocity at the last sample at rest — a change over one motion episode, not the
+//! absolute velocity, so the drift at rest never counts. A completed ZUPT or a Reset
+//! (velocity 0 by assertion) ends an episode.
 
+pub use crate::compensation::ZuptModel;
+use crate::compensation::{self, ZuptCorrection};
 use crate::das::Sample;
 use crate::dsp::{DoubleIntegrator, Method};
 use crate::table::units::G_IN_S2;
@@ -22,6 +93,23 @@ pub enum MotionState {
     Moving,
     ZuptInProgress,
     Fault,
+    /// Samples were lost while moving (or more than the bridgeable few at rest): the
+    /// estimate is not to be trusted until the next ZUPT, Reset or SetPosition.
+    Degraded,
+}
+
+/// The time base of the bias rate term B1·τ.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum BiasTime {
+    /// τ = time since the last reset.
+    #[default]
+    SinceReset,
+    /// τ = dt·⌊k/2⌋, k = samples since the last reset from 0 (the listing's
+    /// `bias_time*dt*i`, i counting sample pairs: half the elapsed time).
+    Listing1989,
 }
 
 /// The compensation in use.
@@ -46,8 +134,22 @@ impl Default for Compensation {
 /// Commands from the rest of the daemon, applied between samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum EngineCommand {
-    Zupt { id: u64, samples: u32 },
-    SetPosition { id: u64, position_in: f64 },
+    Zupt {
+        id: u64,
+        samples: u32,
+    },
+    /// Sets the position; keeps the velocity estimate; starts a new interval.
+    SetPosition {
+        id: u64,
+        position_in: f64,
+    },
+    /// The state is known: at rest at `position_in`. Velocity 0, both integrators'
+    /// histories restarted from zero (as the listing's integrate_and_move does at each
+    /// window), a new interval. Answered with [`Event::Reset`].
+    Reset {
+        id: u64,
+        position_in: f64,
+    },
     SetMethod(Method),
     SetCompensation(Compensation),
 }
@@ -58,16 +160,33 @@ pub enum Event {
     ZuptDone {
         id: u64,
         bias_g: f64,
+        /// Subtracted from the position.
         correction_in: f64,
         samples: u32,
+        /// V: the velocity error the ZUPT found (and removed).
+        velocity_error_in_s: f64,
+        /// T: the interval the model was applied to.
+        elapsed_s: f64,
     },
     PositionSet {
         id: u64,
     },
+    Reset {
+        id: u64,
+    },
+}
+
+impl Event {
+    /// The id of the command this answers.
+    pub fn id(&self) -> u64 {
+        match *self {
+            Event::ZuptDone { id, .. } | Event::PositionSet { id } | Event::Reset { id } => id,
+        }
+    }
 }
 
 /// One processed sample.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimate {
     pub sequence: u64,
     pub sample_time_s: f64,
@@ -82,6 +201,55 @@ pub struct Estimate {
     pub encoder_in: f64,
     pub saturated: bool,
     pub event: Option<Event>,
+    /// Samples lost just before this one (0 normally).
+    pub gap_samples: u64,
+    /// Sample time of the first sample after the gap that degraded the estimate; NaN
+    /// when the estimate is not degraded.
+    pub degraded_since_s: f64,
+}
+
+impl Default for Estimate {
+    fn default() -> Self {
+        Self {
+            sequence: 0,
+            sample_time_s: 0.0,
+            wall_time_unix_ns: 0,
+            position_in: 0.0,
+            velocity_in_s: 0.0,
+            accel_in_s2: 0.0,
+            compensation: Compensation::default(),
+            time_since_zupt_s: 0.0,
+            state: MotionState::default(),
+            encoder_in: f64::NAN,
+            saturated: false,
+            event: None,
+            gap_samples: 0,
+            degraded_since_s: f64::NAN,
+        }
+    }
+}
+
+/// The longest rest-detector window.
+pub const REST_WINDOW_MAX_SAMPLES: usize = 512;
+/// The rest window when `rest_window_samples` is `None`.
+pub const REST_WINDOW_DEFAULT_S: f64 = 0.1;
+/// The QA2000's noise after the 40 Hz 4-pole filter (75 µG rms, Table 1/§3).
+pub const ACCEL_NOISE_40HZ_IN_S2: f64 = 75e-6 * G_IN_S2;
+/// Rest thresholds in units of the noise's σ.
+pub const REST_MARGIN_SIGMA: f64 = 5.0;
+
+/// The report's measured QA2000 noise per sample behind a DAS filter of `filter_hz`
+/// (§3, Table 1): 75 µG rms at 40 Hz, 85 µG at 80 Hz, 1.2 mG unfiltered, which stands
+/// for anything wider (the modern profile's 2 kHz) as an upper figure.
+pub fn reported_accel_noise_in_s2(filter_hz: f64) -> f64 {
+    let ug = if filter_hz <= 40.0 {
+        75.0
+    } else if filter_hz <= 80.0 {
+        85.0
+    } else {
+        1200.0
+    };
+    ug * 1e-6 * G_IN_S2
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,9 +258,21 @@ pub struct EngineConfig {
     pub rate_hz: f64,
     pub compensation: Compensation,
     pub zupt_samples: u32,
-    /// Rest detector thresholds.
-    pub rest_velocity_in_s: f64,
-    pub rest_accel_in_s2: f64,
+    /// How a ZUPT corrects the position (default: constant bias, `P = V·T/2`).
+    pub zupt_model: ZuptModel,
+    /// The time base of the bias rate term.
+    pub bias_time: BiasTime,
+    /// The longest gap (in samples) bridged at rest without degrading the estimate.
+    pub max_bridged_gap_samples: u32,
+    /// Rest-detector window; `None`: 0.1 s at `rate_hz`. Clamped to
+    /// 1..=[`REST_WINDOW_MAX_SAMPLES`].
+    pub rest_window_samples: Option<u32>,
+    /// Rest when the window's |mean| and standard deviation are at most these.
+    pub rest_accel_mean_in_s2: f64,
+    pub rest_accel_std_in_s2: f64,
+    /// A motion episode ends only once the velocity is back within this of its value
+    /// before the episode (a coast has a quiet acceleration too).
+    pub rest_coast_velocity_in_s: f64,
 }
 
 impl Default for EngineConfig {
@@ -102,9 +282,35 @@ impl Default for EngineConfig {
             rate_hz: 300.0,
             compensation: Compensation::default(),
             zupt_samples: 200,
-            rest_velocity_in_s: 0.05,
-            rest_accel_in_s2: 2.0,
+            zupt_model: ZuptModel::ConstantBias,
+            bias_time: BiasTime::SinceReset,
+            max_bridged_gap_samples: 3,
+            rest_window_samples: None,
+            rest_accel_mean_in_s2: REST_MARGIN_SIGMA * ACCEL_NOISE_40HZ_IN_S2,
+            rest_accel_std_in_s2: REST_MARGIN_SIGMA * ACCEL_NOISE_40HZ_IN_S2,
+            // 5 % of the table's 10 in/s: a residual at the mean threshold takes 3.4 s
+            // of one episode to drift that far, a post-ZUPT residual of 10 µG ≈ 130 s.
+            rest_coast_velocity_in_s: 0.5,
         }
+    }
+}
+
+impl EngineConfig {
+    /// Both rest thresholds at [`REST_MARGIN_SIGMA`] times the given per-sample noise
+    /// (for a DAS whose bandwidth is not the 40 Hz filter's).
+    pub fn with_rest_noise(mut self, noise_rms_in_s2: f64) -> Self {
+        self.rest_accel_mean_in_s2 = REST_MARGIN_SIGMA * noise_rms_in_s2;
+        self.rest_accel_std_in_s2 = REST_MARGIN_SIGMA * noise_rms_in_s2;
+        self
+    }
+
+    /// The rest window in samples.
+    pub fn rest_window(&self) -> usize {
+        let n = match self.rest_window_samples {
+            Some(n) => n as usize,
+            None => (REST_WINDOW_DEFAULT_S * self.rate_hz).round() as usize,
+        };
+        n.clamp(1, REST_WINDOW_MAX_SAMPLES)
     }
 }
 
@@ -114,6 +320,130 @@ struct ZuptRun {
     target: u32,
     count: u32,
     sum_g: f64,
+    /// V, T and the bias in use at the end of the interval, taken at the first sample.
+    captured: bool,
+    velocity_error_in_s: f64,
+    elapsed_s: f64,
+    reference_bias_g: f64,
+}
+
+/// Mean and standard deviation of the last `window` values, in a fixed ring. Running
+/// sums, recomputed exactly once per window so rounding cannot accumulate.
+#[derive(Clone)]
+struct RestWindow {
+    ring: [f64; REST_WINDOW_MAX_SAMPLES],
+    window: usize,
+    head: usize,
+    len: usize,
+    sum: f64,
+    sum_sq: f64,
+    since_exact: usize,
+}
+
+impl RestWindow {
+    fn new(window: usize) -> Self {
+        Self {
+            ring: [0.0; REST_WINDOW_MAX_SAMPLES],
+            window: window.clamp(1, REST_WINDOW_MAX_SAMPLES),
+            head: 0,
+            len: 0,
+            sum: 0.0,
+            sum_sq: 0.0,
+            since_exact: 0,
+        }
+    }
+
+    fn clear(&mut self) {
+        self.head = 0;
+        self.len = 0;
+        self.sum = 0.0;
+        self.sum_sq = 0.0;
+        self.since_exact = 0;
+    }
+
+    #[inline]
+    fn push(&mut self, x: f64) {
+        if self.len == self.window {
+            let old = self.ring[self.head];
+            self.sum -= old;
+            self.sum_sq -= old * old;
+        } else {
+            self.len += 1;
+        }
+        self.ring[self.head] = x;
+        self.sum += x;
+        self.sum_sq += x * x;
+        self.head = (self.head + 1) % self.window;
+        self.since_exact += 1;
+        if self.since_exact >= self.window {
+            // The live entries are ring[0..len] whether or not the ring is full.
+            let (mut s, mut q) = (0.0, 0.0);
+            for &v in &self.ring[..self.len] {
+                s += v;
+                q += v * v;
+            }
+            self.sum = s;
+            self.sum_sq = q;
+            self.since_exact = 0;
+        }
+    }
+
+    fn mean(&self) -> f64 {
+        if self.len == 0 {
+            0.0
+        } else {
+            self.sum / self.len as f64
+        }
+    }
+
+    fn std(&self) -> f64 {
+        if self.len == 0 {
+            return 0.0;
+        }
+        let m = self.mean();
+        (self.sum_sq / self.len as f64 - m * m).max(0.0).sqrt()
+    }
+}
+
+/// Events waiting for a sample to carry them (one per sample), fixed capacity.
+const EVENT_QUEUE: usize = 32;
+
+#[derive(Clone, Copy)]
+struct EventQueue {
+    items: [Option<Event>; EVENT_QUEUE],
+    head: usize,
+    len: usize,
+}
+
+impl EventQueue {
+    fn new() -> Self {
+        Self {
+            items: [None; EVENT_QUEUE],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    /// When full, the oldest is dropped (its caller times out rather than the engine
+    /// blocking).
+    fn push(&mut self, e: Event) {
+        if self.len == EVENT_QUEUE {
+            self.head = (self.head + 1) % EVENT_QUEUE;
+            self.len -= 1;
+        }
+        self.items[(self.head + self.len) % EVENT_QUEUE] = Some(e);
+        self.len += 1;
+    }
+
+    fn pop(&mut self) -> Option<Event> {
+        if self.len == 0 {
+            return None;
+        }
+        let e = self.items[self.head].take();
+        self.head = (self.head + 1) % EVENT_QUEUE;
+        self.len -= 1;
+        e
+    }
 }
 
 pub struct Engine {
@@ -122,11 +452,25 @@ pub struct Engine {
     comp: Compensation,
     position_in: f64,
     velocity_in_s: f64,
-    last_zupt_s: f64,
+    /// The current interval: its instant (valid once `reset_pending` is false), the
+    /// samples integrated since, and the velocity it started from.
+    t_reset_s: f64,
+    reset_pending: bool,
+    samples_since_reset: u64,
+    velocity_at_reset_in_s: f64,
+    last_integrated_t_s: f64,
+    last_bias_g: f64,
+    /// End of the last ZUPT (0 before the first): `time_since_zupt_s` and the
+    /// Listing1989 model's T.
+    last_zupt_end_s: f64,
     zupt: Option<ZuptRun>,
-    pending_event: Option<Event>,
+    events: EventQueue,
     next_index: Option<u64>,
     last_accel_in_s2: f64,
+    rest: RestWindow,
+    at_rest: bool,
+    rest_velocity_ref_in_s: f64,
+    degraded_since_s: f64,
 }
 
 impl Engine {
@@ -134,14 +478,24 @@ impl Engine {
         Self {
             integ: DoubleIntegrator::new(cfg.method, 1.0 / cfg.rate_hz),
             comp: cfg.compensation,
-            cfg,
             position_in: 0.0,
             velocity_in_s: 0.0,
-            last_zupt_s: 0.0,
+            t_reset_s: 0.0,
+            reset_pending: true,
+            samples_since_reset: 0,
+            velocity_at_reset_in_s: 0.0,
+            last_integrated_t_s: 0.0,
+            last_bias_g: cfg.compensation.bias_g,
+            last_zupt_end_s: 0.0,
             zupt: None,
-            pending_event: None,
+            events: EventQueue::new(),
             next_index: None,
             last_accel_in_s2: 0.0,
+            rest: RestWindow::new(cfg.rest_window()),
+            at_rest: true,
+            rest_velocity_ref_in_s: 0.0,
+            degraded_since_s: f64::NAN,
+            cfg,
         }
     }
 
@@ -158,6 +512,25 @@ impl Engine {
         self.cfg.rate_hz = rate_hz;
         self.integ = DoubleIntegrator::new(self.cfg.method, 1.0 / rate_hz);
         self.integ.reset_to(self.velocity_in_s, self.position_in);
+        self.rest = RestWindow::new(self.cfg.rest_window());
+    }
+
+    /// A known state from here on: a new interval, and no longer degraded.
+    fn new_interval(&mut self, velocity_in_s: f64) {
+        self.reset_pending = true;
+        self.samples_since_reset = 0;
+        self.velocity_at_reset_in_s = velocity_in_s;
+        self.degraded_since_s = f64::NAN;
+        let bias_g = self.last_bias_g;
+        if let Some(z) = self.zupt.as_mut() {
+            // A ZUPT under way now corrects nothing from before the reset.
+            if !z.captured {
+                z.captured = true;
+                z.reference_bias_g = bias_g;
+            }
+            z.velocity_error_in_s = 0.0;
+            z.elapsed_s = 0.0;
+        }
     }
 
     pub fn apply(&mut self, c: EngineCommand) {
@@ -174,84 +547,182 @@ impl Engine {
                     target,
                     count: 0,
                     sum_g: 0.0,
+                    captured: false,
+                    velocity_error_in_s: 0.0,
+                    elapsed_s: 0.0,
+                    reference_bias_g: 0.0,
                 });
             }
             EngineCommand::SetPosition { id, position_in } => {
                 self.position_in = position_in;
                 self.integ.reset_to(self.velocity_in_s, position_in);
-                self.pending_event = Some(Event::PositionSet { id });
+                self.new_interval(self.velocity_in_s);
+                self.events.push(Event::PositionSet { id });
+            }
+            EngineCommand::Reset { id, position_in } => {
+                self.position_in = position_in;
+                self.velocity_in_s = 0.0;
+                self.integ.reset_to(0.0, position_in);
+                self.new_interval(0.0);
+                self.at_rest = true;
+                self.rest_velocity_ref_in_s = 0.0;
+                self.events.push(Event::Reset { id });
             }
             EngineCommand::SetMethod(m) => {
                 self.cfg.method = m;
                 self.integ = DoubleIntegrator::new(m, 1.0 / self.cfg.rate_hz);
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
             }
-            EngineCommand::SetCompensation(c) => self.comp = c,
+            EngineCommand::SetCompensation(c) => {
+                self.comp = c;
+                self.last_bias_g = c.bias_g;
+                // The window's values were compensated differently.
+                self.rest.clear();
+            }
         }
     }
 
-    /// The bias now.
-    fn bias_g(&self, t_s: f64) -> f64 {
-        self.comp.bias_g + self.comp.bias_rate_g_per_s * (t_s - self.last_zupt_s)
+    fn finish_zupt(&mut self, z: &ZuptRun, t: f64) -> Event {
+        let b1_g = z.sum_g / z.count as f64;
+        let residual_in_s2 = self.comp.scale_factor * (b1_g - z.reference_bias_g) * G_IN_S2;
+        let (v, big_t) = match self.cfg.zupt_model {
+            ZuptModel::Listing1989 => (z.velocity_error_in_s, t - self.last_zupt_end_s),
+            _ => (z.velocity_error_in_s, z.elapsed_s),
+        };
+        let ZuptCorrection {
+            position_correction_in,
+            ..
+        } = compensation::zupt_correction(self.cfg.zupt_model, v, big_t, residual_in_s2);
+        self.position_in -= position_correction_in;
+        self.velocity_in_s = 0.0;
+        self.comp.bias_g = b1_g;
+        self.last_bias_g = b1_g;
+        self.integ.reset_to(0.0, self.position_in);
+        self.zupt = None;
+        self.new_interval(0.0);
+        self.last_zupt_end_s = t;
+        self.rest.clear();
+        self.at_rest = true;
+        self.rest_velocity_ref_in_s = 0.0;
+        Event::ZuptDone {
+            id: z.id,
+            bias_g: b1_g,
+            correction_in: position_correction_in,
+            samples: z.count,
+            velocity_error_in_s: v,
+            elapsed_s: big_t,
+        }
     }
 
     #[inline]
     pub fn step(&mut self, s: &Sample, wall_time_unix_ns: i64) -> Estimate {
         let t = s.time_s;
-        let mut event = self.pending_event.take();
+        let dt = 1.0 / self.cfg.rate_hz;
+        let gap = match self.next_index {
+            Some(n) if s.index > n => s.index - n,
+            _ => 0,
+        };
+        self.next_index = Some(s.index + 1);
+        let mut event = self.events.pop();
         let mut accel_in_s2 = 0.0;
+        let degraded = |e: &Self| !e.degraded_since_s.is_nan();
         let state;
         if let Some(mut z) = self.zupt {
             // At rest by assertion: hold position, zero velocity, average the raw input.
+            // (A gap here only shortens the average.)
+            if !z.captured {
+                z.captured = true;
+                z.velocity_error_in_s = self.velocity_in_s - self.velocity_at_reset_in_s;
+                z.elapsed_s = if self.reset_pending || self.samples_since_reset == 0 {
+                    0.0
+                } else {
+                    self.last_integrated_t_s - self.t_reset_s
+                };
+                z.reference_bias_g = self.last_bias_g;
+            }
             z.count += 1;
             z.sum_g += s.accel_g;
             self.velocity_in_s = 0.0;
             if z.count >= z.target {
-                let b1 = z.sum_g / z.count as f64;
-                let big_t = t - self.last_zupt_s;
-                let b0 = self.bias_g(t);
-                let correction_in =
-                    self.comp.scale_factor * (b1 - b0) * G_IN_S2 * big_t * big_t / 6.0;
-                self.position_in -= correction_in;
-                self.comp.bias_g = b1;
-                self.last_zupt_s = t;
-                self.integ.reset_to(0.0, self.position_in);
-                self.zupt = None;
-                event = Some(Event::ZuptDone {
-                    id: z.id,
-                    bias_g: b1,
-                    correction_in,
-                    samples: z.count,
-                });
+                let done = self.finish_zupt(&z, t);
+                match event {
+                    None => event = Some(done),
+                    Some(_) => self.events.push(done),
+                }
                 state = MotionState::AtRest;
             } else {
                 self.zupt = Some(z);
-                state = MotionState::ZuptInProgress;
+                state = if degraded(self) {
+                    MotionState::Degraded
+                } else {
+                    MotionState::ZuptInProgress
+                };
             }
         } else {
-            // Lost samples (an index gap): hold the last acceleration across them so the
-            // integration keeps its time base.
-            if let Some(n) = self.next_index {
-                for _ in n..s.index {
-                    self.integ.step(self.last_accel_in_s2);
-                }
+            if self.reset_pending {
+                // Held samples of a gap are integrated after the reset too.
+                self.t_reset_s = t - (gap as f64 + 0.5) * dt;
+                self.reset_pending = false;
+                self.samples_since_reset = 0;
             }
-            accel_in_s2 = self.comp.scale_factor * (s.accel_g - self.bias_g(t)) * G_IN_S2;
+            if gap > 0 {
+                let bridge = self.at_rest
+                    && !degraded(self)
+                    && gap <= u64::from(self.cfg.max_bridged_gap_samples);
+                let held = if bridge {
+                    self.rest.mean()
+                } else {
+                    if !degraded(self) {
+                        self.degraded_since_s = t;
+                    }
+                    self.last_accel_in_s2
+                };
+                // Integrate across the lost samples so the time base is kept.
+                for _ in 0..gap {
+                    self.integ.step(held);
+                }
+                self.samples_since_reset += gap;
+            }
+            let tau_s = match self.cfg.bias_time {
+                BiasTime::SinceReset => t - self.t_reset_s,
+                BiasTime::Listing1989 => dt * (self.samples_since_reset / 2) as f64,
+            };
+            let bias_g = self.comp.bias_g + self.comp.bias_rate_g_per_s * tau_s;
+            accel_in_s2 = self.comp.scale_factor * (s.accel_g - bias_g) * G_IN_S2;
             self.last_accel_in_s2 = accel_in_s2;
             let k = self.integ.step(accel_in_s2);
             self.velocity_in_s = k.velocity;
             self.position_in = k.position;
+            self.samples_since_reset += 1;
+            self.last_integrated_t_s = t;
+            self.last_bias_g = bias_g;
+
+            self.rest.push(accel_in_s2);
+            let quiet = self.rest.mean().abs() <= self.cfg.rest_accel_mean_in_s2
+                && self.rest.std() <= self.cfg.rest_accel_std_in_s2;
+            if self.at_rest {
+                if quiet {
+                    self.rest_velocity_ref_in_s = self.velocity_in_s;
+                } else {
+                    self.at_rest = false;
+                }
+            } else if quiet
+                && (self.velocity_in_s - self.rest_velocity_ref_in_s).abs()
+                    <= self.cfg.rest_coast_velocity_in_s
+            {
+                self.at_rest = true;
+                self.rest_velocity_ref_in_s = self.velocity_in_s;
+            }
             state = if s.saturated {
                 MotionState::Fault
-            } else if self.velocity_in_s.abs() < self.cfg.rest_velocity_in_s
-                && accel_in_s2.abs() < self.cfg.rest_accel_in_s2
-            {
+            } else if degraded(self) {
+                MotionState::Degraded
+            } else if self.at_rest {
                 MotionState::AtRest
             } else {
                 MotionState::Moving
             };
         }
-        self.next_index = Some(s.index + 1);
         Estimate {
             sequence: s.index,
             sample_time_s: t,
@@ -260,11 +731,13 @@ impl Engine {
             velocity_in_s: self.velocity_in_s,
             accel_in_s2,
             compensation: self.comp,
-            time_since_zupt_s: t - self.last_zupt_s,
+            time_since_zupt_s: t - self.last_zupt_end_s,
             state,
             encoder_in: f64::NAN,
             saturated: s.saturated,
             event,
+            gap_samples: gap,
+            degraded_since_s: self.degraded_since_s,
         }
     }
 }
@@ -283,20 +756,44 @@ mod tests {
         }
     }
 
+    fn engine(rate: f64) -> Engine {
+        Engine::new(EngineConfig {
+            rate_hz: rate,
+            ..EngineConfig::default()
+        })
+    }
+
+    /// Steps samples `from..to` of a constant input; returns the last estimate.
+    fn run(e: &mut Engine, rate: f64, from: u64, to: u64, accel_g: f64) -> Estimate {
+        let mut last = Estimate::default();
+        for k in from..to {
+            last = e.step(&sample(k, rate, accel_g), 0);
+        }
+        last
+    }
+
+    /// Runs a ZUPT to completion from sample `k`; returns (estimate, next k).
+    fn zupt(e: &mut Engine, rate: f64, mut k: u64, accel_g: f64, id: u64) -> (Estimate, u64) {
+        e.apply(EngineCommand::Zupt { id, samples: 0 });
+        loop {
+            let s = e.step(&sample(k, rate, accel_g), 0);
+            k += 1;
+            if matches!(s.event, Some(Event::ZuptDone { .. })) {
+                return (s, k);
+            }
+            assert_eq!(s.velocity_in_s, 0.0, "velocity reads zero during the ZUPT");
+            assert!(k < 1_000_000);
+        }
+    }
+
     #[test]
     fn constant_bias_integrates_to_half_b_t_squared_and_compensation_removes_it() {
         // 1 mG of uncompensated bias integrates like any constant acceleration a: with the
         // trapezoid from zero history p_k = (a/2)·T²·(k² + k + ½) (derived in the dsp
         // tests for a = 2), here after k = 199 samples.
         let rate = 100.0;
-        let mut e = Engine::new(EngineConfig {
-            rate_hz: rate,
-            ..EngineConfig::default()
-        });
-        let mut last = Estimate::default();
-        for k in 0..200 {
-            last = e.step(&sample(k, rate, 0.001), 0);
-        }
+        let mut e = engine(rate);
+        let last = run(&mut e, rate, 0, 200, 0.001);
         let a = 0.001 * G_IN_S2;
         let t = 1.0 / rate;
         let want = a / 2.0 * t * t * (199.0f64 * 199.0 + 199.0 + 0.5);
@@ -313,84 +810,369 @@ mod tests {
             },
             ..EngineConfig::default()
         });
-        for k in 0..200 {
-            last = e.step(&sample(k, rate, 0.001), 0);
-        }
+        let last = run(&mut e, rate, 0, 200, 0.001);
         assert_eq!(last.position_in, 0.0);
         assert_eq!(last.state, MotionState::AtRest);
     }
 
     #[test]
-    fn zupt_estimates_bias_and_applies_the_ramp_correction() {
+    fn zupt_after_a_constant_bias_returns_the_position_to_the_truth() {
+        // A fresh engine at rest with 2 mG of bias it does not know, for 10 s at 100 Hz
+        // (samples k = 0..999), then a ZUPT of 50 samples. The truth stays at 0.
+        //
+        // From a zero history the trapezoid gives v_k = a·(k + ½)·dt and
+        // p_k = (a/2)·dt²·(k² + k + ½) = (a/2)·((k + ½)·dt)² + a·dt²/8. The interval starts
+        // half a sample before sample 0, so at k = 999: T = 999.5·dt = 9.995 s, V = a·T,
+        // and the exact drift of a constant bias ½·a·T² is removed, leaving the
+        // trapezoid's own a·dt²/8 = 0.7728·1e-4/8 = 9.66 µin (the bound on what may stay).
         let rate = 100.0;
+        let dt = 1.0 / rate;
+        let a = 0.002 * G_IN_S2;
         let mut e = Engine::new(EngineConfig {
             rate_hz: rate,
             zupt_samples: 50,
             ..EngineConfig::default()
         });
-        // 10 s at rest with 2 mG of bias unknown to the engine, then a ZUPT.
-        let mut k = 0;
-        let mut last = Estimate::default();
-        while k < 1000 {
-            last = e.step(&sample(k, rate, 0.002), 0);
-            k += 1;
-        }
-        let before = last.position_in;
-        e.apply(EngineCommand::Zupt { id: 7, samples: 0 });
-        let mut done = None;
-        while done.is_none() {
-            last = e.step(&sample(k, rate, 0.002), 0);
-            if let Some(Event::ZuptDone {
-                id,
-                bias_g,
-                correction_in,
-                samples,
-            }) = last.event
-            {
-                done = Some((id, bias_g, correction_in, samples));
-            } else {
-                assert_eq!(last.state, MotionState::ZuptInProgress);
-                assert_eq!(last.velocity_in_s, 0.0);
-            }
-            k += 1;
-        }
-        let (id, bias, corr, n) = done.unwrap();
-        assert_eq!((id, n), (7, 50));
-        assert!((bias - 0.002).abs() < 1e-15);
-        // T = time of the 50th ZUPT sample since the start (t = 10.5 s); correction =
-        // (0.002 − 0)·386.4·T²/6.
-        let big_t = 1050.0 / rate;
-        assert!((corr - 0.002 * G_IN_S2 * big_t * big_t / 6.0).abs() < 1e-9);
-        assert!((last.position_in - (before - corr)).abs() < 1e-9);
+        let before = run(&mut e, rate, 0, 1000, 0.002);
+        assert!(before.position_in > 38.0, "38.6 in of drift first");
+        let (done, mut k) = zupt(&mut e, rate, 1000, 0.002, 7);
+        let Some(Event::ZuptDone {
+            id,
+            bias_g,
+            samples,
+            velocity_error_in_s,
+            elapsed_s,
+            ..
+        }) = done.event
+        else {
+            unreachable!()
+        };
+        assert_eq!((id, samples), (7, 50));
+        assert!((bias_g - 0.002).abs() < 1e-15);
+        assert!((elapsed_s - 9.995).abs() < 1e-9, "{elapsed_s}");
+        assert!((velocity_error_in_s - a * 9.995).abs() < 1e-9);
+        let residual_in = a * dt * dt / 8.0;
+        assert!(
+            (done.position_in - residual_in).abs() < 1e-9,
+            "{} vs {residual_in}",
+            done.position_in
+        );
+        assert_eq!(done.state, MotionState::AtRest);
         // Afterwards the bias is compensated: position stays put.
-        for _ in 0..100 {
-            last = e.step(&sample(k, rate, 0.002), 0);
+        for _ in 0..500 {
+            let s = e.step(&sample(k, rate, 0.002), 0);
             k += 1;
+            assert!((s.position_in - residual_in).abs() < 1e-9);
+            assert_eq!(s.state, MotionState::AtRest);
         }
-        assert!((last.position_in - (before - corr)).abs() < 1e-9);
-        assert_eq!(last.time_since_zupt_s, 100.0 / rate);
     }
 
     #[test]
-    fn a_gap_holds_the_acceleration_across_lost_samples() {
-        // Constant acceleration with samples 5..9 lost ends where the full run ends.
+    fn listing_1989_zupt_model_applies_the_free_run_ramp_correction() {
+        // The listing's free-run ZUPT, as this engine had it: correction =
+        // SF·(b₁ − b₀)·G·T²/6 with T from the start (t = 0) to the end of the ZUPT.
         let rate = 100.0;
-        let mut full = Engine::new(EngineConfig {
+        let mut e = Engine::new(EngineConfig {
             rate_hz: rate,
+            zupt_samples: 50,
+            zupt_model: ZuptModel::Listing1989,
             ..EngineConfig::default()
         });
-        let mut gappy = Engine::new(EngineConfig {
+        // 10 s at rest with 2 mG of bias unknown to the engine, then a ZUPT.
+        let before = run(&mut e, rate, 0, 1000, 0.002).position_in;
+        let (last, mut k) = zupt(&mut e, rate, 1000, 0.002, 7);
+        let Some(Event::ZuptDone {
+            id,
+            bias_g,
+            correction_in: corr,
+            samples: n,
+            elapsed_s,
+            ..
+        }) = last.event
+        else {
+            unreachable!()
+        };
+        assert_eq!((id, n), (7, 50));
+        assert!((bias_g - 0.002).abs() < 1e-15, "{bias_g}");
+        // T = time of the 50th ZUPT sample since the start (t = 10.5 s); correction =
+        // (0.002 − 0)·386.4·T²/6.
+        let big_t = 1050.0 / rate;
+        assert!((elapsed_s - big_t).abs() < 1e-12);
+        assert!((corr - 0.002 * G_IN_S2 * big_t * big_t / 6.0).abs() < 1e-9);
+        assert!((last.position_in - (before - corr)).abs() < 1e-9);
+        // The bias constant since the start leaves b·T²/3 of the drift (compensation
+        // module): here 38.6 in − 14.2 in = 24.4 in where the truth is 0.
+        assert!(last.position_in > 20.0);
+        // Afterwards the bias is compensated: position stays put.
+        let mut s = last;
+        for _ in 0..100 {
+            s = e.step(&sample(k, rate, 0.002), 0);
+            k += 1;
+        }
+        assert!((s.position_in - (before - corr)).abs() < 1e-9);
+        assert_eq!(s.time_since_zupt_s, 100.0 / rate);
+    }
+
+    #[test]
+    fn reset_restarts_the_integrators_from_zero_and_starts_the_interval() {
+        let rate = 100.0;
+        let dt = 1.0 / rate;
+        let mut e = engine(rate);
+        // Moving: 10 mG for 0.5 s.
+        run(&mut e, rate, 0, 50, 0.01);
+        e.apply(EngineCommand::Reset {
+            id: 9,
+            position_in: 4.0,
+        });
+        // Histories from zero: v_0 = (a + 0)·dt/2, p_0 = 4 + (v_0 + 0)·dt/2 = 4 + a·dt²/4
+        // (a continued history would give v_0 = a·dt).
+        let a = 0.01 * G_IN_S2;
+        let s = e.step(&sample(50, rate, 0.01), 0);
+        assert_eq!(s.event, Some(Event::Reset { id: 9 }));
+        assert!((s.velocity_in_s - a * dt / 2.0).abs() < 1e-15);
+        assert!((s.position_in - (4.0 + a * dt * dt / 4.0)).abs() < 1e-15);
+
+        // The interval starts at the reset: 2 mG unknown, 5 s, Reset to 1 in, 5 s, ZUPT.
+        // As in the constant-bias test, from the reset T = 499.5·dt and V = a·T, and the
+        // position comes back to 1 in + a·dt²/8.
+        let a = 0.002 * G_IN_S2;
+        let mut e = Engine::new(EngineConfig {
             rate_hz: rate,
+            zupt_samples: 50,
             ..EngineConfig::default()
         });
-        let (mut a, mut b) = (Estimate::default(), Estimate::default());
-        for k in 0..20 {
-            a = full.step(&sample(k, rate, 0.01), 0);
-            if !(5..10).contains(&k) {
-                b = gappy.step(&sample(k, rate, 0.01), 0);
+        run(&mut e, rate, 0, 500, 0.002);
+        e.apply(EngineCommand::Reset {
+            id: 1,
+            position_in: 1.0,
+        });
+        run(&mut e, rate, 500, 1000, 0.002);
+        let (done, _) = zupt(&mut e, rate, 1000, 0.002, 2);
+        let Some(Event::ZuptDone {
+            velocity_error_in_s,
+            elapsed_s,
+            ..
+        }) = done.event
+        else {
+            unreachable!()
+        };
+        assert!((elapsed_s - 4.995).abs() < 1e-9, "{elapsed_s}");
+        assert!((velocity_error_in_s - a * 4.995).abs() < 1e-9);
+        assert!((done.position_in - (1.0 + a * dt * dt / 8.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bias_rate_time_bases() {
+        // B1 = 1 mG/s, no input: the compensated acceleration is −B1·τ·G.
+        // SinceReset: τ_k = (k + ½)·dt (the interval starts half a sample before k = 0).
+        // Listing1989: τ_k = ⌊k/2⌋·dt (the listing's bias_time*dt*i, i = k/2).
+        let rate = 100.0;
+        let dt = 1.0 / rate;
+        let b1 = 1e-3;
+        let comp = Compensation {
+            bias_rate_g_per_s: b1,
+            ..Compensation::default()
+        };
+        let since = [0.5, 1.5, 2.5, 3.5, 4.5, 5.5];
+        let listing = [0.0, 0.0, 1.0, 1.0, 2.0, 2.0];
+        for (bias_time, taus) in [
+            (BiasTime::SinceReset, since),
+            (BiasTime::Listing1989, listing),
+        ] {
+            let mut e = Engine::new(EngineConfig {
+                rate_hz: rate,
+                compensation: comp,
+                bias_time,
+                ..EngineConfig::default()
+            });
+            for (k, tau) in taus.iter().enumerate() {
+                let s = e.step(&sample(k as u64, rate, 0.0), 0);
+                let want = -b1 * tau * dt * G_IN_S2;
+                assert!((s.accel_in_s2 - want).abs() < 1e-15, "{bias_time:?} k={k}");
+            }
+            // A reset starts τ again.
+            e.apply(EngineCommand::Reset {
+                id: 1,
+                position_in: 0.0,
+            });
+            for (k, tau) in taus.iter().take(3).enumerate() {
+                let s = e.step(&sample(6 + k as u64, rate, 0.0), 0);
+                let want = -b1 * tau * dt * G_IN_S2;
+                assert!(
+                    (s.accel_in_s2 - want).abs() < 1e-15,
+                    "{bias_time:?} after reset k={k}"
+                );
             }
         }
-        assert!((a.position_in - b.position_in).abs() < 1e-12);
+    }
+
+    /// Runs `n` samples of `accel_g`, losing those in `lost`; returns the estimates.
+    /// (index, estimate).
+    fn gappy(
+        e: &mut Engine,
+        rate: f64,
+        n: u64,
+        accel_g: f64,
+        lost: std::ops::Range<u64>,
+    ) -> Vec<Estimate> {
+        (0..n)
+            .filter(|k| !lost.contains(k))
+            .map(|k| e.step(&sample(k, rate, accel_g), 0))
+            .collect()
+    }
+
+    #[test]
+    fn a_short_gap_at_rest_is_bridged() {
+        // 0.1 mG of residual (0.039 in/s², under the 0.145 in/s² rest threshold): at rest.
+        // Lose 3 samples: the gap is bridged with the window mean, which for a constant
+        // input is the input, so the estimate ends where the full run ends.
+        let rate = 100.0;
+        let full = gappy(&mut engine(rate), rate, 60, 1e-4, 0..0);
+        let g = gappy(&mut engine(rate), rate, 60, 1e-4, 40..43);
+        let last = g.last().unwrap();
+        assert!((last.position_in - full.last().unwrap().position_in).abs() < 1e-12);
+        assert!(
+            g.iter()
+                .all(|s| s.state == MotionState::AtRest && s.degraded_since_s.is_nan())
+        );
+        let after = g.iter().find(|s| s.sequence == 43).unwrap();
+        assert_eq!(after.gap_samples, 3);
+        assert_eq!(g.iter().filter(|s| s.gap_samples != 0).count(), 1);
+    }
+
+    #[test]
+    fn a_long_gap_at_rest_or_any_gap_moving_degrades_until_a_reset() {
+        let rate = 100.0;
+        // At rest, 4 lost (> 3): degraded from sample 44 (t = 0.45 s) on.
+        let mut e = engine(rate);
+        let g = gappy(&mut e, rate, 80, 1e-4, 40..44);
+        for s in &g {
+            if s.sequence < 44 {
+                assert_eq!(s.state, MotionState::AtRest);
+            } else {
+                assert_eq!(s.state, MotionState::Degraded, "k = {}", s.sequence);
+                assert_eq!(s.degraded_since_s, 45.0 / rate);
+            }
+        }
+        // A Reset ends it.
+        e.apply(EngineCommand::Reset {
+            id: 3,
+            position_in: 0.0,
+        });
+        let s = e.step(&sample(80, rate, 1e-4), 0);
+        assert_eq!(s.state, MotionState::AtRest);
+        assert!(s.degraded_since_s.is_nan());
+
+        // Moving (10 mG = 3.9 in/s²): one lost sample degrades; the acceleration is held
+        // across it, so a constant input still ends where the full run ends.
+        let full = gappy(&mut engine(rate), rate, 20, 0.01, 0..0);
+        let mut e = engine(rate);
+        let g = gappy(&mut e, rate, 20, 0.01, 5..6);
+        assert!((g.last().unwrap().position_in - full.last().unwrap().position_in).abs() < 1e-12);
+        assert!(
+            g.iter()
+                .filter(|s| s.sequence >= 6)
+                .all(|s| s.state == MotionState::Degraded)
+        );
+        assert!(
+            g.iter()
+                .filter(|s| s.sequence < 6)
+                .all(|s| s.state == MotionState::Moving)
+        );
+        // SetPosition ends it too; so does a completed ZUPT.
+        e.apply(EngineCommand::SetPosition {
+            id: 4,
+            position_in: 1.0,
+        });
+        assert_eq!(
+            e.step(&sample(20, rate, 0.01), 0).state,
+            MotionState::Moving
+        );
+        let mut e = engine(rate);
+        gappy(&mut e, rate, 20, 0.01, 5..6);
+        let (done, k) = zupt(&mut e, rate, 20, 0.0, 5);
+        assert_eq!(done.state, MotionState::AtRest);
+        assert_eq!(e.step(&sample(k, rate, 0.0), 0).state, MotionState::AtRest);
+    }
+
+    #[test]
+    fn a_drifting_velocity_without_acceleration_stays_at_rest() {
+        // 0.1 mG of residual for 60 s at 300 Hz: the velocity drifts to
+        // 0.0386·60 = 2.3 in/s (the old detector, |v| < 0.05 in/s, turned MOVING after
+        // 0.05/0.0386 = 1.3 s), but the window's mean is 0.039 < 0.145 in/s² and its std 0.
+        let rate = 300.0;
+        let mut e = engine(rate);
+        let mut last = Estimate::default();
+        for k in 0..18_000 {
+            last = e.step(&sample(k, rate, 1e-4), 0);
+            assert_eq!(last.state, MotionState::AtRest, "k = {k}");
+        }
+        assert!(last.velocity_in_s > 2.3);
+    }
+
+    #[test]
+    fn a_step_reads_moving_at_once_and_a_coast_stays_moving() {
+        let rate = 300.0;
+        let n = EngineConfig::default().rest_window();
+        assert_eq!(n, 30, "0.1 s at 300 Hz");
+        // A 30 in/s² step after 1 s at rest: on its first sample the window holds 29
+        // zeros and 30, mean 1 in/s² > 0.145: Moving at once.
+        let step_g = 30.0 / G_IN_S2;
+        let mut e = engine(rate);
+        run(&mut e, rate, 0, 300, 0.0);
+        let s = e.step(&sample(300, rate, step_g), 0);
+        assert_eq!(s.state, MotionState::Moving);
+
+        // The standard move's shape: 96.5 in/s² for 31 samples (≈0.10 s), a 76-sample
+        // coast (≈0.25 s at ≈10 in/s: the acceleration is quiet), −96.5 in/s² for 31.
+        // Moving from the first sample of the move until the window holds no more of it,
+        // i.e. for the 138 samples plus n − 1, at rest again on the n-th quiet sample
+        // (the trapezoid brings the velocity back to dt·Σa = 0).
+        let a_g = 96.5 / G_IN_S2;
+        let profile = |k: u64| match k {
+            0..300 => 0.0,
+            300..331 => a_g,
+            331..407 => 0.0,
+            407..438 => -a_g,
+            _ => 0.0,
+        };
+        let mut e = engine(rate);
+        for k in 0..700u64 {
+            let s = e.step(&sample(k, rate, profile(k)), 0);
+            let moving = (300..438 + n as u64 - 1).contains(&k);
+            let want = if moving {
+                MotionState::Moving
+            } else {
+                MotionState::AtRest
+            };
+            assert_eq!(s.state, want, "k = {k}, v = {}", s.velocity_in_s);
+        }
+    }
+
+    #[test]
+    fn noise_at_rest_reads_at_rest() {
+        // White noise of σ = 75 µG (0.029 in/s²) per sample, 100 000 samples at 300 Hz.
+        // The window (30 samples) leaves rest only if |mean| > 5σ, a 5·√30 = 27σ event of
+        // the mean, or std > 5σ, i.e. χ²₂₉ > 725; neither has a probability above 1e-30,
+        // so AtRest on ≥ 99.9 % holds with room (any miss would be a detector defect).
+        let rate = 300.0;
+        let mut g = crate::sensor::Gaussian::new(20240611);
+        let mut e = engine(rate);
+        let n = 100_000;
+        let at_rest = (0..n)
+            .filter(|&k| e.step(&sample(k, rate, 75e-6 * g.next()), 0).state == MotionState::AtRest)
+            .count();
+        assert!(at_rest as f64 >= 0.999 * n as f64, "{at_rest} of {n}");
+        // The detector is not blind to noise: at 10σ (750 µG) the std threshold is half
+        // the σ, and a window's std stays under it only if χ²₂₉ < 30/4 = 7.5
+        // (P ≈ 3e-5), so the state is Moving on ≥ 99.9 % of samples.
+        let mut e = engine(rate);
+        let moving = (0..n)
+            .filter(|&k| {
+                e.step(&sample(k, rate, 750e-6 * g.next()), 0).state == MotionState::Moving
+            })
+            .count();
+        assert!(moving as f64 >= 0.999 * n as f64, "{moving} of {n}");
     }
 
     #[test]
@@ -406,5 +1188,23 @@ mod tests {
         e.apply(EngineCommand::SetMethod(Method::Simpson13));
         let s = e.step(&sample(1, 300.0, 0.0), 0);
         assert_eq!(s.position_in, 2.5);
+    }
+
+    #[test]
+    fn commands_between_two_samples_are_all_answered() {
+        let mut e = engine(300.0);
+        e.apply(EngineCommand::SetPosition {
+            id: 1,
+            position_in: 1.0,
+        });
+        e.apply(EngineCommand::Reset {
+            id: 2,
+            position_in: 2.0,
+        });
+        let a = e.step(&sample(0, 300.0, 0.0), 0);
+        let b = e.step(&sample(1, 300.0, 0.0), 0);
+        assert_eq!(a.event.map(|e| e.id()), Some(1));
+        assert_eq!(b.event.map(|e| e.id()), Some(2));
+        assert_eq!(b.position_in, 2.0);
     }
 }

@@ -244,7 +244,18 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
             (last.encoder_in.unwrap() - e1).abs() < 1e-3,
             "the sample carries the encoder"
         );
-        assert_eq!(last.state, pb::MotionState::AtRest as i32);
+        // A sample lost during the move degrades the estimate until the next ZUPT or
+        // SetPosition (the engine never reports a confident position across a gap).
+        if lost_now == 0 {
+            assert_eq!(last.state, pb::MotionState::AtRest as i32);
+        } else {
+            assert!(
+                [pb::MotionState::AtRest as i32, pb::MotionState::Degraded as i32]
+                    .contains(&last.state),
+                "state {} with {lost_now} samples lost",
+                last.state
+            );
+        }
     });
 }
 

@@ -577,7 +577,8 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         compensation: persisted.compensation,
         zupt_samples: cfg.zupt_samples,
         ..EngineConfig::default()
-    });
+    }
+    .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)));
     let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(256);
     let (est_tx, mut est_rx) = rtrb::RingBuffer::<Estimate>::new(65_536);
     let (stream, _) = broadcast::channel(cfg.stream_buffer_samples);
@@ -605,7 +606,9 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                             // Whoever is answered reads the state after the event.
                             latest_tx.send_replace(Some(e));
                             let id = match ev {
-                                Event::ZuptDone { id, .. } | Event::PositionSet { id } => id,
+                                Event::ZuptDone { id, .. }
+                                | Event::PositionSet { id }
+                                | Event::Reset { id } => id,
                             };
                             if let Some(tx) = lock(&pending).remove(&id) {
                                 let _ = tx.send(ev);

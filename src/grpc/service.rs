@@ -69,6 +69,7 @@ fn sample(e: &Estimate) -> pb::PositionSample {
             MotionState::Moving => pb::MotionState::Moving,
             MotionState::ZuptInProgress => pb::MotionState::ZuptInProgress,
             MotionState::Fault => pb::MotionState::Fault,
+            MotionState::Degraded => pb::MotionState::Degraded,
         } as i32,
         encoder_in: e.encoder_in.is_finite().then_some(e.encoder_in),
     }

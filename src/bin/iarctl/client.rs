@@ -90,6 +90,7 @@ fn state_name(s: i32) -> &'static str {
         Ok(pb::MotionState::Moving) => "moving",
         Ok(pb::MotionState::ZuptInProgress) => "ZUPT",
         Ok(pb::MotionState::Fault) => "FAULT",
+        Ok(pb::MotionState::Degraded) => "DEGRADED",
         _ => "?",
     }
 }
