@@ -280,7 +280,10 @@ mod tests {
     /// V and P by Simpson's rule on pieces `(from_s, to_s, b)` where `b` is a polynomial
     /// of degree ≤ 2 (so the integrands `b` and `(T − s)·b` have degree ≤ 3 and Simpson
     /// is exact): an independent check of the closed forms used below.
-    fn simpson_vp(pieces: &[(f64, f64, &dyn Fn(f64) -> f64)], t: f64) -> (f64, f64) {
+    /// `(from_s, to_s, b)`.
+    type Piece<'a> = (f64, f64, &'a dyn Fn(f64) -> f64);
+
+    fn simpson_vp(pieces: &[Piece], t: f64) -> (f64, f64) {
         let (mut v, mut p) = (0.0, 0.0);
         for &(a, z, b) in pieces {
             let m = 0.5 * (a + z);

@@ -15,7 +15,10 @@
 //! the engine takes its instant as half a sample period before the first sample
 //! integrated after it, which is where the trapezoid started from a zero history puts
 //! the origin of a constant input (`v_k = a·(k + ½)·dt`, `p_k = a/2·((k + ½)·dt)² +
-//! a·dt²/8`; AM3 matches from its second sample).
+//! a·dt²/8`; AM3 matches from its second sample). SetPosition keeps the velocity
+//! estimate and `V` is then counted from it, so a drift velocity carried through a
+//! SetPosition at rest is not the next ZUPT's to correct: when the table is known to be
+//! at rest, Reset says so.
 //!
 //! # ZUPT
 //!
@@ -26,19 +29,24 @@
 //! subtracts the position error the configured [`ZuptModel`] infers from `V`, `T` and
 //! the residual `r_T = SF·(b₁ − bias in use at the end of the interval)·G`, zeroes the
 //! velocity, sets `bias_g = b₁` (B1 is left as configured), restarts the integrators at
-//! (0, position) and starts a new interval.
+//! (0, position) and starts a new interval. (For a bias drifting during the ZUPT the
+//! average is its value at the window's middle, half a window after `T`.)
 //!
 //! The live engine defaults to [`ZuptModel::ConstantBias`] (`P = V·T/2`): it needs only
 //! `V` and `T`, which the integration itself provides, and no averaged bias at all. The
 //! ramp model `P = 2VT/3 − r_T·T²/6` multiplies the error of the averaged bias by
-//! `T²/6`: 75 µG rms over 200 samples averages to 75/√200 = 5.3 µG if the samples were
-//! independent (≈10 µG for 40 Hz-filtered samples at 300 Hz, which carry ≈2·41 Hz·0.67 s
-//! ≈ 55 independent values), i.e. 5.3e-6·386.4·5²/6 = 8.5 mil (≈16 mil) at T = 5 s, four
-//! times that at 10 s. The constant model's own noise term is the accelerometer's white
-//! floor (4.32 µG/√Hz one-sided) seen through `∫₀ᵀ(T/2 − s)·n(s) ds`: rms
-//! `n₀·G·√(T³/24)` = 3.8 mil at T = 5 s (the ramp model's is `√(T³/18)`, 4.4 mil, before
-//! the bias term). A residual that drifts within one interval is better served by the
-//! round trip (experiments), not by a single ZUPT.
+//! `T²/6`: 75 µG rms over 200 independent samples would average to 75/√200 = 5.3 µG,
+//! i.e. 5.3e-6·386.4·5²/6 = 8.5 mil at T = 5 s (four times that at 10 s). In fact most
+//! of the 75 µG is the 27 Hz line (69 µG rms), which averages out over the window's 18
+//! periods; the ≈29 µG broadband rest, over ≈2·41 Hz·0.67 s ≈ 55 independent values,
+//! leaves ≈3.9 µG, i.e. 6.3 mil. The constant model's own noise term is the white floor
+//! (4.32 µG/√Hz one-sided) seen through `∫₀ᵀ(T/2 − s)·n(s) ds`: rms `n₀·G·√(T³/24)` =
+//! 3.8 mil at T = 5 s (the ramp model's is `n₀·G·√(T³/18)`, 4.4 mil, before the bias
+//! term). Measured on the simulated QA2000 at rest (noise only, 40 Hz filter, 300 Hz,
+//! T = 5 s, 200-sample ZUPT, 300 seeds): the averaged bias is off by 3.9 µG rms, and the
+//! position after the ZUPT is off by 4.5 mil rms with the constant model, 7.7 mil with
+//! the ramp, 13 mil with the listing's, against 9.6 mil uncorrected. A residual that
+//! drifts within one interval is better served by the round trip (experiments).
 //!
 //! [`ZuptModel::Listing1989`] reproduces the listing's free-run correction as this engine
 //! had it: `r_T·T²/6` with `T` from the end of the previous ZUPT (or t = 0) to the end of

@@ -571,14 +571,16 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     persisted.rate_hz = actual;
     let info = das.info();
 
-    let engine = Engine::new(EngineConfig {
-        method,
-        rate_hz: actual,
-        compensation: persisted.compensation,
-        zupt_samples: cfg.zupt_samples,
-        ..EngineConfig::default()
-    }
-    .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)));
+    let engine = Engine::new(
+        EngineConfig {
+            method,
+            rate_hz: actual,
+            compensation: persisted.compensation,
+            zupt_samples: cfg.zupt_samples,
+            ..EngineConfig::default()
+        }
+        .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)),
+    );
     let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(256);
     let (est_tx, mut est_rx) = rtrb::RingBuffer::<Estimate>::new(65_536);
     let (stream, _) = broadcast::channel(cfg.stream_buffer_samples);
