@@ -132,7 +132,8 @@ impl Core {
                 // Whoever cancelled, the table stops.
                 let _ = rig_abort(&core);
             }
-            // Back to the daemon's own calibration.
+            // Back to the daemon's own calibration and time base.
+            let _ = core.engine_send(EngineCommand::SetBiasTime(Default::default()));
             let _ = core.engine_send(EngineCommand::SetCompensation(
                 core.calibration().compensation,
             ));

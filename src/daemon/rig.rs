@@ -7,7 +7,7 @@
 //! time passed.
 
 use super::{Core, CoreError};
-use crate::engine::{Compensation, EngineCommand, Estimate, Event};
+use crate::engine::{BiasTime, Compensation, EngineCommand, Estimate, Event};
 use crate::experiment::scheme::{OnSample, Rig, RigError, Window};
 use crate::table::protocol::parse_commands;
 use std::sync::Arc;
@@ -138,8 +138,13 @@ impl Rig for LiveRig {
 
     fn start_window(&mut self, comp: Compensation, listing_time: bool) -> Result<(), RigError> {
         self.check()?;
-        // TODO(engine): listing_time selects the listing's dt·i time base.
-        let _ = listing_time;
+        self.core
+            .engine_send(EngineCommand::SetBiasTime(if listing_time {
+                BiasTime::Listing1989
+            } else {
+                BiasTime::SinceReset
+            }))
+            .map_err(failed)?;
         self.core
             .engine_send(EngineCommand::SetCompensation(comp))
             .map_err(failed)?;

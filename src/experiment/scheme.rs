@@ -35,6 +35,7 @@
 //!   the caller supplies a calibration (the live daemon's persisted one).
 
 use super::record::{Mode, RunRecord, TracePoint};
+use crate::compensation::{self, BiasTerms};
 use crate::engine::Compensation;
 use crate::table::driver::STANDARD_MOVE;
 use crate::table::units::G_IN_S2;
@@ -313,19 +314,22 @@ pub fn run_once(
                 // Unknown base: back where it started, so all displacement is error.
                 p = out.calc_in;
             }
-            let (b0, b1) = compensation::round_trip_bias(v, p, t);
+            let BiasTerms { b0_in_s2, b1_in_s3 } = compensation::round_trip_bias(v, p, t)
+                .ok_or_else(|| RigError::Failed(format!("round trip: V = {v}, P = {p}, T = {t}")))?;
             let k = sf_g(comp);
-            comp.bias_g += (b0 + b1 * t) / k;
-            comp.bias_rate_g_per_s += b1 / k;
+            // The bias at the interval's end, and its drift.
+            comp.bias_g += (b0_in_s2 + b1_in_s3 * t) / k;
+            comp.bias_rate_g_per_s += b1_in_s3 / k;
         }
         (3..=5, true) => {
             // Defects (compat): +2V/T (eq. 14 has −2V/T), the 3 s window as T, P as
             // the run's error; the drift applies over dt·i (start_window's listing
             // time base).
-            let (b0, b1) = compensation::round_trip_bias_listing_1989(v, err, WINDOW_S);
-            let k = sf_g(comp);
-            comp.bias_g += b0 / k;
-            comp.bias_rate_g_per_s += b1 / k;
+            let b = compensation::round_trip_bias_listing_1989(v, err, WINDOW_S)
+                .ok_or_else(|| RigError::Failed(format!("round trip: V = {v}, P = {err}")))?;
+            let (db, dr) = b.in_g(comp.scale_factor);
+            comp.bias_g += db;
+            comp.bias_rate_g_per_s += dr;
             if scheme == 5 {
                 // Defect (compat): M1 on the end position, not the distance moved.
                 if let Some(sf) = compensation::scale_factor_m1(comp.scale_factor, end_p, out.calc_in)
@@ -367,22 +371,6 @@ pub fn run_once(
         scale_factor: comp.scale_factor,
     };
     Ok((record, tr.points))
-}
-
-/// Stand-ins until `crate::compensation` lands (same contracts).
-mod compensation {
-    pub fn round_trip_bias(v: f64, p: f64, t: f64) -> (f64, f64) {
-        (-2.0 * v / t + 6.0 * p / (t * t), 6.0 * v / (t * t) - 12.0 * p / (t * t * t))
-    }
-    pub fn round_trip_bias_listing_1989(v: f64, p: f64, t: f64) -> (f64, f64) {
-        (-(2.0 * v / t + 6.0 * p / (t * t)), 6.0 * v / (t * t) - 12.0 * p / (t * t * t))
-    }
-    pub fn scale_factor_m1(k: f64, truth: f64, computed: f64) -> Option<f64> {
-        (computed.is_finite() && computed.abs() > 1e-9).then(|| k * truth / computed)
-    }
-    pub fn scale_factor_m2(k: f64, truth: f64, computed: f64) -> Option<f64> {
-        scale_factor_m1(k, truth, computed).map(|n| (n + k) / 2.0)
-    }
 }
 
 /// A set to run.

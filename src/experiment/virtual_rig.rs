@@ -2,7 +2,7 @@
 //! same DAS, engine and table driver as the live lab, on one thread.
 
 use super::scheme::{OnSample, Rig, RigError, Window};
-use crate::engine::{Compensation, EngineCommand, Event};
+use crate::engine::{BiasTime, Compensation, EngineCommand, Event};
 use crate::lab::virtual_lab::{LabError, VirtualLab};
 use crate::table::protocol::parse_commands;
 use std::sync::Arc;
@@ -101,9 +101,12 @@ impl Rig for VirtualRig {
     }
 
     fn start_window(&mut self, comp: Compensation, listing_time: bool) -> Result<(), RigError> {
-        // TODO(engine): listing_time selects the listing's dt·i time base.
-        let _ = listing_time;
         let id = self.id();
+        self.lab.engine_command(EngineCommand::SetBiasTime(if listing_time {
+            BiasTime::Listing1989
+        } else {
+            BiasTime::SinceReset
+        }));
         self.lab.engine_command(EngineCommand::SetCompensation(comp));
         self.lab.engine_command(EngineCommand::Reset {
             id,
