@@ -22,6 +22,7 @@ pub const MAX_RUNS: u32 = 10_000;
 /// What a set reports as it goes.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SetEvent {
+    Started { set_id: i64 },
     Run { set_id: i64, run: RunRecord },
     Done { set_id: i64, status: SetStatus, summary: Summary, error: Option<String> },
     Failed(CoreError),
@@ -123,6 +124,7 @@ impl Core {
                     if let Some(r) = lock(&core.running_set).as_mut() {
                         r.id = Some(id);
                     }
+                    let _ = tx.blocking_send(SetEvent::Started { set_id: id });
                 },
                 |set_id, run| {
                     let _ = tx.blocking_send(SetEvent::Run { set_id, run: *run });

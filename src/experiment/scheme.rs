@@ -422,4 +422,3 @@ pub fn run_set(
     }
     Ok((comp, done))
 }
-

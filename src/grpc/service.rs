@@ -574,6 +574,7 @@ impl pb::experiment_service_server::ExperimentService for Api {
             etx,
         )?;
         let (tx, out) = tokio::sync::mpsc::channel(64);
+        let core = self.0.clone();
         tokio::spawn(async move {
             loop {
                 let ev = tokio::select! {
@@ -585,6 +586,15 @@ impl pb::experiment_service_server::ExperimentService for Api {
                     _ = tx.closed() => break,
                 };
                 let msg = match ev {
+                    SetEvent::Started { set_id } => match core.get_experiment(set_id) {
+                        Ok((set, _)) => Ok(pb::ExperimentEvent {
+                            set_id,
+                            event: Some(pb::experiment_event::Event::Started(
+                                super::experiment::set_to_pb(&set),
+                            )),
+                        }),
+                        Err(e) => Err(Status::from(e)),
+                    },
                     SetEvent::Run { set_id, run } => Ok(pb::ExperimentEvent {
                         set_id,
                         event: Some(pb::experiment_event::Event::Run(run_to_pb(&run))),

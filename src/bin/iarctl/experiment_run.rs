@@ -226,6 +226,9 @@ fn run_live(conn: Conn, a: RunArgs, mode: Mode) -> Result<(), Failure> {
                                 eprintln!("run {} err {:+.6} in", r.run, r.err_in);
                             }
                         }
+                        Some(pb::experiment_event::Event::Started(s)) => {
+                            eprintln!("experiment set {} started on the daemon", s.id);
+                        }
                         Some(pb::experiment_event::Event::Summary(_)) => break Ok(()),
                         None => {}
                     }

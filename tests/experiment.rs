@@ -1,0 +1,325 @@
+//! The experiments end to end: the six schemes' mathematics observed through the
+//! virtual-time lab (table controller, modern DAS, engine, serial driver), and
+//! `iarctl experiment run --virtual | list | show | export` through the CLI.
+//!
+//! The scheme tests use an ideal sensor with a known 500 µG bias on the modern
+//! profile (16-bit, no converter noise), so each scheme's arithmetic shows in the
+//! errors: what a wrong bias leaves, what each update removes, how the listing's
+//! defects grow. Expected values are worked out here from the physics, not taken
+//! from the code.
+
+use iar::engine::Compensation;
+use iar::experiment::record::{Mode, RunRecord};
+use iar::experiment::scheme::{SetPlan, run_set};
+use iar::experiment::virtual_rig::VirtualRig;
+use iar::lab::DasProfile;
+use iar::lab::virtual_lab::{VirtualLab, VirtualLabConfig};
+use iar::sensor::Qa2000Params;
+use std::path::Path;
+use std::process::{Command, Output};
+
+const G: f64 = 386.4;
+const RATE_HZ: f64 = 2000.0;
+const BIAS_UG: f64 = 500.0;
+
+/// The bias the modern profile's converter reports for 500 µG: 16 bits over ±5 V at
+/// 2.5 V/G (2000 V/A × 1.25 mA/G), rounded to the nearest code.
+fn quantised_bias_g() -> f64 {
+    let lsb_v = 10.0 / 65536.0;
+    let v = BIAS_UG * 1e-6 * 2.5;
+    (v / lsb_v).round() * lsb_v / 2.5
+}
+
+/// The trapezoid twice from zero history over N samples of a constant a: the
+/// velocity is a·(k + ½)·dt after sample k, so the position after N samples is
+/// a·dt²/2·(N² − N + ½) (sum the trapezoids of that velocity).
+fn trapezoid_position(a: f64, n: f64, dt: f64) -> f64 {
+    a * dt * dt / 2.0 * (n * n - n + 0.5)
+}
+
+fn runs(scheme: u8, mode: Mode, n: u32, scale_factor: f64) -> Vec<RunRecord> {
+    let lab = VirtualLab::new(&VirtualLabConfig {
+        das: DasProfile::Modern,
+        rate_hz: RATE_HZ,
+        sensor: Qa2000Params {
+            bias_ug: BIAS_UG,
+            ..Qa2000Params::ideal()
+        },
+        ..VirtualLabConfig::default()
+    })
+    .unwrap();
+    let mut rig = VirtualRig::new(lab, 200);
+    let plan = SetPlan {
+        scheme,
+        mode,
+        runs: n,
+        trace: false,
+        // The engine believes in no bias and in `scale_factor`.
+        calibration: Some(Compensation {
+            scale_factor,
+            ..Compensation::default()
+        }),
+    };
+    run_set(&mut rig, &plan, |_, _| Ok(())).unwrap().1
+}
+
+/// What a move's own measurement leaves on this ideal lab (the quantiser during the
+/// move): well under this, in every scheme below that removes the bias.
+const MOVE_TOLERANCE_IN: f64 = 2e-3;
+
+#[test]
+fn scheme_1_leaves_the_uncompensated_bias_as_its_closed_form() {
+    let b = quantised_bias_g() * G;
+    let n = (3.0 * RATE_HZ) as f64;
+    let want = trapezoid_position(b, n, 1.0 / RATE_HZ);
+    for r in runs(1, Mode::Correct, 2, 1.0) {
+        // 0.849 in: the report's "bias is the dominant error" in one number.
+        assert!((r.err_in - want).abs() < 1e-3, "run {}: {} vs {want}", r.run, r.err_in);
+        assert!((r.velocity_error_in_s - b * 3.0).abs() < 1e-3, "{}", r.velocity_error_in_s);
+        assert!((r.actual_in - 3.579172).abs() < 3e-5, "encoder distance {}", r.actual_in);
+    }
+}
+
+#[test]
+fn scheme_2_zupts_remove_the_bias_before_each_move() {
+    let rs = runs(2, Mode::Correct, 2, 1.0);
+    for r in &rs {
+        // Three standard moves.
+        assert!((r.actual_in - 3.0 * 3.579172).abs() < 1e-4, "{}", r.actual_in);
+        assert!(r.err_in.abs() < MOVE_TOLERANCE_IN, "run {}: {}", r.run, r.err_in);
+        assert!((r.b0_g - quantised_bias_g()).abs() < 1e-9, "{}", r.b0_g);
+    }
+}
+
+#[test]
+fn scheme_3_correct_recovers_a_constant_bias_from_one_round_trip() {
+    // Run 1 integrates 8 s (3 + 2 + 3) with the whole bias: P = b·T²/2 (the table
+    // returns to where it started), V = b·T. Eq. 14–15 then give B0 = −2V/T + 6P/T² =
+    // b and B1 = 6V/T² − 12P/T³ = 0: run 2 starts compensated.
+    let b = quantised_bias_g() * G;
+    let rs = runs(3, Mode::Correct, 3, 1.0);
+    let t = rs[0].elapsed_s;
+    assert!((t - 8.0).abs() < 1e-9, "T = {t}");
+    let want = trapezoid_position(b, t * RATE_HZ, 1.0 / RATE_HZ);
+    assert!((rs[0].err_in - want).abs() < 2e-3, "{} vs {want}", rs[0].err_in);
+    assert!(rs[0].actual_in.abs() < 1e-4, "a round trip: {}", rs[0].actual_in);
+    for r in &rs[1..] {
+        assert!(r.err_in.abs() < MOVE_TOLERANCE_IN, "run {}: {}", r.run, r.err_in);
+        assert!(r.b1_g_per_s.abs() < 1e-6, "B1 {}", r.b1_g_per_s);
+    }
+}
+
+#[test]
+fn scheme_3_as_the_listing_wrote_it_multiplies_the_bias_error_by_eleven_each_run() {
+    // The listing: two restarted 3 s windows, vel_sum = 2·b·τ = 6b, err = 2·b·τ²/2 = 9b
+    // (τ = 3 s), and bias −= (2·vel_sum/τ + 6·err/τ²) = 4b + 6b = 10b. The residual
+    // goes from b to b + 10b = 11b; its B1 term, 6·vel_sum/τ² − 12·err/τ³ = 4b − 4b, is
+    // zero. Each run's error is 11 times the last: why schemes 3–5 "provided no useful
+    // results" (§8.2).
+    let rs = runs(3, Mode::Compat1989, 3, 1.0);
+    let b = quantised_bias_g() * G;
+    assert!((rs[0].err_in - 9.0 * b).abs() < 5e-3, "{} vs {}", rs[0].err_in, 9.0 * b);
+    for w in rs.windows(2) {
+        let ratio = w[1].err_in / w[0].err_in;
+        assert!((ratio - 11.0).abs() < 0.05, "ratio {ratio}");
+    }
+}
+
+#[test]
+fn scheme_5_correct_fixes_scale_factor_and_bias_in_one_run() {
+    // The engine starts 5 % low on the scale factor and without the bias. Two forward
+    // moves between two known bases: V = b·T gives the bias, and the position error
+    // left after b·T²/2 is the scale factor's: β = true / (computed − V·T/2). The
+    // ideal sensor's true scale factor is 1.
+    let rs = runs(5, Mode::Correct, 2, 0.95);
+    assert!((rs[0].scale_factor - 1.0).abs() < 1e-3, "{}", rs[0].scale_factor);
+    assert!((rs[0].b0_g - quantised_bias_g()).abs() < 2e-6, "{}", rs[0].b0_g);
+    assert!(rs[1].err_in.abs() < MOVE_TOLERANCE_IN, "{}", rs[1].err_in);
+}
+
+#[test]
+fn scheme_6_m2_halves_the_scale_factor_error_each_run() {
+    // K_new = (β·K + K)/2 with β = K_true/K: K_new − K_true = (K − K_true)/2. With the
+    // bias ZUPTed out, each run's error (∝ K − K_true) halves; run 1 is −10 % of the
+    // two moves' 7.158 in.
+    let rs = runs(6, Mode::Correct, 4, 0.9);
+    assert!((rs[0].err_in + 0.1 * 2.0 * 3.579172).abs() < 5e-3, "{}", rs[0].err_in);
+    for w in rs.windows(2) {
+        let ratio = w[1].err_in / w[0].err_in;
+        assert!((ratio - 0.5).abs() < 0.01, "ratio {ratio}");
+    }
+}
+
+// ---- the CLI ----
+
+fn iarctl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args(args)
+        .output()
+        .expect("running iarctl")
+}
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "iarctl failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout.clone()).unwrap()
+}
+
+fn db_arg(dir: &Path) -> String {
+    dir.join("e.sqlite").display().to_string()
+}
+
+#[test]
+fn a_virtual_set_prints_json_that_adds_up_and_repeats_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    let args = [
+        "experiment", "run", "--virtual", "--scheme", "2", "--runs", "3", "--seed", "5",
+        "--format", "json", "--db", &db,
+    ];
+    let a: serde_json::Value = serde_json::from_str(&ok(&iarctl(&args))).unwrap();
+    let b: serde_json::Value = serde_json::from_str(&ok(&iarctl(&args))).unwrap();
+    let runs = a["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 3);
+    // The summary is the runs' mean, population σ and signed largest error,
+    // recomputed here from the rows.
+    let errs: Vec<f64> = runs.iter().map(|r| r["err_in"].as_f64().unwrap()).collect();
+    let mean = errs.iter().sum::<f64>() / 3.0;
+    let std = (errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / 3.0).sqrt();
+    let s = &a["summary"];
+    assert!((s["mean_in"].as_f64().unwrap() - mean).abs() < 1e-12);
+    assert!((s["std_in"].as_f64().unwrap() - std).abs() < 1e-12);
+    let max = errs.iter().copied().fold(0.0f64, |m, e| if e.abs() > m.abs() { e } else { m });
+    assert_eq!(s["max_err_in"].as_f64().unwrap(), max);
+    assert_eq!(s["scheme"], 2);
+    assert_eq!(s["mode"], "correct");
+    for r in runs {
+        for k in ["run", "calc_in", "actual_in", "err_in", "velocity_error_in_s",
+                  "position_error_in", "elapsed_s", "b0_g", "b1_g_per_s", "scale_factor"] {
+            assert!(r.get(k).is_some(), "row lacks {k}: {r}");
+        }
+        let (c, act, e) = (r["calc_in"].as_f64().unwrap(), r["actual_in"].as_f64().unwrap(), r["err_in"].as_f64().unwrap());
+        assert!((c - act - e).abs() < 1e-12, "err = calc − actual");
+        // Three standard moves on the encoder (whole counts of 1/64000 in).
+        assert!((act - 3.0 * 3.579172).abs() < 1e-4, "{act}");
+    }
+    // One seed, one session: the same runs to the bit (the sets' ids differ).
+    assert_eq!(a["runs"], b["runs"]);
+    // Both sets are in the store.
+    let list: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
+        "experiment", "list", "--db", &db, "--format", "json",
+    ])))
+    .unwrap();
+    assert_eq!(list.as_array().unwrap().len(), 2, "{list}");
+}
+
+#[test]
+fn the_appendix_e_log_and_the_other_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    let svg = dir.path().join("h.svg");
+    let log = ok(&iarctl(&[
+        "experiment", "run", "--virtual", "--scheme", "1", "--runs", "2", "--format", "log",
+        "--db", &db, "--plot", svg.to_str().unwrap(),
+    ]));
+    assert!(log.starts_with("\n\n\n\t\t\tSINGLE\n"), "{log:?}");
+    let lines: Vec<&str> = log.lines().collect();
+    // Title, then one `calc actual err` line per run: three %14.6g fields.
+    let run_lines: Vec<&&str> = lines.iter().filter(|l| l.len() == 44).collect();
+    assert_eq!(run_lines.len(), 2, "{log}");
+    for l in run_lines {
+        let f: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+        assert_eq!(f.len(), 3);
+        assert!((f[0] - f[1] - f[2]).abs() < 2e-5, "{l}");
+    }
+    for want in ["Mean Error =", "Max Error =", "Sampling rate = 300.03 (Hz)",
+                 "Filter bandwidth = 40 (Hz)", "A-to-D Range = 1 (Gs)",
+                 "Integration method = 1", "Number of runs = 2"] {
+        assert!(log.contains(want), "log lacks {want:?}: {log}");
+    }
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // show and export read the same set back.
+    let csv = ok(&iarctl(&["experiment", "show", "1", "--db", &db, "--format", "csv"]));
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(csv.starts_with("run,calc_in,actual_in,err_in"));
+    let out = dir.path().join("set1.log");
+    ok(&iarctl(&["experiment", "export", "1", "--db", &db, "--out", out.to_str().unwrap()]));
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), log);
+}
+
+#[test]
+fn bad_experiment_input_is_refused_with_the_flag_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    for (args, want) in [
+        (vec!["experiment", "run", "--virtual", "--scheme", "7", "--db", &db], "--scheme"),
+        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--runs", "0", "--db", &db], "--runs"),
+        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--format", "xml", "--db", &db], "xml"),
+        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--rate", "10", "--db", &db], "--rate"),
+        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--mode", "1989", "--db", &db], "--mode"),
+    ] {
+        let out = iarctl(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    // Nothing ran, so nothing was stored; an unknown set is named.
+    ok(&iarctl(&["experiment", "run", "--virtual", "--scheme", "1", "--runs", "1", "--db", &db]));
+    let out = iarctl(&["experiment", "show", "42", "--db", &db]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("42"));
+}
+
+#[test]
+fn kill_9_mid_set_keeps_every_committed_run_and_marks_the_set_interrupted() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args(["experiment", "run", "--virtual", "--scheme", "1", "--runs", "10000", "--db", &db])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait (bounded) until a few runs are committed, reading with SQLite directly.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    loop {
+        let n: i64 = rusqlite::Connection::open_with_flags(
+            dir.path().join("e.sqlite"),
+            rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY,
+        )
+        .and_then(|c| c.query_row("SELECT COUNT(*) FROM runs", [], |r| r.get(0)))
+        .unwrap_or(0);
+        if n >= 3 {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "no runs committed");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let list: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
+        "experiment", "list", "--db", &db, "--format", "json",
+    ])))
+    .unwrap();
+    let set = &list[0];
+    assert_eq!(set["status"], "interrupted", "{set}");
+    let done = set["runs_done"].as_u64().unwrap();
+    assert!(done >= 3, "{set}");
+    let shown: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
+        "experiment", "show", "1", "--db", &db, "--format", "json",
+    ])))
+    .unwrap();
+    let runs = shown["runs"].as_array().unwrap();
+    assert_eq!(runs.len() as u64, done);
+    for (i, r) in runs.iter().enumerate() {
+        assert_eq!(r["run"].as_u64().unwrap(), i as u64 + 1);
+    }
+    let ok_check: String = rusqlite::Connection::open(dir.path().join("e.sqlite"))
+        .unwrap()
+        .query_row("PRAGMA integrity_check", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(ok_check, "ok");
+}
