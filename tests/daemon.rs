@@ -894,3 +894,158 @@ fn the_modern_profile_serves_5_khz() {
     });
     d.stop();
 }
+
+/// The experiment service on the live (real-time) simulated lab: a set of scheme 1
+/// streams its run, stores it, holds the table meanwhile; a set is cancelled both
+/// by CancelExperiment and by the client going away, the table stopping each time.
+#[test]
+fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
+    use pb::experiment_event::Event;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    let d = start("", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        let mut ex = ExperimentServiceClient::new(ch.clone());
+        let mut table = TableServiceClient::new(ch.clone());
+        // The bias first, so the run measures the scale factor and noise, not 500 µG.
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest { samples: 0 })
+            .await
+            .unwrap();
+        let mut s = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                mode: pb::ExperimentMode::Correct as i32,
+                trace: false,
+                recalibrate: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let first = s.message().await.unwrap().unwrap();
+        let Some(Event::Started(set)) = first.event else {
+            panic!("first event {first:?}")
+        };
+        assert_eq!((set.status.as_str(), set.source.as_str(), set.scheme), ("running", "live", 1));
+        // The set holds the table.
+        let busy = table
+            .move_absolute(pb::MoveAbsoluteRequest { position_in: 1.0, no_wait: true })
+            .await
+            .unwrap_err();
+        assert_eq!(busy.code(), tonic::Code::FailedPrecondition, "{busy:?}");
+        let mut run = None;
+        let mut summary = None;
+        while let Some(ev) = s.message().await.unwrap() {
+            match ev.event {
+                Some(Event::Run(r)) => run = Some(r),
+                Some(Event::Summary(x)) => summary = Some(x),
+                other => panic!("{other:?}"),
+            }
+        }
+        let run = run.expect("one run");
+        // The encoder: the standard move's frames, 229 067.68 counts, read in whole
+        // counts at both ends.
+        assert!((run.actual_in - 3.579172).abs() < 5e-5, "{run:?}");
+        // A calibrated-bias run: the scale factor's draw (500 ppm) and the chain's
+        // span error (< 1 %) over 3.58 in, plus 3 s of bias noise: well inside 0.1 in.
+        assert!(run.err_in.abs() < 0.1, "{run:?}");
+        assert!((run.calc_in - run.actual_in - run.err_in).abs() < 1e-12);
+        let summary = summary.expect("a summary");
+        assert_eq!((summary.runs, summary.max_err_in), (1, run.err_in));
+        let got = ex
+            .get_experiment(pb::GetExperimentRequest { id: set.id })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(got.set.as_ref().unwrap().status, "completed");
+        assert_eq!(got.runs, vec![run.clone()]);
+        let unknown = ex
+            .get_experiment(pb::GetExperimentRequest { id: 999 })
+            .await
+            .unwrap_err();
+        assert_eq!(unknown.code(), tonic::Code::NotFound);
+
+        // Cancelled by CancelExperiment while the table is on its way back (A5.).
+        let mut s = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 2,
+                runs: 5,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let Some(Event::Started(set2)) = s.message().await.unwrap().unwrap().event else {
+            panic!()
+        };
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let t0 = Instant::now();
+        let c = ex
+            .cancel_experiment(pb::CancelExperimentRequest { id: set2.id })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!((c.status.as_str(), c.runs_done), ("cancelled", 0), "{c:?}");
+        // The table was on its way back (A5.) and is stopped: X decelerates at MA7
+        // (¼ g = 96.6 in/s²), from 10 in/s in 0.1 s.
+        let stopped_by = Instant::now() + Duration::from_millis(250);
+        loop {
+            let st = table
+                .get_table_status(pb::GetTableStatusRequest {})
+                .await
+                .unwrap()
+                .into_inner();
+            if !st.moving {
+                break;
+            }
+            assert!(Instant::now() < stopped_by, "still moving: {st:?}");
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let end = s.message().await;
+        assert!(end.is_err(), "the stream ends with the cancellation: {end:?}");
+        assert!(t0.elapsed() < Duration::from_secs(5));
+        // Motion is served again.
+        table
+            .move_absolute(pb::MoveAbsoluteRequest { position_in: 0.5, no_wait: false })
+            .await
+            .unwrap();
+
+        // Cancelled by the client going away.
+        let mut s = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 3,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let Some(Event::Started(set3)) = s.message().await.unwrap().unwrap().event else {
+            panic!()
+        };
+        drop(s);
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            let g = ex
+                .get_experiment(pb::GetExperimentRequest { id: set3.id })
+                .await
+                .unwrap()
+                .into_inner();
+            if g.set.as_ref().unwrap().status == "cancelled" {
+                break;
+            }
+            assert!(Instant::now() < deadline, "still {:?}", g.set);
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let sets = ex
+            .list_experiments(pb::ListExperimentsRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .sets;
+        let statuses: Vec<&str> = sets.iter().map(|s| s.status.as_str()).collect();
+        assert_eq!(statuses, vec!["cancelled", "cancelled", "completed"]);
+    });
+    d.stop();
+}
