@@ -323,3 +323,33 @@ fn kill_9_mid_set_keeps_every_committed_run_and_marks_the_set_interrupted() {
         .unwrap();
     assert_eq!(ok_check, "ok");
 }
+
+/// The AD1170 pair at 200 Hz, right after the per-run stop–SCAL–restart: the move
+/// must start after the integration has (the listing sends it one character per
+/// sample pair). Commanded before the first conversion, its first milliseconds of
+/// acceleration fell before the first window: the standard move (96.5 in/s²) ended
+/// at −0.14 in/s — ≈1.4 ms of its acceleration never integrated. With an ideal sensor
+/// what remains is the converters' noise: ≈56 µG per sample (Fig. 4 at T(int) 6 ms,
+/// 12 ppm of 10 V pk-pk / 2·1.96 … well under 0.01 in/s over 3 s at 200 Hz).
+#[test]
+fn a_window_after_the_runs_scal_integrates_the_whole_move() {
+    let lab = VirtualLab::new(&VirtualLabConfig {
+        rate_hz: 200.0,
+        sensor: Qa2000Params::ideal(),
+        ..VirtualLabConfig::default()
+    })
+    .unwrap();
+    let mut rig = VirtualRig::new(lab, 200);
+    let plan = SetPlan {
+        scheme: 1,
+        mode: Mode::Correct,
+        runs: 3,
+        trace: false,
+        calibration: None,
+    };
+    let (_, rs) = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap();
+    for r in rs {
+        assert!(r.velocity_error_in_s.abs() < 0.01, "run {}: V = {}", r.run, r.velocity_error_in_s);
+        assert!(r.err_in.abs() < 0.01, "run {}: err = {}", r.run, r.err_in);
+    }
+}

@@ -299,3 +299,42 @@ fn bench_dsp_prints_every_kernel() {
         assert!(kernels.contains(&k), "{k} missing from {kernels:?}");
     }
 }
+
+#[test]
+fn table10_prints_every_report_row_in_both_modes_beside_the_reports_figures() {
+    let rows = json(&["study", "table10", "--runs", "2"]);
+    // Six report rows × two modes, then all six schemes at 300 Hz.
+    assert_eq!(rows.len(), 18);
+    // Table 10 as printed (SPEC §8): scheme, rate, max, mean, std.
+    let report: [(u64, f64, f64, f64, f64); 6] = [
+        (1, 200.0, 0.268, 0.150, 0.055),
+        (2, 200.0, -0.412, -0.281, 0.049),
+        (6, 200.0, -9.255, -0.383, 1.617),
+        (6, 200.0, 1.328, 0.008, 0.219),
+        (1, 300.0, 0.187, 0.061, 0.054),
+        (6, 300.0, -0.583, -0.012, 0.092),
+    ];
+    for (i, r) in report.iter().enumerate() {
+        for (k, mode) in ["correct", "compat-1989"].iter().enumerate() {
+            let row = &rows[2 * i + k];
+            assert_eq!(row["scheme"], r.0);
+            assert_eq!(row["mode"], *mode);
+            // The counter quantises the rate: floor(2 MHz / fs) counts.
+            let load = (2.0e6 / r.1).floor();
+            assert!((row["rate_hz"].as_f64().unwrap() - 2.0e6 / load).abs() < 1e-9);
+            assert_eq!(row["report_max_err_in"].as_f64().unwrap(), r.2);
+            assert_eq!(row["report_mean_in"].as_f64().unwrap(), r.3);
+            assert_eq!(row["report_std_in"].as_f64().unwrap(), r.4);
+            assert_eq!(row["runs"], 2);
+            // A mean of two errors lies between them, and within the largest.
+            let (mean, max) = (row["mean_in"].as_f64().unwrap(), row["max_err_in"].as_f64().unwrap());
+            assert!(mean.abs() <= max.abs() + 1e-12, "{row}");
+            assert!(row["virtual_s"].as_f64().unwrap() > 2.0 * 11.0, "two runs of ≥ 11 s each: {row}");
+        }
+    }
+    for (k, scheme) in (1..=6).enumerate() {
+        let row = &rows[12 + k];
+        assert_eq!((row["scheme"].as_u64().unwrap(), row["mode"].as_str().unwrap()), (scheme, "correct"));
+        assert!(row["report_mean_in"].is_null(), "no report figure: {row}");
+    }
+}

@@ -124,6 +124,26 @@ fn check(rig: &dyn Rig) -> Result<(), RigError> {
     }
 }
 
+/// integrate_and_move's timing: the listing sends the command one character per A/B
+/// sample pair from the window's first sample, so the table starts (on the final
+/// `G` or `.`) after 2·len samples of integration. The command goes out whole at
+/// that sample here: the motion starts when the listing's would, always after the
+/// integration has begun. (Sent before the first sample, the start of the move falls
+/// before the first conversion window and its first milliseconds of acceleration are
+/// never integrated: −0.14 in/s left after the standard move at 200 Hz, measured.)
+fn integrate_and_move(
+    rig: &mut dyn Rig,
+    n: u64,
+    command: &str,
+    on_sample: OnSample<'_>,
+) -> Result<Window, RigError> {
+    let lead = (2 * command.len() as u64).min(n);
+    if lead > 0 {
+        rig.integrate(lead, None, on_sample)?;
+    }
+    rig.integrate(n - lead, Some(command), on_sample)
+}
+
 /// calibrate_QA2000: the scale factor and bias the set starts from.
 pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
     rig.command_table(RETURN_MOVE)?;
@@ -137,7 +157,7 @@ pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
     };
     rig.start_window(comp, false)?;
     let n = samples_for(rig, CAL_WINDOW_S);
-    let w = rig.integrate(n, Some(STANDARD_MOVE), &mut |_, _, _| {})?;
+    let w = integrate_and_move(rig, n, STANDARD_MOVE, &mut |_, _, _| {})?;
     let end_p = rig.read_position_in()?;
     let dist = end_p - start_p;
     if !(w.position_in.is_finite() && w.position_in.abs() > 0.1 * dist.abs().max(0.1)) {
@@ -230,7 +250,7 @@ pub fn run_once(
         1 => {
             // exper_1: one window over the standard move, no compensation update.
             rig.start_window(*comp, compat)?;
-            let w = rig.integrate(win, Some(STANDARD_MOVE), &mut tr.sink())?;
+            let w = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
             Outcome {
                 calc_in: w.position_in,
                 v: w.velocity_in_s,
@@ -255,7 +275,7 @@ pub fn run_once(
                     tr.next_window(&last, gap, calc);
                 }
                 rig.start_window(*comp, compat)?;
-                last = rig.integrate(win, Some(STANDARD_MOVE), &mut tr.sink())?;
+                last = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
                 calc += last.position_in;
             }
             Outcome {
@@ -270,12 +290,12 @@ pub fn run_once(
             if compat {
                 // The listing: two restarted windows, vel_sum = v₁ + v₂.
                 rig.start_window(*comp, true)?;
-                let w1 = rig.integrate(win, Some(STANDARD_MOVE), &mut tr.sink())?;
+                let w1 = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
                 rig.wait_samples(between)?;
                 check(rig)?;
                 tr.next_window(&w1, between, w1.position_in);
                 rig.start_window(*comp, true)?;
-                let w2 = rig.integrate(win, Some(back), &mut tr.sink())?;
+                let w2 = integrate_and_move(rig, win, back, &mut tr.sink())?;
                 Outcome {
                     calc_in: w1.position_in + w2.position_in,
                     v: w1.velocity_in_s + w2.velocity_in_s,
@@ -287,9 +307,9 @@ pub fn run_once(
                 // One interval from base to base: move, wait (still integrating), move.
                 rig.start_window(*comp, false)?;
                 let mut sink = tr.sink();
-                rig.integrate(win, Some(STANDARD_MOVE), &mut sink)?;
+                integrate_and_move(rig, win, STANDARD_MOVE, &mut sink)?;
                 rig.integrate(between, None, &mut sink)?;
-                let w = rig.integrate(win, Some(back), &mut sink)?;
+                let w = integrate_and_move(rig, win, back, &mut sink)?;
                 Outcome {
                     calc_in: w.position_in,
                     v: w.velocity_in_s,

@@ -11,3 +11,4 @@ pub mod output;
 pub mod plot;
 pub mod profile;
 pub mod response;
+pub mod table10;

@@ -213,6 +213,17 @@ enum StudyCommand {
         #[command(flatten)]
         out: OutputArgs,
     },
+    /// Table 10 recomputed on the virtual lab: the report's six rows in both modes
+    /// beside its figures, and all six schemes at 300 Hz.
+    Table10 {
+        #[arg(long, default_value = "50", value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        runs: u32,
+        #[arg(long, default_value = "1")]
+        seed: u64,
+        /// table, json or csv.
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
+    },
     /// §5.1 / Appendix B: position error of a DAS on the jerk-limited move.
     Das {
         /// Sweep one parameter (Figs. 34–39); without it, run the single point given.
@@ -474,6 +485,19 @@ fn run(cli: Cli) -> Result<(), Failure> {
             queries,
             timed_queries,
         }) => table_cmd::bench(queries, timed_queries)?,
+        Command::Study(StudyCommand::Table10 { runs, seed, format }) => {
+            let t0 = std::time::Instant::now();
+            let rows = study::table10::table10(runs, seed).map_err(|e| anyhow::anyhow!(e))?;
+            let mut out = std::io::stdout().lock();
+            match format {
+                Format::Table => {
+                    write!(out, "{}", study::table10::table(&rows))?;
+                    writeln!(out, "{} sets of {runs} runs in {:.1} s", rows.len(), t0.elapsed().as_secs_f64())?;
+                }
+                Format::Json => study::output::write_json(&rows, &mut out)?,
+                Format::Csv => study::output::write_csv(&rows, &mut out)?,
+            }
+        }
         Command::Study(StudyCommand::Integrators { fs, duration, out }) => {
             let rows = study::integrators::table(fs, duration).map_err(usage)?;
             if rows.is_empty() {
