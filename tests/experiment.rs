@@ -223,7 +223,7 @@ fn the_appendix_e_log_and_the_other_outputs() {
     let svg = dir.path().join("h.svg");
     let log = ok(&iarctl(&[
         "experiment", "run", "--virtual", "--scheme", "1", "--runs", "2", "--format", "log",
-        "--db", &db, "--plot", svg.to_str().unwrap(),
+        "--db", &db, "--plot", svg.to_str().unwrap(), "--trace",
     ]));
     assert!(log.starts_with("\n\n\n\t\t\tSINGLE\n"), "{log:?}");
     let lines: Vec<&str> = log.lines().collect();
@@ -241,6 +241,11 @@ fn the_appendix_e_log_and_the_other_outputs() {
         assert!(log.contains(want), "log lacks {want:?}: {log}");
     }
     assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // One run's inertial position against the encoder, from its stored trace.
+    let trace_svg = dir.path().join("run2.svg");
+    ok(&iarctl(&["experiment", "show", "1", "--db", &db, "--run", "2", "--plot", trace_svg.to_str().unwrap()]));
+    let t = std::fs::read_to_string(&trace_svg).unwrap();
+    assert!(t.contains("<svg") && t.contains("encoder"), "{}", &t[..t.len().min(300)]);
     // show and export read the same set back.
     let csv = ok(&iarctl(&["experiment", "show", "1", "--db", &db, "--format", "csv"]));
     assert_eq!(csv.lines().count(), 3, "{csv}");

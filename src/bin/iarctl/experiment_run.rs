@@ -256,3 +256,21 @@ fn run_live(conn: Conn, a: RunArgs, mode: Mode) -> Result<(), Failure> {
         end.map_err(Failure::from)
     })
 }
+
+/// `iarctl experiment show ID --run N --plot FILE`: one run's trace.
+pub fn plot_trace(db: &Path, id: i64, run: u32, to: &Path) -> Result<(), Failure> {
+    if !db.exists() {
+        return Err(Failure::Other(anyhow::anyhow!("{}: no experiment database there", db.display())));
+    }
+    let store = Store::open(db).with_context(|| format!("opening {}", db.display()))?;
+    let points = store.trace(id, run).map_err(anyhow::Error::from)?;
+    if points.is_empty() {
+        return Err(Failure::Other(anyhow::anyhow!(
+            "set {id} run {run} has no trace in {} (run the set with --trace)",
+            db.display()
+        )));
+    }
+    plot::trace(&points, &format!("set {id}, run {run}"), to)?;
+    eprintln!("wrote {}", to.display());
+    Ok(())
+}

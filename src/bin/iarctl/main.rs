@@ -113,9 +113,12 @@ enum ExperimentCommand {
         db: Option<PathBuf>,
         #[arg(long, default_value = "table")]
         format: String,
-        /// Draw the set's error histogram to FILE (.svg or .png).
+        /// Draw the set's error histogram to FILE (.svg or .png); with --run, that
+        /// run's inertial position against the encoder (a set run with --trace).
         #[arg(long, value_name = "FILE")]
         plot: Option<PathBuf>,
+        #[arg(long, value_name = "N", requires = "plot")]
+        run: Option<u32>,
     },
     /// One set to a file (or standard output).
     Export {
@@ -444,13 +447,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Experiment(ExperimentCommand::List { db, format }) => {
             experiment_cmd::list(&db.unwrap_or_else(experiment_run::default_db), &format)?
         }
-        Command::Experiment(ExperimentCommand::Show { id, db, format, plot }) => {
-            experiment_cmd::show(
-                &db.unwrap_or_else(experiment_run::default_db),
-                id,
-                &format,
-                plot.as_deref(),
-            )?
+        Command::Experiment(ExperimentCommand::Show { id, db, format, plot, run }) => {
+            let db = db.unwrap_or_else(experiment_run::default_db);
+            match (run, plot) {
+                (Some(n), Some(p)) => experiment_run::plot_trace(&db, id, n, &p)?,
+                (_, plot) => experiment_cmd::show(&db, id, &format, plot.as_deref())?,
+            }
         }
         Command::Experiment(ExperimentCommand::Export { id, db, format, out }) => {
             experiment_cmd::export(
