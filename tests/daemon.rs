@@ -137,6 +137,9 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
             .into_inner()
             .rate_hz;
         let mut sys = SystemServiceClient::new(ch.clone());
+        // Up to three moves: a move during which the daemon lost samples (a busy
+        // machine; it reports them and degrades the estimate) does not test accuracy.
+        for attempt in 0..3 {
         let lost_before = sys
             .get_status(pb::GetStatusRequest {})
             .await
@@ -236,6 +239,10 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
             + 5.0 * 500e-6 * encoder
             + 0.002;
         let lost_now = sys.get_status(pb::GetStatusRequest {}).await.unwrap().into_inner().lost_samples - lost_before;
+        if lost_now > 0 && attempt < 2 {
+            eprintln!("attempt {attempt}: {lost_now} samples lost during the move; again");
+            continue;
+        }
         assert!(
             (estimate - encoder).abs() < tol,
             "estimate {estimate:.5} vs encoder {encoder:.5} (tolerance {tol:.5}; {lost_now} samples lost meanwhile)"
@@ -255,6 +262,8 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
                 "state {} with {lost_now} samples lost",
                 last.state
             );
+        }
+        break;
         }
     });
 }
@@ -505,6 +514,9 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
     rt().block_on(async {
         let ch = channel(d).await;
         let mut cal = CalibrationServiceClient::new(ch.clone());
+        // Up to three tries: the daemon refuses to save a calibration whose move lost
+        // samples (a busy machine), and says so.
+        for attempt in 0..3 {
         let mut progress = cal
             .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
             .await
@@ -522,8 +534,23 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
             .unwrap_err();
         assert_eq!(e.code(), tonic::Code::FailedPrecondition);
         let mut last = first;
-        while let Some(m) = progress.message().await.unwrap() {
-            last = m;
+        let mut refused = None;
+        loop {
+            match progress.message().await {
+                Ok(Some(m)) => last = m,
+                Ok(None) => break,
+                Err(e) => {
+                    refused = Some(e);
+                    break;
+                }
+            }
+        }
+        if let Some(e) = refused {
+            assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+            assert!(e.message().contains("samples were lost"), "{e:?}");
+            assert!(attempt < 2, "three calibration moves lost samples: {e:?}");
+            eprintln!("attempt {attempt}: {}", e.message());
+            continue;
         }
         let r = last
             .result
@@ -543,6 +570,8 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
             .unwrap()
             .into_inner();
         assert_eq!(got.scale_factor, r.scale_factor);
+        break;
+        }
     });
     daemon.stop();
 }
@@ -902,9 +931,12 @@ fn the_modern_profile_serves_5_khz() {
 fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
     use pb::experiment_event::Event;
     use pb::experiment_service_client::ExperimentServiceClient;
-    let d = start("", None);
+    // The shared daemon, taking its turn with the table (one more real-time lab would
+    // load the two cores the other tests' labs share).
+    let _t = table_lock();
+    let d = shared();
     rt().block_on(async {
-        let ch = channel(&d).await;
+        let ch = channel(d).await;
         let mut ex = ExperimentServiceClient::new(ch.clone());
         let mut table = TableServiceClient::new(ch.clone());
         // The bias first, so the run measures the scale factor and noise, not 500 µG.
@@ -1047,5 +1079,4 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
         let statuses: Vec<&str> = sets.iter().map(|s| s.status.as_str()).collect();
         assert_eq!(statuses, vec!["cancelled", "cancelled", "completed"]);
     });
-    d.stop();
 }

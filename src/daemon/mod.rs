@@ -468,6 +468,7 @@ impl Core {
         let (bias_g, _, _) = self.zupt(zupt_samples).await?;
         let p0 = self.table_report().await?.encoder_in;
         let e0 = self.latest().map_or(0.0, |e| e.position_in);
+        let lost0 = self.shared.lost_samples.load(Ordering::Relaxed);
         say("standard move", 0.5, 0.0, 0.0, None);
         let frames: Vec<Frame> =
             parse_contour(STANDARD_MOVE).map_err(|e| CoreError::Unavailable(e.to_string()))?;
@@ -479,6 +480,14 @@ impl Core {
         let p1 = self.table_report().await?.encoder_in;
         let e1 = self.latest().map_or(0.0, |e| e.position_in);
         let (encoder, computed) = (p1 - p0, e1 - e0);
+        // A sample lost during the move leaves the estimate wrong by the acceleration
+        // it missed: nothing is saved from a move the daemon did not fully see.
+        let lost = self.shared.lost_samples.load(Ordering::Relaxed) - lost0;
+        if lost > 0 {
+            return Err(CoreError::Unavailable(format!(
+                "calibration not saved: {lost} samples were lost during the calibration move (the sampling loop was late); run it again"
+            )));
+        }
         if computed.abs() < 0.1 * encoder.abs().max(0.1) {
             return Err(CoreError::Unavailable(format!(
                 "calibration failed: computed {computed:.4} in for an encoder distance of {encoder:.4} in"
