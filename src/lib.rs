@@ -9,6 +9,8 @@
 //! - [`sensor`]: the QA2000 accelerometer and the DAS analog chain, simulated.
 //! - [`study`]: the report's numerical studies (Table 9, Fig. 40, §5.1 sweeps).
 //! - [`table`]: the Anorad table: protocol, simulated controller, serial driver.
+//! - [`process`]: any DAS (a replayed recording, a simulated lab) through the
+//!   position engine: the one DAS → engine step.
 //! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
 
 pub mod bench;
@@ -19,6 +21,7 @@ pub mod engine;
 pub mod experiment;
 pub mod grpc;
 pub mod lab;
+pub mod process;
 pub mod sampler;
 pub mod sensor;
 pub mod study;

@@ -260,10 +260,9 @@ impl VirtualLab {
         Ok(lab)
     }
 
-    /// One sample through the pipeline: DAS → engine.
+    /// One sample through the pipeline: DAS → engine ([`crate::process::step`]).
     pub fn step(&mut self) -> Result<Estimate, LabError> {
-        let s = self.das.read()?;
-        let mut e = self.engine.step(&s, 0);
+        let (_, mut e) = crate::process::step(self.das.as_mut(), &mut self.engine, 0)?;
         e.encoder_in = self.encoder_in();
         self.last = e;
         self.samples += 1;
