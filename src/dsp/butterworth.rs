@@ -179,6 +179,14 @@ impl Biquad {
         self.s2 = 0.0;
     }
 
+    /// The state it holds after a constant input `x` for ever: the next output is
+    /// `H(1)·x` (DC gain), and so is every one after it while `x` stays.
+    pub fn settle(&mut self, x: f64) {
+        let y = x * (self.b0 + self.b1 + self.b2) / (1.0 + self.a1 + self.a2);
+        self.s1 = self.b1 * x - self.a1 * y + self.b2 * x - self.a2 * y;
+        self.s2 = self.b2 * x - self.a2 * y;
+    }
+
     /// `H(e^{jω/fs})`.
     pub fn response(&self, f_hz: f64, fs_hz: f64) -> Complex64 {
         let z1 = Complex64::from_polar(1.0, -2.0 * PI * f_hz / fs_hz);
@@ -247,6 +255,20 @@ mod tests {
 
     /// −3.0103 dB: 20·log10(1/√2).
     const HALF_POWER_DB: f64 = -3.010_299_956_639_812;
+
+    #[test]
+    fn a_settled_low_pass_holds_a_constant_input() {
+        // A low-pass section's DC gain is 1: b0 + b1 + b2 = 4k²·norm and
+        // 1 + a1 + a2 = norm·(1 + k/q + k² + 2k² − 2 + 1 − k/q + k²) = 4k²·norm.
+        // Settled on x, every output is x; from zero state the first is b0·x.
+        let mut b = Biquad::lowpass(1000.0, 20_000.0, std::f64::consts::FRAC_1_SQRT_2);
+        b.settle(0.625e-3);
+        for _ in 0..5 {
+            assert!((b.step(0.625e-3) - 0.625e-3).abs() < 1e-18);
+        }
+        let mut cold = Biquad::lowpass(1000.0, 20_000.0, std::f64::consts::FRAC_1_SQRT_2);
+        assert!(cold.step(1.0) < 0.1);
+    }
 
     #[test]
     fn analog_response_is_butterworth() {

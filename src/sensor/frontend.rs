@@ -50,7 +50,10 @@ impl FrontEnd {
             },
         };
         // Start settled on the first input, as a system powered up for a while is.
+        // The sensor's own bandwidth too: unsettled, a constant acceleration read as a
+        // 1 kHz step at start (0.08 in of position lost after 1 s at 0.5 G).
         let a0 = fe.motion.accel_in_s2(start_s) / G_IN_S2;
+        fe.sensor.settle(a0, 0.0);
         let i0 = fe.sensor.step(a0, 0.0);
         fe.chain.settle(i0);
         fe.last = fe.chain.step(i0);

@@ -379,6 +379,15 @@ impl Qa2000 {
         n
     }
 
+    /// Puts the sensor's own bandwidth in the state a constant `accel_g` held since
+    /// long before `t_s` leaves it in (noise aside): a sensor powered up for a while.
+    pub fn settle(&mut self, accel_g: f64, t_s: f64) {
+        let dt = self.temp_c(t_s) - self.p.reference_temp_c;
+        let sf = 1.0 + self.sf_error + self.p.sf_tempco_ppm_per_c * 1e-6 * dt;
+        let a = accel_g + self.k2 * accel_g * accel_g + self.gravity_g;
+        self.response.settle(sf * a + self.bias_g(t_s));
+    }
+
     /// One step: true acceleration along the sensitive axis (G) at `t_s` → output
     /// current (A).
     #[inline]

@@ -218,3 +218,26 @@ fn bad_parameters_are_named() {
     .unwrap_err();
     assert_eq!(e.name, "temp_c");
 }
+
+#[test]
+fn a_front_end_starts_settled_on_a_constant_acceleration() {
+    // An ideal sensor (1.25 mA/G) into the AD1170 board's chain (4000 V/A): 0.2 G
+    // reads 0.2 · 1.25e-3 · 4000 = 1.0 V from the first output on. Before the
+    // sensor's own 1 kHz bandwidth was settled too, the first output was ≈0 and
+    // the reading rose over ≈1 ms.
+    use super::frontend::FrontEnd;
+    use super::motion::Motion;
+    let mut fe = FrontEnd::new(
+        Box::new(Motion::Constant { accel_g: 0.2 }),
+        Qa2000Params::ideal(),
+        AnalogParams::default(),
+        STEP_S,
+        1,
+    )
+    .unwrap();
+    assert!((fe.output().volts - 1.0).abs() < 1e-12, "{}", fe.output().volts);
+    for _ in 0..50 {
+        let v = fe.step().volts;
+        assert!((v - 1.0).abs() < 1e-12, "{v}");
+    }
+}
