@@ -159,7 +159,11 @@ mod tests {
         let last = r.summary.last.unwrap();
         assert_eq!((r.summary.samples, seen, r.summary.gaps), (n, n, 0));
         assert_eq!(r.end.kind, DasErrorKind::Disconnected);
-        assert!((last.position_in - want_p).abs() < 1e-12, "{}", last.position_in);
+        assert!(
+            (last.position_in - want_p).abs() < 1e-12,
+            "{}",
+            last.position_in
+        );
         assert!((last.velocity_in_s - want_v).abs() < 1e-12);
     }
 

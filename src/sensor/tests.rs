@@ -235,7 +235,11 @@ fn a_front_end_starts_settled_on_a_constant_acceleration() {
         1,
     )
     .unwrap();
-    assert!((fe.output().volts - 1.0).abs() < 1e-12, "{}", fe.output().volts);
+    assert!(
+        (fe.output().volts - 1.0).abs() < 1e-12,
+        "{}",
+        fe.output().volts
+    );
     for _ in 0..50 {
         let v = fe.step().volts;
         assert!((v - 1.0).abs() < 1e-12, "{v}");
