@@ -7,6 +7,17 @@
 //! Values are written with Rust's shortest round-trip formatting, so replay gives
 //! back the recorded `f64`s bit for bit (1170SAMP's `%g` kept six digits; files in
 //! that form read back as written).
+//!
+//! Optional header keys, written only when recorded (readers ignore keys they do not
+//! know, so files with and without them read alike):
+//! - `table_start_in`, `table_end_in`: the table's encoder before the first sample and
+//!   after the last (1170ANO), inches as `Q` reports them (whole counts / 64000).
+//! - `move`: the table command sent during the recording (1170ANOB), and
+//!   `move_sample`: the index of the first sample read after it was sent — the samples
+//!   before it are at rest.
+//! - `sensor`: `ideal` when the simulated QA2000 had no errors.
+//!
+//! `table_end_in` is known only after the last sample: [`insert_header`] adds it.
 
 use super::{DasInfo, Sample};
 use std::io::{self, BufWriter, Write};
@@ -29,14 +40,57 @@ pub struct Writer<W: Write> {
 
 impl Writer<std::fs::File> {
     pub fn create(path: &Path, format: Format, info: &DasInfo) -> io::Result<Self> {
+        Self::create_with(path, format, info, &[])
+    }
+
+    /// As [`create`](Self::create), with extra `# key: value` header lines (CSV only).
+    pub fn create_with(
+        path: &Path,
+        format: Format,
+        info: &DasInfo,
+        extra: &[(&str, String)],
+    ) -> io::Result<Self> {
         let f = std::fs::File::create(path)
             .map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
-        Writer::new(f, format, info)
+        Writer::with_header(f, format, info, extra)
     }
+}
+
+/// A `# key: value` line, refused if it would not read back as one.
+fn header_line(key: &str, value: &str) -> io::Result<String> {
+    let ok_key = !key.is_empty() && key.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if !ok_key || value.contains(['\n', '\r']) {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("header {key:?}: {value:?} cannot be a '# key: value' line"),
+        ));
+    }
+    Ok(format!("# {key}: {value}"))
 }
 
 impl<W: Write> Writer<W> {
     pub fn new(inner: W, format: Format, info: &DasInfo) -> io::Result<Self> {
+        Self::with_header(inner, format, info, &[])
+    }
+
+    /// With extra header lines after the standard ones (CSV; a legacy file has no
+    /// header, so extra lines are refused there).
+    pub fn with_header(
+        inner: W,
+        format: Format,
+        info: &DasInfo,
+        extra: &[(&str, String)],
+    ) -> io::Result<Self> {
+        if format == Format::Legacy && !extra.is_empty() {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "a legacy recording has no header for table positions or moves",
+            ));
+        }
+        let lines = extra
+            .iter()
+            .map(|(k, v)| header_line(k, v))
+            .collect::<io::Result<Vec<_>>>()?;
         let mut w = BufWriter::new(inner);
         if format == Format::Csv {
             writeln!(w, "{CSV_MAGIC}")?;
@@ -55,6 +109,9 @@ impl<W: Write> Writer<W> {
                 "# start_time: {}",
                 humantime::format_rfc3339_seconds(std::time::SystemTime::now())
             )?;
+            for l in &lines {
+                writeln!(w, "{l}")?;
+            }
             writeln!(w, "{CSV_COLUMNS}")?;
         }
         Ok(Self {
@@ -81,4 +138,50 @@ impl<W: Write> Writer<W> {
         self.w.flush()?;
         Ok(self.count)
     }
+}
+
+/// Adds `# key: value` lines to the end of a CSV recording's header (before the
+/// column row): written to a sibling file, then renamed over the original, so the
+/// recording is never half-rewritten.
+pub fn insert_header(path: &Path, extra: &[(&str, String)]) -> io::Result<()> {
+    use std::io::BufRead;
+    let named = |e: io::Error| io::Error::new(e.kind(), format!("{}: {e}", path.display()));
+    let lines = extra
+        .iter()
+        .map(|(k, v)| header_line(k, v))
+        .collect::<io::Result<Vec<_>>>()?;
+    let src = std::io::BufReader::new(std::fs::File::open(path).map_err(named)?);
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".tmp");
+    let tmp = path.with_file_name(name);
+    let mut out = BufWriter::new(std::fs::File::create(&tmp).map_err(named)?);
+    let mut in_header = true;
+    let mut first = true;
+    for l in src.lines() {
+        let l = l.map_err(named)?;
+        if first && l.trim_end() != CSV_MAGIC {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!("{}: not a CSV recording (no header)", path.display()),
+            ));
+        }
+        first = false;
+        if in_header && l.trim_end() == CSV_COLUMNS {
+            for h in &lines {
+                writeln!(out, "{h}")?;
+            }
+            in_header = false;
+        }
+        writeln!(out, "{l}")?;
+    }
+    if in_header {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("{}: no column row to put the header before", path.display()),
+        ));
+    }
+    out.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+    std::fs::rename(&tmp, path).map_err(named)
 }

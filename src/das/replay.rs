@@ -141,6 +141,28 @@ impl ReplayDas {
         self.rate_hz
     }
 
+    /// A numeric header value (`None` when the key is absent); a value that is not
+    /// a finite number is refused naming the file, the key and the value.
+    pub fn header_f64(&self, key: &str) -> Result<Option<f64>, DasError> {
+        let Some(v) = self.meta.get(key) else {
+            return Ok(None);
+        };
+        match v.parse::<f64>() {
+            Ok(x) if x.is_finite() => Ok(Some(x)),
+            _ => Err(DasError::new(
+                DasErrorKind::Corrupt,
+                format!(
+                    "{}: header {key} {v:?} is not a finite number",
+                    self.path.display()
+                ),
+            )),
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     fn parse_legacy(&mut self, l: &str) -> Result<Sample, DasError> {
         let volts: f64 = l
             .trim()

@@ -1,18 +1,23 @@
 //! `iarctl record`, `replay`, `adc …` and `bench das`.
 
-use super::{Failure, finite, positive};
+use super::{Failure, finite, positive, process_cmd};
 use clap::{Args, Subcommand};
 use iar::das::ad1170::card::{CardConfig, Clock, EmulatedCard};
 use iar::das::ad1170::chip::NvMemory;
 use iar::das::ad1170::driver::{Ad1170Config, Ad1170Das, Converter};
 use iar::das::modern::{self, ModernDas};
 use iar::das::port::{DevPort, PortIo};
-use iar::das::record::{Format, Writer};
+use iar::das::record::{self, Format, Writer};
 use iar::das::replay::ReplayDas;
 use iar::das::{Das, DasError, DasErrorKind};
+use iar::dsp::Method;
+use iar::engine::Compensation;
+use iar::lab::DasProfile;
+use iar::lab::virtual_lab::{LabError, VirtualLab, VirtualLabConfig};
 use iar::sensor::Qa2000Params;
 use iar::sensor::analog::{AnalogParams, Input};
 use iar::sensor::motion::Motion;
+use iar::table::protocol::{Status, parse_commands};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -62,9 +67,27 @@ pub struct RecordArgs {
     /// Seed of the simulated sensor and converters.
     #[arg(long, default_value = "1")]
     seed: u64,
-    /// Scripted motion for the simulated DASes: rest, const:G, sine:AMPLITUDE_G:FREQ_HZ.
-    #[arg(long, default_value = "rest")]
-    motion: Motion,
+    /// Scripted motion for the simulated DASes: rest (the default), const:G,
+    /// sine:AMPLITUDE_G:FREQ_HZ.
+    #[arg(long)]
+    motion: Option<Motion>,
+    /// A perfect simulated QA2000 (no bias, scale-factor error, misalignment or noise).
+    #[arg(long)]
+    ideal_sensor: bool,
+    /// 1170ANO: read the table's encoder before the first sample and after the last
+    /// into the header (`# table_start_in:`, `# table_end_in:`). Simulated DASes
+    /// record in the virtual-time lab, the simulated table moving the accelerometer.
+    #[arg(long)]
+    table_positions: bool,
+    /// 1170ANOB: send this table command (e.g. the standard move
+    /// D00D001881D01FF00000000D0FE77E3000000000G) during the recording; implies
+    /// --table-positions.
+    #[arg(long, value_name = "TEXT")]
+    r#move: Option<String>,
+    /// Seconds at rest before the move is sent (their samples give `process` the
+    /// bias); default 1.
+    #[arg(long, value_name = "S", value_parser = non_negative)]
+    move_delay: Option<f64>,
     /// Anti-alias filter jumper (AD1170 board: 40 or 80).
     #[arg(long, value_name = "HZ", default_value = "40", allow_hyphen_values = true, value_parser = positive)]
     filter_hz: f64,
@@ -109,16 +132,36 @@ fn driver_config(a: &AnalogParams, seed: Option<u64>) -> Ad1170Config {
     }
 }
 
+fn non_negative(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        Ok(_) => Err("must be a finite number >= 0".into()),
+        Err(_) => Err("not a number".into()),
+    }
+}
+
+fn sensor(args: &RecordArgs) -> Qa2000Params {
+    if args.ideal_sensor {
+        Qa2000Params::ideal()
+    } else {
+        Qa2000Params::default()
+    }
+}
+
+const MODERN_JUMPERS: &str = "'--filter-hz' and '--range-g' are the AD1170 board's jumpers; the modern profile has a fixed 2000 Hz filter and ±2 G";
+
 fn open_das(args: &RecordArgs) -> Result<Box<dyn Das>, Failure> {
+    let motion = args.motion.unwrap_or(Motion::Rest);
     Ok(match args.das {
         DasKind::Sim => {
             let analog = board_analog(args.filter_hz, args.range_g)?;
             let cfg = CardConfig {
                 seed: args.seed,
+                sensor: sensor(args),
                 analog: analog.clone(),
                 ..CardConfig::default()
             };
-            let card = EmulatedCard::new(cfg, Box::new(args.motion))
+            let card = EmulatedCard::new(cfg, Box::new(motion))
                 .map_err(|e| Failure::Usage(e.to_string()))?;
             Box::new(Ad1170Das::new(
                 card,
@@ -132,14 +175,12 @@ fn open_das(args: &RecordArgs) -> Result<Box<dyn Das>, Failure> {
         }
         DasKind::Modern => {
             if args.filter_hz != 40.0 || args.range_g != 1.0 {
-                return Err(Failure::Usage(
-                    "'--filter-hz' and '--range-g' are the AD1170 board's jumpers; the modern profile has a fixed 2000 Hz filter and ±2 G".into(),
-                ));
+                return Err(Failure::Usage(MODERN_JUMPERS.into()));
             }
             Box::new(
                 ModernDas::new(
-                    Box::new(args.motion),
-                    Qa2000Params::default(),
+                    Box::new(motion),
+                    sensor(args),
                     modern::analog_params(),
                     args.seed,
                 )
@@ -149,10 +190,37 @@ fn open_das(args: &RecordArgs) -> Result<Box<dyn Das>, Failure> {
     })
 }
 
+fn sensor_header(args: &RecordArgs) -> Vec<(&'static str, String)> {
+    if args.ideal_sensor {
+        vec![("sensor", "ideal".to_string())]
+    } else {
+        Vec::new()
+    }
+}
+
 pub fn record(args: RecordArgs) -> Result<(), Failure> {
+    if args.move_delay.is_some() && args.r#move.is_none() {
+        return Err(Failure::Usage(
+            "'--move-delay' is the wait before '--move': give the move".into(),
+        ));
+    }
+    if args.table_positions || args.r#move.is_some() {
+        return record_with_table(&args);
+    }
+    if args.ideal_sensor && args.das == DasKind::Port {
+        return Err(Failure::Usage(
+            "'--ideal-sensor' is for the simulated DASes, not the real card".into(),
+        ));
+    }
     let mut das = open_das(&args)?;
     let actual = das.configure(args.rate)?;
-    let mut w = Writer::create(&args.out, args.format, &das.info())?;
+    // A legacy file has no header to say so.
+    let extra = match args.format {
+        Format::Csv => sensor_header(&args),
+        Format::Legacy => Vec::new(),
+    };
+    let mut w =
+        Writer::create_with(&args.out, args.format, &das.info(), &extra).map_err(header_refused)?;
     das.start()?;
     let mut result = Ok(());
     for _ in 0..args.samples {
@@ -174,18 +242,230 @@ pub fn record(args: RecordArgs) -> Result<(), Failure> {
     result.map_err(Failure::from)
 }
 
+fn header_refused(e: std::io::Error) -> Failure {
+    if e.kind() == std::io::ErrorKind::InvalidInput {
+        Failure::Usage(e.to_string())
+    } else {
+        Failure::Other(e.into())
+    }
+}
+
+fn lab_failure(e: LabError) -> Failure {
+    match e {
+        LabError::Das(d) => Failure::from(d),
+        other => Failure::Other(anyhow::anyhow!("simulated lab: {other}")),
+    }
+}
+
+/// Virtual seconds at rest between the lab's homing and the first recorded sample.
+const SETTLE_S: f64 = 1.0;
+
+/// 1170ANO / 1170ANOB: the recording in the virtual-time lab — the simulated table's
+/// controller drives the accelerometer of the emulated AD1170 pair (or the modern
+/// DAS), commanded through the table's serial driver.
+fn record_with_table(args: &RecordArgs) -> Result<(), Failure> {
+    let profile = match args.das {
+        DasKind::Sim => DasProfile::Ad1170,
+        DasKind::Modern => DasProfile::Modern,
+        DasKind::Port => {
+            return Err(Failure::Usage(
+                "'--table-positions' and '--move' drive the simulated table (the virtual lab): use them with '--das sim' or '--das modern'".into(),
+            ));
+        }
+    };
+    if args.motion.is_some() {
+        return Err(Failure::Usage(
+            "'--motion' cannot be used with '--table-positions' or '--move': the table's motion drives the accelerometer".into(),
+        ));
+    }
+    if args.format == Format::Legacy {
+        return Err(Failure::Usage(
+            "'--format legacy' has no header for the table positions: use --format csv".into(),
+        ));
+    }
+    let commands = match &args.r#move {
+        Some(text) if text.chars().any(char::is_control) => {
+            return Err(Failure::Usage(format!(
+                "invalid value {text:?} for '--move': control characters"
+            )));
+        }
+        Some(text) => Some(
+            parse_commands(text)
+                .map_err(|e| Failure::Usage(format!("invalid value '{text}' for '--move': {e}")))?,
+        ),
+        None => None,
+    };
+    let (filter_hz, gain_v_per_a) = match profile {
+        DasProfile::Ad1170 => {
+            let a = board_analog(args.filter_hz, args.range_g)?;
+            (a.filter_hz, a.gain_v_per_a)
+        }
+        DasProfile::Modern => {
+            if args.filter_hz != 40.0 || args.range_g != 1.0 {
+                return Err(Failure::Usage(MODERN_JUMPERS.into()));
+            }
+            let a = modern::analog_params();
+            (a.filter_hz, a.gain_v_per_a)
+        }
+    };
+    let mut lab = VirtualLab::new(&VirtualLabConfig {
+        das: profile,
+        seed: args.seed,
+        rate_hz: args.rate,
+        filter_hz,
+        gain_v_per_a,
+        sensor: sensor(args),
+        ..VirtualLabConfig::default()
+    })
+    .map_err(lab_failure)?;
+    let actual = lab.das_info().rate_hz;
+    // The lab has homed the table; the homing's last deceleration still rings in the
+    // anti-alias filter when the table reports ready (0.24 G at 40 Hz). Wait at rest,
+    // as the listing waits before each run, so the recording starts at rest.
+    lab.run((SETTLE_S * actual).ceil() as u64, |_| {})
+        .map_err(lab_failure)?;
+    // The move goes out before sample `move_sample` is read.
+    let move_delay_s = args.move_delay.unwrap_or(1.0);
+    let move_sample = (move_delay_s * actual).round() as u64;
+    if commands.is_some() && move_sample >= args.samples {
+        return Err(Failure::Usage(format!(
+            "invalid value '{move_delay_s}' for '--move-delay': {move_sample} samples at {actual} Hz, but only {} are recorded",
+            args.samples
+        )));
+    }
+    let start_in = lab
+        .table()
+        .position_in()
+        .map_err(|e| lab_failure(e.into()))?;
+    let mut extra = vec![("table_start_in", start_in.to_string())];
+    if let Some(text) = &args.r#move {
+        extra.push(("move", text.trim().to_string()));
+        extra.push(("move_sample", move_sample.to_string()));
+    }
+    extra.extend(sensor_header(args));
+    let info = lab.das_info().clone();
+    let mut w =
+        Writer::create_with(&args.out, args.format, &info, &extra).map_err(header_refused)?;
+    // The lab's set-up (homing) has read samples already: number the recording's from 0.
+    let mut first = None;
+    let mut result = Ok(());
+    for k in 0..args.samples {
+        if k == move_sample {
+            if let Some(c) = &commands {
+                if let Err(e) = lab.table().send(c) {
+                    result = Err(lab_failure(e.into()));
+                    break;
+                }
+            }
+        }
+        match lab.das_mut().read() {
+            Ok(mut s) => {
+                let base = *first.get_or_insert(s.index);
+                s.index -= base;
+                s.time_s = (s.index + 1) as f64 / actual;
+                w.write(&s)?;
+            }
+            Err(e) => {
+                result = Err(Failure::from(e));
+                break;
+            }
+        }
+    }
+    let n = w.finish()?;
+    // Keep what was recorded, with the end position if the table still answers.
+    let end = lab.table().position_in();
+    let moving = lab
+        .table()
+        .status()
+        .map(|s| s.moving() || !s.ready() || s.has(Status::QUEUE_NONEMPTY));
+    if let Ok(end_in) = &end {
+        record::insert_header(&args.out, &[("table_end_in", end_in.to_string())])?;
+    }
+    eprintln!(
+        "recorded {n} samples at {actual:.6} Hz to {} (table {start_in} in → {})",
+        args.out.display(),
+        end.as_ref().map_or("?".to_string(), |e| format!("{e} in"))
+    );
+    if let Ok(true) = moving {
+        eprintln!(
+            "warning: the table was still moving after the last sample: table_end_in is not where the move ends (record more samples)"
+        );
+    }
+    result?;
+    end.map(|_| ()).map_err(|e| lab_failure(e.into()))
+}
+
 #[derive(Args)]
 pub struct ReplayArgs {
     file: PathBuf,
     /// The rate of a legacy (values-only) recording.
     #[arg(long, value_name = "HZ", allow_hyphen_values = true, value_parser = positive)]
     rate: Option<f64>,
-    /// Print every sample as CSV instead of a summary.
+    /// Print every sample as CSV instead of a summary (with --positions:
+    /// index,time_s,accel_g,position_in,velocity_in_s,state).
     #[arg(long)]
     dump: bool,
+    /// Run the samples through the position engine: final position and velocity.
+    #[arg(long)]
+    positions: bool,
+    /// Run the recording through two engine configurations (TOML: method,
+    /// scale_factor, bias_g, bias_rate_g_per_s, rest_velocity_in_s, rest_accel_in_s2)
+    /// and print both final positions and their difference, B − A.
+    #[arg(long, num_args = 2, value_names = ["A.toml", "B.toml"],
+          conflicts_with_all = ["positions", "dump", "method", "scale_factor", "bias_g", "bias_rate"])]
+    compare: Option<Vec<PathBuf>>,
+    /// With --positions: the integrator, applied twice.
+    #[arg(long, value_parser = process_cmd::parse_method)]
+    method: Option<Method>,
+    /// With --positions: multiplies the acceleration.
+    #[arg(long, allow_hyphen_values = true, value_parser = finite)]
+    scale_factor: Option<f64>,
+    /// With --positions: the bias subtracted (B0).
+    #[arg(long, value_name = "G", allow_hyphen_values = true, value_parser = finite)]
+    bias_g: Option<f64>,
+    /// With --positions: the bias drift (B1), G per second.
+    #[arg(long, value_name = "G_PER_S", allow_hyphen_values = true, value_parser = finite)]
+    bias_rate: Option<f64>,
 }
 
 pub fn replay(args: ReplayArgs) -> Result<(), Failure> {
+    if args.rate.is_some() && (args.positions || args.compare.is_some()) {
+        return Err(Failure::Usage(
+            "'--rate' is for legacy recordings, which the engine cannot replay: use a CSV recording".into(),
+        ));
+    }
+    if !args.positions {
+        for (given, flag) in [
+            (args.method.is_some(), "--method"),
+            (args.scale_factor.is_some(), "--scale-factor"),
+            (args.bias_g.is_some(), "--bias-g"),
+            (args.bias_rate.is_some(), "--bias-rate"),
+        ] {
+            // With --compare clap has refused them already.
+            if given && args.compare.is_none() {
+                return Err(Failure::Usage(format!(
+                    "'{flag}' configures the engine: it needs '--positions'"
+                )));
+            }
+        }
+    }
+    if let Some(configs) = &args.compare {
+        return process_cmd::compare(&args.file, configs);
+    }
+    if args.positions {
+        let d = Compensation::default();
+        let setup = process_cmd::EngineSetup {
+            method: args.method.unwrap_or(Method::Trapezoidal),
+            compensation: Compensation {
+                scale_factor: args.scale_factor.unwrap_or(d.scale_factor),
+                bias_g: args.bias_g.unwrap_or(d.bias_g),
+                bias_rate_g_per_s: args.bias_rate.unwrap_or(d.bias_rate_g_per_s),
+            },
+            rest_velocity_in_s: None,
+            rest_accel_in_s2: None,
+        };
+        return process_cmd::positions(&args.file, setup, args.dump);
+    }
     let mut r = ReplayDas::open(&args.file, args.rate, 5.0)?;
     let (mut n, mut sum, mut sum2, mut gsum) = (0u64, 0.0, 0.0, 0.0);
     let end = loop {

@@ -12,6 +12,7 @@ mod bench_cmd;
 mod client;
 mod das_cmd;
 mod experiment_cmd;
+mod process_cmd;
 mod table_cmd;
 
 #[derive(Parser)]
@@ -71,8 +72,12 @@ enum Command {
     Table(TableArgs),
     /// Records samples from a DAS to a file (1170SAMP, without its 2048-sample limit).
     Record(das_cmd::RecordArgs),
-    /// Replays a recording and summarises it.
+    /// Replays a recording and summarises it; --positions / --compare run it through
+    /// the position engine.
     Replay(das_cmd::ReplayArgs),
+    /// MULTTRAP / MULTSIMP / MULTADAM: a set of recorded runs through the engine —
+    /// the first sets the scale factor; per run the bias, velocity and position error.
+    Process(process_cmd::ProcessArgs),
     /// The AD1170 tools of Table 7 (voltmeter, ADCAL, ADSAVE, ADRECAL, 1170STOP).
     Adc(das_cmd::AdcArgs),
     /// Serves a simulated Anorad controller on a pseudo-terminal until stopped;
@@ -391,6 +396,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::SetMethod { method } => client::set_method(cli.conn, method)?,
         Command::Record(args) => das_cmd::record(args)?,
         Command::Replay(args) => das_cmd::replay(args)?,
+        Command::Process(args) => process_cmd::process_runs(args)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Bench(BenchCommand::Das { samples }) => das_cmd::bench(samples)?,
         Command::Bench(BenchCommand::Rt {
