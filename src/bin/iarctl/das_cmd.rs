@@ -86,7 +86,7 @@ pub struct RecordArgs {
     r#move: Option<String>,
     /// Seconds at rest before the move is sent (their samples give `process` the
     /// bias); default 1.
-    #[arg(long, value_name = "S", value_parser = non_negative)]
+    #[arg(long, value_name = "S", allow_hyphen_values = true, value_parser = non_negative)]
     move_delay: Option<f64>,
     /// Anti-alias filter jumper (AD1170 board: 40 or 80).
     #[arg(long, value_name = "HZ", default_value = "40", allow_hyphen_values = true, value_parser = positive)]
