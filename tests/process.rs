@@ -692,3 +692,73 @@ fn process_names_the_file_and_what_is_missing_and_reports_the_runs_before_it() {
     let (code, err) = fails(&["process", g, "--rest-samples", "1000"]);
     assert!(code == 1 && err.contains("good.csv"), "{err}");
 }
+
+#[test]
+fn a_recording_replayed_gives_the_estimates_its_source_gave_the_engine() {
+    // The modern DAS in motion (default sensor, noise) through an engine while every
+    // sample is recorded; the recording replayed through a fresh engine with the same
+    // configuration: the same estimates, bit for bit (shortest round-trip floats).
+    use iar::das::Das;
+    use iar::das::modern::{self, ModernDas};
+    use iar::das::record::{Format, Writer};
+    use iar::das::replay::ReplayDas;
+    use iar::engine::{Compensation, Engine, EngineConfig};
+    use iar::sensor::Qa2000Params;
+    use iar::sensor::motion::Motion;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("live.csv");
+    let mut das = ModernDas::new(
+        Box::new(Motion::Sinusoid {
+            amplitude_g: 0.3,
+            freq_hz: 7.0,
+        }),
+        Qa2000Params::default(),
+        modern::analog_params(),
+        9,
+    )
+    .unwrap();
+    let rate = das.configure(2000.0).unwrap();
+    das.start().unwrap();
+    let cfg = EngineConfig {
+        rate_hz: rate,
+        compensation: Compensation {
+            scale_factor: 1.001,
+            bias_g: 0.0004,
+            bias_rate_g_per_s: 1e-5,
+        },
+        ..EngineConfig::default()
+    };
+    let mut w = Writer::create(&path, Format::Csv, &das.info()).unwrap();
+    let mut engine = Engine::new(cfg);
+    let mut live = Vec::new();
+    for _ in 0..4000 {
+        let (s, e) = iar::process::step(&mut das, &mut engine, 0).unwrap();
+        w.write(&s).unwrap();
+        live.push(e);
+    }
+    w.finish().unwrap();
+    let mut replay = ReplayDas::open(&path, None, 5.0).unwrap();
+    let mut engine = Engine::new(cfg);
+    let mut again = Vec::new();
+    let run = iar::process::run(&mut replay, &mut engine, |_, e| again.push(*e));
+    assert_eq!(run.end.kind, iar::das::DasErrorKind::Disconnected);
+    assert_eq!(run.summary.samples, 4000);
+    assert_eq!(live.len(), again.len());
+    for (a, b) in live.iter().zip(&again) {
+        assert_eq!(
+            (
+                a.sequence,
+                a.position_in.to_bits(),
+                a.velocity_in_s.to_bits(),
+                a.state
+            ),
+            (
+                b.sequence,
+                b.position_in.to_bits(),
+                b.velocity_in_s.to_bits(),
+                b.state
+            )
+        );
+    }
+    assert!(live[3999].position_in.abs() > 1e-3);
+}
