@@ -11,6 +11,8 @@
 //! - [`table`]: the Anorad table: protocol, simulated controller, serial driver.
 //! - [`compensation`]: the compensation mathematics of §6 (ZUPT models, round trip,
 //!   two known bases) as pure functions with their derivations.
+//! - [`process`]: any DAS (a replayed recording, a simulated lab) through the
+//!   position engine: the one DAS → engine step.
 //! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
 
 pub mod bench;
@@ -22,6 +24,7 @@ pub mod engine;
 pub mod experiment;
 pub mod grpc;
 pub mod lab;
+pub mod process;
 pub mod sampler;
 pub mod sensor;
 pub mod study;

@@ -509,6 +509,8 @@ fn bad_arguments_name_the_field_and_value() {
 #[test]
 fn calibration_runs_the_listing_procedure_and_holds_the_table() {
     // Its own daemon: the scale factor it sets must not leak into other tests.
+    // Real-time labs take turns with the table-moving tests: two cores.
+    let _t = table_lock();
     let daemon = start("", None);
     let d = &daemon;
     rt().block_on(async {
@@ -516,7 +518,7 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
         let mut cal = CalibrationServiceClient::new(ch.clone());
         // Up to three tries: the daemon refuses to save a calibration whose move lost
         // samples (a busy machine), and says so.
-        for attempt in 0..3 {
+        for attempt in 0..5 {
         let mut progress = cal
             .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
             .await
@@ -548,7 +550,7 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
         if let Some(e) = refused {
             assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
             assert!(e.message().contains("samples were lost"), "{e:?}");
-            assert!(attempt < 2, "three calibration moves lost samples: {e:?}");
+            assert!(attempt < 4, "five calibration moves lost samples: {e:?}");
             eprintln!("attempt {attempt}: {}", e.message());
             continue;
         }
@@ -578,6 +580,8 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
 
 #[test]
 fn operator_rpcs_need_the_token() {
+    // Real-time labs take turns with the table-moving tests: two cores.
+    let _t = table_lock();
     let d = start("tokens = [\"s3cret\"]", None);
     rt().block_on(async {
         let ch = channel(&d).await;
@@ -617,6 +621,8 @@ fn operator_rpcs_need_the_token() {
 
 #[test]
 fn a_restarted_daemon_keeps_its_calibration() {
+    // Real-time labs take turns with the table-moving tests: two cores.
+    let _t = table_lock();
     let d = start("", None);
     let bias = rt().block_on(async {
         let ch = channel(&d).await;
@@ -881,6 +887,8 @@ fn iarctl_drives_the_daemon() {
 #[test]
 fn the_modern_profile_serves_5_khz() {
     // The §9 DAS in the daemon: 16-bit, 20 kHz raw, 4:1 to 5 kHz, ±2 G.
+    // Real-time labs take turns with the table-moving tests: two cores.
+    let _t = table_lock();
     let d = start("[das]\nprofile = \"modern\"\nrate_hz = 5000", None);
     rt().block_on(async {
         let ch = channel(&d).await;

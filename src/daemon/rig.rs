@@ -196,7 +196,13 @@ impl Rig for LiveRig {
                         }
                     }
                     let first = self.window_first.unwrap_or(e.sequence);
-                    self.window_samples = e.sequence - first + 1;
+                    let samples = e.sequence - first + 1;
+                    if samples > self.window_samples + 1 {
+                        // The sampler lost samples inside the window (a sequence jump):
+                        // the window's integral is not a measurement of the move.
+                        break Err(RigError::SamplesLost(samples - self.window_samples - 1));
+                    }
+                    self.window_samples = samples;
                     on_sample(
                         self.window_samples as f64 / rate,
                         e.position_in,
@@ -204,7 +210,9 @@ impl Rig for LiveRig {
                     );
                     last = Some(e);
                 }
-                Ok(Err(k)) => self.window_samples += k,
+                Ok(Err(k)) => break Err(RigError::Failed(format!(
+                    "the experiment's subscription fell {k} samples behind the sampler"
+                ))),
                 Err(e) => break Err(e),
             }
         };

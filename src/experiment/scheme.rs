@@ -59,7 +59,14 @@ pub enum RigError {
     /// The set was cancelled (the table has been stopped).
     #[error("cancelled")]
     Cancelled,
+    /// Samples were lost inside an integration window: the run measured nothing.
+    #[error("{0} samples were lost inside an integration window")]
+    SamplesLost(u64),
 }
+
+/// A run whose window lost samples is run again, at most this many times, before
+/// the set fails: a stored run is always one the lab saw whole.
+pub const RUN_ATTEMPTS: u32 = 3;
 
 /// The end of an integration window, relative to its start.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -428,8 +435,21 @@ pub fn run_set(
         })?,
     };
     for run in 1..=plan.runs {
-        let r = run_once(rig, plan.scheme, plan.mode, run, &mut comp, plan.trace)
-            .and_then(|(rec, trace)| on_run(&rec, &trace).map(|_| rec));
+        let mut attempt = 1;
+        let r = loop {
+            // The compensation is only updated by a run that completes.
+            let mut trial = comp;
+            match run_once(rig, plan.scheme, plan.mode, run, &mut trial, plan.trace) {
+                Err(RigError::SamplesLost(_)) if attempt < RUN_ATTEMPTS => attempt += 1,
+                r => {
+                    if r.is_ok() {
+                        comp = trial;
+                    }
+                    break r;
+                }
+            }
+        }
+        .and_then(|(rec, trace)| on_run(&rec, &trace).map(|_| rec));
         match r {
             Ok(rec) => done.push(rec),
             Err(error) => {
@@ -441,4 +461,94 @@ pub fn run_set(
         }
     }
     Ok((comp, done))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A rig whose table never moves and whose integration windows fail with lost
+    /// samples the first `lose` times.
+    struct Flaky {
+        lose: u32,
+        windows: u32,
+    }
+
+    impl Rig for Flaky {
+        fn rate_hz(&self) -> f64 {
+            100.0
+        }
+        fn zupt_samples(&self) -> u32 {
+            10
+        }
+        fn command_table(&mut self, _: &str) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn wait_samples(&mut self, _: u64) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn self_calibrate(&mut self) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn read_position_in(&mut self) -> Result<f64, RigError> {
+            Ok(0.0)
+        }
+        fn zupt(&mut self, _: u32) -> Result<f64, RigError> {
+            Ok(0.001)
+        }
+        fn start_window(&mut self, _: Compensation, _: bool) -> Result<(), RigError> {
+            Ok(())
+        }
+        fn integrate(&mut self, n: u64, _: Option<&str>, _: OnSample<'_>) -> Result<Window, RigError> {
+            self.windows += 1;
+            if self.lose > 0 {
+                self.lose -= 1;
+                return Err(RigError::SamplesLost(2));
+            }
+            Ok(Window {
+                samples: n,
+                elapsed_s: n as f64 / 100.0,
+                ..Window::default()
+            })
+        }
+    }
+
+    fn plan(runs: u32) -> SetPlan {
+        SetPlan {
+            scheme: 1,
+            mode: Mode::Correct,
+            runs,
+            trace: false,
+            calibration: Some(Compensation::default()),
+        }
+    }
+
+    #[test]
+    fn a_run_that_lost_samples_is_run_again_and_stored_once() {
+        // Scheme 1's window is two integrate calls (the lead-in, then the move):
+        // losing the first call retries the run; the set still has runs 1 and 2.
+        let mut rig = Flaky { lose: 1, windows: 0 };
+        let mut stored = Vec::new();
+        let (_, runs) = run_set(&mut rig, &plan(2), |r, _| {
+            stored.push(r.run);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(stored, vec![1, 2]);
+        assert_eq!(runs.len(), 2);
+        // 1 failed call, then 2 runs × 2 calls.
+        assert_eq!(rig.windows, 5);
+    }
+
+    #[test]
+    fn a_set_fails_after_the_last_attempt_keeping_the_runs_before() {
+        let mut rig = Flaky {
+            lose: RUN_ATTEMPTS,
+            windows: 0,
+        };
+        let e = run_set(&mut rig, &plan(2), |_, _| Ok(())).unwrap_err();
+        assert_eq!(e.error, RigError::SamplesLost(2));
+        assert!(e.completed.is_empty());
+        assert_eq!(rig.windows, RUN_ATTEMPTS);
+    }
 }

@@ -13,6 +13,7 @@ mod client;
 mod das_cmd;
 mod experiment_cmd;
 mod experiment_run;
+mod process_cmd;
 mod table_cmd;
 
 #[derive(Parser)]
@@ -72,8 +73,12 @@ enum Command {
     Table(TableArgs),
     /// Records samples from a DAS to a file (1170SAMP, without its 2048-sample limit).
     Record(das_cmd::RecordArgs),
-    /// Replays a recording and summarises it.
+    /// Replays a recording and summarises it; --positions / --compare run it through
+    /// the position engine.
     Replay(das_cmd::ReplayArgs),
+    /// MULTTRAP / MULTSIMP / MULTADAM: a set of recorded runs through the engine —
+    /// the first sets the scale factor; per run the bias, velocity and position error.
+    Process(process_cmd::ProcessArgs),
     /// The AD1170 tools of Table 7 (voltmeter, ADCAL, ADSAVE, ADRECAL, 1170STOP).
     Adc(das_cmd::AdcArgs),
     /// The report's experiments (§6.2, Table 10): run a set, list, show, export.
@@ -388,6 +393,12 @@ fn usage(e: ParamError) -> Failure {
 }
 
 fn main() -> ExitCode {
+    // `iarctl … | head` must end quietly when the reader goes away, as other Unix
+    // tools do, not panic in println! on EPIPE.
+    // SAFETY: restoring a signal's default disposition at start-up, before any thread.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -463,6 +474,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             )?
         }
         Command::Replay(args) => das_cmd::replay(args)?,
+        Command::Process(args) => process_cmd::process_runs(args)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Bench(BenchCommand::Das { samples }) => das_cmd::bench(samples)?,
         Command::Bench(BenchCommand::Rt {
