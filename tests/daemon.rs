@@ -24,10 +24,11 @@ struct Daemon {
 
 fn start(extra_toml: &str, state: Option<tempfile::TempDir>) -> Daemon {
     let state = state.unwrap_or_else(|| tempfile::tempdir().unwrap());
-    // Tests share two cores: no SCHED_FIFO here (the daemon warns and carries on
-    // without it anyway when it is refused).
+    // SCHED_FIFO where permitted (CI runs as root): on two shared cores a sampler at
+    // normal priority is preempted past the AD1170's 1 ms read window and loses
+    // samples. Refused, the daemon warns and carries on at normal priority.
     let text = format!(
-        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n[rt]\npriority = 0\n",
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n[rt]\npriority = 50\n",
         state.path()
     );
     let cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();

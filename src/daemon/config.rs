@@ -110,6 +110,9 @@ impl Default for RawDas {
 pub struct RawEngine {
     pub method: String,
     pub zupt_samples: u32,
+    /// At start, with the table at rest: a ZUPT for the bias, then the position set to
+    /// the encoder, before the daemon serves.
+    pub align_at_start: bool,
 }
 
 impl Default for RawEngine {
@@ -117,6 +120,7 @@ impl Default for RawEngine {
         Self {
             method: "trapezoidal".into(),
             zupt_samples: 200,
+            align_at_start: true,
         }
     }
 }
@@ -173,6 +177,7 @@ pub struct Config {
     pub gain_v_per_a: f64,
     pub method: Method,
     pub zupt_samples: u32,
+    pub align_at_start: bool,
     pub poll_hz: f64,
     pub table_setup: bool,
     pub move_timeout_s: f64,
@@ -297,6 +302,7 @@ impl RawConfig {
             gain_v_per_a: gain,
             method,
             zupt_samples: self.engine.zupt_samples,
+            align_at_start: self.engine.align_at_start,
             poll_hz: self.table.poll_hz,
             table_setup: self.table.setup,
             move_timeout_s: self.table.move_timeout_s,

@@ -505,6 +505,38 @@ impl Core {
         Ok(result)
     }
 
+    /// Start-up alignment: once the sampling loop runs and the table reports ready
+    /// and still, a ZUPT takes the bias (kept in the engine, not persisted) and the
+    /// position is set to the encoder. The daemon serves only after it.
+    pub async fn align(&self) -> Result<(), CoreError> {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !(self.shared.running.load(Ordering::Relaxed) && self.latest().is_some()) {
+            if Instant::now() > deadline {
+                return Err(CoreError::Unavailable(
+                    "the sampling loop produced no sample within 30 s".into(),
+                ));
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let s = self.table.status().await?;
+        if !(s.ready() && !s.moving()) {
+            return Err(CoreError::FailedPrecondition(format!(
+                "the table is not at rest ({s:?}): no alignment"
+            )));
+        }
+        let n = self.cfg.zupt_samples;
+        let rate = self.das_info().rate_hz.max(1.0);
+        self.engine_call(
+            |id| EngineCommand::Zupt { id, samples: n },
+            Duration::from_secs_f64(n as f64 / rate + 5.0),
+        )
+        .await?;
+        let encoder_in = self.table_report().await?.encoder_in;
+        self.set_position(encoder_in).await?;
+        tracing::info!(encoder_in, "aligned: bias from {n} samples at rest, position at the encoder");
+        Ok(())
+    }
+
     /// Stops the table and the sampling thread, ends the bridge.
     pub async fn stop(&self) {
         let _ = tokio::time::timeout(
@@ -732,6 +764,17 @@ pub async fn run(
     shutdown: CancellationToken,
 ) -> anyhow::Result<()> {
     let core = start(cfg).await?;
+    if core.cfg.align_at_start {
+        match core.align().await {
+            Ok(()) => {}
+            // A table that is not at rest (hardware left moving): serve unaligned, say so.
+            Err(CoreError::FailedPrecondition(m)) => tracing::warn!("start-up alignment skipped: {m}"),
+            Err(e) => {
+                core.stop().await;
+                return Err(anyhow::anyhow!("start-up alignment: {e}"));
+            }
+        }
+    }
     {
         let (outer, inner) = (shutdown.clone(), core.shutdown.clone());
         tokio::spawn(async move {

@@ -101,7 +101,14 @@ pub struct LabConfig {
     pub gain_v_per_a: f64,
     pub sensor: Qa2000Params,
     pub table: SimConfig,
-    /// How far the DAS runs behind the wall clock.
+    /// How far the DAS runs behind the wall clock: the slack the table simulator's
+    /// thread (normal priority) has to publish its trajectory before the sampling
+    /// thread's read must wait for it. 10 ms lost 36 samples in 23 s idle on this
+    /// 2-core VM (the read waited past the converters' 1 ms window); 40 ms lost 4.
+    /// The cost: the simulated accelerometer reads the table 40 ms late, so while the
+    /// table moves at 10 in/s a sample's estimate trails the encoder polled beside it
+    /// by ≈0.4 in (none at rest). Publishing the trajectory ahead removes the wait
+    /// (issue 8).
     pub delay: Duration,
 }
 
@@ -115,7 +122,7 @@ impl Default for LabConfig {
             gain_v_per_a: 4000.0,
             sensor: Qa2000Params::default(),
             table: SimConfig::default(),
-            delay: Duration::from_millis(10),
+            delay: Duration::from_millis(40),
         }
     }
 }
