@@ -193,3 +193,62 @@ mod tests {
         );
     }
 }
+
+/// The virtual-time lab's speed: `virtual_s` seconds of the whole simulated lab
+/// (table controller, DAS, sensor, engine, serial driver) with a standard move every
+/// 5 s, on one thread, against the wall clock of this run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LabSpeed {
+    pub das: &'static str,
+    pub rate_hz: f64,
+    pub virtual_s: f64,
+    pub wall_s: f64,
+    pub times_real_time: f64,
+    pub samples_per_s: f64,
+}
+
+pub fn virtual_lab(
+    profile: crate::lab::DasProfile,
+    rate_hz: f64,
+    virtual_s: f64,
+) -> Result<LabSpeed, String> {
+    use crate::lab::virtual_lab::{VirtualLab, VirtualLabConfig};
+    use crate::table::driver::{STANDARD_MOVE, parse_contour};
+    let mut lab = VirtualLab::new(&VirtualLabConfig {
+        das: profile,
+        rate_hz,
+        ..VirtualLabConfig::default()
+    })
+    .map_err(|e| e.to_string())?;
+    let rate = lab.das_info().rate_hz;
+    let frames = parse_contour(STANDARD_MOVE).map_err(|e| e.to_string())?;
+    let back = crate::table::protocol::parse_commands("A5.").map_err(|e| e.to_string())?;
+    let per_leg = (5.0 * rate) as u64;
+    let legs = ((virtual_s * rate) as u64 / per_leg).max(1);
+    let t0 = Instant::now();
+    let v0 = lab.time_total_s();
+    let s0 = lab.samples();
+    for k in 0..legs {
+        if k % 2 == 0 {
+            lab.table()
+                .contour(frames.clone())
+                .map_err(|e| e.to_string())?;
+        } else {
+            lab.table().send(&back).map_err(|e| e.to_string())?;
+        }
+        lab.run(per_leg, |_| {}).map_err(|e| e.to_string())?;
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let virt = lab.time_total_s() - v0;
+    Ok(LabSpeed {
+        das: match profile {
+            crate::lab::DasProfile::Ad1170 => "ad1170",
+            crate::lab::DasProfile::Modern => "modern",
+        },
+        rate_hz: rate,
+        virtual_s: virt,
+        wall_s: wall,
+        times_real_time: virt / wall.max(1e-9),
+        samples_per_s: (lab.samples() - s0) as f64 / wall.max(1e-9),
+    })
+}

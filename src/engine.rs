@@ -120,6 +120,17 @@ pub enum BiasTime {
     Listing1989,
 }
 
+impl BiasTime {
+    /// The listing's time base when `listing`, else time since the reset.
+    pub fn listing(listing: bool) -> Self {
+        if listing {
+            BiasTime::Listing1989
+        } else {
+            BiasTime::SinceReset
+        }
+    }
+}
+
 /// The compensation in use.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Compensation {

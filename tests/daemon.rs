@@ -520,60 +520,60 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
         // Up to three tries: the daemon refuses to save a calibration whose move lost
         // samples (a busy machine), and says so.
         for attempt in 0..5 {
-        let mut progress = cal
-            .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
-            .await
-            .unwrap()
-            .into_inner();
-        let first = progress.message().await.unwrap().unwrap();
-        assert!(first.step.contains("A5"), "{first:?}");
-        // While it drives the table, motion requests are refused.
-        let e = TableServiceClient::new(ch.clone())
-            .move_absolute(pb::MoveAbsoluteRequest {
-                position_in: 1.0,
-                no_wait: true,
-            })
-            .await
-            .unwrap_err();
-        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
-        let mut last = first;
-        let mut refused = None;
-        loop {
-            match progress.message().await {
-                Ok(Some(m)) => last = m,
-                Ok(None) => break,
-                Err(e) => {
-                    refused = Some(e);
-                    break;
+            let mut progress = cal
+                .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
+                .await
+                .unwrap()
+                .into_inner();
+            let first = progress.message().await.unwrap().unwrap();
+            assert!(first.step.contains("A5"), "{first:?}");
+            // While it drives the table, motion requests are refused.
+            let e = TableServiceClient::new(ch.clone())
+                .move_absolute(pb::MoveAbsoluteRequest {
+                    position_in: 1.0,
+                    no_wait: true,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+            let mut last = first;
+            let mut refused = None;
+            loop {
+                match progress.message().await {
+                    Ok(Some(m)) => last = m,
+                    Ok(None) => break,
+                    Err(e) => {
+                        refused = Some(e);
+                        break;
+                    }
                 }
             }
-        }
-        if let Some(e) = refused {
-            assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
-            assert!(e.message().contains("samples were lost"), "{e:?}");
-            assert!(attempt < 4, "five calibration moves lost samples: {e:?}");
-            eprintln!("attempt {attempt}: {}", e.message());
-            continue;
-        }
-        let r = last
-            .result
-            .clone()
-            .expect("the last message carries the result");
-        // SF = encoder distance / computed distance, starting from 1.0.
-        assert!((last.encoder_distance_in - 3.5792).abs() < 1e-3, "{last:?}");
-        let want = last.encoder_distance_in / last.computed_distance_in;
-        assert!(
-            (r.scale_factor - want).abs() < 1e-9 * want.abs().max(1.0),
-            "{r:?} vs {want}"
-        );
-        assert!((r.scale_factor - 1.0).abs() < 0.01, "{r:?}");
-        let got = cal
-            .get_calibration(pb::GetCalibrationRequest {})
-            .await
-            .unwrap()
-            .into_inner();
-        assert_eq!(got.scale_factor, r.scale_factor);
-        break;
+            if let Some(e) = refused {
+                assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+                assert!(e.message().contains("samples were lost"), "{e:?}");
+                assert!(attempt < 4, "five calibration moves lost samples: {e:?}");
+                eprintln!("attempt {attempt}: {}", e.message());
+                continue;
+            }
+            let r = last
+                .result
+                .clone()
+                .expect("the last message carries the result");
+            // SF = encoder distance / computed distance, starting from 1.0.
+            assert!((last.encoder_distance_in - 3.5792).abs() < 1e-3, "{last:?}");
+            let want = last.encoder_distance_in / last.computed_distance_in;
+            assert!(
+                (r.scale_factor - want).abs() < 1e-9 * want.abs().max(1.0),
+                "{r:?} vs {want}"
+            );
+            assert!((r.scale_factor - 1.0).abs() < 0.01, "{r:?}");
+            let got = cal
+                .get_calibration(pb::GetCalibrationRequest {})
+                .await
+                .unwrap()
+                .into_inner();
+            assert_eq!(got.scale_factor, r.scale_factor);
+            break;
         }
     });
     daemon.stop();
@@ -940,10 +940,13 @@ fn the_modern_profile_serves_5_khz() {
 fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
     use pb::experiment_event::Event;
     use pb::experiment_service_client::ExperimentServiceClient;
-    // The shared daemon, taking its turn with the table (one more real-time lab would
-    // load the two cores the other tests' labs share).
+    // The modern profile at 2 kHz: its converter holds what a late reader has not
+    // read yet, so a busy machine delays samples instead of losing them (the AD1170
+    // pair's 1 ms read window loses them, and a live run that lost samples is run
+    // again: issue 8's lossless lab is what the AD1170 profile needs here).
     let _t = table_lock();
-    let d = shared();
+    let daemon = start("[das]\nprofile = \"modern\"\nrate_hz = 2000", None);
+    let d = &daemon;
     rt().block_on(async {
         let ch = channel(d).await;
         let mut ex = ExperimentServiceClient::new(ch.clone());
@@ -968,10 +971,16 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
         let Some(Event::Started(set)) = first.event else {
             panic!("first event {first:?}")
         };
-        assert_eq!((set.status.as_str(), set.source.as_str(), set.scheme), ("running", "live", 1));
+        assert_eq!(
+            (set.status.as_str(), set.source.as_str(), set.scheme),
+            ("running", "live", 1)
+        );
         // The set holds the table.
         let busy = table
-            .move_absolute(pb::MoveAbsoluteRequest { position_in: 1.0, no_wait: true })
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 1.0,
+                no_wait: true,
+            })
             .await
             .unwrap_err();
         assert_eq!(busy.code(), tonic::Code::FailedPrecondition, "{busy:?}");
@@ -1044,11 +1053,17 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
         let end = s.message().await;
-        assert!(end.is_err(), "the stream ends with the cancellation: {end:?}");
+        assert!(
+            end.is_err(),
+            "the stream ends with the cancellation: {end:?}"
+        );
         assert!(t0.elapsed() < Duration::from_secs(5));
         // Motion is served again.
         table
-            .move_absolute(pb::MoveAbsoluteRequest { position_in: 0.5, no_wait: false })
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 0.5,
+                no_wait: false,
+            })
             .await
             .unwrap();
 
@@ -1088,4 +1103,5 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
         let statuses: Vec<&str> = sets.iter().map(|s| s.status.as_str()).collect();
         assert_eq!(statuses, vec!["cancelled", "cancelled", "completed"]);
     });
+    daemon.stop();
 }

@@ -74,9 +74,22 @@ fn scheme_1_leaves_the_uncompensated_bias_as_its_closed_form() {
     let want = trapezoid_position(b, n, 1.0 / RATE_HZ);
     for r in runs(1, Mode::Correct, 2, 1.0) {
         // 0.849 in: the report's "bias is the dominant error" in one number.
-        assert!((r.err_in - want).abs() < 1e-3, "run {}: {} vs {want}", r.run, r.err_in);
-        assert!((r.velocity_error_in_s - b * 3.0).abs() < 1e-3, "{}", r.velocity_error_in_s);
-        assert!((r.actual_in - 3.579172).abs() < 3e-5, "encoder distance {}", r.actual_in);
+        assert!(
+            (r.err_in - want).abs() < 1e-3,
+            "run {}: {} vs {want}",
+            r.run,
+            r.err_in
+        );
+        assert!(
+            (r.velocity_error_in_s - b * 3.0).abs() < 1e-3,
+            "{}",
+            r.velocity_error_in_s
+        );
+        assert!(
+            (r.actual_in - 3.579172).abs() < 3e-5,
+            "encoder distance {}",
+            r.actual_in
+        );
     }
 }
 
@@ -85,8 +98,17 @@ fn scheme_2_zupts_remove_the_bias_before_each_move() {
     let rs = runs(2, Mode::Correct, 2, 1.0);
     for r in &rs {
         // Three standard moves.
-        assert!((r.actual_in - 3.0 * 3.579172).abs() < 1e-4, "{}", r.actual_in);
-        assert!(r.err_in.abs() < MOVE_TOLERANCE_IN, "run {}: {}", r.run, r.err_in);
+        assert!(
+            (r.actual_in - 3.0 * 3.579172).abs() < 1e-4,
+            "{}",
+            r.actual_in
+        );
+        assert!(
+            r.err_in.abs() < MOVE_TOLERANCE_IN,
+            "run {}: {}",
+            r.run,
+            r.err_in
+        );
         assert!((r.b0_g - quantised_bias_g()).abs() < 1e-9, "{}", r.b0_g);
     }
 }
@@ -101,10 +123,23 @@ fn scheme_3_correct_recovers_a_constant_bias_from_one_round_trip() {
     let t = rs[0].elapsed_s;
     assert!((t - 8.0).abs() < 1e-9, "T = {t}");
     let want = trapezoid_position(b, t * RATE_HZ, 1.0 / RATE_HZ);
-    assert!((rs[0].err_in - want).abs() < 2e-3, "{} vs {want}", rs[0].err_in);
-    assert!(rs[0].actual_in.abs() < 1e-4, "a round trip: {}", rs[0].actual_in);
+    assert!(
+        (rs[0].err_in - want).abs() < 2e-3,
+        "{} vs {want}",
+        rs[0].err_in
+    );
+    assert!(
+        rs[0].actual_in.abs() < 1e-4,
+        "a round trip: {}",
+        rs[0].actual_in
+    );
     for r in &rs[1..] {
-        assert!(r.err_in.abs() < MOVE_TOLERANCE_IN, "run {}: {}", r.run, r.err_in);
+        assert!(
+            r.err_in.abs() < MOVE_TOLERANCE_IN,
+            "run {}: {}",
+            r.run,
+            r.err_in
+        );
         assert!(r.b1_g_per_s.abs() < 1e-6, "B1 {}", r.b1_g_per_s);
     }
 }
@@ -118,7 +153,12 @@ fn scheme_3_as_the_listing_wrote_it_multiplies_the_bias_error_by_eleven_each_run
     // results" (§8.2).
     let rs = runs(3, Mode::Compat1989, 3, 1.0);
     let b = quantised_bias_g() * G;
-    assert!((rs[0].err_in - 9.0 * b).abs() < 5e-3, "{} vs {}", rs[0].err_in, 9.0 * b);
+    assert!(
+        (rs[0].err_in - 9.0 * b).abs() < 5e-3,
+        "{} vs {}",
+        rs[0].err_in,
+        9.0 * b
+    );
     for w in rs.windows(2) {
         let ratio = w[1].err_in / w[0].err_in;
         assert!((ratio - 11.0).abs() < 0.05, "ratio {ratio}");
@@ -132,8 +172,16 @@ fn scheme_5_correct_fixes_scale_factor_and_bias_in_one_run() {
     // left after b·T²/2 is the scale factor's: β = true / (computed − V·T/2). The
     // ideal sensor's true scale factor is 1.
     let rs = runs(5, Mode::Correct, 2, 0.95);
-    assert!((rs[0].scale_factor - 1.0).abs() < 1e-3, "{}", rs[0].scale_factor);
-    assert!((rs[0].b0_g - quantised_bias_g()).abs() < 2e-6, "{}", rs[0].b0_g);
+    assert!(
+        (rs[0].scale_factor - 1.0).abs() < 1e-3,
+        "{}",
+        rs[0].scale_factor
+    );
+    assert!(
+        (rs[0].b0_g - quantised_bias_g()).abs() < 2e-6,
+        "{}",
+        rs[0].b0_g
+    );
     assert!(rs[1].err_in.abs() < MOVE_TOLERANCE_IN, "{}", rs[1].err_in);
 }
 
@@ -143,7 +191,11 @@ fn scheme_6_m2_halves_the_scale_factor_error_each_run() {
     // bias ZUPTed out, each run's error (∝ K − K_true) halves; run 1 is −10 % of the
     // two moves' 7.158 in.
     let rs = runs(6, Mode::Correct, 4, 0.9);
-    assert!((rs[0].err_in + 0.1 * 2.0 * 3.579172).abs() < 5e-3, "{}", rs[0].err_in);
+    assert!(
+        (rs[0].err_in + 0.1 * 2.0 * 3.579172).abs() < 5e-3,
+        "{}",
+        rs[0].err_in
+    );
     for w in rs.windows(2) {
         let ratio = w[1].err_in / w[0].err_in;
         assert!((ratio - 0.5).abs() < 0.01, "ratio {ratio}");
@@ -177,8 +229,19 @@ fn a_virtual_set_prints_json_that_adds_up_and_repeats_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let db = db_arg(dir.path());
     let args = [
-        "experiment", "run", "--virtual", "--scheme", "2", "--runs", "3", "--seed", "5",
-        "--format", "json", "--db", &db,
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "2",
+        "--runs",
+        "3",
+        "--seed",
+        "5",
+        "--format",
+        "json",
+        "--db",
+        &db,
     ];
     let a: serde_json::Value = serde_json::from_str(&ok(&iarctl(&args))).unwrap();
     let b: serde_json::Value = serde_json::from_str(&ok(&iarctl(&args))).unwrap();
@@ -192,16 +255,33 @@ fn a_virtual_set_prints_json_that_adds_up_and_repeats_bit_for_bit() {
     let s = &a["summary"];
     assert!((s["mean_in"].as_f64().unwrap() - mean).abs() < 1e-12);
     assert!((s["std_in"].as_f64().unwrap() - std).abs() < 1e-12);
-    let max = errs.iter().copied().fold(0.0f64, |m, e| if e.abs() > m.abs() { e } else { m });
+    let max = errs
+        .iter()
+        .copied()
+        .fold(0.0f64, |m, e| if e.abs() > m.abs() { e } else { m });
     assert_eq!(s["max_err_in"].as_f64().unwrap(), max);
     assert_eq!(s["scheme"], 2);
     assert_eq!(s["mode"], "correct");
     for r in runs {
-        for k in ["run", "calc_in", "actual_in", "err_in", "velocity_error_in_s",
-                  "position_error_in", "elapsed_s", "b0_g", "b1_g_per_s", "scale_factor"] {
+        for k in [
+            "run",
+            "calc_in",
+            "actual_in",
+            "err_in",
+            "velocity_error_in_s",
+            "position_error_in",
+            "elapsed_s",
+            "b0_g",
+            "b1_g_per_s",
+            "scale_factor",
+        ] {
             assert!(r.get(k).is_some(), "row lacks {k}: {r}");
         }
-        let (c, act, e) = (r["calc_in"].as_f64().unwrap(), r["actual_in"].as_f64().unwrap(), r["err_in"].as_f64().unwrap());
+        let (c, act, e) = (
+            r["calc_in"].as_f64().unwrap(),
+            r["actual_in"].as_f64().unwrap(),
+            r["err_in"].as_f64().unwrap(),
+        );
         assert!((c - act - e).abs() < 1e-12, "err = calc − actual");
         // Three standard moves on the encoder (whole counts of 1/64000 in).
         assert!((act - 3.0 * 3.579172).abs() < 1e-4, "{act}");
@@ -210,7 +290,12 @@ fn a_virtual_set_prints_json_that_adds_up_and_repeats_bit_for_bit() {
     assert_eq!(a["runs"], b["runs"]);
     // Both sets are in the store.
     let list: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
-        "experiment", "list", "--db", &db, "--format", "json",
+        "experiment",
+        "list",
+        "--db",
+        &db,
+        "--format",
+        "json",
     ])))
     .unwrap();
     assert_eq!(list.as_array().unwrap().len(), 2, "{list}");
@@ -222,8 +307,20 @@ fn the_appendix_e_log_and_the_other_outputs() {
     let db = db_arg(dir.path());
     let svg = dir.path().join("h.svg");
     let log = ok(&iarctl(&[
-        "experiment", "run", "--virtual", "--scheme", "1", "--runs", "2", "--format", "log",
-        "--db", &db, "--plot", svg.to_str().unwrap(), "--trace",
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "1",
+        "--runs",
+        "2",
+        "--format",
+        "log",
+        "--db",
+        &db,
+        "--plot",
+        svg.to_str().unwrap(),
+        "--trace",
     ]));
     assert!(log.starts_with("\n\n\n\t\t\tSINGLE\n"), "{log:?}");
     let lines: Vec<&str> = log.lines().collect();
@@ -235,23 +332,59 @@ fn the_appendix_e_log_and_the_other_outputs() {
         assert_eq!(f.len(), 3);
         assert!((f[0] - f[1] - f[2]).abs() < 2e-5, "{l}");
     }
-    for want in ["Mean Error =", "Max Error =", "Sampling rate = 300.03 (Hz)",
-                 "Filter bandwidth = 40 (Hz)", "A-to-D Range = 1 (Gs)",
-                 "Integration method = 1", "Number of runs = 2"] {
+    for want in [
+        "Mean Error =",
+        "Max Error =",
+        "Sampling rate = 300.03 (Hz)",
+        "Filter bandwidth = 40 (Hz)",
+        "A-to-D Range = 1 (Gs)",
+        "Integration method = 1",
+        "Number of runs = 2",
+    ] {
         assert!(log.contains(want), "log lacks {want:?}: {log}");
     }
     assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
     // One run's inertial position against the encoder, from its stored trace.
     let trace_svg = dir.path().join("run2.svg");
-    ok(&iarctl(&["experiment", "show", "1", "--db", &db, "--run", "2", "--plot", trace_svg.to_str().unwrap()]));
+    ok(&iarctl(&[
+        "experiment",
+        "show",
+        "1",
+        "--db",
+        &db,
+        "--run",
+        "2",
+        "--plot",
+        trace_svg.to_str().unwrap(),
+    ]));
     let t = std::fs::read_to_string(&trace_svg).unwrap();
-    assert!(t.contains("<svg") && t.contains("encoder"), "{}", &t[..t.len().min(300)]);
+    assert!(
+        t.contains("<svg") && t.contains("encoder"),
+        "{}",
+        &t[..t.len().min(300)]
+    );
     // show and export read the same set back.
-    let csv = ok(&iarctl(&["experiment", "show", "1", "--db", &db, "--format", "csv"]));
+    let csv = ok(&iarctl(&[
+        "experiment",
+        "show",
+        "1",
+        "--db",
+        &db,
+        "--format",
+        "csv",
+    ]));
     assert_eq!(csv.lines().count(), 3, "{csv}");
     assert!(csv.starts_with("run,calc_in,actual_in,err_in"));
     let out = dir.path().join("set1.log");
-    ok(&iarctl(&["experiment", "export", "1", "--db", &db, "--out", out.to_str().unwrap()]));
+    ok(&iarctl(&[
+        "experiment",
+        "export",
+        "1",
+        "--db",
+        &db,
+        "--out",
+        out.to_str().unwrap(),
+    ]));
     assert_eq!(std::fs::read_to_string(&out).unwrap(), log);
 }
 
@@ -260,11 +393,74 @@ fn bad_experiment_input_is_refused_with_the_flag_named() {
     let dir = tempfile::tempdir().unwrap();
     let db = db_arg(dir.path());
     for (args, want) in [
-        (vec!["experiment", "run", "--virtual", "--scheme", "7", "--db", &db], "--scheme"),
-        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--runs", "0", "--db", &db], "--runs"),
-        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--format", "xml", "--db", &db], "xml"),
-        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--rate", "10", "--db", &db], "--rate"),
-        (vec!["experiment", "run", "--virtual", "--scheme", "1", "--mode", "1989", "--db", &db], "--mode"),
+        (
+            vec![
+                "experiment",
+                "run",
+                "--virtual",
+                "--scheme",
+                "7",
+                "--db",
+                &db,
+            ],
+            "--scheme",
+        ),
+        (
+            vec![
+                "experiment",
+                "run",
+                "--virtual",
+                "--scheme",
+                "1",
+                "--runs",
+                "0",
+                "--db",
+                &db,
+            ],
+            "--runs",
+        ),
+        (
+            vec![
+                "experiment",
+                "run",
+                "--virtual",
+                "--scheme",
+                "1",
+                "--format",
+                "xml",
+                "--db",
+                &db,
+            ],
+            "xml",
+        ),
+        (
+            vec![
+                "experiment",
+                "run",
+                "--virtual",
+                "--scheme",
+                "1",
+                "--rate",
+                "10",
+                "--db",
+                &db,
+            ],
+            "--rate",
+        ),
+        (
+            vec![
+                "experiment",
+                "run",
+                "--virtual",
+                "--scheme",
+                "1",
+                "--mode",
+                "1989",
+                "--db",
+                &db,
+            ],
+            "--mode",
+        ),
     ] {
         let out = iarctl(&args);
         assert_eq!(out.status.code(), Some(2), "{args:?}");
@@ -272,7 +468,17 @@ fn bad_experiment_input_is_refused_with_the_flag_named() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
     // Nothing ran, so nothing was stored; an unknown set is named.
-    ok(&iarctl(&["experiment", "run", "--virtual", "--scheme", "1", "--runs", "1", "--db", &db]));
+    ok(&iarctl(&[
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "1",
+        "--runs",
+        "1",
+        "--db",
+        &db,
+    ]));
     let out = iarctl(&["experiment", "show", "42", "--db", &db]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("42"));
@@ -283,7 +489,17 @@ fn kill_9_mid_set_keeps_every_committed_run_and_marks_the_set_interrupted() {
     let dir = tempfile::tempdir().unwrap();
     let db = db_arg(dir.path());
     let mut child = Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args(["experiment", "run", "--virtual", "--scheme", "1", "--runs", "10000", "--db", &db])
+        .args([
+            "experiment",
+            "run",
+            "--virtual",
+            "--scheme",
+            "1",
+            "--runs",
+            "10000",
+            "--db",
+            &db,
+        ])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -306,7 +522,12 @@ fn kill_9_mid_set_keeps_every_committed_run_and_marks_the_set_interrupted() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let list: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
-        "experiment", "list", "--db", &db, "--format", "json",
+        "experiment",
+        "list",
+        "--db",
+        &db,
+        "--format",
+        "json",
     ])))
     .unwrap();
     let set = &list[0];
@@ -314,7 +535,13 @@ fn kill_9_mid_set_keeps_every_committed_run_and_marks_the_set_interrupted() {
     let done = set["runs_done"].as_u64().unwrap();
     assert!(done >= 3, "{set}");
     let shown: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
-        "experiment", "show", "1", "--db", &db, "--format", "json",
+        "experiment",
+        "show",
+        "1",
+        "--db",
+        &db,
+        "--format",
+        "json",
     ])))
     .unwrap();
     let runs = shown["runs"].as_array().unwrap();
@@ -354,7 +581,12 @@ fn a_window_after_the_runs_scal_integrates_the_whole_move() {
     };
     let (_, rs) = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap();
     for r in rs {
-        assert!(r.velocity_error_in_s.abs() < 0.01, "run {}: V = {}", r.run, r.velocity_error_in_s);
+        assert!(
+            r.velocity_error_in_s.abs() < 0.01,
+            "run {}: V = {}",
+            r.run,
+            r.velocity_error_in_s
+        );
         assert!(r.err_in.abs() < 0.01, "run {}: err = {}", r.run, r.err_in);
     }
 }

@@ -327,14 +327,26 @@ fn table10_prints_every_report_row_in_both_modes_beside_the_reports_figures() {
             assert_eq!(row["report_std_in"].as_f64().unwrap(), r.4);
             assert_eq!(row["runs"], 2);
             // A mean of two errors lies between them, and within the largest.
-            let (mean, max) = (row["mean_in"].as_f64().unwrap(), row["max_err_in"].as_f64().unwrap());
+            let (mean, max) = (
+                row["mean_in"].as_f64().unwrap(),
+                row["max_err_in"].as_f64().unwrap(),
+            );
             assert!(mean.abs() <= max.abs() + 1e-12, "{row}");
-            assert!(row["virtual_s"].as_f64().unwrap() > 2.0 * 11.0, "two runs of ≥ 11 s each: {row}");
+            assert!(
+                row["virtual_s"].as_f64().unwrap() > 2.0 * 11.0,
+                "two runs of ≥ 11 s each: {row}"
+            );
         }
     }
     for (k, scheme) in (1..=6).enumerate() {
         let row = &rows[12 + k];
-        assert_eq!((row["scheme"].as_u64().unwrap(), row["mode"].as_str().unwrap()), (scheme, "correct"));
+        assert_eq!(
+            (
+                row["scheme"].as_u64().unwrap(),
+                row["mode"].as_str().unwrap()
+            ),
+            (scheme, "correct")
+        );
         assert!(row["report_mean_in"].is_null(), "no report figure: {row}");
     }
 }

@@ -22,9 +22,19 @@ pub const MAX_RUNS: u32 = 10_000;
 /// What a set reports as it goes.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SetEvent {
-    Started { set_id: i64 },
-    Run { set_id: i64, run: RunRecord },
-    Done { set_id: i64, status: SetStatus, summary: Summary, error: Option<String> },
+    Started {
+        set_id: i64,
+    },
+    Run {
+        set_id: i64,
+        run: RunRecord,
+    },
+    Done {
+        set_id: i64,
+        status: SetStatus,
+        summary: Summary,
+        error: Option<String>,
+    },
     Failed(CoreError),
 }
 
@@ -60,13 +70,19 @@ impl Core {
         events: mpsc::Sender<SetEvent>,
     ) -> Result<CancellationToken, CoreError> {
         if !(1..=6).contains(&req.scheme) {
-            return Err(invalid("scheme", req.scheme, "must be 1..=6 (the report's menu numbers)"));
+            return Err(invalid(
+                "scheme",
+                req.scheme,
+                "must be 1..=6 (the report's menu numbers)",
+            ));
         }
         if !(1..=MAX_RUNS).contains(&req.runs) {
             return Err(invalid("runs", req.runs, format!("must be 1..={MAX_RUNS}")));
         }
         let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
-            CoreError::FailedPrecondition("the table is busy (a calibration or an experiment)".into())
+            CoreError::FailedPrecondition(
+                "the table is busy (a calibration or an experiment)".into(),
+            )
         })?;
         let cancel = CancellationToken::new();
         *lock(&self.running_set) = Some(RunningSet {
@@ -195,6 +211,9 @@ impl Core {
 fn rig_abort(core: &Arc<Core>) -> Result<(), CoreError> {
     let handle = tokio::runtime::Handle::current();
     handle
-        .block_on(core.table.send(vec![crate::table::protocol::Command::AbortX]))
+        .block_on(
+            core.table
+                .send(vec![crate::table::protocol::Command::AbortX]),
+        )
         .map_err(CoreError::from)
 }

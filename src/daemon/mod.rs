@@ -350,7 +350,9 @@ impl Core {
 
     fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
         self.table_busy.try_lock().map_err(|_| {
-            CoreError::FailedPrecondition("the table is busy (a calibration or an experiment)".into())
+            CoreError::FailedPrecondition(
+                "the table is busy (a calibration or an experiment)".into(),
+            )
         })
     }
 
@@ -533,7 +535,10 @@ impl Core {
         .await?;
         let encoder_in = self.table_report().await?.encoder_in;
         self.set_position(encoder_in).await?;
-        tracing::info!(encoder_in, "aligned: bias from {n} samples at rest, position at the encoder");
+        tracing::info!(
+            encoder_in,
+            "aligned: bias from {n} samples at rest, position at the encoder"
+        );
         Ok(())
     }
 
@@ -768,7 +773,9 @@ pub async fn run(
         match core.align().await {
             Ok(()) => {}
             // A table that is not at rest (hardware left moving): serve unaligned, say so.
-            Err(CoreError::FailedPrecondition(m)) => tracing::warn!("start-up alignment skipped: {m}"),
+            Err(CoreError::FailedPrecondition(m)) => {
+                tracing::warn!("start-up alignment skipped: {m}")
+            }
             Err(e) => {
                 core.stop().await;
                 return Err(anyhow::anyhow!("start-up alignment: {e}"));

@@ -53,7 +53,10 @@ impl LiveRig {
     }
 
     /// The next estimate, or how many were skipped by a lagging subscription.
-    fn next(&mut self, rx: &mut broadcast::Receiver<Estimate>) -> Result<Result<Estimate, u64>, RigError> {
+    fn next(
+        &mut self,
+        rx: &mut broadcast::Receiver<Estimate>,
+    ) -> Result<Result<Estimate, u64>, RigError> {
         self.check()?;
         let r = self
             .rt
@@ -132,18 +135,16 @@ impl Rig for LiveRig {
             .map_err(failed)?
         {
             Event::ZuptDone { bias_g, .. } => Ok(bias_g),
-            other => Err(RigError::Failed(format!("unexpected engine reply {other:?}"))),
+            other => Err(RigError::Failed(format!(
+                "unexpected engine reply {other:?}"
+            ))),
         }
     }
 
     fn start_window(&mut self, comp: Compensation, listing_time: bool) -> Result<(), RigError> {
         self.check()?;
         self.core
-            .engine_send(EngineCommand::SetBiasTime(if listing_time {
-                BiasTime::Listing1989
-            } else {
-                BiasTime::SinceReset
-            }))
+            .engine_send(EngineCommand::SetBiasTime(BiasTime::listing(listing_time)))
             .map_err(failed)?;
         self.core
             .engine_send(EngineCommand::SetCompensation(comp))
@@ -210,9 +211,11 @@ impl Rig for LiveRig {
                     );
                     last = Some(e);
                 }
-                Ok(Err(k)) => break Err(RigError::Failed(format!(
-                    "the experiment's subscription fell {k} samples behind the sampler"
-                ))),
+                Ok(Err(k)) => {
+                    break Err(RigError::Failed(format!(
+                        "the experiment's subscription fell {k} samples behind the sampler"
+                    )));
+                }
                 Err(e) => break Err(e),
             }
         };

@@ -4,9 +4,9 @@
 //! virtual and a live set are stored the same way.
 
 use super::record::{NewSet, RunRecord, SetStatus, TracePoint};
+use super::scheme::Rig;
 use super::scheme::{RigError, SetAborted, SetPlan, run_set};
 use super::store::Store;
-use super::scheme::Rig;
 
 /// How a stored set ended.
 #[derive(Debug)]
@@ -52,7 +52,11 @@ pub fn run_stored(
         Err(SetAborted {
             error: RigError::Cancelled,
             completed,
-        }) => (SetStatus::Cancelled, completed, Some("cancelled".to_string())),
+        }) => (
+            SetStatus::Cancelled,
+            completed,
+            Some("cancelled".to_string()),
+        ),
         Err(SetAborted { error, completed }) => {
             (SetStatus::Failed, completed, Some(error.to_string()))
         }

@@ -293,7 +293,11 @@ pub fn run_once(
             }
         }
         3..=5 => {
-            let back = if scheme == 5 { STANDARD_MOVE } else { RETURN_MOVE };
+            let back = if scheme == 5 {
+                STANDARD_MOVE
+            } else {
+                RETURN_MOVE
+            };
             if compat {
                 // The listing: two restarted windows, vel_sum = v₁ + v₂.
                 rig.start_window(*comp, true)?;
@@ -342,7 +346,9 @@ pub fn run_once(
                 p = out.calc_in;
             }
             let BiasTerms { b0_in_s2, b1_in_s3 } = compensation::round_trip_bias(v, p, t)
-                .ok_or_else(|| RigError::Failed(format!("round trip: V = {v}, P = {p}, T = {t}")))?;
+                .ok_or_else(|| {
+                    RigError::Failed(format!("round trip: V = {v}, P = {p}, T = {t}"))
+                })?;
             let k = sf_g(comp);
             // The bias at the interval's end, and its drift.
             comp.bias_g += (b0_in_s2 + b1_in_s3 * t) / k;
@@ -359,7 +365,8 @@ pub fn run_once(
             comp.bias_rate_g_per_s += dr;
             if scheme == 5 {
                 // Defect (compat): M1 on the end position, not the distance moved.
-                if let Some(sf) = compensation::scale_factor_m1(comp.scale_factor, end_p, out.calc_in)
+                if let Some(sf) =
+                    compensation::scale_factor_m1(comp.scale_factor, end_p, out.calc_in)
                 {
                     comp.scale_factor = sf;
                 }
@@ -499,7 +506,12 @@ mod tests {
         fn start_window(&mut self, _: Compensation, _: bool) -> Result<(), RigError> {
             Ok(())
         }
-        fn integrate(&mut self, n: u64, _: Option<&str>, _: OnSample<'_>) -> Result<Window, RigError> {
+        fn integrate(
+            &mut self,
+            n: u64,
+            _: Option<&str>,
+            _: OnSample<'_>,
+        ) -> Result<Window, RigError> {
             self.windows += 1;
             if self.lose > 0 {
                 self.lose -= 1;
@@ -527,7 +539,10 @@ mod tests {
     fn a_run_that_lost_samples_is_run_again_and_stored_once() {
         // Scheme 1's window is two integrate calls (the lead-in, then the move):
         // losing the first call retries the run; the set still has runs 1 and 2.
-        let mut rig = Flaky { lose: 1, windows: 0 };
+        let mut rig = Flaky {
+            lose: 1,
+            windows: 0,
+        };
         let mut stored = Vec::new();
         let (_, runs) = run_set(&mut rig, &plan(2), |r, _| {
             stored.push(r.run);

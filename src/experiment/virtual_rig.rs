@@ -89,7 +89,10 @@ impl Rig for VirtualRig {
         // The window plus slack: a ZUPT that never ends is a defect, not a wait.
         for _ in 0..(samples as u64 + 16) {
             let e = self.lab.step().map_err(failed)?;
-            if let Some(Event::ZuptDone { id: got, bias_g, .. }) = e.event {
+            if let Some(Event::ZuptDone {
+                id: got, bias_g, ..
+            }) = e.event
+            {
                 if got == id {
                     return Ok(bias_g);
                 }
@@ -102,12 +105,10 @@ impl Rig for VirtualRig {
 
     fn start_window(&mut self, comp: Compensation, listing_time: bool) -> Result<(), RigError> {
         let id = self.id();
-        self.lab.engine_command(EngineCommand::SetBiasTime(if listing_time {
-            BiasTime::Listing1989
-        } else {
-            BiasTime::SinceReset
-        }));
-        self.lab.engine_command(EngineCommand::SetCompensation(comp));
+        self.lab
+            .engine_command(EngineCommand::SetBiasTime(BiasTime::listing(listing_time)));
+        self.lab
+            .engine_command(EngineCommand::SetCompensation(comp));
         self.lab.engine_command(EngineCommand::Reset {
             id,
             position_in: 0.0,
@@ -122,7 +123,11 @@ impl Rig for VirtualRig {
         commands: Option<&str>,
         on_sample: OnSample<'_>,
     ) -> Result<Window, RigError> {
-        if self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed)) {
+        if self
+            .cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::Relaxed))
+        {
             let _ = self.lab.table().abort();
             return Err(RigError::Cancelled);
         }
@@ -149,6 +154,8 @@ impl Rig for VirtualRig {
     }
 
     fn cancelled(&self) -> bool {
-        self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed))
+        self.cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::Relaxed))
     }
 }

@@ -2,7 +2,9 @@
 //! holds, `iarctl` turns it back into the same record types to print it.
 
 use super::pb;
-use crate::experiment::record::{Conditions, Mode, RunRecord, SetRecord, SetStatus, Source, Summary};
+use crate::experiment::record::{
+    Conditions, Mode, RunRecord, SetRecord, SetStatus, Source, Summary,
+};
 
 pub fn run_to_pb(r: &RunRecord) -> pb::ExperimentRun {
     pb::ExperimentRun {
@@ -70,7 +72,9 @@ pub fn set_to_pb(s: &SetRecord) -> pb::ExperimentSet {
 
 /// Back to the record; an unknown mode, status or source names the field.
 pub fn set_from_pb(s: &pb::ExperimentSet) -> Result<SetRecord, String> {
-    let bad = |field: &str, v: &str| format!("the daemon sent {field} = {v:?}, which this iarctl does not know");
+    let bad = |field: &str, v: &str| {
+        format!("the daemon sent {field} = {v:?}, which this iarctl does not know")
+    };
     Ok(SetRecord {
         id: s.id,
         scheme: s.scheme.min(u8::MAX as u32) as u8,

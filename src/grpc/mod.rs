@@ -1,3 +1,3 @@
-pub mod pb;
 pub mod experiment;
+pub mod pb;
 pub mod service;

@@ -550,9 +550,9 @@ impl pb::experiment_service_server::ExperimentService for Api {
         &self,
         req: Request<pb::StartExperimentRequest>,
     ) -> Result<Response<Self::StartExperimentStream>, Status> {
+        use super::experiment::{run_to_pb, summary_to_pb};
         use crate::daemon::experiments::{ExperimentRequest, SetEvent};
         use crate::experiment::record::Mode;
-        use super::experiment::{run_to_pb, summary_to_pb};
         authorize(&self.0, &req)?;
         let r = req.into_inner();
         let mode = match pb::ExperimentMode::try_from(r.mode) {
@@ -621,7 +621,8 @@ impl pb::experiment_service_server::ExperimentService for Api {
                     },
                     SetEvent::Failed(e) => Err(Status::from(e)),
                 };
-                let end = msg.is_err() || matches!(&msg, Ok(m) if matches!(m.event, Some(pb::experiment_event::Event::Summary(_))));
+                let end = msg.is_err()
+                    || matches!(&msg, Ok(m) if matches!(m.event, Some(pb::experiment_event::Event::Summary(_))));
                 if tx.send(msg).await.is_err() || end {
                     break;
                 }

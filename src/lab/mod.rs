@@ -159,22 +159,55 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
     );
     let underruns = Arc::new(AtomicU64::new(0));
     let motion = Box::new(TableMotion::new(rx, underruns.clone()));
-    let (das, analog): (Box<dyn Das>, AnalogParams) = match cfg.das {
+    let (das, analog) = simulated_das(
+        cfg.das,
+        cfg.seed,
+        &cfg.sensor,
+        cfg.filter_hz,
+        cfg.gain_v_per_a,
+        motion,
+        Some((epoch, cfg.delay)),
+    )?;
+    Ok(SimLab {
+        table_path,
+        table,
+        _slave: slave,
+        das: Some(das),
+        epoch,
+        underruns,
+        analog,
+    })
+}
+
+/// The simulated DAS of both labs: the emulated AD1170 card behind its register-level
+/// driver, or the modern profile, its accelerometer reading `motion`. `real_time`:
+/// the epoch and delay the card follows; `None` is virtual time.
+pub(crate) fn simulated_das(
+    profile: DasProfile,
+    seed: u64,
+    sensor: &Qa2000Params,
+    filter_hz: f64,
+    gain_v_per_a: f64,
+    motion: Box<dyn MotionSource>,
+    real_time: Option<(Instant, Duration)>,
+) -> Result<(Box<dyn Das>, AnalogParams), String> {
+    Ok(match profile {
         DasProfile::Ad1170 => {
             let analog = AnalogParams {
-                filter_hz: cfg.filter_hz,
-                gain_v_per_a: cfg.gain_v_per_a,
+                filter_hz,
+                gain_v_per_a,
                 ..AnalogParams::default()
+            };
+            let clock = match real_time {
+                Some((epoch, delay)) => Clock::RealTime { epoch, delay },
+                None => Clock::Virtual,
             };
             let card = EmulatedCard::new(
                 CardConfig {
-                    seed: cfg.seed,
-                    sensor: cfg.sensor.clone(),
+                    seed,
+                    sensor: sensor.clone(),
                     analog: analog.clone(),
-                    clock: Clock::RealTime {
-                        epoch,
-                        delay: cfg.delay,
-                    },
+                    clock,
                     ..CardConfig::default()
                 },
                 motion,
@@ -184,26 +217,19 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
                 volts_per_g: analog.volts_per_g(),
                 filter_hz: analog.filter_hz,
                 gain_v_per_a: analog.gain_v_per_a,
-                seed: Some(cfg.seed),
+                seed: Some(seed),
                 ..Ad1170Config::default()
             };
             (Box::new(Ad1170Das::new(card, dcfg)), analog)
         }
         DasProfile::Modern => {
             let analog = modern::analog_params();
-            let m = ModernDas::new(motion, cfg.sensor.clone(), analog.clone(), cfg.seed)
-                .map_err(|e| e.to_string())?
-                .with_origin(epoch, cfg.delay.as_secs_f64());
+            let mut m = ModernDas::new(motion, sensor.clone(), analog.clone(), seed)
+                .map_err(|e| e.to_string())?;
+            if let Some((epoch, delay)) = real_time {
+                m = m.with_origin(epoch, delay.as_secs_f64());
+            }
             (Box::new(m), analog)
         }
-    };
-    Ok(SimLab {
-        table_path,
-        table,
-        _slave: slave,
-        das: Some(das),
-        epoch,
-        underruns,
-        analog,
     })
 }

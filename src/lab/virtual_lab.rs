@@ -19,9 +19,6 @@
 //! Invariant: a session from one seed and one sequence of calls is bit-identical
 //! every time (tested).
 
-use crate::das::ad1170::card::{CardConfig, Clock, EmulatedCard};
-use crate::das::ad1170::driver::{Ad1170Config, Ad1170Das};
-use crate::das::modern::{self, ModernDas};
 use crate::das::{Das, DasError, DasInfo};
 use crate::engine::{Engine, EngineCommand, EngineConfig, Estimate};
 use crate::lab::DasProfile;
@@ -196,40 +193,16 @@ impl VirtualLab {
             out: VecDeque::new(),
         }));
         let motion = Box::new(ControllerMotion::new(world.clone()));
-        let (mut das, analog): (Box<dyn Das>, AnalogParams) = match cfg.das {
-            DasProfile::Ad1170 => {
-                let analog = AnalogParams {
-                    filter_hz: cfg.filter_hz,
-                    gain_v_per_a: cfg.gain_v_per_a,
-                    ..AnalogParams::default()
-                };
-                let card = EmulatedCard::new(
-                    CardConfig {
-                        seed: cfg.seed,
-                        sensor: cfg.sensor.clone(),
-                        analog: analog.clone(),
-                        clock: Clock::Virtual,
-                        ..CardConfig::default()
-                    },
-                    motion,
-                )
-                .map_err(|e| LabError::Setup(e.to_string()))?;
-                let dcfg = Ad1170Config {
-                    volts_per_g: analog.volts_per_g(),
-                    filter_hz: analog.filter_hz,
-                    gain_v_per_a: analog.gain_v_per_a,
-                    seed: Some(cfg.seed),
-                    ..Ad1170Config::default()
-                };
-                (Box::new(Ad1170Das::new(card, dcfg)), analog)
-            }
-            DasProfile::Modern => {
-                let analog = modern::analog_params();
-                let m = ModernDas::new(motion, cfg.sensor.clone(), analog.clone(), cfg.seed)
-                    .map_err(|e| LabError::Setup(e.to_string()))?;
-                (Box::new(m), analog)
-            }
-        };
+        let (mut das, analog) = crate::lab::simulated_das(
+            cfg.das,
+            cfg.seed,
+            &cfg.sensor,
+            cfg.filter_hz,
+            cfg.gain_v_per_a,
+            motion,
+            None,
+        )
+        .map_err(LabError::Setup)?;
         let actual = das.configure(cfg.rate_hz)?;
         das.start()?;
         let info = das.info();
@@ -253,9 +226,7 @@ impl VirtualLab {
             lab.wait_for_table(30.0)?;
         } else {
             lab.table
-                .send(&[crate::table::protocol::Command::Address(
-                    cfg.table.address,
-                )])?;
+                .send(&[crate::table::protocol::Command::Address(cfg.table.address)])?;
         }
         Ok(lab)
     }
@@ -378,7 +349,11 @@ mod tests {
         lab.wait_for_table(5.0).unwrap();
         let p1 = lab.table().position_counts().unwrap();
         let want = 0x1881D as f64 / 65536.0 * 208.0 * 719.0;
-        assert!(((p1 - p0) as f64 - want).abs() <= 1.0, "{} vs {want}", p1 - p0);
+        assert!(
+            ((p1 - p0) as f64 - want).abs() <= 1.0,
+            "{} vs {want}",
+            p1 - p0
+        );
     }
 
     /// An ideal sensor on the modern DAS (5 kHz, no converter gaps) measures the
@@ -397,14 +372,21 @@ mod tests {
         })
         .unwrap();
         let p0 = lab.encoder_in();
-        lab.engine_command(EngineCommand::Reset { id: 1, position_in: 0.0 });
+        lab.engine_command(EngineCommand::Reset {
+            id: 1,
+            position_in: 0.0,
+        });
         lab.table()
             .contour(parse_contour(STANDARD_MOVE).unwrap())
             .unwrap();
         let e = lab.run(15_000, |_| {}).unwrap();
         let d = lab.encoder_in() - p0;
         assert!((d - 3.579172).abs() < 2e-5, "encoder moved {d}");
-        assert!(e.velocity_in_s.abs() < 2.4e-4, "velocity after the move {}", e.velocity_in_s);
+        assert!(
+            e.velocity_in_s.abs() < 2.4e-4,
+            "velocity after the move {}",
+            e.velocity_in_s
+        );
         assert!((e.position_in - d).abs() < 1e-3, "{} vs {d}", e.position_in);
     }
 
@@ -467,7 +449,11 @@ mod restart {
             d.read().unwrap();
             let now = d.port().now_s();
             if k > 0 {
-                assert!(((now - last) - 1.0 / rate).abs() < 1e-9, "read {k}: {}", now - last);
+                assert!(
+                    ((now - last) - 1.0 / rate).abs() < 1e-9,
+                    "read {k}: {}",
+                    now - last
+                );
             }
             last = now;
         }

@@ -39,7 +39,13 @@ pub struct Table10Row {
 }
 
 /// One set on a fresh virtual lab.
-pub fn run_one(scheme: u8, rate_hz: f64, mode: Mode, runs: u32, seed: u64) -> Result<(Summary, f64, f64), String> {
+pub fn run_one(
+    scheme: u8,
+    rate_hz: f64,
+    mode: Mode,
+    runs: u32,
+    seed: u64,
+) -> Result<(Summary, f64, f64), String> {
     let lab = VirtualLab::new(&VirtualLabConfig {
         seed,
         rate_hz,
@@ -60,7 +66,11 @@ pub fn run_one(scheme: u8, rate_hz: f64, mode: Mode, runs: u32, seed: u64) -> Re
     let v0 = rig.lab().time_total_s();
     let (_, recs) = run_set(&mut rig, &plan, |_, _| Ok(())).map_err(|e| e.error.to_string())?;
     let wall = t0.elapsed().as_secs_f64();
-    Ok((Summary::of(scheme, mode, rate, &recs), wall, rig.lab().time_total_s() - v0))
+    Ok((
+        Summary::of(scheme, mode, rate, &recs),
+        wall,
+        rig.lab().time_total_s() - v0,
+    ))
 }
 
 /// The report's rows in both modes (each report row its own seed, as its own
@@ -117,7 +127,18 @@ pub fn table(rows: &[Table10Row]) -> String {
     let _ = writeln!(
         s,
         "{:>6} {:>8} {:>12} {:>5} | {:>9} {:>9} {:>9} | {:>8} {:>8} {:>8} | {:>7} {:>6}",
-        "scheme", "rate_hz", "mode", "runs", "max_in", "mean_in", "std_in", "rep_max", "rep_mean", "rep_std", "wall_s", "×real"
+        "scheme",
+        "rate_hz",
+        "mode",
+        "runs",
+        "max_in",
+        "mean_in",
+        "std_in",
+        "rep_max",
+        "rep_mean",
+        "rep_std",
+        "wall_s",
+        "×real"
     );
     for r in rows {
         let _ = writeln!(

@@ -154,7 +154,11 @@ fn render_list(db: &Path, format: &str) -> anyhow::Result<String> {
 }
 
 /// What `show` and `export` write for one set.
-pub(crate) fn render_set(set: &SetRecord, runs: &[RunRecord], format: Format) -> anyhow::Result<String> {
+pub(crate) fn render_set(
+    set: &SetRecord,
+    runs: &[RunRecord],
+    format: Format,
+) -> anyhow::Result<String> {
     Ok(match format {
         Format::Table => report::summary_table(set, runs),
         Format::Json => serde_json::to_string_pretty(&report::to_json(set, runs))? + "\n",

@@ -9,9 +9,7 @@ use super::experiment_cmd::{parse_format, render_set};
 use anyhow::Context;
 use clap::Args;
 use iar::experiment::plot;
-use iar::experiment::record::{
-    Conditions, Mode, NewSet, RunRecord, SetRecord, SetStatus, Source,
-};
+use iar::experiment::record::{Conditions, Mode, NewSet, RunRecord, SetRecord, SetStatus, Source};
 use iar::experiment::runner::{run_stored, system_unix_s};
 use iar::experiment::scheme::SetPlan;
 use iar::experiment::store::Store;
@@ -83,7 +81,12 @@ fn progress(runs: u32) -> Option<indicatif::ProgressBar> {
     })
 }
 
-fn print_set(set: &SetRecord, runs: &[RunRecord], format: &str, plot_to: Option<&Path>) -> Result<(), Failure> {
+fn print_set(
+    set: &SetRecord,
+    runs: &[RunRecord],
+    format: &str,
+    plot_to: Option<&Path>,
+) -> Result<(), Failure> {
     let f = parse_format(format).map_err(|e| Failure::Usage(e.to_string()))?;
     let text = render_set(set, runs, f)?;
     if let Some(p) = plot_to {
@@ -117,7 +120,12 @@ fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
         iar::lab::DasProfile::Ad1170 => iar::das::ad1170::driver::check_rate(rate),
         iar::lab::DasProfile::Modern => iar::das::modern::check_rate(rate),
     };
-    check.map_err(|e| Failure::Usage(format!("invalid value '{rate}' for '--rate': {}", e.message)))?;
+    check.map_err(|e| {
+        Failure::Usage(format!(
+            "invalid value '{rate}' for '--rate': {}",
+            e.message
+        ))
+    })?;
     let db = a.db.clone().unwrap_or_else(default_db);
     let store = Store::open(&db).with_context(|| format!("opening {}", db.display()))?;
     let cfg = VirtualLabConfig {
@@ -250,7 +258,11 @@ fn run_live(conn: Conn, a: RunArgs, mode: Mode) -> Result<(), Failure> {
                 .as_ref()
                 .ok_or_else(|| anyhow::anyhow!("the daemon sent a set without its record"))?;
             let record = iar::grpc::experiment::set_from_pb(set).map_err(|m| anyhow::anyhow!(m))?;
-            let runs: Vec<RunRecord> = e.runs.iter().map(iar::grpc::experiment::run_from_pb).collect();
+            let runs: Vec<RunRecord> = e
+                .runs
+                .iter()
+                .map(iar::grpc::experiment::run_from_pb)
+                .collect();
             print_set(&record, &runs, &a.format, a.plot.as_deref())?;
         }
         end.map_err(Failure::from)
@@ -260,7 +272,10 @@ fn run_live(conn: Conn, a: RunArgs, mode: Mode) -> Result<(), Failure> {
 /// `iarctl experiment show ID --run N --plot FILE`: one run's trace.
 pub fn plot_trace(db: &Path, id: i64, run: u32, to: &Path) -> Result<(), Failure> {
     if !db.exists() {
-        return Err(Failure::Other(anyhow::anyhow!("{}: no experiment database there", db.display())));
+        return Err(Failure::Other(anyhow::anyhow!(
+            "{}: no experiment database there",
+            db.display()
+        )));
     }
     let store = Store::open(db).with_context(|| format!("opening {}", db.display()))?;
     let points = store.trace(id, run).map_err(anyhow::Error::from)?;

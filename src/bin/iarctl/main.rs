@@ -298,6 +298,12 @@ enum BenchCommand {
         #[arg(long, default_value = "200000", value_parser = clap::value_parser!(u64).range(100..=100_000_000))]
         samples: u64,
     },
+    /// The virtual-time lab's speed against real time (whole lab on one thread).
+    Lab {
+        /// Virtual seconds to run.
+        #[arg(long, default_value = "120", allow_hyphen_values = true, value_parser = positive)]
+        seconds: f64,
+    },
     /// The sampling loop's period error beside a cyclictest-style baseline, same run.
     Rt {
         #[arg(long, default_value = "10", allow_hyphen_values = true, value_parser = positive)]
@@ -458,25 +464,48 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Experiment(ExperimentCommand::List { db, format }) => {
             experiment_cmd::list(&db.unwrap_or_else(experiment_run::default_db), &format)?
         }
-        Command::Experiment(ExperimentCommand::Show { id, db, format, plot, run }) => {
+        Command::Experiment(ExperimentCommand::Show {
+            id,
+            db,
+            format,
+            plot,
+            run,
+        }) => {
             let db = db.unwrap_or_else(experiment_run::default_db);
             match (run, plot) {
                 (Some(n), Some(p)) => experiment_run::plot_trace(&db, id, n, &p)?,
                 (_, plot) => experiment_cmd::show(&db, id, &format, plot.as_deref())?,
             }
         }
-        Command::Experiment(ExperimentCommand::Export { id, db, format, out }) => {
-            experiment_cmd::export(
-                &db.unwrap_or_else(experiment_run::default_db),
-                id,
-                &format,
-                out.as_deref(),
-            )?
-        }
+        Command::Experiment(ExperimentCommand::Export {
+            id,
+            db,
+            format,
+            out,
+        }) => experiment_cmd::export(
+            &db.unwrap_or_else(experiment_run::default_db),
+            id,
+            &format,
+            out.as_deref(),
+        )?,
         Command::Replay(args) => das_cmd::replay(args)?,
         Command::Process(args) => process_cmd::process_runs(args)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Bench(BenchCommand::Das { samples }) => das_cmd::bench(samples)?,
+        Command::Bench(BenchCommand::Lab { seconds }) => {
+            for (profile, rate) in [
+                (iar::lab::DasProfile::Ad1170, 300.0),
+                (iar::lab::DasProfile::Ad1170, 490.0),
+                (iar::lab::DasProfile::Modern, 5000.0),
+            ] {
+                let f =
+                    bench::virtual_lab(profile, rate, seconds).map_err(|e| anyhow::anyhow!(e))?;
+                println!(
+                    "virtual lab {:>6} at {:>8.2} Hz: {:>6.0} s virtual in {:>6.2} s wall = {:>6.0}× real time ({:.0} samples/s)",
+                    f.das, f.rate_hz, f.virtual_s, f.wall_s, f.times_real_time, f.samples_per_s
+                );
+            }
+        }
         Command::Bench(BenchCommand::Rt {
             seconds,
             das,
@@ -506,7 +535,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
             match format {
                 Format::Table => {
                     write!(out, "{}", study::table10::table(&rows))?;
-                    writeln!(out, "{} sets of {runs} runs in {:.1} s", rows.len(), t0.elapsed().as_secs_f64())?;
+                    writeln!(
+                        out,
+                        "{} sets of {runs} runs in {:.1} s",
+                        rows.len(),
+                        t0.elapsed().as_secs_f64()
+                    )?;
                 }
                 Format::Json => study::output::write_json(&rows, &mut out)?,
                 Format::Csv => study::output::write_csv(&rows, &mut out)?,

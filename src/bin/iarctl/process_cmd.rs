@@ -54,7 +54,9 @@ impl EngineSetup {
             method: self.method,
             rate_hz,
             compensation: self.compensation,
-            rest_accel_mean_in_s2: self.rest_accel_mean_in_s2.unwrap_or(d.rest_accel_mean_in_s2),
+            rest_accel_mean_in_s2: self
+                .rest_accel_mean_in_s2
+                .unwrap_or(d.rest_accel_mean_in_s2),
             rest_accel_std_in_s2: self.rest_accel_std_in_s2.unwrap_or(d.rest_accel_std_in_s2),
             ..d
         })
