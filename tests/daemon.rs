@@ -567,6 +567,21 @@ fn calibration_runs_the_listing_procedure_and_holds_the_table() {
                 "{r:?} vs {want}"
             );
             assert!((r.scale_factor - 1.0).abs() < 0.01, "{r:?}");
+            // Independently: the same seed's sensor and converters in the virtual lab,
+            // calibrated by the listing's calibrate_QA2000 through a 4 s window, give the
+            // same chain gain (the scale-factor draw and the span errors are per seed; what
+            // differs is noise and the procedure: 0.02–0.05 % apart in two runs; one
+            // calibration's own noise is ≈0.1 % (a few mil over the 3.58 in), so 0.3 %).
+            let lab = iar::lab::virtual_lab::VirtualLab::new(&Default::default()).unwrap();
+            let mut rig = iar::experiment::virtual_rig::VirtualRig::new(lab, 150);
+            let virtual_sf = iar::experiment::scheme::calibrate(&mut rig)
+                .unwrap()
+                .scale_factor;
+            assert!(
+                (r.scale_factor - virtual_sf).abs() < 0.003 * virtual_sf,
+                "daemon {} vs virtual lab {virtual_sf}",
+                r.scale_factor
+            );
             let got = cal
                 .get_calibration(pb::GetCalibrationRequest {})
                 .await
@@ -808,17 +823,54 @@ fn deploy_toml_parses_and_matches_the_defaults() {
 fn the_unit_is_type_notify_with_a_watchdog() {
     let unit = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/iard.service"))
         .unwrap();
-    for line in [
-        "Type=notify",
-        "WatchdogSec=",
-        "Restart=on-failure",
-        "LimitRTPRIO=",
-        "LimitMEMLOCK=",
-        "CAP_SYS_NICE",
-        "CAP_IPC_LOCK",
-        "User=iard",
-    ] {
-        assert!(unit.contains(line), "{line} missing");
+    // The [Service] section's settings as systemd reads them: comments and other
+    // sections do not count; a key may repeat (values accumulate).
+    let mut section = "";
+    let mut service: Vec<(&str, &str)> = Vec::new();
+    for line in unit.lines().map(str::trim) {
+        if line.is_empty() || line.starts_with('#') || line.starts_with(';') {
+            continue;
+        }
+        if line.starts_with('[') {
+            section = line;
+            continue;
+        }
+        if section == "[Service]" {
+            let (k, v) = line.split_once('=').expect("key=value");
+            service.push((k.trim(), v.trim()));
+        }
+    }
+    let get = |k: &str| -> Vec<&str> {
+        service
+            .iter()
+            .filter(|(key, _)| *key == k)
+            .map(|(_, v)| *v)
+            .collect()
+    };
+    assert_eq!(get("Type"), vec!["notify"]);
+    assert_eq!(get("Restart"), vec!["on-failure"]);
+    assert_eq!(get("User"), vec!["iard"]);
+    let watchdog: f64 = get("WatchdogSec")[0]
+        .parse()
+        .expect("WatchdogSec in seconds");
+    assert!(watchdog > 0.0);
+    // The sampling thread asks for SCHED_FIFO 80 (RtConfig's default) and may lock
+    // memory: the limits must allow both.
+    let rtprio: i32 = get("LimitRTPRIO")[0].parse().unwrap();
+    assert!(
+        rtprio >= iar::sampler::RtConfig::default().priority,
+        "LimitRTPRIO={rtprio}"
+    );
+    assert_eq!(get("LimitMEMLOCK"), vec!["infinity"]);
+    let caps: Vec<&str> = get("AmbientCapabilities")
+        .iter()
+        .flat_map(|v| v.split_whitespace())
+        .collect();
+    for cap in ["CAP_SYS_NICE", "CAP_IPC_LOCK"] {
+        assert!(
+            caps.contains(&cap),
+            "{cap} not in AmbientCapabilities {caps:?}"
+        );
     }
 }
 

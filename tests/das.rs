@@ -77,9 +77,12 @@ fn setup_sequence_counter_and_eis_as_the_listing() {
     // Each converter gets the listing's set-up in order: RST, SDC|300 ms, SDF (param 1 =
     // 0x0F, 22-bit offset binary), CALDI, NULDI, SCAL; then EIS and SDI 7.
     // The slot 2/fs holds T(int) + 3 ms + a 1 ms read window (when T(int) stays ≥ 1 ms).
-    let slot = 2.0 / actual;
-    let quanta = ((slot - 3e-3 - 1e-3) / 21.333e-6).floor();
-    let n = (65536.0 - quanta) as u16;
+    // Worked by hand for load 6666: the slot is 2·6666/2 MHz = 6.666 ms; less 3 ms of
+    // conversion and the 1 ms window leaves 2.666 ms = 124.97 quanta of 21.333 µs, so
+    // T(int) = 124 quanta = 2.6453 ms and EIS's N = 65536 − 124 = 65412 = 0xFF84.
+    let slot = 6.666e-3;
+    let quanta = 124.0;
+    let n: u16 = 0xFF84;
     for base in [0u16, 4] {
         let cmds: Vec<u8> = writes.iter().filter(|w| w.0 == base).map(|w| w.1).collect();
         assert_eq!(
@@ -105,15 +108,20 @@ fn setup_sequence_counter_and_eis_as_the_listing() {
             .filter(|w| w.0 == base + 2)
             .map(|w| w.1)
             .collect();
-        assert_eq!(p1, vec![0x0F, n as u8], "SDF then EIS low byte");
-        assert_eq!(p2, vec![(n >> 8) as u8], "EIS high byte");
+        assert_eq!(p1, vec![0x0F, 0x84], "SDF then EIS low byte");
+        assert_eq!(p2, vec![0xFF], "EIS high byte");
+        assert_eq!(n, 0xFF84);
     }
     // Counter: stopped first, load 6666 = 0x1A0A low then high.
     assert_eq!(writes[0], (11, 0));
     let low = writes.iter().rposition(|w| w.0 == 8).unwrap();
     assert_eq!((writes[low], writes[low + 1]), ((8, 0x0A), (9, 0x1A)));
     // T(int) = (65536 − N)·21.333 µs fits the converter's 2/fs slot with 3 ms to spare.
-    assert!((d.tint_s() - quanta * 21.333e-6).abs() < 1e-15);
+    assert!(
+        (d.tint_s() - quanta * 21.333e-6).abs() < 1e-12,
+        "{}",
+        d.tint_s()
+    );
     assert!(d.tint_s() + 3e-3 + 1e-3 <= slot + 1e-12);
 }
 

@@ -121,6 +121,16 @@ fn bandwidth_sweep_final_error_negligible_and_max_error_is_filter_delay() {
 #[test]
 fn rate_sweep_findings() {
     let rows = json(&["study", "das", "--sweep", "rate"]);
+    // The conditional checks below must each have rows to check.
+    assert!(rows.len() >= 8, "{} rows", rows.len());
+    assert!(
+        rows.iter().any(|r| f(r, "fs_hz") >= 3000.0),
+        "no row at ≥ 3 kHz"
+    );
+    assert!(
+        rows.iter().any(|r| f(r, "fs_hz") <= 1000.0),
+        "no row at ≤ 1 kHz"
+    );
     for r in &rows {
         assert_eq!(f(r, "fc_hz"), f(r, "fs_hz") / 4.0);
         // Negligible effect of the rate on the final error.
@@ -139,6 +149,11 @@ fn rate_sweep_findings() {
 #[test]
 fn bits_sweep_findings() {
     let rows = json(&["study", "das", "--sweep", "bits"]);
+    assert!(
+        rows.iter().any(|r| f(r, "bits") > 14.0),
+        "no row above 14 bits"
+    );
+    assert!(rows.iter().any(|r| f(r, "bits") == 12.0), "no 12-bit row");
     for r in &rows {
         let bits = f(r, "bits");
         // §5.1: more than 14 bits → final error below a thousandth of an inch.
@@ -180,6 +195,14 @@ fn single_point_flags() {
         (1000.0, 100.0, 16.0, 3.0)
     );
     assert_eq!(r["sweep"], "point");
+    // And the flags took effect: the maximum error is the 100 Hz filter's DC group
+    // delay (2.6131/ωc = 4.16 ms) times the 3 in move's peak speed, which a 4 kHz,
+    // 1 kHz, 5 in default run would not give (0.0056 in there).
+    let want = 2.6131 / (2.0 * std::f64::consts::PI * 100.0) * peak_speed_in_s(3.0);
+    assert!(
+        (f(r, "max_error_in") - want).abs() < 0.1 * want,
+        "{r} vs {want}"
+    );
 }
 
 #[test]
