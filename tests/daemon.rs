@@ -1157,3 +1157,85 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
     });
     daemon.stop();
 }
+
+/// SERVING means every RPC works at once (the daemon serves only once it samples and
+/// is aligned), and health follows the sampling loop: an ADC calibration stops it for
+/// ECAL's 1.5 s, during which health answers NOT_SERVING, then SERVING again.
+#[test]
+fn health_serving_means_working_and_follows_the_sampling_loop() {
+    use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_check_response::ServingStatus;
+    use tonic_health::pb::health_client::HealthClient;
+    let _t = table_lock();
+    let daemon = start("", None);
+    let d = &daemon;
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut h = HealthClient::new(ch.clone());
+        let status = |r: tonic_health::pb::HealthCheckResponse| r.status;
+        let first = h
+            .check(HealthCheckRequest {
+                service: String::new(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(status(first), ServingStatus::Serving as i32);
+        // At once: a position (aligned to the encoder at start), and a ZUPT.
+        let p = PositionServiceClient::new(ch.clone())
+            .get_position(pb::GetPositionRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(p.encoder_in.is_some());
+        assert!(
+            (p.position_in - p.encoder_in.unwrap()).abs() < 0.05,
+            "aligned at start: {p:?}"
+        );
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest { samples: 50 })
+            .await
+            .unwrap();
+        // ECAL with the sampling loop stopped: watch health meanwhile.
+        let watch = {
+            let mut h = h.clone();
+            tokio::spawn(async move {
+                let mut seen = Vec::new();
+                let t0 = Instant::now();
+                while t0.elapsed() < Duration::from_secs(6) {
+                    if let Ok(r) = h
+                        .check(HealthCheckRequest {
+                            service: "iar.v1.PositionService".into(),
+                        })
+                        .await
+                    {
+                        let s = r.into_inner().status;
+                        if seen.last() != Some(&s) {
+                            seen.push(s);
+                        }
+                    }
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+                seen
+            })
+        };
+        CalibrationServiceClient::new(ch.clone())
+            .calibrate_adc(pb::CalibrateAdcRequest {
+                phase: pb::AdcPhase::ReferenceApplied as i32,
+                input_v: 5.0,
+                save: false,
+            })
+            .await
+            .unwrap();
+        let seen = watch.await.unwrap();
+        let (s, n) = (
+            ServingStatus::Serving as i32,
+            ServingStatus::NotServing as i32,
+        );
+        assert!(
+            seen.windows(3).any(|w| w == [s, n, s]),
+            "health during the calibration: {seen:?}"
+        );
+    });
+    daemon.stop();
+}

@@ -493,17 +493,45 @@ impl pb::system_service_server::SystemService for Api {
 /// Serves the API, health and reflection on `listener` until `shutdown`.
 pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
     let (health, health_svc) = tonic_health::server::health_reporter();
-    for name in [
+    const SERVICES: [&str; 6] = [
         "iar.v1.PositionService",
         "iar.v1.CalibrationService",
         "iar.v1.TableService",
         "iar.v1.SystemService",
         "iar.v1.ExperimentService",
         "",
-    ] {
+    ];
+    // Serving is only called once the core is up, aligned and sampling; from then on
+    // health follows the sampling loop: NOT_SERVING while it is stopped (a rate change,
+    // an ADC calibration, a DAS failure — GetStatus says which).
+    for name in SERVICES {
         health
             .set_service_status(name, tonic_health::ServingStatus::Serving)
             .await;
+    }
+    {
+        let (health, core) = (health.clone(), core.clone());
+        tokio::spawn(async move {
+            let mut serving = true;
+            loop {
+                tokio::select! {
+                    _ = core.shutdown.cancelled() => break,
+                    _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
+                }
+                let now = core.shared.running.load(Ordering::Relaxed);
+                if now != serving {
+                    serving = now;
+                    let st = if now {
+                        tonic_health::ServingStatus::Serving
+                    } else {
+                        tonic_health::ServingStatus::NotServing
+                    };
+                    for name in SERVICES {
+                        health.set_service_status(name, st).await;
+                    }
+                }
+            }
+        });
     }
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
