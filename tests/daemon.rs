@@ -1061,7 +1061,7 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
             .unwrap()
             .into_inner();
         assert_eq!(got.set.as_ref().unwrap().status, "completed");
-        assert_eq!(got.runs, vec![run.clone()]);
+        assert_eq!(got.runs, vec![run]);
         let unknown = ex
             .get_experiment(pb::GetExperimentRequest { id: 999 })
             .await

@@ -70,7 +70,7 @@ const MOVE_TOLERANCE_IN: f64 = 2e-3;
 #[test]
 fn scheme_1_leaves_the_uncompensated_bias_as_its_closed_form() {
     let b = quantised_bias_g() * G;
-    let n = (3.0 * RATE_HZ) as f64;
+    let n = 3.0 * RATE_HZ;
     let want = trapezoid_position(b, n, 1.0 / RATE_HZ);
     for r in runs(1, Mode::Correct, 2, 1.0) {
         // 0.849 in: the report's "bias is the dominant error" in one number.

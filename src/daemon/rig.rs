@@ -53,7 +53,7 @@ impl LiveRig {
     }
 
     /// The next estimate, or how many were skipped by a lagging subscription.
-    fn next(
+    fn next_sample(
         &mut self,
         rx: &mut broadcast::Receiver<Estimate>,
     ) -> Result<Result<Estimate, u64>, RigError> {
@@ -94,7 +94,7 @@ impl Rig for LiveRig {
         let mut seen = 0;
         let mut first = None;
         while seen < n {
-            match self.next(&mut rx)? {
+            match self.next_sample(&mut rx)? {
                 Ok(e) => {
                     let f = *first.get_or_insert(e.sequence);
                     seen = e.sequence - f + 1;
@@ -186,7 +186,7 @@ impl Rig for LiveRig {
             if self.window_samples >= target {
                 break Ok(());
             }
-            match self.next(&mut rx) {
+            match self.next_sample(&mut rx) {
                 Ok(Ok(e)) => {
                     // Skip what the broadcast still held from before the reset.
                     if self.window_first.is_none() {
