@@ -1062,6 +1062,16 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
             .into_inner();
         assert_eq!(got.set.as_ref().unwrap().status, "completed");
         assert_eq!(got.runs, vec![run]);
+        // The windows restarted the integrators from the encoder, and the daemon
+        // realigned once the set ended: what it serves is an absolute position again.
+        let p = PositionServiceClient::new(ch.clone())
+            .get_position(pb::GetPositionRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        let enc = p.encoder_in.expect("encoder");
+        assert!(enc > 3.0, "the set's move: encoder {enc}");
+        assert!((p.position_in - enc).abs() < 0.05, "after the set: {p:?}");
         let unknown = ex
             .get_experiment(pb::GetExperimentRequest { id: 999 })
             .await

@@ -220,6 +220,13 @@ fn ok(out: &Output) -> String {
     String::from_utf8(out.stdout.clone()).unwrap()
 }
 
+/// `iarctl … --format json` parsed.
+fn json_of(args: &[&str]) -> serde_json::Value {
+    let mut a = args.to_vec();
+    a.extend(["--format", "json"]);
+    serde_json::from_str(&ok(&iarctl(&a))).unwrap()
+}
+
 fn db_arg(dir: &Path) -> String {
     dir.join("e.sqlite").display().to_string()
 }
@@ -289,15 +296,7 @@ fn a_virtual_set_prints_json_that_adds_up_and_repeats_bit_for_bit() {
     // One seed, one session: the same runs to the bit (the sets' ids differ).
     assert_eq!(a["runs"], b["runs"]);
     // Both sets are in the store.
-    let list: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
-        "experiment",
-        "list",
-        "--db",
-        &db,
-        "--format",
-        "json",
-    ])))
-    .unwrap();
+    let list: serde_json::Value = json_of(&["experiment", "list", "--db", &db]);
     assert_eq!(list.as_array().unwrap().len(), 2, "{list}");
 }
 
@@ -521,29 +520,12 @@ fn kill_9_mid_set_keeps_every_committed_run_and_marks_the_set_interrupted() {
     }
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
-    let list: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
-        "experiment",
-        "list",
-        "--db",
-        &db,
-        "--format",
-        "json",
-    ])))
-    .unwrap();
+    let list: serde_json::Value = json_of(&["experiment", "list", "--db", &db]);
     let set = &list[0];
     assert_eq!(set["status"], "interrupted", "{set}");
     let done = set["runs_done"].as_u64().unwrap();
     assert!(done >= 3, "{set}");
-    let shown: serde_json::Value = serde_json::from_str(&ok(&iarctl(&[
-        "experiment",
-        "show",
-        "1",
-        "--db",
-        &db,
-        "--format",
-        "json",
-    ])))
-    .unwrap();
+    let shown: serde_json::Value = json_of(&["experiment", "show", "1", "--db", &db]);
     let runs = shown["runs"].as_array().unwrap();
     assert_eq!(runs.len() as u64, done);
     for (i, r) in runs.iter().enumerate() {

@@ -126,6 +126,7 @@ impl Core {
         let core = self.clone();
         let rt = tokio::runtime::Handle::current();
         let token = cancel.clone();
+        let rt_abort = rt.clone();
         tokio::task::spawn_blocking(move || {
             let _guard = guard;
             let mut rig = LiveRig::new(core.clone(), rt, cancel.clone());
@@ -148,13 +149,22 @@ impl Core {
             );
             if cancel.is_cancelled() {
                 // Whoever cancelled, the table stops.
-                let _ = rig_abort(&core);
+                let _ = rt_abort.block_on(core.abort());
             }
-            // Back to the daemon's own calibration and time base.
+            // Back to the daemon's own calibration and time base, and to a position
+            // it can stand behind: the set's windows restarted the integrators and
+            // left their bias in the engine, so once the table is still, align again
+            // (ZUPT, position to the encoder) as at start.
             let _ = core.engine_send(EngineCommand::SetBiasTime(Default::default()));
             let _ = core.engine_send(EngineCommand::SetCompensation(
                 core.calibration().compensation,
             ));
+            if let Err(e) = rt_abort.block_on(async {
+                core.wait_table().await?;
+                core.align().await
+            }) {
+                tracing::warn!("after experiment set: not realigned: {e}");
+            }
             *lock(&core.running_set) = None;
             let ev = match outcome {
                 Ok(o) => SetEvent::Done {
@@ -205,15 +215,4 @@ impl Core {
     pub fn get_experiment(&self, id: i64) -> Result<(SetRecord, Vec<RunRecord>), CoreError> {
         self.experiments.get_set(id).map_err(store_error)
     }
-}
-
-/// Stops the table from the set's blocking thread.
-fn rig_abort(core: &Arc<Core>) -> Result<(), CoreError> {
-    let handle = tokio::runtime::Handle::current();
-    handle
-        .block_on(
-            core.table
-                .send(vec![crate::table::protocol::Command::AbortX]),
-        )
-        .map_err(CoreError::from)
 }

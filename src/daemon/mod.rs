@@ -200,6 +200,15 @@ impl Core {
 
     /// ZUPT: `samples` = 0 takes the configured count. Returns (bias, correction, n).
     pub async fn zupt(&self, samples: u32) -> Result<(f64, f64, u32), CoreError> {
+        let r = self.zupt_unsaved(samples).await?;
+        self.persist(|p| p.compensation.bias_g = r.0)?;
+        Ok(r)
+    }
+
+    /// A ZUPT in the engine only (start-up alignment, experiments): the bias is used
+    /// but not persisted. `samples` = 0 takes the configured count. Returns (bias,
+    /// correction, n).
+    pub async fn zupt_unsaved(&self, samples: u32) -> Result<(f64, f64, u32), CoreError> {
         if samples > 1_000_000 {
             return Err(invalid("samples", samples, "at most 1000000"));
         }
@@ -219,10 +228,7 @@ impl Core {
                 correction_in,
                 samples,
                 ..
-            } => {
-                self.persist(|p| p.compensation.bias_g = bias_g)?;
-                Ok((bias_g, correction_in, samples))
-            }
+            } => Ok((bias_g, correction_in, samples)),
             other => Err(CoreError::Unavailable(format!(
                 "unexpected reply {other:?}"
             ))),
@@ -526,13 +532,7 @@ impl Core {
                 "the table is not at rest ({s:?}): no alignment"
             )));
         }
-        let n = self.cfg.zupt_samples;
-        let rate = self.das_info().rate_hz.max(1.0);
-        self.engine_call(
-            |id| EngineCommand::Zupt { id, samples: n },
-            Duration::from_secs_f64(n as f64 / rate + 5.0),
-        )
-        .await?;
+        let (_, _, n) = self.zupt_unsaved(0).await?;
         let encoder_in = self.table_report().await?.encoder_in;
         self.set_position(encoder_in).await?;
         tracing::info!(

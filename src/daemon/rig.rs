@@ -26,6 +26,10 @@ pub struct LiveRig {
     rx: Option<broadcast::Receiver<Estimate>>,
     window_first: Option<u64>,
     window_samples: u64,
+    /// The encoder at the window's start: the engine restarts *there*, so what the
+    /// daemon streams to everyone stays an absolute position during a set; the
+    /// window's own (relative) position is the estimate less this.
+    window_origin_in: f64,
 }
 
 fn failed(e: CoreError) -> RigError {
@@ -41,6 +45,7 @@ impl LiveRig {
             rx: None,
             window_first: None,
             window_samples: 0,
+            window_origin_in: 0.0,
         }
     }
 
@@ -124,21 +129,10 @@ impl Rig for LiveRig {
 
     fn zupt(&mut self, samples: u32) -> Result<f64, RigError> {
         self.check()?;
-        let rate = self.rate_hz().max(1.0);
-        let t = Duration::from_secs_f64(samples as f64 / rate + 5.0);
-        match self
-            .rt
-            .block_on(
-                self.core
-                    .engine_call(|id| EngineCommand::Zupt { id, samples }, t),
-            )
-            .map_err(failed)?
-        {
-            Event::ZuptDone { bias_g, .. } => Ok(bias_g),
-            other => Err(RigError::Failed(format!(
-                "unexpected engine reply {other:?}"
-            ))),
-        }
+        self.rt
+            .block_on(self.core.zupt_unsaved(samples.max(1)))
+            .map(|(bias_g, _, _)| bias_g)
+            .map_err(failed)
     }
 
     fn start_window(&mut self, comp: Compensation, listing_time: bool) -> Result<(), RigError> {
@@ -149,13 +143,18 @@ impl Rig for LiveRig {
         self.core
             .engine_send(EngineCommand::SetCompensation(comp))
             .map_err(failed)?;
+        let origin = self
+            .rt
+            .block_on(self.core.table_report())
+            .map_err(failed)?
+            .encoder_in;
         // Subscribe before the reset so the window's first sample is not missed.
         let rx = self.core.subscribe();
         self.rt
             .block_on(self.core.engine_call(
                 |id| EngineCommand::Reset {
                     id,
-                    position_in: 0.0,
+                    position_in: origin,
                 },
                 Duration::from_secs(5),
             ))
@@ -163,6 +162,7 @@ impl Rig for LiveRig {
         self.rx = Some(rx);
         self.window_first = None;
         self.window_samples = 0;
+        self.window_origin_in = origin;
         Ok(())
     }
 
@@ -206,7 +206,7 @@ impl Rig for LiveRig {
                     self.window_samples = samples;
                     on_sample(
                         self.window_samples as f64 / rate,
-                        e.position_in,
+                        e.position_in - self.window_origin_in,
                         e.encoder_in,
                     );
                     last = Some(e);
@@ -223,7 +223,7 @@ impl Rig for LiveRig {
         result?;
         let e = last.ok_or_else(|| RigError::Failed("no sample in the window".into()))?;
         Ok(Window {
-            position_in: e.position_in,
+            position_in: e.position_in - self.window_origin_in,
             velocity_in_s: e.velocity_in_s,
             samples: self.window_samples,
             elapsed_s: self.window_samples as f64 / rate,

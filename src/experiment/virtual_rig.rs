@@ -5,13 +5,10 @@ use super::scheme::{OnSample, Rig, RigError, Window};
 use crate::engine::{BiasTime, Compensation, EngineCommand, Event};
 use crate::lab::virtual_lab::{LabError, VirtualLab};
 use crate::table::protocol::parse_commands;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 pub struct VirtualRig {
     lab: VirtualLab,
     zupt_samples: u32,
-    cancel: Option<Arc<AtomicBool>>,
     next_id: u64,
     window_samples: u64,
 }
@@ -25,16 +22,9 @@ impl VirtualRig {
         Self {
             lab,
             zupt_samples: zupt_samples.max(1),
-            cancel: None,
             next_id: 1,
             window_samples: 0,
         }
-    }
-
-    /// Stop at the next step once `flag` is set.
-    pub fn with_cancel(mut self, flag: Arc<AtomicBool>) -> Self {
-        self.cancel = Some(flag);
-        self
     }
 
     pub fn lab(&mut self) -> &mut VirtualLab {
@@ -123,14 +113,6 @@ impl Rig for VirtualRig {
         commands: Option<&str>,
         on_sample: OnSample<'_>,
     ) -> Result<Window, RigError> {
-        if self
-            .cancel
-            .as_ref()
-            .is_some_and(|c| c.load(Ordering::Relaxed))
-        {
-            let _ = self.lab.table().abort();
-            return Err(RigError::Cancelled);
-        }
         if let Some(c) = commands {
             self.command_table(c)?;
         }
@@ -151,11 +133,5 @@ impl Rig for VirtualRig {
             samples: self.window_samples,
             elapsed_s: self.window_samples as f64 / rate,
         })
-    }
-
-    fn cancelled(&self) -> bool {
-        self.cancel
-            .as_ref()
-            .is_some_and(|c| c.load(Ordering::Relaxed))
     }
 }

@@ -18,8 +18,6 @@ use iar::grpc::pb;
 use iar::lab::virtual_lab::{VirtualLab, VirtualLabConfig};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[derive(Args)]
 pub struct RunArgs {
@@ -137,8 +135,9 @@ fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
     let lab = VirtualLab::new(&cfg).map_err(|e| anyhow::anyhow!("virtual lab: {e}"))?;
     let info = lab.das_info().clone();
     let zupt = cfg.engine.zupt_samples;
-    let cancel = Arc::new(AtomicBool::new(false));
-    let mut rig = VirtualRig::new(lab, zupt).with_cancel(cancel.clone());
+    // No cancellation flag: an interrupted process leaves the set `running`, and the
+    // store marks it `interrupted` at the next open (kill -9 is tested).
+    let mut rig = VirtualRig::new(lab, zupt);
     let set = NewSet {
         scheme: a.scheme,
         mode,
