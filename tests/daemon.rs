@@ -1249,3 +1249,309 @@ fn health_serving_means_working_and_follows_the_sampling_loop() {
     });
     daemon.stop();
 }
+
+// ---- Safety (issue 10): ownership, leases, soft limits, latched faults, injection ----
+
+async fn table_still(ch: &Channel) -> pb::TableStatus {
+    let mut t = TableServiceClient::new(ch.clone());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Ok(s) = t.get_table_status(pb::GetTableStatusRequest {}).await {
+            let s = s.into_inner();
+            if !s.moving {
+                return s;
+            }
+        }
+        assert!(Instant::now() < deadline, "the table did not stop");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+async fn system(ch: &Channel) -> pb::SystemStatus {
+    SystemServiceClient::new(ch.clone())
+        .get_status(pb::GetStatusRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+fn record<'a>(s: &'a pb::SystemStatus, kind: &str) -> Option<&'a pb::FaultRecord> {
+    s.fault_records.iter().find(|r| r.kind == kind)
+}
+
+/// The farthest a 0 → 11 in move started at rest can get if it is stopped `t_s` after
+/// it began: accelerate at MA7 (386.4/512·2⁷ = 96.6 in/s²) to 10 in/s (0.1035 s,
+/// 0.518 in), cruise, then the abort's deceleration at the same rate (0.518 in).
+fn reach_in(t_s: f64) -> f64 {
+    let (a, v) = (96.6, 10.0);
+    let t_acc = v / a;
+    let cruise = (t_s - t_acc).max(0.0) * v;
+    v * v / (2.0 * a) + cruise + v * v / (2.0 * a)
+}
+
+#[test]
+fn motion_is_owned_by_its_call_and_stops_when_the_call_goes_away() {
+    let _t = table_lock();
+    let daemon = start("", None);
+    let d = &daemon;
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut t = TableServiceClient::new(ch.clone());
+        let start_in = table_still(&ch).await.encoder_in;
+        // The deadline: 300 ms into a 1.2 s move. The call ends with the deadline, the
+        // table is stopped within 250 ms of it.
+        let mut req = tonic::Request::new(pb::MoveAbsoluteRequest {
+            position_in: 11.0,
+            no_wait: false,
+        });
+        req.set_timeout(Duration::from_millis(300));
+        let e = t.move_absolute(req).await.unwrap_err();
+        assert!(
+            matches!(
+                e.code(),
+                tonic::Code::DeadlineExceeded | tonic::Code::Cancelled
+            ),
+            "{e:?}"
+        );
+        let end = table_still(&ch).await.encoder_in;
+        assert!(
+            end - start_in > 1.0 && end - start_in < reach_in(0.3 + 0.25),
+            "stopped at {end} from {start_in} (bound {})",
+            reach_in(0.55)
+        );
+        let s = system(&ch).await;
+        let r = record(&s, "owner-lost").expect("owner-lost recorded");
+        assert!(!r.latched, "{r:?}");
+        // The client going away: the call's task dropped 300 ms into the move.
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 0.5,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+        let start_in = table_still(&ch).await.encoder_in;
+        let call = {
+            let mut t = t.clone();
+            tokio::spawn(async move {
+                t.move_absolute(pb::MoveAbsoluteRequest {
+                    position_in: 11.0,
+                    no_wait: false,
+                })
+                .await
+            })
+        };
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        call.abort();
+        let end = table_still(&ch).await.encoder_in;
+        assert!(
+            end - start_in > 1.0 && end - start_in < reach_in(0.3 + 0.25),
+            "stopped at {end} from {start_in}"
+        );
+        assert_eq!(record(&system(&ch).await, "owner-lost").unwrap().count, 2);
+    });
+    daemon.stop();
+}
+
+#[test]
+fn motion_that_outlives_its_call_needs_a_lease_that_stops_the_table_when_it_lapses() {
+    let _t = table_lock();
+    let daemon = start("", None);
+    let d = &daemon;
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut t = TableServiceClient::new(ch.clone());
+        let start_in = table_still(&ch).await.encoder_in;
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 11.0,
+                no_wait: true,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+        assert!(e.message().contains("lease"), "{e:?}");
+        // A lease with a 300 ms TTL; one heartbeat, then silence with the stream open.
+        let (beat, beats) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+        beat.send(pb::LeaseRequest {
+            ttl_s: 0.3,
+            release: false,
+        })
+        .await
+        .unwrap();
+        let mut lease = t
+            .lease(tokio_stream::wrappers::ReceiverStream::new(beats))
+            .await
+            .unwrap()
+            .into_inner();
+        let grant = lease.message().await.unwrap().unwrap();
+        assert_eq!(grant.ttl_s, 0.3);
+        // One holder at a time.
+        let (_b2, beats2) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+        _b2.send(pb::LeaseRequest::default()).await.unwrap();
+        let other = t
+            .lease(tokio_stream::wrappers::ReceiverStream::new(beats2))
+            .await;
+        let other = match other {
+            Err(e) => e,
+            Ok(r) => r.into_inner().message().await.unwrap_err(),
+        };
+        assert_eq!(other.code(), tonic::Code::FailedPrecondition, "{other:?}");
+        let with_lease = |position_in: f64| {
+            let mut r = tonic::Request::new(pb::MoveAbsoluteRequest {
+                position_in,
+                no_wait: true,
+            });
+            r.metadata_mut()
+                .insert("iar-lease", grant.lease_id.parse().unwrap());
+            r
+        };
+        let t0 = Instant::now();
+        beat.send(pb::LeaseRequest::default()).await.unwrap();
+        t.move_absolute(with_lease(11.0)).await.unwrap();
+        // Others may not move the table meanwhile.
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        // No more heartbeats: the lease lapses 300 ms after the last one and the table
+        // is stopped within 250 ms of that.
+        let end = lease.message().await.unwrap_err();
+        assert_eq!(end.code(), tonic::Code::DeadlineExceeded, "{end:?}");
+        let stopped_by = t0.elapsed().as_secs_f64();
+        let end_in = table_still(&ch).await.encoder_in;
+        assert!(
+            stopped_by < 0.3 + 0.25 && end_in - start_in < reach_in(0.3 + 0.25),
+            "lease ended after {stopped_by} s; the table stopped at {end_in} from {start_in}"
+        );
+        assert!(record(&system(&ch).await, "owner-lost").is_some());
+        drop(beat);
+    });
+    daemon.stop();
+}
+
+#[test]
+fn soft_limits_refuse_motion_before_a_byte_is_sent_and_errors_quote_little() {
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let cfg = CalibrationServiceClient::new(ch.clone())
+            .get_config(pb::GetConfigRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (cfg.travel_min_in, cfg.travel_max_in, cfg.max_speed_in_s),
+            (0.0, 11.5, 10.0)
+        );
+        let mut t = TableServiceClient::new(ch.clone());
+        for p in [11.9, 100.0, -1.0] {
+            let e = t
+                .move_absolute(pb::MoveAbsoluteRequest {
+                    position_in: p,
+                    no_wait: false,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::OutOfRange, "{p}: {e:?}");
+            assert!(e.message().contains("position_in"), "{e:?}");
+        }
+        let here = t
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .encoder_in;
+        let e = t
+            .move_incremental(pb::MoveIncrementalRequest {
+                distance_in: 11.6 - here,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::OutOfRange, "{e:?}");
+        // Three standard moves back to back: 3 × 3.579 = 10.74 in, plus where we are;
+        // a fourth leaves the travel.
+        // (D, then 10-character frames, a zero frame ending the list, then G.)
+        let four = format!("D{}0000000000G", &STANDARD_MOVE[1..31].repeat(4));
+        assert!(iar::table::driver::parse_contour(&four).is_ok());
+        let e = t
+            .contour(pb::ContourRequest {
+                frames: four,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::OutOfRange, "{e:?}");
+        assert!(e.message().contains("frames"), "{e:?}");
+        // Nothing was sent: the table is where it was, not moving.
+        let s = t
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(!s.moving && (s.encoder_in - here).abs() < 1e-3, "{s:?}");
+        // A 1.1 MB contour is refused as an argument, quoting a short prefix only.
+        let e = t
+            .contour(pb::ContourRequest {
+                frames: "D".repeat(1_100_000),
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{:?}", e.code());
+        assert!(
+            e.message().len() < 1024 && e.message().contains("frames"),
+            "{} bytes",
+            e.message().len()
+        );
+    });
+}
+
+#[test]
+fn an_emergency_stop_latches_until_cleared() {
+    let _t = table_lock();
+    let daemon = start("", None);
+    let d = &daemon;
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut sys = SystemServiceClient::new(ch.clone());
+        let mut t = TableServiceClient::new(ch.clone());
+        sys.emergency_stop(pb::EmergencyStopRequest {})
+            .await
+            .unwrap();
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 1.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+        assert!(e.message().contains("emergency-stop"), "{e:?}");
+        let s = system(&ch).await;
+        let r = record(&s, "emergency-stop").unwrap();
+        assert!(r.latched && r.count == 1, "{r:?}");
+        assert!(s.faults.iter().any(|f| f.contains("emergency-stop")));
+        let c = sys
+            .clear_faults(pb::ClearFaultsRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(c.cleared, 1);
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 1.0,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+        let r = record(&system(&ch).await, "emergency-stop")
+            .cloned()
+            .unwrap();
+        assert!(!r.latched && r.count == 1, "the record stays: {r:?}");
+    });
+    daemon.stop();
+}

@@ -22,6 +22,26 @@ pub struct RawConfig {
     pub table: RawTable,
     pub rt: RtConfig,
     pub stream: RawStream,
+    pub safety: RawSafety,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawSafety {
+    /// A motion lease ends (and the table is stopped) this long after its last heartbeat.
+    pub lease_ttl_s: f64,
+    /// The sampling loop is declared stalled (table stopped, fault latched) after this
+    /// long without a sample.
+    pub watchdog_s: f64,
+}
+
+impl Default for RawSafety {
+    fn default() -> Self {
+        Self {
+            lease_ttl_s: 1.0,
+            watchdog_s: 0.5,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -53,6 +73,7 @@ impl Default for RawConfig {
             table: RawTable::default(),
             rt: RtConfig::default(),
             stream: RawStream::default(),
+            safety: RawSafety::default(),
         }
     }
 }
@@ -62,6 +83,10 @@ impl Default for RawConfig {
 pub struct RawLab {
     pub seed: u64,
     pub char_timing: bool,
+    /// Serve `LabService/InjectFault` (tests and drills only; off by default).
+    pub fault_injection: bool,
+    /// Faults injected at set times after start.
+    pub inject: Vec<crate::lab::faults::ScheduledFault>,
 }
 
 impl Default for RawLab {
@@ -69,6 +94,8 @@ impl Default for RawLab {
         Self {
             seed: 1,
             char_timing: false,
+            fault_injection: false,
+            inject: Vec::new(),
         }
     }
 }
@@ -134,6 +161,15 @@ pub struct RawTable {
     pub setup: bool,
     /// How long a move may take before it is aborted.
     pub move_timeout_s: f64,
+    /// Soft limits, reported inches: a target or contour outside them is refused
+    /// before any byte is sent. The simulated table's switches are at −0.25 and
+    /// 11.75 in.
+    pub travel_min_in: f64,
+    pub travel_max_in: f64,
+    /// A contour's peak speed and acceleration, and the point-to-point settings the
+    /// set-up sends (F, MA), may not exceed these.
+    pub max_speed_in_s: f64,
+    pub max_accel_in_s2: f64,
 }
 
 impl Default for RawTable {
@@ -142,6 +178,12 @@ impl Default for RawTable {
             poll_hz: 20.0,
             setup: true,
             move_timeout_s: 60.0,
+            travel_min_in: 0.0,
+            travel_max_in: 11.5,
+            max_speed_in_s: 10.0,
+            // Half a G: the standard move's 96.5 in/s² and MA7's 96.6 pass; the ±1 G
+            // accelerometer range keeps a factor of two.
+            max_accel_in_s2: 193.2,
         }
     }
 }
@@ -183,6 +225,11 @@ pub struct Config {
     pub move_timeout_s: f64,
     pub rt: RtConfig,
     pub stream_buffer_samples: usize,
+    pub limits: super::safety::SoftLimits,
+    pub lease_ttl_s: f64,
+    pub watchdog_s: f64,
+    pub fault_injection: bool,
+    pub inject: Vec<crate::lab::faults::ScheduledFault>,
 }
 
 impl RawConfig {
@@ -283,6 +330,38 @@ impl RawConfig {
                 format!("{}: must be 16 to 1000000", self.stream.buffer_samples),
             ));
         }
+        let t = &self.table;
+        for (key, v, lo, hi) in [
+            ("table.travel_min_in", t.travel_min_in, -156.0, 156.0),
+            ("table.travel_max_in", t.travel_max_in, -156.0, 156.0),
+            ("table.max_speed_in_s", t.max_speed_in_s, 1e-3, 10.0),
+            ("table.max_accel_in_s2", t.max_accel_in_s2, 1e-3, 1545.6),
+            ("safety.lease_ttl_s", self.safety.lease_ttl_s, 0.05, 60.0),
+            ("safety.watchdog_s", self.safety.watchdog_s, 0.05, 60.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(err(key, format!("{v}: must be in [{lo}, {hi}]")));
+            }
+        }
+        if t.travel_min_in >= t.travel_max_in {
+            return Err(err(
+                "table.travel_max_in",
+                format!(
+                    "{}: must be above table.travel_min_in = {}",
+                    t.travel_max_in, t.travel_min_in
+                ),
+            ));
+        }
+        if !self.lab.inject.is_empty() && self.hardware.is_some() {
+            return Err(err(
+                "lab.inject",
+                "faults are injected into the simulated lab only",
+            ));
+        }
+        for (i, f) in self.lab.inject.iter().enumerate() {
+            f.validate()
+                .map_err(|m| err(&format!("lab.inject[{i}]"), m))?;
+        }
         let state_dir = self.state_dir.clone().unwrap_or_else(default_state_dir);
         Ok(Config {
             listen,
@@ -308,6 +387,16 @@ impl RawConfig {
             move_timeout_s: self.table.move_timeout_s,
             rt: self.rt,
             stream_buffer_samples: self.stream.buffer_samples,
+            limits: super::safety::SoftLimits {
+                travel_min_in: self.table.travel_min_in,
+                travel_max_in: self.table.travel_max_in,
+                max_speed_in_s: self.table.max_speed_in_s,
+                max_accel_in_s2: self.table.max_accel_in_s2,
+            },
+            lease_ttl_s: self.safety.lease_ttl_s,
+            watchdog_s: self.safety.watchdog_s,
+            fault_injection: self.lab.fault_injection,
+            inject: self.lab.inject,
         })
     }
 }

@@ -10,6 +10,7 @@
 pub mod config;
 pub mod experiments;
 pub mod rig;
+pub mod safety;
 pub mod state;
 
 use crate::das::{AdcPhase, AdcReadback, Das, DasErrorKind, DasInfo};
@@ -23,6 +24,7 @@ use crate::table::driver::{
 use crate::table::protocol::{AXIS_ADDRESS, Command, Frame, Status};
 use crate::table::transport::{SerialSettings, open_serial};
 use config::Config;
+use safety::{FaultKind, FaultRecord, Faults, Lease};
 use state::{PersistedState, StateStore};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
@@ -48,24 +50,46 @@ pub enum CoreError {
     DeadlineExceeded(String),
     #[error("{0}")]
     NotFound(String),
+    #[error("{field} = {value} is out of range: {reason}")]
+    OutOfRange {
+        field: &'static str,
+        value: String,
+        reason: String,
+    },
+}
+
+/// The longest contour string a request may carry (≈ 6500 frames).
+pub const MAX_CONTOUR_CHARS: usize = 65_536;
+
+/// At most this much of a caller's value is quoted back in an error.
+pub const QUOTE_MAX_CHARS: usize = 64;
+
+/// A value as quoted in an error: its first [`QUOTE_MAX_CHARS`] characters, with the
+/// total length when cut.
+pub fn clip(value: &str) -> String {
+    clip_to(value, QUOTE_MAX_CHARS)
+}
+
+fn clip_to(value: &str, max_chars: usize) -> String {
+    match value.char_indices().nth(max_chars) {
+        None => value.to_string(),
+        Some((i, _)) => format!("{}… ({} bytes)", &value[..i], value.len()),
+    }
 }
 
 pub fn invalid(field: &'static str, value: impl ToString, reason: impl Into<String>) -> CoreError {
     CoreError::InvalidArgument {
         field,
-        value: value.to_string(),
-        reason: reason.into(),
+        value: clip(&value.to_string()),
+        // A reason may quote the value too (a parser's message).
+        reason: clip_to(&reason.into(), 4 * QUOTE_MAX_CHARS),
     }
 }
 
 impl From<TableError> for CoreError {
     fn from(e: TableError) -> Self {
         match e {
-            TableError::Command(c) => CoreError::InvalidArgument {
-                field: "command",
-                value: String::new(),
-                reason: c.to_string(),
-            },
+            TableError::Command(c) => invalid("command", "", c.to_string()),
             other => CoreError::Unavailable(format!("table: {other}")),
         }
     }
@@ -117,9 +141,171 @@ pub struct Core {
     bridge_stop: Arc<AtomicBool>,
     bridge: Mutex<Option<std::thread::JoinHandle<()>>>,
     lab: Mutex<Option<SimLab>>,
+    faults: Mutex<Faults>,
+    lease: Mutex<Lease>,
+    /// The table answered the last poll (cleared while the driver cannot reach it).
+    link_up: AtomicBool,
+    link_stats: Arc<crate::table::driver::LinkStats>,
+    /// The last status word seen, for fault edges.
+    last_status: Mutex<Option<Status>>,
+    /// Counted by the bridge: samples that saturated, and degraded episodes.
+    saturated_samples: Arc<AtomicU64>,
+    degraded_episodes: Arc<AtomicU64>,
+}
+
+/// Aborts the table if dropped armed: a waiting motion RPC's future is dropped when
+/// its call is cancelled, its deadline passes or its client disconnects.
+struct OwnerGuard<'a> {
+    core: &'a Core,
+    armed: bool,
+}
+
+impl Drop for OwnerGuard<'_> {
+    fn drop(&mut self) {
+        if self.armed {
+            self.core.abort_detached(
+                FaultKind::OwnerLost,
+                "the motion's call ended before the move did (cancelled, deadline or disconnect)",
+            );
+        }
+    }
 }
 
 impl Core {
+    /// Seconds since the Unix epoch, for fault records.
+    fn now_unix_s() -> f64 {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64())
+    }
+
+    /// Records a fault episode (logged once per episode).
+    pub fn raise(&self, kind: FaultKind, cause: impl Into<String>) {
+        let cause = cause.into();
+        tracing::warn!(fault = kind.name(), latched = kind.latches(), "{cause}");
+        lock(&self.faults).raise(kind, cause, Self::now_unix_s());
+    }
+
+    pub fn fault_records(&self) -> Vec<FaultRecord> {
+        lock(&self.faults).records().to_vec()
+    }
+
+    /// SystemService/ClearFaults: unlatches every fault; returns how many were.
+    pub fn clear_faults(&self) -> usize {
+        let n = lock(&self.faults).clear();
+        tracing::info!("{n} latched faults cleared");
+        n
+    }
+
+    /// Stops the table without waiting (from a drop guard or a monitor), and records why.
+    pub fn abort_detached(&self, kind: FaultKind, cause: &str) {
+        self.table.abort_now();
+        self.raise(kind, cause);
+    }
+
+    /// SystemService/EmergencyStop: abort now, latch, then report the table.
+    pub async fn emergency_stop(&self) -> Result<TableReport, CoreError> {
+        self.abort_detached(FaultKind::EmergencyStop, "emergency stop requested");
+        self.table_report().await
+    }
+
+    /// Whether health may say SERVING: sampling and the table answering.
+    pub fn serving(&self) -> bool {
+        self.shared.running.load(Ordering::Relaxed) && self.link_up.load(Ordering::Relaxed)
+    }
+
+    pub fn link_up(&self) -> bool {
+        self.link_up.load(Ordering::Relaxed)
+    }
+
+    pub fn link_resyncs(&self) -> u64 {
+        self.link_stats.resyncs.load(Ordering::Relaxed)
+    }
+
+    /// The lab's fault switches (simulated lab only).
+    pub fn lab_faults(&self) -> Option<Arc<crate::lab::faults::LabFaults>> {
+        lock(&self.lab).as_ref().map(|l| l.faults.clone())
+    }
+
+    /// May a request naming `lease` move the table? Latched faults and another
+    /// client's lease refuse it; `outlives_call` (no_wait) needs the lease itself.
+    pub fn motion_permitted(
+        &self,
+        lease: Option<&str>,
+        outlives_call: bool,
+    ) -> Result<(), CoreError> {
+        lock(&self.faults).check_motion()?;
+        lock(&self.lease).check(lease, outlives_call)
+    }
+
+    /// TableService/Lease: grants the lease (`ttl_s` 0: the configured TTL).
+    pub fn lease_grant(&self, ttl_s: f64) -> Result<(String, Duration), CoreError> {
+        let ttl_s = if ttl_s == 0.0 {
+            self.cfg.lease_ttl_s
+        } else {
+            ttl_s
+        };
+        if !(ttl_s.is_finite() && (0.05..=60.0).contains(&ttl_s)) {
+            return Err(invalid(
+                "ttl_s",
+                ttl_s,
+                "must be 0 (the configured TTL) or in [0.05, 60] s",
+            ));
+        }
+        let ttl = Duration::from_secs_f64(ttl_s);
+        let salt = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64)
+            ^ self.next_id.fetch_add(1, Ordering::Relaxed).rotate_left(32);
+        let id = lock(&self.lease).grant(ttl, Instant::now(), salt)?;
+        Ok((id, ttl))
+    }
+
+    pub fn lease_beat(&self, id: &str) -> bool {
+        lock(&self.lease).beat(id, Instant::now())
+    }
+
+    pub fn lease_deadline(&self, id: &str) -> Option<Instant> {
+        lock(&self.lease).deadline(id)
+    }
+
+    /// Ends `id`'s lease and stops the table: motion that outlived its call has no
+    /// owner any more. `lost`: why, when the holder did not release it.
+    pub fn lease_end(&self, id: &str, lost: Option<&str>) {
+        if lock(&self.lease).release(id) {
+            match lost {
+                Some(cause) => self.abort_detached(FaultKind::OwnerLost, cause),
+                None => self.table.abort_now(),
+            }
+        }
+    }
+
+    /// Rising edges of the table's fault bits become fault records.
+    fn observe_status(&self, s: Status) {
+        let prev = lock(&self.last_status).replace(s);
+        let was = |bit: u16| prev.is_some_and(|p| p.has(bit));
+        let limit = Status::POS_LIMIT | Status::NEG_LIMIT;
+        if s.0 & limit != 0 && !(was(Status::POS_LIMIT) || was(Status::NEG_LIMIT)) {
+            let side = if s.has(Status::POS_LIMIT) { "+" } else { "-" };
+            self.raise(
+                FaultKind::LimitSwitch,
+                format!("the table hit its {side}limit switch"),
+            );
+        }
+        if s.has(Status::COMMAND_ERROR) && !was(Status::COMMAND_ERROR) {
+            self.raise(
+                FaultKind::TableFault,
+                "the controller reported a command error",
+            );
+        }
+        if prev.is_some_and(|p| p.has(Status::HOMED)) && !s.has(Status::HOMED) {
+            self.abort_detached(
+                FaultKind::TableFault,
+                "the controller lost its homing (a controller reset?): home the table again",
+            );
+        }
+    }
+
     pub fn simulated(&self) -> bool {
         self.cfg.hardware.is_none()
     }
@@ -367,6 +553,7 @@ impl Core {
         let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.move_timeout_s);
         loop {
             let s = self.table.status().await?;
+            self.observe_status(s);
             if s.fault() {
                 return Err(CoreError::Unavailable(format!("table fault: {s:?}")));
             }
@@ -385,15 +572,36 @@ impl Core {
 
     pub async fn table_report(&self) -> Result<TableReport, CoreError> {
         let status = self.table.status().await?;
+        self.observe_status(status);
         let encoder_in = self.table.position_in().await?;
         self.encoder_bits
             .store(encoder_in.to_bits(), Ordering::Relaxed);
         Ok(TableReport { encoder_in, status })
     }
 
-    async fn table_move(&self, cmds: Vec<Command>, wait: bool) -> Result<TableReport, CoreError> {
+    /// A motion RPC: refused while the table is busy, a fault is latched or another
+    /// client holds the lease; a waiting call owns its motion (the table is stopped if
+    /// the call goes away first).
+    async fn table_move(
+        &self,
+        cmds: Vec<Command>,
+        wait: bool,
+        lease: Option<&str>,
+    ) -> Result<TableReport, CoreError> {
         let _g = self.table_guard()?;
-        self.run_move(cmds, wait).await
+        self.motion_permitted(lease, !wait)?;
+        let mut owner = OwnerGuard {
+            core: self,
+            armed: wait,
+        };
+        let r = self.run_move(cmds, wait).await;
+        owner.armed = false;
+        r
+    }
+
+    /// The encoder now, for limits relative to it.
+    async fn here_in(&self) -> Result<f64, CoreError> {
+        Ok(self.table.position_in().await?)
     }
 
     async fn run_move(&self, cmds: Vec<Command>, wait: bool) -> Result<TableReport, CoreError> {
@@ -414,35 +622,58 @@ impl Core {
         })
     }
 
-    pub async fn home(&self, wait: bool) -> Result<TableReport, CoreError> {
-        self.table_move(vec![Command::Home], wait).await
+    pub async fn home(&self, wait: bool, lease: Option<&str>) -> Result<TableReport, CoreError> {
+        self.table_move(vec![Command::Home], wait, lease).await
     }
 
     pub async fn move_absolute(
         &self,
         position_in: f64,
         wait: bool,
+        lease: Option<&str>,
     ) -> Result<TableReport, CoreError> {
         let c = Self::counts("position_in", position_in)?;
-        self.table_move(vec![Command::Absolute(c)], wait).await
+        self.cfg.limits.check_target("position_in", position_in)?;
+        self.table_move(vec![Command::Absolute(c)], wait, lease)
+            .await
     }
 
     pub async fn move_incremental(
         &self,
         distance_in: f64,
         wait: bool,
+        lease: Option<&str>,
     ) -> Result<TableReport, CoreError> {
         let c = Self::counts("distance_in", distance_in)?;
-        self.table_move(vec![Command::Incremental(c)], wait).await
+        let here = self.here_in().await?;
+        self.cfg
+            .limits
+            .check_target("distance_in", here + distance_in)?;
+        self.table_move(vec![Command::Incremental(c)], wait, lease)
+            .await
     }
 
-    pub async fn contour(&self, frames: &str, wait: bool) -> Result<TableReport, CoreError> {
+    pub async fn contour(
+        &self,
+        frames: &str,
+        wait: bool,
+        lease: Option<&str>,
+    ) -> Result<TableReport, CoreError> {
+        if frames.len() > MAX_CONTOUR_CHARS {
+            return Err(invalid(
+                "frames",
+                frames,
+                format!("{} characters; at most {MAX_CONTOUR_CHARS}", frames.len()),
+            ));
+        }
         let f = parse_contour(frames)
             .map_err(|e| invalid("frames", format!("{frames:?}"), e.to_string()))?;
         if f.is_empty() {
             return Err(invalid("frames", format!("{frames:?}"), "no frames"));
         }
-        self.table_move(vec![Command::Contour(f), Command::Interpolate], wait)
+        let here = self.here_in().await?;
+        self.cfg.limits.check_contour(here, &f)?;
+        self.table_move(vec![Command::Contour(f), Command::Interpolate], wait, lease)
             .await
     }
 
@@ -459,6 +690,22 @@ impl Core {
         progress: &tokio::sync::mpsc::Sender<CalibrationStep>,
     ) -> Result<PersistedState, CoreError> {
         let _g = self.table_guard()?;
+        // The calibration owns its motion: dropped mid-way (its client gone), it stops
+        // the table.
+        let mut owner = OwnerGuard {
+            core: self,
+            armed: true,
+        };
+        let r = self.calibration_procedure(zupt_samples, progress).await;
+        owner.armed = false;
+        r
+    }
+
+    async fn calibration_procedure(
+        &self,
+        zupt_samples: u32,
+        progress: &tokio::sync::mpsc::Sender<CalibrationStep>,
+    ) -> Result<PersistedState, CoreError> {
         let say = |step, fraction, e, c, result| {
             let _ = progress.try_send(CalibrationStep {
                 step,
@@ -542,6 +789,100 @@ impl Core {
         Ok(())
     }
 
+    /// Polls the table and watches the sampling loop until shutdown: each fault
+    /// becomes a record on its rising edge, and every latching one stops the table.
+    async fn monitor(&self) {
+        let period = Duration::from_secs_f64(1.0 / self.cfg.poll_hz);
+        let mut tick = tokio::time::interval(period);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let (mut n, mut resyncs) = (0u64, self.link_resyncs());
+        let (mut saturated, mut degraded) = (0u64, 0u64);
+        let mut progress = (self.shared.samples.load(Ordering::Relaxed), Instant::now());
+        let (mut stalled, mut das_failed, mut saturating) = (false, false, false);
+        loop {
+            tokio::select! {
+                _ = self.shutdown.cancelled() => break,
+                _ = tick.tick() => {}
+            }
+            n += 1;
+            match self.table.position_in().await {
+                Ok(p) => {
+                    self.encoder_bits.store(p.to_bits(), Ordering::Relaxed);
+                    if !self.link_up.swap(true, Ordering::Relaxed) {
+                        // What the table did meanwhile is unknown: stop it.
+                        self.table.abort_now();
+                        tracing::info!("table link recovered; the table was stopped");
+                    }
+                }
+                Err(e) => {
+                    self.encoder_bits
+                        .store(f64::NAN.to_bits(), Ordering::Relaxed);
+                    if self.link_up.swap(false, Ordering::Relaxed) {
+                        self.abort_detached(
+                            FaultKind::LinkLost,
+                            format!("the table does not answer: {e}").as_str(),
+                        );
+                    }
+                }
+            }
+            let r = self.link_resyncs();
+            if r > resyncs {
+                self.raise(
+                    FaultKind::LinkResync,
+                    format!(
+                        "the driver resynchronised the link {} times (drain, re-address)",
+                        r - resyncs
+                    ),
+                );
+                resyncs = r;
+            }
+            if n % 2 == 0 && self.link_up() {
+                if let Ok(s) = self.table.status().await {
+                    self.observe_status(s);
+                }
+            }
+            // The sampling loop: a stall (no sample for watchdog_s while it runs) and
+            // a DAS failure stop the table.
+            let samples = self.shared.samples.load(Ordering::Relaxed);
+            let running = self.shared.running.load(Ordering::Relaxed);
+            if samples != progress.0 || !running {
+                progress = (samples, Instant::now());
+                stalled = false;
+            } else if !stalled && progress.1.elapsed().as_secs_f64() > self.cfg.watchdog_s {
+                stalled = true;
+                self.abort_detached(
+                    FaultKind::Watchdog,
+                    &format!(
+                        "no sample for {:.0} ms: the sampling loop stalled",
+                        self.cfg.watchdog_s * 1e3
+                    ),
+                );
+            }
+            let failed = !running && self.shared.failed.load(Ordering::Relaxed) != 0;
+            if failed && !das_failed {
+                self.abort_detached(
+                    FaultKind::DasFailure,
+                    "the DAS failed: the sampling loop stopped",
+                );
+            }
+            das_failed = failed;
+            let s = self.saturated_samples.load(Ordering::Relaxed);
+            if s > saturated && !saturating {
+                self.abort_detached(
+                    FaultKind::Saturation,
+                    "the converters saturated: the acceleration was not measured",
+                );
+            }
+            saturating = s > saturated;
+            saturated = s;
+            let d = self.degraded_episodes.load(Ordering::Relaxed);
+            if d > degraded {
+                self.raise(FaultKind::Degraded, "samples were lost while moving: the estimate is degraded until the next ZUPT or SetPosition");
+                degraded = d;
+            }
+        }
+    }
+
     /// Stops the table and the sampling thread, ends the bridge.
     pub async fn stop(&self) {
         let _ = tokio::time::timeout(
@@ -619,6 +960,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     let serial = open_serial(&table_path, &SerialSettings::default())
         .map_err(|e| anyhow::anyhow!("table: {e}"))?;
     let mut driver = Table::new(serial, DriverConfig::default());
+    let link_stats = driver.stats();
     driver.send(&[Command::Address(AXIS_ADDRESS)])?;
     let table = AsyncTable::spawn(driver);
     if cfg.table_setup {
@@ -653,6 +995,8 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     let pending: Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>> = Arc::default();
     let encoder_bits = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
     let bridge_stop = Arc::new(AtomicBool::new(false));
+    let saturated_samples = Arc::new(AtomicU64::new(0));
+    let degraded_episodes = Arc::new(AtomicU64::new(0));
 
     // The bridge: sampling thread → subscribers.
     let bridge = {
@@ -662,6 +1006,8 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
             encoder_bits.clone(),
             bridge_stop.clone(),
         );
+        let (saturated, degraded) = (saturated_samples.clone(), degraded_episodes.clone());
+        let mut was_degraded = false;
         std::thread::Builder::new()
             .name("iar-bridge".into())
             .spawn(move || {
@@ -669,6 +1015,14 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                     let mut last = None;
                     while let Ok(mut e) = est_rx.pop() {
                         e.encoder_in = f64::from_bits(encoder_bits.load(Ordering::Relaxed));
+                        if e.saturated {
+                            saturated.fetch_add(1, Ordering::Relaxed);
+                        }
+                        let now_degraded = e.state == crate::engine::MotionState::Degraded;
+                        if now_degraded && !was_degraded {
+                            degraded.fetch_add(1, Ordering::Relaxed);
+                        }
+                        was_degraded = now_degraded;
                         if let Some(ev) = e.event {
                             // Whoever is answered reads the state after the event.
                             latest_tx.send_replace(Some(e));
@@ -729,6 +1083,13 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         bridge_stop,
         bridge: Mutex::new(Some(bridge)),
         lab: Mutex::new(lab),
+        faults: Mutex::new(Faults::default()),
+        lease: Mutex::new(Lease::default()),
+        link_up: AtomicBool::new(true),
+        link_stats,
+        last_status: Mutex::new(None),
+        saturated_samples,
+        degraded_episodes,
         cfg,
     });
 
@@ -738,24 +1099,11 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
             .await
             .map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
     }
-    // Encoder polling, so every sample carries the truth beside the estimate.
+    // The monitor: encoder and status polling (every sample carries the truth beside
+    // the estimate, absent while the link is down), and the watchdogs.
     {
         let c = core.clone();
-        let period = Duration::from_secs_f64(1.0 / c.cfg.poll_hz);
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(period);
-            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-            loop {
-                tokio::select! {
-                    _ = c.shutdown.cancelled() => break,
-                    _ = tick.tick() => {
-                        if let Ok(p) = c.table.position_in().await {
-                            c.encoder_bits.store(p.to_bits(), Ordering::Relaxed);
-                        }
-                    }
-                }
-            }
-        });
+        tokio::spawn(async move { c.monitor().await });
     }
     Ok(core)
 }

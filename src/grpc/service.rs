@@ -21,6 +21,7 @@ impl From<CoreError> for Status {
             CoreError::Unavailable(m) => Status::unavailable(m),
             CoreError::DeadlineExceeded(m) => Status::deadline_exceeded(m),
             CoreError::NotFound(m) => Status::not_found(m),
+            CoreError::OutOfRange { .. } => Status::out_of_range(e.to_string()),
         }
     }
 }
@@ -51,6 +52,14 @@ fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
             "operator RPC: send 'authorization: Bearer <token>'",
         )),
     }
+}
+
+/// The motion lease a request names (`iar-lease` metadata).
+fn lease_of<T>(req: &Request<T>) -> Option<String> {
+    req.metadata()
+        .get("iar-lease")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string)
 }
 
 fn sample(e: &Estimate) -> pb::PositionSample {
@@ -284,6 +293,7 @@ impl pb::calibration_service_server::CalibrationService for Api {
         req: Request<pb::CalibrateAccelerometerRequest>,
     ) -> Result<Response<Self::CalibrateAccelerometerStream>, Status> {
         authorize(&self.0, &req)?;
+        self.0.motion_permitted(lease_of(&req).as_deref(), false)?;
         let n = req.into_inner().zupt_samples;
         let core = self.0.clone();
         let (ptx, mut prx) = tokio::sync::mpsc::channel::<CalibrationStep>(16);
@@ -297,6 +307,8 @@ impl pb::calibration_service_server::CalibrationService for Api {
                     Some(p) = prx.recv() => {
                         let _ = tx.send(Ok(progress(p))).await;
                     }
+                    // The client went away: dropping the calibration stops the table.
+                    _ = tx.closed() => return,
                 }
             };
             while let Ok(p) = prx.try_recv() {
@@ -373,6 +385,12 @@ impl pb::calibration_service_server::CalibrationService for Api {
             simulated: self.0.simulated(),
             table_port: self.0.table_path(),
             zupt_samples: c.zupt_samples,
+            travel_min_in: c.limits.travel_min_in,
+            travel_max_in: c.limits.travel_max_in,
+            max_speed_in_s: c.limits.max_speed_in_s,
+            max_accel_in_s2: c.limits.max_accel_in_s2,
+            lease_ttl_s: c.lease_ttl_s,
+            watchdog_s: c.watchdog_s,
         }))
     }
 }
@@ -394,8 +412,11 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::HomeRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
+        let lease = lease_of(&req);
         Ok(Response::new(table_status(
-            self.0.home(!req.into_inner().no_wait).await?,
+            self.0
+                .home(!req.into_inner().no_wait, lease.as_deref())
+                .await?,
         )))
     }
 
@@ -404,9 +425,12 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::MoveAbsoluteRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
+        let lease = lease_of(&req);
         let r = req.into_inner();
         Ok(Response::new(table_status(
-            self.0.move_absolute(r.position_in, !r.no_wait).await?,
+            self.0
+                .move_absolute(r.position_in, !r.no_wait, lease.as_deref())
+                .await?,
         )))
     }
 
@@ -415,9 +439,12 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::MoveIncrementalRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
+        let lease = lease_of(&req);
         let r = req.into_inner();
         Ok(Response::new(table_status(
-            self.0.move_incremental(r.distance_in, !r.no_wait).await?,
+            self.0
+                .move_incremental(r.distance_in, !r.no_wait, lease.as_deref())
+                .await?,
         )))
     }
 
@@ -426,9 +453,12 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::ContourRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
+        let lease = lease_of(&req);
         let r = req.into_inner();
         Ok(Response::new(table_status(
-            self.0.contour(&r.frames, !r.no_wait).await?,
+            self.0
+                .contour(&r.frames, !r.no_wait, lease.as_deref())
+                .await?,
         )))
     }
 
@@ -445,6 +475,68 @@ impl pb::table_service_server::TableService for Api {
         _: Request<pb::GetTableStatusRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         Ok(Response::new(table_status(self.0.table_report().await?)))
+    }
+
+    type LeaseStream = BoxStream<pb::LeaseResponse>;
+
+    async fn lease(
+        &self,
+        req: Request<tonic::Streaming<pb::LeaseRequest>>,
+    ) -> Result<Response<Self::LeaseStream>, Status> {
+        authorize(&self.0, &req)?;
+        let mut inbound = req.into_inner();
+        let first = inbound
+            .message()
+            .await?
+            .ok_or_else(|| Status::invalid_argument("send a first LeaseRequest (ttl_s)"))?;
+        let (id, ttl) = self.0.lease_grant(first.ttl_s)?;
+        let (tx, out) = tokio::sync::mpsc::channel(4);
+        let _ = tx
+            .send(Ok(pb::LeaseResponse {
+                lease_id: id.clone(),
+                ttl_s: ttl.as_secs_f64(),
+            }))
+            .await;
+        let core = self.0.clone();
+        tokio::spawn(async move {
+            loop {
+                let Some(deadline) = core.lease_deadline(&id) else {
+                    break;
+                };
+                tokio::select! {
+                    m = inbound.message() => match m {
+                        Ok(Some(r)) if r.release => {
+                            core.lease_end(&id, None);
+                            break;
+                        }
+                        Ok(Some(_)) => {
+                            core.lease_beat(&id);
+                        }
+                        Ok(None) | Err(_) => {
+                            core.lease_end(&id, Some("the lease's stream ended without a release: the table was stopped"));
+                            break;
+                        }
+                    },
+                    _ = tokio::time::sleep_until(deadline.into()) => {
+                        if core.lease_deadline(&id).is_some_and(|d| d <= std::time::Instant::now()) {
+                            core.lease_end(&id, Some("no lease heartbeat within its TTL: the table was stopped"));
+                            let _ = tx.send(Err(Status::deadline_exceeded(
+                                "lease expired: no heartbeat within its TTL; the table was stopped",
+                            ))).await;
+                            break;
+                        }
+                    }
+                    _ = tx.closed() => {
+                        core.lease_end(&id, Some("the lease holder went away: the table was stopped"));
+                        break;
+                    }
+                    _ = core.shutdown.cancelled() => break,
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(out),
+        )))
     }
 }
 
@@ -471,6 +563,13 @@ impl pb::system_service_server::SystemService for Api {
                 "simulated table trajectory late {underruns} times (held)"
             ));
         }
+        if !c.link_up() {
+            faults.push("the table does not answer".into());
+        }
+        let records = c.fault_records();
+        for r in records.iter().filter(|r| r.latched) {
+            faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
+        }
         Ok(Response::new(pb::SystemStatus {
             das_profile: info.profile,
             rate_hz: info.rate_hz,
@@ -486,7 +585,69 @@ impl pb::system_service_server::SystemService for Api {
             faults,
             realtime_priority: sh.realtime_priority.load(Ordering::Relaxed),
             simulated: c.simulated(),
+            fault_records: records
+                .iter()
+                .map(|r| pb::FaultRecord {
+                    kind: r.kind.name().into(),
+                    cause: r.cause.clone(),
+                    count: r.count,
+                    first_unix_s: r.first_unix_s,
+                    last_unix_s: r.last_unix_s,
+                    latched: r.latched,
+                })
+                .collect(),
+            table_link_up: c.link_up(),
+            table_link_resyncs: c.link_resyncs(),
         }))
+    }
+
+    async fn clear_faults(
+        &self,
+        req: Request<pb::ClearFaultsRequest>,
+    ) -> Result<Response<pb::ClearFaultsResponse>, Status> {
+        authorize(&self.0, &req)?;
+        Ok(Response::new(pb::ClearFaultsResponse {
+            cleared: self.0.clear_faults() as u32,
+        }))
+    }
+
+    async fn emergency_stop(
+        &self,
+        _: Request<pb::EmergencyStopRequest>,
+    ) -> Result<Response<pb::TableStatus>, Status> {
+        Ok(Response::new(table_status(self.0.emergency_stop().await?)))
+    }
+}
+
+#[tonic::async_trait]
+impl pb::lab_service_server::LabService for Api {
+    async fn inject_fault(
+        &self,
+        req: Request<pb::InjectFaultRequest>,
+    ) -> Result<Response<pb::InjectFaultResponse>, Status> {
+        use crate::lab::faults::{FaultInjection, check};
+        authorize(&self.0, &req)?;
+        let r = req.into_inner();
+        let kind = FaultInjection::from_name(&r.kind).ok_or_else(|| {
+            Status::from(invalid(
+                "kind",
+                &r.kind,
+                "serial-silence, garbage-bytes, controller-reset, limit-hit, das-stall or converter-saturation",
+            ))
+        })?;
+        let duration_s = if r.duration_s == 0.0 {
+            1.0
+        } else {
+            r.duration_s
+        };
+        check(duration_s, &r.bytes).map_err(Status::invalid_argument)?;
+        let faults = self
+            .0
+            .lab_faults()
+            .ok_or_else(|| Status::failed_precondition("no simulated lab"))?;
+        tracing::warn!(kind = r.kind, duration_s, "injecting a fault");
+        faults.inject(kind, duration_s, &r.bytes);
+        Ok(Response::new(pb::InjectFaultResponse {}))
     }
 }
 
@@ -518,7 +679,7 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
                     _ = core.shutdown.cancelled() => break,
                     _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
                 }
-                let now = core.shared.running.load(Ordering::Relaxed);
+                let now = core.serving();
                 if now != serving {
                     serving = now;
                     let st = if now {
@@ -559,7 +720,13 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .add_service(pb::experiment_service_server::ExperimentServiceServer::new(
             api.clone(),
         ))
-        .add_service(pb::system_service_server::SystemServiceServer::new(api))
+        .add_service(pb::system_service_server::SystemServiceServer::new(
+            api.clone(),
+        ))
+        .add_optional_service(
+            (core.cfg.fault_injection && core.simulated())
+                .then(|| pb::lab_service_server::LabServiceServer::new(api)),
+        )
         .serve_with_incoming_shutdown(
             // Accepted sockets get TCP_NODELAY here: the builder's option only applies to
             // listeners tonic binds itself, and Nagle's algorithm held samples for ~2 ms.
@@ -582,6 +749,7 @@ impl pb::experiment_service_server::ExperimentService for Api {
         use crate::daemon::experiments::{ExperimentRequest, SetEvent};
         use crate::experiment::record::Mode;
         authorize(&self.0, &req)?;
+        self.0.motion_permitted(lease_of(&req).as_deref(), false)?;
         let r = req.into_inner();
         let mode = match pb::ExperimentMode::try_from(r.mode) {
             Ok(pb::ExperimentMode::Unspecified | pb::ExperimentMode::Correct) => Mode::Correct,

@@ -20,6 +20,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+pub mod faults;
 pub mod virtual_lab;
 
 /// The table's acceleration as the accelerometer feels it, from the published
@@ -36,6 +37,8 @@ pub struct TableMotion {
     last: Option<(f64, f64)>,
     /// Times a requested instant was not yet published (the last value was held).
     underruns: Arc<AtomicU64>,
+    /// Injected DAS stalls and saturation.
+    faults: Option<Arc<faults::LabFaults>>,
 }
 
 impl TableMotion {
@@ -45,7 +48,13 @@ impl TableMotion {
             current: TrajectoryPoint::default(),
             last: None,
             underruns,
+            faults: None,
         }
+    }
+
+    pub fn with_faults(mut self, faults: Arc<faults::LabFaults>) -> Self {
+        self.faults = Some(faults);
+        self
     }
 }
 
@@ -81,7 +90,10 @@ impl MotionSource for TableMotion {
             _ => c.accel_in_s2,
         };
         self.last = Some((t_s, v));
-        a
+        match &self.faults {
+            Some(f) => a + f.on_sensor_read(t_s),
+            None => a,
+        }
     }
 }
 
@@ -138,6 +150,7 @@ pub struct SimLab {
     pub epoch: Instant,
     pub underruns: Arc<AtomicU64>,
     pub analog: AnalogParams,
+    pub faults: Arc<faults::LabFaults>,
 }
 
 pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
@@ -148,6 +161,7 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
         serialport::SerialPort::name(&slave).ok_or("the pseudo-terminal has no name")?;
     // 2 s of interrupts of slack between the table and the DAS.
     let (tx, rx) = rtrb::RingBuffer::new(4096);
+    let lab_faults = Arc::new(faults::LabFaults::new(epoch));
     let table = server::spawn_with(
         master,
         SimOptions {
@@ -156,9 +170,10 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
         },
         epoch,
         Some(tx),
+        Some(lab_faults.line.clone()),
     );
     let underruns = Arc::new(AtomicU64::new(0));
-    let motion = Box::new(TableMotion::new(rx, underruns.clone()));
+    let motion = Box::new(TableMotion::new(rx, underruns.clone()).with_faults(lab_faults.clone()));
     let (das, analog) = simulated_das(
         cfg.das,
         cfg.seed,
@@ -176,6 +191,7 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
         epoch,
         underruns,
         analog,
+        faults: lab_faults,
     })
 }
 

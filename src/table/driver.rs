@@ -28,6 +28,10 @@ pub struct DriverConfig {
     pub poll_interval: Duration,
     /// Sent by [`Table::setup`]: the listing's address, MH, H, E, F, MA.
     pub setup: Vec<Command>,
+    /// Before the n-th retry the driver resynchronises the link (waits
+    /// `resync_backoff · 2ⁿ⁻¹`, drains the line, re-sends the axis address): a stray
+    /// address byte, line noise or a reset controller costs one retry, not the link.
+    pub resync_backoff: Duration,
 }
 
 impl Default for DriverConfig {
@@ -38,6 +42,7 @@ impl Default for DriverConfig {
             plausible_min_in: -1.0,
             plausible_max_in: 13.0,
             poll_interval: Duration::from_millis(10),
+            resync_backoff: Duration::from_millis(5),
             setup: vec![
                 Command::Address(AXIS_ADDRESS),
                 Command::Param(Param::Mh, 1000),
@@ -85,11 +90,21 @@ fn disconnected(e: io::Error) -> TableError {
     TableError::Disconnected(e.to_string())
 }
 
+/// Link episodes, readable from any thread while the driver works.
+#[derive(Debug, Default)]
+pub struct LinkStats {
+    /// Resynchronisations (drain, re-address) before a retry.
+    pub resyncs: std::sync::atomic::AtomicU64,
+    /// Requests that failed after every retry.
+    pub failures: std::sync::atomic::AtomicU64,
+}
+
 /// The blocking driver.
 pub struct Table<T: Transport> {
     io: T,
     decoder: ReplyDecoder,
     cfg: DriverConfig,
+    stats: std::sync::Arc<LinkStats>,
 }
 
 impl<T: Transport> Table<T> {
@@ -98,11 +113,26 @@ impl<T: Transport> Table<T> {
             io,
             decoder: ReplyDecoder::new(),
             cfg,
+            stats: Default::default(),
         }
     }
 
     pub fn config(&self) -> &DriverConfig {
         &self.cfg
+    }
+
+    /// The link's episode counters (shared: clone the `Arc` before spawning).
+    pub fn stats(&self) -> std::sync::Arc<LinkStats> {
+        self.stats.clone()
+    }
+
+    /// Drains the line and re-addresses the axis, after `backoff`.
+    fn resync(&mut self, backoff: Duration) -> Result<(), TableError> {
+        use std::sync::atomic::Ordering;
+        self.stats.resyncs.fetch_add(1, Ordering::Relaxed);
+        std::thread::sleep(backoff);
+        self.drain_input()?;
+        self.send(&[Command::Address(AXIS_ADDRESS)])
     }
 
     /// Sends commands (validated before anything is written).
@@ -187,7 +217,16 @@ impl<T: Transport> Table<T> {
         let mut attempt = 0;
         loop {
             match f(self) {
-                Err(e) if e.retryable() && attempt < self.cfg.retries => attempt += 1,
+                Err(e) if e.retryable() && attempt < self.cfg.retries => {
+                    self.resync(self.cfg.resync_backoff * (1 << attempt.min(10)))?;
+                    attempt += 1;
+                }
+                Err(e) => {
+                    self.stats
+                        .failures
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    return Err(e);
+                }
                 r => return r,
             }
         }
@@ -402,6 +441,16 @@ impl AsyncTable {
 
     pub async fn wait_until_ready(&self, timeout: Duration) -> Result<Status, TableError> {
         self.call(move |t| t.wait_until_ready(timeout)).await
+    }
+
+    /// Queues an abort (X) without waiting for it: for drop guards and monitors, which
+    /// cannot await. The worker sends it as soon as the request in hand (at most one
+    /// reply timeout and its retries) is done.
+    pub fn abort_now(&self) {
+        let job: Job = Box::new(|t| {
+            let _ = t.send(&[Command::AbortX]);
+        });
+        let _ = self.tx.send(job);
     }
 }
 

@@ -76,9 +76,48 @@ pub struct TrajectoryPoint {
     pub velocity_in_s: f64,
 }
 
+/// Faults the serving loop injects on request (the simulated lab's drills): set by
+/// any thread, acted on by the serving loop at its next turn.
+#[derive(Debug, Default)]
+pub struct LineFaults {
+    state: Mutex<LineFaultState>,
+}
+
+#[derive(Debug, Default)]
+struct LineFaultState {
+    /// The controller neither hears nor answers until this servo time.
+    silent_until_s: f64,
+    /// Line noise: bytes both ends receive.
+    garbage: Vec<u8>,
+    reset: bool,
+    limit: Option<bool>,
+}
+
+impl LineFaults {
+    fn with<R>(&self, f: impl FnOnce(&mut LineFaultState) -> R) -> R {
+        f(&mut self.state.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+    /// Silence for `duration_s` from servo time `now_s`.
+    pub fn silence(&self, now_s: f64, duration_s: f64) {
+        self.with(|s| s.silent_until_s = s.silent_until_s.max(now_s + duration_s));
+    }
+    /// Line noise toward the driver.
+    pub fn garbage(&self, bytes: &[u8]) {
+        self.with(|s| s.garbage.extend_from_slice(bytes));
+    }
+    /// A controller processor reset.
+    pub fn reset(&self) {
+        self.with(|s| s.reset = true);
+    }
+    /// A limit switch trip (`positive`: the + switch).
+    pub fn limit(&self, positive: bool) {
+        self.with(|s| s.limit = Some(positive));
+    }
+}
+
 /// Starts serving a fresh controller over `transport` on its own thread.
 pub fn spawn<T: Transport + 'static>(transport: T, options: SimOptions) -> SimHandle {
-    spawn_with(transport, options, Instant::now(), None)
+    spawn_with(transport, options, Instant::now(), None, None)
 }
 
 /// As [`spawn`], with the servo's clock starting at `epoch` and every interrupt's
@@ -88,13 +127,24 @@ pub fn spawn_with<T: Transport + 'static>(
     options: SimOptions,
     epoch: Instant,
     trajectory: Option<rtrb::Producer<TrajectoryPoint>>,
+    faults: Option<Arc<LineFaults>>,
 ) -> SimHandle {
     let controller = Arc::new(Mutex::new(Controller::new(options.config.clone())));
     let stop = Arc::new(AtomicBool::new(false));
     let (c, s) = (controller.clone(), stop.clone());
     let thread = std::thread::Builder::new()
         .name("table-sim".into())
-        .spawn(move || serve_with(transport, &c, options.char_timing, &s, epoch, trajectory))
+        .spawn(move || {
+            serve_with(
+                transport,
+                &c,
+                options.char_timing,
+                &s,
+                epoch,
+                trajectory,
+                faults.as_deref(),
+            )
+        })
         .expect("spawning a thread");
     SimHandle {
         controller,
@@ -111,7 +161,15 @@ pub fn serve<T: Transport>(
     char_timing: bool,
     stop: &AtomicBool,
 ) -> io::Result<()> {
-    serve_with(port, controller, char_timing, stop, Instant::now(), None)
+    serve_with(
+        port,
+        controller,
+        char_timing,
+        stop,
+        Instant::now(),
+        None,
+        None,
+    )
 }
 
 /// The serving loop with the servo clock's epoch and an optional trajectory output.
@@ -122,6 +180,7 @@ pub fn serve_with<T: Transport>(
     stop: &AtomicBool,
     start: Instant,
     mut trajectory: Option<rtrb::Producer<TrajectoryPoint>>,
+    faults: Option<&LineFaults>,
 ) -> io::Result<()> {
     let mut link = LinkTiming::new(if char_timing { CHAR_TIME_S } else { 0.0 });
     let mut buf = [0u8; 256];
@@ -152,9 +211,36 @@ pub fn serve_with<T: Transport>(
             Err(e) => return Err(e),
         };
         let now = start.elapsed().as_secs_f64();
-        link.send_in(now, incoming);
+        let mut silent = false;
+        let mut noise = Vec::new();
+        let mut reset = false;
+        let mut limit = None;
+        if let Some(f) = faults {
+            f.with(|s| {
+                silent = now < s.silent_until_s;
+                noise = std::mem::take(&mut s.garbage);
+                reset = std::mem::take(&mut s.reset);
+                limit = s.limit.take();
+            });
+        }
+        if !noise.is_empty() {
+            port.write_all(&noise)?;
+            port.flush()?;
+        }
+        // A silent controller hears nothing.
+        link.send_in(now, if silent { &[] } else { incoming });
         let out = {
             let mut c = lock(controller);
+            if reset {
+                c.reset_cpu();
+            }
+            // Line noise reaches the controller too (a stray address byte deselects it).
+            if !noise.is_empty() {
+                c.receive(&noise);
+            }
+            if let Some(positive) = limit {
+                c.trip_limit(positive);
+            }
             // Catch the servo up to now before acting on what arrived.
             let due = (now / SERVO_INTERRUPT_S) as u64;
             while c.interrupts() < due {
@@ -173,7 +259,8 @@ pub fn serve_with<T: Transport>(
             if !received.is_empty() {
                 c.receive(&received);
             }
-            c.take_output()
+            let out = c.take_output();
+            if silent { Vec::new() } else { out }
         };
         link.send_out(now, &out);
         let sent = link.sent(now);

@@ -489,6 +489,46 @@ impl Controller {
         }
     }
 
+    /// Fault injection: the limit switch on one side trips here and now, as if the
+    /// travel ended at the current position (stop at once, queue flushed, FAULT and
+    /// the limit bit latched until the next motion command).
+    pub fn trip_limit(&mut self, positive: bool) {
+        if positive {
+            self.pos_limit = true;
+        } else {
+            self.neg_limit = true;
+        }
+        self.v = 0.0;
+        self.queue.clear();
+        self.active = None;
+        self.mode = Mode::PointToPoint;
+        self.setpoint = Some(self.x);
+    }
+
+    /// Fault injection: the controller's processor resets (a brown-out). The axis
+    /// decelerates to a stop as on an abort; the address, homing, offsets, queued
+    /// commands, parameters and any latched error are lost; the position counter
+    /// restarts at 0 where the axis stops. (The machine position, the true motion,
+    /// is continuous: only the controller's knowledge is lost.)
+    pub fn reset_cpu(&mut self) {
+        self.abort();
+        let stop = self.setpoint.unwrap_or(self.x);
+        self.addressed = false;
+        self.homed = false;
+        self.home_ref = stop;
+        self.home_offset = 0.0;
+        self.zero_offset = 0.0;
+        self.params = default_params();
+        self.early_ready = 13;
+        self.max_velocity_f = 250;
+        self.command_error = false;
+        self.pos_limit = false;
+        self.neg_limit = false;
+        self.sync_ready = false;
+        self.decoder = CommandDecoder::new();
+        self.frames.clear();
+    }
+
     fn complete_commands(&mut self) {
         let done = match (&self.active, self.setpoint) {
             (Some(Active::Move), Some(t)) => (t - self.x).abs() <= self.early_ready as f64,
