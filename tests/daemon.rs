@@ -1555,3 +1555,250 @@ fn an_emergency_stop_latches_until_cleared() {
     });
     daemon.stop();
 }
+
+async fn inject(ch: &Channel, kind: &str, duration_s: f64, bytes: &[u8]) {
+    pb::lab_service_client::LabServiceClient::new(ch.clone())
+        .inject_fault(pb::InjectFaultRequest {
+            kind: kind.into(),
+            duration_s,
+            bytes: bytes.to_vec(),
+        })
+        .await
+        .unwrap();
+}
+
+async fn clear(ch: &Channel) -> u32 {
+    SystemServiceClient::new(ch.clone())
+        .clear_faults(pb::ClearFaultsRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+        .cleared
+}
+
+/// A waiting move to `target_in` in a task, a fault injected `after` into it: the call
+/// must end ABORTED naming `kind`, the table still, short of the target.
+async fn fault_during_move(ch: &Channel, target_in: f64, kind: &str, duration_s: f64, names: &str) {
+    let start_in = table_still(ch).await.encoder_in;
+    let call = {
+        let mut t = TableServiceClient::new(ch.clone());
+        tokio::spawn(async move {
+            t.move_absolute(pb::MoveAbsoluteRequest {
+                position_in: target_in,
+                no_wait: false,
+            })
+            .await
+        })
+    };
+    tokio::time::sleep(Duration::from_millis(250)).await;
+    inject(ch, kind, duration_s, &[]).await;
+    let e = call.await.unwrap().unwrap_err();
+    assert_eq!(e.code(), tonic::Code::Aborted, "{kind}: {e:?}");
+    assert!(e.message().contains(names), "{kind}: {e:?}");
+    let s = table_still(ch).await;
+    assert!(
+        (s.encoder_in - target_in).abs() > 1.0,
+        "{kind}: the table went on to {} (from {start_in})",
+        s.encoder_in
+    );
+    // Consequences reach the records late: the DAS reads the table 40 ms behind, and a
+    // limit switch's instant stop saturates the accelerometer as a crash would.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let rec = record(&system(ch).await, names).cloned().unwrap();
+    assert!(rec.latched, "{kind}: {rec:?}");
+    let e = TableServiceClient::new(ch.clone())
+        .move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 1.0,
+            no_wait: false,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{kind}: {e:?}");
+    assert!(clear(ch).await >= 1);
+}
+
+#[test]
+fn every_injected_fault_is_typed_stops_the_table_latches_and_the_stream_goes_on() {
+    use tonic_health::pb::HealthCheckRequest;
+    use tonic_health::pb::health_check_response::ServingStatus;
+    let _t = table_lock();
+    // Injection is off by default.
+    {
+        let d = shared();
+        rt().block_on(async {
+            let e = pb::lab_service_client::LabServiceClient::new(channel(d).await)
+                .inject_fault(pb::InjectFaultRequest::default())
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::Unimplemented, "{e:?}");
+        });
+    }
+    let daemon = start("[lab]\nfault_injection = true", None);
+    let d = &daemon;
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let mut t = TableServiceClient::new(ch.clone());
+        // A subscriber through it all: (sequence, encoder known) of every sample.
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<(u64, bool)>::new()));
+        {
+            let (ch, seen) = (ch.clone(), seen.clone());
+            tokio::spawn(async move {
+                let mut s = PositionServiceClient::new(ch)
+                    .stream_position(pb::StreamPositionRequest {
+                        max_rate_hz: 0.0,
+                        batch_size: 10,
+                        lag_policy: pb::LagPolicy::Lossless as i32,
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                while let Ok(Some(b)) = s.message().await {
+                    let mut v = seen.lock().unwrap();
+                    v.extend(
+                        b.samples
+                            .iter()
+                            .map(|x| (x.sequence, x.encoder_in.is_some())),
+                    );
+                }
+            });
+        }
+        let count = |seen: &std::sync::Mutex<Vec<(u64, bool)>>| seen.lock().unwrap().len();
+
+        // 1. Line noise with a stray address byte: the driver resynchronises; the next
+        // request answers; recorded, not latched.
+        inject(&ch, "garbage-bytes", 1.0, &[0x05, 0x7f, b'?']).await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        t.get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap();
+        let s = system(&ch).await;
+        assert!(s.table_link_up && s.table_link_resyncs >= 1, "{s:?}");
+        let r = record(&s, "link-resync").cloned().unwrap();
+        assert!(!r.latched, "{r:?}");
+
+        // 2. Serial silence (3 s): UNAVAILABLE, link down, samples without an encoder
+        // value, health NOT_SERVING; then it recovers by itself, link-lost stays latched.
+        // (A request fails after its four attempts, 4 × 250 ms + backoff ≈ 1.04 s, and
+        // the monitor's poll queues behind this test's request: down from ≈2.1 s.)
+        inject(&ch, "serial-silence", 3.0, &[]).await;
+        let e = t
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+        let mut h = tonic_health::pb::health_client::HealthClient::new(ch.clone());
+        let deadline = Instant::now() + Duration::from_secs(4);
+        let mut down_seen = false;
+        while Instant::now() < deadline && !down_seen {
+            let s = system(&ch).await;
+            let hs = h
+                .check(HealthCheckRequest {
+                    service: String::new(),
+                })
+                .await
+                .unwrap()
+                .into_inner()
+                .status;
+            down_seen = !s.table_link_up && hs == ServingStatus::NotServing as i32;
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        assert!(down_seen, "link down and NOT_SERVING during the silence");
+        let stale_from = count(&seen);
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        assert!(
+            seen.lock().unwrap()[stale_from..]
+                .iter()
+                .any(|(_, enc)| !enc),
+            "samples during the silence carry no encoder value"
+        );
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !system(&ch).await.table_link_up {
+            assert!(Instant::now() < deadline, "the link did not recover");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let r = record(&system(&ch).await, "link-lost").cloned().unwrap();
+        assert!(r.latched, "{r:?}");
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 1.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        assert!(clear(&ch).await >= 1);
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 0.5,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+
+        // 3. A limit switch trip mid-move.
+        fault_during_move(&ch, 11.0, "limit-hit", 1.0, "limit-switch").await;
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 0.5,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+
+        // 4. A DAS stall mid-move (1 s, past the 0.5 s watchdog).
+        fault_during_move(&ch, 11.0, "das-stall", 1.0, "watchdog").await;
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 0.5,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+
+        // 5. Converter saturation mid-move.
+        fault_during_move(&ch, 11.0, "converter-saturation", 0.3, "saturation").await;
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 0.5,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+
+        // 6. A controller reset at rest: the driver re-addresses it; the lost homing is
+        // a latched table fault; homing again after clearing brings it back.
+        inject(&ch, "controller-reset", 1.0, &[]).await;
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            let s = system(&ch).await;
+            if record(&s, "table-fault").is_some_and(|r| r.latched) {
+                break;
+            }
+            assert!(Instant::now() < deadline, "reset not noticed: {s:?}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let st = t
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(!st.homed, "{st:?}");
+        assert!(clear(&ch).await >= 1);
+        t.home(pb::HomeRequest { no_wait: false }).await.unwrap();
+        assert!(
+            t.get_table_status(pb::GetTableStatusRequest {})
+                .await
+                .unwrap()
+                .into_inner()
+                .homed
+        );
+
+        // The stream went on through all of it, and nothing is latched now.
+        let before = count(&seen);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(count(&seen) > before + 30, "the stream stopped");
+        let s = system(&ch).await;
+        assert!(
+            s.fault_records.iter().all(|r| !r.latched),
+            "{:?}",
+            s.fault_records
+        );
+    });
+    daemon.stop();
+}

@@ -50,6 +50,9 @@ pub enum CoreError {
     DeadlineExceeded(String),
     #[error("{0}")]
     NotFound(String),
+    /// The motion was stopped by a fault while the call waited for it.
+    #[error("{0}")]
+    Aborted(String),
     #[error("{field} = {value} is out of range: {reason}")]
     OutOfRange {
         field: &'static str,
@@ -594,8 +597,21 @@ impl Core {
             core: self,
             armed: wait,
         };
+        let before = lock(&self.faults).latch_count();
         let r = self.run_move(cmds, wait).await;
         owner.armed = false;
+        // A fault that latched meanwhile stopped the table: the move did not complete.
+        let faults = lock(&self.faults);
+        if wait && faults.latch_count() != before {
+            let why: Vec<String> = faults
+                .latched()
+                .map(|f| format!("{} ({})", f.kind.name(), f.cause))
+                .collect();
+            return Err(CoreError::Aborted(format!(
+                "the move was stopped by a fault: {}",
+                why.join(", ")
+            )));
+        }
         r
     }
 

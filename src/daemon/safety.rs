@@ -87,6 +87,8 @@ pub struct FaultRecord {
 #[derive(Debug, Default)]
 pub struct Faults {
     records: Vec<FaultRecord>,
+    /// Latching episodes raised so far.
+    latches: u64,
 }
 
 impl Faults {
@@ -94,6 +96,7 @@ impl Faults {
     pub fn raise(&mut self, kind: FaultKind, cause: impl Into<String>, now_unix_s: f64) {
         let cause = cause.into();
         let latched = kind.latches();
+        self.latches += latched as u64;
         match self.records.iter_mut().find(|r| r.kind == kind) {
             Some(r) => {
                 r.count += 1;
@@ -110,6 +113,11 @@ impl Faults {
                 latched,
             }),
         }
+    }
+
+    /// Latching episodes so far: a change while a move ran means a fault stopped it.
+    pub fn latch_count(&self) -> u64 {
+        self.latches
     }
 
     pub fn records(&self) -> &[FaultRecord] {

@@ -22,6 +22,7 @@ impl From<CoreError> for Status {
             CoreError::DeadlineExceeded(m) => Status::deadline_exceeded(m),
             CoreError::NotFound(m) => Status::not_found(m),
             CoreError::OutOfRange { .. } => Status::out_of_range(e.to_string()),
+            CoreError::Aborted(m) => Status::aborted(m),
         }
     }
 }
