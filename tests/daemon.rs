@@ -1802,3 +1802,53 @@ fn every_injected_fault_is_typed_stops_the_table_latches_and_the_stream_goes_on(
     });
     daemon.stop();
 }
+
+#[test]
+fn iarctl_holds_a_lease_for_no_wait_and_the_table_stops_when_iarctl_is_killed() {
+    let _t = table_lock();
+    let daemon = start("", None);
+    let d = &daemon;
+    // A leased no_wait move that runs to its end: iarctl releases once still.
+    let out = iarctl(d, &["table", "--no-wait", "move-abs", "2"]);
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && s.contains("lease released"), "{s}");
+    // Killed mid-move (SIGKILL: no chance to release): the daemon stops the table.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .env("IAR_ADDR", d.url())
+        .args(["table", "--no-wait", "move-abs", "11"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        // Wait for the move to begin (iarctl prints once the daemon accepted it).
+        use std::io::BufRead;
+        let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
+        let first = lines.next().unwrap().unwrap();
+        assert!(first.contains("moving"), "{first}");
+        std::thread::sleep(Duration::from_millis(200));
+        child.kill().unwrap();
+        child.wait().unwrap();
+    }
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let end = table_still(&ch).await.encoder_in;
+        // From 2 in: at most ≈0.3 s of motion before the kill plus the stop.
+        assert!(
+            end < 2.0 + reach_in(0.3 + 0.25) && end > 2.5,
+            "stopped at {end}"
+        );
+        assert!(record(&system(&ch).await, "owner-lost").is_some());
+    });
+    // E-stop from the CLI latches; motion fails until clear-faults.
+    assert!(iarctl(d, &["estop"]).status.success());
+    let out = iarctl(d, &["faults"]);
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(s.contains("emergency-stop") && s.contains("LATCHED"), "{s}");
+    let out = iarctl(d, &["table", "move-abs", "1"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("FailedPrecondition"));
+    let out = iarctl(d, &["clear-faults"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("cleared: 1"));
+    assert!(iarctl(d, &["table", "move-abs", "1"]).status.success());
+    daemon.stop();
+}

@@ -177,6 +177,12 @@ pub fn status(c: Conn) -> Result<(), Failure> {
             "calibration: SF {:.6}  bias {:+.6} G  B1 {:+.3e} G/s  method {}",
             cal.scale_factor, cal.bias_g, cal.bias_rate_g_per_s, cal.integration_method
         );
+        if !s.table_link_up {
+            println!(
+                "table link: DOWN ({} resynchronisations)",
+                s.table_link_resyncs
+            );
+        }
         if !s.faults.is_empty() {
             println!("faults: {}", s.faults.join(", "));
         }

@@ -14,6 +14,7 @@ mod das_cmd;
 mod experiment_cmd;
 mod experiment_run;
 mod process_cmd;
+mod safety_cmd;
 mod table_cmd;
 
 #[derive(Parser)]
@@ -46,6 +47,12 @@ enum Command {
         #[arg(long)]
         count: Option<u64>,
     },
+    /// The daemon's fault records and table link.
+    Faults,
+    /// Unlatches the daemon's faults (their records stay).
+    ClearFaults,
+    /// Emergency stop: the table stops at once and motion is refused until clear-faults.
+    Estop,
     /// The daemon's status, calibration and configuration.
     Status,
     /// Zero-velocity update (the table must be at rest).
@@ -154,6 +161,11 @@ struct TableArgs {
     /// How long to wait for a move to finish before aborting it.
     #[arg(long, value_name = "S", default_value = "60", value_parser = positive)]
     timeout: f64,
+    /// Through the daemon: send the move with no_wait under a motion lease that iarctl
+    /// holds (heartbeats) until the table is still; if iarctl goes away, the daemon
+    /// stops the table.
+    #[arg(long)]
+    no_wait: bool,
     #[command(subcommand)]
     command: TableCommand,
 }
@@ -450,8 +462,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Table(args) => match args.port {
             Some(_) => table_cmd::run(args)?,
+            None if args.no_wait => safety_cmd::table_leased(cli.conn, &args.command)?,
             None => client::table(cli.conn, &args.command)?,
         },
+        Command::Faults => safety_cmd::faults(cli.conn)?,
+        Command::ClearFaults => safety_cmd::clear_faults(cli.conn)?,
+        Command::Estop => safety_cmd::estop(cli.conn)?,
         Command::Watch { rate, count } => client::watch(cli.conn, rate, count)?,
         Command::Status => client::status(cli.conn)?,
         Command::Zupt { samples } => client::zupt(cli.conn, samples)?,
