@@ -409,3 +409,70 @@ fn iarctl_table_sim_serves_a_pty_that_iarctl_table_drives() {
         String::from_utf8_lossy(&pos.stdout)
     );
 }
+
+#[test]
+fn the_driver_resynchronises_after_silence_with_bounded_retries() {
+    use std::sync::atomic::Ordering::Relaxed;
+    // One silent request, then an answer: one resynchronisation, the value read.
+    let mut t = scripted(&[b"", b"00000F\r"], 3);
+    assert_eq!(t.position_counts().unwrap(), 15);
+    let st = t.stats();
+    assert_eq!(
+        (st.resyncs.load(Relaxed), st.failures.load(Relaxed)),
+        (1, 0)
+    );
+    // Silence throughout: every retry resynchronises, then a typed timeout, counted.
+    let mut t = scripted(&[], 3);
+    let t0 = Instant::now();
+    assert!(matches!(
+        t.status(),
+        Err(TableError::Timeout { what: "W", .. })
+    ));
+    let st = t.stats();
+    assert_eq!(
+        (st.resyncs.load(Relaxed), st.failures.load(Relaxed)),
+        (3, 1)
+    );
+    // Bounded: 4 attempts × 20 ms plus backoff 5 + 10 + 20 ms (and scheduling).
+    assert!(t0.elapsed() >= Duration::from_millis(4 * 20 + 35));
+}
+
+#[test]
+fn a_stray_address_byte_or_a_controller_reset_costs_one_retry_not_the_link() {
+    use iar::table::server::LineFaults;
+    use std::sync::atomic::Ordering::Relaxed;
+    for link in LINKS {
+        let (mut t, _sim, wire) = lab(link);
+        t.send(&[Command::Address(AXIS_ADDRESS)]).unwrap();
+        t.status().unwrap();
+        // Address 5 deselects axis 1: the next W goes unanswered, the driver drains,
+        // re-addresses (0x01 on the wire) and asks again.
+        t.send(&[Command::Address(5)]).unwrap();
+        wire.lock().unwrap().clear();
+        let s = t.status().unwrap();
+        assert!(s.has(Status::ADDRESSED), "{link}: {s:?}");
+        assert_eq!(t.stats().resyncs.load(Relaxed), 1, "{link}");
+        let w = wire.lock().unwrap().clone();
+        assert_eq!(w, b"W\x01W", "{link}: {w:?}");
+    }
+    // A controller reset (through the serving loop's fault switch): re-addressed, it
+    // answers again, not homed.
+    let (a, b) = pipe();
+    let faults = Arc::new(LineFaults::default());
+    let _sim = server::spawn_with(
+        b,
+        SimOptions::default(),
+        Instant::now(),
+        None,
+        Some(faults.clone()),
+    );
+    let mut t = Table::new(a, DriverConfig::default());
+    t.send(&[Command::Address(AXIS_ADDRESS), Command::Home])
+        .unwrap();
+    assert!(t.wait_until_ready(WAIT).unwrap().has(Status::HOMED));
+    faults.reset();
+    std::thread::sleep(Duration::from_millis(20));
+    let s = t.status().unwrap();
+    assert!(!s.has(Status::HOMED) && s.has(Status::ADDRESSED), "{s:?}");
+    assert_eq!(t.stats().resyncs.load(Relaxed), 1);
+}
