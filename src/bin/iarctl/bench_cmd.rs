@@ -10,11 +10,75 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-fn other(e: impl std::fmt::Display) -> Failure {
+pub(crate) fn other(e: impl std::fmt::Display) -> Failure {
     Failure::Other(anyhow::anyhow!("{e}"))
 }
 
-fn percentiles(mut v: Vec<f64>) -> (f64, f64, f64, f64) {
+/// The daemon on a runtime of its own, as it would be in its own process.
+pub(crate) fn in_process_daemon(
+    toml_text: &str,
+) -> Result<
+    (
+        std::net::SocketAddr,
+        tokio_util::sync::CancellationToken,
+        std::thread::JoinHandle<Result<(), String>>,
+    ),
+    Failure,
+> {
+    let cfg = RawConfig::from_toml(toml_text)
+        .map_err(other)?
+        .validate()
+        .map_err(other)?;
+    let shutdown = tokio_util::sync::CancellationToken::new();
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let sd = shutdown.clone();
+    let daemon = std::thread::spawn(move || -> Result<(), String> {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(|e| e.to_string())?;
+        rt.block_on(async move {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+                .await
+                .map_err(|e| e.to_string())?;
+            let _ = addr_tx.send(listener.local_addr().map_err(|e| e.to_string())?);
+            iar::daemon::run(cfg, listener, sd)
+                .await
+                .map_err(|e| format!("{e:#}"))
+        })
+    });
+    let addr = addr_rx
+        .recv_timeout(Duration::from_secs(10))
+        .map_err(|_| other("the daemon did not bind"))?;
+    Ok((addr, shutdown, daemon))
+}
+
+/// Until the daemon answers GetPosition (set up, aligned, sampling).
+pub(crate) async fn wait_ready(
+    url: &str,
+    daemon: &std::thread::JoinHandle<Result<(), String>>,
+) -> Result<(), Failure> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Ok(mut c) =
+            pb::position_service_client::PositionServiceClient::connect(url.to_string()).await
+        {
+            if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
+                return Ok(());
+            }
+        }
+        if daemon.is_finished() {
+            return Err(other("the daemon stopped (see its log)"));
+        }
+        if Instant::now() > deadline {
+            return Err(other("the daemon did not come up"));
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+pub(crate) fn percentiles(mut v: Vec<f64>) -> (f64, f64, f64, f64) {
     if v.is_empty() {
         return (0.0, 0.0, 0.0, 0.0);
     }
@@ -154,34 +218,7 @@ pub fn stream(
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n[das]\nprofile = \"{profile}\"\nrate_hz = {rate}\n[stream]\nbuffer_samples = 65536\n[rt]\npriority = {}\n",
         state, priority
     );
-    let cfg = RawConfig::from_toml(&text)
-        .map_err(other)?
-        .validate()
-        .map_err(other)?;
-    // The daemon on a runtime of its own, as it would be in its own process; the
-    // clients on another.
-    let shutdown = tokio_util::sync::CancellationToken::new();
-    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
-    let sd = shutdown.clone();
-    let daemon = std::thread::spawn(move || -> Result<(), String> {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .map_err(|e| e.to_string())?;
-        rt.block_on(async move {
-            let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-                .await
-                .map_err(|e| e.to_string())?;
-            let _ = addr_tx.send(listener.local_addr().map_err(|e| e.to_string())?);
-            iar::daemon::run(cfg, listener, sd)
-                .await
-                .map_err(|e| format!("{e:#}"))
-        })
-    });
-    let addr = addr_rx
-        .recv_timeout(Duration::from_secs(10))
-        .map_err(|_| other("the daemon did not bind"))?;
+    let (addr, shutdown, daemon) = in_process_daemon(&text)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -190,21 +227,7 @@ pub fn stream(
     let daemon_ref = &daemon;
     let result = rt.block_on(async move {
         let url = format!("http://{addr}");
-        let deadline = Instant::now() + Duration::from_secs(60);
-        loop {
-            if let Ok(mut c) = pb::position_service_client::PositionServiceClient::connect(url.clone()).await {
-                if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
-                    break;
-                }
-            }
-            if daemon_ref.is_finished() {
-                return Err(other("the daemon stopped (see its log)"));
-            }
-            if Instant::now() > deadline {
-                return Err(other("the daemon did not come up"));
-            }
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        wait_ready(&url, daemon_ref).await?;
         let sys = || pb::system_service_client::SystemServiceClient::connect(url.clone());
         let lost0 = sys().await.map_err(other)?.get_status(pb::GetStatusRequest {}).await.map_err(other)?.into_inner().lost_samples;
         let mut tasks = Vec::new();

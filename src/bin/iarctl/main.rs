@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 mod bench_cmd;
+mod bench_safety;
 mod client;
 mod das_cmd;
 mod experiment_cmd;
@@ -316,6 +317,12 @@ enum BenchCommand {
         #[arg(long, default_value = "120", allow_hyphen_values = true, value_parser = positive)]
         seconds: f64,
     },
+    /// How long each way of stopping the table takes (Abort, E-stop, deadline,
+    /// disconnect, lease lapse), on an in-process daemon, beside Abort in the same run.
+    Safety {
+        #[arg(long, default_value = "5", value_parser = clap::value_parser!(u32).range(1..=100))]
+        trials: u32,
+    },
     /// The sampling loop's period error beside a cyclictest-style baseline, same run.
     Rt {
         #[arg(long, default_value = "10", allow_hyphen_values = true, value_parser = positive)]
@@ -508,6 +515,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Process(args) => process_cmd::process_runs(args)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Bench(BenchCommand::Das { samples }) => das_cmd::bench(samples)?,
+        Command::Bench(BenchCommand::Safety { trials }) => bench_safety::run(trials)?,
         Command::Bench(BenchCommand::Lab { seconds }) => {
             for (profile, rate) in [
                 (iar::lab::DasProfile::Ad1170, 300.0),
