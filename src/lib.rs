@@ -16,6 +16,7 @@
 //! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
 
 pub mod bench;
+pub mod characterise;
 pub mod compensation;
 pub mod daemon;
 pub mod das;

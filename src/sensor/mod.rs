@@ -104,6 +104,11 @@ pub struct Qa2000Params {
     /// Gauss–Markov bias instability: standard deviation and correlation time.
     pub bias_instability_ug: f64,
     pub bias_correlation_s: f64,
+    /// A bias random walk (IEEE Std 1293's acceleration random walk K), µG/√s: the
+    /// bias wanders by K·√t. Zero in the Table 1 model (its instability is the
+    /// bounded Gauss–Markov above); a characterised sensor (`iarctl allan
+    /// --write-model`) may carry one.
+    pub bias_random_walk_ug_per_rt_s: f64,
     pub bias_tempco_ug_per_c: f64,
     /// Gravity leaking into the sensitive axis from the vertical.
     pub misalignment_rad: f64,
@@ -131,6 +136,7 @@ impl Default for Qa2000Params {
             bias_turn_on_ug: 500.0,
             bias_instability_ug: 20.0,
             bias_correlation_s: 60.0,
+            bias_random_walk_ug_per_rt_s: 0.0,
             bias_tempco_ug_per_c: 30.0,
             misalignment_rad: 2.0e-3,
             tilt_rad: 0.0,
@@ -180,6 +186,10 @@ impl Qa2000Params {
             ("sf_stability_ppm", self.sf_stability_ppm),
             ("bias_turn_on_ug", self.bias_turn_on_ug),
             ("bias_instability_ug", self.bias_instability_ug),
+            (
+                "bias_random_walk_ug_per_rt_s",
+                self.bias_random_walk_ug_per_rt_s,
+            ),
             ("noise.white_ug_rt_hz", self.noise.white_ug_rt_hz),
             (
                 "noise.blue_ug_rt_hz_per_hz",
@@ -250,6 +260,8 @@ pub struct Qa2000 {
     gm_bias_g: f64,
     gm_decay: f64,
     gm_drive: f64,
+    rw_bias_g: f64,
+    rw_drive: f64,
     white_sigma_g: f64,
     blue_sigma_g: f64,
     blue_prev: f64,
@@ -286,6 +298,8 @@ impl Qa2000 {
         let gm_sigma = p.bias_instability_ug * 1e-6;
         let gm_bias_g = gm_sigma * rng.next();
         let gm_drive = gm_sigma * (1.0 - gm_decay * gm_decay).sqrt();
+        // A random walk of K per √s moves by K·√h per step of h.
+        let rw_drive = p.bias_random_walk_ug_per_rt_s * 1e-6 * step_s.sqrt();
         // One-sided white density n over [0, fs/2] has per-sample σ = n·√(fs/2).
         let white_sigma_g = p.noise.white_ug_rt_hz * 1e-6 * (fs / 2.0).sqrt();
         // A first difference of white σe has density (2πf/fs)·σe·√(2/fs) at low f;
@@ -312,6 +326,8 @@ impl Qa2000 {
             gm_bias_g,
             gm_decay,
             gm_drive,
+            rw_bias_g: 0.0,
+            rw_drive,
             white_sigma_g,
             blue_sigma_g,
             blue_prev: 0.0,
@@ -338,12 +354,14 @@ impl Qa2000 {
         self.sf_error
     }
 
-    /// Bias now, in G (constant + turn-on + Gauss–Markov + temperature term).
+    /// Bias now, in G (constant + turn-on + Gauss–Markov + random walk + temperature
+    /// term).
     pub fn bias_g(&self, t_s: f64) -> f64 {
         let dt = self.temp_c(t_s) - self.p.reference_temp_c;
         self.p.bias_ug * 1e-6
             + self.bias_turn_on_g
             + self.gm_bias_g
+            + self.rw_bias_g
             + self.p.bias_tempco_ug_per_c * 1e-6 * dt
     }
 
@@ -394,6 +412,10 @@ impl Qa2000 {
     pub fn step(&mut self, accel_g: f64, t_s: f64) -> f64 {
         if self.gm_drive > 0.0 {
             self.gm_bias_g = self.gm_decay * self.gm_bias_g + self.gm_drive * self.rng.next();
+        }
+        // Drawn only when present, so a model without it keeps its noise sequence.
+        if self.rw_drive > 0.0 {
+            self.rw_bias_g += self.rw_drive * self.rng.next();
         }
         let dt = self.temp_c(t_s) - self.p.reference_temp_c;
         let sf = 1.0 + self.sf_error + self.p.sf_tempco_ppm_per_c * 1e-6 * dt;

@@ -64,7 +64,7 @@ pub struct Integrate {
 
 const REF_ERROR_SIGMA: f64 = 300e-6;
 const FACTORY_RESIDUAL: f64 = 50e-6;
-const OFFSET_DRIFT_V_PER_RT_S: f64 = 2e-6;
+pub(crate) const OFFSET_DRIFT_V_PER_RT_S: f64 = 2e-6;
 
 #[derive(Debug, Clone)]
 pub struct Chip {
