@@ -46,6 +46,13 @@ pub struct FitConfig {
     pub min_tau_s: f64,
     /// Longest τ fitted, as record length / τ (clusters): fewer, and a point is noise.
     pub min_clusters: f64,
+    /// Fit the 3Q²/τ² term. Off by default: from τ = 1 s up the QA2000's 27 Hz line
+    /// (98 µG peak, A²·sin⁴(πfτ)/(πfτ)² ≤ 1.3 µG²/τ²) is what falls as 1/τ², and its
+    /// sin⁴ ripple across the log-spaced points trades against N: with the term, N
+    /// came out 2–8 % low over three 4 h records of the default model; without it,
+    /// −2 … +4 % (the line's mean, 3/8 of its envelope, left in N). Turn it on for
+    /// a fit that starts where quantisation is visible.
+    pub quantisation: bool,
 }
 
 impl Default for FitConfig {
@@ -53,6 +60,7 @@ impl Default for FitConfig {
         Self {
             min_tau_s: 1.0,
             min_clusters: 5.0,
+            quantisation: false,
         }
     }
 }
@@ -122,6 +130,7 @@ pub fn model_avar(f: &NoiseFit, tau: f64) -> f64 {
 }
 
 struct Rows {
+    quantisation: bool,
     tau: Vec<f64>,
     avar: Vec<f64>,
     w: Vec<f64>,
@@ -133,6 +142,9 @@ fn nnls_at(rows: &Rows, t: f64) -> ([f64; 5], f64) {
     let cols: Vec<[f64; 5]> = rows.tau.iter().map(|&tau| basis(tau, t)).collect();
     let mut best = ([0.0; 5], f64::INFINITY);
     for mask in 1u32..32 {
+        if !rows.quantisation && mask & 1 != 0 {
+            continue;
+        }
         let idx: Vec<usize> = (0..5).filter(|j| mask & (1 << j) != 0).collect();
         // Columns scaled to unit norm: the basis spans many decades.
         let mut a = DMatrix::<f64>::zeros(n, idx.len());
@@ -188,6 +200,7 @@ pub fn fit(points: &[AllanPoint], samples: u64, cfg: &FitConfig) -> Option<Noise
         return None;
     }
     let rows = Rows {
+        quantisation: cfg.quantisation,
         tau: used.iter().map(|p| p.tau_s).collect(),
         avar: used.iter().map(|p| p.adev * p.adev).collect(),
         w: used

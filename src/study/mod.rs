@@ -5,6 +5,7 @@
 //! `profile`) are pure functions of their parameters; only `output` and `plot`
 //! touch formats, and neither does I/O beyond the writer or path it is handed.
 
+pub mod budget;
 pub mod das;
 pub mod integrators;
 pub mod output;

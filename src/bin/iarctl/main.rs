@@ -8,7 +8,9 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod allan_cmd;
 mod bench_cmd;
+mod budget_cmd;
 mod client;
 mod das_cmd;
 mod experiment_cmd;
@@ -81,6 +83,9 @@ enum Command {
     Process(process_cmd::ProcessArgs),
     /// The AD1170 tools of Table 7 (voltmeter, ADCAL, ADSAVE, ADRECAL, 1170STOP).
     Adc(das_cmd::AdcArgs),
+    /// Allan deviation of a rest recording or the simulated sensor at rest (IEEE Std
+    /// 1293): noise terms, plot, Kalibr YAML, the sensor-model file.
+    Allan(allan_cmd::AllanArgs),
     /// The report's experiments (§6.2, Table 10): run a set, list, show, export.
     #[command(subcommand)]
     Experiment(ExperimentCommand),
@@ -221,6 +226,9 @@ enum StudyCommand {
         #[command(flatten)]
         out: OutputArgs,
     },
+    /// The whole-system error budget (§9): each Table 1 error source alone and all
+    /// together, Monte Carlo over the virtual lab, in parallel.
+    Budget(budget_cmd::BudgetArgs),
     /// Table 10 recomputed on the virtual lab: the report's six rows in both modes
     /// beside its figures, and all six schemes at 300 Hz.
     Table10 {
@@ -460,6 +468,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::SetRate { rate_hz } => client::set_rate(cli.conn, rate_hz)?,
         Command::SetMethod { method } => client::set_method(cli.conn, method)?,
         Command::Record(args) => das_cmd::record(args)?,
+        Command::Allan(args) => allan_cmd::run(args)?,
         Command::Experiment(ExperimentCommand::Run(args)) => experiment_run::run(cli.conn, args)?,
         Command::Experiment(ExperimentCommand::List { db, format }) => {
             experiment_cmd::list(&db.unwrap_or_else(experiment_run::default_db), &format)?
@@ -528,6 +537,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             queries,
             timed_queries,
         }) => table_cmd::bench(queries, timed_queries)?,
+        Command::Study(StudyCommand::Budget(args)) => budget_cmd::run(args)?,
         Command::Study(StudyCommand::Table10 { runs, seed, format }) => {
             let t0 = std::time::Instant::now();
             let rows = study::table10::table10(runs, seed).map_err(|e| anyhow::anyhow!(e))?;
