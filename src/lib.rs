@@ -8,6 +8,8 @@
 //!   profile, replay and recording.
 //! - [`sensor`]: the QA2000 accelerometer and the DAS analog chain, simulated.
 //! - [`study`]: the report's numerical studies (Table 9, Fig. 40, §5.1 sweeps).
+//! - [`characterise`]: the sensor from its own data: Allan deviation, noise fits,
+//!   the sensor-model file and Kalibr's YAML (IEEE Std 1293).
 //! - [`table`]: the Anorad table: protocol, simulated controller, serial driver.
 //! - [`compensation`]: the compensation mathematics of §6 (ZUPT models, round trip,
 //!   two known bases) as pure functions with their derivations.
