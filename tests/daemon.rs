@@ -1852,3 +1852,29 @@ fn iarctl_holds_a_lease_for_no_wait_and_the_table_stops_when_iarctl_is_killed() 
     assert!(iarctl(d, &["table", "move-abs", "1"]).status.success());
     daemon.stop();
 }
+
+#[test]
+fn a_fault_scheduled_in_the_configuration_fires_and_latches() {
+    let _t = table_lock();
+    let daemon = start(
+        "[[lab.inject]]\nat_s = 0.5\nkind = \"das-stall\"\nduration_s = 1.0",
+        None,
+    );
+    let d = &daemon;
+    rt().block_on(async {
+        let ch = channel(d).await;
+        // Stall from 0.5 s for 1 s; the 0.5 s watchdog trips at ≈1.0 s after serving.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            let s = system(&ch).await;
+            if let Some(r) = record(&s, "watchdog") {
+                assert!(r.latched && r.count == 1, "{r:?}");
+                break;
+            }
+            assert!(Instant::now() < deadline, "{s:?}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        assert_eq!(clear(&ch).await, 1);
+    });
+    daemon.stop();
+}

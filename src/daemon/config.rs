@@ -87,6 +87,8 @@ pub struct RawLab {
     pub fault_injection: bool,
     /// Faults injected at set times after start.
     pub inject: Vec<crate::lab::faults::ScheduledFault>,
+    /// A sensor noise model (`iarctl allan --write-model`) for the simulated QA2000.
+    pub sensor_model: Option<PathBuf>,
 }
 
 impl Default for RawLab {
@@ -96,6 +98,7 @@ impl Default for RawLab {
             char_timing: false,
             fault_injection: false,
             inject: Vec::new(),
+            sensor_model: None,
         }
     }
 }
@@ -230,6 +233,8 @@ pub struct Config {
     pub watchdog_s: f64,
     pub fault_injection: bool,
     pub inject: Vec<crate::lab::faults::ScheduledFault>,
+    /// The simulated sensor (datasheet defaults, or a noise model file applied).
+    pub sensor: crate::sensor::Qa2000Params,
 }
 
 impl RawConfig {
@@ -362,6 +367,12 @@ impl RawConfig {
             f.validate()
                 .map_err(|m| err(&format!("lab.inject[{i}]"), m))?;
         }
+        let mut sensor = crate::sensor::Qa2000Params::default();
+        if let Some(path) = &self.lab.sensor_model {
+            crate::characterise::model::SensorNoiseModel::load(path)
+                .map_err(|e| err("lab.sensor_model", e.to_string()))?
+                .apply(&mut sensor);
+        }
         let state_dir = self.state_dir.clone().unwrap_or_else(default_state_dir);
         Ok(Config {
             listen,
@@ -397,6 +408,7 @@ impl RawConfig {
             watchdog_s: self.safety.watchdog_s,
             fault_injection: self.lab.fault_injection,
             inject: self.lab.inject,
+            sensor,
         })
     }
 }

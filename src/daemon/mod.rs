@@ -952,6 +952,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                 char_timing: cfg.char_timing,
                 filter_hz: cfg.filter_hz,
                 gain_v_per_a: cfg.gain_v_per_a,
+                sensor: cfg.sensor.clone(),
                 ..LabConfig::default()
             })
             .map_err(|e| anyhow::anyhow!("simulated lab: {e}"))?;
@@ -1156,6 +1157,21 @@ pub async fn run(
     tracing::info!(addr = %listener.local_addr()?, table = %core.table_path(), das = %core.das_info().profile, "serving");
     let server = tokio::spawn(crate::grpc::service::serve(core.clone(), listener));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    // Faults scheduled in the configuration, timed from now.
+    if let Some(faults) = core.lab_faults() {
+        for f in core.cfg.inject.clone() {
+            let (faults, stop) = (faults.clone(), core.shutdown.clone());
+            tokio::spawn(async move {
+                tokio::select! {
+                    _ = stop.cancelled() => {}
+                    _ = tokio::time::sleep(Duration::from_secs_f64(f.at_s)) => {
+                        tracing::warn!(kind = ?f.kind, at_s = f.at_s, "injecting a scheduled fault");
+                        faults.inject(f.kind, f.duration_s, &f.bytes);
+                    }
+                }
+            });
+        }
+    }
     if let Some(timeout) = sd_notify::watchdog_enabled() {
         let c = core.clone();
         tokio::spawn(async move {
