@@ -357,6 +357,39 @@ impl RawConfig {
                 ),
             ));
         }
+        // The point-to-point speed and acceleration the set-up sequence gives the
+        // controller must fit the limits too.
+        if t.setup {
+            use crate::table::protocol::{Command, Param};
+            use crate::table::units::{f_to_velocity_in_s, ma_to_decel_in_s2};
+            for c in crate::table::driver::DriverConfig::default().setup {
+                match c {
+                    Command::MaxVelocity(f) if f_to_velocity_in_s(f) > t.max_speed_in_s => {
+                        return Err(err(
+                            "table.max_speed_in_s",
+                            format!(
+                                "{}: below the set-up's point-to-point speed F{f} = {} in/s",
+                                t.max_speed_in_s,
+                                f_to_velocity_in_s(f)
+                            ),
+                        ));
+                    }
+                    Command::Param(Param::Ma, n)
+                        if ma_to_decel_in_s2(n.clamp(0, 11) as u32) > t.max_accel_in_s2 =>
+                    {
+                        return Err(err(
+                            "table.max_accel_in_s2",
+                            format!(
+                                "{}: below the set-up's acceleration MA{n} = {:.1} in/s²",
+                                t.max_accel_in_s2,
+                                ma_to_decel_in_s2(n.clamp(0, 11) as u32)
+                            ),
+                        ));
+                    }
+                    _ => {}
+                }
+            }
+        }
         if !self.lab.inject.is_empty() && self.hardware.is_some() {
             return Err(err(
                 "lab.inject",
@@ -467,5 +500,21 @@ mod tests {
                 .is_ok()
         );
         assert!(RawConfig::from_toml("[das]\nrate_hz = \"fast\"").is_err());
+    }
+
+    #[test]
+    fn soft_limits_are_ranged_and_must_admit_the_setup() {
+        let bad = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap_err().key;
+        assert_eq!(bad("[table]\ntravel_max_in = -1"), "table.travel_max_in");
+        assert_eq!(bad("[table]\nmax_speed_in_s = 1e300"), "table.max_speed_in_s");
+        // F1000 = 10 in/s and MA7 = 386.4/512·2⁷ = 96.6 in/s² are sent at set-up.
+        assert_eq!(bad("[table]\nmax_speed_in_s = 9.5"), "table.max_speed_in_s");
+        assert_eq!(bad("[table]\nmax_accel_in_s2 = 96"), "table.max_accel_in_s2");
+        assert_eq!(bad("[safety]\nlease_ttl_s = 0"), "safety.lease_ttl_s");
+        let ok = RawConfig::from_toml("[table]\nmax_accel_in_s2 = 96.7")
+            .unwrap()
+            .validate()
+            .unwrap();
+        assert_eq!(ok.limits.travel_max_in, 11.5);
     }
 }
