@@ -13,6 +13,7 @@
 //!   two known bases) as pure functions with their derivations.
 //! - [`process`]: any DAS (a replayed recording, a simulated lab) through the
 //!   position engine: the one DAS → engine step.
+//! - [`estimate`]: the Kalman filter and the RTS smoother (issue 11).
 //! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
 
 pub mod bench;
@@ -21,6 +22,7 @@ pub mod daemon;
 pub mod das;
 pub mod dsp;
 pub mod engine;
+pub mod estimate;
 pub mod experiment;
 pub mod grpc;
 pub mod lab;

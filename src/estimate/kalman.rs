@@ -1,0 +1,687 @@
+//! A causal 1-axis Kalman filter for a ZUPT-aided accelerometer.
+//!
+//! # Model
+//!
+//! State `x = [p, v, b, c, s]`: position (in), velocity (in/s), the residual bias of
+//! the compensated acceleration `b` (in/s², the part the engine's compensation has not
+//! removed), its rate `c` (in/s³), and the residual scale-factor error `s`
+//! (dimensionless). The measured (compensated) acceleration `a_m` relates to the truth
+//! as `a = a_m·(1 + s) − b + w_a`, so in continuous time
+//!
+//! ```text
+//! ṗ = v,   v̇ = a_m·(1 + s) − b + w_a,   ḃ = c + w_b,   ċ = w_c,   ṡ = 0
+//! ```
+//!
+//! with white `w_a`, `w_b`, `w_c` of two-sided densities `q_a`, `q_b`, `q_c`.
+//!
+//! - `q_a = (n₀·G)²/2`: `n₀` is the sensor's one-sided white floor (µG/√Hz; the
+//!   QA2000 model's 4.321, [`crate::sensor::NoiseSpec`]); a one-sided density is twice
+//!   the two-sided one. This is the floor the double integral sees: the 27 Hz and
+//!   120 Hz lines and the rising component above 40 Hz integrate to bounded
+//!   oscillations of a few µin (98 µG at 27 Hz: 2.2e-4 in/s, 1.3e-6 in).
+//! - `q_b = 2σ²/τ` (G²/s → (in/s²)²/s): the Gauss–Markov bias instability (σ 20 µG,
+//!   τ 60 s) as the random walk it is over intervals short against τ; a random walk
+//!   rather than the Gauss–Markov itself because the engine folds the estimated bias
+//!   into its compensation, so the residual has no mean to decay to.
+//! - `q_c` (default 0) and the prior of `c` (default 0): a bias *rate* comes from a
+//!   temperature ramp (30 µG/°C), and the default lab holds its temperature, so the
+//!   state is present but inert unless configured.
+//! - `s`: prior σ from the sensor's scale-factor stability (500 ppm); 0 switches the
+//!   state off (it then never moves). No process noise: the scale factor is constant
+//!   over a session.
+//!
+//! # Discretisation
+//!
+//! Over one sample period `dt` the input is held at the trapezoid's mean
+//! `ā = (a_{k−1} + a_k)/2` (`a_k` itself at the very first sample), which makes
+//! the mean propagation the engine's trapezoid twice (`v += ā·dt`,
+//! `p += (v_{k−1} + v_k)·dt/2`). With `ā` constant the continuous system is linear and
+//! its matrix `A` nilpotent (`A⁴ = 0`), so `Φ = I + A·dt + A²dt²/2 + A³dt³/6` and
+//! `Q = ∫₀^dt Φ(τ)·G·Qc·Gᵀ·Φ(τ)ᵀ dτ` are exact, entries worked out in
+//! [`Kalman::set_dt`]. Exact means: at sample instants the covariance is the
+//! continuous model's, e.g. white `w_a` alone gives `σ_p(t)² = q_a·t³/3` (tested).
+//!
+//! # Measurements
+//!
+//! Scalar, each with its own variance, applied in Joseph form
+//! `P ← (I − KH)·P·(I − KH)ᵀ + K·R·Kᵀ` and symmetrised, so `P` stays symmetric and
+//! positive semi-definite even with `R` → 0 or a state whose variance is 0.
+//! - Zero velocity: **one measurement per sample of a ZUPT window**. Under the model
+//!   a still table has `v = 0` at every instant; measuring it once at each end of the
+//!   window would give the same bias information (the mean of `a_m` over the window,
+//!   variance `q_a/T_w`), but per-sample fixes also hold the position through the
+//!   window, as the report's ZUPT does. Their `R` (default (2.2e-4 in/s)²) is the
+//!   27 Hz line's velocity amplitude, `98 µG·G/(2π·27 Hz)`, which the white model does
+//!   not carry and which would otherwise be read as bias.
+//! - Position (a reference station, the encoder at a base): `R` from the encoder's
+//!   quantisation, one count (1/64 000 in) over √12.
+
+use crate::dsp::ParamError;
+use crate::table::units::{COUNTS_PER_INCH, G_IN_S2};
+use nalgebra::{SMatrix, SVector};
+
+/// Number of states.
+pub const N: usize = 5;
+pub type State = SVector<f64, N>;
+pub type Cov = SMatrix<f64, N, N>;
+/// A measurement row.
+pub type Row = SMatrix<f64, 1, N>;
+
+/// Indices into the state.
+pub const P: usize = 0;
+pub const V: usize = 1;
+pub const B: usize = 2;
+pub const C: usize = 3;
+pub const S: usize = 4;
+
+/// The filter's noise model and measurement variances.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KalmanParams {
+    /// White acceleration floor, one-sided, µG/√Hz.
+    pub accel_noise_ug_rt_hz: f64,
+    /// Gauss–Markov bias instability: σ and correlation time (→ `q_b = 2σ²/τ`).
+    pub bias_instability_ug: f64,
+    pub bias_correlation_s: f64,
+    /// Random walk of the bias rate, µG/s per √s (two-sided density `q_c` = square).
+    pub bias_rate_noise_ug_per_s_rt_s: f64,
+    /// Prior σ of the residual bias and its rate at start.
+    pub initial_bias_ug: f64,
+    pub initial_bias_rate_ug_per_s: f64,
+    /// Prior σ of the scale-factor error; 0: no scale-factor state.
+    pub scale_factor_sigma_ppm: f64,
+    /// σ of a zero-velocity measurement.
+    pub zero_velocity_sigma_in_s: f64,
+    /// σ of a position measurement.
+    pub position_fix_sigma_in: f64,
+}
+
+impl Default for KalmanParams {
+    /// From the QA2000 model's defaults ([`crate::sensor::Qa2000Params`]).
+    fn default() -> Self {
+        Self::from_sensor(&crate::sensor::Qa2000Params::default())
+    }
+}
+
+impl KalmanParams {
+    /// The filter's model of a simulated (or datasheet) sensor: its white floor, its
+    /// Gauss–Markov instability, its scale-factor stability, and a bias prior of the
+    /// turn-on draw and the misalignment's gravity leak together (500 µG and
+    /// 2 mrad·1 G = 2000 µG by default: √(500² + 2000²) = 2062 µG).
+    pub fn from_sensor(p: &crate::sensor::Qa2000Params) -> Self {
+        let leak_ug = p.misalignment_rad.abs() * 1e6;
+        Self {
+            accel_noise_ug_rt_hz: p.noise.white_ug_rt_hz,
+            bias_instability_ug: p.bias_instability_ug,
+            bias_correlation_s: p.bias_correlation_s,
+            bias_rate_noise_ug_per_s_rt_s: 0.0,
+            initial_bias_ug: p.bias_turn_on_ug.hypot(leak_ug),
+            // A temperature ramp's bias rate (0 when the temperature is held).
+            initial_bias_rate_ug_per_s: (p.bias_tempco_ug_per_c * p.temp_rate_c_per_s).abs(),
+            scale_factor_sigma_ppm: p.sf_stability_ppm,
+            // The 27 Hz line's velocity amplitude: 98 µG·386.4/(2π·27).
+            zero_velocity_sigma_in_s: 98e-6 * G_IN_S2 / (2.0 * std::f64::consts::PI * 27.0),
+            position_fix_sigma_in: 1.0 / COUNTS_PER_INCH / 12f64.sqrt(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        for (name, v) in [
+            ("accel_noise_ug_rt_hz", self.accel_noise_ug_rt_hz),
+            ("bias_instability_ug", self.bias_instability_ug),
+            (
+                "bias_rate_noise_ug_per_s_rt_s",
+                self.bias_rate_noise_ug_per_s_rt_s,
+            ),
+            ("initial_bias_ug", self.initial_bias_ug),
+            (
+                "initial_bias_rate_ug_per_s",
+                self.initial_bias_rate_ug_per_s,
+            ),
+            ("scale_factor_sigma_ppm", self.scale_factor_sigma_ppm),
+            ("zero_velocity_sigma_in_s", self.zero_velocity_sigma_in_s),
+            ("position_fix_sigma_in", self.position_fix_sigma_in),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ParamError::new(name, v, "must be finite and >= 0"));
+            }
+        }
+        if !(self.bias_correlation_s.is_finite() && self.bias_correlation_s > 0.0) {
+            return Err(ParamError::new(
+                "bias_correlation_s",
+                self.bias_correlation_s,
+                "must be finite and > 0",
+            ));
+        }
+        Ok(())
+    }
+
+    /// `q_a`, (in/s²)²/Hz two-sided.
+    pub fn q_accel(&self) -> f64 {
+        let n = self.accel_noise_ug_rt_hz * 1e-6 * G_IN_S2;
+        n * n / 2.0
+    }
+
+    /// `q_b = 2σ²/τ`, (in/s²)²/s.
+    pub fn q_bias(&self) -> f64 {
+        let s = self.bias_instability_ug * 1e-6 * G_IN_S2;
+        if self.bias_correlation_s > 0.0 {
+            2.0 * s * s / self.bias_correlation_s
+        } else {
+            0.0
+        }
+    }
+
+    /// `q_c`, (in/s³)²/s.
+    pub fn q_bias_rate(&self) -> f64 {
+        let s = self.bias_rate_noise_ug_per_s_rt_s * 1e-6 * G_IN_S2;
+        s * s
+    }
+
+    /// The prior covariance at start: position and velocity known (the engine's
+    /// frame starts where it is, at rest), bias, bias rate and scale factor from the
+    /// priors.
+    pub fn initial_covariance(&self) -> Cov {
+        let mut p = Cov::zeros();
+        p[(B, B)] = (self.initial_bias_ug * 1e-6 * G_IN_S2).powi(2);
+        p[(C, C)] = (self.initial_bias_rate_ug_per_s * 1e-6 * G_IN_S2).powi(2);
+        p[(S, S)] = (self.scale_factor_sigma_ppm * 1e-6).powi(2);
+        p
+    }
+}
+
+/// The filter. Every per-sample method is allocation-free.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kalman {
+    params: KalmanParams,
+    dt_s: f64,
+    x: State,
+    p: Cov,
+    /// The input-free part of Φ (the `s` column is filled per step).
+    phi0: Cov,
+    q: Cov,
+    /// The previous sample's input (the trapezoid's history); NaN before the first.
+    a_prev: f64,
+    /// Φ of the last prediction (for the smoother).
+    last_phi: Cov,
+}
+
+impl Kalman {
+    pub fn new(params: KalmanParams, dt_s: f64) -> Self {
+        let mut k = Self {
+            params,
+            dt_s,
+            x: State::zeros(),
+            p: params.initial_covariance(),
+            phi0: Cov::identity(),
+            q: Cov::zeros(),
+            a_prev: f64::NAN,
+            last_phi: Cov::identity(),
+        };
+        k.set_dt(dt_s);
+        k
+    }
+
+    pub fn params(&self) -> &KalmanParams {
+        &self.params
+    }
+
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// A new sample period: Φ and Q again, state and covariance kept.
+    pub fn set_dt(&mut self, dt: f64) {
+        self.dt_s = dt;
+        let (d2, d3, d4, d5, d6, d7) = (
+            dt * dt,
+            dt.powi(3),
+            dt.powi(4),
+            dt.powi(5),
+            dt.powi(6),
+            dt.powi(7),
+        );
+        // Φ = I + A·dt + A²·dt²/2 + A³·dt³/6, A: p ← v, v ← −b (+ ā·s), b ← c.
+        let mut phi = Cov::identity();
+        phi[(P, V)] = dt;
+        phi[(P, B)] = -d2 / 2.0;
+        phi[(P, C)] = -d3 / 6.0;
+        phi[(V, B)] = -dt;
+        phi[(V, C)] = -d2 / 2.0;
+        phi[(B, C)] = dt;
+        self.phi0 = phi;
+        // Q = Σ q_i ∫₀^dt u_i(τ)·u_i(τ)ᵀ dτ with u_i = Φ(τ)·e_i:
+        //   u_v = [τ, 1, 0, 0, 0], u_b = [−τ²/2, −τ, 1, 0, 0],
+        //   u_c = [−τ³/6, −τ²/2, τ, 1, 0] (the s column of Φ carries no noise).
+        let (qa, qb, qc) = (
+            self.params.q_accel(),
+            self.params.q_bias(),
+            self.params.q_bias_rate(),
+        );
+        let mut q = Cov::zeros();
+        let mut set = |i: usize, j: usize, v: f64| {
+            q[(i, j)] = v;
+            q[(j, i)] = v;
+        };
+        set(P, P, qa * d3 / 3.0 + qb * d5 / 20.0 + qc * d7 / 252.0);
+        set(P, V, qa * d2 / 2.0 + qb * d4 / 8.0 + qc * d6 / 72.0);
+        set(P, B, -qb * d3 / 6.0 - qc * d5 / 30.0);
+        set(P, C, -qc * d4 / 24.0);
+        set(V, V, qa * dt + qb * d3 / 3.0 + qc * d5 / 20.0);
+        set(V, B, -qb * d2 / 2.0 - qc * d4 / 8.0);
+        set(V, C, -qc * d3 / 6.0);
+        set(B, B, qb * dt + qc * d3 / 3.0);
+        set(B, C, qc * d2 / 2.0);
+        set(C, C, qc * dt);
+        self.q = q;
+    }
+
+    pub fn state(&self) -> &State {
+        &self.x
+    }
+
+    pub fn covariance(&self) -> &Cov {
+        &self.p
+    }
+
+    pub fn position_in(&self) -> f64 {
+        self.x[P]
+    }
+
+    pub fn velocity_in_s(&self) -> f64 {
+        self.x[V]
+    }
+
+    /// 1-σ of the position.
+    pub fn position_sigma_in(&self) -> f64 {
+        self.p[(P, P)].max(0.0).sqrt()
+    }
+
+    pub fn velocity_sigma_in_s(&self) -> f64 {
+        self.p[(V, V)].max(0.0).sqrt()
+    }
+
+    pub fn bias_sigma_in_s2(&self) -> f64 {
+        self.p[(B, B)].max(0.0).sqrt()
+    }
+
+    /// Φ of the last [`Kalman::predict`].
+    pub fn last_transition(&self) -> &Cov {
+        &self.last_phi
+    }
+
+    /// The process noise of one step.
+    pub fn process_noise(&self) -> &Cov {
+        &self.q
+    }
+
+    /// Propagates one sample period with this sample's compensated acceleration.
+    #[inline]
+    pub fn predict(&mut self, accel_in_s2: f64) {
+        let dt = self.dt_s;
+        // Before the first sample there is no history: the input is held.
+        let a = if self.a_prev.is_nan() {
+            accel_in_s2
+        } else {
+            0.5 * (self.a_prev + accel_in_s2)
+        };
+        self.a_prev = accel_in_s2;
+        let mut phi = self.phi0;
+        phi[(P, S)] = a * dt * dt / 2.0;
+        phi[(V, S)] = a * dt;
+        let mut x = phi * self.x;
+        x[P] += a * dt * dt / 2.0;
+        x[V] += a * dt;
+        self.x = x;
+        let p = phi * self.p * phi.transpose() + self.q;
+        self.p = (p + p.transpose()) * 0.5;
+        self.last_phi = phi;
+    }
+
+    /// A scalar measurement `z = H·x + r`; returns the innovation (0 when the
+    /// measurement carries no information: `H·P·Hᵀ + R = 0`).
+    #[inline]
+    pub fn update(&mut self, h: &Row, z: f64, r: f64) -> f64 {
+        let ph = self.p * h.transpose();
+        let s = (h * ph)[(0, 0)] + r;
+        let y = z - (h * self.x)[(0, 0)];
+        if !(s > 0.0 && s.is_finite()) {
+            return 0.0;
+        }
+        let k = ph / s;
+        self.x += k * y;
+        let ikh = Cov::identity() - k * h;
+        let p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
+        self.p = (p + p.transpose()) * 0.5;
+        y
+    }
+
+    fn row(i: usize) -> Row {
+        let mut h = Row::zeros();
+        h[(0, i)] = 1.0;
+        h
+    }
+
+    /// Zero velocity, with the configured σ.
+    #[inline]
+    pub fn update_zero_velocity(&mut self) -> f64 {
+        let r = self.params.zero_velocity_sigma_in_s.powi(2);
+        self.update(&Self::row(V), 0.0, r)
+    }
+
+    /// A position fix with σ `sigma_in` (the configured one when `None`).
+    #[inline]
+    pub fn update_position(&mut self, position_in: f64, sigma_in: Option<f64>) -> f64 {
+        let s = sigma_in.unwrap_or(self.params.position_fix_sigma_in);
+        self.update(&Self::row(P), position_in, s * s)
+    }
+
+    /// Sets a state component without learning anything from it (a new frame, or an
+    /// assertion the estimator is not to use): the value, and its row and column of
+    /// the covariance zeroed.
+    #[inline]
+    pub fn assign(&mut self, i: usize, value: f64) {
+        self.x[i] = value;
+        for j in 0..N {
+            self.p[(i, j)] = 0.0;
+            self.p[(j, i)] = 0.0;
+        }
+    }
+
+    /// The compensation in front of the filter grew by `bias_in_s2` and
+    /// `bias_rate_in_s3` (of compensated acceleration): the residual states shrink by
+    /// as much, so the total the filter believes in is unchanged, and so does the held
+    /// input. The covariance is unchanged.
+    #[inline]
+    pub fn rebase_bias(&mut self, bias_in_s2: f64, bias_rate_in_s3: f64) {
+        self.x[B] -= bias_in_s2;
+        self.x[C] -= bias_rate_in_s3;
+        self.a_prev -= bias_in_s2;
+    }
+
+    /// The compensation's scale factor went from `old` to `new`: the residual
+    /// `s` is re-expressed so that `old·(1 + s) = new·(1 + s')`, its variance by
+    /// the same ratio squared.
+    #[inline]
+    pub fn rebase_scale_factor(&mut self, old: f64, new: f64) {
+        if !(old.is_finite() && new.is_finite() && new != 0.0) || old == new {
+            return;
+        }
+        let ratio = old / new;
+        self.x[S] = ratio * (1.0 + self.x[S]) - 1.0;
+        for j in 0..N {
+            self.p[(S, j)] *= ratio;
+            self.p[(j, S)] *= ratio;
+        }
+        self.a_prev *= new / old;
+    }
+
+    /// The residual bias and bias rate, zeroed: the caller folds them into its
+    /// compensation (the held input moves with them; the covariance stays).
+    #[inline]
+    pub fn take_bias(&mut self) -> (f64, f64) {
+        let (b, c) = (self.x[B], self.x[C]);
+        self.x[B] = 0.0;
+        self.x[C] = 0.0;
+        self.a_prev -= b;
+        (b, c)
+    }
+
+    /// Overwrites state and covariance (the smoother's tests, a restored session).
+    pub fn set(&mut self, x: State, p: Cov) {
+        self.x = x;
+        self.p = p;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Only the white acceleration floor; no bias, rate or scale-factor uncertainty.
+    fn white_only() -> KalmanParams {
+        KalmanParams {
+            bias_instability_ug: 0.0,
+            initial_bias_ug: 0.0,
+            initial_bias_rate_ug_per_s: 0.0,
+            scale_factor_sigma_ppm: 0.0,
+            ..KalmanParams::default()
+        }
+    }
+
+    #[test]
+    fn defaults_come_from_the_sensor_model() {
+        let k = KalmanParams::default();
+        // NoiseSpec's white floor 4.321 µG/√Hz (one-sided): q_a = (4.321e-6·386.4)²/2.
+        assert_eq!(k.accel_noise_ug_rt_hz, 4.321);
+        let n = 4.321e-6 * 386.4;
+        assert!((k.q_accel() / (n * n / 2.0) - 1.0).abs() < 1e-12);
+        // 20 µG, 60 s: q_b = 2·(20e-6·386.4)²/60.
+        let s = 20e-6 * 386.4;
+        assert!((k.q_bias() / (2.0 * s * s / 60.0) - 1.0).abs() < 1e-12);
+        assert!((k.initial_bias_ug - 2061.55).abs() < 0.01);
+        assert_eq!(k.scale_factor_sigma_ppm, 500.0);
+        // 98e-6·386.4/(2π·27) = 2.232e-4 in/s.
+        assert!((k.zero_velocity_sigma_in_s - 2.232e-4).abs() < 1e-7);
+        assert!(k.validate().is_ok());
+        let bad = KalmanParams {
+            bias_correlation_s: 0.0,
+            ..k
+        };
+        assert_eq!(bad.validate().unwrap_err().name, "bias_correlation_s");
+    }
+
+    #[test]
+    fn white_noise_alone_grows_sigma_as_the_integrated_random_walk() {
+        // White acceleration of two-sided density q_a, p and v known at t = 0: the
+        // integrated random walk has σ_p(t)² = q_a·t³/3 and σ_v(t)² = q_a·t. Φ and Q are
+        // the exact discretisation, so this holds at every sample instant t = k·dt.
+        let prm = white_only();
+        let qa = prm.q_accel();
+        let dt = 1.0 / 300.0;
+        let mut k = Kalman::new(prm, dt);
+        for n in 1..=3000u32 {
+            k.predict(0.0);
+            if n % 300 == 0 {
+                let t = n as f64 * dt;
+                let want = (qa * t.powi(3) / 3.0).sqrt();
+                let got = k.position_sigma_in();
+                assert!((got / want - 1.0).abs() < 1e-9, "t = {t}: {got} vs {want}");
+                assert!((k.velocity_sigma_in_s() / (qa * t).sqrt() - 1.0).abs() < 1e-9);
+            }
+        }
+        // At 10 s: 1.181e-3·√(1000/3) = 0.0216 in (n₀ = 4.321 µG/√Hz).
+        assert!((k.position_sigma_in() - 0.02157).abs() < 1e-4);
+    }
+
+    #[test]
+    fn a_known_acceleration_integrates_as_the_trapezoid() {
+        // No uncertainty, the input a·k for k = 0.. (a_0 = 0, so the held first
+        // sample is a zero history): the trapezoid by hand, v_k = v_{k−1} + dt·(a_{k−1} + a_k)/2,
+        // p_k = p_{k−1} + dt·(v_{k−1} + v_k)/2.
+        let mut k = Kalman::new(white_only(), 0.01);
+        let (mut v, mut p, mut a_prev) = (0.0, 0.0, 0.0);
+        for i in 0..100 {
+            let a = 0.3 * i as f64;
+            k.predict(a);
+            let v1 = v + 0.01 * (a_prev + a) / 2.0;
+            p += 0.01 * (v + v1) / 2.0;
+            v = v1;
+            a_prev = a;
+        }
+        assert!((k.velocity_in_s() - v).abs() < 1e-12);
+        assert!((k.position_in() - p).abs() < 1e-12);
+    }
+
+    /// The standard move's shape at 300 Hz: ±96.5 in/s² for 31 samples with a
+    /// 76-sample coast between (the engine's rest-detector test uses the same).
+    fn move_accel(k: usize) -> f64 {
+        match k {
+            0..31 => 96.5,
+            31..107 => 0.0,
+            107..138 => -96.5,
+            _ => 0.0,
+        }
+    }
+
+    #[test]
+    fn a_constant_bias_over_a_zv_bracketed_move_is_recovered() {
+        // Noise-free limit (q_a, q_b → 1e-20 of the defaults, so the filter trusts the
+        // model), constant bias b = 1 mG = 0.3864 in/s² unknown to the filter (prior
+        // 2 mG), 0.5 s at rest with ZV fixes, the move, 0.5 s at rest with ZV fixes.
+        // During the first window v = 0 with a_m = b exactly gives b̂ = b (the very first
+        // sample is held, so the history is b too); the move is
+        // then integrated as its bias-free trapezoid (computed here independently), and
+        // the closing window finds nothing left to correct.
+        let prm = KalmanParams {
+            accel_noise_ug_rt_hz: 4.321e-10,
+            bias_instability_ug: 2e-9,
+            zero_velocity_sigma_in_s: 1e-9,
+            scale_factor_sigma_ppm: 0.0,
+            ..KalmanParams::default()
+        };
+        let dt = 1.0 / 300.0;
+        let b = 1e-3 * G_IN_S2;
+        let mut k = Kalman::new(prm, dt);
+        let (mut v, mut p, mut a_prev) = (0.0, 0.0, 0.0);
+        let mut step = |k: &mut Kalman, a: f64, zv: bool| {
+            k.predict(a + b);
+            if zv {
+                k.update_zero_velocity();
+            }
+            let v1 = v + dt * (a_prev + a) / 2.0;
+            p += dt * (v + v1) / 2.0;
+            v = v1;
+            a_prev = a;
+        };
+        for _ in 0..150 {
+            step(&mut k, 0.0, true);
+        }
+        assert!(
+            (k.state()[B] / b - 1.0).abs() < 1e-6,
+            "b̂ = {}",
+            k.state()[B]
+        );
+        for i in 0..300 {
+            step(&mut k, move_accel(i), false);
+        }
+        for _ in 0..150 {
+            step(&mut k, 0.0, true);
+        }
+        // The true position is 3.58-ish in; the estimate lands within 1 µin of the
+        // bias-free trapezoid.
+        assert!(p > 3.0);
+        assert!(
+            (k.position_in() - p).abs() < 1e-6,
+            "{} vs {p}",
+            k.position_in()
+        );
+        assert!((k.state()[B] / b - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_zv_window_learns_the_bias_to_the_white_floor() {
+        // With v = 0 known at every sample of a window T_w long, the bias is the
+        // window's mean acceleration, whose variance under white noise of two-sided
+        // density q_a is q_a/T_w (the prior, 2 mG, is 200× wider and barely counts):
+        // 4.321/√(2·0.667) = 3.74 µG for 200 samples at 300 Hz.
+        let prm = KalmanParams {
+            bias_instability_ug: 0.0,
+            zero_velocity_sigma_in_s: 1e-9,
+            scale_factor_sigma_ppm: 0.0,
+            ..KalmanParams::default()
+        };
+        let dt = 1.0 / 300.0;
+        let mut k = Kalman::new(prm, dt);
+        for _ in 0..200 {
+            k.predict(0.0);
+            k.update_zero_velocity();
+        }
+        let want = (prm.q_accel() / (200.0 * dt)).sqrt();
+        let got = k.bias_sigma_in_s2();
+        assert!((got / want - 1.0).abs() < 0.01, "{got} vs {want}");
+        assert!((got / G_IN_S2 * 1e6 - 3.74).abs() < 0.05);
+    }
+
+    #[test]
+    fn a_position_fix_with_a_tiny_variance_pins_the_position() {
+        // σ_p before the fix is the bias prior's b·t²/2 at t = 2 s; a fix with R ≪ σ_p²
+        // gives p = z and posterior σ² = R·σ_p²/(σ_p² + R) ≈ R.
+        let mut k = Kalman::new(KalmanParams::default(), 1.0 / 300.0);
+        for _ in 0..600 {
+            k.predict(0.0);
+        }
+        let before = k.position_sigma_in();
+        assert!(before > 0.1, "{before}");
+        let r_sigma = 1e-6;
+        k.update_position(1.25, Some(r_sigma));
+        let want =
+            (r_sigma * r_sigma * before * before / (before * before + r_sigma * r_sigma)).sqrt();
+        assert!((k.position_in() - 1.25).abs() < 1e-9);
+        assert!((k.position_sigma_in() / want - 1.0).abs() < 1e-6);
+        assert!((k.position_sigma_in() / r_sigma - 1.0).abs() < 1e-6);
+        // The covariance stays symmetric and its diagonal non-negative.
+        let p = k.covariance();
+        assert_eq!(*p, p.transpose());
+        assert!((0..N).all(|i| p[(i, i)] >= 0.0));
+    }
+
+    #[test]
+    fn a_position_fix_after_a_move_learns_the_scale_factor() {
+        // Noise-free, bias known (prior 0), 500 ppm scale-factor prior; true scale
+        // factor error s = +300 ppm (a = a_m·(1 + s)). After the move the estimate is
+        // short by s·d; a fix at the true distance d gives ŝ = s and p = d, because
+        // ∂p/∂s = ∫∫a_m = the computed distance, which the filter's Φ carries.
+        let prm = KalmanParams {
+            accel_noise_ug_rt_hz: 4.321e-10,
+            bias_instability_ug: 0.0,
+            initial_bias_ug: 0.0,
+            ..KalmanParams::default()
+        };
+        let s_true = 300e-6;
+        let dt = 1.0 / 300.0;
+        let mut k = Kalman::new(prm, dt);
+        // The filter holds its very first input: so does this trapezoid.
+        let (mut v, mut p, mut a_prev) = (0.0, 0.0, move_accel(0));
+        for i in 0..400 {
+            let a = move_accel(i);
+            k.predict(a / (1.0 + s_true));
+            let v1 = v + dt * (a_prev + a) / 2.0;
+            p += dt * (v + v1) / 2.0;
+            v = v1;
+            a_prev = a;
+        }
+        assert!((k.position_in() - p / (1.0 + s_true)).abs() < 1e-9);
+        k.update_position(p, Some(1e-9));
+        assert!(
+            (k.state()[S] / s_true - 1.0).abs() < 1e-4,
+            "{}",
+            k.state()[S]
+        );
+        assert!((k.position_in() - p).abs() < 1e-8);
+    }
+
+    #[test]
+    fn rebasing_keeps_the_total_bias_and_assign_learns_nothing() {
+        let mut k = Kalman::new(KalmanParams::default(), 0.01);
+        k.predict(1.0);
+        let p0 = *k.covariance();
+        k.rebase_bias(0.5, 0.0);
+        assert_eq!(k.state()[B], -0.5);
+        assert_eq!(*k.covariance(), p0);
+        let (b, _) = k.take_bias();
+        assert_eq!((b, k.state()[B]), (-0.5, 0.0));
+        for _ in 0..50 {
+            k.predict(0.0);
+        }
+        let sb = k.bias_sigma_in_s2();
+        k.assign(V, 0.0);
+        k.assign(P, 2.0);
+        assert_eq!((k.position_in(), k.position_sigma_in()), (2.0, 0.0));
+        assert_eq!(
+            k.bias_sigma_in_s2(),
+            sb,
+            "no information flowed to the bias"
+        );
+    }
+}
