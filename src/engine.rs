@@ -88,11 +88,75 @@
 //! absolute velocity, so the drift at rest never counts. A completed ZUPT or a Reset
 //! (velocity 0 by assertion) ends an episode.
 
+//!
+//! # Estimators and uncertainty
+//!
+//! [`EngineConfig::estimator`] selects who produces the position. [`Estimator::Formula`]
+//! (the default) is everything above, unchanged. [`Estimator::Kalman`] is the filter of
+//! [`crate::estimate::kalman`] fed with the same compensated acceleration: it integrates
+//! it with the same trapezoid; a ZUPT is one zero-velocity fix per sample of its window,
+//! and at its end the filter's residual bias and rate are folded into the compensation
+//! (that is the bias `ZuptDone` reports); Reset is a zero-velocity fix (which informs
+//! the bias) followed by the position as a new frame (which informs nothing);
+//! SetPosition is a position fix with the encoder's σ, [`EngineCommand::PositionFix`]
+//! one with the caller's. SetCompensation under Kalman keeps the total bias the filter
+//! believes in (the new compensation is only the point it is measured from), so a
+//! scheme's own bias update is superseded by the filter's; SetMethod changes only the
+//! formula's integrator. At each new interval the compensation's accrued ramp B1·τ
+//! becomes part of B0, so the input stays continuous when τ restarts.
+//!
+//! Every [`Estimate`] carries `position_sigma_in`, the filter's 1-σ, under both
+//! estimators: the covariance does not depend on the measured values, so under Formula
+//! the filter runs beside the formulas with the same events as measurements (ZUPT
+//! samples as zero-velocity fixes; Reset and SetPosition assign velocity and position
+//! without informing anything, because the formulas learn nothing from them; a
+//! PositionFix as a fix, which is honest when the caller uses the fix as the schemes
+//! use the encoder — for the scale factor). Why that σ fits the formulas' error: the
+//! constant-bias ZUPT correction `P = V·T/2` is the filter's own correction in the
+//! limit where the bias prior dominates (`cov(p, v)/var(v) = (b·T²/2)/(b·T)·…`), and its
+//! averaged bias has the variance the filter's window gives it (`q_a/T_w`, 3.7 µG for
+//! 200 samples at 300 Hz, against 3.9 µG measured above); where the formula throws
+//! information away (a Reset's velocity), the filter is told nothing either. Lost
+//! samples are propagated over, so a gap grows σ as received samples would.
+
 pub use crate::compensation::ZuptModel;
 use crate::compensation::{self, ZuptCorrection};
 use crate::das::Sample;
 use crate::dsp::{DoubleIntegrator, Method};
+pub use crate::estimate::kalman::KalmanParams;
+use crate::estimate::kalman::{self, Kalman};
 use crate::table::units::G_IN_S2;
+
+/// Which estimator produces the position.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Estimator {
+    /// The report's formulas: compensation, the integrator twice, ZUPT by a
+    /// [`ZuptModel`]. The Kalman filter runs beside it for its covariance only.
+    #[default]
+    Formula,
+    /// The Kalman filter of [`crate::estimate::kalman`].
+    Kalman,
+}
+
+impl Estimator {
+    pub fn name(self) -> &'static str {
+        match self {
+            Estimator::Formula => "formula",
+            Estimator::Kalman => "kalman",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "formula" => Some(Estimator::Formula),
+            "kalman" => Some(Estimator::Kalman),
+            _ => None,
+        }
+    }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum MotionState {
@@ -174,6 +238,15 @@ pub enum EngineCommand {
     /// Which time the bias-rate term runs on (the experiments' compat mode uses the
     /// listing's).
     SetBiasTime(BiasTime),
+    /// A reference station: the position is known to `sigma_in` (the encoder at a
+    /// base). Under Kalman a position measurement; under Formula the position is set
+    /// (as SetPosition) and the covariance takes the fix as a measurement. Answered
+    /// with [`Event::PositionSet`].
+    PositionFix {
+        id: u64,
+        position_in: f64,
+        sigma_in: f64,
+    },
 }
 
 /// Something that happened on this sample, for whoever asked.
@@ -228,6 +301,8 @@ pub struct Estimate {
     /// Sample time of the first sample after the gap that degraded the estimate; NaN
     /// when the estimate is not degraded.
     pub degraded_since_s: f64,
+    /// 1-σ of `position_in` (see the module doc, *Uncertainty*).
+    pub position_sigma_in: f64,
 }
 
 impl Default for Estimate {
@@ -247,6 +322,7 @@ impl Default for Estimate {
             event: None,
             gap_samples: 0,
             degraded_since_s: f64::NAN,
+            position_sigma_in: 0.0,
         }
     }
 }
@@ -295,6 +371,10 @@ pub struct EngineConfig {
     /// A motion episode ends only once the velocity is back within this of its value
     /// before the episode (a coast has a quiet acceleration too).
     pub rest_coast_velocity_in_s: f64,
+    /// Formula (the report's) or Kalman.
+    pub estimator: Estimator,
+    /// The filter's noise model (both estimators: under Formula it gives σ).
+    pub kalman: KalmanParams,
 }
 
 impl Default for EngineConfig {
@@ -313,6 +393,8 @@ impl Default for EngineConfig {
             // 5 % of the table's 10 in/s: a residual at the mean threshold takes 3.4 s
             // of one episode to drift that far, a post-ZUPT residual of 10 µG ≈ 130 s.
             rest_coast_velocity_in_s: 0.5,
+            estimator: Estimator::Formula,
+            kalman: KalmanParams::default(),
         }
     }
 }
@@ -347,6 +429,8 @@ struct ZuptRun {
     velocity_error_in_s: f64,
     elapsed_s: f64,
     reference_bias_g: f64,
+    /// Under Kalman: the position before the window's first fix.
+    position_before_in: f64,
 }
 
 /// Mean and standard deviation of the last `window` values, in a fixed ring. Running
@@ -493,6 +577,7 @@ pub struct Engine {
     at_rest: bool,
     rest_velocity_ref_in_s: f64,
     degraded_since_s: f64,
+    kf: Kalman,
 }
 
 impl Engine {
@@ -517,6 +602,7 @@ impl Engine {
             at_rest: true,
             rest_velocity_ref_in_s: 0.0,
             degraded_since_s: f64::NAN,
+            kf: Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz),
             cfg,
         }
     }
@@ -529,12 +615,28 @@ impl Engine {
         self.comp
     }
 
+    /// The Kalman filter (the estimate under Kalman, the covariance under both).
+    pub fn kalman(&self) -> &Kalman {
+        &self.kf
+    }
+
+    fn is_kalman(&self) -> bool {
+        self.cfg.estimator == Estimator::Kalman
+    }
+
+    /// Position and velocity from the filter (Kalman only).
+    fn from_filter(&mut self) {
+        self.position_in = self.kf.position_in();
+        self.velocity_in_s = self.kf.velocity_in_s();
+    }
+
     /// A new sampling rate: the integrator restarts from the current state.
     pub fn set_rate(&mut self, rate_hz: f64) {
         self.cfg.rate_hz = rate_hz;
         self.integ = DoubleIntegrator::new(self.cfg.method, 1.0 / rate_hz);
         self.integ.reset_to(self.velocity_in_s, self.position_in);
         self.rest = RestWindow::new(self.cfg.rest_window());
+        self.kf.set_dt(1.0 / rate_hz);
     }
 
     /// A known state from here on: a new interval, and no longer degraded.
@@ -543,6 +645,11 @@ impl Engine {
         self.samples_since_reset = 0;
         self.velocity_at_reset_in_s = velocity_in_s;
         self.degraded_since_s = f64::NAN;
+        if self.is_kalman() {
+            // τ restarts: the ramp accrued so far becomes the constant part, so the
+            // compensation in front of the filter stays continuous.
+            self.comp.bias_g = self.last_bias_g;
+        }
         let bias_g = self.last_bias_g;
         if let Some(z) = self.zupt.as_mut() {
             // A ZUPT under way now corrects nothing from before the reset.
@@ -573,17 +680,52 @@ impl Engine {
                     velocity_error_in_s: 0.0,
                     elapsed_s: 0.0,
                     reference_bias_g: 0.0,
+                    position_before_in: 0.0,
                 });
             }
             EngineCommand::SetPosition { id, position_in } => {
-                self.position_in = position_in;
-                self.integ.reset_to(self.velocity_in_s, position_in);
+                if self.is_kalman() {
+                    self.kf.update_position(position_in, None);
+                    self.from_filter();
+                } else {
+                    self.kf.assign(kalman::P, position_in);
+                    self.position_in = position_in;
+                }
+                self.integ.reset_to(self.velocity_in_s, self.position_in);
+                self.new_interval(self.velocity_in_s);
+                self.events.push(Event::PositionSet { id });
+            }
+            EngineCommand::PositionFix {
+                id,
+                position_in,
+                sigma_in,
+            } => {
+                let sigma = (sigma_in.is_finite() && sigma_in >= 0.0).then_some(sigma_in);
+                self.kf.update_position(position_in, sigma);
+                if self.is_kalman() {
+                    self.from_filter();
+                } else {
+                    self.position_in = position_in;
+                }
+                self.integ.reset_to(self.velocity_in_s, self.position_in);
                 self.new_interval(self.velocity_in_s);
                 self.events.push(Event::PositionSet { id });
             }
             EngineCommand::Reset { id, position_in } => {
+                if self.is_kalman() {
+                    // At rest: a zero-velocity fix (it informs the bias), then the
+                    // position as a new frame (it informs nothing).
+                    self.kf.update_zero_velocity();
+                } else {
+                    self.kf.assign(kalman::V, 0.0);
+                }
+                self.kf.assign(kalman::P, position_in);
                 self.position_in = position_in;
-                self.velocity_in_s = 0.0;
+                self.velocity_in_s = if self.is_kalman() {
+                    self.kf.velocity_in_s()
+                } else {
+                    0.0
+                };
                 self.integ.reset_to(0.0, position_in);
                 self.new_interval(0.0);
                 self.at_rest = true;
@@ -597,6 +739,18 @@ impl Engine {
             }
             EngineCommand::SetBiasTime(b) => self.cfg.bias_time = b,
             EngineCommand::SetCompensation(c) => {
+                if self.is_kalman() {
+                    // The filter keeps the total bias it believes in; the new
+                    // compensation is only where it is measured from (evaluated at the
+                    // start of the next interval, τ = 0).
+                    let k = c.scale_factor * G_IN_S2;
+                    self.kf.rebase_bias(
+                        k * (c.bias_g - self.last_bias_g),
+                        k * (c.bias_rate_g_per_s - self.comp.bias_rate_g_per_s),
+                    );
+                    self.kf
+                        .rebase_scale_factor(self.comp.scale_factor, c.scale_factor);
+                }
                 self.comp = c;
                 self.last_bias_g = c.bias_g;
                 // The window's values were compensated differently.
@@ -637,6 +791,30 @@ impl Engine {
         }
     }
 
+    /// The end of a ZUPT under Kalman: the filter's residual bias and rate are folded
+    /// into the compensation; the filter keeps its position and velocity.
+    fn finish_zupt_kalman(&mut self, z: &ZuptRun, t: f64) -> Event {
+        let k = self.comp.scale_factor * G_IN_S2;
+        let (b, c) = self.kf.take_bias();
+        self.last_bias_g += b / k;
+        self.comp.bias_rate_g_per_s += c / k;
+        self.from_filter();
+        self.zupt = None;
+        self.new_interval(self.velocity_in_s);
+        self.last_zupt_end_s = t;
+        self.rest.clear();
+        self.at_rest = true;
+        self.rest_velocity_ref_in_s = self.velocity_in_s;
+        Event::ZuptDone {
+            id: z.id,
+            bias_g: self.comp.bias_g,
+            correction_in: z.position_before_in - self.position_in,
+            samples: z.count,
+            velocity_error_in_s: z.velocity_error_in_s,
+            elapsed_s: z.elapsed_s,
+        }
+    }
+
     #[inline]
     pub fn step(&mut self, s: &Sample, wall_time_unix_ns: i64) -> Estimate {
         let t = s.time_s;
@@ -662,12 +840,31 @@ impl Engine {
                     self.last_integrated_t_s - self.t_reset_s
                 };
                 z.reference_bias_g = self.last_bias_g;
+                z.position_before_in = self.position_in;
             }
             z.count += 1;
             z.sum_g += s.accel_g;
-            self.velocity_in_s = 0.0;
+            // The filter: this sample's acceleration under the bias in use at the end
+            // of the interval (held through the window), then v = 0. Gaps inside the
+            // window are propagated over.
+            let a_m = self.comp.scale_factor * (s.accel_g - self.last_bias_g) * G_IN_S2;
+            for _ in 0..gap {
+                self.kf.predict(a_m);
+            }
+            self.kf.predict(a_m);
+            self.kf.update_zero_velocity();
+            if self.is_kalman() {
+                self.from_filter();
+                accel_in_s2 = a_m;
+            } else {
+                self.velocity_in_s = 0.0;
+            }
             if z.count >= z.target {
-                let done = self.finish_zupt(&z, t);
+                let done = if self.is_kalman() {
+                    self.finish_zupt_kalman(&z, t)
+                } else {
+                    self.finish_zupt(&z, t)
+                };
                 match event {
                     None => event = Some(done),
                     Some(_) => self.events.push(done),
@@ -700,9 +897,13 @@ impl Engine {
                     }
                     self.last_accel_in_s2
                 };
-                // Integrate across the lost samples so the time base is kept.
+                // Integrate across the lost samples so the time base is kept (and
+                // the covariance grows over them).
                 for _ in 0..gap {
-                    self.integ.step(held);
+                    if !self.is_kalman() {
+                        self.integ.step(held);
+                    }
+                    self.kf.predict(held);
                 }
                 self.samples_since_reset += gap;
             }
@@ -713,9 +914,14 @@ impl Engine {
             let bias_g = self.comp.bias_g + self.comp.bias_rate_g_per_s * tau_s;
             accel_in_s2 = self.comp.scale_factor * (s.accel_g - bias_g) * G_IN_S2;
             self.last_accel_in_s2 = accel_in_s2;
-            let k = self.integ.step(accel_in_s2);
-            self.velocity_in_s = k.velocity;
-            self.position_in = k.position;
+            self.kf.predict(accel_in_s2);
+            if self.is_kalman() {
+                self.from_filter();
+            } else {
+                let k = self.integ.step(accel_in_s2);
+                self.velocity_in_s = k.velocity;
+                self.position_in = k.position;
+            }
             self.samples_since_reset += 1;
             self.last_integrated_t_s = t;
             self.last_bias_g = bias_g;
@@ -761,6 +967,7 @@ impl Engine {
             event,
             gap_samples: gap,
             degraded_since_s: self.degraded_since_s,
+            position_sigma_in: self.kf.position_sigma_in(),
         }
     }
 }
@@ -1211,6 +1418,146 @@ mod tests {
         e.apply(EngineCommand::SetMethod(Method::Simpson13));
         let s = e.step(&sample(1, 300.0, 0.0), 0);
         assert_eq!(s.position_in, 2.5);
+    }
+
+    fn kalman_engine(rate: f64) -> Engine {
+        Engine::new(EngineConfig {
+            rate_hz: rate,
+            zupt_samples: 50,
+            estimator: Estimator::Kalman,
+            ..EngineConfig::default()
+        })
+    }
+
+    #[test]
+    fn every_sample_carries_sigma_and_a_gap_grows_it_as_received_samples_would() {
+        // The covariance does not depend on the values, and lost samples are
+        // propagated over: after a 4-sample gap σ equals a gapless run's at the same
+        // index, and exceeds the σ just before the gap (the bias prior alone grows
+        // σ_p as b·t²/2).
+        let rate = 100.0;
+        let full = gappy(&mut engine(rate), rate, 80, 1e-4, 0..0);
+        let g = gappy(&mut engine(rate), rate, 80, 1e-4, 40..44);
+        assert!(full.iter().all(|s| s.position_sigma_in > 0.0));
+        let after = g.iter().find(|s| s.sequence == 44).unwrap();
+        let before = g.iter().find(|s| s.sequence == 39).unwrap();
+        let same = full.iter().find(|s| s.sequence == 44).unwrap();
+        assert_eq!(after.position_sigma_in, same.position_sigma_in);
+        assert!(after.position_sigma_in > before.position_sigma_in);
+        // σ_p at t = 0.45 s from the 2062 µG bias prior: 2062e-6·386.4·0.45²/2 = 0.0807 in
+        // (the white floor adds √(q_a·t³/3) ≈ 2.5e-4 in in quadrature, the scale factor
+        // nothing at rest).
+        let t = 45.0 / rate;
+        let want = 2061.55e-6 * G_IN_S2 * t * t / 2.0;
+        assert!(
+            (same.position_sigma_in / want - 1.0).abs() < 1e-3,
+            "{}",
+            same.position_sigma_in
+        );
+    }
+
+    #[test]
+    fn formula_sigma_shrinks_at_a_zupt_and_a_reset_zeroes_it() {
+        let rate = 100.0;
+        let mut e = Engine::new(EngineConfig {
+            rate_hz: rate,
+            zupt_samples: 50,
+            ..EngineConfig::default()
+        });
+        let before = run(&mut e, rate, 0, 300, 0.002);
+        let (done, k) = zupt(&mut e, rate, 300, 0.002, 1);
+        // Bit for bit the formula: the bias is the window's mean.
+        assert!(
+            matches!(done.event, Some(Event::ZuptDone { bias_g, .. }) if (bias_g - 0.002).abs() < 1e-15)
+        );
+        // The ZV fixes tell the filter where the drift came from: σ_p drops from the
+        // prior's 0.23 in to the white floor's few mil.
+        assert!(before.position_sigma_in > 0.2);
+        assert!(done.position_sigma_in < 0.01, "{}", done.position_sigma_in);
+        e.apply(EngineCommand::Reset {
+            id: 2,
+            position_in: 1.0,
+        });
+        let s = e.step(&sample(k, rate, 0.002), 0);
+        // One sample after a reset: σ_p² = q_a·dt³/3 plus the (now small) bias and
+        // velocity terms; far under a mil.
+        assert!(s.position_sigma_in < 1e-4, "{}", s.position_sigma_in);
+    }
+
+    #[test]
+    fn kalman_without_bias_integrates_as_the_formula_trapezoid() {
+        // Both estimators integrate the compensated acceleration with the trapezoid
+        // (the filter holds its first sample, which is 0 here like the formula's zero
+        // history): no bias, no commands, the same positions.
+        let rate = 100.0;
+        let mut f = engine(rate);
+        let mut k = kalman_engine(rate);
+        for i in 0..200u64 {
+            let a = if (10..60).contains(&i) { 0.01 } else { 0.0 };
+            let x = f.step(&sample(i, rate, a), 0);
+            let y = k.step(&sample(i, rate, a), 0);
+            assert!((x.position_in - y.position_in).abs() < 1e-12, "k = {i}");
+            assert!((x.velocity_in_s - y.velocity_in_s).abs() < 1e-12);
+            assert_eq!(
+                x.position_sigma_in, y.position_sigma_in,
+                "no fixes: one covariance"
+            );
+        }
+    }
+
+    #[test]
+    fn kalman_zupt_learns_the_bias_and_returns_the_position() {
+        // 2 mG unknown, 3 s at rest, a 50-sample ZUPT. The first ZV fix sees
+        // V = a·T and moves p by cov(p, v)/var(v)·V ≈ V·T/2 (the bias prior dominates:
+        // the formula's constant-bias correction); the window pins b̂ = b to the prior's
+        // shrink (σ_post/σ_prior)² ≈ (4 µG/2062 µG)² ≈ 4e-6 of b.
+        let rate = 100.0;
+        let mut e = kalman_engine(rate);
+        let before = run(&mut e, rate, 0, 300, 0.002);
+        assert!(before.position_in > 3.0);
+        e.apply(EngineCommand::Zupt { id: 1, samples: 0 });
+        let mut k = 300;
+        let done = loop {
+            let s = e.step(&sample(k, rate, 0.002), 0);
+            k += 1;
+            if s.event.is_some() {
+                break s;
+            }
+            assert_eq!(s.state, MotionState::ZuptInProgress);
+        };
+        let Some(Event::ZuptDone { bias_g, .. }) = done.event else {
+            unreachable!()
+        };
+        assert!((bias_g - 0.002).abs() < 2e-8, "{bias_g}");
+        assert!(done.position_in.abs() < 1e-3, "{}", done.position_in);
+        assert!(done.velocity_in_s.abs() < 1e-5);
+        assert_eq!(done.compensation.bias_g, bias_g);
+        // Afterwards at rest the position stays put.
+        let after = run(&mut e, rate, k, k + 300, 0.002);
+        assert!((after.position_in - done.position_in).abs() < 1e-5);
+    }
+
+    #[test]
+    fn kalman_position_fix_pins_the_position() {
+        let rate = 100.0;
+        let mut e = kalman_engine(rate);
+        run(&mut e, rate, 0, 100, 0.0);
+        e.apply(EngineCommand::PositionFix {
+            id: 5,
+            position_in: 0.02,
+            sigma_in: 1e-4,
+        });
+        // R ≪ σ_p² (0.039 in from the bias prior after 1 s): p = z·σ_p²/(σ_p² + R) ≈ z,
+        // σ² = R·σ_p²/(σ_p² + R) ≈ R.
+        let kf = e.kalman();
+        assert!(
+            (kf.position_in() - 0.02).abs() < 1e-7,
+            "{}",
+            kf.position_in()
+        );
+        assert!((kf.position_sigma_in() / 1e-4 - 1.0).abs() < 1e-4);
+        let s = e.step(&sample(100, rate, 0.0), 0);
+        assert_eq!(s.event, Some(Event::PositionSet { id: 5 }));
     }
 
     #[test]
