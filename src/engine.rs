@@ -113,7 +113,7 @@
 //! PositionFix as a fix, which is honest when the caller uses the fix as the schemes
 //! use the encoder — for the scale factor). Why that σ fits the formulas' error: the
 //! constant-bias ZUPT correction `P = V·T/2` is the filter's own correction in the
-//! limit where the bias prior dominates (`cov(p, v)/var(v) = (b·T²/2)/(b·T)·…`), and its
+//! limit where the bias prior dominates (`cov(p, v)/var(v) → σ_b²·(T²/2)·T/(σ_b²·T²) = T/2`), and its
 //! averaged bias has the variance the filter's window gives it (`q_a/T_w`, 3.7 µG for
 //! 200 samples at 300 Hz, against 3.9 µG measured above); where the formula throws
 //! information away (a Reset's velocity), the filter is told nothing either. Lost

@@ -368,6 +368,13 @@ fn decimation_and_batches() {
         let b1 = s.message().await.unwrap().unwrap();
         let b2 = s.message().await.unwrap().unwrap();
         assert_eq!((b1.samples.len(), b2.samples.len()), (5, 5));
+        // Every sample says how far to trust it (the filter's 1-σ; it only grows
+        // between fixes, so after the start's alignment it is positive).
+        assert!(
+            b1.samples
+                .iter()
+                .all(|x| x.position_sigma_in.is_finite() && x.position_sigma_in > 0.0)
+        );
         let ts: Vec<f64> = b1
             .samples
             .iter()

@@ -237,6 +237,20 @@ fn replay_positions_of_a_constant_acceleration_is_the_trapezoids_closed_form() {
     assert!((num(&s, "duration_s") - 1.0).abs() < 1e-12);
     assert!((p - want_p).abs() < 1e-9, "{p} vs {want_p}");
     assert!((num(&s, "final_velocity_in_s") - want_v).abs() < 1e-9);
+    // σ: no measurements, so the filter's priors propagate alone (KalmanParams'
+    // defaults from the QA2000 model): the bias prior √(500² + 2000²) = 2061.55 µG as
+    // b·t²/2, the 500 ppm scale factor times the distance its model integrates
+    // (a·t²/2: the filter holds its first sample), the white floor 4.321 µG/√Hz as
+    // q_a·t³/3 with q_a = (n₀·G)²/2; independent priors, so they add in quadrature.
+    let sb = 500f64.hypot(2000.0) * 1e-6 * G * 0.5;
+    let ss = 500e-6 * a * 0.5;
+    let qa = (4.321e-6 * G).powi(2) / 2.0;
+    let want_sigma = (sb * sb + ss * ss + qa / 3.0).sqrt();
+    let sigma = num(&s, "final_position_sigma_in");
+    assert!(
+        (sigma / want_sigma - 1.0).abs() < 1e-6,
+        "{sigma} vs {want_sigma}"
+    );
     let half_at2 = a / 2.0 * 1.0;
     assert!(((half_at2 - p) - (a * t / 2.0 - a * t * t / 4.0)).abs() < 1e-9);
 
@@ -252,7 +266,8 @@ fn replay_positions_of_a_constant_acceleration_is_the_trapezoids_closed_form() {
             "accel_g",
             "position_in",
             "velocity_in_s",
-            "state"
+            "state",
+            "position_sigma_in"
         ]
     );
     let rows: Vec<csv::StringRecord> = rows.records().map(Result::unwrap).collect();
@@ -262,6 +277,9 @@ fn replay_positions_of_a_constant_acceleration_is_the_trapezoids_closed_form() {
     assert!((col(&rows[0], 4) - a * t / 2.0).abs() < 1e-15);
     assert_eq!(col(&rows[4999], 3), p);
     assert_eq!(&rows[4999][5], "moving");
+    // The σ column: the summary's at the last sample, never shrinking without a fix.
+    assert_eq!(col(&rows[4999], 6), sigma);
+    assert!(rows.windows(2).all(|w| col(&w[1], 6) >= col(&w[0], 6)));
 
     // 0.3 G is no code: 0.75 V is 4915.2 codes, read as 4915. The position is linear
     // in the acceleration, so the quantiser's ½ LSB = ½·(10/65536 V)/(2.5 V/G) bounds

@@ -3,6 +3,7 @@
 //! default is documented in `deploy/iard.toml`.
 
 use crate::dsp::Method;
+use crate::engine::Estimator;
 use crate::lab::DasProfile;
 use crate::sampler::RtConfig;
 use std::net::SocketAddr;
@@ -113,6 +114,8 @@ pub struct RawEngine {
     /// At start, with the table at rest: a ZUPT for the bias, then the position set to
     /// the encoder, before the daemon serves.
     pub align_at_start: bool,
+    /// `formula` (the report's compensation) or `kalman`.
+    pub estimator: String,
 }
 
 impl Default for RawEngine {
@@ -121,6 +124,7 @@ impl Default for RawEngine {
             method: "trapezoidal".into(),
             zupt_samples: 200,
             align_at_start: true,
+            estimator: "formula".into(),
         }
     }
 }
@@ -178,6 +182,7 @@ pub struct Config {
     pub method: Method,
     pub zupt_samples: u32,
     pub align_at_start: bool,
+    pub estimator: Estimator,
     pub poll_hz: f64,
     pub table_setup: bool,
     pub move_timeout_s: f64,
@@ -253,6 +258,15 @@ impl RawConfig {
                 format!("{:?} is not an integrator", self.engine.method),
             )
         })?;
+        let estimator = Estimator::from_name(&self.engine.estimator).ok_or_else(|| {
+            err(
+                "engine.estimator",
+                format!(
+                    "{:?}: must be \"formula\" or \"kalman\"",
+                    self.engine.estimator
+                ),
+            )
+        })?;
         if self.engine.zupt_samples == 0 {
             return Err(err("engine.zupt_samples", "0: must be at least 1"));
         }
@@ -302,6 +316,7 @@ impl RawConfig {
             gain_v_per_a: gain,
             method,
             zupt_samples: self.engine.zupt_samples,
+            estimator,
             align_at_start: self.engine.align_at_start,
             poll_hz: self.table.poll_hz,
             table_setup: self.table.setup,
@@ -337,6 +352,12 @@ mod tests {
             (c.das, c.rate_hz, c.gain_v_per_a),
             (DasProfile::Ad1170, 300.0, 4000.0)
         );
+        assert_eq!(c.estimator, Estimator::Formula);
+        let k = RawConfig::from_toml("[engine]\nestimator = \"kalman\"")
+            .unwrap()
+            .validate()
+            .unwrap();
+        assert_eq!(k.estimator, Estimator::Kalman);
     }
 
     #[test]
@@ -352,6 +373,10 @@ mod tests {
         let bad = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap_err().key;
         assert_eq!(bad("[das]\nfilter_hz = 60"), "das.filter_hz");
         assert_eq!(bad("[engine]\nmethod = \"euler\""), "engine.method");
+        assert_eq!(
+            bad("[engine]\nestimator = \"smoother\""),
+            "engine.estimator"
+        );
         assert_eq!(bad("listen = \"0.0.0.0:50051\""), "listen");
         assert!(
             RawConfig::from_toml("listen = \"0.0.0.0:1\"\ninsecure = true")

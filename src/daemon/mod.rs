@@ -642,6 +642,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
             rate_hz: actual,
             compensation: persisted.compensation,
             zupt_samples: cfg.zupt_samples,
+            estimator: cfg.estimator,
             ..EngineConfig::default()
         }
         .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)),

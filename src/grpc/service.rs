@@ -73,6 +73,7 @@ fn sample(e: &Estimate) -> pb::PositionSample {
             MotionState::Degraded => pb::MotionState::Degraded,
         } as i32,
         encoder_in: e.encoder_in.is_finite().then_some(e.encoder_in),
+        position_sigma_in: e.position_sigma_in,
     }
 }
 

@@ -98,6 +98,8 @@ struct PositionRow<'a> {
     position_in: f64,
     velocity_in_s: f64,
     state: &'a str,
+    /// The engine's 1-σ of `position_in`.
+    position_sigma_in: f64,
 }
 
 /// `iarctl replay FILE --positions [--dump]`.
@@ -118,6 +120,7 @@ pub fn positions(file: &Path, setup: EngineSetup, dump: bool) -> Result<(), Fail
                 position_in: e.position_in,
                 velocity_in_s: e.velocity_in_s,
                 state: &state,
+                position_sigma_in: e.position_sigma_in,
             }) {
                 write_err = Some(err);
             }
@@ -141,6 +144,7 @@ pub fn positions(file: &Path, setup: EngineSetup, dump: bool) -> Result<(), Fail
         writeln!(o, "duration_s: {}", last.sample_time_s)?;
         writeln!(o, "final_position_in: {}", last.position_in)?;
         writeln!(o, "final_velocity_in_s: {}", last.velocity_in_s)?;
+        writeln!(o, "final_position_sigma_in: {}", last.position_sigma_in)?;
     }
     clean_end(&run.end, s.samples)
 }
