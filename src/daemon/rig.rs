@@ -227,6 +227,7 @@ impl Rig for LiveRig {
             velocity_in_s: e.velocity_in_s,
             samples: self.window_samples,
             elapsed_s: self.window_samples as f64 / rate,
+            position_sigma_in: e.position_sigma_in,
         })
     }
 

@@ -367,6 +367,7 @@ mod tests {
                     b0_g: 0.0,
                     b1_g_per_s: 0.0,
                     scale_factor: 1.0,
+                    sigma_in: f64::NAN,
                 }
             })
             .collect()

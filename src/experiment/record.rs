@@ -164,6 +164,14 @@ pub struct RunRecord {
     pub b1_g_per_s: f64,
     /// Scale factor in use after this run (1 = nominal).
     pub scale_factor: f64,
+    /// The 1-σ the engine reported for `calc_in` at the run's end (the windows' σ in
+    /// quadrature where a run is several windows); NaN where not known.
+    #[serde(default = "nan")]
+    pub sigma_in: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// One sample of a run's trace: the inertial position beside the truth.
@@ -189,6 +197,9 @@ pub struct Summary {
     pub mean_in: f64,
     pub std_in: f64,
     pub max_err_in: f64,
+    /// Share of runs with |err| ≤ 2σ (their reported `sigma_in`); NaN when no run has
+    /// a σ. A run without one counts as outside.
+    pub within_2sigma: f64,
 }
 
 impl Summary {
@@ -208,6 +219,15 @@ impl Summary {
         } else {
             runs.iter().map(|r| (r.err_in - mean).powi(2)).sum::<f64>() / n as f64
         };
+        let within = runs
+            .iter()
+            .filter(|r| r.err_in.abs() <= 2.0 * r.sigma_in)
+            .count();
+        let within_2sigma = if runs.iter().any(|r| r.sigma_in.is_finite()) {
+            within as f64 / n as f64
+        } else {
+            f64::NAN
+        };
         Self {
             scheme,
             mode,
@@ -216,6 +236,7 @@ impl Summary {
             mean_in: mean,
             std_in: var.sqrt(),
             max_err_in: max,
+            within_2sigma,
         }
     }
 }
@@ -249,7 +270,27 @@ mod tests {
             b0_g: 0.0,
             b1_g_per_s: 0.0,
             scale_factor: 1.0,
+            sigma_in: 1.0,
         }
+    }
+
+    #[test]
+    fn within_2sigma_is_the_share_inside_twice_the_reported_sigma() {
+        // σ = 1 each: errors 1, −3, 2 (the boundary counts as inside), 2.5 → 2 of 4.
+        let runs = [run(1.0), run(-3.0), run(2.0), run(2.5)];
+        assert_eq!(
+            Summary::of(1, Mode::Correct, 300.0, &runs).within_2sigma,
+            0.5
+        );
+        let unknown = RunRecord {
+            sigma_in: f64::NAN,
+            ..run(0.0)
+        };
+        assert!(
+            Summary::of(1, Mode::Correct, 300.0, &[unknown])
+                .within_2sigma
+                .is_nan()
+        );
     }
 
     #[test]

@@ -145,11 +145,20 @@ pub fn appendix_e_log(set: &SetRecord, runs: &[RunRecord]) -> String {
         let _ = write!(out, "\n ({note})");
     }
     let _ = write!(out, "\nNumber of runs = {} ", runs.len());
+    if s.within_2sigma.is_finite() {
+        // Not in the 1989 log (it had no σ): one line after it, only when the runs
+        // carry the engine's σ.
+        let _ = write!(
+            out,
+            "\nWithin 2 sigma = {} (share of runs with |err| <= 2 x reported sigma)",
+            fmt_g(s.within_2sigma, 0, 4)
+        );
+    }
     out
 }
 
 /// The set as JSON: `summary` ([`Summary`]'s fields: `scheme`, `mode`, `runs`,
-/// `rate_hz`, `mean_in`, `std_in`, `max_err_in`), `runs` (one object per
+/// `rate_hz`, `mean_in`, `std_in`, `max_err_in`, `within_2sigma`), `runs` (one object per
 /// [`RunRecord`]) and `set` (the [`SetRecord`]). Non-finite numbers become `null`.
 pub fn to_json(set: &SetRecord, runs: &[RunRecord]) -> serde_json::Value {
     let summary = Summary::of(set.scheme, set.mode, set.conditions.rate_hz, runs);
@@ -162,7 +171,7 @@ pub fn to_json(set: &SetRecord, runs: &[RunRecord]) -> serde_json::Value {
 
 /// The runs as CSV, a header row of [`RunRecord`]'s field names first (`run`,
 /// `calc_in`, `actual_in`, `err_in`, `velocity_error_in_s`, `position_error_in`,
-/// `elapsed_s`, `b0_g`, `b1_g_per_s`, `scale_factor`). Numbers in Rust's shortest
+/// `elapsed_s`, `b0_g`, `b1_g_per_s`, `scale_factor`, `sigma_in`). Numbers in Rust's shortest
 /// round-trip form; NaN as `NaN`.
 pub fn write_csv(runs: &[RunRecord], w: impl Write) -> std::io::Result<()> {
     let mut c = csv::WriterBuilder::new().has_headers(false).from_writer(w);
@@ -174,7 +183,7 @@ pub fn write_csv(runs: &[RunRecord], w: impl Write) -> std::io::Result<()> {
 }
 
 /// The CSV header (written even for a set with no runs).
-pub const CSV_HEADER: [&str; 10] = [
+pub const CSV_HEADER: [&str; 11] = [
     "run",
     "calc_in",
     "actual_in",
@@ -185,6 +194,7 @@ pub const CSV_HEADER: [&str; 10] = [
     "b0_g",
     "b1_g_per_s",
     "scale_factor",
+    "sigma_in",
 ];
 
 /// A table for the terminal: the set's conditions, one line per run, the summary.
@@ -220,13 +230,23 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
     }
     let _ = writeln!(
         out,
-        "{:>4} {:>11} {:>11} {:>11} {:>11} {:>11} {:>8} {:>11} {:>11} {:>10}",
-        "run", "calc_in", "actual_in", "err_in", "V_in_s", "P_in", "T_s", "b0_g", "b1_g_s", "scale"
+        "{:>4} {:>11} {:>11} {:>11} {:>11} {:>11} {:>8} {:>11} {:>11} {:>10} {:>10}",
+        "run",
+        "calc_in",
+        "actual_in",
+        "err_in",
+        "V_in_s",
+        "P_in",
+        "T_s",
+        "b0_g",
+        "b1_g_s",
+        "scale",
+        "sigma_in"
     );
     for r in runs {
         let _ = writeln!(
             out,
-            "{:>4} {} {} {} {} {} {} {} {} {}",
+            "{:>4} {} {} {} {} {} {} {} {} {} {}",
             r.run,
             fmt_g(r.calc_in, 11, 6),
             fmt_g(r.actual_in, 11, 6),
@@ -237,6 +257,7 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
             fmt_g(r.b0_g, 11, 4),
             fmt_g(r.b1_g_per_s, 11, 4),
             fmt_g(r.scale_factor, 10, 7),
+            fmt_g(r.sigma_in, 10, 4),
         );
     }
     let _ = writeln!(
@@ -247,6 +268,9 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
         fmt_g(s.max_err_in, 0, 4),
         s.runs
     );
+    if s.within_2sigma.is_finite() {
+        let _ = writeln!(out, "within 2σ: {} of runs", fmt_g(s.within_2sigma, 0, 4));
+    }
     out
 }
 
@@ -345,6 +369,8 @@ mod tests {
             b0_g: 1.25e-4,
             b1_g_per_s: -3e-7,
             scale_factor: 1.002,
+            // The 1989 runs had no σ.
+            sigma_in: f64::NAN,
         }
     }
 
@@ -444,7 +470,8 @@ mod tests {
                 "rate_hz",
                 "runs",
                 "scheme",
-                "std_in"
+                "std_in",
+                "within_2sigma"
             ]
         );
         assert_eq!(v["summary"]["scheme"], 6);
@@ -497,9 +524,9 @@ mod tests {
             lines,
             [
                 "run,calc_in,actual_in,err_in,velocity_error_in_s,position_error_in,\
-                 elapsed_s,b0_g,b1_g_per_s,scale_factor",
-                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002",
-                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002",
+                 elapsed_s,b0_g,b1_g_per_s,scale_factor,sigma_in",
+                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002,NaN",
+                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002,NaN",
             ]
         );
         let mut buf = Vec::new();

@@ -76,6 +76,8 @@ pub struct Window {
     /// Samples integrated since the window started.
     pub samples: u64,
     pub elapsed_s: f64,
+    /// The engine's 1-σ of `position_in` at the window's end.
+    pub position_sigma_in: f64,
 }
 
 /// One sample seen while integrating: time since the window started, the window's
@@ -114,7 +116,18 @@ pub trait Rig {
     fn cancelled(&self) -> bool {
         false
     }
+    /// A reference station: the current window's true position (the encoder's
+    /// distance since the window started) as a measurement for the engine
+    /// ([`crate::engine::EngineCommand::PositionFix`]). The default tells the engine
+    /// nothing (its σ then keeps the scale factor's prior).
+    fn fix_position(&mut self, _window_position_in: f64) -> Result<(), RigError> {
+        Ok(())
+    }
 }
+
+/// The encoder's σ as a fix: its whole counts, 1/64 000 in, over √12.
+pub const ENCODER_SIGMA_IN: f64 =
+    1.0 / crate::table::units::COUNTS_PER_INCH / 3.464_101_615_137_754_6;
 
 /// Samples in `seconds`, as integrate_and_move counts them: ⌊T/dt⌋ rounded down to
 /// whole A/B pairs.
@@ -167,6 +180,9 @@ pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
     let w = integrate_and_move(rig, n, STANDARD_MOVE, &mut |_, _, _| {})?;
     let end_p = rig.read_position_in()?;
     let dist = end_p - start_p;
+    // The encoder's distance is a fix: the engine's σ learns the scale factor from the
+    // same number the calibration computes it from.
+    rig.fix_position(dist)?;
     if !(w.position_in.is_finite() && w.position_in.abs() > 0.1 * dist.abs().max(0.1)) {
         return Err(RigError::Failed(format!(
             "calibration failed: computed {:.4} in for an encoder distance of {dist:.4} in",
@@ -216,6 +232,15 @@ struct Outcome {
     v: f64,
     p: f64,
     t: f64,
+    /// The engine's σ of `calc_in`: the windows' end σ in quadrature. Each window
+    /// starts from a Reset (position known in its own frame); their errors share
+    /// only the bias and scale-factor errors left after each ZUPT, which the
+    /// quadrature sum treats as independent.
+    sigma_in: f64,
+}
+
+fn rss(sigmas: &[f64]) -> f64 {
+    sigmas.iter().map(|s| s * s).sum::<f64>().sqrt()
 }
 
 /// One run of `scheme` (1..=6); `comp` carries the compensation from run to run.
@@ -252,6 +277,8 @@ pub fn run_once(
         period_s: 1.0 / rig.rate_hz(),
     };
     let sf_g = |c: &Compensation| c.scale_factor * G_IN_S2;
+    // Where the last window started (scheme 6 reads its second base).
+    let mut window_start_p = start_p;
 
     let out = match scheme {
         1 => {
@@ -263,6 +290,7 @@ pub fn run_once(
                 v: w.velocity_in_s,
                 p: f64::NAN,
                 t: w.elapsed_s,
+                sigma_in: w.position_sigma_in,
             }
         }
         2 | 6 => {
@@ -271,6 +299,7 @@ pub fn run_once(
             let moves = if scheme == 2 { 3 } else { 2 };
             let mut calc = 0.0;
             let mut last = Window::default();
+            let mut var = 0.0;
             for m in 0..moves {
                 if m > 0 {
                     rig.wait_samples(between)?;
@@ -280,16 +309,22 @@ pub fn run_once(
                 if m > 0 {
                     let gap = between + rig.zupt_samples() as u64;
                     tr.next_window(&last, gap, calc);
+                    if scheme == 6 {
+                        // The base the last window starts from (for its fix below).
+                        window_start_p = rig.read_position_in()?;
+                    }
                 }
                 rig.start_window(*comp, compat)?;
                 last = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
                 calc += last.position_in;
+                var += last.position_sigma_in.powi(2);
             }
             Outcome {
                 calc_in: calc,
                 v: last.velocity_in_s,
                 p: f64::NAN,
                 t: last.elapsed_s,
+                sigma_in: var.sqrt(),
             }
         }
         3..=5 => {
@@ -313,6 +348,7 @@ pub fn run_once(
                     p: f64::NAN,
                     // Defect (compat): the 3 s window stands for T.
                     t: WINDOW_S,
+                    sigma_in: rss(&[w1.position_sigma_in, w2.position_sigma_in]),
                 }
             } else {
                 // One interval from base to base: move, wait (still integrating), move.
@@ -326,12 +362,18 @@ pub fn run_once(
                     v: w.velocity_in_s,
                     p: f64::NAN,
                     t: w.elapsed_s,
+                    sigma_in: w.position_sigma_in,
                 }
             }
         }
         _ => unreachable!("checked above"),
     };
     let end_p = rig.read_position_in()?;
+    if scheme == 6 {
+        // M2's second base: the last window's distance is a fix (the σ recorded
+        // below is the one reported before it).
+        rig.fix_position(end_p - window_start_p)?;
+    }
     let actual = end_p - start_p;
     let err = out.calc_in - actual;
     let (v, t) = (out.v, out.t);
@@ -403,6 +445,7 @@ pub fn run_once(
         b0_g: comp.bias_g,
         b1_g_per_s: comp.bias_rate_g_per_s,
         scale_factor: comp.scale_factor,
+        sigma_in: out.sigma_in,
     };
     Ok((record, tr.points))
 }

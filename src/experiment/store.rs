@@ -21,7 +21,7 @@
 //!   list` beside a daemon that is running a set does not mark the live set.
 //! - **No clock.** Every time is passed in (Unix seconds).
 //!
-//! Schema (version 1): `sets` (one row per set, its conditions and life), `runs`
+//! Schema (version 2; version 1 had no `runs.sigma_in`): `sets` (one row per set, its conditions and life), `runs`
 //! (primary key `(set_id, run)`, the `calc actual err` and what the compensation saw),
 //! `traces` (one row per traced run: the samples as one BLOB of little-endian f64
 //! triples `t_s, position_in, encoder_in`, 24 bytes a sample — compact, bit-exact,
@@ -87,6 +87,8 @@ pub const MIGRATIONS: &[&str] = &[
         PRIMARY KEY (set_id, run),
         FOREIGN KEY (set_id, run) REFERENCES runs(set_id, run)
     );",
+    // Version 2: the σ the engine reported with each run (issue 11).
+    "ALTER TABLE runs ADD COLUMN sigma_in REAL;",
 ];
 
 /// The schema version this software writes.
@@ -356,8 +358,9 @@ impl Store {
         }
         tx.execute(
             "INSERT INTO runs (set_id, run, calc_in, actual_in, err_in, velocity_error_in_s,
-                               position_error_in, elapsed_s, b0_g, b1_g_per_s, scale_factor)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                               position_error_in, elapsed_s, b0_g, b1_g_per_s, scale_factor,
+                               sigma_in)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
             params![
                 set_id,
                 run.run,
@@ -370,6 +373,7 @@ impl Store {
                 run.b0_g,
                 run.b1_g_per_s,
                 run.scale_factor,
+                run.sigma_in,
             ],
         )
         .map_err(self.sq(format!("set {set_id} run {}: writing the run", run.run)))?;
@@ -452,7 +456,7 @@ impl Store {
         let mut st = conn
             .prepare(
                 "SELECT run, calc_in, actual_in, err_in, velocity_error_in_s, position_error_in,
-                        elapsed_s, b0_g, b1_g_per_s, scale_factor
+                        elapsed_s, b0_g, b1_g_per_s, scale_factor, sigma_in
                  FROM runs WHERE set_id = ?1 ORDER BY run",
             )
             .map_err(self.sq(format!("reading the runs of set {id}")))?;
@@ -474,6 +478,7 @@ impl Store {
                         b0_g: f(7)?,
                         b1_g_per_s: f(8)?,
                         scale_factor: f(9)?,
+                        sigma_in: f(10)?,
                     },
                 ))
             })
@@ -779,6 +784,7 @@ mod tests {
             b0_g: 1.5e-4 + 1e-7 * k,
             b1_g_per_s: -2.5e-6,
             scale_factor: 1.0001,
+            sigma_in: 0.0042 + 1e-5 * k,
         }
     }
 
@@ -840,7 +846,7 @@ mod tests {
         let t1 = trace_of(1, 25);
         {
             let s = Store::open(&path).unwrap();
-            assert_eq!(s.migrations_applied(), 1);
+            assert_eq!(s.migrations_applied(), MIGRATIONS.len() as u32);
             id1 = s
                 .begin_set(
                     &new_set(5, Mode::Compat1989, Some(u64::MAX - 6), Source::Virtual),
@@ -970,14 +976,15 @@ mod tests {
                 "elapsed_s",
                 "b0_g",
                 "b1_g_per_s",
-                "scale_factor"
+                "scale_factor",
+                "sigma_in"
             ]
         );
         assert_eq!(cols("traces"), ["set_id", "run", "points"]);
         let v: i64 = c
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 1);
+        assert_eq!(v, 2);
         let mode: String = c
             .query_row("PRAGMA journal_mode", [], |r| r.get(0))
             .unwrap();
@@ -985,7 +992,39 @@ mod tests {
     }
 
     #[test]
-    fn a_v1_database_is_not_migrated_again() {
+    fn a_v1_database_is_migrated_and_its_runs_read_back_without_a_sigma() {
+        // A database as version 1 wrote it: the first migration only, one set, one run.
+        let dir = tempfile::tempdir().unwrap();
+        let path = db_in(&dir);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        {
+            let c = Connection::open(&path).unwrap();
+            c.execute_batch(MIGRATIONS[0]).unwrap();
+            c.execute_batch("PRAGMA user_version = 1").unwrap();
+            c.execute(
+                "INSERT INTO sets (scheme, mode, runs_asked, method, das_profile, source,
+                                   software_version, started_unix_s, status)
+                 VALUES (2, 'correct', 1, 'trapezoidal', 'ad1170', 'virtual', 'x', 10.0,
+                         'completed')",
+                [],
+            )
+            .unwrap();
+            c.execute(
+                "INSERT INTO runs (set_id, run, calc_in, actual_in, err_in) VALUES (1, 1, 3.6, 3.58, 0.02)",
+                [],
+            )
+            .unwrap();
+        }
+        let s = Store::open(&path).unwrap();
+        assert_eq!(s.migrations_applied(), 1);
+        let (_, runs) = s.get_set(1).unwrap();
+        assert_eq!(runs.len(), 1);
+        assert_eq!(runs[0].err_in, 0.02);
+        assert!(runs[0].sigma_in.is_nan(), "a v1 run has no σ");
+    }
+
+    #[test]
+    fn a_current_database_is_not_migrated_again() {
         let dir = tempfile::tempdir().unwrap();
         let path = db_in(&dir);
         drop(Store::open(&path).unwrap());
@@ -1022,7 +1061,7 @@ mod tests {
         let v: i64 = c
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 1);
+        assert_eq!(v, SCHEMA_VERSION);
     }
 
     #[test]
@@ -1032,15 +1071,15 @@ mod tests {
         drop(Store::open(&path).unwrap());
         Connection::open(&path)
             .unwrap()
-            .execute_batch("PRAGMA user_version = 2")
+            .execute_batch("PRAGMA user_version = 3")
             .unwrap();
         let e = Store::open(&path).unwrap_err();
         assert!(
             matches!(
                 e,
                 StoreError::FutureSchema {
-                    found: 2,
-                    known: 1,
+                    found: 3,
+                    known: 2,
                     ..
                 }
             ),
@@ -1048,12 +1087,12 @@ mod tests {
         );
         let msg = e.to_string();
         assert!(msg.contains(&path.display().to_string()), "{msg}");
-        assert!(msg.contains("schema version 2"), "{msg}");
+        assert!(msg.contains("schema version 3"), "{msg}");
         let v: i64 = Connection::open(&path)
             .unwrap()
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 2);
+        assert_eq!(v, 3);
     }
 
     #[test]

@@ -18,6 +18,7 @@ pub fn run_to_pb(r: &RunRecord) -> pb::ExperimentRun {
         b0_g: r.b0_g,
         b1_g_per_s: r.b1_g_per_s,
         scale_factor: r.scale_factor,
+        sigma_in: r.sigma_in,
     }
 }
 
@@ -33,6 +34,7 @@ pub fn run_from_pb(r: &pb::ExperimentRun) -> RunRecord {
         b0_g: r.b0_g,
         b1_g_per_s: r.b1_g_per_s,
         scale_factor: r.scale_factor,
+        sigma_in: r.sigma_in,
     }
 }
 
@@ -45,6 +47,7 @@ pub fn summary_to_pb(s: &Summary) -> pb::ExperimentSummary {
         mean_in: s.mean_in,
         std_in: s.std_in,
         max_err_in: s.max_err_in,
+        within_2sigma: s.within_2sigma,
     }
 }
 
