@@ -572,3 +572,68 @@ fn a_window_after_the_runs_scal_integrates_the_whole_move() {
         assert!(r.err_in.abs() < 0.01, "run {}: err = {}", r.run, r.err_in);
     }
 }
+
+/// 50 virtual runs of scheme 6 under each causal estimator: every run carries the σ
+/// the engine reported, and the summary's `within_2sigma` is the share of runs with
+/// |err| ≤ 2σ recomputed here from the rows. The share itself is reported, not
+/// asserted to a band: with the random-walk bias model and the windows in
+/// quadrature it is not yet in 90–98 % for every scheme (README, *Honest
+/// uncertainty*), and no factor is tuned to make it so.
+#[test]
+fn kalman_and_formula_sets_report_sigma_and_the_share_within_2_sigma() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    for est in ["formula", "kalman"] {
+        let v = json_of(&[
+            "experiment",
+            "run",
+            "--virtual",
+            "--scheme",
+            "6",
+            "--runs",
+            "50",
+            "--seed",
+            "3",
+            "--estimator",
+            est,
+            "--db",
+            &db,
+        ]);
+        let runs = v["runs"].as_array().unwrap();
+        assert_eq!(runs.len(), 50);
+        let mut inside = 0;
+        for r in runs {
+            let sigma = r["sigma_in"].as_f64().unwrap();
+            // Two 3 s windows after ZUPTs: at least the white floor's
+            // √(2·q_a·T³/3) = 1.18e-3·3·√2 = 5.0 mil, and far under the move.
+            assert!(sigma > 0.005 && sigma < 0.5, "{est}: σ = {sigma}");
+            if r["err_in"].as_f64().unwrap().abs() <= 2.0 * sigma {
+                inside += 1;
+            }
+        }
+        let share = v["summary"]["within_2sigma"].as_f64().unwrap();
+        assert_eq!(share, f64::from(inside) / 50.0, "{est}");
+    }
+    // Refused without --virtual (the daemon uses its own [engine] estimator), and an
+    // estimator that does not exist is named.
+    let out = iarctl(&[
+        "experiment",
+        "run",
+        "--scheme",
+        "1",
+        "--estimator",
+        "kalman",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = iarctl(&[
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "1",
+        "--estimator",
+        "magic",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--estimator"));
+}

@@ -54,6 +54,10 @@ pub struct RunArgs {
     /// Draw the set's error histogram to FILE (.svg or .png).
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
+    /// The virtual lab's estimator: formula (the report's compensation) or kalman
+    /// (the daemon uses its `[engine] estimator`).
+    #[arg(long, default_value = "formula", value_parser = ["formula", "kalman"], requires = "virtual_lab")]
+    estimator: String,
     /// The run store for --virtual (default: the user's state directory).
     #[arg(long, value_name = "FILE")]
     db: Option<PathBuf>,
@@ -126,11 +130,18 @@ fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
     })?;
     let db = a.db.clone().unwrap_or_else(default_db);
     let store = Store::open(&db).with_context(|| format!("opening {}", db.display()))?;
+    let estimator =
+        iar::engine::Estimator::from_name(&a.estimator).expect("clap checked the estimator");
+    let d = VirtualLabConfig::default();
     let cfg = VirtualLabConfig {
         das: profile,
         seed: a.seed,
         rate_hz: rate,
-        ..VirtualLabConfig::default()
+        engine: iar::engine::EngineConfig {
+            estimator,
+            ..d.engine
+        },
+        ..d
     };
     let lab = VirtualLab::new(&cfg).map_err(|e| anyhow::anyhow!("virtual lab: {e}"))?;
     let info = lab.das_info().clone();
