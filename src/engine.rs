@@ -625,7 +625,7 @@ impl Engine {
     }
 
     /// Position and velocity from the filter (Kalman only).
-    fn from_filter(&mut self) {
+    fn take_filter_state(&mut self) {
         self.position_in = self.kf.position_in();
         self.velocity_in_s = self.kf.velocity_in_s();
     }
@@ -686,7 +686,7 @@ impl Engine {
             EngineCommand::SetPosition { id, position_in } => {
                 if self.is_kalman() {
                     self.kf.update_position(position_in, None);
-                    self.from_filter();
+                    self.take_filter_state();
                 } else {
                     self.kf.assign(kalman::P, position_in);
                     self.position_in = position_in;
@@ -703,7 +703,7 @@ impl Engine {
                 let sigma = (sigma_in.is_finite() && sigma_in >= 0.0).then_some(sigma_in);
                 self.kf.update_position(position_in, sigma);
                 if self.is_kalman() {
-                    self.from_filter();
+                    self.take_filter_state();
                 } else {
                     self.position_in = position_in;
                 }
@@ -798,7 +798,7 @@ impl Engine {
         let (b, c) = self.kf.take_bias();
         self.last_bias_g += b / k;
         self.comp.bias_rate_g_per_s += c / k;
-        self.from_filter();
+        self.take_filter_state();
         self.zupt = None;
         self.new_interval(self.velocity_in_s);
         self.last_zupt_end_s = t;
@@ -854,7 +854,7 @@ impl Engine {
             self.kf.predict(a_m);
             self.kf.update_zero_velocity();
             if self.is_kalman() {
-                self.from_filter();
+                self.take_filter_state();
                 accel_in_s2 = a_m;
             } else {
                 self.velocity_in_s = 0.0;
@@ -916,7 +916,7 @@ impl Engine {
             self.last_accel_in_s2 = accel_in_s2;
             self.kf.predict(accel_in_s2);
             if self.is_kalman() {
-                self.from_filter();
+                self.take_filter_state();
             } else {
                 let k = self.integ.step(accel_in_s2);
                 self.velocity_in_s = k.velocity;
