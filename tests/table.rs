@@ -476,3 +476,48 @@ fn a_stray_address_byte_or_a_controller_reset_costs_one_retry_not_the_link() {
     assert!(!s.has(Status::HOMED) && s.has(Status::ADDRESSED), "{s:?}");
     assert_eq!(t.stats().resyncs.load(Relaxed), 1);
 }
+
+#[test]
+fn the_trajectory_board_holds_the_motion_published_ahead_exactly() {
+    use iar::table::server::{Lookup, PREDICT_AHEAD_INTERRUPTS, TrajectoryBoard};
+    let board = Arc::new(TrajectoryBoard::default());
+    let (a, b) = pipe();
+    let epoch = Instant::now();
+    let sim = server::spawn_with(b, SimOptions::default(), epoch, Some(board.clone()), None);
+    let mut t = Table::new(a, DriverConfig::default());
+    t.send(&[Command::Address(AXIS_ADDRESS)]).unwrap();
+    t.wait_until_ready(WAIT).unwrap();
+    // Ahead: an interrupt ≈100 ms in the future is already on the board.
+    let now_k = (epoch.elapsed().as_secs_f64() / SERVO_INTERRUPT_S) as u64;
+    assert!(matches!(
+        board.read(now_k + PREDICT_AHEAD_INTERRUPTS / 2),
+        Lookup::Found(_)
+    ));
+    t.contour(parse_contour(STANDARD_MOVE).unwrap()).unwrap();
+    t.wait_until_ready(WAIT).unwrap();
+    let end_k = sim.with_controller(|c| c.interrupts());
+    // The move (927 interrupts) lies within the board's last second: integrate what
+    // the board says the table did, interrupt by interrupt (constant acceleration in
+    // each: displacement (v_end − a·dt/2)·dt).
+    let (mut x_in, mut v_max, mut moved) = (0.0, 0.0f64, 0u32);
+    for k in end_k.saturating_sub(1500)..end_k {
+        let Lookup::Found(p) = board.read(k) else {
+            panic!("interrupt {k} missing")
+        };
+        x_in += (p.velocity_in_s - p.accel_in_s2 * SERVO_INTERRUPT_S / 2.0) * SERVO_INTERRUPT_S;
+        v_max = v_max.max(p.velocity_in_s.abs());
+        moved += (p.velocity_in_s != 0.0) as u32;
+    }
+    // The frames' distance by hand: 208·719·(0x1881D/65536) counts = 229 067.68 counts.
+    let want_in = 208.0 * 719.0 * (0x1881D as f64 / 65536.0) / COUNTS_PER_INCH;
+    assert!((x_in - want_in).abs() < 1e-6, "{x_in} vs {want_in}");
+    assert!((v_max - 9.996).abs() < 1e-3, "{v_max}");
+    assert_eq!(
+        moved,
+        927 - 1,
+        "interrupts with motion (the last ends at rest)"
+    );
+    // An interrupt more than the board's length behind is reported gone, not waited for.
+    std::thread::sleep(Duration::from_millis(1200));
+    assert_eq!(board.read(1), Lookup::Gone);
+}

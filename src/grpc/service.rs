@@ -562,7 +562,7 @@ impl pb::system_service_server::SystemService for Api {
         let underruns = c.trajectory_underruns();
         if underruns > 0 {
             faults.push(format!(
-                "simulated table trajectory late {underruns} times (held)"
+                "simulated table trajectory not yet published {underruns} times (waited)"
             ));
         }
         if !c.link_up() {

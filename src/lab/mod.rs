@@ -2,9 +2,12 @@
 //! talks to it with its real serial driver) and a simulated DAS — the emulated AD1170
 //! card or the modern profile — whose accelerometer reads the table's true motion.
 //!
-//! Clocks: the table's servo and the DAS share one epoch. The table publishes every
-//! interrupt's acceleration through a wait-free ring; the DAS runs `delay` behind the
-//! wall clock so the motion it integrates has always been published.
+//! Clocks: the table's servo and the DAS share one epoch. The table's serving loop
+//! publishes every interrupt's acceleration ≈127 ms ahead of the servo on a
+//! `TrajectoryBoard` (seqlock slots; exact, since the controller's future is fixed by
+//! its state until it receives bytes, and it is re-predicted when it does); the DAS
+//! runs `delay` (5 ms) behind the wall clock, so the sampling thread's read finds the
+//! motion published without waiting on the serving thread.
 
 use crate::das::Das;
 use crate::das::ad1170::card::{CardConfig, Clock, EmulatedCard};
@@ -13,7 +16,7 @@ use crate::das::modern::{self, ModernDas};
 use crate::sensor::Qa2000Params;
 use crate::sensor::analog::AnalogParams;
 use crate::sensor::motion::MotionSource;
-use crate::table::server::{self, SimHandle, SimOptions, TrajectoryPoint};
+use crate::table::server::{self, Lookup, SimHandle, SimOptions, TrajectoryBoard, TrajectoryPoint};
 use crate::table::sim::SimConfig;
 use crate::table::units::SERVO_INTERRUPT_S;
 use std::sync::Arc;
@@ -24,27 +27,30 @@ pub mod faults;
 pub mod virtual_lab;
 
 /// The table's acceleration as the accelerometer feels it, from the published
-/// trajectory (a wait-free ring). Reading an instant the table has not published yet
-/// waits for it: the DAS read that needs it is allowed to block.
+/// trajectory (`TrajectoryBoard`: the serving loop publishes each interrupt ≈127 ms
+/// ahead of the servo, exactly, so the read finds it without waiting unless the
+/// serving thread was starved for longer than that plus the DAS's delay). An instant
+/// not yet published is waited for (bounded) and counted.
 ///
 /// As in the virtual lab (`virtual_lab::ControllerMotion`), the value returned is the
 /// mean acceleration since the previous query (Δv/Δt from the servo's exact
 /// piecewise-linear velocity), so the analog model's interpolation does not misplace
 /// the servo's acceleration jumps.
 pub struct TableMotion {
-    rx: rtrb::Consumer<TrajectoryPoint>,
+    board: Arc<TrajectoryBoard>,
     current: TrajectoryPoint,
     last: Option<(f64, f64)>,
-    /// Times a requested instant was not yet published (the last value was held).
+    /// Times a requested instant was not yet published (and had to be waited for, or
+    /// after 100 ms held).
     underruns: Arc<AtomicU64>,
     /// Injected DAS stalls and saturation.
     faults: Option<Arc<faults::LabFaults>>,
 }
 
 impl TableMotion {
-    pub fn new(rx: rtrb::Consumer<TrajectoryPoint>, underruns: Arc<AtomicU64>) -> Self {
+    pub fn new(board: Arc<TrajectoryBoard>, underruns: Arc<AtomicU64>) -> Self {
         Self {
-            rx,
+            board,
             current: TrajectoryPoint::default(),
             last: None,
             underruns,
@@ -61,25 +67,33 @@ impl TableMotion {
 impl MotionSource for TableMotion {
     fn accel_in_s2(&mut self, t_s: f64) -> f64 {
         let k = (t_s / SERVO_INTERRUPT_S).floor().max(0.0) as u64;
-        let mut waited = 0u32;
-        while self.current.interrupt < k {
-            match self.rx.peek() {
-                Ok(p) if p.interrupt <= k => {
-                    self.current = *p;
-                    let _ = self.rx.pop();
-                }
-                Ok(_) => break,
-                Err(_) => {
-                    // Not published yet (the table's thread is behind): the physical
-                    // motion exists, so wait for it — up to 100 ms, then hold the last
-                    // value and count the underrun.
-                    if waited >= 2000 {
+        if self.current.interrupt != k || k == 0 {
+            let mut waited = 0u32;
+            loop {
+                match self.board.read(k) {
+                    Lookup::Found(p) => {
+                        self.current = p;
+                        break;
+                    }
+                    // Overwritten: this read is more than the board's second behind
+                    // (the DAS stalled); the motion of that instant is lost — hold.
+                    Lookup::Gone => {
                         self.underruns.fetch_add(1, Ordering::Relaxed);
                         break;
                     }
-                    waited += 1;
-                    std::thread::sleep(std::time::Duration::from_micros(50));
+                    Lookup::NotYet => {}
                 }
+                // Not published yet (the serving thread is far behind): the physical
+                // motion exists, so wait for it — up to 100 ms, then hold the last
+                // value. Either way it is counted.
+                if waited == 0 {
+                    self.underruns.fetch_add(1, Ordering::Relaxed);
+                }
+                if waited >= 2000 {
+                    break;
+                }
+                waited += 1;
+                std::thread::sleep(std::time::Duration::from_micros(50));
             }
         }
         let c = self.current;
@@ -113,14 +127,12 @@ pub struct LabConfig {
     pub gain_v_per_a: f64,
     pub sensor: Qa2000Params,
     pub table: SimConfig,
-    /// How far the DAS runs behind the wall clock: the slack the table simulator's
-    /// thread (normal priority) has to publish its trajectory before the sampling
-    /// thread's read must wait for it. 10 ms lost 36 samples in 23 s idle on this
-    /// 2-core VM (the read waited past the converters' 1 ms window); 40 ms lost 4.
-    /// The cost: the simulated accelerometer reads the table 40 ms late, so while the
-    /// table moves at 10 in/s a sample's estimate trails the encoder polled beside it
-    /// by ≈0.4 in (none at rest). Publishing the trajectory ahead removes the wait
-    /// (issue 8).
+    /// How far the DAS runs behind the wall clock. With the trajectory published
+    /// [`server::PREDICT_AHEAD_INTERRUPTS`] ahead (exactly), the read finds its instant
+    /// even when the serving thread is a little late; 5 ms is kept as margin for the
+    /// serving loop's 1 ms turn. (Before the board, the DAS ran 40 ms behind and still
+    /// waited on a starved table thread from the sampling thread; the estimate then
+    /// trailed the encoder by ≈0.4 in at 10 in/s.)
     pub delay: Duration,
 }
 
@@ -134,7 +146,7 @@ impl Default for LabConfig {
             gain_v_per_a: 4000.0,
             sensor: Qa2000Params::default(),
             table: SimConfig::default(),
-            delay: Duration::from_millis(40),
+            delay: Duration::from_millis(5),
         }
     }
 }
@@ -159,8 +171,7 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
         serialport::TTYPort::pair().map_err(|e| format!("opening a pseudo-terminal: {e}"))?;
     let table_path =
         serialport::SerialPort::name(&slave).ok_or("the pseudo-terminal has no name")?;
-    // 2 s of interrupts of slack between the table and the DAS.
-    let (tx, rx) = rtrb::RingBuffer::new(4096);
+    let board = Arc::new(TrajectoryBoard::default());
     let lab_faults = Arc::new(faults::LabFaults::new(epoch));
     let table = server::spawn_with(
         master,
@@ -169,11 +180,12 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
             char_timing: cfg.char_timing,
         },
         epoch,
-        Some(tx),
+        Some(board.clone()),
         Some(lab_faults.line.clone()),
     );
     let underruns = Arc::new(AtomicU64::new(0));
-    let motion = Box::new(TableMotion::new(rx, underruns.clone()).with_faults(lab_faults.clone()));
+    let motion =
+        Box::new(TableMotion::new(board, underruns.clone()).with_faults(lab_faults.clone()));
     let (das, analog) = simulated_das(
         cfg.das,
         cfg.seed,

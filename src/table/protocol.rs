@@ -540,7 +540,7 @@ fn parse_contour(buf: &[u8], at_eof: bool) -> Parsed {
 }
 
 /// Incremental command decoder (the controller's receiving side).
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone)]
 pub struct CommandDecoder {
     buf: Vec<u8>,
 }

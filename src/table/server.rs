@@ -7,7 +7,7 @@ use super::sim::{Controller, SimConfig, TrueState};
 use super::transport::Transport;
 use super::units::{CHAR_TIME_S, SERVO_INTERRUPT_S};
 use std::io;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -76,6 +76,114 @@ pub struct TrajectoryPoint {
     pub velocity_in_s: f64,
 }
 
+/// Interrupts the serving loop publishes ahead of the servo (≈127 ms): the simulated
+/// accelerometer, reading the table from the real-time sampling thread, finds its
+/// instant already published unless the serving thread has been starved for longer
+/// than this plus the DAS's delay.
+pub const PREDICT_AHEAD_INTERRUPTS: u64 = 256;
+
+/// Slots on the board: ≈1.02 s of interrupts.
+pub const BOARD_SLOTS: usize = 2048;
+
+#[derive(Debug)]
+struct Slot {
+    seq: AtomicU64,
+    interrupt: AtomicU64,
+    accel_bits: AtomicU64,
+    velocity_bits: AtomicU64,
+}
+
+/// The table's trajectory by interrupt, published ahead of time: one writer (the
+/// serving loop), readers that never wait or lock (a seqlock per slot). A slot holds
+/// the latest prediction for its interrupt; a prediction is exact, because the
+/// controller's future is determined by its state until it receives bytes, and the
+/// serving loop re-predicts from the real controller whenever it does (the real one
+/// is always stepped through the elapsed interrupts *before* it acts on new bytes).
+#[derive(Debug)]
+pub struct TrajectoryBoard {
+    slots: Box<[Slot]>,
+}
+
+impl Default for TrajectoryBoard {
+    fn default() -> Self {
+        Self {
+            slots: (0..BOARD_SLOTS)
+                .map(|_| Slot {
+                    seq: AtomicU64::new(0),
+                    interrupt: AtomicU64::new(u64::MAX),
+                    accel_bits: AtomicU64::new(0),
+                    velocity_bits: AtomicU64::new(0),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl TrajectoryBoard {
+    /// Single writer.
+    pub fn publish(&self, p: TrajectoryPoint) {
+        let slot = &self.slots[(p.interrupt % BOARD_SLOTS as u64) as usize];
+        let s = slot.seq.load(Ordering::Relaxed);
+        slot.seq.store(s.wrapping_add(1), Ordering::Relaxed);
+        std::sync::atomic::fence(Ordering::Release);
+        slot.interrupt.store(p.interrupt, Ordering::Relaxed);
+        slot.accel_bits
+            .store(p.accel_in_s2.to_bits(), Ordering::Relaxed);
+        slot.velocity_bits
+            .store(p.velocity_in_s.to_bits(), Ordering::Relaxed);
+        slot.seq.store(s.wrapping_add(2), Ordering::Release);
+    }
+
+    /// The published point for `interrupt`: found, not yet published, or gone (its
+    /// slot already holds a later interrupt: the reader is more than
+    /// [`BOARD_SLOTS`] interrupts behind). Wait-free for the reader except for a retry
+    /// while the writer is inside the same slot.
+    pub fn read(&self, interrupt: u64) -> Lookup {
+        let slot = &self.slots[(interrupt % BOARD_SLOTS as u64) as usize];
+        loop {
+            let s1 = slot.seq.load(Ordering::Acquire);
+            if s1 % 2 == 1 {
+                std::hint::spin_loop();
+                continue;
+            }
+            let k = slot.interrupt.load(Ordering::Relaxed);
+            let a = slot.accel_bits.load(Ordering::Relaxed);
+            let v = slot.velocity_bits.load(Ordering::Relaxed);
+            std::sync::atomic::fence(Ordering::Acquire);
+            if slot.seq.load(Ordering::Relaxed) != s1 {
+                continue;
+            }
+            return match k {
+                k if k == interrupt => Lookup::Found(TrajectoryPoint {
+                    interrupt: k,
+                    accel_in_s2: f64::from_bits(a),
+                    velocity_in_s: f64::from_bits(v),
+                }),
+                u64::MAX => Lookup::NotYet,
+                k if k < interrupt => Lookup::NotYet,
+                _ => Lookup::Gone,
+            };
+        }
+    }
+}
+
+/// What [`TrajectoryBoard::read`] found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Lookup {
+    Found(TrajectoryPoint),
+    NotYet,
+    Gone,
+}
+
+fn point_of(c: &Controller) -> TrajectoryPoint {
+    let st = c.true_state();
+    TrajectoryPoint {
+        interrupt: c.interrupts() - 1,
+        accel_in_s2: st.accel_in_s2,
+        velocity_in_s: st.velocity_in_s,
+    }
+}
+
 /// Faults the serving loop injects on request (the simulated lab's drills): set by
 /// any thread, acted on by the serving loop at its next turn.
 #[derive(Debug, Default)]
@@ -126,7 +234,7 @@ pub fn spawn_with<T: Transport + 'static>(
     transport: T,
     options: SimOptions,
     epoch: Instant,
-    trajectory: Option<rtrb::Producer<TrajectoryPoint>>,
+    trajectory: Option<Arc<TrajectoryBoard>>,
     faults: Option<Arc<LineFaults>>,
 ) -> SimHandle {
     let controller = Arc::new(Mutex::new(Controller::new(options.config.clone())));
@@ -179,13 +287,16 @@ pub fn serve_with<T: Transport>(
     char_timing: bool,
     stop: &AtomicBool,
     start: Instant,
-    mut trajectory: Option<rtrb::Producer<TrajectoryPoint>>,
+    trajectory: Option<Arc<TrajectoryBoard>>,
     faults: Option<&LineFaults>,
 ) -> io::Result<()> {
     let mut link = LinkTiming::new(if char_timing { CHAR_TIME_S } else { 0.0 });
     let mut buf = [0u8; 256];
     let idle = Duration::from_millis(1);
     let mut timeout_set = None;
+    // The copy run ahead for the board, and whether it must be re-made from the real
+    // controller (after bytes, an injected fault, or at the start).
+    let mut predictor: Option<Controller> = None;
     while !stop.load(Ordering::Relaxed) {
         // Wait for input, or until the next character completes on the line.
         let now = start.elapsed().as_secs_f64();
@@ -231,6 +342,20 @@ pub fn serve_with<T: Transport>(
         link.send_in(now, if silent { &[] } else { incoming });
         let out = {
             let mut c = lock(controller);
+            // Catch the servo up to now before acting on what arrived (bytes and
+            // injected faults alike), so what was predicted for the elapsed
+            // interrupts is what happened.
+            let due = (now / SERVO_INTERRUPT_S) as u64;
+            while c.interrupts() < due {
+                c.step();
+                // Past the prediction's reach (the loop was starved): publish as it goes.
+                if let Some(board) = &trajectory {
+                    let ahead = predictor.as_ref().map_or(0, |p| p.interrupts());
+                    if c.interrupts() > ahead {
+                        board.publish(point_of(&c));
+                    }
+                }
+            }
             if reset {
                 c.reset_cpu();
             }
@@ -241,23 +366,24 @@ pub fn serve_with<T: Transport>(
             if let Some(positive) = limit {
                 c.trip_limit(positive);
             }
-            // Catch the servo up to now before acting on what arrived.
-            let due = (now / SERVO_INTERRUPT_S) as u64;
-            while c.interrupts() < due {
-                c.step();
-                if let Some(tx) = trajectory.as_mut() {
-                    let st = c.true_state();
-                    let p = TrajectoryPoint {
-                        interrupt: c.interrupts() - 1,
-                        accel_in_s2: st.accel_in_s2,
-                        velocity_in_s: st.velocity_in_s,
-                    };
-                    let _ = tx.push(p);
-                }
-            }
+            let mut changed = reset || limit.is_some() || !noise.is_empty();
             let received = link.received(now);
             if !received.is_empty() {
                 c.receive(&received);
+                changed = true;
+            }
+            if let Some(board) = &trajectory {
+                if changed || predictor.is_none() {
+                    predictor = Some(c.clone());
+                }
+                if let Some(p) = predictor.as_mut() {
+                    while p.interrupts() < c.interrupts() + PREDICT_AHEAD_INTERRUPTS {
+                        p.step();
+                        board.publish(point_of(p));
+                    }
+                    // Replies the copy would send are not the line's.
+                    let _ = p.take_output();
+                }
             }
             let out = c.take_output();
             if silent { Vec::new() } else { out }

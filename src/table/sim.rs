@@ -87,8 +87,9 @@ enum Mode {
     Contour,
 }
 
-/// The simulated controller.
-#[derive(Debug)]
+/// The simulated controller. `Clone` so the serving loop can run a copy ahead of
+/// time: the future of a controller that receives nothing is determined by its state.
+#[derive(Debug, Clone)]
 pub struct Controller {
     cfg: SimConfig,
     interrupt: u64,

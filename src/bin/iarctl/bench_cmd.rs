@@ -168,6 +168,16 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
         return Err(other(e.message));
     }
     let base = cyclictest(Duration::from_secs_f64(1.0 / actual), seconds, &rt);
+    // A wake-up later than the AD1170 pair's read window (the conversion result is
+    // overwritten ≈1 ms after DATA RDY) loses a sample whatever the software does.
+    // Woken L late, the loop misses ⌊(L − window)/period⌋ + 1 samples.
+    let period_us = 1e6 / actual;
+    let past_window = base.iter().filter(|l| **l > 1000.0).count();
+    let unavoidable: u64 = base
+        .iter()
+        .filter(|l| **l > 1000.0)
+        .map(|l| ((l - 1000.0) / period_us).floor() as u64 + 1)
+        .sum();
     let (b50, b99, b999, bmax) = percentiles(base);
     let name = match das {
         DasProfile::Ad1170 => "emulated AD1170 pair",
@@ -187,9 +197,13 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
         shared.lost_samples.load(Ordering::Relaxed),
         shared.late_wakeups.load(Ordering::Relaxed),
     );
+    println!(
+        "  simulated table trajectory not yet published when read: {} times",
+        lab.underruns.load(Ordering::Relaxed)
+    );
     println!("cyclictest-style baseline, same period and priority, same run:");
     println!(
-        "  wake-up lateness p50 {b50:.0} µs, p99 {b99:.0} µs, p99.9 {b999:.0} µs, max {bmax:.0} µs"
+        "  wake-up lateness p50 {b50:.0} µs, p99 {b99:.0} µs, p99.9 {b999:.0} µs, max {bmax:.0} µs; later than 1 ms: {past_window} (at this period a reader woken that late loses {unavoidable} samples: the AD1170's floor)"
     );
     drop(lab);
     Ok(())
