@@ -47,6 +47,9 @@ fn start(extra_toml: &str, state: Option<tempfile::TempDir>) -> Daemon {
             addr_tx.send(listener.local_addr().unwrap()).unwrap();
             iar::daemon::run(cfg, listener, s).await
         });
+        // The runtime's tasks hold the core, and the core the state directory's lock:
+        // stopped means released.
+        drop(rt);
         let _ = done_tx.send(r.map_err(|e| format!("{e:#}")));
     });
     let addr = addr_rx.recv_timeout(Duration::from_secs(10)).unwrap();

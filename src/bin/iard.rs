@@ -2,7 +2,8 @@
 //! logging and signals, binds, and runs `iar::daemon::run`.
 
 use clap::Parser;
-use iar::daemon::config::RawConfig;
+use iar::daemon::config::{ConfigError, RawConfig};
+use iar::daemon::state::StateError;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use tokio_util::sync::CancellationToken;
@@ -107,7 +108,13 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            // What the operator gave (the state directory, the state file): usage, 2.
+            if e.downcast_ref::<StateError>().is_some() || e.downcast_ref::<ConfigError>().is_some()
+            {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

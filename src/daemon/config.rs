@@ -15,6 +15,7 @@ pub struct RawConfig {
     pub insecure: bool,
     pub tokens: Vec<String>,
     pub state_dir: Option<PathBuf>,
+    pub tls: Option<RawTls>,
     pub lab: RawLab,
     pub hardware: Option<RawHardware>,
     pub das: RawDas,
@@ -22,6 +23,16 @@ pub struct RawConfig {
     pub table: RawTable,
     pub rt: RtConfig,
     pub stream: RawStream,
+}
+
+/// `[tls]`: PEM files. With `client_ca`, clients must present a certificate it signed
+/// (mutual TLS).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTls {
+    pub cert: PathBuf,
+    pub key: PathBuf,
+    pub client_ca: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -46,6 +57,7 @@ impl Default for RawConfig {
             insecure: false,
             tokens: Vec::new(),
             state_dir: None,
+            tls: None,
             lab: RawLab::default(),
             hardware: None,
             das: RawDas::default(),
@@ -161,6 +173,63 @@ fn err(key: &str, message: impl Into<String>) -> ConfigError {
     }
 }
 
+/// Error messages quote at most this much of a bad value.
+const QUOTE_CHARS: usize = 80;
+
+fn short(text: &str) -> String {
+    match text.char_indices().nth(QUOTE_CHARS) {
+        Some((i, _)) => format!("{}…", &text[..i]),
+        None => text.to_string(),
+    }
+}
+
+// The numeric keys' ranges (inclusive), checked by `validate` and documented in
+// deploy/iard.toml. `das.rate_hz` is the chosen profile's (`check_rate`).
+
+/// `table.poll_hz`: below 0.1 Hz the encoder attached to samples is older than 10 s;
+/// 9600-baud 7E2 allows at most ~109 position queries a second.
+pub const POLL_HZ: (f64, f64) = (0.1, 100.0);
+/// `table.move_timeout_s`: the longest move (the full 11.75 in at the slowest jog) is
+/// well inside an hour; 1e20 s overflowed the deadline's `Instant`.
+pub const MOVE_TIMEOUT_S: (f64, f64) = (0.5, 3600.0);
+/// `engine.zupt_samples`: the same bound a ZUPT request has.
+pub const ZUPT_SAMPLES: (u32, u32) = (1, 1_000_000);
+/// `rt.priority`: SCHED_FIFO's 1–99, 0 for none.
+pub const RT_PRIORITY: (i32, i32) = (0, 99);
+/// `stream.buffer_samples`.
+pub const BUFFER_SAMPLES: (usize, usize) = (16, 1_000_000);
+/// `hardware.card_base`: the card decodes 16 ports in the ISA I/O space (10 bits)
+/// above the mainboard's 0x000–0x0FF, on a 16-port boundary.
+pub const CARD_BASE: (u16, u16) = (0x100, 0x3F0);
+
+fn float_in(key: &str, v: f64, (lo, hi): (f64, f64), unit: &str) -> Result<f64, ConfigError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(err(key, format!("{v}: must be {lo} to {hi}{unit}")))
+    }
+}
+
+fn int_in<T: PartialOrd + std::fmt::Display + Copy>(
+    key: &str,
+    v: T,
+    (lo, hi): (T, T),
+) -> Result<T, ConfigError> {
+    if lo <= v && v <= hi {
+        Ok(v)
+    } else {
+        Err(err(key, format!("{v}: must be {lo} to {hi}")))
+    }
+}
+
+/// CPUs the kernel was configured with: `rt.cpu` must name one of them (a CPU beyond
+/// `CPU_SETSIZE` aborted the daemon in `CPU_SET`).
+fn cpus_configured() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) };
+    (n.max(1) as usize).min(libc::CPU_SETSIZE as usize)
+}
+
 /// The validated configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
@@ -168,6 +237,7 @@ pub struct Config {
     pub insecure: bool,
     pub tokens: Vec<String>,
     pub state_dir: PathBuf,
+    pub tls: Option<super::tls::TlsFiles>,
     pub seed: u64,
     pub char_timing: bool,
     pub hardware: Option<RawHardware>,
@@ -186,21 +256,38 @@ pub struct Config {
 }
 
 impl RawConfig {
-    /// Parses TOML; unknown keys and bad types are refused with the key named.
+    /// Parses TOML; unknown keys and bad types are refused with the full dotted key
+    /// named (`das.rate_hz`), syntax errors with their line.
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|e| {
-            let msg = e.message().to_string();
-            // toml names the key in unknown-field messages; keep its span for the rest.
-            let key = msg
+        let line_of = |e: &toml::de::Error| {
+            e.span().map_or_else(
+                || "config".to_string(),
+                |s| {
+                    let line = text.as_bytes()[..s.start.min(text.len())]
+                        .iter()
+                        .filter(|&&b| b == b'\n')
+                        .count();
+                    format!("line {}", line + 1)
+                },
+            )
+        };
+        let de = toml::Deserializer::parse(text)
+            .map_err(|e| err(&line_of(&e), short(e.message().trim())))?;
+        serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            let msg = short(inner.message().trim());
+            // An unknown key is reported at its table: name the key itself.
+            let unknown = msg
                 .strip_prefix("unknown field `")
-                .and_then(|r| r.split('`').next())
-                .map(str::to_string)
-                .unwrap_or_else(|| {
-                    e.span().map_or("config".into(), |s| {
-                        text.get(s).unwrap_or("config").to_string()
-                    })
-                });
-            err(&key, msg.trim().to_string())
+                .and_then(|r| r.split('`').next());
+            let key = match (path.as_str(), unknown) {
+                (".", Some(k)) => k.to_string(),
+                (p, Some(k)) if !p.ends_with(k) => format!("{p}.{k}"),
+                (".", None) => line_of(&inner),
+                (p, _) => p.to_string(),
+            };
+            err(&key, msg)
         })
     }
 
@@ -208,25 +295,49 @@ impl RawConfig {
         let listen: SocketAddr = self.listen.parse().map_err(|_| {
             err(
                 "listen",
-                format!("{:?} is not an address:port", self.listen),
+                format!("{:?} is not an address:port", short(&self.listen)),
             )
         })?;
-        if !listen.ip().is_loopback() && self.tokens.is_empty() && !self.insecure {
+        let tls = match &self.tls {
+            Some(t) => Some(super::tls::TlsFiles::load(t)?),
+            None => None,
+        };
+        // Tokens and positions in clear text on a network: only when asked for.
+        if !listen.ip().is_loopback() && tls.is_none() && !self.insecure {
             return Err(err(
                 "listen",
-                format!("{listen} is not loopback: configure tokens, or start with --insecure"),
+                format!(
+                    "{listen} is not loopback: configure [tls] (cert, key), or set insecure = true (--insecure) to serve it in clear text"
+                ),
             ));
         }
         if self.tokens.iter().any(|t| t.trim().is_empty()) {
             return Err(err("tokens", "a token may not be empty"));
         }
-        let d = &self.das;
-        if !(d.rate_hz.is_finite() && d.rate_hz > 0.0) {
-            return Err(err(
-                "das.rate_hz",
-                format!("{} must be a positive number", d.rate_hz),
-            ));
+        if let Some(h) = &self.hardware {
+            if h.table_port.trim().is_empty() {
+                return Err(err("hardware.table_port", "may not be empty"));
+            }
+            int_in("hardware.card_base", h.card_base, CARD_BASE)?;
+            if h.card_base % 16 != 0 {
+                return Err(err(
+                    "hardware.card_base",
+                    format!("{:#x}: must be a multiple of 0x10", h.card_base),
+                ));
+            }
         }
+        let d = &self.das;
+        // The profile's own limits, before anything starts.
+        let rate = match d.profile {
+            DasProfile::Modern => crate::das::modern::check_rate(d.rate_hz),
+            DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(d.rate_hz),
+        };
+        rate.map_err(|e| {
+            err(
+                "das.rate_hz",
+                format!("{} (profile {:?})", e.message, d.profile),
+            )
+        })?;
         let gain = match (d.profile, d.range_g) {
             (DasProfile::Modern, _) => 2000.0,
             (_, r) if r == 1.0 => 4000.0,
@@ -250,45 +361,40 @@ impl RawConfig {
         let method = Method::from_name(&self.engine.method).ok_or_else(|| {
             err(
                 "engine.method",
-                format!("{:?} is not an integrator", self.engine.method),
+                format!("{:?} is not an integrator", short(&self.engine.method)),
             )
         })?;
-        if self.engine.zupt_samples == 0 {
-            return Err(err("engine.zupt_samples", "0: must be at least 1"));
+        int_in(
+            "engine.zupt_samples",
+            self.engine.zupt_samples,
+            ZUPT_SAMPLES,
+        )?;
+        float_in("table.poll_hz", self.table.poll_hz, POLL_HZ, " Hz")?;
+        float_in(
+            "table.move_timeout_s",
+            self.table.move_timeout_s,
+            MOVE_TIMEOUT_S,
+            " s",
+        )?;
+        int_in("rt.priority", self.rt.priority, RT_PRIORITY)?;
+        if let Some(cpu) = self.rt.cpu {
+            int_in("rt.cpu", cpu, (0, cpus_configured() - 1))?;
         }
-        if !(self.table.poll_hz.is_finite()
-            && self.table.poll_hz > 0.0
-            && self.table.poll_hz <= 100.0)
-        {
-            return Err(err(
-                "table.poll_hz",
-                format!("{}: must be in (0, 100]", self.table.poll_hz),
-            ));
-        }
-        if !(self.table.move_timeout_s.is_finite() && self.table.move_timeout_s > 0.0) {
-            return Err(err(
-                "table.move_timeout_s",
-                format!("{}: must be positive", self.table.move_timeout_s),
-            ));
-        }
-        if !(0..=99).contains(&self.rt.priority) {
-            return Err(err(
-                "rt.priority",
-                format!("{}: must be 0 (off) to 99", self.rt.priority),
-            ));
-        }
-        if !(16..=1_000_000).contains(&self.stream.buffer_samples) {
-            return Err(err(
-                "stream.buffer_samples",
-                format!("{}: must be 16 to 1000000", self.stream.buffer_samples),
-            ));
-        }
+        int_in(
+            "stream.buffer_samples",
+            self.stream.buffer_samples,
+            BUFFER_SAMPLES,
+        )?;
         let state_dir = self.state_dir.clone().unwrap_or_else(default_state_dir);
+        if state_dir.as_os_str().is_empty() {
+            return Err(err("state_dir", "may not be empty"));
+        }
         Ok(Config {
             listen,
             insecure: self.insecure,
             tokens: self.tokens,
             state_dir,
+            tls,
             seed: self.lab.seed,
             char_timing: self.lab.char_timing,
             hardware: self.hardware,
@@ -328,11 +434,18 @@ pub fn default_state_dir() -> PathBuf {
 mod tests {
     use super::*;
 
+    fn bad(t: &str) -> ConfigError {
+        match RawConfig::from_toml(t) {
+            Ok(r) => r.validate().unwrap_err(),
+            Err(e) => e,
+        }
+    }
+
     #[test]
     fn empty_config_is_the_simulated_lab_on_loopback() {
         let c = RawConfig::from_toml("").unwrap().validate().unwrap();
         assert_eq!(c.listen.to_string(), "127.0.0.1:50051");
-        assert!(c.hardware.is_none());
+        assert!(c.hardware.is_none() && c.tls.is_none());
         assert_eq!(
             (c.das, c.rate_hz, c.gain_v_per_a),
             (DasProfile::Ad1170, 300.0, 4000.0)
@@ -341,30 +454,220 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_bad_values_are_named() {
+        assert_eq!(bad("lisen = \"x\"").key, "lisen");
+        assert_eq!(bad("[das]\nrate = 3").key, "das.rate");
+        assert_eq!(bad("[das]\nfilter_hz = 60").key, "das.filter_hz");
+        assert_eq!(bad("[engine]\nmethod = \"euler\"").key, "engine.method");
+        assert_eq!(bad("listen = \"0.0.0.0:50051\"").key, "listen");
+        // Tokens alone no longer open a network listener: they would travel in clear.
         assert_eq!(
-            RawConfig::from_toml("lisen = \"x\"").unwrap_err().key,
-            "lisen"
+            bad("listen = \"0.0.0.0:1\"\ntokens = [\"s3cret\"]").key,
+            "listen"
         );
-        assert_eq!(
-            RawConfig::from_toml("[das]\nrate = 3").unwrap_err().key,
-            "rate"
-        );
-        let bad = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap_err().key;
-        assert_eq!(bad("[das]\nfilter_hz = 60"), "das.filter_hz");
-        assert_eq!(bad("[engine]\nmethod = \"euler\""), "engine.method");
-        assert_eq!(bad("listen = \"0.0.0.0:50051\""), "listen");
         assert!(
             RawConfig::from_toml("listen = \"0.0.0.0:1\"\ninsecure = true")
                 .unwrap()
                 .validate()
                 .is_ok()
         );
-        assert!(
-            RawConfig::from_toml("listen = \"0.0.0.0:1\"\ntokens = [\"s3cret\"]")
-                .unwrap()
-                .validate()
-                .is_ok()
-        );
-        assert!(RawConfig::from_toml("[das]\nrate_hz = \"fast\"").is_err());
+    }
+
+    /// The crashes and late failures of issue 10, each now refused at load with its key.
+    #[test]
+    fn values_that_crashed_the_daemon_are_refused_with_the_key() {
+        for (text, key) in [
+            // Instant + 1e20 s overflowed (panic, exit 101).
+            ("[table]\nmove_timeout_s = 1e20", "table.move_timeout_s"),
+            // 1 / 1e-300 s is not a Duration (panic, exit 101).
+            ("[table]\npoll_hz = 1e-300", "table.poll_hz"),
+            // CPU_SET(1024) indexes past cpu_set_t (abort, exit 134).
+            ("[rt]\ncpu = 1024", "rt.cpu"),
+            // The AD1170 counter's slowest is 2 MHz / 65535 = 30.5 Hz (was exit 1, late).
+            ("[das]\nrate_hz = 10", "das.rate_hz"),
+            // The modern profile's fastest is 20 kHz / 4 = 5 kHz.
+            ("[das]\nprofile = \"modern\"\nrate_hz = 5001", "das.rate_hz"),
+            // The AD1170 pair's fastest is 493.8 Hz (converter timing).
+            ("[das]\nrate_hz = 600", "das.rate_hz"),
+            ("[das]\nrate_hz = nan", "das.rate_hz"),
+            ("[engine]\nzupt_samples = 0", "engine.zupt_samples"),
+            ("[engine]\nzupt_samples = 1000001", "engine.zupt_samples"),
+            ("[rt]\npriority = 100", "rt.priority"),
+            ("[rt]\npriority = -1", "rt.priority"),
+            ("[stream]\nbuffer_samples = 15", "stream.buffer_samples"),
+            (
+                "[hardware]\ntable_port = \"/dev/ttyS0\"\ncard_base = 0x385",
+                "hardware.card_base",
+            ),
+            (
+                "[hardware]\ntable_port = \"/dev/ttyS0\"\ncard_base = 0x3f8",
+                "hardware.card_base",
+            ),
+            ("[hardware]\ntable_port = \"\"", "hardware.table_port"),
+            (
+                "[tls]\ncert = \"/nonexistent/c.pem\"\nkey = \"/nonexistent/k.pem\"",
+                "tls.cert",
+            ),
+        ] {
+            let e = bad(text);
+            assert_eq!(e.key, key, "{text}: {e}");
+        }
+        // The edges of each range are accepted (the ranges are inclusive).
+        for ok in [
+            "[table]\nmove_timeout_s = 3600\npoll_hz = 0.1",
+            "[table]\nmove_timeout_s = 0.5\npoll_hz = 100",
+            "[rt]\ncpu = 0\npriority = 99",
+            "[das]\nprofile = \"modern\"\nrate_hz = 5000",
+            "[das]\nrate_hz = 31",
+            "[hardware]\ntable_port = \"/dev/ttyS0\"\ncard_base = 0x3f0",
+        ] {
+            RawConfig::from_toml(ok).unwrap().validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn wrong_types_name_the_dotted_key_not_the_value() {
+        for (text, key) in [
+            ("[das]\nrate_hz = \"fast\"", "das.rate_hz"),
+            ("[rt]\ncpu = \"one\"", "rt.cpu"),
+            ("[rt]\npriority = 1e3", "rt.priority"),
+            ("[lab]\nseed = -1", "lab.seed"),
+            (
+                "[hardware]\ntable_port = \"x\"\ncard_base = 70000",
+                "hardware.card_base",
+            ),
+            ("tokens = [\"a\", 3]", "tokens[1]"),
+            ("das = 3", "das"),
+            ("[hardware]\ncard_base = 0x380", "hardware"),
+        ] {
+            let e = RawConfig::from_toml(text).unwrap_err();
+            assert_eq!(e.key, key, "{text}: {e}");
+        }
+        let e = RawConfig::from_toml("[das]\nrate_hz = 3\nrate_hz = 4").unwrap_err();
+        assert_eq!(e.key, "line 3", "{e}");
+    }
+
+    /// The keys deploy/iard.toml documents (commented-out ones included), dotted.
+    fn documented_keys() -> Vec<String> {
+        let text = include_str!("../../deploy/iard.toml");
+        let mut section = String::new();
+        let mut keys = Vec::new();
+        for line in text.lines() {
+            let l = line.trim_start_matches('#').trim();
+            if let Some(s) = l.strip_prefix('[').and_then(|r| r.strip_suffix(']')) {
+                section = s.to_string();
+                keys.push(section.clone());
+            } else if let Some((k, _)) = l.split_once('=') {
+                let k = k.trim();
+                if !k.is_empty() && k.chars().all(|c| c.is_ascii_lowercase() || c == '_') {
+                    keys.push(if section.is_empty() {
+                        k.to_string()
+                    } else {
+                        format!("{section}.{k}")
+                    });
+                }
+            }
+        }
+        keys
+    }
+
+    use proptest::prelude::*;
+
+    fn value() -> impl Strategy<Value = toml::Value> {
+        use toml::Value as V;
+        let scalar = prop_oneof![
+            any::<i64>().prop_map(V::Integer),
+            (-3i64..2000).prop_map(V::Integer),
+            prop::sample::select(vec![0x380i64, 0x100, 1024, 65536, 1_000_000, 5000, 16])
+                .prop_map(V::Integer),
+            any::<f64>().prop_map(V::Float),
+            prop::sample::select(vec![
+                1e20,
+                1e-300,
+                0.0,
+                -0.0,
+                0.5,
+                1.0,
+                40.0,
+                80.0,
+                300.0,
+                493.8,
+                5000.0,
+                3600.0,
+                f64::NAN,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::MIN_POSITIVE,
+            ])
+            .prop_map(V::Float),
+            any::<bool>().prop_map(V::Boolean),
+            prop::sample::select(vec![
+                "",
+                "fast",
+                "modern",
+                "ad1170",
+                "trapezoidal",
+                "simpson",
+                "127.0.0.1:0",
+                "0.0.0.0:1",
+                "[::1]:5",
+                "/dev/null",
+                "/nonexistent",
+                " ",
+            ])
+            .prop_map(|s| V::String(s.into())),
+            ".{0,12}".prop_map(V::String),
+        ];
+        scalar.prop_recursive(2, 8, 4, |inner| {
+            prop_oneof![
+                prop::collection::vec(inner.clone(), 0..4).prop_map(V::Array),
+                prop::collection::btree_map("[a-z_]{1,8}", inner, 0..3)
+                    .prop_map(|m| V::Table(m.into_iter().collect())),
+            ]
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        /// Random documents over the real keys (and a few unknown ones) with random
+        /// values and types: load + validate never panics, and every error names a
+        /// key of the document (a documented key, its array element, or the unknown
+        /// key itself).
+        #[test]
+        fn the_loader_never_panics_and_names_a_real_key(
+            entries in prop::collection::vec(
+                (prop::sample::select(documented_keys()), value()), 0..8),
+            unknown in prop::option::of("[a-z]{1,6}"),
+        ) {
+            let mut doc = toml::Table::new();
+            for (key, v) in &entries {
+                match key.split_once('.') {
+                    None => { doc.insert(key.clone(), v.clone()); }
+                    Some((sec, k)) => {
+                        let t = doc.entry(sec.to_string())
+                            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                        if let toml::Value::Table(t) = t {
+                            t.insert(k.to_string(), v.clone());
+                        }
+                    }
+                }
+            }
+            let mut known = documented_keys();
+            if let Some(u) = &unknown {
+                doc.insert(format!("x{u}"), toml::Value::Integer(1));
+                known.push(format!("x{u}"));
+            }
+            let text = toml::to_string(&doc).unwrap();
+            if let Err(e) = RawConfig::from_toml(&text).and_then(RawConfig::validate) {
+                // Inside a documented key: its array elements, or a key of a value
+                // that was given as a table.
+                let named = known.iter().any(|k| {
+                    e.key == *k
+                        || e.key.strip_prefix(k.as_str()).is_some_and(|r| r.starts_with('[') || r.starts_with('.'))
+                });
+                prop_assert!(named, "{e} in\n{text}");
+                prop_assert!(e.message.chars().count() < 400, "{e}");
+            }
+        }
     }
 }

@@ -11,6 +11,7 @@ pub mod config;
 pub mod experiments;
 pub mod rig;
 pub mod state;
+pub mod tls;
 
 use crate::das::{AdcPhase, AdcReadback, Das, DasErrorKind, DasInfo};
 use crate::dsp::Method;
@@ -565,7 +566,8 @@ impl Core {
 
 /// The set-up and a running core.
 pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
-    let store = StateStore::new(&cfg.state_dir);
+    // The state directory is this daemon's first (a `StateError` is exit 2 in iard).
+    let store = StateStore::open(&cfg.state_dir, cfg.das)?;
     let experiments = {
         let path = cfg.state_dir.join("experiments.sqlite");
         let s = crate::experiment::store::Store::open(&path)
@@ -578,7 +580,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         }
         Arc::new(s)
     };
-    let saved = store.load().map_err(|e| anyhow::anyhow!("state: {e}"))?;
+    let saved = store.load()?;
     let mut persisted = saved.unwrap_or(PersistedState {
         compensation: Compensation::default(),
         method: cfg.method.name().to_string(),

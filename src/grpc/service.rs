@@ -543,7 +543,11 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .build_v1alpha()?;
     let api = Api(core.clone());
     let shutdown = core.shutdown.clone();
-    tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = &core.cfg.tls {
+        builder = builder.tls_config(tls.server_config())?;
+    }
+    builder
         // Samples are small and latency matters: no Nagle coalescing.
         .tcp_nodelay(true)
         .add_service(health_svc)

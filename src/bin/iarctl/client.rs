@@ -9,7 +9,7 @@ use pb::position_service_client::PositionServiceClient;
 use pb::system_service_client::SystemServiceClient;
 use pb::table_service_client::TableServiceClient;
 use std::io::Write;
-use tonic::transport::Channel;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};
 
 #[derive(Args, Clone)]
 pub struct Conn {
@@ -24,6 +24,68 @@ pub struct Conn {
     /// Operator bearer token (for motion and calibration RPCs).
     #[arg(long, env = "IAR_TOKEN", global = true)]
     pub token: Option<String>,
+    /// With an https:// --addr: the CA certificate (PEM) that signed the daemon's.
+    #[arg(long, env = "IAR_CA", value_name = "PEM", global = true)]
+    pub ca: Option<std::path::PathBuf>,
+    /// Client certificate (PEM) for mutual TLS; with --key.
+    #[arg(
+        long,
+        env = "IAR_CERT",
+        value_name = "PEM",
+        global = true,
+        requires = "key"
+    )]
+    pub cert: Option<std::path::PathBuf>,
+    /// The client certificate's private key (PEM); with --cert.
+    #[arg(
+        long,
+        env = "IAR_KEY",
+        value_name = "PEM",
+        global = true,
+        requires = "cert"
+    )]
+    pub key: Option<std::path::PathBuf>,
+}
+
+impl Conn {
+    /// The TLS settings an https:// address needs (none for http://).
+    fn tls(&self) -> Result<Option<ClientTlsConfig>, Failure> {
+        let read = |flag: &str, p: &std::path::Path| {
+            std::fs::read(p).map_err(|e| {
+                Failure::Usage(format!("invalid value '{}' for '{flag}': {e}", p.display()))
+            })
+        };
+        if !self.addr.starts_with("https://") {
+            if self.ca.is_some() || self.cert.is_some() {
+                return Err(Failure::Usage(format!(
+                    "--ca/--cert/--key need an https:// --addr (not '{}')",
+                    self.addr
+                )));
+            }
+            return Ok(None);
+        }
+        let Some(ca) = &self.ca else {
+            return Err(Failure::Usage(
+                "an https:// --addr needs --ca PEM: iarctl trusts no system roots".into(),
+            ));
+        };
+        let mut t = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read("--ca", ca)?));
+        if let (Some(c), Some(k)) = (&self.cert, &self.key) {
+            t = t.identity(Identity::from_pem(read("--cert", c)?, read("--key", k)?));
+        }
+        Ok(Some(t))
+    }
+}
+
+/// An error with its causes (tonic's transport errors say "transport error" alone).
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(x) = src {
+        s = format!("{s}: {x}");
+        src = x.source();
+    }
+    s
 }
 
 #[derive(Subcommand, Clone)]
@@ -48,7 +110,11 @@ pub enum CalibrateCommand {
 
 impl From<tonic::Status> for Failure {
     fn from(s: tonic::Status) -> Self {
-        let msg = format!("{:?}: {}", s.code(), s.message());
+        let mut msg = format!("{:?}: {}", s.code(), s.message());
+        // A transport failure (a TLS alert, a reset) is in the causes.
+        if let Some(src) = std::error::Error::source(&s) {
+            msg = format!("{msg}: {}", chain(src));
+        }
         if s.code() == tonic::Code::InvalidArgument {
             Failure::Usage(msg)
         } else {
@@ -58,19 +124,38 @@ impl From<tonic::Status> for Failure {
 }
 
 pub(crate) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
-    tokio::runtime::Builder::new_current_thread()
+    // The connections run on a worker thread with SIGPIPE blocked: a daemon that
+    // closes the socket (a TLS alert, a plain-text client on a TLS port) is then an
+    // error, not a silent death, while the main thread keeps SIGPIPE's default for
+    // `iarctl watch | head`.
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .on_thread_start(|| {
+            // SAFETY: sigset operations on a local set, then this thread's own mask.
+            unsafe {
+                let mut set: libc::sigset_t = std::mem::zeroed();
+                libc::sigemptyset(&mut set);
+                libc::sigaddset(&mut set, libc::SIGPIPE);
+                libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+            }
+        })
         .enable_all()
         .build()
         .map_err(|e| Failure::Other(e.into()))
 }
 
 pub(crate) async fn connect(c: &Conn) -> Result<Channel, Failure> {
-    let endpoint = Channel::from_shared(c.addr.clone())
+    let mut endpoint = Channel::from_shared(c.addr.clone())
         .map_err(|e| Failure::Usage(format!("invalid value '{}' for '--addr': {e}", c.addr)))?;
+    if let Some(tls) = c.tls()? {
+        endpoint = endpoint
+            .tls_config(tls)
+            .map_err(|e| Failure::Usage(format!("TLS settings: {}", chain(&e))))?;
+    }
     endpoint
         .connect()
         .await
-        .map_err(|e| Failure::Other(anyhow::anyhow!("{}: {e}", c.addr)))
+        .map_err(|e| Failure::Other(anyhow::anyhow!("{}: {}", c.addr, chain(&e))))
 }
 
 pub(crate) fn req<T>(c: &Conn, msg: T) -> Result<tonic::Request<T>, Failure> {

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 mod bench_cmd;
+mod cert_cmd;
 mod client;
 mod das_cmd;
 mod experiment_cmd;
@@ -37,6 +38,8 @@ enum Command {
     /// Throughput figures.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Makes a test CA, a server and a client certificate for iard's [tls] (rcgen).
+    Cert(cert_cmd::CertArgs),
     /// Live position from the daemon, updating in place.
     Watch {
         /// Updates per second.
@@ -452,6 +455,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Some(_) => table_cmd::run(args)?,
             None => client::table(cli.conn, &args.command)?,
         },
+        Command::Cert(args) => cert_cmd::run(args)?,
         Command::Watch { rate, count } => client::watch(cli.conn, rate, count)?,
         Command::Status => client::status(cli.conn)?,
         Command::Zupt { samples } => client::zupt(cli.conn, samples)?,

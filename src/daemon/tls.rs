@@ -1,0 +1,124 @@
+//! iard's TLS: the `[tls]` PEM files, read and checked at configuration time (each
+//! problem names its key and file), and the tonic/rustls (ring) server config built
+//! from them. **Invariant:** a `TlsFiles` that exists builds a server config — cert
+//! and key parse and match, `client_ca` holds at least one certificate.
+
+use super::config::{ConfigError, RawTls};
+use rustls_pki_types::pem::PemObject;
+use rustls_pki_types::{CertificateDer, PrivateKeyDer};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use tonic::transport::{Certificate, Identity, ServerTlsConfig};
+
+/// A client that connects and does not finish its handshake is dropped after this.
+pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The `[tls]` files' contents, checked.
+#[derive(Clone, PartialEq)]
+pub struct TlsFiles {
+    pub cert: PathBuf,
+    pub key: PathBuf,
+    pub client_ca: Option<PathBuf>,
+    cert_pem: Vec<u8>,
+    key_pem: Vec<u8>,
+    client_ca_pem: Option<Vec<u8>>,
+}
+
+// The key's bytes stay out of logs and panics.
+impl std::fmt::Debug for TlsFiles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TlsFiles")
+            .field("cert", &self.cert)
+            .field("key", &self.key)
+            .field("client_ca", &self.client_ca)
+            .finish_non_exhaustive()
+    }
+}
+
+fn bad(key: &str, path: &Path, what: impl std::fmt::Display) -> ConfigError {
+    ConfigError {
+        key: key.into(),
+        message: format!("{}: {what}", path.display()),
+    }
+}
+
+fn read(key: &str, path: &Path) -> Result<Vec<u8>, ConfigError> {
+    std::fs::read(path).map_err(|e| bad(key, path, e))
+}
+
+/// At least one PEM certificate, every one of them parsable.
+fn certificates(key: &str, path: &Path, pem: &[u8]) -> Result<(), ConfigError> {
+    let mut n = 0;
+    for c in CertificateDer::pem_slice_iter(pem) {
+        c.map_err(|e| bad(key, path, format!("not a PEM certificate: {e}")))?;
+        n += 1;
+    }
+    if n == 0 {
+        return Err(bad(key, path, "holds no PEM certificate"));
+    }
+    Ok(())
+}
+
+impl TlsFiles {
+    pub fn load(raw: &RawTls) -> Result<Self, ConfigError> {
+        let cert_pem = read("tls.cert", &raw.cert)?;
+        certificates("tls.cert", &raw.cert, &cert_pem)?;
+        let key_pem = read("tls.key", &raw.key)?;
+        PrivateKeyDer::from_pem_slice(&key_pem)
+            .map_err(|e| bad("tls.key", &raw.key, format!("not a PEM private key: {e}")))?;
+        let client_ca_pem = match &raw.client_ca {
+            Some(p) => {
+                let pem = read("tls.client_ca", p)?;
+                certificates("tls.client_ca", p, &pem)?;
+                Some(pem)
+            }
+            None => None,
+        };
+        let files = Self {
+            cert: raw.cert.clone(),
+            key: raw.key.clone(),
+            client_ca: raw.client_ca.clone(),
+            cert_pem,
+            key_pem,
+            client_ca_pem,
+        };
+        // What is left for rustls to refuse: a key that is not the certificate's, an
+        // unsupported algorithm, a CA that is not one.
+        tonic::transport::Server::builder()
+            .tls_config(files.server_config())
+            .map_err(|e| {
+                let key = if files.client_ca.is_some() {
+                    "tls.key (or tls.client_ca)"
+                } else {
+                    "tls.key"
+                };
+                let mut why = e.to_string();
+                let mut src = std::error::Error::source(&e);
+                while let Some(s) = src {
+                    why = format!("{why}: {s}");
+                    src = s.source();
+                }
+                bad(
+                    key,
+                    &files.key,
+                    format!("{why} (with tls.cert {})", files.cert.display()),
+                )
+            })?;
+        Ok(files)
+    }
+
+    /// rustls through tonic; with `client_ca`, a client certificate it signed is required.
+    pub fn server_config(&self) -> ServerTlsConfig {
+        let c = ServerTlsConfig::new()
+            .identity(Identity::from_pem(&self.cert_pem, &self.key_pem))
+            .timeout(HANDSHAKE_TIMEOUT);
+        match &self.client_ca_pem {
+            Some(ca) => c.client_ca_root(Certificate::from_pem(ca)),
+            None => c,
+        }
+    }
+
+    pub fn mutual(&self) -> bool {
+        self.client_ca.is_some()
+    }
+}
