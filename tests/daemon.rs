@@ -794,6 +794,13 @@ fn a_bad_config_key_fails_with_its_name() {
         ("lisen = \"127.0.0.1:1\"", "lisen"),
         ("[das]\nfilter_hz = 60", "das.filter_hz"),
         ("listen = \"0.0.0.0:5\"", "listen"),
+        // Issue 10's crashes before the fix: 101 (panic), 101, 134 (abort), a late exit
+        // 1, and the value named instead of the key.
+        ("[table]\nmove_timeout_s = 1e20", "table.move_timeout_s"),
+        ("[table]\npoll_hz = 1e-300", "table.poll_hz"),
+        ("[rt]\ncpu = 1024", "rt.cpu"),
+        ("[das]\nrate_hz = 10", "das.rate_hz"),
+        ("[das]\nrate_hz = \"fast\"", "das.rate_hz"),
     ] {
         let p = dir.path().join("bad.toml");
         std::fs::write(&p, text).unwrap();
@@ -805,6 +812,185 @@ fn a_bad_config_key_fails_with_its_name() {
         assert_eq!(out.status.code(), Some(2), "{text}: {err}");
         assert!(err.contains(key), "{text}: {err}");
     }
+}
+
+/// iard started as a process on its own port; its stderr goes to a file beside the
+/// state directory, one per port (a pipe nobody reads would fill and block it).
+fn spawn_iard(config: &str, state: &std::path::Path, port: u16) -> std::process::Child {
+    let cfg = state.join("iard.toml");
+    std::fs::create_dir_all(state).unwrap();
+    std::fs::write(&cfg, format!("{config}\n[rt]\npriority = 0\n")).unwrap();
+    let log = std::fs::File::create(stderr_log(state, port)).unwrap();
+    std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--config", cfg.to_str().unwrap()])
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(["--state-dir", state.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap()
+}
+
+fn stderr_log(state: &std::path::Path, port: u16) -> std::path::PathBuf {
+    state.with_extension(format!("{port}.log"))
+}
+
+/// Runs iard to its exit: the code and what it wrote to stderr.
+fn iard_exit(config: &str, state: &std::path::Path) -> (Option<i32>, String) {
+    let port = free_port();
+    let code = spawn_iard(config, state, port).wait().unwrap().code();
+    (
+        code,
+        std::fs::read_to_string(stderr_log(state, port)).unwrap(),
+    )
+}
+
+/// SIGTERM, then the exit status (a clean stop is 0).
+fn terminate(mut child: std::process::Child) -> Option<i32> {
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    child.wait().unwrap().code()
+}
+
+#[test]
+fn a_second_daemon_on_one_state_directory_exits_2_naming_the_holder() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = spawn_iard("", dir.path(), free_port());
+    let pid = first.id();
+    // The lock file holds the holder's PID once the lock is taken.
+    let lock = dir.path().join("iard.lock");
+    let t = Instant::now();
+    while std::fs::read_to_string(&lock)
+        .ok()
+        .map(|s| s.trim().to_string())
+        != Some(pid.to_string())
+    {
+        assert!(t.elapsed() < Duration::from_secs(30), "no lock file");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (code, err) = iard_exit("", dir.path());
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains(&format!("PID {pid}")), "{err}");
+    assert!(err.contains(&dir.path().display().to_string()), "{err}");
+    assert_eq!(terminate(first), Some(0));
+}
+
+#[test]
+fn a_bad_calibration_file_exits_2_naming_file_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("calibration.json");
+    // A scale factor of 0 froze the position at 0, "at rest"; NaN is not JSON, so
+    // a number out of f64's range stands for a non-finite bias.
+    for (text, key) in [
+        (
+            r#"{"compensation": {"scale_factor": 0.0, "bias_g": 0.0, "bias_rate_g_per_s": 0.0}, "method": "trapezoidal", "rate_hz": 300.0}"#,
+            "compensation.scale_factor",
+        ),
+        (
+            r#"{"compensation": {"scale_factor": 1.0, "bias_g": 1e999, "bias_rate_g_per_s": 0.0}, "method": "trapezoidal", "rate_hz": 300.0}"#,
+            "compensation.bias_g",
+        ),
+        (
+            r#"{"compensation": {"scale_factor": 1.0, "bias_g": 0.0, "bias_rate_g_per_s": 0.0}, "method": "rk4", "rate_hz": 300.0}"#,
+            "method",
+        ),
+    ] {
+        std::fs::write(&file, text).unwrap();
+        let (code, err) = iard_exit("", dir.path());
+        assert_eq!(code, Some(2), "{text}: {err}");
+        assert!(
+            err.contains(&file.display().to_string()) && err.contains(key),
+            "{key}: {err}"
+        );
+    }
+}
+
+fn iarctl_at(addr: &str, args: &[String]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args(["--addr", addr])
+        .args(args)
+        .arg("status")
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn tls_and_mutual_tls_admit_only_clients_that_trust_and_are_trusted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (good, other) = (dir.path().join("good"), dir.path().join("other"));
+    // Two independent sets: `other`'s CA signed neither the daemon's certificate nor
+    // the good client's.
+    for d in [&good, &other] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+            .args(["cert", "--out", d.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let f = |d: &std::path::Path, n: &str| d.join(n).to_str().unwrap().to_string();
+    let flags = |pairs: &[(&str, String)]| -> Vec<String> {
+        pairs
+            .iter()
+            .flat_map(|(k, v)| [k.to_string(), v.clone()])
+            .collect()
+    };
+    let ca = flags(&[("--ca", f(&good, "ca.pem"))]);
+    let client = |d: &std::path::Path| {
+        [
+            ca.clone(),
+            flags(&[
+                ("--cert", f(d, "client.pem")),
+                ("--key", f(d, "client.key")),
+            ]),
+        ]
+        .concat()
+    };
+    let succeeds = |addr: &str, a: &[String]| {
+        let t = Instant::now();
+        loop {
+            let out = iarctl_at(addr, a);
+            if out.status.success() {
+                return;
+            }
+            let err = String::from_utf8_lossy(&out.stderr).to_string();
+            assert!(t.elapsed() < Duration::from_secs(60), "{a:?}: {err}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    };
+    let fails = |addr: &str, a: &[String]| {
+        let out = iarctl_at(addr, a);
+        // An error exit with a message, not a success and not a signal (SIGPIPE).
+        assert_eq!(out.status.code(), Some(1), "{addr} {a:?}");
+        assert!(!out.stderr.is_empty());
+    };
+    let tls = format!(
+        "[tls]\ncert = {:?}\nkey = {:?}\n",
+        f(&good, "server.pem"),
+        f(&good, "server.key")
+    );
+
+    // Server-only TLS: the CA is enough; another CA, or clear text, fails.
+    let port = free_port();
+    let d = spawn_iard(&tls, &dir.path().join("s1"), port);
+    let addr = format!("https://127.0.0.1:{port}");
+    succeeds(&addr, &ca);
+    fails(&addr, &flags(&[("--ca", f(&other, "ca.pem"))]));
+    fails(&format!("http://127.0.0.1:{port}"), &[]);
+    assert_eq!(terminate(d), Some(0));
+
+    // Mutual TLS: a client certificate is required, and it must be the CA's.
+    let port = free_port();
+    let mtls = format!("{tls}client_ca = {:?}\n", f(&good, "ca.pem"));
+    let d = spawn_iard(&mtls, &dir.path().join("s2"), port);
+    let addr = format!("https://127.0.0.1:{port}");
+    succeeds(&addr, &client(&good));
+    fails(&addr, &ca);
+    fails(&addr, &client(&other));
+    assert_eq!(terminate(d), Some(0));
 }
 
 // deploy/: the documented configuration is what the daemon accepts and defaults to.
