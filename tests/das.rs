@@ -629,3 +629,64 @@ fn the_simulated_das_is_deterministic_for_a_seed() {
     assert_eq!(run(5), run(5));
     assert_ne!(run(5), run(6));
 }
+
+// The fuzz targets (tests/fuzz/src/lib.rs), compiled into this binary so every
+// `cargo test` builds them, and run over a few thousand inputs of their own generator
+// (a smoke run; README gives the 10^7-input runs).
+#[path = "fuzz/src/lib.rs"]
+mod fuzz;
+
+#[test]
+fn fuzz_targets_build_and_survive_their_generators_inputs() {
+    // The seeds get past the first line: the recordings' seeds are read to the end.
+    for seed in fuzz::seeds("recording_reader") {
+        let legacy = (!seed.starts_with(b"#")).then_some(300.0);
+        let src = std::io::Cursor::new(seed);
+        let mut r = ReplayDas::from_reader(std::path::Path::new("seed"), src, legacy, 5.0).unwrap();
+        let n = std::iter::from_fn(|| r.read().ok()).count();
+        assert!(n >= 2, "{n} samples");
+    }
+    for (name, target) in fuzz::TARGETS {
+        let seeds = fuzz::seeds(name);
+        assert!(!seeds.is_empty(), "{name}");
+        let mut rng = fuzz::Rng::new(7);
+        for _ in 0..3000 {
+            target(&fuzz::input(&mut rng, &seeds));
+        }
+    }
+}
+
+/// A recorded index of u64::MAX overflowed the time computation (found by the
+/// recording_reader fuzz target's generator): time is (index + 1) / rate in f64.
+#[test]
+fn a_huge_recorded_index_is_a_sample_not_a_panic() {
+    let text =
+        "# iar recording: 1\n# rate_hz: 100\nindex,volts,accel_g\n18446744073709551615,0,0\n";
+    let src = std::io::Cursor::new(text.as_bytes().to_vec());
+    let mut r = ReplayDas::from_reader(std::path::Path::new("big.csv"), src, None, 5.0).unwrap();
+    let s = r.read().unwrap();
+    assert_eq!(s.index, u64::MAX);
+    // (2^64 − 1 + 1) / 100 in f64: 2^64 / 100.
+    assert_eq!(s.time_s, 18446744073709551616.0 / 100.0);
+}
+
+/// A line that is not UTF-8 ends the replay like any corrupt line: the error, then
+/// nothing more (the reader used to deliver the lines after it; found by the
+/// recording_reader target).
+#[test]
+fn a_line_that_is_not_utf8_ends_the_replay() {
+    let mut text = b"# iar recording: 1\n# rate_hz: 100\nindex,volts,accel_g\n0,0,0\n".to_vec();
+    text.extend_from_slice(b"1,0,\xff\n2,0,0\n");
+    let mut r = ReplayDas::from_reader(
+        std::path::Path::new("u.csv"),
+        std::io::Cursor::new(text),
+        None,
+        5.0,
+    )
+    .unwrap();
+    assert_eq!(r.read().unwrap().index, 0);
+    let e = r.read().unwrap_err();
+    assert_eq!(e.kind, DasErrorKind::Corrupt);
+    assert!(e.message.contains("u.csv:5"), "{}", e.message);
+    assert!(r.read().is_err());
+}

@@ -507,6 +507,12 @@ mod tests {
                 "[tls]\ncert = \"/nonexistent/c.pem\"\nkey = \"/nonexistent/k.pem\"",
                 "tls.cert",
             ),
+            // A device is not a PEM file (reading /dev/zero would never end).
+            (
+                "[tls]\ncert = \"/dev/zero\"\nkey = \"/dev/zero\"",
+                "tls.cert",
+            ),
+            ("[tls]\ncert = \"/etc\"\nkey = \"/etc\"", "tls.cert"),
         ] {
             let e = bad(text);
             assert_eq!(e.key, key, "{text}: {e}");

@@ -42,8 +42,28 @@ fn bad(key: &str, path: &Path, what: impl std::fmt::Display) -> ConfigError {
     }
 }
 
+/// PEM files are a few kilobytes; a bigger file is not one.
+const MAX_PEM_BYTES: u64 = 1 << 20;
+
+/// A regular file of at most `MAX_PEM_BYTES` (`/dev/zero` or a FIFO would never end).
 fn read(key: &str, path: &Path) -> Result<Vec<u8>, ConfigError> {
-    std::fs::read(path).map_err(|e| bad(key, path, e))
+    use std::io::Read;
+    // Before opening: opening a FIFO waits for a writer.
+    if !std::fs::metadata(path)
+        .map_err(|e| bad(key, path, e))?
+        .is_file()
+    {
+        return Err(bad(key, path, "not a regular file"));
+    }
+    let f = std::fs::File::open(path).map_err(|e| bad(key, path, e))?;
+    let mut bytes = Vec::new();
+    f.take(MAX_PEM_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| bad(key, path, e))?;
+    if bytes.len() as u64 > MAX_PEM_BYTES {
+        return Err(bad(key, path, format!("larger than {MAX_PEM_BYTES} bytes")));
+    }
+    Ok(bytes)
 }
 
 /// At least one PEM certificate, every one of them parsable.

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 pub struct ReplayDas {
     path: PathBuf,
-    lines: std::io::Lines<BufReader<std::fs::File>>,
+    lines: std::io::Lines<Box<dyn BufRead + Send>>,
     line_no: u64,
     csv: bool,
     meta: BTreeMap<String, String>,
@@ -44,9 +44,21 @@ impl ReplayDas {
                 format!("{}: {e}", path.display()),
             )
         })?;
+        Self::from_reader(path, BufReader::new(f), legacy_rate_hz, volts_per_g)
+    }
+
+    /// A recording from any reader (`path` only names it in errors): what `open`
+    /// does after opening the file; the fuzz targets read arbitrary bytes with it.
+    pub fn from_reader(
+        path: &Path,
+        reader: impl BufRead + Send + 'static,
+        legacy_rate_hz: Option<f64>,
+        volts_per_g: f64,
+    ) -> Result<Self, DasError> {
+        let reader: Box<dyn BufRead + Send> = Box::new(reader);
         let mut r = Self {
             path: path.to_path_buf(),
-            lines: BufReader::new(f).lines(),
+            lines: reader.lines(),
             line_no: 0,
             csv: false,
             meta: BTreeMap::new(),
@@ -182,7 +194,8 @@ impl ReplayDas {
     fn sample(&self, index: u64, volts: f64, accel_g: f64) -> Sample {
         Sample {
             index,
-            time_s: (index + 1) as f64 / self.rate_hz,
+            // In floating point: a recorded index of u64::MAX overflowed `index + 1`.
+            time_s: (index as f64 + 1.0) / self.rate_hz,
             volts,
             accel_g,
             saturated: volts.abs() >= 5.0,
@@ -252,7 +265,14 @@ impl Das for ReplayDas {
         loop {
             let line = match self.pending.take() {
                 Some(l) => Some(l),
-                None => self.next_line()?,
+                // An unreadable line (not UTF-8) ends the replay like a corrupt one.
+                None => match self.next_line() {
+                    Ok(l) => l,
+                    Err(e) => {
+                        self.done = true;
+                        return Err(e);
+                    }
+                },
             };
             let Some(l) = line else {
                 self.done = true;
