@@ -142,3 +142,57 @@ impl TlsFiles {
         self.client_ca.is_some()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A self-signed certificate for localhost and its key, as PEM.
+    fn pair() -> (String, String) {
+        let k = rcgen::KeyPair::generate().unwrap();
+        let c = rcgen::CertificateParams::new(vec!["localhost".into()])
+            .unwrap()
+            .self_signed(&k)
+            .unwrap();
+        (c.pem(), k.serialize_pem())
+    }
+
+    fn load(dir: &Path, cert: &str, key: &str, ca: Option<&str>) -> Result<TlsFiles, ConfigError> {
+        let w = |n: &str, t: &str| {
+            let p = dir.join(n);
+            std::fs::write(&p, t).unwrap();
+            p
+        };
+        TlsFiles::load(&RawTls {
+            cert: w("cert.pem", cert),
+            key: w("key.pem", key),
+            client_ca: ca.map(|c| w("ca.pem", c)),
+        })
+    }
+
+    #[test]
+    fn each_bad_file_is_named_by_its_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let (cert, key) = pair();
+        let (other_cert, other_key) = pair();
+        let t = load(dir.path(), &cert, &key, Some(&other_cert)).unwrap();
+        assert!(t.mutual());
+        assert!(!format!("{t:?}").contains("PRIVATE KEY"));
+        for (c, k, ca, named) in [
+            (key.as_str(), key.as_str(), None, "tls.cert"),
+            (cert.as_str(), cert.as_str(), None, "tls.key"),
+            // Another certificate's key: rustls compares the public keys.
+            (cert.as_str(), other_key.as_str(), None, "tls.key"),
+            (
+                cert.as_str(),
+                key.as_str(),
+                Some("not pem"),
+                "tls.client_ca",
+            ),
+        ] {
+            let e = load(dir.path(), c, k, ca).unwrap_err();
+            assert_eq!(e.key, named, "{e}");
+            assert!(e.message.contains(&dir.path().display().to_string()), "{e}");
+        }
+    }
+}
