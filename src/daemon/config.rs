@@ -311,8 +311,15 @@ impl RawConfig {
                 ),
             ));
         }
-        if self.tokens.iter().any(|t| t.trim().is_empty()) {
-            return Err(err("tokens", "a token may not be empty"));
+        // A token travels as `authorization: Bearer <token>`: visible ASCII only.
+        for (i, t) in self.tokens.iter().enumerate() {
+            let n = t.chars().count();
+            if !(1..=256).contains(&n) || !t.bytes().all(|b| b.is_ascii_graphic()) {
+                return Err(err(
+                    &format!("tokens[{i}]"),
+                    "a token is 1 to 256 visible ASCII characters (no spaces)",
+                ));
+            }
         }
         if let Some(h) = &self.hardware {
             if h.table_port.trim().is_empty() {
@@ -459,6 +466,8 @@ mod tests {
         assert_eq!(bad("[das]\nfilter_hz = 60").key, "das.filter_hz");
         assert_eq!(bad("[engine]\nmethod = \"euler\"").key, "engine.method");
         assert_eq!(bad("listen = \"0.0.0.0:50051\"").key, "listen");
+        assert_eq!(bad("tokens = [\"ok\", \"\"]").key, "tokens[1]");
+        assert_eq!(bad("tokens = [\"two words\"]").key, "tokens[0]");
         // Tokens alone no longer open a network listener: they would travel in clear.
         assert_eq!(
             bad("listen = \"0.0.0.0:1\"\ntokens = [\"s3cret\"]").key,
