@@ -817,13 +817,22 @@ fn a_bad_config_key_fails_with_its_name() {
 /// iard started as a process on its own port; its stderr goes to a file beside the
 /// state directory, one per port (a pipe nobody reads would fill and block it).
 fn spawn_iard(config: &str, state: &std::path::Path, port: u16) -> std::process::Child {
+    spawn_iard_on(config, state, &format!("127.0.0.1:{port}"), port)
+}
+
+fn spawn_iard_on(
+    config: &str,
+    state: &std::path::Path,
+    listen: &str,
+    port: u16,
+) -> std::process::Child {
     let cfg = state.join("iard.toml");
     std::fs::create_dir_all(state).unwrap();
     std::fs::write(&cfg, format!("{config}\n[rt]\npriority = 0\n")).unwrap();
     let log = std::fs::File::create(stderr_log(state, port)).unwrap();
     std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
         .args(["--config", cfg.to_str().unwrap()])
-        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(["--listen", listen])
         .args(["--state-dir", state.to_str().unwrap()])
         .stdout(std::process::Stdio::null())
         .stderr(log)
@@ -903,6 +912,61 @@ fn a_bad_calibration_file_exits_2_naming_file_and_key() {
             "{key}: {err}"
         );
     }
+}
+
+/// `insecure` serves a network address in clear text and opens nothing else: a
+/// non-loopback peer reads, and its operator RPCs are PERMISSION_DENIED without
+/// tokens (what deploy/iard.toml says; nothing on the network moves the table
+/// unauthenticated).
+#[test]
+fn insecure_serves_reads_to_the_network_but_not_motion() {
+    // This machine's address towards the network (a UDP connect sends nothing).
+    let ip = std::net::UdpSocket::bind("0.0.0.0:0")
+        .and_then(|s| s.connect("192.0.2.1:9").and_then(|_| s.local_addr()))
+        .map(|a| a.ip());
+    let ip = match ip {
+        Ok(ip) if !ip.is_loopback() && !ip.is_unspecified() => ip,
+        other => {
+            eprintln!("skipped: no non-loopback address ({other:?})");
+            return;
+        }
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let d = spawn_iard_on(
+        "insecure = true",
+        dir.path(),
+        &format!("0.0.0.0:{port}"),
+        port,
+    );
+    let url = format!("http://{ip}:{port}");
+    rt().block_on(async {
+        let t = Instant::now();
+        let ch = loop {
+            if let Ok(ch) = Channel::from_shared(url.clone()).unwrap().connect().await {
+                let mut s = SystemServiceClient::new(ch.clone());
+                if s.get_status(pb::GetStatusRequest {}).await.is_ok() {
+                    break ch;
+                }
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "iard did not come up"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        let e = PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest { samples: 10 })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{e}");
+        let e = TableServiceClient::new(ch)
+            .home(pb::HomeRequest::default())
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{e}");
+    });
+    assert_eq!(terminate(d), Some(0));
 }
 
 fn iarctl_at(addr: &str, args: &[String]) -> std::process::Output {
