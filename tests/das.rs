@@ -646,14 +646,13 @@ fn fuzz_targets_build_and_survive_their_generators_inputs() {
         let n = std::iter::from_fn(|| r.read().ok()).count();
         assert!(n >= 2, "{n} samples");
     }
-    for (name, target) in fuzz::TARGETS {
-        let seeds = fuzz::seeds(name);
-        assert!(!seeds.is_empty(), "{name}");
-        let mut rng = fuzz::Rng::new(7);
-        for _ in 0..3000 {
-            target(&fuzz::input(&mut rng, &seeds));
-        }
+    // The driver as `drive TARGET 3000 7` runs it: 0 is no panic.
+    for (name, _) in fuzz::TARGETS {
+        assert!(!fuzz::seeds(name).is_empty(), "{name}");
+        let args = [name.to_string(), "3000".into(), "7".into()];
+        assert_eq!(fuzz::drive(&args, false), 0, "{name}");
     }
+    assert_eq!(fuzz::drive(&["nothing".into(), "1".into()], false), 2);
 }
 
 /// A recorded index of u64::MAX overflowed the time computation (found by the

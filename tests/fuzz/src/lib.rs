@@ -1,8 +1,9 @@
 //! The fuzz targets' bodies and a deterministic input generator, in one file with no
 //! dependency but `iar`, so that three things build from it: the libFuzzer targets
-//! (`fuzz_targets/*.rs`, cargo-fuzz), the plain driver (`src/bin/drive.rs`, any
-//! toolchain), and the main crate's `tests/das.rs`, which runs every target over a
-//! few thousand generated inputs on each `cargo test` (so they keep building in CI).
+//! (`fuzz_targets/*.rs`, cargo-fuzz), the plain driver (`drive`, here, called by
+//! `src/bin/drive.rs`; any toolchain), and the main crate's `tests/das.rs`, which
+//! runs the driver on every target for a few thousand inputs on each `cargo test`
+//! (so all of it keeps building in CI).
 //!
 //! Each target states what must hold for any bytes: no panic, and its own invariant.
 
@@ -235,4 +236,75 @@ pub fn input(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
         }
     }
     v
+}
+
+/// The driver: `[TARGET, N, SEED?]` runs N generated inputs through TARGET and
+/// prints the count, the time and the rate. A panic writes the input to
+/// `crash-TARGET-I.bin` and returns 1; bad arguments return 2. `quiet` silences the
+/// panic message while it runs (the input and message are reported instead).
+pub fn drive(args: &[String], quiet: bool) -> u8 {
+    let names: Vec<_> = TARGETS.iter().map(|t| t.0).collect();
+    let usage = || {
+        eprintln!(
+            "usage: drive TARGET N [SEED]   (TARGET: {})",
+            names.join(", ")
+        );
+        2
+    };
+    let (Some(name), Some(Ok(n))) = (args.first(), args.get(1).map(|n| n.parse::<u64>())) else {
+        return usage();
+    };
+    let Some(&(_, target)) = TARGETS.iter().find(|t| t.0 == name) else {
+        return usage();
+    };
+    let seed = match args.get(2).map(|s| s.parse::<u64>()) {
+        None => 1,
+        Some(Ok(s)) => s,
+        Some(Err(_)) => return usage(),
+    };
+    let corpus = seeds(name);
+    let mut rng = Rng::new(seed);
+    let hook = quiet.then(|| {
+        let h = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|_| {}));
+        h
+    });
+    let t = std::time::Instant::now();
+    let mut bytes = 0u64;
+    let mut result = 0;
+    for i in 0..n {
+        let data = input(&mut rng, &corpus);
+        bytes += data.len() as u64;
+        if let Err(e) = std::panic::catch_unwind(|| target(&data)) {
+            let path = format!("crash-{name}-{i}.bin");
+            let _ = std::fs::write(&path, &data);
+            let msg = e
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            eprintln!("{name}: input {i} panicked: {msg} (saved to {path})");
+            result = 1;
+            break;
+        }
+        if (i + 1) % 1_000_000 == 0 {
+            eprintln!(
+                "{name}: {} inputs, {:.0} s",
+                i + 1,
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
+    if let Some(h) = hook {
+        std::panic::set_hook(h);
+    }
+    if result == 0 {
+        let s = t.elapsed().as_secs_f64();
+        println!(
+            "{name}: {n} inputs (seed {seed}, {:.1} MB) in {s:.1} s, {:.0} inputs/s, no panic",
+            bytes as f64 / 1e6,
+            n as f64 / s.max(1e-9)
+        );
+    }
+    result
 }
