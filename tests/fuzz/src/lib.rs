@@ -88,7 +88,10 @@ pub fn recording_reader(data: &[u8]) {
 }
 
 /// The targets by name.
-pub const TARGETS: [(&str, fn(&[u8])); 3] = [
+/// A target: a name and a body over bytes.
+pub type Target = (&'static str, fn(&[u8]));
+
+pub const TARGETS: [Target; 3] = [
     ("table_decoders", table_decoders),
     ("config_loader", config_loader),
     ("recording_reader", recording_reader),
