@@ -177,9 +177,29 @@ fn err(key: &str, message: impl Into<String>) -> ConfigError {
 const QUOTE_CHARS: usize = 80;
 
 fn short(text: &str) -> String {
-    match text.char_indices().nth(QUOTE_CHARS) {
+    cut(text, QUOTE_CHARS)
+}
+
+/// A parser's message (which may quote the value) keeps its list of expected keys.
+const MESSAGE_CHARS: usize = 300;
+
+fn cut(text: &str, n: usize) -> String {
+    match text.char_indices().nth(n) {
         Some((i, _)) => format!("{}…", &text[..i]),
         None => text.to_string(),
+    }
+}
+
+/// A key as the document would write it: bare if it can be, else quoted and escaped
+/// (the empty key `""`, one with a newline), and at most `QUOTE_CHARS` long.
+fn key_name(k: &str) -> String {
+    let bare = k
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if bare && !k.is_empty() {
+        short(k)
+    } else {
+        format!("{:?}", short(k))
     }
 }
 
@@ -272,22 +292,29 @@ impl RawConfig {
             )
         };
         let de = toml::Deserializer::parse(text)
-            .map_err(|e| err(&line_of(&e), short(e.message().trim())))?;
+            .map_err(|e| err(&line_of(&e), cut(e.message().trim(), MESSAGE_CHARS)))?;
         serde_path_to_error::deserialize(de).map_err(|e| {
-            let path = e.path().to_string();
+            // The path ends at the offending key (an unknown one included), each
+            // segment written as the document would write it.
+            let mut key = String::new();
+            for seg in e.path().iter() {
+                use serde_path_to_error::Segment;
+                match seg {
+                    Segment::Seq { index } => key.push_str(&format!("[{index}]")),
+                    Segment::Map { key: k } | Segment::Enum { variant: k } => {
+                        if !key.is_empty() {
+                            key.push('.');
+                        }
+                        key.push_str(&key_name(k));
+                    }
+                    Segment::Unknown => key.push_str(if key.is_empty() { "?" } else { ".?" }),
+                }
+            }
             let inner = e.into_inner();
-            let msg = short(inner.message().trim());
-            // An unknown key is reported at its table: name the key itself.
-            let unknown = msg
-                .strip_prefix("unknown field `")
-                .and_then(|r| r.split('`').next());
-            let key = match (path.as_str(), unknown) {
-                (".", Some(k)) => k.to_string(),
-                (p, Some(k)) if !p.ends_with(k) => format!("{p}.{k}"),
-                (".", None) => line_of(&inner),
-                (p, _) => p.to_string(),
-            };
-            err(&key, msg)
+            if key.is_empty() {
+                key = line_of(&inner);
+            }
+            err(&key, cut(inner.message().trim(), MESSAGE_CHARS))
         })
     }
 
@@ -557,6 +584,18 @@ mod tests {
             let e = RawConfig::from_toml(text).unwrap_err();
             assert_eq!(e.key, key, "{text}: {e}");
         }
+        // Unknown keys as TOML writes them: the empty key (found by the config_loader
+        // fuzz target: it was named ""), a newline escaped, a long one cut.
+        assert_eq!(RawConfig::from_toml("''=''").unwrap_err().key, "\"\"");
+        assert_eq!(
+            RawConfig::from_toml("[das]\n\"a\\nb\" = 1")
+                .unwrap_err()
+                .key,
+            "das.\"a\\nb\""
+        );
+        let long = "k".repeat(1000);
+        let e = RawConfig::from_toml(&format!("{long} = 1")).unwrap_err();
+        assert_eq!(e.key, format!("{}…", &long[..80]));
         let e = RawConfig::from_toml("[das]\nrate_hz = 3\nrate_hz = 4").unwrap_err();
         assert_eq!(e.key, "line 3", "{e}");
     }
