@@ -655,8 +655,8 @@ fn fuzz_targets_build_and_survive_their_generators_inputs() {
     assert_eq!(fuzz::drive(&["nothing".into(), "1".into()], false), 2);
 }
 
-/// A recorded index of u64::MAX overflowed the time computation (found by the
-/// recording_reader fuzz target's generator): time is (index + 1) / rate in f64.
+/// A recorded index of u64::MAX overflowed the time computation (seen while writing
+/// the recording_reader fuzz target): time is (index + 1) / rate in f64.
 #[test]
 fn a_huge_recorded_index_is_a_sample_not_a_panic() {
     let text =
