@@ -12,6 +12,7 @@ mod allan_cmd;
 mod bench_cmd;
 mod bench_safety;
 mod budget_cmd;
+mod cert_cmd;
 mod client;
 mod das_cmd;
 mod experiment_cmd;
@@ -41,6 +42,8 @@ enum Command {
     /// Throughput figures.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Makes a test CA, a server and a client certificate for iard's [tls] (rcgen).
+    Cert(cert_cmd::CertArgs),
     /// Live position from the daemon, updating in place.
     Watch {
         /// Updates per second.
@@ -483,6 +486,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Faults => safety_cmd::faults(cli.conn)?,
         Command::ClearFaults => safety_cmd::clear_faults(cli.conn)?,
         Command::Estop => safety_cmd::estop(cli.conn)?,
+        Command::Cert(args) => cert_cmd::run(args)?,
         Command::Watch { rate, count } => client::watch(cli.conn, rate, count)?,
         Command::Status => client::status(cli.conn)?,
         Command::Zupt { samples } => client::zupt(cli.conn, samples)?,
