@@ -144,6 +144,15 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
         // Up to three moves: a move during which the daemon lost samples (a busy
         // machine; it reports them and degrades the estimate) does not test accuracy.
         for attempt in 0..3 {
+        // Each attempt from 1 in: three standard moves in a row would leave the
+        // soft travel (3 × 3.58 in).
+        table
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 1.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap();
         let lost_before = sys
             .get_status(pb::GetStatusRequest {})
             .await
