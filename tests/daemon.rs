@@ -141,9 +141,9 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
             .into_inner()
             .rate_hz;
         let mut sys = SystemServiceClient::new(ch.clone());
-        // Up to three moves: a move during which the daemon lost samples (a busy
+        // Up to five moves: a move during which the daemon lost samples (a busy
         // machine; it reports them and degrades the estimate) does not test accuracy.
-        for attempt in 0..3 {
+        for attempt in 0..5 {
         // Each attempt from 1 in: three standard moves in a row would leave the
         // soft travel (3 × 3.58 in).
         table
@@ -153,6 +153,11 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
             })
             .await
             .unwrap();
+        // Settle before the ZUPT: the move reports done within E13 counts of its
+        // target while the servo still creeps, the DAS reads 5 ms behind and the 40 Hz
+        // 4-pole filter rings for tens of ms; a ZUPT over that tail takes the
+        // deceleration for bias.
+        tokio::time::sleep(Duration::from_millis(500)).await;
         let lost_before = sys
             .get_status(pb::GetStatusRequest {})
             .await
@@ -252,7 +257,7 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
             + 5.0 * 500e-6 * encoder
             + 0.002;
         let lost_now = sys.get_status(pb::GetStatusRequest {}).await.unwrap().into_inner().lost_samples - lost_before;
-        if lost_now > 0 && attempt < 2 {
+        if lost_now > 0 && attempt < 4 {
             eprintln!("attempt {attempt}: {lost_now} samples lost during the move; again");
             continue;
         }
