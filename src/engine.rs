@@ -125,6 +125,7 @@ use crate::das::Sample;
 use crate::dsp::{DoubleIntegrator, Method};
 pub use crate::estimate::kalman::KalmanParams;
 use crate::estimate::kalman::{self, Kalman};
+use crate::estimate::log::{FilterOp, LoggedKalman};
 use crate::table::units::G_IN_S2;
 
 /// Which estimator produces the position.
@@ -577,7 +578,7 @@ pub struct Engine {
     at_rest: bool,
     rest_velocity_ref_in_s: f64,
     degraded_since_s: f64,
-    kf: Kalman,
+    kf: LoggedKalman,
 }
 
 impl Engine {
@@ -602,7 +603,7 @@ impl Engine {
             at_rest: true,
             rest_velocity_ref_in_s: 0.0,
             degraded_since_s: f64::NAN,
-            kf: Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz),
+            kf: LoggedKalman::new(Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz)),
             cfg,
         }
     }
@@ -617,7 +618,21 @@ impl Engine {
 
     /// The Kalman filter (the estimate under Kalman, the covariance under both).
     pub fn kalman(&self) -> &Kalman {
-        &self.kf
+        self.kf.filter()
+    }
+
+    /// Starts (`true`) or stops the log of the filter's steps, for an offline
+    /// smoother ([`crate::estimate::smoother::smooth_log`]): every call on the filter
+    /// and the end of every sample, from the filter as it is now. Off by default and
+    /// never on the sampling thread — with it on, `step` and `apply` allocate.
+    pub fn record_filter(&mut self, on: bool) {
+        self.kf.record(on);
+    }
+
+    /// The filter's log since recording started or the last take (empty when not
+    /// recording); recording goes on from here.
+    pub fn take_filter_log(&mut self) -> Vec<FilterOp> {
+        self.kf.take_log()
     }
 
     fn is_kalman(&self) -> bool {
@@ -952,6 +967,7 @@ impl Engine {
                 MotionState::Moving
             };
         }
+        self.kf.end_sample(s.index);
         Estimate {
             sequence: s.index,
             sample_time_s: t,
@@ -1576,5 +1592,77 @@ mod tests {
         assert_eq!(a.event.map(|e| e.id()), Some(1));
         assert_eq!(b.event.map(|e| e.id()), Some(2));
         assert_eq!(b.position_in, 2.0);
+    }
+
+    #[test]
+    fn the_filter_log_replays_to_the_engines_kalman_estimates_bit_for_bit() {
+        // Under Kalman, with the log on through ZUPTs, a Reset, SetCompensation, a
+        // PositionFix, SetPosition, a gap and a rate change: the forward pass
+        // replayed from the log (nothing added) gives, at every sample, the position
+        // and σ the engine reported. The log starts from the filter as it was.
+        use crate::estimate::smoother::{Extra, smooth_log};
+        let rate = 300.0;
+        let mut e = kalman_engine(rate);
+        let _ = run(&mut e, rate, 0, 50, 0.001);
+        e.record_filter(true);
+        let mut seen = Vec::new();
+        let mut k = 50;
+        let mut push = |x: Estimate| seen.push((x.sequence, x.position_in, x.position_sigma_in));
+        e.apply(EngineCommand::Zupt { id: 1, samples: 40 });
+        for _ in 0..60 {
+            push(e.step(&sample(k, rate, 0.001), 0));
+            k += 1;
+        }
+        e.apply(EngineCommand::Reset {
+            id: 2,
+            position_in: 0.0,
+        });
+        e.apply(EngineCommand::SetCompensation(Compensation {
+            scale_factor: 1.0003,
+            bias_g: 0.0011,
+            bias_rate_g_per_s: 0.0,
+        }));
+        for i in 0..200 {
+            let g = if (20..50).contains(&i) {
+                0.2
+            } else if (50..80).contains(&i) {
+                -0.2
+            } else {
+                0.001
+            };
+            push(e.step(&sample(k, rate, g), 0));
+            k += 1;
+        }
+        e.apply(EngineCommand::PositionFix {
+            id: 3,
+            position_in: 1.2,
+            sigma_in: 1e-4,
+        });
+        k += 2; // a gap of two samples
+        for _ in 0..30 {
+            push(e.step(&sample(k, rate, 0.001), 0));
+            k += 1;
+        }
+        e.apply(EngineCommand::SetPosition {
+            id: 4,
+            position_in: 0.5,
+        });
+        e.set_rate(200.0);
+        for _ in 0..30 {
+            push(e.step(&sample(k, 200.0, 0.001), 0));
+            k += 1;
+        }
+        let log = e.take_filter_log();
+        let s = smooth_log(&log, &Extra::default()).unwrap();
+        assert_eq!(s.len(), seen.len());
+        for (i, &(seq, p, sigma)) in seen.iter().enumerate() {
+            assert_eq!(s.sequence(i), seq);
+            assert_eq!(s.filtered(i).0[kalman::P], p, "sample {seq}");
+            assert_eq!(s.filtered_position_sigma_in(i), sigma, "sample {seq}");
+        }
+        // Off, it logs nothing.
+        e.record_filter(false);
+        let _ = e.step(&sample(k, 200.0, 0.0), 0);
+        assert!(e.take_filter_log().is_empty());
     }
 }

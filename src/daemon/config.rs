@@ -531,10 +531,16 @@ mod tests {
     fn soft_limits_are_ranged_and_must_admit_the_setup() {
         let bad = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap_err().key;
         assert_eq!(bad("[table]\ntravel_max_in = -1"), "table.travel_max_in");
-        assert_eq!(bad("[table]\nmax_speed_in_s = 1e300"), "table.max_speed_in_s");
+        assert_eq!(
+            bad("[table]\nmax_speed_in_s = 1e300"),
+            "table.max_speed_in_s"
+        );
         // F1000 = 10 in/s and MA7 = 386.4/512·2⁷ = 96.6 in/s² are sent at set-up.
         assert_eq!(bad("[table]\nmax_speed_in_s = 9.5"), "table.max_speed_in_s");
-        assert_eq!(bad("[table]\nmax_accel_in_s2 = 96"), "table.max_accel_in_s2");
+        assert_eq!(
+            bad("[table]\nmax_accel_in_s2 = 96"),
+            "table.max_accel_in_s2"
+        );
         assert_eq!(bad("[safety]\nlease_ttl_s = 0"), "safety.lease_ttl_s");
         let ok = RawConfig::from_toml("[table]\nmax_accel_in_s2 = 96.7")
             .unwrap()

@@ -402,10 +402,12 @@ impl Kalman {
     /// The compensation's scale factor went from `old` to `new`: the residual
     /// `s` is re-expressed so that `old·(1 + s) = new·(1 + s')`, its variance by
     /// the same ratio squared.
+    /// Returns the ratio `old/new` applied to `s` (None: nothing changed), the
+    /// smoother's transition for this step.
     #[inline]
-    pub fn rebase_scale_factor(&mut self, old: f64, new: f64) {
+    pub fn rebase_scale_factor(&mut self, old: f64, new: f64) -> Option<f64> {
         if !(old.is_finite() && new.is_finite() && new != 0.0) || old == new {
-            return;
+            return None;
         }
         let ratio = old / new;
         self.x[S] = ratio * (1.0 + self.x[S]) - 1.0;
@@ -414,6 +416,7 @@ impl Kalman {
             self.p[(j, S)] *= ratio;
         }
         self.a_prev *= new / old;
+        Some(ratio)
     }
 
     /// The residual bias and bias rate, zeroed: the caller folds them into its

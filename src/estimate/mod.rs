@@ -1,10 +1,13 @@
 //! Estimation beyond the report (issue 11): a causal Kalman filter over the 1-axis
-//! acceleration ([`kalman`]). (The offline Rauch–Tung–Striebel smoother over its
-//! stored forward pass is not built yet; [`kalman::Kalman::last_transition`] and
-//! [`kalman::Kalman::process_noise`] are what it will need.)
+//! acceleration ([`kalman`]), its steps as values ([`log`]), and the offline
+//! Rauch–Tung–Striebel smoother over a stored forward pass of it ([`smoother`]).
 //!
 //! Architecture invariant: pure. No I/O, no clock, no logging; time enters as the
 //! sample period. [`kalman::Kalman`]'s per-sample methods use nalgebra fixed-size
-//! types only (no allocation), so the engine can run it on the sampling thread.
+//! types only (no allocation), so the engine can run it on the sampling thread;
+//! [`log::LoggedKalman`] allocates only when its log is on (offline), and the
+//! smoother is offline.
 
 pub mod kalman;
+pub mod log;
+pub mod smoother;
