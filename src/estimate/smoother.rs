@@ -215,6 +215,7 @@ impl ForwardPass {
             gains[k] = c;
         }
         Smoothed {
+            forward: self.kf,
             nodes: self.nodes,
             xs,
             ps,
@@ -263,6 +264,8 @@ fn generalised_inverse(p: &Cov) -> Cov {
 /// The smoothed pass.
 #[derive(Debug, Clone)]
 pub struct Smoothed {
+    /// The forward filter at the pass's end (where a later pass can go on from).
+    forward: Kalman,
     nodes: Vec<Node>,
     xs: Vec<State>,
     ps: Vec<Cov>,
@@ -278,6 +281,13 @@ impl Smoothed {
 
     pub fn is_empty(&self) -> bool {
         self.samples.is_empty()
+    }
+
+    /// The forward pass's filter at its end, extra measurements included: a later
+    /// pass over the log that follows can start from it (smoothed and filtered agree
+    /// at the last node).
+    pub fn forward_filter(&self) -> &Kalman {
+        &self.forward
     }
 
     pub fn sequence(&self, i: usize) -> u64 {
@@ -347,6 +357,29 @@ pub enum SmoothError {
     BadIndex(usize),
     #[error("the filter log has no samples")]
     Empty,
+}
+
+/// The runs of `true` in `flags`, each shrunk by `guard` at both ends (and dropped
+/// when nothing is left): rest intervals from a detector whose window lags the
+/// signal, kept clear of the motion on either side.
+pub fn eroded_intervals(flags: &[bool], guard: usize) -> Vec<Range<usize>> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < flags.len() {
+        if !flags[i] {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i < flags.len() && flags[i] {
+            i += 1;
+        }
+        let (a, b) = (start + guard, i.saturating_sub(guard));
+        if a < b {
+            out.push(a..b);
+        }
+    }
+    out
 }
 
 /// Replays a filter log with the extra measurements and smooths it.

@@ -348,6 +348,7 @@ mod tests {
             status: SetStatus::Completed,
             runs_done: 50,
             error: None,
+            estimator: None,
         }
     }
 
@@ -368,6 +369,9 @@ mod tests {
                     b1_g_per_s: 0.0,
                     scale_factor: 1.0,
                     sigma_in: f64::NAN,
+                    smoothed_calc_in: f64::NAN,
+                    smoothed_err_in: f64::NAN,
+                    smoothed_sigma_in: f64::NAN,
                 }
             })
             .collect()

@@ -32,6 +32,46 @@ impl Mode {
     }
 }
 
+/// Who produced each run's position.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SetEstimator {
+    /// The report's compensation formulas (the engine's `Formula`).
+    Formula,
+    /// The engine's causal Kalman filter.
+    Kalman,
+    /// The causal Kalman filter, then each run smoothed (RTS) offline: the run's
+    /// `smoothed_*` values beside the causal ones.
+    Smoother,
+}
+
+impl SetEstimator {
+    pub fn name(self) -> &'static str {
+        match self {
+            SetEstimator::Formula => "formula",
+            SetEstimator::Kalman => "kalman",
+            SetEstimator::Smoother => "smoother",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        Some(match s {
+            "formula" => SetEstimator::Formula,
+            "kalman" => SetEstimator::Kalman,
+            "smoother" => SetEstimator::Smoother,
+            _ => return None,
+        })
+    }
+
+    /// The engine's estimator underneath (the smoother smooths the Kalman filter).
+    pub fn engine(self) -> crate::engine::Estimator {
+        match self {
+            SetEstimator::Formula => crate::engine::Estimator::Formula,
+            SetEstimator::Kalman | SetEstimator::Smoother => crate::engine::Estimator::Kalman,
+        }
+    }
+}
+
 /// Where the runs came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -140,6 +180,10 @@ pub struct SetRecord {
     pub runs_done: u32,
     /// Why the set failed or was cancelled, if it did.
     pub error: Option<String>,
+    /// The estimator the runs were made with (None: not recorded — sets stored
+    /// before schema version 3, and the daemon's).
+    #[serde(default)]
+    pub estimator: Option<SetEstimator>,
 }
 
 /// One run: the report's `calc actual err` and what the compensation saw.
@@ -168,6 +212,14 @@ pub struct RunRecord {
     /// quadrature where a run is several windows); NaN where not known.
     #[serde(default = "nan")]
     pub sigma_in: f64,
+    /// The smoothed (RTS) `calc_in`, its error against `actual_in`, and its 1-σ, at
+    /// the same instants; NaN where the run was not smoothed.
+    #[serde(default = "nan")]
+    pub smoothed_calc_in: f64,
+    #[serde(default = "nan")]
+    pub smoothed_err_in: f64,
+    #[serde(default = "nan")]
+    pub smoothed_sigma_in: f64,
 }
 
 fn nan() -> f64 {
@@ -200,43 +252,66 @@ pub struct Summary {
     /// Share of runs with |err| ≤ 2σ (their reported `sigma_in`); NaN when no run has
     /// a σ. A run without one counts as outside.
     pub within_2sigma: f64,
+    /// The same four over the runs' smoothed errors and σ (NaN when no run was
+    /// smoothed; a run without a smoothed value is left out).
+    pub smoothed_mean_in: f64,
+    pub smoothed_std_in: f64,
+    pub smoothed_max_err_in: f64,
+    pub smoothed_within_2sigma: f64,
+}
+
+/// Mean, population σ (two passes), signed largest, share within 2σ.
+fn stats(errs: &[(f64, f64)]) -> (f64, f64, f64, f64) {
+    let n = errs.len();
+    if n == 0 {
+        return (0.0, 0.0, 0.0, f64::NAN);
+    }
+    let (mut sum, mut max) = (0.0, 0.0f64);
+    for &(e, _) in errs {
+        sum += e;
+        if e.abs() > max.abs() {
+            max = e;
+        }
+    }
+    let mean = sum / n as f64;
+    // Two-pass population variance (the listing's E[x²] − E[x]² loses digits).
+    let var = errs.iter().map(|(e, _)| (e - mean).powi(2)).sum::<f64>() / n as f64;
+    let within = errs.iter().filter(|(e, s)| e.abs() <= 2.0 * s).count();
+    let within_2sigma = if errs.iter().any(|(_, s)| s.is_finite()) {
+        within as f64 / n as f64
+    } else {
+        f64::NAN
+    };
+    (mean, var.sqrt(), max, within_2sigma)
 }
 
 impl Summary {
     pub fn of(scheme: u8, mode: Mode, rate_hz: f64, runs: &[RunRecord]) -> Self {
-        let n = runs.len();
-        let (mut sum, mut max) = (0.0, 0.0f64);
-        for r in runs {
-            sum += r.err_in;
-            if r.err_in.abs() > max.abs() {
-                max = r.err_in;
-            }
-        }
-        let mean = if n == 0 { 0.0 } else { sum / n as f64 };
-        // Two-pass population variance (the listing's E[x²] − E[x]² loses digits).
-        let var = if n == 0 {
-            0.0
-        } else {
-            runs.iter().map(|r| (r.err_in - mean).powi(2)).sum::<f64>() / n as f64
-        };
-        let within = runs
+        let causal: Vec<(f64, f64)> = runs.iter().map(|r| (r.err_in, r.sigma_in)).collect();
+        let (mean_in, std_in, max_err_in, within_2sigma) = stats(&causal);
+        let smoothed: Vec<(f64, f64)> = runs
             .iter()
-            .filter(|r| r.err_in.abs() <= 2.0 * r.sigma_in)
-            .count();
-        let within_2sigma = if runs.iter().any(|r| r.sigma_in.is_finite()) {
-            within as f64 / n as f64
+            .filter(|r| r.smoothed_err_in.is_finite())
+            .map(|r| (r.smoothed_err_in, r.smoothed_sigma_in))
+            .collect();
+        let (sm, ss, sx, sw) = if smoothed.is_empty() {
+            (f64::NAN, f64::NAN, f64::NAN, f64::NAN)
         } else {
-            f64::NAN
+            stats(&smoothed)
         };
         Self {
             scheme,
             mode,
-            runs: n as u32,
+            runs: runs.len() as u32,
             rate_hz,
-            mean_in: mean,
-            std_in: var.sqrt(),
-            max_err_in: max,
+            mean_in,
+            std_in,
+            max_err_in,
             within_2sigma,
+            smoothed_mean_in: sm,
+            smoothed_std_in: ss,
+            smoothed_max_err_in: sx,
+            smoothed_within_2sigma: sw,
         }
     }
 }
@@ -271,7 +346,39 @@ mod tests {
             b1_g_per_s: 0.0,
             scale_factor: 1.0,
             sigma_in: 1.0,
+            smoothed_calc_in: f64::NAN,
+            smoothed_err_in: f64::NAN,
+            smoothed_sigma_in: f64::NAN,
         }
+    }
+
+    #[test]
+    fn smoothed_statistics_are_over_the_smoothed_runs_only() {
+        // Causal errors 1, −3, 2 (σ 1); two runs smoothed to 0.5 and −0.1 (σ 0.2):
+        // mean 0.2, population σ 0.3, largest 0.5, within 2σ: |0.5| > 0.4, |−0.1| ≤ 0.4
+        // → ½. The causal figures are unchanged by the smoothed ones.
+        let sm = |e: f64, s: f64| RunRecord {
+            smoothed_err_in: e,
+            smoothed_sigma_in: s,
+            ..run(1.0)
+        };
+        let runs = [sm(0.5, 0.2), run(-3.0), sm(-0.1, 0.2)];
+        let s = Summary::of(2, Mode::Correct, 300.0, &runs);
+        assert!((s.smoothed_mean_in - 0.2).abs() < 1e-15);
+        assert!((s.smoothed_std_in - 0.3).abs() < 1e-12);
+        assert_eq!(s.smoothed_max_err_in, 0.5);
+        assert_eq!(s.smoothed_within_2sigma, 0.5);
+        assert!((s.mean_in - (-1.0 / 3.0)).abs() < 1e-15);
+        let none = Summary::of(2, Mode::Correct, 300.0, &[run(1.0)]);
+        assert!(none.smoothed_mean_in.is_nan() && none.smoothed_within_2sigma.is_nan());
+        for e in [
+            SetEstimator::Formula,
+            SetEstimator::Kalman,
+            SetEstimator::Smoother,
+        ] {
+            assert_eq!(SetEstimator::from_name(e.name()), Some(e));
+        }
+        assert_eq!(SetEstimator::from_name("rts"), None);
     }
 
     #[test]

@@ -154,6 +154,17 @@ pub fn appendix_e_log(set: &SetRecord, runs: &[RunRecord]) -> String {
             fmt_g(s.within_2sigma, 0, 4)
         );
     }
+    if s.smoothed_mean_in.is_finite() {
+        // Nor had it a smoother: the smoothed statistics, only when the runs were.
+        let _ = write!(
+            out,
+            "\nSmoothed Mean Error = {} (inches) STD = {} (inches)\nSmoothed Max Error = {} (inches)\nSmoothed within 2 sigma = {}",
+            fmt_g(s.smoothed_mean_in, 12, 4),
+            fmt_g(s.smoothed_std_in, 12, 4),
+            fmt_g(s.smoothed_max_err_in, 12, 4),
+            fmt_g(s.smoothed_within_2sigma, 0, 4)
+        );
+    }
     out
 }
 
@@ -171,7 +182,8 @@ pub fn to_json(set: &SetRecord, runs: &[RunRecord]) -> serde_json::Value {
 
 /// The runs as CSV, a header row of [`RunRecord`]'s field names first (`run`,
 /// `calc_in`, `actual_in`, `err_in`, `velocity_error_in_s`, `position_error_in`,
-/// `elapsed_s`, `b0_g`, `b1_g_per_s`, `scale_factor`, `sigma_in`). Numbers in Rust's shortest
+/// `elapsed_s`, `b0_g`, `b1_g_per_s`, `scale_factor`, `sigma_in`, `smoothed_calc_in`,
+/// `smoothed_err_in`, `smoothed_sigma_in`). Numbers in Rust's shortest
 /// round-trip form; NaN as `NaN`.
 pub fn write_csv(runs: &[RunRecord], w: impl Write) -> std::io::Result<()> {
     let mut c = csv::WriterBuilder::new().has_headers(false).from_writer(w);
@@ -183,7 +195,7 @@ pub fn write_csv(runs: &[RunRecord], w: impl Write) -> std::io::Result<()> {
 }
 
 /// The CSV header (written even for a set with no runs).
-pub const CSV_HEADER: [&str; 11] = [
+pub const CSV_HEADER: [&str; 14] = [
     "run",
     "calc_in",
     "actual_in",
@@ -195,6 +207,9 @@ pub const CSV_HEADER: [&str; 11] = [
     "b1_g_per_s",
     "scale_factor",
     "sigma_in",
+    "smoothed_calc_in",
+    "smoothed_err_in",
+    "smoothed_sigma_in",
 ];
 
 /// A table for the terminal: the set's conditions, one line per run, the summary.
@@ -228,7 +243,11 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
     if let Some(e) = &set.error {
         let _ = writeln!(out, "error: {e}");
     }
-    let _ = writeln!(
+    if let Some(e) = set.estimator {
+        let _ = writeln!(out, "estimator {}", e.name());
+    }
+    let smoothed = runs.iter().any(|r| r.smoothed_err_in.is_finite());
+    let _ = write!(
         out,
         "{:>4} {:>11} {:>11} {:>11} {:>11} {:>11} {:>8} {:>11} {:>11} {:>10} {:>10}",
         "run",
@@ -243,8 +262,12 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
         "scale",
         "sigma_in"
     );
+    if smoothed {
+        let _ = write!(out, " {:>11} {:>10}", "s_err_in", "s_sigma_in");
+    }
+    out.push('\n');
     for r in runs {
-        let _ = writeln!(
+        let _ = write!(
             out,
             "{:>4} {} {} {} {} {} {} {} {} {} {}",
             r.run,
@@ -259,6 +282,15 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
             fmt_g(r.scale_factor, 10, 7),
             fmt_g(r.sigma_in, 10, 4),
         );
+        if smoothed {
+            let _ = write!(
+                out,
+                " {} {}",
+                fmt_g(r.smoothed_err_in, 11, 4),
+                fmt_g(r.smoothed_sigma_in, 10, 4)
+            );
+        }
+        out.push('\n');
     }
     let _ = writeln!(
         out,
@@ -270,6 +302,16 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
     );
     if s.within_2sigma.is_finite() {
         let _ = writeln!(out, "within 2σ: {} of runs", fmt_g(s.within_2sigma, 0, 4));
+    }
+    if s.smoothed_mean_in.is_finite() {
+        let _ = writeln!(
+            out,
+            "smoothed: mean {} in, std {} in, max {} in, within 2σ: {} of runs",
+            fmt_g(s.smoothed_mean_in, 0, 4),
+            fmt_g(s.smoothed_std_in, 0, 4),
+            fmt_g(s.smoothed_max_err_in, 0, 4),
+            fmt_g(s.smoothed_within_2sigma, 0, 4)
+        );
     }
     out
 }
@@ -354,6 +396,7 @@ mod tests {
             status: SetStatus::Completed,
             runs_done: 4,
             error: None,
+            estimator: None,
         }
     }
 
@@ -371,6 +414,9 @@ mod tests {
             scale_factor: 1.002,
             // The 1989 runs had no σ.
             sigma_in: f64::NAN,
+            smoothed_calc_in: f64::NAN,
+            smoothed_err_in: f64::NAN,
+            smoothed_sigma_in: f64::NAN,
         }
     }
 
@@ -470,6 +516,10 @@ mod tests {
                 "rate_hz",
                 "runs",
                 "scheme",
+                "smoothed_max_err_in",
+                "smoothed_mean_in",
+                "smoothed_std_in",
+                "smoothed_within_2sigma",
                 "std_in",
                 "within_2sigma"
             ]
@@ -524,9 +574,10 @@ mod tests {
             lines,
             [
                 "run,calc_in,actual_in,err_in,velocity_error_in_s,position_error_in,\
-                 elapsed_s,b0_g,b1_g_per_s,scale_factor,sigma_in",
-                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002,NaN",
-                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002,NaN",
+                 elapsed_s,b0_g,b1_g_per_s,scale_factor,sigma_in,smoothed_calc_in,\
+                 smoothed_err_in,smoothed_sigma_in",
+                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN",
+                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN",
             ]
         );
         let mut buf = Vec::new();

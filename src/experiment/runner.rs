@@ -3,7 +3,7 @@
 //! `iarctl experiment run --virtual` and by the daemon's ExperimentService, so a
 //! virtual and a live set are stored the same way.
 
-use super::record::{NewSet, RunRecord, SetStatus, TracePoint};
+use super::record::{NewSet, RunRecord, SetEstimator, SetStatus, TracePoint};
 use super::scheme::Rig;
 use super::scheme::{RigError, SetAborted, SetPlan, run_set};
 use super::store::Store;
@@ -20,7 +20,8 @@ pub struct SetOutcome {
 
 /// Runs `plan` on `rig`, storing it as `set`. `now_unix_s` is the clock for the
 /// set's start and end times; `on_begin` learns the set's id before the first run,
-/// `on_run` sees each run once it is committed.
+/// `on_run` sees each run once it is committed. The set's estimator is not recorded
+/// ([`run_stored_with`] records it).
 pub fn run_stored(
     rig: &mut dyn Rig,
     plan: &SetPlan,
@@ -28,9 +29,24 @@ pub fn run_stored(
     set: &NewSet,
     now_unix_s: &dyn Fn() -> f64,
     on_begin: impl FnOnce(i64),
+    on_run: impl FnMut(i64, &RunRecord),
+) -> Result<SetOutcome, super::store::StoreError> {
+    run_stored_with(rig, plan, store, set, None, now_unix_s, on_begin, on_run)
+}
+
+/// [`run_stored`], recording the estimator the runs are made with in the set.
+#[allow(clippy::too_many_arguments)]
+pub fn run_stored_with(
+    rig: &mut dyn Rig,
+    plan: &SetPlan,
+    store: &Store,
+    set: &NewSet,
+    estimator: Option<SetEstimator>,
+    now_unix_s: &dyn Fn() -> f64,
+    on_begin: impl FnOnce(i64),
     mut on_run: impl FnMut(i64, &RunRecord),
 ) -> Result<SetOutcome, super::store::StoreError> {
-    let set_id = store.begin_set(set, now_unix_s())?;
+    let set_id = store.begin_set_with(set, estimator, now_unix_s())?;
     on_begin(set_id);
     let mut store_error = None;
     let result = run_set(rig, plan, |rec: &RunRecord, trace: &[TracePoint]| {

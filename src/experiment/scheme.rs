@@ -123,6 +123,16 @@ pub trait Rig {
     fn fix_position(&mut self, _window_position_in: f64) -> Result<(), RigError> {
         Ok(())
     }
+    /// A run begins (before its return move): a rig that smooths keeps the filter's
+    /// forward pass from here.
+    fn begin_run(&mut self) {}
+    /// The smoothed (RTS) sum of the end positions of the windows started since
+    /// [`Rig::begin_run`], each in its own frame as [`Window::position_in`], and its
+    /// 1-σ (their covariances included); None from a rig that does not smooth. Called
+    /// at the run's measurement instant, before any fix of the distance it measures.
+    fn smoothed_distance(&mut self) -> Result<Option<(f64, f64)>, RigError> {
+        Ok(None)
+    }
 }
 
 /// The encoder's σ as a fix: its whole counts, 1/64 000 in, over √12.
@@ -165,7 +175,11 @@ fn integrate_and_move(
 }
 
 /// calibrate_QA2000: the scale factor and bias the set starts from.
+///
+/// A rig that smooths computes the scale factor from the smoothed distance (the
+/// offline estimate of the same window), before the encoder's fix reaches it.
 pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
+    rig.begin_run();
     rig.command_table(RETURN_MOVE)?;
     rig.wait_samples(samples_for(rig, CAL_SETTLE_S))?;
     let start_p = rig.read_position_in()?;
@@ -177,7 +191,10 @@ pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
     };
     rig.start_window(comp, false)?;
     let n = samples_for(rig, CAL_WINDOW_S);
-    let w = integrate_and_move(rig, n, STANDARD_MOVE, &mut |_, _, _| {})?;
+    let mut w = integrate_and_move(rig, n, STANDARD_MOVE, &mut |_, _, _| {})?;
+    if let Some((smoothed_in, _)) = rig.smoothed_distance()? {
+        w.position_in = smoothed_in;
+    }
     let end_p = rig.read_position_in()?;
     let dist = end_p - start_p;
     // The encoder's distance is a fix: the engine's σ learns the scale factor from the
@@ -262,6 +279,7 @@ pub fn run_once(
     let compat = mode == Mode::Compat1989;
     let win = samples_for(rig, WINDOW_S);
     let between = samples_for(rig, BETWEEN_S);
+    rig.begin_run();
     // Every run: back to the start, settle, SCAL, read the start.
     rig.command_table(RETURN_MOVE)?;
     rig.wait_samples(samples_for(rig, SETTLE_S))?;
@@ -368,6 +386,8 @@ pub fn run_once(
         }
         _ => unreachable!("checked above"),
     };
+    // Smoothed at the measurement instant, before scheme 6's fix of this distance.
+    let smoothed = rig.smoothed_distance()?;
     let end_p = rig.read_position_in()?;
     if scheme == 6 {
         // M2's second base: the last window's distance is a fix (the σ recorded
@@ -446,6 +466,9 @@ pub fn run_once(
         b1_g_per_s: comp.bias_rate_g_per_s,
         scale_factor: comp.scale_factor,
         sigma_in: out.sigma_in,
+        smoothed_calc_in: smoothed.map_or(f64::NAN, |s| s.0),
+        smoothed_err_in: smoothed.map_or(f64::NAN, |s| s.0 - actual),
+        smoothed_sigma_in: smoothed.map_or(f64::NAN, |s| s.1),
     };
     Ok((record, tr.points))
 }

@@ -21,7 +21,9 @@
 //!   list` beside a daemon that is running a set does not mark the live set.
 //! - **No clock.** Every time is passed in (Unix seconds).
 //!
-//! Schema (version 2; version 1 had no `runs.sigma_in`): `sets` (one row per set, its conditions and life), `runs`
+//! Schema (version 3; version 1 had no `runs.sigma_in`, version 2 no
+//! `runs.smoothed_calc_in`/`smoothed_err_in`/`smoothed_sigma_in` and no
+//! `sets.estimator`, which is NULL where not recorded): `sets` (one row per set, its conditions and life), `runs`
 //! (primary key `(set_id, run)`, the `calc actual err` and what the compensation saw),
 //! `traces` (one row per traced run: the samples as one BLOB of little-endian f64
 //! triples `t_s, position_in, encoder_in`, 24 bytes a sample — compact, bit-exact,
@@ -34,7 +36,7 @@
 //! 2⁶³ − 1 show as negative numbers in the `sqlite3` shell).
 
 use super::record::{
-    Conditions, Mode, NewSet, RunRecord, SetRecord, SetStatus, Source, TracePoint,
+    Conditions, Mode, NewSet, RunRecord, SetEstimator, SetRecord, SetStatus, Source, TracePoint,
 };
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 use std::fs::File;
@@ -89,6 +91,12 @@ pub const MIGRATIONS: &[&str] = &[
     );",
     // Version 2: the σ the engine reported with each run (issue 11).
     "ALTER TABLE runs ADD COLUMN sigma_in REAL;",
+    // Version 3: each run's smoothed position, its error and σ beside the causal
+    // ones, and the estimator a set was run with (issue 11).
+    "ALTER TABLE runs ADD COLUMN smoothed_calc_in REAL;
+    ALTER TABLE runs ADD COLUMN smoothed_err_in REAL;
+    ALTER TABLE runs ADD COLUMN smoothed_sigma_in REAL;
+    ALTER TABLE sets ADD COLUMN estimator TEXT;",
 ];
 
 /// The schema version this software writes.
@@ -299,14 +307,25 @@ impl Store {
 
     /// Starts a set (status `running`); returns its id.
     pub fn begin_set(&self, set: &NewSet, started_unix_s: f64) -> Result<i64, StoreError> {
+        self.begin_set_with(set, None, started_unix_s)
+    }
+
+    /// [`Store::begin_set`], recording the estimator the runs are made with.
+    pub fn begin_set_with(
+        &self,
+        set: &NewSet,
+        estimator: Option<SetEstimator>,
+        started_unix_s: f64,
+    ) -> Result<i64, StoreError> {
         finite_time("started_unix_s", started_unix_s)?;
         let c = &set.conditions;
         let conn = self.conn();
         conn.execute(
             "INSERT INTO sets (scheme, mode, runs_asked, rate_hz, filter_hz, range_g, method,
                                das_profile, seed, source, software_version, started_unix_s,
-                               ended_unix_s, status, error)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, NULL, 'running', NULL)",
+                               ended_unix_s, status, error, estimator)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, NULL, 'running', NULL,
+                     ?13)",
             params![
                 set.scheme,
                 set.mode.name(),
@@ -320,6 +339,7 @@ impl Store {
                 c.source.name(),
                 set.software_version,
                 started_unix_s,
+                estimator.map(|e| e.name()),
             ],
         )
         .map_err(self.sq("beginning a set"))?;
@@ -359,8 +379,8 @@ impl Store {
         tx.execute(
             "INSERT INTO runs (set_id, run, calc_in, actual_in, err_in, velocity_error_in_s,
                                position_error_in, elapsed_s, b0_g, b1_g_per_s, scale_factor,
-                               sigma_in)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                               sigma_in, smoothed_calc_in, smoothed_err_in, smoothed_sigma_in)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
             params![
                 set_id,
                 run.run,
@@ -374,6 +394,9 @@ impl Store {
                 run.b1_g_per_s,
                 run.scale_factor,
                 run.sigma_in,
+                run.smoothed_calc_in,
+                run.smoothed_err_in,
+                run.smoothed_sigma_in,
             ],
         )
         .map_err(self.sq(format!("set {set_id} run {}: writing the run", run.run)))?;
@@ -456,7 +479,8 @@ impl Store {
         let mut st = conn
             .prepare(
                 "SELECT run, calc_in, actual_in, err_in, velocity_error_in_s, position_error_in,
-                        elapsed_s, b0_g, b1_g_per_s, scale_factor, sigma_in
+                        elapsed_s, b0_g, b1_g_per_s, scale_factor, sigma_in,
+                        smoothed_calc_in, smoothed_err_in, smoothed_sigma_in
                  FROM runs WHERE set_id = ?1 ORDER BY run",
             )
             .map_err(self.sq(format!("reading the runs of set {id}")))?;
@@ -479,6 +503,9 @@ impl Store {
                         b1_g_per_s: f(8)?,
                         scale_factor: f(9)?,
                         sigma_in: f(10)?,
+                        smoothed_calc_in: f(11)?,
+                        smoothed_err_in: f(12)?,
+                        smoothed_sigma_in: f(13)?,
                     },
                 ))
             })
@@ -630,7 +657,7 @@ fn status_of(conn: &Connection, id: i64, shown: &str) -> Result<SetStatus, Store
 const SET_SELECT: &str = "SELECT s.id, s.scheme, s.mode, s.runs_asked, s.rate_hz, s.filter_hz,
         s.range_g, s.method, s.das_profile, s.seed, s.source, s.software_version,
         s.started_unix_s, s.ended_unix_s, s.status, s.error,
-        (SELECT COUNT(*) FROM runs r WHERE r.set_id = s.id)
+        (SELECT COUNT(*) FROM runs r WHERE r.set_id = s.id), s.estimator
     FROM sets s";
 
 /// A `sets` row as SQLite typed it, before its text and integers are checked.
@@ -652,6 +679,7 @@ struct RawSet {
     status: String,
     error: Option<String>,
     runs_done: i64,
+    estimator: Option<String>,
 }
 
 impl RawSet {
@@ -674,6 +702,7 @@ impl RawSet {
             status: r.get(14)?,
             error: r.get(15)?,
             runs_done: r.get(16)?,
+            estimator: r.get(17)?,
         })
     }
 
@@ -697,8 +726,16 @@ impl RawSet {
             .ok_or_else(|| bad("source", format!("{:?}", self.source), "not a source"))?;
         let status = SetStatus::from_name(&self.status)
             .ok_or_else(|| bad("status", format!("{:?}", self.status), "not a set status"))?;
+        let estimator = match &self.estimator {
+            None => None,
+            Some(e) => Some(
+                SetEstimator::from_name(e)
+                    .ok_or_else(|| bad("estimator", format!("{e:?}"), "not an estimator"))?,
+            ),
+        };
         let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
         Ok(SetRecord {
+            estimator,
             id,
             scheme,
             mode,
@@ -785,6 +822,9 @@ mod tests {
             b1_g_per_s: -2.5e-6,
             scale_factor: 1.0001,
             sigma_in: 0.0042 + 1e-5 * k,
+            smoothed_calc_in: 7.1 + 0.002 * k,
+            smoothed_err_in: 7.1 + 0.002 * k - 7.15834,
+            smoothed_sigma_in: 0.0011 + 1e-6 * k,
         }
     }
 
@@ -803,7 +843,7 @@ mod tests {
             .collect()
     }
 
-    fn run_bits(r: &RunRecord) -> [u64; 10] {
+    fn run_bits(r: &RunRecord) -> [u64; 14] {
         [
             u64::from(r.run),
             r.calc_in.to_bits(),
@@ -815,6 +855,10 @@ mod tests {
             r.b0_g.to_bits(),
             r.b1_g_per_s.to_bits(),
             r.scale_factor.to_bits(),
+            r.sigma_in.to_bits(),
+            r.smoothed_calc_in.to_bits(),
+            r.smoothed_err_in.to_bits(),
+            r.smoothed_sigma_in.to_bits(),
         ]
     }
 
@@ -848,8 +892,9 @@ mod tests {
             let s = Store::open(&path).unwrap();
             assert_eq!(s.migrations_applied(), MIGRATIONS.len() as u32);
             id1 = s
-                .begin_set(
+                .begin_set_with(
                     &new_set(5, Mode::Compat1989, Some(u64::MAX - 6), Source::Virtual),
+                    Some(SetEstimator::Smoother),
                     1_765_000_000.25,
                 )
                 .unwrap();
@@ -895,6 +940,7 @@ mod tests {
             status: SetStatus::Completed,
             runs_done: 3,
             error: None,
+            estimator: Some(SetEstimator::Smoother),
         };
         let (set, got) = s.get_set(id1).unwrap();
         assert_eq!(set, expected1);
@@ -960,7 +1006,8 @@ mod tests {
                 "started_unix_s",
                 "ended_unix_s",
                 "status",
-                "error"
+                "error",
+                "estimator"
             ]
         );
         assert_eq!(
@@ -977,14 +1024,20 @@ mod tests {
                 "b0_g",
                 "b1_g_per_s",
                 "scale_factor",
-                "sigma_in"
+                "sigma_in",
+                "smoothed_calc_in",
+                "smoothed_err_in",
+                "smoothed_sigma_in"
             ]
         );
         assert_eq!(cols("traces"), ["set_id", "run", "points"]);
         let v: i64 = c
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 2);
+        assert_eq!(
+            v, 3,
+            "the third migration (smoothed values, sets.estimator)"
+        );
         let mode: String = c
             .query_row("PRAGMA journal_mode", [], |r| r.get(0))
             .unwrap();
@@ -1016,11 +1069,13 @@ mod tests {
             .unwrap();
         }
         let s = Store::open(&path).unwrap();
-        assert_eq!(s.migrations_applied(), 1);
-        let (_, runs) = s.get_set(1).unwrap();
+        assert_eq!(s.migrations_applied(), 2);
+        let (set, runs) = s.get_set(1).unwrap();
         assert_eq!(runs.len(), 1);
         assert_eq!(runs[0].err_in, 0.02);
         assert!(runs[0].sigma_in.is_nan(), "a v1 run has no σ");
+        assert!(runs[0].smoothed_err_in.is_nan(), "nor a smoothed value");
+        assert_eq!(set.estimator, None, "nor its set an estimator");
     }
 
     #[test]
@@ -1071,15 +1126,15 @@ mod tests {
         drop(Store::open(&path).unwrap());
         Connection::open(&path)
             .unwrap()
-            .execute_batch("PRAGMA user_version = 3")
+            .execute_batch("PRAGMA user_version = 4")
             .unwrap();
         let e = Store::open(&path).unwrap_err();
         assert!(
             matches!(
                 e,
                 StoreError::FutureSchema {
-                    found: 3,
-                    known: 2,
+                    found: 4,
+                    known: 3,
                     ..
                 }
             ),
@@ -1087,12 +1142,12 @@ mod tests {
         );
         let msg = e.to_string();
         assert!(msg.contains(&path.display().to_string()), "{msg}");
-        assert!(msg.contains("schema version 3"), "{msg}");
+        assert!(msg.contains("schema version 4"), "{msg}");
         let v: i64 = Connection::open(&path)
             .unwrap()
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 3);
+        assert_eq!(v, 4);
     }
 
     #[test]

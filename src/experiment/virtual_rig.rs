@@ -1,8 +1,22 @@
 //! The virtual-time lab as a [`Rig`]: every step of a scheme is samples through the
 //! same DAS, engine and table driver as the live lab, on one thread.
+//!
+//! With smoothing on ([`VirtualRig::set_smoothing`], the engine under Kalman) the
+//! engine logs its filter's steps; at each run's measurement instant (and the set-up
+//! calibration's) the log since the last one is replayed and smoothed
+//! ([`crate::estimate::smoother`]) with zero velocity added over the samples the
+//! engine's rest detector read `AtRest`, each such run shrunk by the detector's window
+//! at both ends (its trailing window lags the onset of motion), beside the ZUPT
+//! windows and fixes already in the log. The replay starts from where the previous
+//! one's forward pass ended, not from the engine's filter: the smoother's side has
+//! had the rest intervals all along (so, e.g., the calibration's encoder fix teaches
+//! it the scale factor once the bias is known from the rest after the move).
 
 use super::scheme::{OnSample, Rig, RigError, Window};
-use crate::engine::{BiasTime, Compensation, EngineCommand, Event};
+use crate::engine::{
+    BiasTime, Compensation, EngineCommand, Estimate, Estimator, Event, MotionState,
+};
+use crate::estimate::smoother::{Extra, eroded_intervals, smooth_log};
 use crate::lab::virtual_lab::{LabError, VirtualLab};
 use crate::table::protocol::parse_commands;
 
@@ -11,6 +25,37 @@ pub struct VirtualRig {
     zupt_samples: u32,
     next_id: u64,
     window_samples: u64,
+    smoothing: Option<RunPass>,
+}
+
+/// The frequency of the sensor's strongest line (27 Hz, 98 µG), whose velocity
+/// amplitude is the zero-velocity fix's σ ([`crate::estimate::kalman::KalmanParams`]).
+pub const ZV_ERROR_LINE_HZ: f64 = 27.0;
+
+/// Zero-velocity fixes over detected rest: the eroded rest runs, one sample per
+/// period of the 27 Hz line. The fix's error is that line's velocity (and the
+/// filtered noise's), correlated over a period, so a fix per sample would count one
+/// error ≈ 11 times at 300 Hz and make the smoother overconfident (measured: 50 runs
+/// of scheme 2 at 300 Hz, one fix per sample: smoothed mean −0.0042 in, 18 % within
+/// 2σ; one per 10 samples: −0.0007 in, 86 %).
+pub fn rest_fixes(at_rest: &[bool], guard: usize, rate_hz: f64) -> Vec<std::ops::Range<usize>> {
+    let step = (rate_hz / ZV_ERROR_LINE_HZ).ceil().max(1.0) as usize;
+    eroded_intervals(at_rest, guard)
+        .into_iter()
+        .flat_map(|r| r.step_by(step).map(|i| i..i + 1))
+        .collect()
+}
+
+/// What a smoothed set keeps beside the engine's filter log.
+#[derive(Default)]
+struct RunPass {
+    /// Per sample since the last smoothing: the rest detector read `AtRest`.
+    at_rest: Vec<bool>,
+    /// Per window started since the run began: the sample it ended at (None before
+    /// its first).
+    window_ends: Vec<Option<usize>>,
+    /// Where the last smoothing's forward pass ended.
+    forward: Option<crate::estimate::kalman::Kalman>,
 }
 
 fn failed(e: LabError) -> RigError {
@@ -24,7 +69,34 @@ impl VirtualRig {
             zupt_samples: zupt_samples.max(1),
             next_id: 1,
             window_samples: 0,
+            smoothing: None,
         }
+    }
+
+    /// Smooths each run ([`Rig::smoothed_distance`]); needs the engine under Kalman
+    /// (the smoother runs the same filter again).
+    pub fn set_smoothing(&mut self, on: bool) -> Result<(), RigError> {
+        if on && self.lab.engine().config().estimator != Estimator::Kalman {
+            return Err(RigError::Failed(
+                "the smoother smooths the Kalman filter: the engine's estimator must be kalman"
+                    .into(),
+            ));
+        }
+        self.lab.engine_mut().record_filter(on);
+        self.smoothing = on.then(RunPass::default);
+        Ok(())
+    }
+
+    fn seen(&mut self, e: &Estimate) {
+        if let Some(r) = self.smoothing.as_mut() {
+            r.at_rest.push(e.state == MotionState::AtRest);
+        }
+    }
+
+    fn step(&mut self) -> Result<Estimate, RigError> {
+        let e = self.lab.step().map_err(failed)?;
+        self.seen(&e);
+        Ok(e)
     }
 
     pub fn lab(&mut self) -> &mut VirtualLab {
@@ -56,7 +128,10 @@ impl Rig for VirtualRig {
     }
 
     fn wait_samples(&mut self, n: u64) -> Result<(), RigError> {
-        self.lab.run(n, |_| {}).map(|_| ()).map_err(failed)
+        for _ in 0..n {
+            self.step()?;
+        }
+        Ok(())
     }
 
     fn self_calibrate(&mut self) -> Result<(), RigError> {
@@ -78,7 +153,7 @@ impl Rig for VirtualRig {
         self.lab.engine_command(EngineCommand::Zupt { id, samples });
         // The window plus slack: a ZUPT that never ends is a defect, not a wait.
         for _ in 0..(samples as u64 + 16) {
-            let e = self.lab.step().map_err(failed)?;
+            let e = self.step()?;
             if let Some(Event::ZuptDone {
                 id: got, bias_g, ..
             }) = e.event
@@ -104,6 +179,9 @@ impl Rig for VirtualRig {
             position_in: 0.0,
         });
         self.window_samples = 0;
+        if let Some(r) = self.smoothing.as_mut() {
+            r.window_ends.push(None);
+        }
         Ok(())
     }
 
@@ -119,7 +197,12 @@ impl Rig for VirtualRig {
         let rate = self.rate_hz();
         let mut last = self.lab.last();
         for _ in 0..n {
-            last = self.lab.step().map_err(failed)?;
+            last = self.step()?;
+            if let Some(r) = self.smoothing.as_mut() {
+                if let Some(end) = r.window_ends.last_mut() {
+                    *end = Some(r.at_rest.len() - 1);
+                }
+            }
             self.window_samples += 1;
             on_sample(
                 self.window_samples as f64 / rate,
@@ -144,5 +227,52 @@ impl Rig for VirtualRig {
             sigma_in: super::scheme::ENCODER_SIGMA_IN,
         });
         Ok(())
+    }
+
+    fn begin_run(&mut self) {
+        if let Some(r) = self.smoothing.as_mut() {
+            r.window_ends.clear();
+        }
+    }
+
+    fn smoothed_distance(&mut self) -> Result<Option<(f64, f64)>, RigError> {
+        let rate_hz = self.rate_hz();
+        let Some(r) = self.smoothing.as_mut() else {
+            return Ok(None);
+        };
+        let at_rest = std::mem::take(&mut r.at_rest);
+        let window_ends = std::mem::take(&mut r.window_ends);
+        let mut log = self.lab.engine_mut().take_filter_log();
+        if let (Some(k), Some(first)) = (r.forward, log.first_mut()) {
+            *first = crate::estimate::log::FilterOp::Init(k);
+        }
+        let guard = self.lab.engine().config().rest_window();
+        let extra = Extra {
+            zero_velocity: rest_fixes(&at_rest, guard, rate_hz),
+            position_fixes: Vec::new(),
+        };
+        let s = smooth_log(&log, &extra)
+            .map_err(|e| RigError::Failed(format!("smoothing the run: {e}")))?;
+        r.forward = Some(*s.forward_filter());
+        if s.len() != at_rest.len() {
+            return Err(RigError::Failed(format!(
+                "smoothing the run: the filter log has {} samples, the rig saw {}",
+                s.len(),
+                at_rest.len()
+            )));
+        }
+        let ends: Vec<usize> = window_ends.iter().flatten().copied().collect();
+        if ends.is_empty() {
+            return Err(RigError::Failed(
+                "smoothing the run: no integration window since the run began".into(),
+            ));
+        }
+        let sum: f64 = ends.iter().map(|&i| s.position_in(i)).sum();
+        let var: f64 = ends
+            .iter()
+            .flat_map(|&a| ends.iter().map(move |&b| (a, b)))
+            .map(|(a, b)| s.position_covariance(a, b))
+            .sum();
+        Ok(Some((sum, var.max(0.0).sqrt())))
     }
 }

@@ -22,6 +22,7 @@ pub fn run_to_pb(r: &RunRecord) -> pb::ExperimentRun {
     }
 }
 
+/// (The daemon's runs are causal: the proto carries no smoothed values.)
 pub fn run_from_pb(r: &pb::ExperimentRun) -> RunRecord {
     RunRecord {
         run: r.run,
@@ -35,6 +36,9 @@ pub fn run_from_pb(r: &pb::ExperimentRun) -> RunRecord {
         b1_g_per_s: r.b1_g_per_s,
         scale_factor: r.scale_factor,
         sigma_in: r.sigma_in,
+        smoothed_calc_in: f64::NAN,
+        smoothed_err_in: f64::NAN,
+        smoothed_sigma_in: f64::NAN,
     }
 }
 
@@ -98,5 +102,6 @@ pub fn set_from_pb(s: &pb::ExperimentSet) -> Result<SetRecord, String> {
         status: SetStatus::from_name(&s.status).ok_or_else(|| bad("status", &s.status))?,
         runs_done: s.runs_done,
         error: (!s.error.is_empty()).then(|| s.error.clone()),
+        estimator: None,
     })
 }

@@ -282,6 +282,11 @@ impl VirtualLab {
         &self.engine
     }
 
+    /// The engine itself (offline uses: its filter log for the smoother).
+    pub fn engine_mut(&mut self) -> &mut Engine {
+        &mut self.engine
+    }
+
     /// The table's serial driver (replies come at once in virtual time).
     pub fn table(&mut self) -> &mut Table<VirtualLine> {
         &mut self.table

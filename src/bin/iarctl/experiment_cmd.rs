@@ -98,6 +98,7 @@ struct SetRow<'a> {
     started_unix_s: f64,
     ended_unix_s: Option<f64>,
     error: Option<&'a str>,
+    estimator: Option<&'static str>,
 }
 
 impl<'a> From<&'a SetRecord> for SetRow<'a> {
@@ -121,6 +122,7 @@ impl<'a> From<&'a SetRecord> for SetRow<'a> {
             started_unix_s: s.started_unix_s,
             ended_unix_s: s.ended_unix_s,
             error: s.error.as_deref(),
+            estimator: s.estimator.map(|e| e.name()),
         }
     }
 }
@@ -260,6 +262,9 @@ mod tests {
                     b1_g_per_s: 0.0,
                     scale_factor: 1.0,
                     sigma_in: f64::NAN,
+                    smoothed_calc_in: f64::NAN,
+                    smoothed_err_in: f64::NAN,
+                    smoothed_sigma_in: f64::NAN,
                 },
                 None,
             )

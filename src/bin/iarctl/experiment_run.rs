@@ -9,8 +9,10 @@ use super::experiment_cmd::{parse_format, render_set};
 use anyhow::Context;
 use clap::Args;
 use iar::experiment::plot;
-use iar::experiment::record::{Conditions, Mode, NewSet, RunRecord, SetRecord, SetStatus, Source};
-use iar::experiment::runner::{run_stored, system_unix_s};
+use iar::experiment::record::{
+    Conditions, Mode, NewSet, RunRecord, SetEstimator, SetRecord, SetStatus, Source,
+};
+use iar::experiment::runner::{run_stored_with, system_unix_s};
 use iar::experiment::scheme::SetPlan;
 use iar::experiment::store::Store;
 use iar::experiment::virtual_rig::VirtualRig;
@@ -54,9 +56,10 @@ pub struct RunArgs {
     /// Draw the set's error histogram to FILE (.svg or .png).
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
-    /// The virtual lab's estimator: formula (the report's compensation) or kalman
-    /// (the daemon uses its `[engine] estimator`).
-    #[arg(long, default_value = "formula", value_parser = ["formula", "kalman"], requires = "virtual_lab")]
+    /// The virtual lab's estimator: formula (the report's compensation), kalman, or
+    /// smoother (kalman, each run then RTS-smoothed: its smoothed error and σ beside
+    /// the causal ones). The daemon uses its `[engine] estimator`.
+    #[arg(long, default_value = "formula", value_parser = ["formula", "kalman", "smoother"], requires = "virtual_lab")]
     estimator: String,
     /// The run store for --virtual (default: the user's state directory).
     #[arg(long, value_name = "FILE")]
@@ -130,8 +133,8 @@ fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
     })?;
     let db = a.db.clone().unwrap_or_else(default_db);
     let store = Store::open(&db).with_context(|| format!("opening {}", db.display()))?;
-    let estimator =
-        iar::engine::Estimator::from_name(&a.estimator).expect("clap checked the estimator");
+    let set_estimator = SetEstimator::from_name(&a.estimator).expect("clap checked the estimator");
+    let estimator = set_estimator.engine();
     let d = VirtualLabConfig::default();
     let cfg = VirtualLabConfig {
         das: profile,
@@ -149,6 +152,8 @@ fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
     // No cancellation flag: an interrupted process leaves the set `running`, and the
     // store marks it `interrupted` at the next open (kill -9 is tested).
     let mut rig = VirtualRig::new(lab, zupt);
+    rig.set_smoothing(set_estimator == SetEstimator::Smoother)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let set = NewSet {
         scheme: a.scheme,
         mode,
@@ -173,11 +178,12 @@ fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
     };
     let bar = progress(a.runs);
     let started = std::time::Instant::now();
-    let outcome = run_stored(
+    let outcome = run_stored_with(
         &mut rig,
         &plan,
         &store,
         &set,
+        Some(set_estimator),
         &system_unix_s,
         |id| eprintln!("experiment set {id} in {}", db.display()),
         |_, r| {

@@ -466,3 +466,13 @@ fn extra_zero_velocity_informs_the_pass_and_bad_logs_are_refused() {
         SmoothError::Empty
     );
 }
+
+#[test]
+fn rest_runs_are_eroded_by_the_guard() {
+    // Runs [1, 6), [8, 9), [10, 14) with guard 1: [2, 5), nothing, [11, 13).
+    let f = |v: &[u8]| v.iter().map(|&b| b == 1).collect::<Vec<_>>();
+    let flags = f(&[0, 1, 1, 1, 1, 1, 0, 0, 1, 0, 1, 1, 1, 1]);
+    assert_eq!(eroded_intervals(&flags, 1), vec![2..5, 11..13]);
+    assert_eq!(eroded_intervals(&flags, 0), vec![1..6, 8..9, 10..14]);
+    assert!(eroded_intervals(&flags, 3).is_empty());
+}
