@@ -637,3 +637,100 @@ fn kalman_and_formula_sets_report_sigma_and_the_share_within_2_sigma() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--estimator"));
 }
+
+/// A smoother set end to end: every run carries its smoothed distance, error and σ
+/// beside the causal ones (err = calc − actual for both), the summary's smoothed
+/// figures are the rows' own statistics recomputed here, the set records its
+/// estimator, and `experiment show` reads the same values back from the store. The
+/// smoothed σ is below the causal σ on every run (RTS: P_k|N ≤ P_k|k, and the
+/// smoother's pass has more measurements), and so is the spread of the errors.
+#[test]
+fn a_smoother_set_stores_the_smoothed_values_beside_the_causal_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    let v = json_of(&[
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "2",
+        "--runs",
+        "12",
+        "--seed",
+        "4",
+        "--estimator",
+        "smoother",
+        "--db",
+        &db,
+    ]);
+    assert_eq!(v["set"]["estimator"], "smoother");
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 12);
+    let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+    let (mut errs, mut causal) = (Vec::new(), Vec::new());
+    let mut inside = 0;
+    for r in runs {
+        let (sc, se, ss) = (
+            f(r, "smoothed_calc_in"),
+            f(r, "smoothed_err_in"),
+            f(r, "smoothed_sigma_in"),
+        );
+        assert_eq!(se, sc - f(r, "actual_in"));
+        assert!(
+            ss > 0.0 && ss < f(r, "sigma_in"),
+            "σ_s {ss} vs σ {}",
+            f(r, "sigma_in")
+        );
+        if se.abs() <= 2.0 * ss {
+            inside += 1;
+        }
+        errs.push(se);
+        causal.push(f(r, "err_in"));
+    }
+    let stats = |e: &[f64]| {
+        let m = e.iter().sum::<f64>() / e.len() as f64;
+        let s = (e.iter().map(|x| (x - m).powi(2)).sum::<f64>() / e.len() as f64).sqrt();
+        (m, s)
+    };
+    let (m, s) = stats(&errs);
+    let sum = &v["summary"];
+    assert!((f(sum, "smoothed_mean_in") - m).abs() < 1e-15);
+    assert!((f(sum, "smoothed_std_in") - s).abs() < 1e-15);
+    assert_eq!(f(sum, "smoothed_within_2sigma"), f64::from(inside) / 12.0);
+    assert!(
+        s < stats(&causal).1,
+        "smoothed σ {s} vs causal {}",
+        stats(&causal).1
+    );
+    // Read back from the store: the same values, bit for bit.
+    let id = v["set"]["id"].as_i64().unwrap().to_string();
+    let back = json_of(&["experiment", "show", &id, "--db", &db]);
+    assert_eq!(back["set"]["estimator"], "smoother");
+    for (a, b) in runs.iter().zip(back["runs"].as_array().unwrap()) {
+        for k in [
+            "smoothed_calc_in",
+            "smoothed_err_in",
+            "smoothed_sigma_in",
+            "err_in",
+        ] {
+            assert_eq!(f(a, k).to_bits(), f(b, k).to_bits(), "{k}");
+        }
+    }
+    // A causal set has no smoothed values and records its estimator too.
+    let k = json_of(&[
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "1",
+        "--runs",
+        "1",
+        "--estimator",
+        "kalman",
+        "--db",
+        &db,
+    ]);
+    assert_eq!(k["set"]["estimator"], "kalman");
+    assert!(k["runs"][0]["smoothed_err_in"].is_null());
+    assert!(k["summary"]["smoothed_mean_in"].is_null());
+}
