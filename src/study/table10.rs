@@ -4,7 +4,7 @@
 //! starts from the listing's calibrate_QA2000 on a fresh lab (40 Hz filter, ±1 G,
 //! trapezoidal integration, as the report's sets).
 
-use crate::experiment::record::{Mode, Summary};
+use crate::experiment::record::{Mode, RunRecord, SetEstimator, Summary};
 use crate::experiment::scheme::{SetPlan, run_set};
 use crate::experiment::virtual_rig::VirtualRig;
 use crate::lab::virtual_lab::{VirtualLab, VirtualLabConfig};
@@ -159,4 +159,204 @@ pub fn table(rows: &[Table10Row]) -> String {
         );
     }
     s
+}
+
+/// The aims on the standard move: σ ≤ 0.002 in smoothed, ≤ 0.005 in causal,
+/// and a mean within 0.001 in.
+pub const AIM_STD_SMOOTHED_IN: f64 = 0.002;
+pub const AIM_STD_CAUSAL_IN: f64 = 0.005;
+pub const AIM_MEAN_IN: f64 = 0.001;
+
+/// One (scheme, estimator) at 300 Hz beside Table 10.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct EstimatorRow {
+    pub scheme: u8,
+    pub rate_hz: f64,
+    pub estimator: &'static str,
+    pub runs: u32,
+    pub mean_in: f64,
+    pub std_in: f64,
+    pub max_err_in: f64,
+    pub within_2sigma: f64,
+    /// The median σ the estimator reported (the model's own figure for its error).
+    pub median_sigma_in: f64,
+    /// Table 10 at 300 Hz where the report has the scheme (NaN otherwise).
+    pub report_mean_in: f64,
+    pub report_std_in: f64,
+    pub aim_std_in: f64,
+    pub std_met: bool,
+    pub mean_met: bool,
+}
+
+/// One set of `runs` on a fresh lab under `estimator` (correct mode).
+pub fn run_estimator(
+    scheme: u8,
+    rate_hz: f64,
+    runs: u32,
+    seed: u64,
+    estimator: SetEstimator,
+) -> Result<(f64, Vec<RunRecord>), String> {
+    let d = VirtualLabConfig::default();
+    let lab = VirtualLab::new(&VirtualLabConfig {
+        seed,
+        rate_hz,
+        engine: crate::engine::EngineConfig {
+            estimator: estimator.engine(),
+            ..d.engine
+        },
+        ..d
+    })
+    .map_err(|e| e.to_string())?;
+    let zupt = crate::engine::EngineConfig::default().zupt_samples;
+    let mut rig = VirtualRig::new(lab, zupt);
+    rig.set_smoothing(estimator == SetEstimator::Smoother)
+        .map_err(|e| e.to_string())?;
+    let rate = rig.lab().das_info().rate_hz;
+    let plan = SetPlan {
+        scheme,
+        mode: Mode::Correct,
+        runs,
+        trace: false,
+        calibration: None,
+    };
+    let (_, recs) = run_set(&mut rig, &plan, |_, _| Ok(())).map_err(|e| e.error.to_string())?;
+    Ok((rate, recs))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Schemes 1, 2 and 6 at 300 Hz under the formula, the Kalman filter and the smoother
+/// (each its own set on the same seed, so the three see the same lab), beside Table
+/// 10's 300 Hz rows and the aims.
+pub fn estimators(runs: u32, seed: u64) -> Result<Vec<EstimatorRow>, String> {
+    let mut rows = Vec::new();
+    for scheme in [1u8, 2, 6] {
+        let report = REPORT.iter().find(|r| r.0 == scheme && r.1 == 300.0);
+        for est in [
+            SetEstimator::Formula,
+            SetEstimator::Kalman,
+            SetEstimator::Smoother,
+        ] {
+            let (rate, recs) = run_estimator(scheme, 300.0, runs, seed, est)?;
+            let s = Summary::of(scheme, Mode::Correct, rate, &recs);
+            let smoothed = est == SetEstimator::Smoother;
+            let (mean, std, max, within, sigmas) = if smoothed {
+                (
+                    s.smoothed_mean_in,
+                    s.smoothed_std_in,
+                    s.smoothed_max_err_in,
+                    s.smoothed_within_2sigma,
+                    recs.iter().map(|r| r.smoothed_sigma_in).collect(),
+                )
+            } else {
+                (
+                    s.mean_in,
+                    s.std_in,
+                    s.max_err_in,
+                    s.within_2sigma,
+                    recs.iter().map(|r| r.sigma_in).collect(),
+                )
+            };
+            let aim = if smoothed {
+                AIM_STD_SMOOTHED_IN
+            } else {
+                AIM_STD_CAUSAL_IN
+            };
+            rows.push(EstimatorRow {
+                scheme,
+                rate_hz: rate,
+                estimator: est.name(),
+                runs: s.runs,
+                mean_in: mean,
+                std_in: std,
+                max_err_in: max,
+                within_2sigma: within,
+                median_sigma_in: median(sigmas),
+                report_mean_in: report.map_or(f64::NAN, |r| r.3),
+                report_std_in: report.map_or(f64::NAN, |r| r.4),
+                aim_std_in: aim,
+                std_met: std <= aim,
+                mean_met: mean.abs() <= AIM_MEAN_IN,
+            });
+        }
+    }
+    Ok(rows)
+}
+
+pub fn estimators_table(rows: &[EstimatorRow]) -> String {
+    use std::fmt::Write as _;
+    let f = |x: f64| {
+        if x.is_nan() {
+            "–".to_string()
+        } else {
+            format!("{x:.4}")
+        }
+    };
+    let yn = |b: bool| if b { "yes" } else { "no" };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:>6} {:>9} {:>5} | {:>9} {:>8} {:>8} {:>6} {:>9} | {:>8} {:>7} | {:>7} {:>6} {:>6}",
+        "scheme",
+        "estimator",
+        "runs",
+        "mean_in",
+        "std_in",
+        "max_in",
+        "in_2σ",
+        "med_σ_in",
+        "rep_mean",
+        "rep_std",
+        "aim_std",
+        "σ_met",
+        "μ_met"
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{:>6} {:>9} {:>5} | {:>9} {:>8} {:>8} {:>6.2} {:>9} | {:>8} {:>7} | {:>7} {:>6} {:>6}",
+            r.scheme,
+            r.estimator,
+            r.runs,
+            f(r.mean_in),
+            f(r.std_in),
+            f(r.max_err_in),
+            r.within_2sigma,
+            f(r.median_sigma_in),
+            f(r.report_mean_in),
+            f(r.report_std_in),
+            f(r.aim_std_in),
+            yn(r.std_met),
+            yn(r.mean_met)
+        );
+    }
+    let _ = writeln!(
+        s,
+        "aims: std ≤ {AIM_STD_CAUSAL_IN} in causal, ≤ {AIM_STD_SMOOTHED_IN} in smoothed, |mean| ≤ {AIM_MEAN_IN} in"
+    );
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_even_and_nan() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, f64::NAN, 2.0, 3.0]), 2.5);
+        assert!(median(vec![f64::NAN]).is_nan());
+    }
 }

@@ -249,6 +249,10 @@ enum StudyCommand {
         runs: u32,
         #[arg(long, default_value = "1")]
         seed: u64,
+        /// Instead: schemes 1, 2 and 6 at 300 Hz under the formula, the Kalman filter
+        /// and the smoother, beside Table 10 and the aims.
+        #[arg(long)]
+        estimators: bool,
         /// table, json or csv.
         #[arg(long, value_enum, default_value = "table")]
         format: Format,
@@ -562,7 +566,32 @@ fn run(cli: Cli) -> Result<(), Failure> {
             timed_queries,
         }) => table_cmd::bench(queries, timed_queries)?,
         Command::Study(StudyCommand::Budget(args)) => budget_cmd::run(args)?,
-        Command::Study(StudyCommand::Table10 { runs, seed, format }) => {
+        Command::Study(StudyCommand::Table10 {
+            runs,
+            seed,
+            format,
+            estimators: true,
+        }) => {
+            let t0 = std::time::Instant::now();
+            let rows = study::table10::estimators(runs, seed).map_err(|e| anyhow::anyhow!(e))?;
+            let mut out = std::io::stdout().lock();
+            match format {
+                Format::Table => {
+                    write!(out, "{}", study::table10::estimators_table(&rows))?;
+                    writeln!(
+                        out,
+                        "{} sets of {runs} runs in {:.1} s",
+                        rows.len(),
+                        t0.elapsed().as_secs_f64()
+                    )?;
+                }
+                Format::Json => study::output::write_json(&rows, &mut out)?,
+                Format::Csv => study::output::write_csv(&rows, &mut out)?,
+            }
+        }
+        Command::Study(StudyCommand::Table10 {
+            runs, seed, format, ..
+        }) => {
             let t0 = std::time::Instant::now();
             let rows = study::table10::table10(runs, seed).map_err(|e| anyhow::anyhow!(e))?;
             let mut out = std::io::stdout().lock();
