@@ -11,7 +11,8 @@
 //! passed in; offline it is 0), no output, no allocation.
 
 use crate::das::{Das, DasError, Sample};
-use crate::engine::{Engine, Estimate};
+use crate::engine::{Engine, Estimate, Estimator, MotionState};
+use crate::estimate::smoother::{Extra, SmoothError, Smoothed, rest_fixes, smooth_log};
 
 /// One sample through the pipeline: DAS → engine.
 #[inline]
@@ -74,6 +75,35 @@ pub fn run<D: Das + ?Sized>(
             Err(end) => return Run { summary: sum, end },
         }
     }
+}
+
+/// [`run`] under the Kalman filter with its log on, then smoothed (RTS): zero
+/// velocity over the first `known_rest` samples (a recording's rest before its move)
+/// and wherever the engine's rest detector read `AtRest`, those stretches shrunk by
+/// the detector's window at both ends and one fix per period of the 27 Hz line
+/// ([`rest_fixes`]). Offline (allocates per sample). The engine must be under Kalman.
+pub fn run_smoothed<D: Das + ?Sized>(
+    das: &mut D,
+    engine: &mut Engine,
+    known_rest: u64,
+) -> Result<(Run, Smoothed), SmoothError> {
+    if engine.config().estimator != Estimator::Kalman {
+        return Err(SmoothError::NotKalman);
+    }
+    engine.record_filter(true);
+    let mut at_rest = Vec::new();
+    let r = run(das, engine, |_, e| {
+        at_rest.push(at_rest.len() < known_rest as usize || e.state == MotionState::AtRest);
+    });
+    let log = engine.take_filter_log();
+    engine.record_filter(false);
+    let cfg = engine.config();
+    let extra = Extra {
+        zero_velocity: rest_fixes(&at_rest, cfg.rest_window(), cfg.rate_hz),
+        position_fixes: Vec::new(),
+    };
+    let s = smooth_log(&log, &extra)?;
+    Ok((r, s))
 }
 
 /// The mean acceleration of the next `n` samples, read straight from the DAS (the

@@ -780,3 +780,39 @@ fn a_recording_replayed_gives_the_estimates_its_source_gave_the_engine() {
     }
     assert!(live[3999].position_in.abs() > 1e-3);
 }
+
+#[test]
+fn process_smooth_adds_the_smoothed_end_position_and_its_sigma() {
+    // Three recordings of the standard move (ideal sensor). With --smooth each run
+    // also goes through the Kalman filter and the RTS smoother; run 1 sets the
+    // smoother's own scale factor, so its smoothed error is 0 by construction (to
+    // the smoother's linearity in the scale factor). Without a position fix the
+    // smoother cannot learn the scale factor, so its σ is at least the prior's
+    // 500 ppm times the distance; every run's smoothed error lies within 2σ.
+    let dir = tempfile::tempdir().unwrap();
+    let files: Vec<PathBuf> = (1..=3)
+        .map(|s| record_move(dir.path(), &format!("run{s}.csv"), s))
+        .collect();
+    let mut a = vec!["process"];
+    a.extend(files.iter().map(|f| f.to_str().unwrap()));
+    let plain: Vec<serde_json::Value> =
+        serde_json::from_str(&ok(&[&a[..], &["--format", "json"]].concat())).unwrap();
+    assert!(plain[0].get("smoothed_in").is_none());
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&ok(&[&a[..], &["--smooth", "--format", "json"]].concat())).unwrap();
+    assert_eq!(rows.len(), 3);
+    for (i, r) in rows.iter().enumerate() {
+        let f = |k: &str| r[k].as_f64().unwrap();
+        // The causal columns are the same with and without --smooth.
+        assert_eq!(f("computed_in"), plain[i]["computed_in"].as_f64().unwrap());
+        let (e, s) = (f("smoothed_error_in"), f("smoothed_sigma_in"));
+        assert_eq!(e, f("smoothed_in") - f("encoder_in"));
+        assert!(s >= 500e-6 * f("encoder_in"), "σ {s}");
+        assert!(e.abs() <= 2.0 * s, "run {}: {e} vs σ {s}", i + 1);
+        if i == 0 {
+            assert!(e.abs() < 1e-6, "run 1 sets the scale factor: {e}");
+        }
+    }
+    let text = ok(&[&a[..], &["--smooth"]].concat());
+    assert!(text.contains("smoothed: error"), "{text}");
+}

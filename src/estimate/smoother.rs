@@ -357,6 +357,8 @@ pub enum SmoothError {
     BadIndex(usize),
     #[error("the filter log has no samples")]
     Empty,
+    #[error("the smoother smooths the Kalman filter: the engine's estimator must be kalman")]
+    NotKalman,
 }
 
 /// The runs of `true` in `flags`, each shrunk by `guard` at both ends (and dropped
@@ -380,6 +382,24 @@ pub fn eroded_intervals(flags: &[bool], guard: usize) -> Vec<Range<usize>> {
         }
     }
     out
+}
+
+/// The frequency of the sensor's strongest line (27 Hz, 98 µG), whose velocity
+/// amplitude is the zero-velocity fix's σ ([`crate::estimate::kalman::KalmanParams`]).
+pub const ZV_ERROR_LINE_HZ: f64 = 27.0;
+
+/// Zero-velocity fixes over detected rest: the eroded rest runs, one sample per
+/// period of the 27 Hz line. The fix's error is that line's velocity (and the
+/// filtered noise's), correlated over a period, so a fix per sample would count one
+/// error ≈ 11 times at 300 Hz and make the smoother overconfident (measured: 50 runs
+/// of scheme 2 at 300 Hz, one fix per sample: smoothed mean −0.0042 in, 18 % within
+/// 2σ; one per 10 samples: −0.0007 in, 86 %).
+pub fn rest_fixes(at_rest: &[bool], guard: usize, rate_hz: f64) -> Vec<std::ops::Range<usize>> {
+    let step = (rate_hz / ZV_ERROR_LINE_HZ).ceil().max(1.0) as usize;
+    eroded_intervals(at_rest, guard)
+        .into_iter()
+        .flat_map(|r| r.step_by(step).map(|i| i..i + 1))
+        .collect()
 }
 
 /// Replays a filter log with the extra measurements and smooths it.

@@ -16,7 +16,7 @@ use super::scheme::{OnSample, Rig, RigError, Window};
 use crate::engine::{
     BiasTime, Compensation, EngineCommand, Estimate, Estimator, Event, MotionState,
 };
-use crate::estimate::smoother::{Extra, eroded_intervals, smooth_log};
+use crate::estimate::smoother::{Extra, rest_fixes, smooth_log};
 use crate::lab::virtual_lab::{LabError, VirtualLab};
 use crate::table::protocol::parse_commands;
 
@@ -26,24 +26,6 @@ pub struct VirtualRig {
     next_id: u64,
     window_samples: u64,
     smoothing: Option<RunPass>,
-}
-
-/// The frequency of the sensor's strongest line (27 Hz, 98 µG), whose velocity
-/// amplitude is the zero-velocity fix's σ ([`crate::estimate::kalman::KalmanParams`]).
-pub const ZV_ERROR_LINE_HZ: f64 = 27.0;
-
-/// Zero-velocity fixes over detected rest: the eroded rest runs, one sample per
-/// period of the 27 Hz line. The fix's error is that line's velocity (and the
-/// filtered noise's), correlated over a period, so a fix per sample would count one
-/// error ≈ 11 times at 300 Hz and make the smoother overconfident (measured: 50 runs
-/// of scheme 2 at 300 Hz, one fix per sample: smoothed mean −0.0042 in, 18 % within
-/// 2σ; one per 10 samples: −0.0007 in, 86 %).
-pub fn rest_fixes(at_rest: &[bool], guard: usize, rate_hz: f64) -> Vec<std::ops::Range<usize>> {
-    let step = (rate_hz / ZV_ERROR_LINE_HZ).ceil().max(1.0) as usize;
-    eroded_intervals(at_rest, guard)
-        .into_iter()
-        .flat_map(|r| r.step_by(step).map(|i| i..i + 1))
-        .collect()
 }
 
 /// What a smoothed set keeps beside the engine's filter log.

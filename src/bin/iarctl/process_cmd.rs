@@ -254,6 +254,13 @@ pub struct ProcessArgs {
     /// each file's `move_sample` header (the samples before the move was sent).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     rest_samples: Option<u64>,
+    /// Also each run through the Kalman filter, smoothed (RTS): zero velocity over
+    /// the rest before the move and the rest detected after it; its own scale factor
+    /// from run 1's smoothed distance. Adds smoothed_in, smoothed_error_in and
+    /// smoothed_sigma_in (the end position is what is measured, so the table's end
+    /// position is never a fix).
+    #[arg(long)]
+    smooth: bool,
     #[arg(long, value_enum, default_value = "table")]
     format: Format,
 }
@@ -271,6 +278,14 @@ struct RunRow {
     encoder_in: f64,
     position_error_in: f64,
     velocity_error_in_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    smoothed_scale_factor: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    smoothed_in: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    smoothed_error_in: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    smoothed_sigma_in: Option<f64>,
 }
 
 struct Recording {
@@ -354,10 +369,39 @@ fn integrate(r: &Recording, method: Method, scale_factor: f64) -> Result<(u64, f
     Ok((run.summary.samples, last.position_in, last.velocity_in_s))
 }
 
+/// The run through the Kalman filter with its bias and `scale_factor`, smoothed:
+/// the smoothed final position and its σ.
+fn integrate_smoothed(
+    r: &Recording,
+    method: Method,
+    scale_factor: f64,
+) -> Result<(f64, f64), Failure> {
+    let mut das = open(&r.path)?;
+    let setup = EngineSetup {
+        method,
+        compensation: Compensation {
+            scale_factor,
+            bias_g: r.bias_g,
+            bias_rate_g_per_s: 0.0,
+        },
+        rest_accel_mean_in_s2: None,
+        rest_accel_std_in_s2: None,
+    };
+    let mut cfg = *setup.engine(r.rate_hz).config();
+    cfg.estimator = iar::engine::Estimator::Kalman;
+    let mut engine = Engine::new(cfg);
+    let (run, s) = process::run_smoothed(&mut das, &mut engine, r.rest_samples)
+        .map_err(|e| Failure::Other(anyhow::anyhow!("{}: {e}", r.path.display())))?;
+    clean_end(&run.end, run.summary.samples)?;
+    let last = s.len() - 1;
+    Ok((s.position_in(last), s.position_sigma_in(last)))
+}
+
 /// `iarctl process FILES…`.
 pub fn process_runs(args: ProcessArgs) -> Result<(), Failure> {
     let mut rows: Vec<RunRow> = Vec::new();
     let mut scale_factor = None;
+    let mut smoothed_sf: Option<f64> = None;
     let mut result = Ok(());
     for (i, path) in args.files.iter().enumerate() {
         let mut step = || -> Result<RunRow, Failure> {
@@ -380,6 +424,19 @@ pub fn process_runs(args: ProcessArgs) -> Result<(), Failure> {
             };
             let (samples, computed_in, velocity_in_s) = integrate(&r, args.method, sf)?;
             scale_factor = Some(sf);
+            let smoothed = if args.smooth {
+                let ssf = match smoothed_sf {
+                    Some(s) => s,
+                    None => {
+                        let (raw_in, _) = integrate_smoothed(&r, args.method, 1.0)?;
+                        r.encoder_in / raw_in
+                    }
+                };
+                smoothed_sf = Some(ssf);
+                Some((ssf, integrate_smoothed(&r, args.method, ssf)?))
+            } else {
+                None
+            };
             Ok(RunRow {
                 run: i + 1,
                 file: path.display().to_string(),
@@ -391,6 +448,10 @@ pub fn process_runs(args: ProcessArgs) -> Result<(), Failure> {
                 encoder_in: r.encoder_in,
                 position_error_in: computed_in - r.encoder_in,
                 velocity_error_in_s: velocity_in_s,
+                smoothed_scale_factor: smoothed.map(|s| s.0),
+                smoothed_in: smoothed.map(|s| s.1.0),
+                smoothed_error_in: smoothed.map(|s| s.1.0 - r.encoder_in),
+                smoothed_sigma_in: smoothed.map(|s| s.1.1),
             })
         };
         match step() {
@@ -436,6 +497,9 @@ fn table(rows: &[RunRow], method: Method) -> String {
             r.bias_g,
             r.file
         );
+        if let (Some(e), Some(sg)) = (r.smoothed_error_in, r.smoothed_sigma_in) {
+            let _ = writeln!(s, "     smoothed: error {e:+.6} in, σ {sg:.6} in");
+        }
     }
     // The report's set statistics over the runs the scale factor did not come from.
     let errs: Vec<f64> = rows.iter().skip(1).map(|r| r.position_error_in).collect();
