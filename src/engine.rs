@@ -5,6 +5,8 @@
 //! Architecture invariant: pure and allocation-free per sample (fixed-size arrays only:
 //! no allocation, lock, log or blocking call in [`Engine::step`] or [`Engine::apply`]);
 //! commands arrive as values and results leave in the returned [`Estimate`].
+//! The one exception is offline: with [`Engine::record_filter`] on, the filter's
+//! steps are pushed to a log for the smoother (the sampler never turns it on).
 //!
 //! # The interval since the last reset
 //!

@@ -6,7 +6,7 @@
 //! sample period. [`kalman::Kalman`]'s per-sample methods use nalgebra fixed-size
 //! types only (no allocation), so the engine can run it on the sampling thread;
 //! [`log::LoggedKalman`] allocates only when its log is on (offline), and the
-//! smoother is offline.
+//! smoother is offline. The zero-velocity detector (issue 11 item 4) is not built.
 
 pub mod kalman;
 pub mod log;
