@@ -68,6 +68,10 @@ fn start(extra_toml: &str, state: Option<tempfile::TempDir>) -> Daemon {
                     return;
                 }
             }
+            // A daemon that ended (a refused start) says why.
+            if let Ok(r) = d.done.lock().unwrap().try_recv() {
+                panic!("the daemon ended before serving: {r:?}");
+            }
             assert!(Instant::now() < deadline, "daemon did not come up");
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
