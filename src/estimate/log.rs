@@ -9,10 +9,10 @@
 use super::kalman::{Kalman, State};
 
 /// One step of the filter, in the order the engine made it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum FilterOp {
     /// Where the log starts: the filter as it was (state, covariance, history).
-    Init(Kalman),
+    Init(Box<Kalman>),
     SetDt(f64),
     /// One sample period with this compensated acceleration (in/s²).
     Predict(f64),
@@ -62,7 +62,7 @@ impl LoggedKalman {
 
     /// Starts (or stops) the log; a new log begins with the filter as it is now.
     pub fn record(&mut self, on: bool) {
-        self.log = on.then(|| vec![FilterOp::Init(self.kf)]);
+        self.log = on.then(|| vec![FilterOp::Init(Box::new(self.kf))]);
     }
 
     pub fn recording(&self) -> bool {
@@ -73,7 +73,7 @@ impl LoggedKalman {
     /// from the filter as it is now.
     pub fn take_log(&mut self) -> Vec<FilterOp> {
         match self.log.as_mut() {
-            Some(l) => std::mem::replace(l, vec![FilterOp::Init(self.kf)]),
+            Some(l) => std::mem::replace(l, vec![FilterOp::Init(Box::new(self.kf))]),
             None => Vec::new(),
         }
     }

@@ -6,8 +6,9 @@
 //! sample period. [`kalman::Kalman`]'s per-sample methods use nalgebra fixed-size
 //! types only (no allocation), so the engine can run it on the sampling thread;
 //! [`log::LoggedKalman`] allocates only when its log is on (offline), and the
-//! smoother is offline. The zero-velocity detector (issue 11 item 4) is not built.
+//! smoother is offline. [`zv`]: the windowed zero-velocity test (χ² threshold).
 
 pub mod kalman;
 pub mod log;
 pub mod smoother;
+pub mod zv;

@@ -169,11 +169,11 @@ impl ForwardPass {
     /// when nothing has been stored yet; later it is refused).
     pub fn apply(&mut self, op: &FilterOp) -> Result<(), SmoothError> {
         match *op {
-            FilterOp::Init(k) => {
+            FilterOp::Init(ref k) => {
                 if self.nodes.len() > 1 || !self.samples.is_empty() {
                     return Err(SmoothError::InitInside);
                 }
-                *self = Self::new(k);
+                *self = Self::new(**k);
             }
             FilterOp::SetDt(dt) => self.set_dt(dt),
             FilterOp::Predict(a) => self.predict(a),
@@ -407,7 +407,7 @@ pub fn smooth_log(ops: &[FilterOp], extra: &Extra) -> Result<Smoothed, SmoothErr
     let Some(FilterOp::Init(k)) = ops.first() else {
         return Err(SmoothError::NoInit);
     };
-    let mut fw = ForwardPass::new(*k);
+    let mut fw = ForwardPass::new(**k);
     let mut zv = extra.zero_velocity.clone();
     zv.sort_by_key(|r| r.start);
     let mut fixes = extra.position_fixes.clone();

@@ -226,7 +226,7 @@ impl Rig for VirtualRig {
         let window_ends = std::mem::take(&mut r.window_ends);
         let mut log = self.lab.engine_mut().take_filter_log();
         if let (Some(k), Some(first)) = (r.forward, log.first_mut()) {
-            *first = crate::estimate::log::FilterOp::Init(k);
+            *first = crate::estimate::log::FilterOp::Init(Box::new(k));
         }
         let guard = self.lab.engine().config().rest_window();
         let extra = Extra {

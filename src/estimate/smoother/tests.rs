@@ -225,7 +225,7 @@ fn agrees_with_gaussian_conditioning_of_the_whole_pass() {
     let mut steps = Vec::new();
     for k in 0..24 {
         steps.push(Step::Predict(0.3 * (k as f64 * 0.7).sin() + 0.05));
-        if k < 4 || k >= 19 {
+        if !(4..19).contains(&k) {
             steps.push(Step::Zv);
         }
         if k == 11 {
@@ -424,10 +424,11 @@ fn a_replayed_log_is_the_causal_filter_bit_for_bit() {
         assert_eq!(s.filtered(i), (x, p), "sample {i}");
     }
     // The log goes on from where it was taken.
-    assert_eq!(lk.take_log(), vec![FilterOp::Init(*lk.filter())]);
+    assert_eq!(lk.take_log(), vec![FilterOp::Init(Box::new(*lk.filter()))]);
 }
 
 #[test]
+#[allow(clippy::single_range_in_vec_init)] // one interval of zero velocity, as meant
 fn extra_zero_velocity_informs_the_pass_and_bad_logs_are_refused() {
     // A bias nobody measured: 600 samples at rest, no ZV in the log. Declared at
     // rest afterwards (the extra ZV over the last 300 samples), the smoother learns
