@@ -480,6 +480,31 @@ fn emit<T: serde::Serialize>(
     Ok(())
 }
 
+/// Table 10's rows (either kind) as a table with the set count and wall time, or JSON/CSV.
+fn print_sets<R: serde::Serialize>(
+    rows: &[R],
+    format: Format,
+    runs: u32,
+    t0: std::time::Instant,
+    table: fn(&[R]) -> String,
+) -> Result<(), Failure> {
+    let mut out = std::io::stdout().lock();
+    match format {
+        Format::Table => {
+            write!(out, "{}", table(rows))?;
+            writeln!(
+                out,
+                "{} sets of {runs} runs in {:.1} s",
+                rows.len(),
+                t0.elapsed().as_secs_f64()
+            )?;
+        }
+        Format::Json => study::output::write_json(rows, &mut out)?,
+        Format::Csv => study::output::write_csv(rows, &mut out)?,
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Table(args) => match args.port {
@@ -578,40 +603,14 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }) => {
             let t0 = std::time::Instant::now();
             let rows = study::table10::estimators(runs, seed).map_err(|e| anyhow::anyhow!(e))?;
-            let mut out = std::io::stdout().lock();
-            match format {
-                Format::Table => {
-                    write!(out, "{}", study::table10::estimators_table(&rows))?;
-                    writeln!(
-                        out,
-                        "{} sets of {runs} runs in {:.1} s",
-                        rows.len(),
-                        t0.elapsed().as_secs_f64()
-                    )?;
-                }
-                Format::Json => study::output::write_json(&rows, &mut out)?,
-                Format::Csv => study::output::write_csv(&rows, &mut out)?,
-            }
+            print_sets(&rows, format, runs, t0, study::table10::estimators_table)?;
         }
         Command::Study(StudyCommand::Table10 {
             runs, seed, format, ..
         }) => {
             let t0 = std::time::Instant::now();
             let rows = study::table10::table10(runs, seed).map_err(|e| anyhow::anyhow!(e))?;
-            let mut out = std::io::stdout().lock();
-            match format {
-                Format::Table => {
-                    write!(out, "{}", study::table10::table(&rows))?;
-                    writeln!(
-                        out,
-                        "{} sets of {runs} runs in {:.1} s",
-                        rows.len(),
-                        t0.elapsed().as_secs_f64()
-                    )?;
-                }
-                Format::Json => study::output::write_json(&rows, &mut out)?,
-                Format::Csv => study::output::write_csv(&rows, &mut out)?,
-            }
+            print_sets(&rows, format, runs, t0, study::table10::table)?;
         }
         Command::Study(StudyCommand::Integrators { fs, duration, out }) => {
             let rows = study::integrators::table(fs, duration).map_err(usage)?;
