@@ -306,6 +306,12 @@ pub struct Estimate {
     pub degraded_since_s: f64,
     /// 1-σ of `position_in` (see the module doc, *Uncertainty*).
     pub position_sigma_in: f64,
+    /// The rest window's standard deviation is within `rest_accel_std_in_s2`: no
+    /// change of acceleration (ramps, the filter's ringing) in the last window. Unlike
+    /// `state`, it does not depend on the bias being known, so it can gate the first
+    /// ZUPT; it cannot tell rest from a cruise at constant speed (nothing can, from
+    /// the signal alone).
+    pub signal_quiet: bool,
 }
 
 impl Default for Estimate {
@@ -326,6 +332,7 @@ impl Default for Estimate {
             gap_samples: 0,
             degraded_since_s: f64::NAN,
             position_sigma_in: 0.0,
+            signal_quiet: false,
         }
     }
 }
@@ -578,6 +585,8 @@ pub struct Engine {
     last_accel_in_s2: f64,
     rest: RestWindow,
     at_rest: bool,
+    /// The rest window's spread alone is below its threshold (see [`Estimate::signal_quiet`]).
+    signal_quiet: bool,
     rest_velocity_ref_in_s: f64,
     degraded_since_s: f64,
     kf: LoggedKalman,
@@ -603,6 +612,7 @@ impl Engine {
             last_accel_in_s2: 0.0,
             rest: RestWindow::new(cfg.rest_window()),
             at_rest: true,
+            signal_quiet: false,
             rest_velocity_ref_in_s: 0.0,
             degraded_since_s: f64::NAN,
             kf: LoggedKalman::new(Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz)),
@@ -944,8 +954,9 @@ impl Engine {
             self.last_bias_g = bias_g;
 
             self.rest.push(accel_in_s2);
-            let quiet = self.rest.mean().abs() <= self.cfg.rest_accel_mean_in_s2
-                && self.rest.std() <= self.cfg.rest_accel_std_in_s2;
+            self.signal_quiet = self.rest.std() <= self.cfg.rest_accel_std_in_s2;
+            let quiet =
+                self.rest.mean().abs() <= self.cfg.rest_accel_mean_in_s2 && self.signal_quiet;
             if self.at_rest {
                 if quiet {
                     self.rest_velocity_ref_in_s = self.velocity_in_s;
@@ -986,6 +997,7 @@ impl Engine {
             gap_samples: gap,
             degraded_since_s: self.degraded_since_s,
             position_sigma_in: self.kf.position_sigma_in(),
+            signal_quiet: self.signal_quiet,
         }
     }
 }

@@ -29,6 +29,7 @@ pub mod estimate;
 pub mod experiment;
 pub mod grpc;
 pub mod lab;
+pub mod pipeline;
 pub mod process;
 pub mod sampler;
 pub mod sensor;

@@ -84,7 +84,7 @@ impl SamplerShared {
         (1u64 << (HISTOGRAM_BUCKETS - 1)) as f64
     }
 
-    fn record(&self, error: Duration) {
+    pub(crate) fn record(&self, error: Duration) {
         let us = error.as_micros() as u64;
         let bucket = if us == 0 {
             0
@@ -103,8 +103,9 @@ pub struct SamplerParts {
     pub engine: Engine,
     pub commands: rtrb::Consumer<EngineCommand>,
     pub estimates: rtrb::Producer<Estimate>,
-    /// Woken after each estimate.
-    pub notify: Thread,
+    /// Woken after each estimate (the bridge thread; none when the bridge runs on
+    /// the same task, as in virtual time).
+    pub notify: Option<Thread>,
 }
 
 pub struct Sampler {
@@ -227,6 +228,55 @@ impl Sampler {
     }
 }
 
+/// Samples lost to a wake-up `late_s` after its deadline (woken `offset_s` after
+/// each sample is due). A DAS holding one result per converter (`buffered` = 2, the
+/// AD1170 pair, read window `window_s`) loses a result once its window has passed,
+/// and then offers the one two samples later; a DAS with a FIFO of `buffered`
+/// samples loses what overflowed it.
+pub fn lost_after_late(
+    late_s: f64,
+    offset_s: f64,
+    window_s: f64,
+    period_s: f64,
+    buffered: u64,
+) -> u64 {
+    if buffered == 2 {
+        let over = late_s + offset_s - window_s;
+        if over > 0.0 {
+            2 * (over / (2.0 * period_s)).ceil() as u64
+        } else {
+            0
+        }
+    } else {
+        ((late_s / period_s) as u64).saturating_sub(buffered)
+    }
+}
+
+/// Drains the command ring into the engine (before each sample).
+pub(crate) fn apply_commands(parts: &mut SamplerParts) {
+    while let Ok(c) = parts.commands.pop() {
+        parts.engine.apply(c);
+    }
+}
+
+/// One sample through the engine and out on the ring, counted: the body every clock
+/// shares (the real-time loop here, the virtual one in `pipeline`).
+pub(crate) fn process_sample(
+    parts: &mut SamplerParts,
+    shared: &SamplerShared,
+    sample: &crate::das::Sample,
+    unix_ns: i64,
+) {
+    let est = parts.engine.step(sample, unix_ns);
+    if parts.estimates.push(est).is_err() {
+        shared.overruns.fetch_add(1, Ordering::Relaxed);
+    }
+    if let Some(t) = &parts.notify {
+        t.unpark();
+    }
+    shared.samples.fetch_add(1, Ordering::Relaxed);
+}
+
 fn run_loop(
     parts: &mut SamplerParts,
     shared: &SamplerShared,
@@ -240,9 +290,7 @@ fn run_loop(
     let offset = (0.25 * period).min(200e-6).min(window / 4.0);
     let mut next_time = period;
     while !stop.load(Ordering::Relaxed) {
-        while let Ok(c) = parts.commands.pop() {
-            parts.engine.apply(c);
-        }
+        apply_commands(parts);
         if let Some((w0, t0)) = origin {
             // A little after the sample is due, inside the converters' read window.
             let deadline = w0 + Duration::from_secs_f64((next_time - t0).max(0.0) + offset);
@@ -256,18 +304,7 @@ fn run_loop(
             if behind >= 1 {
                 shared.late_wakeups.fetch_add(1, Ordering::Relaxed);
             }
-            // One result per converter: a converter's result is gone once its read window
-            // has passed, and it then offers the one two samples later.
-            let lost = if buffered == 2 {
-                let over = late.as_secs_f64() + offset - window;
-                if over > 0.0 {
-                    2 * (over / (2.0 * period)).ceil() as u64
-                } else {
-                    0
-                }
-            } else {
-                behind.saturating_sub(buffered)
-            };
+            let lost = lost_after_late(late.as_secs_f64(), offset, window, period, buffered);
             if lost > 0 {
                 if let Err(e) = parts.das.skip(lost) {
                     return Some(e);
@@ -286,12 +323,44 @@ fn run_loop(
             origin = Some((Instant::now(), sample.time_s));
         }
         next_time = sample.time_s + period;
-        let est = parts.engine.step(&sample, unix_ns());
-        if parts.estimates.push(est).is_err() {
-            shared.overruns.fetch_add(1, Ordering::Relaxed);
-        }
-        parts.notify.unpark();
-        shared.samples.fetch_add(1, Ordering::Relaxed);
+        process_sample(parts, shared, &sample, unix_ns());
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // The AD1170 pair at 300 Hz: period 3.333 ms, a result readable for 1 ms after
+    // DATA RDY, the loop waking 200 µs after each sample is due.
+    const P: f64 = 1.0 / 300.0;
+    const W: f64 = 1e-3;
+    const O: f64 = 200e-6;
+
+    #[test]
+    fn the_pair_loses_nothing_inside_its_read_window() {
+        // Woken up to window − offset late, the result is still there.
+        assert_eq!(lost_after_late(0.0, O, W, P, 2), 0);
+        assert_eq!(lost_after_late(W - O - 1e-6, O, W, P, 2), 0);
+    }
+
+    #[test]
+    fn the_pair_loses_results_in_pairs_once_a_window_has_passed() {
+        // Just past the window: this converter's result is gone and the reader
+        // resumes at its next one, two samples on — samples k and k+1.
+        assert_eq!(lost_after_late(W - O + 1e-6, O, W, P, 2), 2);
+        // Past the window by more than two periods: the next one is gone too.
+        assert_eq!(lost_after_late(W - O + 2.0 * P + 1e-6, O, W, P, 2), 4);
+        assert_eq!(lost_after_late(W - O + 2.0 * P - 1e-6, O, W, P, 2), 2);
+    }
+
+    #[test]
+    fn a_fifo_loses_only_what_overflowed_it() {
+        // A FIFO of 4: 4 periods late is caught up, 5 loses one, 10 loses six.
+        let p = 1.0 / 5000.0;
+        assert_eq!(lost_after_late(4.5 * p, 0.0, 0.0, p, 4), 0);
+        assert_eq!(lost_after_late(5.5 * p, 0.0, 0.0, p, 4), 1);
+        assert_eq!(lost_after_late(10.0 * p + 1e-9, 0.0, 0.0, p, 4), 6);
+    }
 }

@@ -102,6 +102,19 @@ pub struct RawLab {
     pub inject: Vec<crate::lab::faults::ScheduledFault>,
     /// A sensor noise model (`iarctl allan --write-model`) for the simulated QA2000.
     pub sensor_model: Option<PathBuf>,
+    /// `real-time`: the table simulator behind a pseudo-terminal and the sampling
+    /// thread on the wall clock; `virtual`: the virtual lab stepped by the runtime's
+    /// clock (see `pipeline`), for tests and benches under a paused tokio clock.
+    pub clock: LabClock,
+}
+
+/// How the simulated lab keeps time (`lab.clock`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabClock {
+    #[default]
+    RealTime,
+    Virtual,
 }
 
 impl Default for RawLab {
@@ -112,6 +125,7 @@ impl Default for RawLab {
             fault_injection: false,
             inject: Vec::new(),
             sensor_model: None,
+            clock: LabClock::RealTime,
         }
     }
 }
@@ -328,6 +342,7 @@ pub struct Config {
     pub watchdog_s: f64,
     pub fault_injection: bool,
     pub inject: Vec<crate::lab::faults::ScheduledFault>,
+    pub lab_clock: LabClock,
     /// The simulated sensor (datasheet defaults, or a noise model file applied).
     pub sensor: crate::sensor::Qa2000Params,
 }
@@ -540,6 +555,20 @@ impl RawConfig {
                 }
             }
         }
+        if self.lab.clock == LabClock::Virtual && self.hardware.is_some() {
+            return Err(err(
+                "lab.clock",
+                "\"virtual\" is the simulated lab's; remove [hardware] or use \"real-time\"",
+            ));
+        }
+        if self.lab.clock == LabClock::Virtual
+            && (self.lab.fault_injection || !self.lab.inject.is_empty())
+        {
+            return Err(err(
+                "lab.clock",
+                "faults are injected into the real-time lab only (its serial line and card)",
+            ));
+        }
         if !self.lab.inject.is_empty() && self.hardware.is_some() {
             return Err(err(
                 "lab.inject",
@@ -596,6 +625,7 @@ impl RawConfig {
             watchdog_s: self.safety.watchdog_s,
             fault_injection: self.lab.fault_injection,
             inject: self.lab.inject,
+            lab_clock: self.lab.clock,
             sensor,
         })
     }

@@ -18,7 +18,8 @@ use crate::das::{AdcPhase, AdcReadback, Das, DasErrorKind, DasInfo};
 use crate::dsp::Method;
 use crate::engine::{Compensation, Engine, EngineCommand, EngineConfig, Estimate, Event};
 use crate::lab::{self, LabConfig, SimLab};
-use crate::sampler::{Sampler, SamplerParts, SamplerShared};
+use crate::pipeline::{Clock as PipelineClock, Pipeline, PipelineError};
+use crate::sampler::{SamplerParts, SamplerShared};
 use crate::table::driver::{
     AsyncTable, DriverConfig, STANDARD_MOVE, Table, TableError, parse_contour,
 };
@@ -27,11 +28,11 @@ use crate::table::transport::{SerialSettings, open_serial};
 use config::Config;
 use safety::{FaultKind, FaultRecord, Faults, Lease};
 use state::{PersistedState, StateStore};
-use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-use tokio::sync::{broadcast, oneshot, watch};
+use std::time::Duration;
+use tokio::sync::broadcast;
+use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
 /// What can go wrong in a request, mapped to one gRPC status each.
@@ -61,6 +62,12 @@ pub enum CoreError {
         reason: String,
     },
 }
+
+/// How long a ZUPT waits for the signal rest detector to read at rest.
+pub const ZUPT_REST_WAIT_S: f64 = 3.0;
+
+/// Mixed into lease ids.
+static LEASE_SALT: AtomicU64 = AtomicU64::new(1);
 
 /// The longest contour string a request may carry (≈ 6500 frames).
 pub const MAX_CONTOUR_CHARS: usize = 65_536;
@@ -99,6 +106,15 @@ impl From<TableError> for CoreError {
     }
 }
 
+impl From<PipelineError> for CoreError {
+    fn from(e: PipelineError) -> Self {
+        match e {
+            PipelineError::NoAnswer => CoreError::DeadlineExceeded(e.to_string()),
+            _ => CoreError::Unavailable(e.to_string()),
+        }
+    }
+}
+
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -128,23 +144,19 @@ pub struct Core {
     /// The experiment run store (state_dir/experiments.sqlite).
     experiments: Arc<crate::experiment::store::Store>,
     running_set: Mutex<Option<experiments::RunningSet>>,
-    commands: Mutex<rtrb::Producer<EngineCommand>>,
-    next_id: AtomicU64,
-    pending: Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>>,
-    latest: watch::Receiver<Option<Estimate>>,
-    stream: broadcast::Sender<Estimate>,
+    /// DAS → sampling → engine → bridge → subscribers.
+    pub pipeline: Pipeline,
+    /// The sampling loop's counters (the pipeline's).
     pub shared: Arc<SamplerShared>,
-    encoder_bits: Arc<AtomicU64>,
-    sampler: tokio::sync::Mutex<Option<Sampler>>,
     store: StateStore,
     persisted: Mutex<PersistedState>,
     das_info: Mutex<DasInfo>,
     pub subscribers: AtomicU32,
     started: Instant,
     pub shutdown: CancellationToken,
-    bridge_stop: Arc<AtomicBool>,
-    bridge: Mutex<Option<std::thread::JoinHandle<()>>>,
     lab: Mutex<Option<SimLab>>,
+    /// The virtual lab's world (the simulated controller), under the virtual clock.
+    virtual_world: Option<lab::virtual_lab::VirtualWorld>,
     faults: Mutex<Faults>,
     lease: Mutex<Lease>,
     /// The table answered the last poll (cleared while the driver cannot reach it).
@@ -152,9 +164,6 @@ pub struct Core {
     link_stats: Arc<crate::table::driver::LinkStats>,
     /// The last status word seen, for fault edges.
     last_status: Mutex<Option<Status>>,
-    /// Counted by the bridge: samples that saturated, and degraded episodes.
-    saturated_samples: Arc<AtomicU64>,
-    degraded_episodes: Arc<AtomicU64>,
 }
 
 /// Aborts the table if dropped armed: a waiting motion RPC's future is dropped when
@@ -260,17 +269,17 @@ impl Core {
         let salt = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64)
-            ^ self.next_id.fetch_add(1, Ordering::Relaxed).rotate_left(32);
-        let id = lock(&self.lease).grant(ttl, Instant::now(), salt)?;
+            ^ LEASE_SALT.fetch_add(1, Ordering::Relaxed).rotate_left(32);
+        let id = lock(&self.lease).grant(ttl, Instant::now().into_std(), salt)?;
         Ok((id, ttl))
     }
 
     pub fn lease_beat(&self, id: &str) -> bool {
-        lock(&self.lease).beat(id, Instant::now())
+        lock(&self.lease).beat(id, Instant::now().into_std())
     }
 
     pub fn lease_deadline(&self, id: &str) -> Option<Instant> {
-        lock(&self.lease).deadline(id)
+        lock(&self.lease).deadline(id).map(Instant::from_std)
     }
 
     /// Ends `id`'s lease and stops the table: motion that outlived its call has no
@@ -319,11 +328,11 @@ impl Core {
     }
 
     pub fn latest(&self) -> Option<Estimate> {
-        *self.latest.borrow()
+        self.pipeline.latest()
     }
 
     pub fn subscribe(&self) -> broadcast::Receiver<Estimate> {
-        self.stream.subscribe()
+        self.pipeline.subscribe()
     }
 
     pub fn das_info(&self) -> DasInfo {
@@ -334,7 +343,16 @@ impl Core {
         lock(&self.persisted).clone()
     }
 
+    /// The virtual lab's simulated controller (under the virtual clock only): the
+    /// table's true motion, for tests that compare the estimate with the truth.
+    pub fn virtual_world(&self) -> Option<&lab::virtual_lab::VirtualWorld> {
+        self.virtual_world.as_ref()
+    }
+
     pub fn table_path(&self) -> String {
+        if self.virtual_world.is_some() {
+            return "virtual lab (in memory)".into();
+        }
         match &self.cfg.hardware {
             Some(h) => h.table_port.clone(),
             None => lock(&self.lab)
@@ -357,35 +375,11 @@ impl Core {
         make: impl FnOnce(u64) -> EngineCommand,
         timeout: Duration,
     ) -> Result<Event, CoreError> {
-        if !self.shared.running.load(Ordering::Relaxed) {
-            return Err(CoreError::Unavailable(
-                "the sampling loop is not running".into(),
-            ));
-        }
-        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
-        let (tx, rx) = oneshot::channel();
-        lock(&self.pending).insert(id, tx);
-        if lock(&self.commands).push(make(id)).is_err() {
-            lock(&self.pending).remove(&id);
-            return Err(CoreError::Unavailable(
-                "the sampling thread's command queue is full".into(),
-            ));
-        }
-        match tokio::time::timeout(timeout, rx).await {
-            Ok(Ok(ev)) => Ok(ev),
-            _ => {
-                lock(&self.pending).remove(&id);
-                Err(CoreError::DeadlineExceeded(
-                    "the sampling thread did not answer in time".into(),
-                ))
-            }
-        }
+        Ok(self.pipeline.call(make, timeout).await?)
     }
 
     fn engine_send(&self, c: EngineCommand) -> Result<(), CoreError> {
-        lock(&self.commands).push(c).map_err(|_| {
-            CoreError::Unavailable("the sampling thread's command queue is full".into())
-        })
+        Ok(self.pipeline.send(c)?)
     }
 
     /// ZUPT: `samples` = 0 takes the configured count. Returns (bias, correction, n).
@@ -407,6 +401,7 @@ impl Core {
         } else {
             samples
         };
+        self.wait_for_rest().await?;
         let rate = self.das_info().rate_hz.max(1.0);
         let t = Duration::from_secs_f64(n as f64 / rate + 5.0);
         match self
@@ -422,6 +417,38 @@ impl Core {
             other => Err(CoreError::Unavailable(format!(
                 "unexpected reply {other:?}"
             ))),
+        }
+    }
+
+    /// A ZUPT takes whatever the accelerometer reads for bias, so it waits (up to
+    /// [`ZUPT_REST_WAIT_S`]) until the table reports it is not moving and the signal
+    /// is quiet (the rest window's spread: no deceleration tail, no filter ringing,
+    /// whatever the bias), and is refused if that does not happen. The controller's
+    /// word covers the one motion the signal cannot show, a cruise at constant speed.
+    async fn wait_for_rest(&self) -> Result<(), CoreError> {
+        let deadline = Instant::now() + Duration::from_secs_f64(ZUPT_REST_WAIT_S);
+        loop {
+            let moving = self
+                .table
+                .status()
+                .await
+                .map(|s| s.moving())
+                .unwrap_or(true);
+            let quiet = self.latest().is_some_and(|e| e.signal_quiet);
+            if !moving && quiet {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                let why = if moving {
+                    "the table reports it is moving (or does not answer)"
+                } else {
+                    "the accelerometer's signal is not quiet"
+                };
+                return Err(CoreError::FailedPrecondition(format!(
+                    "not at rest after {ZUPT_REST_WAIT_S} s: {why}; a ZUPT now would take the motion for bias (stop the table first)"
+                )));
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
 
@@ -450,34 +477,7 @@ impl Core {
         &self,
         f: impl FnOnce(&mut SamplerParts) -> Result<R, CoreError> + Send + 'static,
     ) -> Result<R, CoreError> {
-        let mut guard = self.sampler.lock().await;
-        let Some(s) = guard.take() else {
-            return Err(CoreError::Unavailable(
-                "the sampling loop is not running".into(),
-            ));
-        };
-        let shared = self.shared.clone();
-        let rt = self.cfg.rt.clone();
-        let (result, restarted) = tokio::task::spawn_blocking(move || {
-            let (mut parts, _) = s.stop();
-            let r = f(&mut parts);
-            let s = Sampler::spawn(parts, shared, rt);
-            (r, s)
-        })
-        .await
-        .map_err(|e| CoreError::Unavailable(format!("sampler task: {e}")))?;
-        let restarted = restarted
-            .map_err(|e| CoreError::Unavailable(format!("restarting the sampling thread: {e}")))?;
-        // Answer once sampling has resumed (the converters' start-up takes a while).
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while !self.shared.running.load(Ordering::Relaxed)
-            && !restarted.finished()
-            && Instant::now() < deadline
-        {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        *guard = Some(restarted);
-        result
+        self.pipeline.with_stopped(f).await?
     }
 
     pub async fn set_rate(&self, rate_hz: f64) -> Result<f64, CoreError> {
@@ -578,7 +578,8 @@ impl Core {
         let status = self.table.status().await?;
         self.observe_status(status);
         let encoder_in = self.table.position_in().await?;
-        self.encoder_bits
+        self.pipeline
+            .encoder_bits
             .store(encoder_in.to_bits(), Ordering::Relaxed);
         Ok(TableReport { encoder_in, status })
     }
@@ -824,7 +825,9 @@ impl Core {
             n += 1;
             match self.table.position_in().await {
                 Ok(p) => {
-                    self.encoder_bits.store(p.to_bits(), Ordering::Relaxed);
+                    self.pipeline
+                        .encoder_bits
+                        .store(p.to_bits(), Ordering::Relaxed);
                     if !self.link_up.swap(true, Ordering::Relaxed) {
                         // What the table did meanwhile is unknown: stop it.
                         self.table.abort_now();
@@ -832,7 +835,8 @@ impl Core {
                     }
                 }
                 Err(e) => {
-                    self.encoder_bits
+                    self.pipeline
+                        .encoder_bits
                         .store(f64::NAN.to_bits(), Ordering::Relaxed);
                     if self.link_up.swap(false, Ordering::Relaxed) {
                         self.abort_detached(
@@ -877,13 +881,28 @@ impl Core {
             }
             let failed = !running && self.shared.failed.load(Ordering::Relaxed) != 0;
             if failed && !das_failed {
-                self.abort_detached(
-                    FaultKind::DasFailure,
-                    "the DAS failed: the sampling loop stopped",
-                );
+                // Collect the loop (its thread joined off the async workers) and name
+                // the error that stopped it.
+                let why = match self
+                    .pipeline
+                    .reap()
+                    .await
+                    .or_else(|| self.pipeline.failure())
+                {
+                    Some(e) => format!(
+                        "the DAS failed ({:?}): {}; the sampling loop stopped",
+                        e.kind, e.message
+                    ),
+                    None => "the DAS failed: the sampling loop stopped".to_string(),
+                };
+                self.abort_detached(FaultKind::DasFailure, &why);
             }
             das_failed = failed;
-            let s = self.saturated_samples.load(Ordering::Relaxed);
+            let s = self
+                .pipeline
+                .counters
+                .saturated_samples
+                .load(Ordering::Relaxed);
             if s > saturated && !saturating {
                 self.abort_detached(
                     FaultKind::Saturation,
@@ -892,7 +911,11 @@ impl Core {
             }
             saturating = s > saturated;
             saturated = s;
-            let d = self.degraded_episodes.load(Ordering::Relaxed);
+            let d = self
+                .pipeline
+                .counters
+                .degraded_episodes
+                .load(Ordering::Relaxed);
             if d > degraded {
                 self.raise(FaultKind::Degraded, "samples were lost while moving: the estimate is degraded until the next ZUPT or SetPosition");
                 degraded = d;
@@ -907,16 +930,12 @@ impl Core {
             self.table.send(vec![Command::AbortX]),
         )
         .await;
-        if let Some(s) = self.sampler.lock().await.take() {
-            let _ = tokio::task::spawn_blocking(move || s.stop()).await;
+        if let Some(e) = self.pipeline.stop().await {
+            tracing::warn!(kind = ?e.kind, error = %e.message, "the sampling loop had stopped on a DAS error");
         }
-        self.bridge_stop.store(true, Ordering::Relaxed);
-        if let Some(b) = lock(&self.bridge).take() {
-            b.thread().unpark();
-            let _ = b.join();
-        }
-        if let Some(lab) = lock(&self.lab).take() {
-            let _ = lab.table.stop();
+        let lab = lock(&self.lab).take();
+        if let Some(lab) = lab {
+            let _ = tokio::task::spawn_blocking(move || lab.table.stop()).await;
         }
     }
 }
@@ -945,54 +964,82 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     });
     let method = Method::from_name(&persisted.method).unwrap_or(cfg.method);
 
-    // The lab or the hardware.
-    let (table_path, mut das, lab): (String, Box<dyn Das>, Option<SimLab>) = match &cfg.hardware {
-        None => {
-            let mut l = lab::build(&LabConfig {
-                das: cfg.das,
-                seed: cfg.seed,
-                char_timing: cfg.char_timing,
-                filter_hz: cfg.filter_hz,
-                gain_v_per_a: cfg.gain_v_per_a,
-                sensor: cfg.sensor.clone(),
-                ..LabConfig::default()
-            })
-            .map_err(|e| anyhow::anyhow!("simulated lab: {e}"))?;
-            let das = l.das.take().expect("the lab has its DAS");
-            (l.table_path.clone(), das, Some(l))
-        }
-        Some(h) => {
-            let port = crate::das::port::DevPort::open(h.card_base)?;
-            let dcfg = crate::das::ad1170::driver::Ad1170Config {
-                volts_per_g: cfg.gain_v_per_a * 1.25e-3,
-                filter_hz: cfg.filter_hz,
-                gain_v_per_a: cfg.gain_v_per_a,
-                ..Default::default()
-            };
-            (
-                h.table_port.clone(),
-                Box::new(crate::das::ad1170::driver::Ad1170Das::new(port, dcfg)),
-                None,
+    // The lab or the hardware, and the table's driver over its line.
+    let virtual_clock = cfg.lab_clock == config::LabClock::Virtual;
+    let mut virtual_world = None;
+    let (mut das, lab, table, link_stats): (Box<dyn Das>, Option<SimLab>, AsyncTable, _) =
+        if virtual_clock {
+            let parts = lab::virtual_lab::VirtualParts::new(
+                cfg.das,
+                cfg.seed,
+                &cfg.sensor,
+                cfg.filter_hz,
+                cfg.gain_v_per_a,
+                crate::table::sim::SimConfig::default(),
             )
-        }
-    };
-    let serial = open_serial(&table_path, &SerialSettings::default())
-        .map_err(|e| anyhow::anyhow!("table: {e}"))?;
-    let mut driver = Table::new(serial, DriverConfig::default());
-    let link_stats = driver.stats();
-    driver.send(&[Command::Address(AXIS_ADDRESS)])?;
-    let table = AsyncTable::spawn(driver);
+            .map_err(|e| anyhow::anyhow!("virtual lab: {e}"))?;
+            virtual_world = Some(parts.world);
+            let mut driver = Table::new(parts.line, DriverConfig::default());
+            let stats = driver.stats();
+            driver.send(&[Command::Address(AXIS_ADDRESS)])?;
+            (parts.das, None, AsyncTable::inline(driver), stats)
+        } else {
+            let (table_path, das, lab): (String, Box<dyn Das>, Option<SimLab>) = match &cfg.hardware
+            {
+                None => {
+                    let mut l = lab::build(&LabConfig {
+                        das: cfg.das,
+                        seed: cfg.seed,
+                        char_timing: cfg.char_timing,
+                        filter_hz: cfg.filter_hz,
+                        gain_v_per_a: cfg.gain_v_per_a,
+                        sensor: cfg.sensor.clone(),
+                        ..LabConfig::default()
+                    })
+                    .map_err(|e| anyhow::anyhow!("simulated lab: {e}"))?;
+                    let das = l.das.take().expect("the lab has its DAS");
+                    (l.table_path.clone(), das, Some(l))
+                }
+                Some(h) => {
+                    let port = crate::das::port::DevPort::open(h.card_base)?;
+                    let dcfg = crate::das::ad1170::driver::Ad1170Config {
+                        volts_per_g: cfg.gain_v_per_a * 1.25e-3,
+                        filter_hz: cfg.filter_hz,
+                        gain_v_per_a: cfg.gain_v_per_a,
+                        ..Default::default()
+                    };
+                    (
+                        h.table_port.clone(),
+                        Box::new(crate::das::ad1170::driver::Ad1170Das::new(port, dcfg)),
+                        None,
+                    )
+                }
+            };
+            let serial = open_serial(&table_path, &SerialSettings::default())
+                .map_err(|e| anyhow::anyhow!("table: {e}"))?;
+            let mut driver = Table::new(serial, DriverConfig::default());
+            let stats = driver.stats();
+            driver.send(&[Command::Address(AXIS_ADDRESS)])?;
+            (das, lab, AsyncTable::spawn(driver), stats)
+        };
     if cfg.table_setup {
         table.send(DriverConfig::default().setup).await?;
     }
 
-    // The DAS at the persisted rate (configure waits out the converters' own timing).
+    // The DAS at the persisted rate (configure waits out the converters' own timing;
+    // the virtual lab's takes no time).
     let rate = persisted.rate_hz;
-    let (das, actual) = tokio::task::spawn_blocking(move || {
-        let r = das.configure(rate);
-        (das, r)
-    })
-    .await?;
+    let actual = if virtual_clock {
+        das.configure(rate)
+    } else {
+        let (d, r) = tokio::task::spawn_blocking(move || {
+            let r = das.configure(rate);
+            (das, r)
+        })
+        .await?;
+        das = d;
+        r
+    };
     let actual = actual.map_err(|e| anyhow::anyhow!("das.rate_hz: {}", e.message))?;
     persisted.rate_hz = actual;
     let info = das.info();
@@ -1008,77 +1055,15 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         }
         .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)),
     );
-    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(256);
-    let (est_tx, mut est_rx) = rtrb::RingBuffer::<Estimate>::new(65_536);
-    let (stream, _) = broadcast::channel(cfg.stream_buffer_samples);
-    let (latest_tx, latest) = watch::channel(None);
-    let pending: Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>> = Arc::default();
-    let encoder_bits = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
-    let bridge_stop = Arc::new(AtomicBool::new(false));
-    let saturated_samples = Arc::new(AtomicU64::new(0));
-    let degraded_episodes = Arc::new(AtomicU64::new(0));
-
-    // The bridge: sampling thread → subscribers.
-    let bridge = {
-        let (stream, pending, encoder_bits, stop) = (
-            stream.clone(),
-            pending.clone(),
-            encoder_bits.clone(),
-            bridge_stop.clone(),
-        );
-        let (saturated, degraded) = (saturated_samples.clone(), degraded_episodes.clone());
-        let mut was_degraded = false;
-        std::thread::Builder::new()
-            .name("iar-bridge".into())
-            .spawn(move || {
-                while !stop.load(Ordering::Relaxed) {
-                    let mut last = None;
-                    while let Ok(mut e) = est_rx.pop() {
-                        e.encoder_in = f64::from_bits(encoder_bits.load(Ordering::Relaxed));
-                        if e.saturated {
-                            saturated.fetch_add(1, Ordering::Relaxed);
-                        }
-                        let now_degraded = e.state == crate::engine::MotionState::Degraded;
-                        if now_degraded && !was_degraded {
-                            degraded.fetch_add(1, Ordering::Relaxed);
-                        }
-                        was_degraded = now_degraded;
-                        if let Some(ev) = e.event {
-                            // Whoever is answered reads the state after the event.
-                            latest_tx.send_replace(Some(e));
-                            let id = match ev {
-                                Event::ZuptDone { id, .. }
-                                | Event::PositionSet { id }
-                                | Event::Reset { id } => id,
-                            };
-                            if let Some(tx) = lock(&pending).remove(&id) {
-                                let _ = tx.send(ev);
-                            }
-                        }
-                        let _ = stream.send(e);
-                        last = Some(e);
-                    }
-                    if last.is_some() {
-                        latest_tx.send_replace(last);
-                    }
-                    std::thread::park_timeout(Duration::from_millis(20));
-                }
-            })?
+    let clock = if virtual_clock {
+        PipelineClock::Virtual
+    } else {
+        PipelineClock::RealTime(cfg.rt.clone())
     };
-    let shared = Arc::new(SamplerShared::default());
-    let sampler = Sampler::spawn(
-        SamplerParts {
-            das,
-            engine,
-            commands: cmd_rx,
-            estimates: est_tx,
-            notify: bridge.thread().clone(),
-        },
-        shared.clone(),
-        cfg.rt.clone(),
-    )?;
-    store
-        .save(&persisted)
+    let pipeline = Pipeline::start(das, engine, clock, cfg.stream_buffer_samples)?;
+    let store_copy = persisted.clone();
+    let store = tokio::task::spawn_blocking(move || store.save(&store_copy).map(|_| store))
+        .await?
         .map_err(|e| anyhow::anyhow!("state: {e}"))?;
 
     let core = Arc::new(Core {
@@ -1086,30 +1071,21 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         table_busy: Arc::new(tokio::sync::Mutex::new(())),
         experiments,
         running_set: Mutex::new(None),
-        commands: Mutex::new(cmd_tx),
-        next_id: AtomicU64::new(1),
-        pending,
-        latest,
-        stream,
-        shared,
-        encoder_bits,
-        sampler: tokio::sync::Mutex::new(Some(sampler)),
+        shared: pipeline.shared.clone(),
+        pipeline,
         store,
         persisted: Mutex::new(persisted),
         das_info: Mutex::new(info),
         subscribers: AtomicU32::new(0),
         started: Instant::now(),
         shutdown: CancellationToken::new(),
-        bridge_stop,
-        bridge: Mutex::new(Some(bridge)),
         lab: Mutex::new(lab),
+        virtual_world,
         faults: Mutex::new(Faults::default()),
         lease: Mutex::new(Lease::default()),
         link_up: AtomicBool::new(true),
         link_stats,
         last_status: Mutex::new(None),
-        saturated_samples,
-        degraded_episodes,
         cfg,
     });
 

@@ -520,7 +520,7 @@ impl pb::table_service_server::TableService for Api {
                         }
                     },
                     _ = tokio::time::sleep_until(deadline.into()) => {
-                        if core.lease_deadline(&id).is_some_and(|d| d <= std::time::Instant::now()) {
+                        if core.lease_deadline(&id).is_some_and(|d| d <= tokio::time::Instant::now()) {
                             core.lease_end(&id, Some("no lease heartbeat within its TTL: the table was stopped"));
                             let _ = tx.send(Err(Status::deadline_exceeded(
                                 "lease expired: no heartbeat within its TTL; the table was stopped",
@@ -554,7 +554,13 @@ impl pb::system_service_server::SystemService for Api {
         let mut faults = Vec::new();
         if !sh.running.load(Ordering::Relaxed) {
             faults.push(if sh.failed.load(Ordering::Relaxed) != 0 {
-                "sampling loop stopped on a DAS error".to_string()
+                match c.pipeline.failure() {
+                    Some(e) => format!(
+                        "sampling loop stopped on a DAS error ({:?}): {}",
+                        e.kind, e.message
+                    ),
+                    None => "sampling loop stopped on a DAS error".to_string(),
+                }
             } else {
                 "sampling loop stopped".to_string()
             });

@@ -186,23 +186,74 @@ pub struct VirtualLab {
     samples: u64,
 }
 
-impl VirtualLab {
-    pub fn new(cfg: &VirtualLabConfig) -> Result<Self, LabError> {
+/// The virtual lab's simulated controller as a pipeline outside [`VirtualLab`] sees
+/// it (the daemon under the virtual clock): its true state and its encoder.
+#[derive(Clone)]
+pub struct VirtualWorld(Shared);
+
+impl VirtualWorld {
+    pub fn true_state(&self) -> TrueState {
+        lock(&self.0).controller.true_state()
+    }
+
+    /// The encoder as the controller reports it (`Q`'s whole counts), inches.
+    pub fn encoder_in(&self) -> f64 {
+        lock(&self.0).controller.reported_counts() as f64 / COUNTS_PER_INCH
+    }
+}
+
+/// A virtual lab in pieces, for a pipeline that steps them itself: the DAS (not yet
+/// configured) whose accelerometer reads the controller's motion, the serial line to
+/// the same controller, and the controller itself.
+pub struct VirtualParts {
+    pub das: Box<dyn Das>,
+    pub analog: AnalogParams,
+    pub line: VirtualLine,
+    pub world: VirtualWorld,
+}
+
+impl VirtualParts {
+    pub fn new(
+        das: DasProfile,
+        seed: u64,
+        sensor: &Qa2000Params,
+        filter_hz: f64,
+        gain_v_per_a: f64,
+        table: SimConfig,
+    ) -> Result<Self, LabError> {
         let world: Shared = Arc::new(Mutex::new(World {
-            controller: Controller::new(cfg.table.clone()),
+            controller: Controller::new(table),
             out: VecDeque::new(),
         }));
         let motion = Box::new(ControllerMotion::new(world.clone()));
-        let (mut das, analog) = crate::lab::simulated_das(
+        let (das, analog) =
+            crate::lab::simulated_das(das, seed, sensor, filter_hz, gain_v_per_a, motion, None)
+                .map_err(LabError::Setup)?;
+        Ok(Self {
+            das,
+            analog,
+            line: VirtualLine(world.clone()),
+            world: VirtualWorld(world),
+        })
+    }
+}
+
+impl VirtualLab {
+    pub fn new(cfg: &VirtualLabConfig) -> Result<Self, LabError> {
+        let VirtualParts {
+            mut das,
+            analog,
+            line,
+            world,
+        } = VirtualParts::new(
             cfg.das,
             cfg.seed,
             &cfg.sensor,
             cfg.filter_hz,
             cfg.gain_v_per_a,
-            motion,
-            None,
-        )
-        .map_err(LabError::Setup)?;
+            cfg.table.clone(),
+        )?;
+        let world = world.0;
         let actual = das.configure(cfg.rate_hz)?;
         das.start()?;
         let info = das.info();
@@ -210,7 +261,7 @@ impl VirtualLab {
             rate_hz: actual,
             ..cfg.engine
         });
-        let table = Table::new(VirtualLine(world.clone()), DriverConfig::default());
+        let table = Table::new(line, DriverConfig::default());
         let mut lab = Self {
             world,
             table,

@@ -368,7 +368,16 @@ pub fn contour_extent(frames: &[Frame]) -> (f64, u64) {
 
 /// The driver on a thread of its own, for async callers (the daemon).
 pub struct AsyncTable {
-    tx: std::sync::mpsc::Sender<Job>,
+    worker: Worker,
+}
+
+enum Worker {
+    /// The driver on its own thread (a real line blocks for each reply).
+    Thread(std::sync::mpsc::Sender<Job>),
+    /// The driver called in place: for a line that never blocks (the virtual lab's,
+    /// whose replies come at once in virtual time), so a call takes no runtime time
+    /// and the runtime's clock stays the lab's.
+    Inline(std::sync::Arc<std::sync::Mutex<Box<dyn TableOps + Send>>>),
 }
 
 type Job = Box<dyn FnOnce(&mut dyn TableOps) + Send>;
@@ -409,19 +418,35 @@ impl AsyncTable {
                 }
             })
             .expect("spawning a thread");
-        Self { tx }
+        Self {
+            worker: Worker::Thread(tx),
+        }
+    }
+
+    /// Calls `table` in place (see [`Worker`]): only for a transport that never
+    /// blocks.
+    pub fn inline<T: Transport + 'static>(table: Table<T>) -> Self {
+        Self {
+            worker: Worker::Inline(std::sync::Arc::new(std::sync::Mutex::new(Box::new(table)))),
+        }
     }
 
     async fn call<R: Send + 'static>(
         &self,
         f: impl FnOnce(&mut dyn TableOps) -> Result<R, TableError> + Send + 'static,
     ) -> Result<R, TableError> {
+        let tx = match &self.worker {
+            Worker::Thread(tx) => tx,
+            Worker::Inline(t) => {
+                let mut t = t.lock().unwrap_or_else(|e| e.into_inner());
+                return f(t.as_mut());
+            }
+        };
         let (done, wait) = tokio::sync::oneshot::channel();
         let job: Job = Box::new(move |t| {
             let _ = done.send(f(t));
         });
-        self.tx
-            .send(job)
+        tx.send(job)
             .map_err(|_| TableError::Disconnected("driver thread ended".into()))?;
         wait.await
             .map_err(|_| TableError::Disconnected("driver thread ended".into()))?
@@ -447,10 +472,19 @@ impl AsyncTable {
     /// cannot await. The worker sends it as soon as the request in hand (at most one
     /// reply timeout and its retries) is done.
     pub fn abort_now(&self) {
-        let job: Job = Box::new(|t| {
-            let _ = t.send(&[Command::AbortX]);
-        });
-        let _ = self.tx.send(job);
+        match &self.worker {
+            Worker::Thread(tx) => {
+                let job: Job = Box::new(|t| {
+                    let _ = t.send(&[Command::AbortX]);
+                });
+                let _ = tx.send(job);
+            }
+            Worker::Inline(t) => {
+                // No call holds the lock across an await, so this never waits long.
+                let mut t = t.lock().unwrap_or_else(|e| e.into_inner());
+                let _ = t.send(&[Command::AbortX]);
+            }
+        }
     }
 }
 

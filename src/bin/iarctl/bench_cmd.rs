@@ -5,8 +5,8 @@ use iar::daemon::config::RawConfig;
 use iar::engine::{Engine, EngineConfig};
 use iar::grpc::pb;
 use iar::lab::{DasProfile, LabConfig};
-use iar::sampler::{RtConfig, Sampler, SamplerParts, SamplerShared};
-use std::sync::Arc;
+use iar::pipeline::{Clock, Pipeline};
+use iar::sampler::RtConfig;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -136,37 +136,24 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
     .map_err(other)?;
     let mut d = lab.das.take().ok_or_else(|| other("no DAS"))?;
     let actual = d.configure(rate).map_err(|e| other(e.message))?;
-    let (_cmd_tx, cmd_rx) = rtrb::RingBuffer::new(16);
-    let (est_tx, mut est_rx) = rtrb::RingBuffer::new(1 << 16);
-    let shared = Arc::new(SamplerShared::default());
-    let sampler = Sampler::spawn(
-        SamplerParts {
-            das: d,
-            engine: Engine::new(EngineConfig {
-                rate_hz: actual,
-                ..EngineConfig::default()
-            }),
-            commands: cmd_rx,
-            estimates: est_tx,
-            notify: std::thread::current(),
-        },
-        shared.clone(),
-        rt.clone(),
-    )
-    .map_err(other)?;
-    // Drain while it runs, so the ring never fills.
-    let until = Instant::now() + Duration::from_secs_f64(seconds + 2.0);
-    let mut n = 0u64;
-    while Instant::now() < until {
-        while est_rx.pop().is_ok() {
-            n += 1;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let (_, err) = sampler.stop();
-    if let Some(e) = err {
+    let engine = Engine::new(EngineConfig {
+        rate_hz: actual,
+        ..EngineConfig::default()
+    });
+    // The daemon's own pipeline (sampling thread, bridge), with no subscriber.
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(other)?;
+    let pipeline = runtime
+        .block_on(async { Pipeline::start(d, engine, Clock::RealTime(rt.clone()), 1024) })
+        .map_err(other)?;
+    std::thread::sleep(Duration::from_secs_f64(seconds + 2.0));
+    if let Some(e) = runtime.block_on(pipeline.stop()) {
         return Err(other(e.message));
     }
+    let shared = pipeline.shared.clone();
+    let n = shared.samples.load(Ordering::Relaxed);
     let base = cyclictest(Duration::from_secs_f64(1.0 / actual), seconds, &rt);
     // A wake-up later than the AD1170 pair's read window (the conversion result is
     // overwritten ≈1 ms after DATA RDY) loses a sample whatever the software does.

@@ -1,0 +1,741 @@
+//! The one place where DAS → sampling → engine → bridge → subscribers is wired, for
+//! the daemon, `iarctl bench` and the tests, under either clock:
+//!
+//! - [`Clock::RealTime`]: the dedicated real-time sampling thread (`sampler`), paced
+//!   by the wall clock, and a bridge thread that moves estimates from its ring to the
+//!   tokio broadcast/watch channels.
+//! - [`Clock::Virtual`]: one tokio task reads each sample when the runtime's clock
+//!   reaches its time and bridges it at once. Under a paused tokio clock
+//!   (`start_paused`, tests and benches) the runtime jumps from sample to sample, so
+//!   a session runs as fast as the CPU allows and, on a current-thread runtime, in
+//!   the same order every time. The DAS must then be a virtual-time one (the
+//!   virtual lab's), which never waits on the wall clock.
+//!
+//! Both clocks run the same per-sample body (`sampler::process_sample`), the same
+//! engine and the same bridge ([`Bridge::publish`]): only the pacing differs.
+//!
+//! Invariants: estimates reach subscribers in sequence order; the event of a command
+//! (ZUPT done, position set, reset) is answered after `latest` holds the sample that
+//! carries it; every gap the engine reports is counted and the newest
+//! [`GAP_RECORDS_KEPT`] are kept; the error that stopped the sampling loop is kept
+//! (and logged, with its kind) once the loop is reaped.
+
+use crate::das::{DasError, DasErrorKind, Sample};
+use crate::engine::{Engine, EngineCommand, Estimate, Event, MotionState};
+use crate::sampler::{
+    RtConfig, Sampler, SamplerParts, SamplerShared, apply_commands, process_sample,
+};
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::{broadcast, oneshot, watch};
+use tokio_util::sync::CancellationToken;
+
+/// How the pipeline keeps time.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Clock {
+    /// The real-time sampling thread with these settings, and a bridge thread.
+    RealTime(RtConfig),
+    /// One task on the tokio runtime's clock (see the module doc).
+    Virtual,
+}
+
+/// One gap in the sample stream (samples the sampling loop could not read).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GapRecord {
+    /// Sample time of the first sample after the gap.
+    pub sample_time_s: f64,
+    pub wall_time_unix_ns: i64,
+    pub samples: u64,
+    /// The estimate's state after it: bridged at rest, or `Degraded`.
+    pub state: MotionState,
+}
+
+/// How many gap records are kept (the counters count all of them).
+pub const GAP_RECORDS_KEPT: usize = 64;
+
+/// What the bridge counts.
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub saturated_samples: AtomicU64,
+    /// Episodes of `Degraded` (entered from any other state).
+    pub degraded_episodes: AtomicU64,
+    pub gaps: AtomicU64,
+    pub gap_samples: AtomicU64,
+}
+
+type Pending = Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>>;
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Estimates out of the sampling loop → subscribers: stamped with the encoder,
+/// counted, events answered.
+pub struct Bridge {
+    rx: rtrb::Consumer<Estimate>,
+    stream: broadcast::Sender<Estimate>,
+    latest: watch::Sender<Option<Estimate>>,
+    pending: Pending,
+    encoder_bits: Arc<AtomicU64>,
+    counters: Arc<Counters>,
+    gaps: Arc<Mutex<VecDeque<GapRecord>>>,
+    was_degraded: bool,
+}
+
+impl Bridge {
+    /// One estimate to the subscribers; returns it as they got it.
+    fn publish(&mut self, mut e: Estimate) -> Estimate {
+        e.encoder_in = f64::from_bits(self.encoder_bits.load(Ordering::Relaxed));
+        if e.saturated {
+            self.counters
+                .saturated_samples
+                .fetch_add(1, Ordering::Relaxed);
+        }
+        let degraded = e.state == MotionState::Degraded;
+        if degraded && !self.was_degraded {
+            self.counters
+                .degraded_episodes
+                .fetch_add(1, Ordering::Relaxed);
+        }
+        self.was_degraded = degraded;
+        if e.gap_samples > 0 {
+            self.counters.gaps.fetch_add(1, Ordering::Relaxed);
+            self.counters
+                .gap_samples
+                .fetch_add(e.gap_samples, Ordering::Relaxed);
+            let mut g = lock(&self.gaps);
+            if g.len() == GAP_RECORDS_KEPT {
+                g.pop_front();
+            }
+            g.push_back(GapRecord {
+                sample_time_s: e.sample_time_s,
+                wall_time_unix_ns: e.wall_time_unix_ns,
+                samples: e.gap_samples,
+                state: e.state,
+            });
+        }
+        if let Some(ev) = e.event {
+            // Whoever is answered reads the state after the event.
+            self.latest.send_replace(Some(e));
+            let id = match ev {
+                Event::ZuptDone { id, .. } | Event::PositionSet { id } | Event::Reset { id } => id,
+            };
+            if let Some(tx) = lock(&self.pending).remove(&id) {
+                let _ = tx.send(ev);
+            }
+        }
+        let _ = self.stream.send(e);
+        e
+    }
+
+    /// Everything waiting on the ring; `latest` ends at the newest.
+    fn drain(&mut self) {
+        let mut last = None;
+        while let Ok(e) = self.rx.pop() {
+            last = Some(self.publish(e));
+        }
+        if last.is_some() {
+            self.latest.send_replace(last);
+        }
+    }
+}
+
+/// Why a call into the sampling loop failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PipelineError {
+    #[error("the sampling loop is not running")]
+    NotRunning,
+    #[error("the sampling thread's command queue is full")]
+    QueueFull,
+    #[error("the sampling thread did not answer in time")]
+    NoAnswer,
+    #[error("restarting the sampling loop: {0}")]
+    Restart(String),
+}
+
+type VirtualDone = (SamplerParts, Bridge, Option<DasError>);
+
+enum Runner {
+    RealTime {
+        sampler: Sampler,
+    },
+    Virtual {
+        stop: CancellationToken,
+        task: tokio::task::JoinHandle<VirtualDone>,
+    },
+    /// Stopped by a failure and reaped: what it owned, for a restart.
+    Stopped(SamplerParts, Option<Bridge>),
+}
+
+/// The running pipeline.
+pub struct Pipeline {
+    clock: Clock,
+    commands: Mutex<rtrb::Producer<EngineCommand>>,
+    next_id: AtomicU64,
+    pending: Pending,
+    latest: watch::Receiver<Option<Estimate>>,
+    stream: broadcast::Sender<Estimate>,
+    /// The sampling loop's counters.
+    pub shared: Arc<SamplerShared>,
+    /// The encoder (inches, as f64 bits; NaN when unknown) stamped on each sample.
+    pub encoder_bits: Arc<AtomicU64>,
+    pub counters: Arc<Counters>,
+    gaps: Arc<Mutex<VecDeque<GapRecord>>>,
+    runner: tokio::sync::Mutex<Option<Runner>>,
+    /// The real-time clock's bridge thread (it outlives sampler restarts).
+    bridge: Mutex<Option<std::thread::JoinHandle<()>>>,
+    bridge_stop: Arc<AtomicBool>,
+    /// The bridge while the virtual task is stopped (handed back and forth with it).
+    failure: Mutex<Option<DasError>>,
+    /// The virtual clock's origin: (runtime instant, Unix ns) at start.
+    epoch: (tokio::time::Instant, i64),
+}
+
+fn unix_ns_now() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
+}
+
+impl Pipeline {
+    /// Starts sampling from a configured `das` into `engine`. The virtual clock needs
+    /// a tokio runtime (it spawns its task); the real-time one spawns its threads.
+    pub fn start(
+        das: Box<dyn crate::das::Das>,
+        engine: Engine,
+        clock: Clock,
+        stream_buffer_samples: usize,
+    ) -> std::io::Result<Self> {
+        let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(256);
+        let (est_tx, est_rx) = rtrb::RingBuffer::<Estimate>::new(65_536);
+        let (stream, _) = broadcast::channel(stream_buffer_samples.max(1));
+        let (latest_tx, latest) = watch::channel(None);
+        let pending: Pending = Arc::default();
+        let encoder_bits = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
+        let counters = Arc::new(Counters::default());
+        let gaps = Arc::new(Mutex::new(VecDeque::with_capacity(GAP_RECORDS_KEPT)));
+        let bridge = Bridge {
+            rx: est_rx,
+            stream: stream.clone(),
+            latest: latest_tx,
+            pending: pending.clone(),
+            encoder_bits: encoder_bits.clone(),
+            counters: counters.clone(),
+            gaps: gaps.clone(),
+            was_degraded: false,
+        };
+        let shared = Arc::new(SamplerShared::default());
+        let bridge_stop = Arc::new(AtomicBool::new(false));
+        let mut parts = SamplerParts {
+            das,
+            engine,
+            commands: cmd_rx,
+            estimates: est_tx,
+            notify: None,
+        };
+        let epoch = (tokio::time::Instant::now(), unix_ns_now());
+        let (runner, bridge_thread) = match &clock {
+            Clock::RealTime(rt) => {
+                let stop = bridge_stop.clone();
+                let mut b = bridge;
+                let t = std::thread::Builder::new()
+                    .name("iar-bridge".into())
+                    .spawn(move || {
+                        while !stop.load(Ordering::Relaxed) {
+                            b.drain();
+                            std::thread::park_timeout(Duration::from_millis(20));
+                        }
+                        b.drain();
+                    })?;
+                parts.notify = Some(t.thread().clone());
+                let sampler = Sampler::spawn(parts, shared.clone(), rt.clone())?;
+                (Runner::RealTime { sampler }, Some(t))
+            }
+            Clock::Virtual => (
+                Self::spawn_virtual(parts, bridge, shared.clone(), epoch),
+                None,
+            ),
+        };
+        Ok(Self {
+            clock,
+            commands: Mutex::new(cmd_tx),
+            next_id: AtomicU64::new(1),
+            pending,
+            latest,
+            stream,
+            shared,
+            encoder_bits,
+            counters,
+            gaps,
+            runner: tokio::sync::Mutex::new(Some(runner)),
+            bridge: Mutex::new(bridge_thread),
+            bridge_stop,
+            failure: Mutex::new(None),
+            epoch,
+        })
+    }
+
+    fn spawn_virtual(
+        parts: SamplerParts,
+        bridge: Bridge,
+        shared: Arc<SamplerShared>,
+        epoch: (tokio::time::Instant, i64),
+    ) -> Runner {
+        let stop = CancellationToken::new();
+        let task = tokio::spawn(run_virtual(parts, bridge, shared, stop.clone(), epoch));
+        Runner::Virtual { stop, task }
+    }
+
+    pub fn clock(&self) -> &Clock {
+        &self.clock
+    }
+
+    /// Whether the sampling loop is producing samples.
+    pub fn running(&self) -> bool {
+        self.shared.running.load(Ordering::Relaxed)
+    }
+
+    pub fn latest(&self) -> Option<Estimate> {
+        *self.latest.borrow()
+    }
+
+    /// A receiver that changes with every new newest sample.
+    pub fn watch_latest(&self) -> watch::Receiver<Option<Estimate>> {
+        self.latest.clone()
+    }
+
+    pub fn subscribe(&self) -> broadcast::Receiver<Estimate> {
+        self.stream.subscribe()
+    }
+
+    /// The newest gaps, oldest first.
+    pub fn gaps(&self) -> Vec<GapRecord> {
+        lock(&self.gaps).iter().copied().collect()
+    }
+
+    /// The error that stopped the sampling loop, once it was reaped.
+    pub fn failure(&self) -> Option<DasError> {
+        lock(&self.failure).clone()
+    }
+
+    /// Unix time now on the pipeline's clock (ns): the wall clock in real time, the
+    /// start's wall time plus the runtime's elapsed time in virtual time.
+    pub fn unix_ns(&self) -> i64 {
+        match self.clock {
+            Clock::RealTime(_) => unix_ns_now(),
+            Clock::Virtual => self.epoch.1 + self.epoch.0.elapsed().as_nanos() as i64,
+        }
+    }
+
+    /// Sends a command and waits for its event.
+    pub async fn call(
+        &self,
+        make: impl FnOnce(u64) -> EngineCommand,
+        timeout: Duration,
+    ) -> Result<Event, PipelineError> {
+        if !self.running() {
+            return Err(PipelineError::NotRunning);
+        }
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let (tx, rx) = oneshot::channel();
+        lock(&self.pending).insert(id, tx);
+        if lock(&self.commands).push(make(id)).is_err() {
+            lock(&self.pending).remove(&id);
+            return Err(PipelineError::QueueFull);
+        }
+        match tokio::time::timeout(timeout, rx).await {
+            Ok(Ok(ev)) => Ok(ev),
+            _ => {
+                lock(&self.pending).remove(&id);
+                Err(PipelineError::NoAnswer)
+            }
+        }
+    }
+
+    /// Sends a command without waiting (applied before the next sample).
+    pub fn send(&self, c: EngineCommand) -> Result<(), PipelineError> {
+        lock(&self.commands)
+            .push(c)
+            .map_err(|_| PipelineError::QueueFull)
+    }
+
+    /// Whether the loop ended by itself (a DAS error) and was not reaped yet.
+    pub async fn finished(&self) -> bool {
+        match &*self.runner.lock().await {
+            Some(Runner::RealTime { sampler }) => sampler.finished(),
+            Some(Runner::Virtual { task, .. }) => task.is_finished(),
+            _ => false,
+        }
+    }
+
+    /// After the loop ended by itself: collects what it owned and the error that
+    /// ended it, logs the error with its kind and keeps it ([`Pipeline::failure`]).
+    pub async fn reap(&self) -> Option<DasError> {
+        let mut guard = self.runner.lock().await;
+        let done = match &*guard {
+            Some(Runner::RealTime { sampler }) => sampler.finished(),
+            Some(Runner::Virtual { task, .. }) => task.is_finished(),
+            _ => false,
+        };
+        if !done {
+            return None;
+        }
+        let (parts, bridge, err) = Self::take_apart(guard.take()?).await.ok()?;
+        *guard = Some(Runner::Stopped(parts, bridge));
+        if let Some(e) = &err {
+            tracing::error!(kind = ?e.kind, error = %e.message, "the DAS stopped the sampling loop");
+            *lock(&self.failure) = Some(e.clone());
+        }
+        err
+    }
+
+    /// Stops a runner (off the async workers for the real-time thread's join).
+    async fn take_apart(
+        r: Runner,
+    ) -> Result<(SamplerParts, Option<Bridge>, Option<DasError>), PipelineError> {
+        match r {
+            Runner::RealTime { sampler } => {
+                let (parts, err) = tokio::task::spawn_blocking(move || sampler.stop())
+                    .await
+                    .map_err(|e| PipelineError::Restart(e.to_string()))?;
+                Ok((parts, None, err))
+            }
+            Runner::Virtual { stop, task } => {
+                stop.cancel();
+                let (parts, bridge, err) = task
+                    .await
+                    .map_err(|e| PipelineError::Restart(e.to_string()))?;
+                Ok((parts, Some(bridge), err))
+            }
+            Runner::Stopped(parts, bridge) => Ok((parts, bridge, None)),
+        }
+    }
+
+    /// Stops the sampling loop, runs `f` on what it owned (the DAS, the engine), and
+    /// starts it again; answers once it samples again (or 10 s of its clock passed).
+    pub async fn with_stopped<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut SamplerParts) -> R + Send + 'static,
+    ) -> Result<R, PipelineError> {
+        let mut guard = self.runner.lock().await;
+        let Some(r) = guard.take() else {
+            return Err(PipelineError::NotRunning);
+        };
+        let (mut parts, bridge, _) = Self::take_apart(r).await?;
+        let (result, runner) = match &self.clock {
+            Clock::RealTime(rt) => {
+                let (shared, rt) = (self.shared.clone(), rt.clone());
+                tokio::task::spawn_blocking(move || {
+                    let r = f(&mut parts);
+                    let s = Sampler::spawn(parts, shared, rt)
+                        .map(|sampler| Runner::RealTime { sampler });
+                    (r, s)
+                })
+                .await
+                .map_err(|e| PipelineError::Restart(e.to_string()))?
+            }
+            Clock::Virtual => {
+                let r = f(&mut parts);
+                let bridge = bridge.expect("the virtual runner hands its bridge back");
+                let runner = Self::spawn_virtual(parts, bridge, self.shared.clone(), self.epoch);
+                (r, Ok(runner))
+            }
+        };
+        let runner = runner.map_err(|e| PipelineError::Restart(e.to_string()))?;
+        *lock(&self.failure) = None;
+        *guard = Some(runner);
+        drop(guard);
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+        while !self.running() && !self.finished().await && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        Ok(result)
+    }
+
+    /// Stops the sampling loop and the bridge; returns the error that had stopped
+    /// the loop, if one had.
+    pub async fn stop(&self) -> Option<DasError> {
+        let r = self.runner.lock().await.take();
+        let err = match r {
+            Some(r) => Self::take_apart(r).await.ok().and_then(|(_, _, e)| e),
+            None => None,
+        };
+        self.bridge_stop.store(true, Ordering::Relaxed);
+        let b = lock(&self.bridge).take();
+        if let Some(b) = b {
+            b.thread().unpark();
+            let _ = tokio::task::spawn_blocking(move || b.join()).await;
+        }
+        err.or_else(|| self.failure())
+    }
+}
+
+/// The virtual clock's loop: sample k is read when the runtime's clock reaches
+/// `w₀ + (t_k − t₀)`, stepped through the engine and bridged at once.
+async fn run_virtual(
+    mut parts: SamplerParts,
+    mut bridge: Bridge,
+    shared: Arc<SamplerShared>,
+    stop: CancellationToken,
+    epoch: (tokio::time::Instant, i64),
+) -> VirtualDone {
+    if let Err(e) = parts.das.start() {
+        shared.failed.store(1, Ordering::Relaxed);
+        return (parts, bridge, Some(e));
+    }
+    let period = 1.0 / parts.das.info().rate_hz;
+    shared.running.store(true, Ordering::Relaxed);
+    let mut origin: Option<(tokio::time::Instant, f64)> = None;
+    let mut next_time = period;
+    let mut err = None;
+    loop {
+        if let Some((w0, t0)) = origin {
+            let due = w0 + Duration::from_secs_f64((next_time - t0).max(0.0));
+            tokio::select! {
+                biased;
+                _ = stop.cancelled() => break,
+                _ = tokio::time::sleep_until(due) => {}
+            }
+        } else if stop.is_cancelled() {
+            break;
+        }
+        apply_commands(&mut parts);
+        let sample: Sample = match parts.das.read() {
+            Ok(s) => s,
+            Err(e) if e.kind == DasErrorKind::Disconnected && stop.is_cancelled() => break,
+            Err(e) => {
+                err = Some(e);
+                break;
+            }
+        };
+        let now = tokio::time::Instant::now();
+        if origin.is_none() {
+            origin = Some((now, sample.time_s));
+        }
+        next_time = sample.time_s + period;
+        let unix_ns = epoch.1 + now.duration_since(epoch.0).as_nanos() as i64;
+        process_sample(&mut parts, &shared, &sample, unix_ns);
+        bridge.drain();
+    }
+    shared.running.store(false, Ordering::Relaxed);
+    let _ = parts.das.stop();
+    if err.is_some() {
+        shared.failed.store(1, Ordering::Relaxed);
+    }
+    (parts, bridge, err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::das::replay::ReplayDas;
+    use crate::engine::EngineConfig;
+
+    fn bridge_parts() -> (
+        Bridge,
+        rtrb::Producer<Estimate>,
+        broadcast::Receiver<Estimate>,
+    ) {
+        let (tx, rx) = rtrb::RingBuffer::new(16);
+        let (stream, sub) = broadcast::channel(64);
+        let (latest, _) = watch::channel(None);
+        (
+            Bridge {
+                rx,
+                stream,
+                latest,
+                pending: Arc::default(),
+                encoder_bits: Arc::new(AtomicU64::new(1.5f64.to_bits())),
+                counters: Arc::default(),
+                gaps: Arc::default(),
+                was_degraded: false,
+            },
+            tx,
+            sub,
+        )
+    }
+
+    #[test]
+    fn the_bridge_stamps_the_encoder_and_counts_gaps_and_degraded_episodes() {
+        let (mut b, mut tx, mut sub) = bridge_parts();
+        let states = [
+            (0, MotionState::AtRest),
+            (2, MotionState::AtRest),
+            (5, MotionState::Degraded),
+            (0, MotionState::Degraded),
+            (0, MotionState::AtRest),
+            (1, MotionState::Degraded),
+        ];
+        for (i, (gap, state)) in states.iter().enumerate() {
+            tx.push(Estimate {
+                sequence: i as u64,
+                sample_time_s: i as f64,
+                gap_samples: *gap,
+                state: *state,
+                ..Estimate::default()
+            })
+            .unwrap();
+        }
+        b.drain();
+        // Three gaps of 2, 5 and 1 samples; Degraded entered twice.
+        assert_eq!(b.counters.gaps.load(Ordering::Relaxed), 3);
+        assert_eq!(b.counters.gap_samples.load(Ordering::Relaxed), 8);
+        assert_eq!(b.counters.degraded_episodes.load(Ordering::Relaxed), 2);
+        let g = lock(&b.gaps).clone();
+        assert_eq!(
+            g.iter()
+                .map(|r| (r.sample_time_s, r.samples))
+                .collect::<Vec<_>>(),
+            [(1.0, 2), (2.0, 5), (5.0, 1)]
+        );
+        assert_eq!(g[1].state, MotionState::Degraded);
+        for i in 0..states.len() as u64 {
+            let e = sub.try_recv().unwrap();
+            assert_eq!(e.sequence, i);
+            assert_eq!(e.encoder_in, 1.5);
+        }
+        let newest = b.latest.borrow().unwrap();
+        assert_eq!((newest.sequence, newest.encoder_in), (5, 1.5));
+    }
+
+    #[test]
+    fn the_bridge_keeps_the_newest_gap_records() {
+        let (mut b, mut tx, _sub) = bridge_parts();
+        for i in 0..(GAP_RECORDS_KEPT as u64 + 10) {
+            tx.push(Estimate {
+                sample_time_s: i as f64,
+                gap_samples: 1,
+                ..Estimate::default()
+            })
+            .unwrap();
+            b.drain();
+        }
+        let g = lock(&b.gaps).clone();
+        assert_eq!(g.len(), GAP_RECORDS_KEPT);
+        assert_eq!(g[0].sample_time_s, 10.0);
+        assert_eq!(
+            b.counters.gaps.load(Ordering::Relaxed),
+            GAP_RECORDS_KEPT as u64 + 10
+        );
+    }
+
+    #[test]
+    fn an_event_is_answered_after_latest_holds_its_sample() {
+        let (mut b, mut tx, _sub) = bridge_parts();
+        let (etx, mut erx) = oneshot::channel();
+        lock(&b.pending).insert(7, etx);
+        let latest = b.latest.subscribe();
+        tx.push(Estimate {
+            sequence: 3,
+            event: Some(Event::PositionSet { id: 7 }),
+            ..Estimate::default()
+        })
+        .unwrap();
+        b.drain();
+        assert_eq!(erx.try_recv().unwrap(), Event::PositionSet { id: 7 });
+        assert_eq!(latest.borrow().unwrap().sequence, 3);
+    }
+
+    /// A recording of `n` samples at `rate_hz` of constant acceleration `a` (in/s²).
+    fn recording(n: usize, rate_hz: f64, a_in_s2: f64) -> ReplayDas {
+        let g = a_in_s2 / crate::table::units::G_IN_S2;
+        let mut text = format!(
+            "{}\n# rate_hz: {rate_hz}\n{}\n",
+            crate::das::record::CSV_MAGIC,
+            crate::das::record::CSV_COLUMNS
+        );
+        for i in 0..n {
+            text.push_str(&format!("{i},0,{g}\n"));
+        }
+        ReplayDas::from_reader(
+            std::path::Path::new("test.csv"),
+            std::io::Cursor::new(text.into_bytes()),
+            None,
+            1.25,
+        )
+        .unwrap()
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_virtual_clock_paces_samples_by_their_time_and_runs_them_all() {
+        // 600 samples at 300 Hz: 2 s of sample time. Under the paused clock the
+        // runtime's time advances by the sample clock (1.997 s from the first to the
+        // last), however fast the machine is.
+        let das = recording(600, 300.0, 0.0);
+        let engine = Engine::new(EngineConfig {
+            rate_hz: 300.0,
+            ..EngineConfig::default()
+        });
+        let t0 = tokio::time::Instant::now();
+        let p = Pipeline::start(Box::new(das), engine, Clock::Virtual, 1024).unwrap();
+        let mut sub = p.subscribe();
+        let mut n = 0u64;
+        let (mut first, mut last) = (f64::NAN, 0.0);
+        while let Ok(e) = sub.recv().await {
+            assert_eq!(e.sequence, n);
+            if n == 0 {
+                first = e.sample_time_s;
+            }
+            n += 1;
+            last = e.sample_time_s;
+            if n == 600 {
+                break;
+            }
+        }
+        assert_eq!(n, 600);
+        assert!(
+            (last - first - 599.0 / 300.0).abs() < 1e-9,
+            "{first} → {last}"
+        );
+        let elapsed = t0.elapsed().as_secs_f64();
+        assert!(
+            (elapsed - 599.0 / 300.0).abs() < 2e-3,
+            "runtime clock advanced {elapsed} s"
+        );
+        // The recording's end stops the loop; reaping keeps the error with its kind.
+        while !p.finished().await {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let e = p.reap().await.expect("the end of a recording is an error");
+        assert_eq!(p.failure().map(|f| f.kind), Some(e.kind));
+        assert!(!p.running());
+        p.stop().await;
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_command_is_answered_by_the_sample_that_applied_it() {
+        let das = recording(3000, 300.0, 0.0);
+        let engine = Engine::new(EngineConfig {
+            rate_hz: 300.0,
+            ..EngineConfig::default()
+        });
+        let p = Pipeline::start(Box::new(das), engine, Clock::Virtual, 1024).unwrap();
+        while !p.running() {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        let ev = p
+            .call(
+                |id| EngineCommand::SetPosition {
+                    id,
+                    position_in: 2.5,
+                },
+                Duration::from_secs(1),
+            )
+            .await
+            .unwrap();
+        assert!(matches!(ev, Event::PositionSet { .. }));
+        // At rest with no acceleration the position stays where it was set.
+        assert_eq!(p.latest().unwrap().position_in, 2.5);
+        // Stopped and restarted around a change, the sample clock goes on.
+        let before = p.latest().unwrap().sequence;
+        p.with_stopped(|parts| parts.engine.set_rate(300.0))
+            .await
+            .unwrap();
+        assert!(p.running());
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert!(p.latest().unwrap().sequence > before);
+        assert!(p.stop().await.is_none());
+    }
+}

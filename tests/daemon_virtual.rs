@@ -1,0 +1,560 @@
+//! iard's logic in virtual time: the daemon in-process with `[lab] clock =
+//! "virtual"` on a current-thread tokio runtime whose clock is paused, driven through
+//! its gRPC API by clients on the same runtime. The virtual lab (controller, emulated
+//! AD1170 card, QA2000 model) is stepped by the runtime's clock, which jumps from
+//! one pending timer to the next: a move, a minute at rest or a lease's TTL take
+//! milliseconds of wall time, no sample is ever lost to the machine's load, and the
+//! bounds below are the physics' alone. The real-time end-to-end tests (pty, the
+//! real-time thread, faults, the iard binary) are in `tests/daemon.rs`.
+
+use iar::daemon::config::RawConfig;
+use iar::grpc::pb;
+use pb::calibration_service_client::CalibrationServiceClient;
+use pb::position_service_client::PositionServiceClient;
+use pb::system_service_client::SystemServiceClient;
+use pb::table_service_client::TableServiceClient;
+use std::future::Future;
+use std::time::Duration;
+use tokio::time::Instant;
+use tokio_util::sync::CancellationToken;
+use tonic::transport::Channel;
+
+const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
+
+/// Runs `test` against a fresh virtual-time daemon with `extra_toml`, then stops the
+/// daemon and checks that it ended cleanly. Returns the wall time it took.
+fn with_daemon<F, Fut>(extra_toml: &str, test: F) -> Duration
+where
+    F: FnOnce(Channel) -> Fut,
+    Fut: Future<Output = ()>,
+{
+    let wall = std::time::Instant::now();
+    let state = tempfile::tempdir().unwrap();
+    let text = format!(
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n",
+        state.path()
+    );
+    let mut raw = RawConfig::from_toml(&text).unwrap();
+    raw.lab.clock = iar::daemon::config::LabClock::Virtual;
+    let cfg = raw.validate().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .unwrap();
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}", listener.local_addr().unwrap());
+        let shutdown = CancellationToken::new();
+        let daemon = tokio::spawn(iar::daemon::run(cfg, listener, shutdown.clone()));
+        // Ready once health says SERVING (the lab set up, homed and aligned).
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let ch = loop {
+            if let Ok(ch) = Channel::from_shared(url.clone()).unwrap().connect().await {
+                let mut h = tonic_health::pb::health_client::HealthClient::new(ch.clone());
+                if let Ok(r) = h
+                    .check(tonic_health::pb::HealthCheckRequest::default())
+                    .await
+                {
+                    if r.into_inner().status == 1 {
+                        break ch;
+                    }
+                }
+            }
+            assert!(
+                !daemon.is_finished(),
+                "the daemon ended before serving: {:?}",
+                daemon.await
+            );
+            assert!(
+                Instant::now() < deadline,
+                "the daemon did not come up in 120 s (virtual)"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        test(ch).await;
+        shutdown.cancel();
+        daemon.await.unwrap().expect("the daemon ran cleanly");
+    });
+    drop(state);
+    wall.elapsed()
+}
+
+async fn table_still(ch: &Channel) -> pb::TableStatus {
+    let mut t = TableServiceClient::new(ch.clone());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let s = t
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        if !s.moving {
+            return s;
+        }
+        assert!(Instant::now() < deadline, "the table did not stop");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+async fn system(ch: &Channel) -> pb::SystemStatus {
+    SystemServiceClient::new(ch.clone())
+        .get_status(pb::GetStatusRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+fn record<'a>(s: &'a pb::SystemStatus, kind: &str) -> Option<&'a pb::FaultRecord> {
+    s.fault_records.iter().find(|r| r.kind == kind)
+}
+
+/// The farthest a 0 → 11 in move started at rest can get if it is stopped `t_s` after
+/// it began: accelerate at MA7 (386.4/512·2⁷ = 96.6 in/s²) to 10 in/s (0.1035 s,
+/// 0.518 in), cruise, then the abort's deceleration at the same rate (0.518 in).
+fn reach_in(t_s: f64) -> f64 {
+    let (a, v) = (96.6, 10.0);
+    let t_acc = v / a;
+    let cruise = (t_s - t_acc).max(0.0) * v;
+    v * v / (2.0 * a) + cruise + v * v / (2.0 * a)
+}
+
+async fn move_to(ch: &Channel, position_in: f64) {
+    TableServiceClient::new(ch.clone())
+        .move_absolute(pb::MoveAbsoluteRequest {
+            position_in,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+}
+
+async fn latest(ch: &Channel) -> pb::PositionSample {
+    PositionServiceClient::new(ch.clone())
+        .get_position(pb::GetPositionRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+#[test]
+fn a_minute_at_rest_after_start_up_reads_at_rest_and_the_sigma_covers_the_drift() {
+    with_daemon("", |ch| async move {
+        // Aligned before serving: the position is the encoder's (the table homed at
+        // its reference), and no sample has been taken for motion.
+        let first = latest(&ch).await;
+        let enc0 = table_still(&ch).await.encoder_in;
+        assert!(
+            (first.position_in - enc0).abs() < 1e-3,
+            "aligned at {} vs encoder {enc0}",
+            first.position_in
+        );
+        let mut stream = PositionServiceClient::new(ch.clone())
+            .stream_position(pb::StreamPositionRequest {
+                lag_policy: pb::LagPolicy::Lossless as i32,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        // 60 s of sample time at rest (300 Hz: 18 000 samples).
+        let (mut n, mut moving, mut first_t, mut last) = (0u64, 0u64, None, None);
+        while let Some(b) = stream.message().await.unwrap() {
+            assert_eq!(b.gap_count, 0);
+            for s in b.samples {
+                n += 1;
+                moving += u64::from(s.state != pb::MotionState::AtRest as i32);
+                let t0 = *first_t.get_or_insert(s.sample_time_s);
+                let done = s.sample_time_s - t0 >= 60.0;
+                last = Some(s);
+                if done {
+                    break;
+                }
+            }
+            if last
+                .as_ref()
+                .is_some_and(|s| s.sample_time_s - first_t.unwrap() >= 60.0)
+            {
+                break;
+            }
+        }
+        let last = last.unwrap();
+        // Every sample at rest reads AT_REST: the detector looks at the signal, not
+        // at the drifting velocity (it read MOVING after ≈8 s of drift before).
+        assert!(n >= 18_000, "{n} samples");
+        assert_eq!(
+            moving, 0,
+            "{moving} of {n} samples at rest read other than AT_REST"
+        );
+        // Double integration drifts at rest; the reported σ must cover it. 3σ: a
+        // Gaussian error exceeds it with probability 0.27 %.
+        let err = last.position_in - enc0;
+        assert!(
+            last.position_sigma_in > 0.0 && err.abs() < 3.0 * last.position_sigma_in,
+            "after 60 s at rest: error {err:.4} in, σ {:.4} in",
+            last.position_sigma_in
+        );
+    });
+}
+
+#[test]
+fn the_standard_move_ends_at_the_encoder_distance() {
+    with_daemon("", |ch| async move {
+        let mut pos = PositionServiceClient::new(ch.clone());
+        move_to(&ch, 1.0).await;
+        // No settling time: a ZUPT waits for the signal rest detector itself.
+        let z = pos
+            .zupt(pb::ZuptRequest { samples: 200 })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(z.samples, 200);
+        let e0 = table_still(&ch).await.encoder_in;
+        pos.set_position(pb::SetPositionRequest { position_in: e0 })
+            .await
+            .unwrap();
+        let t0 = Instant::now();
+        let after = TableServiceClient::new(ch.clone())
+            .contour(pb::ContourRequest {
+                frames: STANDARD_MOVE.into(),
+                no_wait: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(after.ready && !after.moving);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let e1 = table_still(&ch).await.encoder_in;
+        let last = latest(&ch).await;
+        let window_s = t0.elapsed().as_secs_f64() + 200.0 / 300.0;
+        let (encoder, estimate) = (e1 - e0, last.position_in - e0);
+        // 208·719·0x1881D/65536 counts = 3.5792 in.
+        assert!((encoder - 3.579182).abs() < 2e-4, "encoder moved {encoder}");
+        // Tolerance from the configured sensor errors (as in tests/daemon.rs):
+        // residual bias after 200 samples of 40 Hz-filtered 75 µG noise (5σ), the
+        // Gauss–Markov drift (20 µG, τ 60 s, 5σ) over the window, ½·b·g·T²; the
+        // scale factor's 500 ppm draw (5σ) times the distance; 0.002 in for codes and
+        // the trapezoid.
+        let zupt_t: f64 = 200.0 / 300.0;
+        let b_noise = 5.0 * 75e-6 / (2.0 * 41.0 * zupt_t).sqrt();
+        let b_drift = 5.0 * 20e-6 * (2.0 * window_s / 60.0).sqrt();
+        let tol = 0.5 * (b_noise + b_drift) * 386.4 * window_s * window_s
+            + 5.0 * 500e-6 * encoder
+            + 0.002;
+        assert!(
+            (estimate - encoder).abs() < tol,
+            "estimate {estimate:.5} vs encoder {encoder:.5} (tolerance {tol:.5})"
+        );
+        assert_eq!(last.state, pb::MotionState::AtRest as i32);
+        assert!((last.encoder_in.unwrap() - e1).abs() < 1e-3);
+        assert_eq!(
+            system(&ch).await.lost_samples,
+            0,
+            "virtual time loses nothing"
+        );
+    });
+}
+
+#[test]
+fn a_zupt_asked_for_during_a_move_waits_for_rest() {
+    with_daemon("", |ch| async move {
+        move_to(&ch, 0.5).await;
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move { move_to(&ch, 11.0).await })
+        };
+        // 300 ms into the 1.15 s move (10.5 in at 10 in/s, ramps at 96.6 in/s²).
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(
+            TableServiceClient::new(ch.clone())
+                .get_table_status(pb::GetTableStatusRequest {})
+                .await
+                .unwrap()
+                .into_inner()
+                .moving
+        );
+        let t0 = Instant::now();
+        let z = PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest { samples: 200 })
+            .await
+            .unwrap()
+            .into_inner();
+        let waited_s = t0.elapsed().as_secs_f64();
+        mover.await.unwrap();
+        // It began only after the move ended: at least the ≈0.85 s left of it, plus
+        // the 200 samples (0.667 s) it averaged.
+        assert!(waited_s > 0.85 + 0.667, "answered after {waited_s} s");
+        // Its bias is the sensor's at rest, not the deceleration's 96.6 in/s² (0.25 G):
+        // the QA2000's bias draw and its 2 mrad gravity leak are a few mG at most.
+        assert!(z.bias_g.abs() < 5e-3, "bias {} G", z.bias_g);
+    });
+}
+
+#[test]
+fn motion_is_owned_by_its_call_and_stops_when_the_call_goes_away() {
+    with_daemon("", |ch| async move {
+        let mut t = TableServiceClient::new(ch.clone());
+        let start_in = table_still(&ch).await.encoder_in;
+        // The deadline: 300 ms into a 1.2 s move. The call ends with the deadline, the
+        // table is stopped within 250 ms of it.
+        let mut req = tonic::Request::new(pb::MoveAbsoluteRequest {
+            position_in: 11.0,
+            no_wait: false,
+        });
+        req.set_timeout(Duration::from_millis(300));
+        let e = t.move_absolute(req).await.unwrap_err();
+        assert!(
+            matches!(
+                e.code(),
+                tonic::Code::DeadlineExceeded | tonic::Code::Cancelled
+            ),
+            "{e:?}"
+        );
+        let end = table_still(&ch).await.encoder_in;
+        assert!(
+            end - start_in > reach_in(0.3) - 0.518 - 0.2 && end - start_in < reach_in(0.3 + 0.25),
+            "stopped at {end} from {start_in} (bound {})",
+            reach_in(0.55)
+        );
+        let r = record(&system(&ch).await, "owner-lost")
+            .cloned()
+            .expect("owner-lost recorded");
+        assert!(!r.latched, "{r:?}");
+        // The client going away: the call's task dropped 300 ms into the move.
+        move_to(&ch, 0.5).await;
+        let start_in = table_still(&ch).await.encoder_in;
+        let call = {
+            let mut t = t.clone();
+            tokio::spawn(async move {
+                t.move_absolute(pb::MoveAbsoluteRequest {
+                    position_in: 11.0,
+                    no_wait: false,
+                })
+                .await
+            })
+        };
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        call.abort();
+        let end = table_still(&ch).await.encoder_in;
+        assert!(
+            end - start_in > 1.0 && end - start_in < reach_in(0.3 + 0.25),
+            "stopped at {end} from {start_in}"
+        );
+        assert_eq!(record(&system(&ch).await, "owner-lost").unwrap().count, 2);
+    });
+}
+
+#[test]
+fn motion_that_outlives_its_call_needs_a_lease_that_stops_the_table_when_it_lapses() {
+    with_daemon("", |ch| async move {
+        let mut t = TableServiceClient::new(ch.clone());
+        let start_in = table_still(&ch).await.encoder_in;
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 11.0,
+                no_wait: true,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+        assert!(e.message().contains("lease"), "{e:?}");
+        // A lease with a 300 ms TTL; one heartbeat, then silence with the stream open.
+        let (beat, beats) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+        beat.send(pb::LeaseRequest {
+            ttl_s: 0.3,
+            release: false,
+        })
+        .await
+        .unwrap();
+        let mut lease = t
+            .lease(tokio_stream::wrappers::ReceiverStream::new(beats))
+            .await
+            .unwrap()
+            .into_inner();
+        let grant = lease.message().await.unwrap().unwrap();
+        assert_eq!(grant.ttl_s, 0.3);
+        // One holder at a time.
+        let (b2, beats2) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+        b2.send(pb::LeaseRequest::default()).await.unwrap();
+        let other = match t
+            .lease(tokio_stream::wrappers::ReceiverStream::new(beats2))
+            .await
+        {
+            Err(e) => e,
+            Ok(r) => r.into_inner().message().await.unwrap_err(),
+        };
+        assert_eq!(other.code(), tonic::Code::FailedPrecondition, "{other:?}");
+        let mut r = tonic::Request::new(pb::MoveAbsoluteRequest {
+            position_in: 11.0,
+            no_wait: true,
+        });
+        r.metadata_mut()
+            .insert("iar-lease", grant.lease_id.parse().unwrap());
+        let t0 = Instant::now();
+        beat.send(pb::LeaseRequest::default()).await.unwrap();
+        t.move_absolute(r).await.unwrap();
+        // Others may not move the table meanwhile.
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        // No more heartbeats: the lease lapses 300 ms after the last one and the table
+        // is stopped within 250 ms of that; in virtual time the lapse is on time.
+        let end = lease.message().await.unwrap_err();
+        assert_eq!(end.code(), tonic::Code::DeadlineExceeded, "{end:?}");
+        let stopped_by = t0.elapsed().as_secs_f64();
+        let end_in = table_still(&ch).await.encoder_in;
+        assert!(
+            (0.3..0.3 + 0.25).contains(&stopped_by) && end_in - start_in < reach_in(0.3 + 0.25),
+            "lease ended after {stopped_by} s; the table stopped at {end_in} from {start_in}"
+        );
+        assert!(record(&system(&ch).await, "owner-lost").is_some());
+        drop((beat, b2));
+    });
+}
+
+#[test]
+fn soft_limits_and_the_emergency_stop() {
+    with_daemon("", |ch| async move {
+        let cfg = CalibrationServiceClient::new(ch.clone())
+            .get_config(pb::GetConfigRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (cfg.travel_min_in, cfg.travel_max_in, cfg.max_speed_in_s),
+            (0.0, 11.5, 10.0)
+        );
+        let mut t = TableServiceClient::new(ch.clone());
+        for p in [11.9, 100.0, -1.0] {
+            let e = t
+                .move_absolute(pb::MoveAbsoluteRequest {
+                    position_in: p,
+                    no_wait: false,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::OutOfRange, "{p}: {e:?}");
+            assert!(e.message().contains("position_in"), "{e:?}");
+        }
+        let here = table_still(&ch).await.encoder_in;
+        let e = t
+            .move_incremental(pb::MoveIncrementalRequest {
+                distance_in: 11.6 - here,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::OutOfRange, "{e:?}");
+        // A 1.1 MB contour is refused as an argument, quoting a short prefix only.
+        let e = t
+            .contour(pb::ContourRequest {
+                frames: "D".repeat(1_100_000),
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().len() < 1024 && e.message().contains("frames"));
+        // Four standard moves in one contour: 4 × 3.579 in leaves the 11.5 in travel.
+        let four = format!("D{}0000000000G", &STANDARD_MOVE[1..31].repeat(4));
+        let e = t
+            .contour(pb::ContourRequest {
+                frames: four,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::OutOfRange, "{e:?}");
+        let s = table_still(&ch).await;
+        assert!(
+            (s.encoder_in - here).abs() < 1e-3,
+            "nothing was sent: {s:?}"
+        );
+        // The emergency stop latches until ClearFaults; the record stays.
+        let mut sys = SystemServiceClient::new(ch.clone());
+        sys.emergency_stop(pb::EmergencyStopRequest {})
+            .await
+            .unwrap();
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 1.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+        assert!(e.message().contains("emergency-stop"), "{e:?}");
+        assert!(
+            record(&system(&ch).await, "emergency-stop")
+                .unwrap()
+                .latched
+        );
+        let c = sys
+            .clear_faults(pb::ClearFaultsRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(c.cleared, 1);
+        move_to(&ch, 1.0).await;
+        let r = record(&system(&ch).await, "emergency-stop")
+            .cloned()
+            .unwrap();
+        assert!(!r.latched && r.count == 1, "{r:?}");
+    });
+}
+
+#[test]
+fn calibration_runs_the_listing_procedure_and_agrees_with_the_virtual_lab() {
+    with_daemon("", |ch| async move {
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let mut progress = cal
+            .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
+            .await
+            .unwrap()
+            .into_inner();
+        let first = progress.message().await.unwrap().unwrap();
+        assert!(first.step.contains("A5"), "{first:?}");
+        // While it drives the table, motion requests are refused.
+        let e = TableServiceClient::new(ch.clone())
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 1.0,
+                no_wait: true,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+        let mut last = first;
+        while let Some(m) = progress.message().await.unwrap() {
+            last = m;
+        }
+        let r = last
+            .result
+            .clone()
+            .expect("the last message carries the result");
+        assert!((last.encoder_distance_in - 3.5792).abs() < 1e-3, "{last:?}");
+        // Independently: the listing's calibrate_QA2000 on a virtual lab built by
+        // the library from the same seed (its own rig, its own procedure and
+        // timing) gives the same chain gain; one calibration's own noise is ≈0.1 %.
+        let lab = iar::lab::virtual_lab::VirtualLab::new(&Default::default()).unwrap();
+        let mut rig = iar::experiment::virtual_rig::VirtualRig::new(lab, 150);
+        let virtual_sf = iar::experiment::scheme::calibrate(&mut rig)
+            .unwrap()
+            .scale_factor;
+        assert!(
+            (r.scale_factor - virtual_sf).abs() < 0.003 * virtual_sf,
+            "daemon {} vs virtual lab {virtual_sf}",
+            r.scale_factor
+        );
+        let got = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(got.scale_factor, r.scale_factor);
+    });
+}
