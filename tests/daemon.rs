@@ -1669,6 +1669,14 @@ fn every_injected_fault_is_typed_stops_the_table_latches_and_the_stream_goes_on(
 
         // 4. A DAS stall mid-move (1 s, past the 0.5 s watchdog).
         fault_during_move(&ch, 11.0, "das-stall", 1.0, "watchdog").await;
+        // Every sample the sampling loop counted lost is in a counted gap, and the
+        // newest gaps are listed with their size and the state they left. (The
+        // injected stall itself loses nothing: the emulated card hands its samples
+        // over late, and the watchdog is what catches it.)
+        let s = system(&ch).await;
+        assert_eq!(s.gaps.len() as u64, s.gaps_total.min(64), "{s:?}");
+        assert!(s.gaps.iter().map(|g| g.samples).sum::<u64>() <= s.gap_samples_total);
+        assert_eq!(s.gap_samples_total, s.lost_samples, "{s:?}");
         t.move_absolute(pb::MoveAbsoluteRequest {
             position_in: 0.5,
             no_wait: false,

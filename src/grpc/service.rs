@@ -75,16 +75,20 @@ fn sample(e: &Estimate) -> pb::PositionSample {
         bias_rate_g_per_s: e.compensation.bias_rate_g_per_s,
         scale_factor: e.compensation.scale_factor,
         time_since_zupt_s: e.time_since_zupt_s,
-        state: match e.state {
-            MotionState::AtRest => pb::MotionState::AtRest,
-            MotionState::Moving => pb::MotionState::Moving,
-            MotionState::ZuptInProgress => pb::MotionState::ZuptInProgress,
-            MotionState::Fault => pb::MotionState::Fault,
-            MotionState::Degraded => pb::MotionState::Degraded,
-        } as i32,
+        state: motion_state(e.state),
         encoder_in: e.encoder_in.is_finite().then_some(e.encoder_in),
         position_sigma_in: e.position_sigma_in,
     }
+}
+
+fn motion_state(s: MotionState) -> i32 {
+    (match s {
+        MotionState::AtRest => pb::MotionState::AtRest,
+        MotionState::Moving => pb::MotionState::Moving,
+        MotionState::ZuptInProgress => pb::MotionState::ZuptInProgress,
+        MotionState::Fault => pb::MotionState::Fault,
+        MotionState::Degraded => pb::MotionState::Degraded,
+    }) as i32
 }
 
 fn table_status(r: TableReport) -> pb::TableStatus {
@@ -606,6 +610,24 @@ impl pb::system_service_server::SystemService for Api {
                 .collect(),
             table_link_up: c.link_up(),
             table_link_resyncs: c.link_resyncs(),
+            gaps_total: c.pipeline.counters.gaps.load(Ordering::Relaxed),
+            gap_samples_total: c.pipeline.counters.gap_samples.load(Ordering::Relaxed),
+            gaps: c
+                .pipeline
+                .gaps()
+                .iter()
+                .map(|g| pb::GapRecord {
+                    sample_time_s: g.sample_time_s,
+                    wall_time_unix_ns: g.wall_time_unix_ns,
+                    samples: g.samples,
+                    state: motion_state(g.state),
+                })
+                .collect(),
+            das_failure: c
+                .pipeline
+                .failure()
+                .map(|e| format!("{:?}: {}", e.kind, e.message))
+                .unwrap_or_default(),
         }))
     }
 
