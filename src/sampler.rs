@@ -59,13 +59,25 @@ pub struct SamplerShared {
     pub running: AtomicBool,
     /// The kind of the error that stopped the loop, if one did (as `DasErrorKind` index + 1).
     pub failed: AtomicU64,
+    /// How long each `Das::read` took (log2 µs buckets, as `histogram`): a read that
+    /// waits is a second exposure to scheduling latency after the deadline sleep.
+    pub read_histogram: [AtomicU64; HISTOGRAM_BUCKETS],
+    pub max_read_ns: AtomicU64,
 }
 
 impl SamplerShared {
     /// Period-error percentile in µs (the upper edge of the bucket holding it).
     pub fn percentile_us(&self, p: f64) -> f64 {
-        let counts: Vec<u64> = self
-            .histogram
+        Self::percentile_of(&self.histogram, p)
+    }
+
+    /// `Das::read` duration percentile in µs (the upper edge of its bucket).
+    pub fn read_percentile_us(&self, p: f64) -> f64 {
+        Self::percentile_of(&self.read_histogram, p)
+    }
+
+    fn percentile_of(histogram: &[AtomicU64; HISTOGRAM_BUCKETS], p: f64) -> f64 {
+        let counts: Vec<u64> = histogram
             .iter()
             .map(|c| c.load(Ordering::Relaxed))
             .collect();
@@ -85,16 +97,27 @@ impl SamplerShared {
     }
 
     pub(crate) fn record(&self, error: Duration) {
-        let us = error.as_micros() as u64;
-        let bucket = if us == 0 {
-            0
-        } else {
-            (64 - us.leading_zeros()) as usize
-        };
-        self.histogram[bucket.min(HISTOGRAM_BUCKETS - 1)].fetch_add(1, Ordering::Relaxed);
+        self.histogram[bucket(error)].fetch_add(1, Ordering::Relaxed);
         self.max_error_ns
             .fetch_max(error.as_nanos() as u64, Ordering::Relaxed);
     }
+
+    pub(crate) fn record_read(&self, took: Duration) {
+        self.read_histogram[bucket(took)].fetch_add(1, Ordering::Relaxed);
+        self.max_read_ns
+            .fetch_max(took.as_nanos() as u64, Ordering::Relaxed);
+    }
+}
+
+/// The log2-µs bucket of `d`.
+fn bucket(d: Duration) -> usize {
+    let us = d.as_micros() as u64;
+    let b = if us == 0 {
+        0
+    } else {
+        (64 - us.leading_zeros()) as usize
+    };
+    b.min(HISTOGRAM_BUCKETS - 1)
 }
 
 /// Everything the thread owns, handed back when it stops.
@@ -312,6 +335,7 @@ fn run_loop(
                 shared.lost_samples.fetch_add(lost, Ordering::Relaxed);
             }
         }
+        let read_start = Instant::now();
         let sample = match parts.das.read() {
             Ok(s) => s,
             Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => {
@@ -319,6 +343,7 @@ fn run_loop(
             }
             Err(e) => return Some(e),
         };
+        shared.record_read(read_start.elapsed());
         if origin.is_none() {
             origin = Some((Instant::now(), sample.time_s));
         }

@@ -183,6 +183,12 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
         Some(board.clone()),
         Some(lab_faults.line.clone()),
     );
+    // The serving thread publishes its first interrupts as it starts; wait for them
+    // here (bounded), so the sampling thread's first read never has to.
+    let t0 = Instant::now();
+    while !matches!(board.read(0), Lookup::Found(_)) && t0.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
     let underruns = Arc::new(AtomicU64::new(0));
     let motion =
         Box::new(TableMotion::new(board, underruns.clone()).with_faults(lab_faults.clone()));

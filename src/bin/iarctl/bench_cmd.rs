@@ -185,6 +185,13 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
         shared.late_wakeups.load(Ordering::Relaxed),
     );
     println!(
+        "  DAS read took p50 ≤ {:.0} µs, p99 ≤ {:.0} µs, p99.9 ≤ {:.0} µs, max {:.0} µs (log2 buckets; a read that waits for its result is a second exposure to wake-up latency)",
+        shared.read_percentile_us(0.5),
+        shared.read_percentile_us(0.99),
+        shared.read_percentile_us(0.999),
+        shared.max_read_ns.load(Ordering::Relaxed) as f64 / 1e3,
+    );
+    println!(
         "  simulated table trajectory not yet published when read: {} times",
         lab.underruns.load(Ordering::Relaxed)
     );
