@@ -33,5 +33,6 @@ pub mod pipeline;
 pub mod process;
 pub mod sampler;
 pub mod sensor;
+pub mod service;
 pub mod study;
 pub mod table;

@@ -45,7 +45,7 @@ fn start(extra_toml: &str, state: Option<tempfile::TempDir>) -> Daemon {
         let r = rt.block_on(async move {
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
             addr_tx.send(listener.local_addr().unwrap()).unwrap();
-            iar::daemon::run(cfg, listener, s).await
+            iar::service::run(cfg, listener, s).await
         });
         // The runtime's tasks hold the core, and the core the state directory's lock:
         // stopped means released.

@@ -46,7 +46,7 @@ where
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let url = format!("http://{}", listener.local_addr().unwrap());
         let shutdown = CancellationToken::new();
-        let daemon = tokio::spawn(iar::daemon::run(cfg, listener, shutdown.clone()));
+        let daemon = tokio::spawn(iar::service::run(cfg, listener, shutdown.clone()));
         // Ready once health says SERVING (the lab set up, homed and aligned).
         let deadline = Instant::now() + Duration::from_secs(120);
         let ch = loop {

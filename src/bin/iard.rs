@@ -1,5 +1,5 @@
 //! iard: the position service daemon. Parses flags, reads the config, sets up
-//! logging and signals, binds, and runs `iar::daemon::run`.
+//! logging and signals, binds, and runs `iar::service::run`.
 
 use clap::Parser;
 use iar::daemon::config::{ConfigError, RawConfig};
@@ -101,7 +101,7 @@ fn main() -> ExitCode {
             tokio::select! { _ = term.recv() => {}, _ = int.recv() => {} }
             s.cancel();
         });
-        iar::daemon::run(cfg, listener, shutdown).await
+        iar::service::run(cfg, listener, shutdown).await
     });
     rt.shutdown_timeout(std::time::Duration::from_millis(200));
     match result {

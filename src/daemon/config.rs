@@ -431,6 +431,14 @@ impl RawConfig {
                     format!("{:#x}: must be a multiple of 0x10", h.card_base),
                 ));
             }
+            // The lab's hardware is the AD1170 card; the modern profile is simulated
+            // only, and running it over the card's driver would be a lie.
+            if self.das.profile == DasProfile::Modern {
+                return Err(err(
+                    "das.profile",
+                    "\"modern\" exists only in the simulated lab; with [hardware] the DAS is the AD1170 card (profile = \"ad1170\")",
+                ));
+            }
         }
         let d = &self.das;
         // The profile's own limits, before anything starts.
@@ -728,6 +736,10 @@ mod tests {
                 "hardware.card_base",
             ),
             ("[hardware]\ntable_port = \"\"", "hardware.table_port"),
+            (
+                "[hardware]\ntable_port = \"/dev/ttyS0\"\n[das]\nprofile = \"modern\"\nrate_hz = 5000",
+                "das.profile",
+            ),
             (
                 "[tls]\ncert = \"/nonexistent/c.pem\"\nkey = \"/nonexistent/k.pem\"",
                 "tls.cert",

@@ -43,7 +43,7 @@ pub(crate) fn in_process_daemon(
                 .await
                 .map_err(|e| e.to_string())?;
             let _ = addr_tx.send(listener.local_addr().map_err(|e| e.to_string())?);
-            iar::daemon::run(cfg, listener, sd)
+            iar::service::run(cfg, listener, sd)
                 .await
                 .map_err(|e| format!("{e:#}"))
         })

@@ -1,0 +1,85 @@
+//! The position service as a whole: the domain core (`daemon`) served over gRPC
+//! (`grpc`), with systemd's notifications. Only this module knows both, so the core
+//! never depends on the API layer over it.
+
+use crate::daemon::config::Config;
+use crate::daemon::{CoreError, start};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+/// Runs the daemon on `listener` until `shutdown`: starts the core, serves, tells
+/// systemd when ready, pings the watchdog only while the sampling loop advances,
+/// and on shutdown stops the table, ends every stream and the sampling thread.
+pub async fn run(
+    cfg: Config,
+    listener: tokio::net::TcpListener,
+    shutdown: CancellationToken,
+) -> anyhow::Result<()> {
+    let core = start(cfg).await?;
+    if core.cfg.align_at_start {
+        match core.align().await {
+            Ok(()) => {}
+            // A table that is not at rest (hardware left moving): serve unaligned, say so.
+            Err(CoreError::FailedPrecondition(m)) => {
+                tracing::warn!("start-up alignment skipped: {m}")
+            }
+            Err(e) => {
+                core.stop().await;
+                return Err(anyhow::anyhow!("start-up alignment: {e}"));
+            }
+        }
+    }
+    {
+        let (outer, inner) = (shutdown.clone(), core.shutdown.clone());
+        tokio::spawn(async move {
+            outer.cancelled().await;
+            inner.cancel();
+        });
+    }
+    tracing::info!(addr = %listener.local_addr()?, table = %core.table_path(), das = %core.das_info().profile, "serving");
+    let server = tokio::spawn(crate::grpc::service::serve(core.clone(), listener));
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    // Faults scheduled in the configuration, timed from now.
+    if let Some(faults) = core.lab_faults() {
+        for f in core.cfg.inject.clone() {
+            let (faults, stop) = (faults.clone(), core.shutdown.clone());
+            tokio::spawn(async move {
+                tokio::select! {
+                    _ = stop.cancelled() => {}
+                    _ = tokio::time::sleep(Duration::from_secs_f64(f.at_s)) => {
+                        tracing::warn!(kind = ?f.kind, at_s = f.at_s, "injecting a scheduled fault");
+                        faults.inject(f.kind, f.duration_s, &f.bytes);
+                    }
+                }
+            });
+        }
+    }
+    if let Some(timeout) = sd_notify::watchdog_enabled() {
+        let c = core.clone();
+        tokio::spawn(async move {
+            let period = timeout / 2;
+            let mut last = 0;
+            loop {
+                tokio::select! {
+                    _ = c.shutdown.cancelled() => break,
+                    _ = tokio::time::sleep(period) => {}
+                }
+                let n = c.shared.samples.load(Ordering::Relaxed);
+                if n > last && c.shared.running.load(Ordering::Relaxed) {
+                    let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+                }
+                last = n;
+            }
+        });
+    }
+    core.shutdown.cancelled().await;
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    tracing::info!("shutting down: stopping the table and the sampling thread");
+    core.stop().await;
+    match tokio::time::timeout(Duration::from_millis(700), server).await {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => Err(e.into()),
+        Err(_) => Ok(()),
+    }
+}
