@@ -61,12 +61,15 @@ pub struct RawTls {
 pub struct RawStream {
     /// Samples buffered for subscribers; a subscriber further behind gets a gap count.
     pub buffer_samples: usize,
+    /// A `SubscribePosition` stream that asks for nothing for this long is ended.
+    pub stall_s: f64,
 }
 
 impl Default for RawStream {
     fn default() -> Self {
         Self {
             buffer_samples: 8192,
+            stall_s: 10.0,
         }
     }
 }
@@ -267,6 +270,9 @@ pub const ZUPT_SAMPLES: (u32, u32) = (1, 1_000_000);
 pub const RT_PRIORITY: (i32, i32) = (0, 99);
 /// `stream.buffer_samples`.
 pub const BUFFER_SAMPLES: (usize, usize) = (16, 1_000_000);
+/// `stream.stall_s`: a tenth of a second (a few batches at the slowest useful rate)
+/// to an hour (the longest a client may hold a subscription without asking).
+pub const STALL_S: (f64, f64) = (0.1, 3600.0);
 /// `hardware.card_base`: the card decodes 16 ports in the ISA I/O space (10 bits)
 /// above the mainboard's 0x000–0x0FF, on a 16-port boundary.
 pub const CARD_BASE: (u16, u16) = (0x100, 0x3F0);
@@ -323,6 +329,7 @@ pub struct Config {
     pub move_timeout_s: f64,
     pub rt: RtConfig,
     pub stream_buffer_samples: usize,
+    pub stream_stall_s: f64,
     pub limits: super::safety::SoftLimits,
     pub lease_ttl_s: f64,
     pub watchdog_s: f64,
@@ -485,6 +492,7 @@ impl RawConfig {
             self.stream.buffer_samples,
             BUFFER_SAMPLES,
         )?;
+        float_in("stream.stall_s", self.stream.stall_s, STALL_S, " s")?;
         let t = &self.table;
         for (key, v, lo, hi) in [
             ("table.travel_min_in", t.travel_min_in, -156.0, 156.0),
@@ -586,6 +594,7 @@ impl RawConfig {
             move_timeout_s: self.table.move_timeout_s,
             rt: self.rt,
             stream_buffer_samples: self.stream.buffer_samples,
+            stream_stall_s: self.stream.stall_s,
             limits: super::safety::SoftLimits {
                 travel_min_in: self.table.travel_min_in,
                 travel_max_in: self.table.travel_max_in,
@@ -689,6 +698,9 @@ mod tests {
             ("[rt]\npriority = 100", "rt.priority"),
             ("[rt]\npriority = -1", "rt.priority"),
             ("[stream]\nbuffer_samples = 15", "stream.buffer_samples"),
+            ("[stream]\nstall_s = 0.09", "stream.stall_s"),
+            ("[stream]\nstall_s = 3601", "stream.stall_s"),
+            ("[stream]\nstall_s = nan", "stream.stall_s"),
             (
                 "[hardware]\ntable_port = \"/dev/ttyS0\"\ncard_base = 0x385",
                 "hardware.card_base",
@@ -719,6 +731,8 @@ mod tests {
             "[rt]\ncpu = 0\npriority = 99",
             "[das]\nprofile = \"modern\"\nrate_hz = 5000",
             "[das]\nrate_hz = 31",
+            "[stream]\nstall_s = 0.1",
+            "[stream]\nstall_s = 3600",
             "[hardware]\ntable_port = \"/dev/ttyS0\"\ncard_base = 0x3f0",
         ] {
             RawConfig::from_toml(ok).unwrap().validate().unwrap();

@@ -1,3 +1,4 @@
 pub mod experiment;
 pub mod pb;
 pub mod service;
+pub mod subscriber;

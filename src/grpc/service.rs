@@ -9,7 +9,6 @@ use crate::table::protocol::Status as TableStatusWord;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use tokio::sync::broadcast::error::RecvError;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 
@@ -63,7 +62,7 @@ fn lease_of<T>(req: &Request<T>) -> Option<String> {
         .map(str::to_string)
 }
 
-fn sample(e: &Estimate) -> pb::PositionSample {
+pub(crate) fn sample(e: &Estimate) -> pb::PositionSample {
     pb::PositionSample {
         sequence: e.sequence,
         sample_time_s: e.sample_time_s,
@@ -127,63 +126,53 @@ fn calibration(p: &crate::daemon::state::PersistedState) -> pb::Calibration {
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 
-/// One subscriber's position in the broadcast, its decimation and batching.
-struct SubscriberState {
-    rx: tokio::sync::broadcast::Receiver<Estimate>,
-    _guard: Subscriber,
-    gap: u64,
-    next_t: f64,
-    min_dt: f64,
-    batch: usize,
-    lossless: bool,
-}
-
-impl SubscriberState {
-    /// The next batch, or `None` when the daemon shuts down.
-    async fn next_batch(&mut self) -> Option<pb::PositionBatch> {
-        let mut samples = Vec::with_capacity(self.batch);
-        while samples.len() < self.batch {
-            if !self.lossless && samples.is_empty() {
-                // Latest only: skip to the newest batch's worth.
-                while self.rx.len() > self.batch {
-                    match self.rx.try_recv() {
-                        Ok(_) => self.gap += 1,
-                        Err(tokio::sync::broadcast::error::TryRecvError::Lagged(n)) => {
-                            self.gap += n
-                        }
-                        Err(_) => break,
-                    }
-                }
-            }
-            let e = self.rx.recv().await;
-            match e {
-                Ok(e) => {
-                    if self.min_dt > 0.0 {
-                        if e.sample_time_s + 1e-9 < self.next_t {
-                            continue; // decimated, as asked
-                        }
-                        self.next_t = if self.next_t.is_finite() {
-                            self.next_t + self.min_dt
-                        } else {
-                            e.sample_time_s + self.min_dt
-                        };
-                        if self.next_t <= e.sample_time_s {
-                            self.next_t = e.sample_time_s + self.min_dt;
-                        }
-                    }
-                    samples.push(sample(&e));
-                }
-                Err(RecvError::Lagged(n)) => self.gap += n,
-                Err(RecvError::Closed) => return None,
-            }
-        }
-        let gap_count = std::mem::take(&mut self.gap);
-        Some(pb::PositionBatch { samples, gap_count })
-    }
-}
-
 #[derive(Clone)]
 pub struct Api(pub Arc<Core>);
+
+/// A stream request's options, checked.
+fn policy(r: &pb::StreamPositionRequest) -> Result<super::subscriber::Policy, Status> {
+    if !(r.max_rate_hz.is_finite() && r.max_rate_hz >= 0.0) {
+        return Err(invalid(
+            "max_rate_hz",
+            r.max_rate_hz,
+            "must be 0 (every sample) or positive",
+        )
+        .into());
+    }
+    if r.batch_size > 10_000 {
+        return Err(invalid("batch_size", r.batch_size, "at most 10000").into());
+    }
+    let lossless = match pb::LagPolicy::try_from(r.lag_policy) {
+        Ok(pb::LagPolicy::Lossless) => true,
+        Ok(_) => false,
+        Err(_) => return Err(invalid("lag_policy", r.lag_policy, "unknown policy").into()),
+    };
+    Ok(super::subscriber::Policy {
+        batch: r.batch_size.max(1) as usize,
+        min_dt_s: if r.max_rate_hz > 0.0 {
+            1.0 / r.max_rate_hz
+        } else {
+            0.0
+        },
+        lossless,
+    })
+}
+
+impl Api {
+    /// A new subscriber, counted for as long as it lives.
+    fn subscription(
+        &self,
+        policy: super::subscriber::Policy,
+    ) -> super::subscriber::Subscription<Subscriber> {
+        let core = self.0.clone();
+        core.subscribers.fetch_add(1, Ordering::Relaxed);
+        super::subscriber::Subscription {
+            rx: core.subscribe(),
+            batcher: super::subscriber::Batcher::new(policy),
+            guard: Subscriber(core),
+        }
+    }
+}
 
 /// Counts a subscriber for as long as its stream lives.
 struct Subscriber(Arc<Core>);
@@ -201,55 +190,47 @@ impl pb::position_service_server::PositionService for Api {
         &self,
         req: Request<pb::StreamPositionRequest>,
     ) -> Result<Response<Self::StreamPositionStream>, Status> {
-        let r = req.into_inner();
-        if !(r.max_rate_hz.is_finite() && r.max_rate_hz >= 0.0) {
-            return Err(invalid(
-                "max_rate_hz",
-                r.max_rate_hz,
-                "must be 0 (every sample) or positive",
-            )
-            .into());
-        }
-        if r.batch_size > 10_000 {
-            return Err(invalid("batch_size", r.batch_size, "at most 10000").into());
-        }
-        let lossless = match pb::LagPolicy::try_from(r.lag_policy) {
-            Ok(pb::LagPolicy::Lossless) => true,
-            Ok(_) => false,
-            Err(_) => return Err(invalid("lag_policy", r.lag_policy, "unknown policy").into()),
-        };
-        let batch = r.batch_size.max(1) as usize;
-        let min_dt = if r.max_rate_hz > 0.0 {
-            1.0 / r.max_rate_hz
-        } else {
-            0.0
-        };
-        let core = self.0.clone();
-        core.subscribers.fetch_add(1, Ordering::Relaxed);
+        let policy = policy(&req.into_inner())?;
+        let sub = self.subscription(policy);
         // The response stream reads the broadcast directly (no extra task or queue):
-        // tonic pulls as fast as the client's flow control allows; a subscriber that
-        // falls behind the buffer gets `Lagged(n)`, reported as its gap count; with
-        // latest-only it also skips whatever is queued beyond one batch.
-        let shutdown = core.shutdown.clone();
-        let st = SubscriberState {
-            rx: core.subscribe(),
-            _guard: Subscriber(core),
-            gap: 0,
-            next_t: f64::NEG_INFINITY,
-            min_dt,
-            batch,
-            lossless,
-        };
+        // hyper polls it whenever the client's HTTP/2 window has room; a subscriber
+        // that falls behind the ring gets `Lagged(n)`, reported as its gap count; with
+        // latest-only it also skips whatever is queued beyond one batch. What sits in
+        // the client's window is as old as the client is slow (see `subscriber`).
+        let stream = futures_util::stream::unfold(sub, |mut sub| async move {
+            let b = sub.next_batch().await?;
+            Some((Ok(b), sub))
+        });
         // One shutdown registration per stream (not one per sample): the stream ends
         // when the daemon shuts down.
-        let stream = futures_util::StreamExt::take_until(
-            futures_util::stream::unfold(st, |mut st| async move {
-                let b = st.next_batch().await?;
-                Some((Ok(b), st))
-            }),
-            shutdown.cancelled_owned(),
-        );
-        Ok(Response::new(Box::pin(stream)))
+        Ok(Response::new(Box::pin(
+            futures_util::StreamExt::take_until(stream, self.0.shutdown.clone().cancelled_owned()),
+        )))
+    }
+
+    type SubscribePositionStream = BoxStream<pb::PositionBatch>;
+
+    async fn subscribe_position(
+        &self,
+        req: Request<tonic::Streaming<pb::PositionDemand>>,
+    ) -> Result<Response<Self::SubscribePositionStream>, Status> {
+        let mut inbound = req.into_inner();
+        let first = inbound.message().await?.ok_or_else(|| {
+            Status::invalid_argument(
+                "options: the first PositionDemand carries the stream's options",
+            )
+        })?;
+        let policy = policy(&first.options.unwrap_or_default())?;
+        let mut demand = super::subscriber::Demand::new(policy.batch);
+        demand
+            .ask(first.batches)
+            .map_err(Status::invalid_argument)?;
+        let sub = self.subscription(policy);
+        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream_stall_s);
+        let stream = super::subscriber::pull(sub, inbound, demand, stall);
+        Ok(Response::new(Box::pin(
+            futures_util::StreamExt::take_until(stream, self.0.shutdown.clone().cancelled_owned()),
+        )))
     }
 
     async fn get_position(
@@ -393,6 +374,7 @@ impl pb::calibration_service_server::CalibrationService for Api {
             max_accel_in_s2: c.limits.max_accel_in_s2,
             lease_ttl_s: c.lease_ttl_s,
             watchdog_s: c.watchdog_s,
+            stall_s: c.stream_stall_s,
         }))
     }
 }
@@ -653,6 +635,33 @@ impl pb::lab_service_server::LabService for Api {
     }
 }
 
+/// The send buffer each accepted socket gets (Linux doubles it for its bookkeeping:
+/// `SO_SNDBUF` reads back 131 072). Left alone, Linux grows a socket's send buffer up
+/// to `net.ipv4.tcp_wmem`'s maximum (4 MiB by default): ten frozen clients held
+/// 24 MB of the server's memory in their send queues. Samples are small: 128 KiB is
+/// ≈ 0.2 s of the modern profile's 5 kHz stream, far beyond a LAN's
+/// bandwidth-delay product, so a subscriber that keeps up is not slowed.
+pub const SEND_BUFFER_BYTES: usize = 64 * 1024;
+
+/// Accepted sockets with TCP_NODELAY (the builder's option only applies to listeners
+/// tonic binds itself, and Nagle's algorithm held samples ≈ 2 ms) and
+/// `SEND_BUFFER_BYTES`.
+fn incoming(
+    listener: tokio::net::TcpListener,
+) -> impl Stream<Item = std::io::Result<tokio::net::TcpStream>> {
+    use tokio_stream::StreamExt;
+    tokio_stream::wrappers::TcpListenerStream::new(listener).map(|r| {
+        r.inspect(|s| {
+            if let Err(e) = s.set_nodelay(true) {
+                tracing::warn!("TCP_NODELAY on an accepted socket: {e}");
+            }
+            if let Err(e) = socket2::SockRef::from(s).set_send_buffer_size(SEND_BUFFER_BYTES) {
+                tracing::warn!("SO_SNDBUF on an accepted socket: {e}");
+            }
+        })
+    })
+}
+
 /// Serves the API, health and reflection on `listener` until `shutdown`.
 pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
     let (health, health_svc) = tonic_health::server::health_reporter();
@@ -733,12 +742,7 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
             (core.cfg.fault_injection && core.simulated())
                 .then(|| pb::lab_service_server::LabServiceServer::new(api)),
         )
-        .serve_with_incoming_shutdown(
-            // Accepted sockets get TCP_NODELAY here: the builder's option only applies to
-            // listeners tonic binds itself, and Nagle's algorithm held samples for ~2 ms.
-            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
-            shutdown.cancelled_owned(),
-        )
+        .serve_with_incoming_shutdown(incoming(listener), shutdown.cancelled_owned())
         .await?;
     Ok(())
 }
