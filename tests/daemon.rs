@@ -421,6 +421,190 @@ fn decimation_and_batches() {
     });
 }
 
+/// A `SubscribePosition` call: the demand sender and the batches.
+async fn pull(
+    ch: Channel,
+    options: pb::StreamPositionRequest,
+    batches: u32,
+) -> (
+    tokio::sync::mpsc::Sender<pb::PositionDemand>,
+    Result<tonic::Streaming<pb::PositionBatch>, tonic::Status>,
+) {
+    let (tx, rx) = tokio::sync::mpsc::channel(16);
+    tx.send(pb::PositionDemand {
+        options: Some(options),
+        batches,
+    })
+    .await
+    .unwrap();
+    let s = PositionServiceClient::new(ch)
+        .subscribe_position(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .map(|r| r.into_inner());
+    (tx, s)
+}
+
+fn ask(n: u32) -> pb::PositionDemand {
+    pb::PositionDemand {
+        options: None,
+        batches: n,
+    }
+}
+
+fn unix_now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i64
+}
+
+#[test]
+fn a_pull_subscriber_reading_once_a_second_gets_fresh_samples_and_counts_the_rest() {
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let rate_hz = CalibrationServiceClient::new(ch.clone())
+            .get_config(pb::GetConfigRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .rate_hz;
+        let lost0 = system(&ch).await.lost_samples;
+        let latest_only = pb::StreamPositionRequest {
+            lag_policy: pb::LagPolicy::LatestOnly as i32,
+            ..Default::default()
+        };
+        let (tx, s) = pull(ch.clone(), latest_only, 1).await;
+        let mut s = s.unwrap();
+        let b1 = s.message().await.unwrap().unwrap();
+        assert_eq!(b1.samples.len(), 1);
+        let mut prev = b1.samples[0].clone();
+        // Three reads a second apart: each is the newest sample when it is asked for.
+        for _ in 0..3 {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            tx.send(ask(1)).await.unwrap();
+            let b = s.message().await.unwrap().unwrap();
+            let age_s = (unix_now_ns() - b.samples[0].wall_time_unix_ns) as f64 / 1e9;
+            let latest = PositionServiceClient::new(ch.clone())
+                .get_position(pb::GetPositionRequest {})
+                .await
+                .unwrap()
+                .into_inner();
+            let x = &b.samples[0];
+            // The bound: no older than 0.5 s when read (it is a few ms), and
+            // at most 0.5 s of samples behind the newest one the daemon has.
+            assert!(age_s <= 0.5, "sample {age_s:.3} s old when read");
+            assert!(
+                (latest.sequence - x.sequence) as f64 <= 0.5 * rate_hz,
+                "{} samples behind the latest",
+                latest.sequence - x.sequence
+            );
+            // Every sample between the two reads is accounted for: the sequence counts
+            // one per sample period on the sample clock, so Δt·rate samples were taken
+            // (an integer up to rounding); all but the one sent are in gap_count,
+            // except those the DAS itself lost (reported in lost_samples).
+            let taken = ((x.sample_time_s - prev.sample_time_s) * rate_hz).round() as u64;
+            assert_eq!(x.sequence - prev.sequence, taken);
+            let lost = system(&ch).await.lost_samples - lost0;
+            assert!(
+                b.gap_count <= taken - 1 && taken - 1 - b.gap_count <= lost,
+                "gap {} for {taken} taken, {lost} lost by the DAS",
+                b.gap_count
+            );
+            // A second apart on the wall clock is ≈ a second of samples (≥ 0.9 s of
+            // them however late the client's timer fired).
+            assert!(taken as f64 >= 0.9 * rate_hz, "{taken} taken in a second");
+            prev = x.clone();
+        }
+        drop(tx);
+
+        // Lossless: asked for three batches of 10, it gets 30 consecutive samples.
+        let lossless = pb::StreamPositionRequest {
+            batch_size: 10,
+            lag_policy: pb::LagPolicy::Lossless as i32,
+            ..Default::default()
+        };
+        let (_tx, s) = pull(ch.clone(), lossless, 3).await;
+        let mut s = s.unwrap();
+        let mut seqs = Vec::new();
+        for _ in 0..3 {
+            let b = s.message().await.unwrap().unwrap();
+            assert_eq!(b.gap_count, 0);
+            seqs.extend(b.samples.iter().map(|x| x.sequence));
+        }
+        let jumps: u64 = seqs.windows(2).map(|w| w[1] - w[0] - 1).sum();
+        assert_eq!(seqs.len(), 30);
+        assert!(jumps <= system(&ch).await.lost_samples - lost0);
+
+        // Demand past the bound: ⌊512 / 10⌋ = 51 batches of 10 may be owed.
+        let (_tx, s) = pull(ch.clone(), lossless, 52).await;
+        let e = s.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("batches 52") && e.message().contains("at most 51"),
+            "{e}"
+        );
+        // Bad options are refused as StreamPosition refuses them.
+        let (_tx, s) = pull(
+            ch.clone(),
+            pb::StreamPositionRequest {
+                max_rate_hz: -1.0,
+                ..Default::default()
+            },
+            1,
+        )
+        .await;
+        let e = s.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("max_rate_hz"), "{e}");
+    });
+}
+
+#[test]
+fn a_subscriber_that_stops_asking_is_ended_after_stall_s_and_freed() {
+    let d = start("[stream]\nstall_s = 1.0", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        assert_eq!(
+            CalibrationServiceClient::new(ch.clone())
+                .get_config(pb::GetConfigRequest {})
+                .await
+                .unwrap()
+                .into_inner()
+                .stall_s,
+            1.0
+        );
+        let (_tx, s) = pull(ch.clone(), pb::StreamPositionRequest::default(), 1).await;
+        let mut s = s.unwrap();
+        s.message().await.unwrap().unwrap();
+        let asked_at = Instant::now();
+        assert_eq!(system(&ch).await.subscribers, 1);
+        // It neither asks nor reads: after stall_s (1 s) the daemon drops it.
+        let freed_after = loop {
+            if system(&ch).await.subscribers == 0 {
+                break asked_at.elapsed();
+            }
+            assert!(
+                asked_at.elapsed() < Duration::from_secs(3),
+                "still subscribed"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        assert!(
+            freed_after >= Duration::from_millis(950),
+            "ended after {freed_after:?}, before stall_s"
+        );
+        // When it reads again it is told why.
+        let e = s.message().await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::DeadlineExceeded);
+        assert!(
+            e.message().contains("1.0 s") && e.message().contains("stream.stall_s"),
+            "{e}"
+        );
+    });
+    d.stop();
+}
+
 #[test]
 fn health_and_reflection() {
     let d = shared();
