@@ -11,6 +11,7 @@ use std::process::ExitCode;
 mod allan_cmd;
 mod bench_cmd;
 mod bench_safety;
+mod bench_stream;
 mod budget_cmd;
 mod cert_cmd;
 mod client;
@@ -584,7 +585,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             seconds,
             das,
             priority,
-        }) => bench_cmd::stream(subscribers, rate, seconds, das.into(), priority)?,
+        }) => bench_stream::stream(subscribers, rate, seconds, das.into(), priority)?,
         Command::TableSim {
             char_timing,
             start_in,
