@@ -344,11 +344,11 @@ fn a_slow_subscriber_gets_gap_counts_and_a_fast_one_does_not() {
             }
             (n, gaps, missing)
         });
-        // The slow one reads nothing for 14 s: its client window (16 KiB), the server's
-        // HTTP/2 send buffer (≈400 KiB, ≈11 s of samples at 300 Hz) and the 64-message
-        // queue fill, after which the daemon drops its oldest and counts them. Then it
-        // reads on until a batch carries the count.
-        tokio::time::sleep(Duration::from_secs(14)).await;
+        // The slow one reads nothing for 5 s (under stream.stall_s, 10 s): its client
+        // window (16 KiB) and what the server buffers behind it fill, hyper stops
+        // polling its stream, and when it is polled again it skips to the newest sample
+        // and counts the rest. It reads on until a batch carries the count.
+        tokio::time::sleep(Duration::from_secs(5)).await;
         let mut slow_gaps = 0;
         for _ in 0..20_000 {
             let b = slow.message().await.unwrap().unwrap();
@@ -560,8 +560,68 @@ fn a_pull_subscriber_reading_once_a_second_gets_fresh_samples_and_counts_the_res
     });
 }
 
+/// A connection whose reads stop for good once `frozen` is set: a client process
+/// stopped (SIGSTOP) as the daemon's kernel sees it — nothing reads its socket.
+struct Freezable {
+    io: tokio::net::TcpStream,
+    frozen: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl tokio::io::AsyncRead for Freezable {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        if self.frozen.load(std::sync::atomic::Ordering::Relaxed) {
+            return std::task::Poll::Pending; // never woken
+        }
+        std::pin::Pin::new(&mut self.io).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for Freezable {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.io).poll_write(cx, buf)
+    }
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.io).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.io).poll_shutdown(cx)
+    }
+}
+
+async fn freezable_channel(
+    addr: SocketAddr,
+    frozen: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Channel {
+    let connector = tower::service_fn(move |_: tonic::transport::Uri| {
+        let frozen = frozen.clone();
+        async move {
+            let io = tokio::net::TcpStream::connect(addr).await?;
+            Ok::<_, std::io::Error>(hyper_util::rt::TokioIo::new(Freezable { io, frozen }))
+        }
+    });
+    tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect_with_connector(connector)
+        .await
+        .unwrap()
+}
+
 #[test]
-fn a_subscriber_that_stops_asking_is_ended_after_stall_s_and_freed() {
+fn subscribers_that_stop_asking_or_reading_are_ended_after_stall_s_and_freed() {
     let d = start("[stream]\nstall_s = 1.0", None);
     rt().block_on(async {
         let ch = channel(&d).await;
@@ -601,6 +661,67 @@ fn a_subscriber_that_stops_asking_is_ended_after_stall_s_and_freed() {
             e.message().contains("1.0 s") && e.message().contains("stream.stall_s"),
             "{e}"
         );
+
+        // A push subscriber that stops reading: its 4 KiB window fills in ≈ 0.1 s of
+        // 300 Hz samples, after which it holds its stream up. Read again 1.5 s later,
+        // it gets what it held, then the status.
+        let small = Channel::from_shared(d.url())
+            .unwrap()
+            .initial_stream_window_size(Some(4096))
+            .connect()
+            .await
+            .unwrap();
+        let mut push = PositionServiceClient::new(small)
+            .stream_position(pb::StreamPositionRequest::default())
+            .await
+            .unwrap()
+            .into_inner();
+        push.message().await.unwrap().unwrap();
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        let mut held = 0;
+        let e = loop {
+            match push.message().await {
+                Ok(Some(_)) => held += 1,
+                Ok(None) => panic!("ended without a status after {held} batches"),
+                Err(e) => break e,
+            }
+            // 300 Hz for 1.5 s is 450 samples: a stream that was never held up would
+            // pass this without a status.
+            assert!(held < 450, "no status after {held} batches");
+        };
+        assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e}");
+        assert!(e.message().contains("stream.stall_s = 1.0 s"), "{e}");
+
+        // A frozen client (nothing reads its socket) answers no PING: after stall_s
+        // without a frame from it, a PING, and max(stall_s, 1 s) later the connection
+        // is closed and its stream freed — within 2 s and some scheduling.
+        let frozen = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let ch = freezable_channel(d.addr, frozen.clone()).await;
+        let mut s = PositionServiceClient::new(ch)
+            .stream_position(pb::StreamPositionRequest::default())
+            .await
+            .unwrap()
+            .into_inner();
+        s.message().await.unwrap().unwrap();
+        assert_eq!(system(&channel(&d).await).await.subscribers, 1);
+        frozen.store(true, std::sync::atomic::Ordering::Relaxed);
+        let t0 = Instant::now();
+        loop {
+            if system(&channel(&d).await).await.subscribers == 0 {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(4),
+                "a frozen client still held"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        assert!(
+            t0.elapsed() >= Duration::from_millis(900),
+            "{:?}",
+            t0.elapsed()
+        );
+        drop(s);
     });
     d.stop();
 }

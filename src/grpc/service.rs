@@ -197,10 +197,13 @@ impl pb::position_service_server::PositionService for Api {
         // that falls behind the ring gets `Lagged(n)`, reported as its gap count; with
         // latest-only it also skips whatever is queued beyond one batch. What sits in
         // the client's window is as old as the client is slow (see `subscriber`).
-        let stream = futures_util::stream::unfold(sub, |mut sub| async move {
+        let stream = Box::pin(futures_util::stream::unfold(sub, |mut sub| async move {
             let b = sub.next_batch().await?;
             Some((Ok(b), sub))
-        });
+        }));
+        // A client that holds the stream up for stall_s is told so and dropped.
+        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream_stall_s);
+        let stream = super::subscriber::StallLimit::new(stream, stall);
         // One shutdown registration per stream (not one per sample): the stream ends
         // when the daemon shuts down.
         Ok(Response::new(Box::pin(
@@ -719,7 +722,13 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
     if let Some(tls) = &core.cfg.tls {
         builder = builder.tls_config(tls.server_config())?;
     }
+    // A client that reads nothing at all (a frozen process) answers no PING: after
+    // stall_s without a frame from it, a PING, and stall_s (at least 1 s) later without
+    // its answer the connection is closed and its streams freed.
+    let stall = std::time::Duration::from_secs_f64(core.cfg.stream_stall_s);
     builder
+        .http2_keepalive_interval(Some(stall))
+        .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
         // Samples are small and latency matters: no Nagle coalescing.
         .tcp_nodelay(true)
         .add_service(health_svc)

@@ -335,6 +335,112 @@ pub fn pull<G: Send + 'static>(
     })
 }
 
+/// A push stream that ends with DEADLINE_EXCEEDED once its client has held it up for
+/// `stall`: a batch was ready (an item returned, or the stream woken after it waited
+/// for a sample) and the stream was not polled again for that long. hyper polls a
+/// response body only while the client's window has room (tonic's encoder polls
+/// until the stream waits, then hands the chunk over), so that is a client that read
+/// nothing for `stall`. The status goes out at that next poll, after what the client
+/// already holds. (A client that never reads again is a connection that answers no
+/// PING: HTTP/2 keep-alive, set in `service::serve` from the same `stream.stall_s`,
+/// closes it.)
+pub struct StallLimit<S> {
+    inner: S,
+    stall: std::time::Duration,
+    /// When the stream last had something for the consumer: an item returned.
+    item_at: Option<std::time::Instant>,
+    /// When it was woken after returning `Pending` (ns since `epoch`, 0: not woken).
+    woken: std::sync::Arc<Woken>,
+    waker: std::task::Waker,
+    ended: bool,
+}
+
+/// The waker handed to the inner stream: stamps the first wake, passes it on.
+struct Woken {
+    at_ns: std::sync::atomic::AtomicU64,
+    epoch: std::time::Instant,
+    outer: futures_util::task::AtomicWaker,
+}
+
+impl futures_util::task::ArcWake for Woken {
+    fn wake_by_ref(arc_self: &std::sync::Arc<Self>) {
+        use std::sync::atomic::Ordering;
+        let now_ns = (arc_self.epoch.elapsed().as_nanos() as u64).max(1);
+        let _ = arc_self
+            .at_ns
+            .compare_exchange(0, now_ns, Ordering::AcqRel, Ordering::Relaxed);
+        arc_self.outer.wake();
+    }
+}
+
+impl<S> StallLimit<S> {
+    pub fn new(inner: S, stall: std::time::Duration) -> Self {
+        let woken = std::sync::Arc::new(Woken {
+            at_ns: 0.into(),
+            epoch: std::time::Instant::now(),
+            outer: futures_util::task::AtomicWaker::new(),
+        });
+        Self {
+            inner,
+            stall,
+            item_at: None,
+            waker: futures_util::task::waker(woken.clone()),
+            woken,
+            ended: false,
+        }
+    }
+
+    /// How long the stream has had something for a consumer that has not polled.
+    fn held(&self) -> Option<std::time::Duration> {
+        let woken_ns = self.woken.at_ns.load(std::sync::atomic::Ordering::Acquire);
+        let woken = (woken_ns > 0).then(|| {
+            self.woken
+                .epoch
+                .elapsed()
+                .saturating_sub(std::time::Duration::from_nanos(woken_ns))
+        });
+        self.item_at.map(|t| t.elapsed()).max(woken)
+    }
+}
+
+impl<S> tokio_stream::Stream for StallLimit<S>
+where
+    S: tokio_stream::Stream<Item = Result<pb::PositionBatch, Status>> + Unpin,
+{
+    type Item = Result<pb::PositionBatch, Status>;
+
+    fn poll_next(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Self::Item>> {
+        use std::task::Poll;
+        if self.ended {
+            return Poll::Ready(None);
+        }
+        if let Some(held) = self.held().filter(|held| *held >= self.stall) {
+            self.ended = true;
+            let msg = format!(
+                "subscriber stalled: the client read nothing for {:.1} s (stream.stall_s = {:.1} s)",
+                held.as_secs_f64(),
+                self.stall.as_secs_f64()
+            );
+            return Poll::Ready(Some(Err(Status::deadline_exceeded(msg))));
+        }
+        self.woken.outer.register(cx.waker());
+        self.woken
+            .at_ns
+            .store(0, std::sync::atomic::Ordering::Release);
+        let waker = self.waker.clone();
+        let r = std::pin::Pin::new(&mut self.inner)
+            .poll_next(&mut std::task::Context::from_waker(&waker));
+        self.item_at = match &r {
+            Poll::Ready(Some(_)) => Some(std::time::Instant::now()),
+            _ => None,
+        };
+        r
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
