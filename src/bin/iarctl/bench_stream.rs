@@ -319,7 +319,20 @@ async fn frozen(
                 .subscribers,
         )
     };
+    // Until the daemon counts `to` subscribers again: the seconds since `t0`.
+    let freed = |to: u32, t0: Instant| async move {
+        loop {
+            if subscribers().await? <= to {
+                return Ok::<_, Failure>(Some(t0.elapsed().as_secs_f64()));
+            }
+            if t0.elapsed().as_secs_f64() > 2.0 * stall_s + 5.0 {
+                return Ok(None);
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    };
     let pid = std::process::id();
+    let before = subscribers().await?;
     let q0 = server_send_queue_bytes(addr.port());
     let rss0 = rss_kib(pid);
     let mut held = Vec::new();
@@ -335,18 +348,26 @@ async fn frozen(
         frozen.store(true, Ordering::Relaxed);
         held.push(s);
     }
+    let t0 = Instant::now();
     tokio::time::sleep(Duration::from_secs_f64(hold_s)).await;
     let q1 = server_send_queue_bytes(addr.port());
     let rss1 = rss_kib(pid);
+    let gone = freed(before, t0).await?;
     println!(
-        "{k} frozen push subscribers after {hold_s} s: the daemon's socket send queues +{} ({:.0} KiB each at most: 2 × SO_SNDBUF {} B), process RSS +{} (h2 holds up to 400 KiB per stream besides); push streams have no stall limit",
+        "{k} frozen push subscribers: after {hold_s} s the daemon's socket send queues +{} ({:.0} KiB each at most: 2 × SO_SNDBUF {} B), process RSS +{}; {}",
         kib(q0, q1),
         2.0 * iar::grpc::service::SEND_BUFFER_BYTES as f64 / 1024.0,
         iar::grpc::service::SEND_BUFFER_BYTES,
         kib(rss0, rss1),
+        match gone {
+            Some(s) => format!(
+                "connections closed by keep-alive {s:.1} s after they froze (no PING answer: stall_s + max(stall_s, 1 s) = {:.1} s)",
+                stall_s + stall_s.max(1.0)
+            ),
+            None => "NOT closed".into(),
+        }
     );
     drop(held);
-    tokio::time::sleep(Duration::from_millis(500)).await;
 
     let before = subscribers().await?;
     let q0 = server_send_queue_bytes(addr.port());
@@ -378,22 +399,13 @@ async fn frozen(
     }
     let during = subscribers().await?;
     let q1 = server_send_queue_bytes(addr.port());
-    let t0 = Instant::now();
-    let freed = loop {
-        if subscribers().await? <= before {
-            break Some(t0.elapsed().as_secs_f64());
-        }
-        if t0.elapsed().as_secs_f64() > stall_s + 5.0 {
-            break None;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let gone = freed(before, Instant::now()).await?;
     println!(
         "{k} frozen pull subscribers (one batch asked and unread): subscribers {before} → {during}, send queues +{}; {}",
         kib(q0, q1),
-        match freed {
+        match gone {
             Some(s) => format!("all ended {s:.1} s later (stream.stall_s = {stall_s} s) and freed"),
-            None => format!("NOT ended within stall_s + 5 s ({stall_s} s)"),
+            None => "NOT ended".into(),
         }
     );
     drop(held);
@@ -566,7 +578,7 @@ pub fn stream(
             st.overruns
         );
         slow_readers(&url, 4).await?;
-        frozen(addr, &url, 10, 3.0, STALL_S).await?;
+        frozen(addr, &url, 10, 1.5, STALL_S).await?;
         Ok::<(), Failure>(())
     });
     shutdown.cancel();
