@@ -180,18 +180,23 @@ fn state_name(s: i32) -> &'static str {
     }
 }
 
-/// Live position, updating in place.
+/// Live position, updating in place. Pulled (SubscribePosition): one sample asked for
+/// after each one shown, so what is shown is the newest however slow the terminal.
 pub fn watch(c: Conn, rate_hz: f64, count: Option<u64>) -> Result<(), Failure> {
     runtime()?.block_on(async {
         let ch = connect(&c).await?;
+        let (ask, demand) = tokio::sync::mpsc::channel(4);
+        let options = pb::StreamPositionRequest { max_rate_hz: rate_hz, batch_size: 1, lag_policy: pb::LagPolicy::LatestOnly as i32 };
+        let _ = ask.send(pb::PositionDemand { options: Some(options), batches: 1 }).await;
         let mut s = PositionServiceClient::new(ch)
-            .stream_position(pb::StreamPositionRequest { max_rate_hz: rate_hz, batch_size: 1, lag_policy: pb::LagPolicy::LatestOnly as i32 })
+            .subscribe_position(tokio_stream::wrappers::ReceiverStream::new(demand))
             .await?
             .into_inner();
         let (mut n, mut gaps) = (0u64, 0u64);
         let t0 = std::time::Instant::now();
         let mut out = std::io::stdout();
         while let Some(b) = s.message().await? {
+            let _ = ask.send(pb::PositionDemand { options: None, batches: 1 }).await;
             gaps += b.gap_count;
             for x in b.samples {
                 n += 1;
