@@ -569,13 +569,16 @@ pub fn stream(
             d99 / b99.max(1e-9),
             d99
         );
+        // A sample the DAS lost is a jump in every subscriber's sequence.
         let lost = st.lost_samples - st0.lost_samples;
+        let reported = dmn.gaps + u64::from(dmn.subscribers_done) * lost;
         println!(
-            "  daemon loss: sequence jumps {} = gap counts {} + samples the DAS lost (reported) ≤ {lost}: {} unreported; overruns {}",
+            "  daemon loss: sequence jumps {} against gap counts {} + {} subscribers × {lost} samples the DAS lost (reported): {} unreported; overruns {}",
             dmn.jumps,
             dmn.gaps,
-            dmn.jumps.saturating_sub(dmn.gaps + lost),
-            st.overruns
+            dmn.subscribers_done,
+            dmn.jumps.saturating_sub(reported),
+            st.overruns - st0.overruns
         );
         slow_readers(&url, 4).await?;
         frozen(addr, &url, 10, 1.5, STALL_S).await?;
