@@ -343,12 +343,12 @@ pub fn pull<G: Send + 'static>(
 /// nothing for `stall`. The status goes out at that next poll, after what the client
 /// already holds. (A client that never reads again is a connection that answers no
 /// PING: HTTP/2 keep-alive, set in `service::serve` from the same `stream.stall_s`,
-/// closes it.)
+/// closes it.) Time is tokio's clock, so the tests run it paused.
 pub struct StallLimit<S> {
     inner: S,
     stall: std::time::Duration,
     /// When the stream last had something for the consumer: an item returned.
-    item_at: Option<std::time::Instant>,
+    item_at: Option<tokio::time::Instant>,
     /// When it was woken after returning `Pending` (ns since `epoch`, 0: not woken).
     woken: std::sync::Arc<Woken>,
     waker: std::task::Waker,
@@ -358,7 +358,7 @@ pub struct StallLimit<S> {
 /// The waker handed to the inner stream: stamps the first wake, passes it on.
 struct Woken {
     at_ns: std::sync::atomic::AtomicU64,
-    epoch: std::time::Instant,
+    epoch: tokio::time::Instant,
     outer: futures_util::task::AtomicWaker,
 }
 
@@ -377,7 +377,7 @@ impl<S> StallLimit<S> {
     pub fn new(inner: S, stall: std::time::Duration) -> Self {
         let woken = std::sync::Arc::new(Woken {
             at_ns: 0.into(),
-            epoch: std::time::Instant::now(),
+            epoch: tokio::time::Instant::now(),
             outer: futures_util::task::AtomicWaker::new(),
         });
         Self {
@@ -434,7 +434,7 @@ where
         let r = std::pin::Pin::new(&mut self.inner)
             .poll_next(&mut std::task::Context::from_waker(&waker));
         self.item_at = match &r {
-            Poll::Ready(Some(_)) => Some(std::time::Instant::now()),
+            Poll::Ready(Some(_)) => Some(tokio::time::Instant::now()),
             _ => None,
         };
         r
@@ -624,5 +624,79 @@ mod tests {
         // What a pull subscriber can have unread fits the HTTP/2 default window.
         assert!(MAX_OWED_SAMPLES as usize * MAX_SAMPLE_BYTES <= 65_535);
         assert_eq!(MAX_OWED_SAMPLES as usize * MAX_SAMPLE_BYTES, 59_392);
+    }
+
+    mod stall {
+        use super::*;
+        use futures_util::{FutureExt, StreamExt};
+        use std::time::Duration;
+
+        type Item = Result<pb::PositionBatch, Status>;
+
+        fn batch() -> Item {
+            Ok(pb::PositionBatch::default())
+        }
+
+        fn limited() -> (
+            tokio::sync::mpsc::Sender<Item>,
+            StallLimit<tokio_stream::wrappers::ReceiverStream<Item>>,
+        ) {
+            let (tx, rx) = tokio::sync::mpsc::channel(8);
+            let s = StallLimit::new(
+                tokio_stream::wrappers::ReceiverStream::new(rx),
+                Duration::from_secs(10),
+            );
+            (tx, s)
+        }
+
+        /// One poll, as hyper makes it: an item, the stream's end, or `None` (pending).
+        fn poll(s: &mut (impl tokio_stream::Stream<Item = Item> + Unpin)) -> Option<Option<Item>> {
+            s.next().now_or_never()
+        }
+
+        fn is_stall(r: Option<Option<Item>>) -> bool {
+            matches!(r, Some(Some(Err(ref e))) if e.code() == tonic::Code::DeadlineExceeded
+                && e.message().contains("stream.stall_s = 10.0 s"))
+        }
+
+        #[tokio::test(start_paused = true)]
+        async fn an_item_not_polled_for_stall_s_ends_the_stream() {
+            let (tx, mut s) = limited();
+            tx.send(batch()).await.unwrap();
+            tx.send(batch()).await.unwrap();
+            assert!(matches!(poll(&mut s), Some(Some(Ok(_)))));
+            // The consumer comes back 9.9 s later: under stall_s, the next item.
+            tokio::time::advance(Duration::from_millis(9_900)).await;
+            assert!(matches!(poll(&mut s), Some(Some(Ok(_)))));
+            // Then 10 s without a poll after an item: the status, then the end.
+            tokio::time::advance(Duration::from_secs(10)).await;
+            assert!(is_stall(poll(&mut s)));
+            assert!(matches!(poll(&mut s), Some(None)));
+        }
+
+        #[tokio::test(start_paused = true)]
+        async fn a_stream_waiting_for_samples_is_not_stalled() {
+            // Nothing to send for a minute (a decimated or idle stream): polled, pending,
+            // not woken — the consumer is not holding anything up.
+            let (tx, mut s) = limited();
+            assert!(poll(&mut s).is_none());
+            tokio::time::advance(Duration::from_secs(60)).await;
+            assert!(poll(&mut s).is_none());
+            // A sample arrives and the consumer polls at once: no stall.
+            tx.send(batch()).await.unwrap();
+            assert!(matches!(poll(&mut s), Some(Some(Ok(_)))));
+        }
+
+        #[tokio::test(start_paused = true)]
+        async fn woken_and_not_polled_for_stall_s_ends_the_stream() {
+            // Pending, then woken by a sample — but the consumer (a full client window)
+            // does not poll for 10 s.
+            let (tx, mut s) = limited();
+            assert!(poll(&mut s).is_none());
+            tokio::time::advance(Duration::from_secs(30)).await;
+            tx.send(batch()).await.unwrap();
+            tokio::time::advance(Duration::from_secs(10)).await;
+            assert!(is_stall(poll(&mut s)));
+        }
     }
 }
