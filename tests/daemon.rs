@@ -478,7 +478,7 @@ fn a_pull_subscriber_reading_once_a_second_gets_fresh_samples_and_counts_the_res
         let mut s = s.unwrap();
         let b1 = s.message().await.unwrap().unwrap();
         assert_eq!(b1.samples.len(), 1);
-        let mut prev = b1.samples[0].clone();
+        let mut prev = b1.samples[0];
         // Three reads a second apart: each is the newest sample when it is asked for.
         for _ in 0..3 {
             tokio::time::sleep(Duration::from_secs(1)).await;
@@ -507,14 +507,14 @@ fn a_pull_subscriber_reading_once_a_second_gets_fresh_samples_and_counts_the_res
             assert_eq!(x.sequence - prev.sequence, taken);
             let lost = system(&ch).await.lost_samples - lost0;
             assert!(
-                b.gap_count <= taken - 1 && taken - 1 - b.gap_count <= lost,
+                b.gap_count < taken && taken - 1 - b.gap_count <= lost,
                 "gap {} for {taken} taken, {lost} lost by the DAS",
                 b.gap_count
             );
             // A second apart on the wall clock is ≈ a second of samples (≥ 0.9 s of
             // them however late the client's timer fired).
             assert!(taken as f64 >= 0.9 * rate_hz, "{taken} taken in a second");
-            prev = x.clone();
+            prev = *x;
         }
         drop(tx);
 

@@ -613,11 +613,11 @@ mod tests {
             position_sigma_in: 1.0,
         };
         let one = pb::PositionBatch {
-            samples: vec![s.clone()],
+            samples: vec![s],
             gap_count: 0,
         };
         let two = pb::PositionBatch {
-            samples: vec![s.clone(), s],
+            samples: vec![s, s],
             gap_count: 0,
         };
         assert_eq!(two.encoded_len() - one.encoded_len(), MAX_SAMPLE_BYTES);
