@@ -726,6 +726,52 @@ fn subscribers_that_stop_asking_or_reading_are_ended_after_stall_s_and_freed() {
     d.stop();
 }
 
+/// `iarctl bench stream` end to end: both servers measured, the slow readers and the
+/// frozen clients reported, and every frozen client dropped by the daemon (timings are
+/// printed, not asserted).
+#[test]
+fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
+    let _t = table_lock();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args([
+            "bench",
+            "stream",
+            "--subscribers",
+            "2",
+            "--seconds",
+            "1",
+            "--das",
+            "ad1170",
+            "--rate",
+            "300",
+            "--priority",
+            "50",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for line in [
+        "  bare ",
+        "  daemon ",
+        "daemon / bare: p50",
+        "unreported",
+        "StreamPosition (push):",
+        "SubscribePosition (pull):",
+        "10 frozen push subscribers",
+        "connections closed by keep-alive",
+        "10 frozen pull subscribers",
+        "all ended",
+    ] {
+        assert!(text.contains(line), "{line:?} missing:\n{text}");
+    }
+    assert!(!text.contains("NOT "), "{text}");
+}
+
 #[test]
 fn health_and_reflection() {
     let d = shared();
