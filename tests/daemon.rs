@@ -622,7 +622,7 @@ async fn freezable_channel(
 
 #[test]
 fn subscribers_that_stop_asking_or_reading_are_ended_after_stall_s_and_freed() {
-    let d = start("[stream]\nstall_s = 1.0", None);
+    let d = start("[stream]\nstall_s = 1.0\nbuffer_samples = 64", None);
     rt().block_on(async {
         let ch = channel(&d).await;
         assert_eq!(
@@ -661,6 +661,39 @@ fn subscribers_that_stop_asking_or_reading_are_ended_after_stall_s_and_freed() {
             e.message().contains("1.0 s") && e.message().contains("stream.stall_s"),
             "{e}"
         );
+
+        // Lossless past the ring (64 samples, ≈ 0.21 s at 300 Hz): asking again after
+        // 0.5 s, the oldest sample still held comes with the count of those overwritten
+        // — every sample between the two is either counted or a DAS loss (reported).
+        let lost0 = system(&ch).await.lost_samples;
+        let lossless = pb::StreamPositionRequest {
+            lag_policy: pb::LagPolicy::Lossless as i32,
+            ..Default::default()
+        };
+        let (tx, s) = pull(ch.clone(), lossless, 1).await;
+        let mut s = s.unwrap();
+        let first = s.message().await.unwrap().unwrap().samples[0];
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        tx.send(ask(1)).await.unwrap();
+        let b = s.message().await.unwrap().unwrap();
+        let between = b.samples[0].sequence - first.sequence - 1;
+        let lost = system(&ch).await.lost_samples - lost0;
+        assert!(b.gap_count > 0, "nothing counted past the ring");
+        assert!(
+            b.gap_count <= between && between - b.gap_count <= lost,
+            "gap {} for {between} between, {lost} lost by the DAS",
+            b.gap_count
+        );
+        // ≈ 150 taken in 0.5 s, at most 64 of them kept: the sample sent is at least
+        // 150 − 64 = 86 past the first (≥ 0.9 × that, for the timer's slack).
+        assert!(between as f64 >= 0.9 * 86.0, "{between}");
+        // Then in order again, nothing counted.
+        tx.send(ask(1)).await.unwrap();
+        let c = s.message().await.unwrap().unwrap();
+        assert_eq!(c.gap_count, 0);
+        assert!(c.samples[0].sequence > b.samples[0].sequence);
+        drop((tx, s));
+        tokio::time::sleep(Duration::from_millis(100)).await;
 
         // A push subscriber that stops reading: its 4 KiB window fills in ≈ 0.1 s of
         // 300 Hz samples, after which it holds its stream up. Read again 1.5 s later,
