@@ -344,11 +344,11 @@ fn a_slow_subscriber_gets_gap_counts_and_a_fast_one_does_not() {
             }
             (n, gaps, missing)
         });
-        // The slow one reads nothing for 14 s: its client window (16 KiB), the server's
-        // HTTP/2 send buffer (≈400 KiB, ≈11 s of samples at 300 Hz) and the 64-message
-        // queue fill, after which the daemon drops its oldest and counts them. Then it
-        // reads on until a batch carries the count.
-        tokio::time::sleep(Duration::from_secs(14)).await;
+        // The slow one reads nothing for 5 s (under stream.stall_s, 10 s): its client
+        // window (16 KiB) and what the server buffers behind it fill, hyper stops
+        // polling its stream, and when it is polled again it skips to the newest sample
+        // and counts the rest. It reads on until a batch carries the count.
+        tokio::time::sleep(Duration::from_secs(5)).await;
         let mut slow_gaps = 0;
         for _ in 0..20_000 {
             let b = slow.message().await.unwrap().unwrap();
@@ -419,6 +419,390 @@ fn decimation_and_batches() {
         assert_eq!(e.code(), tonic::Code::InvalidArgument);
         assert!(e.message().contains("max_rate_hz") && e.message().contains("-1"));
     });
+}
+
+/// A `SubscribePosition` call: the demand sender and the batches.
+async fn pull(
+    ch: Channel,
+    options: pb::StreamPositionRequest,
+    batches: u32,
+) -> (
+    tokio::sync::mpsc::Sender<pb::PositionDemand>,
+    Result<tonic::Streaming<pb::PositionBatch>, tonic::Status>,
+) {
+    let (tx, rx) = tokio::sync::mpsc::channel(16);
+    tx.send(pb::PositionDemand {
+        options: Some(options),
+        batches,
+    })
+    .await
+    .unwrap();
+    let s = PositionServiceClient::new(ch)
+        .subscribe_position(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .map(|r| r.into_inner());
+    (tx, s)
+}
+
+fn ask(n: u32) -> pb::PositionDemand {
+    pb::PositionDemand {
+        options: None,
+        batches: n,
+    }
+}
+
+fn unix_now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i64
+}
+
+#[test]
+fn a_pull_subscriber_reading_once_a_second_gets_fresh_samples_and_counts_the_rest() {
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let rate_hz = CalibrationServiceClient::new(ch.clone())
+            .get_config(pb::GetConfigRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .rate_hz;
+        let lost0 = system(&ch).await.lost_samples;
+        let latest_only = pb::StreamPositionRequest {
+            lag_policy: pb::LagPolicy::LatestOnly as i32,
+            ..Default::default()
+        };
+        let (tx, s) = pull(ch.clone(), latest_only, 1).await;
+        let mut s = s.unwrap();
+        let b1 = s.message().await.unwrap().unwrap();
+        assert_eq!(b1.samples.len(), 1);
+        let mut prev = b1.samples[0];
+        // Three reads a second apart: each is the newest sample when it is asked for.
+        for _ in 0..3 {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            tx.send(ask(1)).await.unwrap();
+            let b = s.message().await.unwrap().unwrap();
+            let age_s = (unix_now_ns() - b.samples[0].wall_time_unix_ns) as f64 / 1e9;
+            let latest = PositionServiceClient::new(ch.clone())
+                .get_position(pb::GetPositionRequest {})
+                .await
+                .unwrap()
+                .into_inner();
+            let x = &b.samples[0];
+            // The bound: no older than 0.5 s when read (it is a few ms), and
+            // at most 0.5 s of samples behind the newest one the daemon has.
+            assert!(age_s <= 0.5, "sample {age_s:.3} s old when read");
+            assert!(
+                (latest.sequence - x.sequence) as f64 <= 0.5 * rate_hz,
+                "{} samples behind the latest",
+                latest.sequence - x.sequence
+            );
+            // Every sample between the two reads is accounted for: the sequence counts
+            // one per sample period on the sample clock, so Δt·rate samples were taken
+            // (an integer up to rounding); all but the one sent are in gap_count,
+            // except those the DAS itself lost (reported in lost_samples).
+            let taken = ((x.sample_time_s - prev.sample_time_s) * rate_hz).round() as u64;
+            assert_eq!(x.sequence - prev.sequence, taken);
+            let lost = system(&ch).await.lost_samples - lost0;
+            assert!(
+                b.gap_count < taken && taken - 1 - b.gap_count <= lost,
+                "gap {} for {taken} taken, {lost} lost by the DAS",
+                b.gap_count
+            );
+            // A second apart on the wall clock is ≈ a second of samples (≥ 0.9 s of
+            // them however late the client's timer fired).
+            assert!(taken as f64 >= 0.9 * rate_hz, "{taken} taken in a second");
+            prev = *x;
+        }
+        drop(tx);
+
+        // Lossless: asked for three batches of 10, it gets 30 consecutive samples.
+        let lossless = pb::StreamPositionRequest {
+            batch_size: 10,
+            lag_policy: pb::LagPolicy::Lossless as i32,
+            ..Default::default()
+        };
+        let (_tx, s) = pull(ch.clone(), lossless, 3).await;
+        let mut s = s.unwrap();
+        let mut seqs = Vec::new();
+        for _ in 0..3 {
+            let b = s.message().await.unwrap().unwrap();
+            assert_eq!(b.gap_count, 0);
+            seqs.extend(b.samples.iter().map(|x| x.sequence));
+        }
+        let jumps: u64 = seqs.windows(2).map(|w| w[1] - w[0] - 1).sum();
+        assert_eq!(seqs.len(), 30);
+        assert!(jumps <= system(&ch).await.lost_samples - lost0);
+
+        // Demand past the bound: ⌊512 / 10⌋ = 51 batches of 10 may be owed.
+        let (_tx, s) = pull(ch.clone(), lossless, 52).await;
+        let e = s.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("batches 52") && e.message().contains("at most 51"),
+            "{e}"
+        );
+        // Bad options are refused as StreamPosition refuses them.
+        let (_tx, s) = pull(
+            ch.clone(),
+            pb::StreamPositionRequest {
+                max_rate_hz: -1.0,
+                ..Default::default()
+            },
+            1,
+        )
+        .await;
+        let e = s.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("max_rate_hz"), "{e}");
+    });
+}
+
+/// A connection whose reads stop for good once `frozen` is set: a client process
+/// stopped (SIGSTOP) as the daemon's kernel sees it — nothing reads its socket.
+struct Freezable {
+    io: tokio::net::TcpStream,
+    frozen: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl tokio::io::AsyncRead for Freezable {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        if self.frozen.load(std::sync::atomic::Ordering::Relaxed) {
+            return std::task::Poll::Pending; // never woken
+        }
+        std::pin::Pin::new(&mut self.io).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for Freezable {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.io).poll_write(cx, buf)
+    }
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.io).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.io).poll_shutdown(cx)
+    }
+}
+
+async fn freezable_channel(
+    addr: SocketAddr,
+    frozen: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Channel {
+    let connector = tower::service_fn(move |_: tonic::transport::Uri| {
+        let frozen = frozen.clone();
+        async move {
+            let io = tokio::net::TcpStream::connect(addr).await?;
+            Ok::<_, std::io::Error>(hyper_util::rt::TokioIo::new(Freezable { io, frozen }))
+        }
+    });
+    tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect_with_connector(connector)
+        .await
+        .unwrap()
+}
+
+#[test]
+fn subscribers_that_stop_asking_or_reading_are_ended_after_stall_s_and_freed() {
+    let d = start("[stream]\nstall_s = 1.0\nbuffer_samples = 64", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        assert_eq!(
+            CalibrationServiceClient::new(ch.clone())
+                .get_config(pb::GetConfigRequest {})
+                .await
+                .unwrap()
+                .into_inner()
+                .stall_s,
+            1.0
+        );
+        let (_tx, s) = pull(ch.clone(), pb::StreamPositionRequest::default(), 1).await;
+        let mut s = s.unwrap();
+        s.message().await.unwrap().unwrap();
+        let asked_at = Instant::now();
+        assert_eq!(system(&ch).await.subscribers, 1);
+        // It neither asks nor reads: after stall_s (1 s) the daemon drops it.
+        let freed_after = loop {
+            if system(&ch).await.subscribers == 0 {
+                break asked_at.elapsed();
+            }
+            assert!(
+                asked_at.elapsed() < Duration::from_secs(3),
+                "still subscribed"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        assert!(
+            freed_after >= Duration::from_millis(950),
+            "ended after {freed_after:?}, before stall_s"
+        );
+        // When it reads again it is told why.
+        let e = s.message().await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::DeadlineExceeded);
+        assert!(
+            e.message().contains("1.0 s") && e.message().contains("stream.stall_s"),
+            "{e}"
+        );
+
+        // Lossless past the ring (64 samples, ≈ 0.21 s at 300 Hz): asking again after
+        // 0.5 s, the oldest sample still held comes with the count of those overwritten
+        // — every sample between the two is either counted or a DAS loss (reported).
+        let lost0 = system(&ch).await.lost_samples;
+        let lossless = pb::StreamPositionRequest {
+            lag_policy: pb::LagPolicy::Lossless as i32,
+            ..Default::default()
+        };
+        let (tx, s) = pull(ch.clone(), lossless, 1).await;
+        let mut s = s.unwrap();
+        let first = s.message().await.unwrap().unwrap().samples[0];
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        tx.send(ask(1)).await.unwrap();
+        let b = s.message().await.unwrap().unwrap();
+        let between = b.samples[0].sequence - first.sequence - 1;
+        let lost = system(&ch).await.lost_samples - lost0;
+        assert!(b.gap_count > 0, "nothing counted past the ring");
+        assert!(
+            b.gap_count <= between && between - b.gap_count <= lost,
+            "gap {} for {between} between, {lost} lost by the DAS",
+            b.gap_count
+        );
+        // ≈ 150 taken in 0.5 s, at most 64 of them kept: the sample sent is at least
+        // 150 − 64 = 86 past the first (≥ 0.9 × that, for the timer's slack).
+        assert!(between as f64 >= 0.9 * 86.0, "{between}");
+        // Then in order again, nothing counted.
+        tx.send(ask(1)).await.unwrap();
+        let c = s.message().await.unwrap().unwrap();
+        assert_eq!(c.gap_count, 0);
+        assert!(c.samples[0].sequence > b.samples[0].sequence);
+        drop((tx, s));
+        tokio::time::sleep(Duration::from_millis(100)).await;
+
+        // A push subscriber that stops reading: its 4 KiB window fills in ≈ 0.1 s of
+        // 300 Hz samples, after which it holds its stream up. Read again 1.5 s later,
+        // it gets what it held, then the status.
+        let small = Channel::from_shared(d.url())
+            .unwrap()
+            .initial_stream_window_size(Some(4096))
+            .connect()
+            .await
+            .unwrap();
+        let mut push = PositionServiceClient::new(small)
+            .stream_position(pb::StreamPositionRequest::default())
+            .await
+            .unwrap()
+            .into_inner();
+        push.message().await.unwrap().unwrap();
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        let mut held = 0;
+        let e = loop {
+            match push.message().await {
+                Ok(Some(_)) => held += 1,
+                Ok(None) => panic!("ended without a status after {held} batches"),
+                Err(e) => break e,
+            }
+            // 300 Hz for 1.5 s is 450 samples: a stream that was never held up would
+            // pass this without a status.
+            assert!(held < 450, "no status after {held} batches");
+        };
+        assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e}");
+        assert!(e.message().contains("stream.stall_s = 1.0 s"), "{e}");
+
+        // A frozen client (nothing reads its socket) answers no PING: after stall_s
+        // without a frame from it, a PING, and max(stall_s, 1 s) later the connection
+        // is closed and its stream freed — within 2 s and some scheduling.
+        let frozen = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let ch = freezable_channel(d.addr, frozen.clone()).await;
+        let mut s = PositionServiceClient::new(ch)
+            .stream_position(pb::StreamPositionRequest::default())
+            .await
+            .unwrap()
+            .into_inner();
+        s.message().await.unwrap().unwrap();
+        assert_eq!(system(&channel(&d).await).await.subscribers, 1);
+        frozen.store(true, std::sync::atomic::Ordering::Relaxed);
+        let t0 = Instant::now();
+        loop {
+            if system(&channel(&d).await).await.subscribers == 0 {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(4),
+                "a frozen client still held"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        assert!(
+            t0.elapsed() >= Duration::from_millis(900),
+            "{:?}",
+            t0.elapsed()
+        );
+        drop(s);
+    });
+    d.stop();
+}
+
+/// `iarctl bench stream` end to end: both servers measured, the slow readers and the
+/// frozen clients reported, and every frozen client dropped by the daemon (timings are
+/// printed, not asserted).
+#[test]
+fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
+    let _t = table_lock();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args([
+            "bench",
+            "stream",
+            "--subscribers",
+            "2",
+            "--seconds",
+            "1",
+            "--das",
+            "ad1170",
+            "--rate",
+            "300",
+            "--priority",
+            "50",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for line in [
+        "  bare ",
+        "  daemon ",
+        "daemon / bare: p50",
+        "unreported",
+        "StreamPosition (push):",
+        "SubscribePosition (pull):",
+        "10 frozen push subscribers",
+        "connections closed by keep-alive",
+        "10 frozen pull subscribers",
+        "all ended",
+    ] {
+        assert!(text.contains(line), "{line:?} missing:\n{text}");
+    }
+    assert!(!text.contains("NOT "), "{text}");
 }
 
 #[test]
