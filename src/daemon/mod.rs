@@ -7,11 +7,14 @@
 //! driver's worker thread (`AsyncTable`), the table simulator's thread (simulated lab),
 //! and the tokio runtime.
 
+mod calibration;
 pub mod config;
 pub mod experiments;
+mod monitor;
 pub mod rig;
 pub mod safety;
 pub mod state;
+mod table_ops;
 pub mod tls;
 
 use crate::das::{AdcPhase, AdcReadback, Das, DasErrorKind, DasInfo};
@@ -148,7 +151,9 @@ pub struct Core {
     pub pipeline: Pipeline,
     /// The sampling loop's counters (the pipeline's).
     pub shared: Arc<SamplerShared>,
-    store: StateStore,
+    store: Arc<StateStore>,
+    /// Held while the state file is written, so writes land in order.
+    persist_order: tokio::sync::Mutex<()>,
     persisted: Mutex<PersistedState>,
     das_info: Mutex<DasInfo>,
     pub subscribers: AtomicU32,
@@ -293,32 +298,6 @@ impl Core {
         }
     }
 
-    /// Rising edges of the table's fault bits become fault records.
-    fn observe_status(&self, s: Status) {
-        let prev = lock(&self.last_status).replace(s);
-        let was = |bit: u16| prev.is_some_and(|p| p.has(bit));
-        let limit = Status::POS_LIMIT | Status::NEG_LIMIT;
-        if s.0 & limit != 0 && !(was(Status::POS_LIMIT) || was(Status::NEG_LIMIT)) {
-            let side = if s.has(Status::POS_LIMIT) { "+" } else { "-" };
-            self.raise(
-                FaultKind::LimitSwitch,
-                format!("the table hit its {side}limit switch"),
-            );
-        }
-        if s.has(Status::COMMAND_ERROR) && !was(Status::COMMAND_ERROR) {
-            self.raise(
-                FaultKind::TableFault,
-                "the controller reported a command error",
-            );
-        }
-        if prev.is_some_and(|p| p.has(Status::HOMED)) && !s.has(Status::HOMED) {
-            self.abort_detached(
-                FaultKind::TableFault,
-                "the controller lost its homing (a controller reset?): home the table again",
-            );
-        }
-    }
-
     pub fn simulated(&self) -> bool {
         self.cfg.hardware.is_none()
     }
@@ -362,11 +341,26 @@ impl Core {
         }
     }
 
-    fn persist(&self, f: impl FnOnce(&mut PersistedState)) -> Result<PersistedState, CoreError> {
-        let mut p = lock(&self.persisted);
-        f(&mut p);
-        self.store.save(&p).map_err(CoreError::Unavailable)?;
-        Ok(p.clone())
+    /// Changes the persisted state and writes it (atomically, fsynced) on a blocking
+    /// thread, off the async workers; writes are serialised and each one writes the
+    /// newest state, so the file never goes back to an older one.
+    async fn persist(
+        &self,
+        f: impl FnOnce(&mut PersistedState),
+    ) -> Result<PersistedState, CoreError> {
+        let changed = {
+            let mut p = lock(&self.persisted);
+            f(&mut p);
+            p.clone()
+        };
+        let _in_order = self.persist_order.lock().await;
+        let newest = lock(&self.persisted).clone();
+        let store = self.store.clone();
+        tokio::task::spawn_blocking(move || store.save(&newest))
+            .await
+            .map_err(|e| CoreError::Unavailable(format!("state: {e}")))?
+            .map_err(CoreError::Unavailable)?;
+        Ok(changed)
     }
 
     /// Sends a command to the sampling thread and waits for its event.
@@ -385,7 +379,7 @@ impl Core {
     /// ZUPT: `samples` = 0 takes the configured count. Returns (bias, correction, n).
     pub async fn zupt(&self, samples: u32) -> Result<(f64, f64, u32), CoreError> {
         let r = self.zupt_unsaved(samples).await?;
-        self.persist(|p| p.compensation.bias_g = r.0)?;
+        self.persist(|p| p.compensation.bias_g = r.0).await?;
         Ok(r)
     }
 
@@ -464,12 +458,12 @@ impl Core {
         .map(|_| ())
     }
 
-    pub fn set_method(&self, name: &str) -> Result<PersistedState, CoreError> {
+    pub async fn set_method(&self, name: &str) -> Result<PersistedState, CoreError> {
         let m = Method::from_name(name).ok_or_else(|| {
             invalid("method", format!("{name:?}"), "use trapezoidal, adams-moulton-3 (simpson), simpson-1-3 or adams-bashforth-listing")
         })?;
         self.engine_send(EngineCommand::SetMethod(m))?;
-        self.persist(|p| p.method = m.name().to_string())
+        self.persist(|p| p.method = m.name().to_string()).await
     }
 
     /// Stops the sampling thread, runs `f` on what it owned, and restarts it.
@@ -503,7 +497,7 @@ impl Core {
             })
             .await?;
         *lock(&self.das_info) = info;
-        self.persist(|p| p.rate_hz = actual)?;
+        self.persist(|p| p.rate_hz = actual).await?;
         Ok(actual)
     }
 
@@ -515,412 +509,11 @@ impl Core {
         r.err().map(|e| e.message)
     }
 
-    pub async fn calibrate_adc(
-        &self,
-        phase: AdcPhase,
-        input_v: Option<f64>,
-        save: bool,
-    ) -> Result<AdcReadback, CoreError> {
-        if let Some(v) = input_v {
-            if !(v.is_finite() && v.abs() <= 6.0) {
-                return Err(invalid("input_v", v, "must be within the converter's ±6 V"));
-            }
-        }
-        self.with_sampler_stopped(move |p| {
-            p.das
-                .calibrate_adc(phase, input_v, save)
-                .map_err(|e| match e.kind {
-                    DasErrorKind::InvalidConfiguration => CoreError::FailedPrecondition(e.message),
-                    _ => CoreError::Unavailable(e.message),
-                })
-        })
-        .await
-    }
-
     /// Times the simulated accelerometer held a stale table acceleration (0 on hardware).
     pub fn trajectory_underruns(&self) -> u64 {
         lock(&self.lab)
             .as_ref()
             .map_or(0, |l| l.underruns.load(Ordering::Relaxed))
-    }
-
-    fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
-        self.table_busy.try_lock().map_err(|_| {
-            CoreError::FailedPrecondition(
-                "the table is busy (a calibration or an experiment)".into(),
-            )
-        })
-    }
-
-    /// Polls the table until the move ends; aborts it on a timeout.
-    async fn wait_table(&self) -> Result<Status, CoreError> {
-        let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.move_timeout_s);
-        loop {
-            let s = self.table.status().await?;
-            self.observe_status(s);
-            if s.fault() {
-                return Err(CoreError::Unavailable(format!("table fault: {s:?}")));
-            }
-            if s.ready() && !s.moving() {
-                return Ok(s);
-            }
-            if Instant::now() > deadline || self.shutdown.is_cancelled() {
-                let _ = self.table.send(vec![Command::AbortX]).await;
-                return Err(CoreError::DeadlineExceeded(
-                    "the move did not finish; the table was stopped".into(),
-                ));
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-    }
-
-    pub async fn table_report(&self) -> Result<TableReport, CoreError> {
-        let status = self.table.status().await?;
-        self.observe_status(status);
-        let encoder_in = self.table.position_in().await?;
-        self.pipeline
-            .encoder_bits
-            .store(encoder_in.to_bits(), Ordering::Relaxed);
-        Ok(TableReport { encoder_in, status })
-    }
-
-    /// A motion RPC: refused while the table is busy, a fault is latched or another
-    /// client holds the lease; a waiting call owns its motion (the table is stopped if
-    /// the call goes away first).
-    async fn table_move(
-        &self,
-        cmds: Vec<Command>,
-        wait: bool,
-        lease: Option<&str>,
-    ) -> Result<TableReport, CoreError> {
-        let _g = self.table_guard()?;
-        self.motion_permitted(lease, !wait)?;
-        let mut owner = OwnerGuard {
-            core: self,
-            armed: wait,
-        };
-        let before = lock(&self.faults).latch_count();
-        let r = self.run_move(cmds, wait).await;
-        owner.armed = false;
-        // A fault that latched meanwhile stopped the table: the move did not complete.
-        let faults = lock(&self.faults);
-        if wait && faults.latch_count() != before {
-            let why: Vec<String> = faults
-                .latched()
-                .map(|f| format!("{} ({})", f.kind.name(), f.cause))
-                .collect();
-            return Err(CoreError::Aborted(format!(
-                "the move was stopped by a fault: {}",
-                why.join(", ")
-            )));
-        }
-        r
-    }
-
-    /// The encoder now, for limits relative to it.
-    async fn here_in(&self) -> Result<f64, CoreError> {
-        Ok(self.table.position_in().await?)
-    }
-
-    async fn run_move(&self, cmds: Vec<Command>, wait: bool) -> Result<TableReport, CoreError> {
-        self.table.send(cmds).await?;
-        if wait {
-            self.wait_table().await?;
-        }
-        self.table_report().await
-    }
-
-    fn counts(field: &'static str, inches: f64) -> Result<i32, CoreError> {
-        crate::table::units::command_counts(inches).ok_or_else(|| {
-            invalid(
-                field,
-                inches,
-                "must be finite and within ±156 in (seven digits of counts)",
-            )
-        })
-    }
-
-    pub async fn home(&self, wait: bool, lease: Option<&str>) -> Result<TableReport, CoreError> {
-        self.table_move(vec![Command::Home], wait, lease).await
-    }
-
-    pub async fn move_absolute(
-        &self,
-        position_in: f64,
-        wait: bool,
-        lease: Option<&str>,
-    ) -> Result<TableReport, CoreError> {
-        let c = Self::counts("position_in", position_in)?;
-        self.cfg.limits.check_target("position_in", position_in)?;
-        self.table_move(vec![Command::Absolute(c)], wait, lease)
-            .await
-    }
-
-    pub async fn move_incremental(
-        &self,
-        distance_in: f64,
-        wait: bool,
-        lease: Option<&str>,
-    ) -> Result<TableReport, CoreError> {
-        let c = Self::counts("distance_in", distance_in)?;
-        let here = self.here_in().await?;
-        self.cfg
-            .limits
-            .check_target("distance_in", here + distance_in)?;
-        self.table_move(vec![Command::Incremental(c)], wait, lease)
-            .await
-    }
-
-    pub async fn contour(
-        &self,
-        frames: &str,
-        wait: bool,
-        lease: Option<&str>,
-    ) -> Result<TableReport, CoreError> {
-        if frames.len() > MAX_CONTOUR_CHARS {
-            return Err(invalid(
-                "frames",
-                frames,
-                format!("{} characters; at most {MAX_CONTOUR_CHARS}", frames.len()),
-            ));
-        }
-        let f = parse_contour(frames)
-            .map_err(|e| invalid("frames", format!("{frames:?}"), e.to_string()))?;
-        if f.is_empty() {
-            return Err(invalid("frames", format!("{frames:?}"), "no frames"));
-        }
-        let here = self.here_in().await?;
-        self.cfg.limits.check_contour(here, &f)?;
-        self.table_move(vec![Command::Contour(f), Command::Interpolate], wait, lease)
-            .await
-    }
-
-    /// Abort is never refused: it stops the table whoever is driving it.
-    pub async fn abort(&self) -> Result<TableReport, CoreError> {
-        self.table.send(vec![Command::AbortX]).await?;
-        self.table_report().await
-    }
-
-    /// The listing's calibrate_QA2000, reporting each step.
-    pub async fn calibrate_accelerometer(
-        &self,
-        zupt_samples: u32,
-        progress: &tokio::sync::mpsc::Sender<CalibrationStep>,
-    ) -> Result<PersistedState, CoreError> {
-        let _g = self.table_guard()?;
-        // The calibration owns its motion: dropped mid-way (its client gone), it stops
-        // the table.
-        let mut owner = OwnerGuard {
-            core: self,
-            armed: true,
-        };
-        let r = self.calibration_procedure(zupt_samples, progress).await;
-        owner.armed = false;
-        r
-    }
-
-    async fn calibration_procedure(
-        &self,
-        zupt_samples: u32,
-        progress: &tokio::sync::mpsc::Sender<CalibrationStep>,
-    ) -> Result<PersistedState, CoreError> {
-        let say = |step, fraction, e, c, result| {
-            let _ = progress.try_send(CalibrationStep {
-                step,
-                fraction,
-                encoder_distance_in: e,
-                computed_distance_in: c,
-                result,
-            });
-        };
-        say("back to the start (A5.)", 0.0, 0.0, 0.0, None);
-        self.run_move(vec![Command::Absolute(5)], true).await?;
-        say("settling", 0.2, 0.0, 0.0, None);
-        tokio::time::sleep(Duration::from_secs(1)).await;
-        say("zero-velocity update", 0.35, 0.0, 0.0, None);
-        let (bias_g, _, _) = self.zupt(zupt_samples).await?;
-        let p0 = self.table_report().await?.encoder_in;
-        let e0 = self.latest().map_or(0.0, |e| e.position_in);
-        let lost0 = self.shared.lost_samples.load(Ordering::Relaxed);
-        say("standard move", 0.5, 0.0, 0.0, None);
-        let frames: Vec<Frame> =
-            parse_contour(STANDARD_MOVE).map_err(|e| CoreError::Unavailable(e.to_string()))?;
-        self.table
-            .send(vec![Command::Contour(frames), Command::Interpolate])
-            .await?;
-        self.wait_table().await?;
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        let p1 = self.table_report().await?.encoder_in;
-        let e1 = self.latest().map_or(0.0, |e| e.position_in);
-        let (encoder, computed) = (p1 - p0, e1 - e0);
-        // A sample lost during the move leaves the estimate wrong by the acceleration
-        // it missed: nothing is saved from a move the daemon did not fully see.
-        let lost = self.shared.lost_samples.load(Ordering::Relaxed) - lost0;
-        if lost > 0 {
-            return Err(CoreError::Unavailable(format!(
-                "calibration not saved: {lost} samples were lost during the calibration move (the sampling loop was late); run it again"
-            )));
-        }
-        if computed.abs() < 0.1 * encoder.abs().max(0.1) {
-            return Err(CoreError::Unavailable(format!(
-                "calibration failed: computed {computed:.4} in for an encoder distance of {encoder:.4} in"
-            )));
-        }
-        let old = self.calibration().compensation;
-        let comp = Compensation {
-            scale_factor: old.scale_factor * encoder / computed,
-            bias_g,
-            ..old
-        };
-        self.engine_send(EngineCommand::SetCompensation(comp))?;
-        let result = self.persist(|p| p.compensation = comp)?;
-        say("done", 1.0, encoder, computed, Some(result.clone()));
-        Ok(result)
-    }
-
-    /// Start-up alignment: once the sampling loop runs and the table reports ready
-    /// and still, a ZUPT takes the bias (kept in the engine, not persisted) and the
-    /// position is set to the encoder. The daemon serves only after it.
-    pub async fn align(&self) -> Result<(), CoreError> {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while !(self.shared.running.load(Ordering::Relaxed) && self.latest().is_some()) {
-            if Instant::now() > deadline {
-                return Err(CoreError::Unavailable(
-                    "the sampling loop produced no sample within 30 s".into(),
-                ));
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        let s = self.table.status().await?;
-        if !s.ready() || s.moving() {
-            return Err(CoreError::FailedPrecondition(format!(
-                "the table is not at rest ({s:?}): no alignment"
-            )));
-        }
-        let (_, _, n) = self.zupt_unsaved(0).await?;
-        let encoder_in = self.table_report().await?.encoder_in;
-        self.set_position(encoder_in).await?;
-        tracing::info!(
-            encoder_in,
-            "aligned: bias from {n} samples at rest, position at the encoder"
-        );
-        Ok(())
-    }
-
-    /// Polls the table and watches the sampling loop until shutdown: each fault
-    /// becomes a record on its rising edge, and every latching one stops the table.
-    async fn monitor(&self) {
-        let period = Duration::from_secs_f64(1.0 / self.cfg.poll_hz);
-        let mut tick = tokio::time::interval(period);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-        let (mut n, mut resyncs) = (0u64, self.link_resyncs());
-        let (mut saturated, mut degraded) = (0u64, 0u64);
-        let mut progress = (self.shared.samples.load(Ordering::Relaxed), Instant::now());
-        let (mut stalled, mut das_failed, mut saturating) = (false, false, false);
-        loop {
-            tokio::select! {
-                _ = self.shutdown.cancelled() => break,
-                _ = tick.tick() => {}
-            }
-            n += 1;
-            match self.table.position_in().await {
-                Ok(p) => {
-                    self.pipeline
-                        .encoder_bits
-                        .store(p.to_bits(), Ordering::Relaxed);
-                    if !self.link_up.swap(true, Ordering::Relaxed) {
-                        // What the table did meanwhile is unknown: stop it.
-                        self.table.abort_now();
-                        tracing::info!("table link recovered; the table was stopped");
-                    }
-                }
-                Err(e) => {
-                    self.pipeline
-                        .encoder_bits
-                        .store(f64::NAN.to_bits(), Ordering::Relaxed);
-                    if self.link_up.swap(false, Ordering::Relaxed) {
-                        self.abort_detached(
-                            FaultKind::LinkLost,
-                            format!("the table does not answer: {e}").as_str(),
-                        );
-                    }
-                }
-            }
-            let r = self.link_resyncs();
-            if r > resyncs {
-                self.raise(
-                    FaultKind::LinkResync,
-                    format!(
-                        "the driver resynchronised the link {} times (drain, re-address)",
-                        r - resyncs
-                    ),
-                );
-                resyncs = r;
-            }
-            if n % 2 == 0 && self.link_up() {
-                if let Ok(s) = self.table.status().await {
-                    self.observe_status(s);
-                }
-            }
-            // The sampling loop: a stall (no sample for watchdog_s while it runs) and
-            // a DAS failure stop the table.
-            let samples = self.shared.samples.load(Ordering::Relaxed);
-            let running = self.shared.running.load(Ordering::Relaxed);
-            if samples != progress.0 || !running {
-                progress = (samples, Instant::now());
-                stalled = false;
-            } else if !stalled && progress.1.elapsed().as_secs_f64() > self.cfg.watchdog_s {
-                stalled = true;
-                self.abort_detached(
-                    FaultKind::Watchdog,
-                    &format!(
-                        "no sample for {:.0} ms: the sampling loop stalled",
-                        self.cfg.watchdog_s * 1e3
-                    ),
-                );
-            }
-            let failed = !running && self.shared.failed.load(Ordering::Relaxed) != 0;
-            if failed && !das_failed {
-                // Collect the loop (its thread joined off the async workers) and name
-                // the error that stopped it.
-                let why = match self
-                    .pipeline
-                    .reap()
-                    .await
-                    .or_else(|| self.pipeline.failure())
-                {
-                    Some(e) => format!(
-                        "the DAS failed ({:?}): {}; the sampling loop stopped",
-                        e.kind, e.message
-                    ),
-                    None => "the DAS failed: the sampling loop stopped".to_string(),
-                };
-                self.abort_detached(FaultKind::DasFailure, &why);
-            }
-            das_failed = failed;
-            let s = self
-                .pipeline
-                .counters
-                .saturated_samples
-                .load(Ordering::Relaxed);
-            if s > saturated && !saturating {
-                self.abort_detached(
-                    FaultKind::Saturation,
-                    "the converters saturated: the acceleration was not measured",
-                );
-            }
-            saturating = s > saturated;
-            saturated = s;
-            let d = self
-                .pipeline
-                .counters
-                .degraded_episodes
-                .load(Ordering::Relaxed);
-            if d > degraded {
-                self.raise(FaultKind::Degraded, "samples were lost while moving: the estimate is degraded until the next ZUPT or SetPosition");
-                degraded = d;
-            }
-        }
     }
 
     /// Stops the table and the sampling thread, ends the bridge.
@@ -1073,7 +666,8 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         running_set: Mutex::new(None),
         shared: pipeline.shared.clone(),
         pipeline,
-        store,
+        store: Arc::new(store),
+        persist_order: tokio::sync::Mutex::new(()),
         persisted: Mutex::new(persisted),
         das_info: Mutex::new(info),
         subscribers: AtomicU32::new(0),
@@ -1102,4 +696,21 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         tokio::spawn(async move { c.monitor().await });
     }
     Ok(core)
+}
+
+/// A core on the virtual lab under the runtime's (paused) clock, for the parts'
+/// unit tests: started, homed and aligned as `service::run` would, without gRPC.
+#[cfg(test)]
+pub(crate) async fn virtual_core(extra_toml: &str) -> (Arc<Core>, tempfile::TempDir) {
+    let state = tempfile::tempdir().expect("a temporary directory");
+    let text = format!(
+        "state_dir = {:?}\n[lab]\nclock = \"virtual\"\n{extra_toml}\n",
+        state.path()
+    );
+    let cfg = config::RawConfig::from_toml(&text)
+        .and_then(|r| r.validate())
+        .expect("a valid configuration");
+    let core = start(cfg).await.expect("the virtual core starts");
+    core.align().await.expect("aligned");
+    (core, state)
 }

@@ -345,7 +345,7 @@ impl pb::calibration_service_server::CalibrationService for Api {
         req: Request<pb::SetIntegrationMethodRequest>,
     ) -> Result<Response<pb::Calibration>, Status> {
         authorize(&self.0, &req)?;
-        let p = self.0.set_method(&req.into_inner().method)?;
+        let p = self.0.set_method(&req.into_inner().method).await?;
         Ok(Response::new(calibration(&p)))
     }
 

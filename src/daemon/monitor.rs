@@ -1,0 +1,234 @@
+//! The monitor on `Core`: polls the encoder and the status word, watches the
+//! sampling loop and the bridge's counters, turns every rising edge into a fault
+//! record, and stops the table on every latching fault.
+
+use super::*;
+
+impl Core {
+    /// Rising edges of the table's fault bits become fault records.
+    pub(crate) fn observe_status(&self, s: Status) {
+        let prev = lock(&self.last_status).replace(s);
+        let was = |bit: u16| prev.is_some_and(|p| p.has(bit));
+        let limit = Status::POS_LIMIT | Status::NEG_LIMIT;
+        if s.0 & limit != 0 && !(was(Status::POS_LIMIT) || was(Status::NEG_LIMIT)) {
+            let side = if s.has(Status::POS_LIMIT) { "+" } else { "-" };
+            self.raise(
+                FaultKind::LimitSwitch,
+                format!("the table hit its {side}limit switch"),
+            );
+        }
+        if s.has(Status::COMMAND_ERROR) && !was(Status::COMMAND_ERROR) {
+            self.raise(
+                FaultKind::TableFault,
+                "the controller reported a command error",
+            );
+        }
+        if prev.is_some_and(|p| p.has(Status::HOMED)) && !s.has(Status::HOMED) {
+            self.abort_detached(
+                FaultKind::TableFault,
+                "the controller lost its homing (a controller reset?): home the table again",
+            );
+        }
+    }
+
+    /// Polls the table and watches the sampling loop until shutdown: each fault
+    /// becomes a record on its rising edge, and every latching one stops the table.
+    pub(crate) async fn monitor(&self) {
+        let period = Duration::from_secs_f64(1.0 / self.cfg.poll_hz);
+        let mut tick = tokio::time::interval(period);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let (mut n, mut resyncs) = (0u64, self.link_resyncs());
+        let (mut saturated, mut degraded) = (0u64, 0u64);
+        let mut progress = (self.shared.samples.load(Ordering::Relaxed), Instant::now());
+        let (mut stalled, mut das_failed, mut saturating) = (false, false, false);
+        loop {
+            tokio::select! {
+                _ = self.shutdown.cancelled() => break,
+                _ = tick.tick() => {}
+            }
+            n += 1;
+            match self.table.position_in().await {
+                Ok(p) => {
+                    self.pipeline
+                        .encoder_bits
+                        .store(p.to_bits(), Ordering::Relaxed);
+                    if !self.link_up.swap(true, Ordering::Relaxed) {
+                        // What the table did meanwhile is unknown: stop it.
+                        self.table.abort_now();
+                        tracing::info!("table link recovered; the table was stopped");
+                    }
+                }
+                Err(e) => {
+                    self.pipeline
+                        .encoder_bits
+                        .store(f64::NAN.to_bits(), Ordering::Relaxed);
+                    if self.link_up.swap(false, Ordering::Relaxed) {
+                        self.abort_detached(
+                            FaultKind::LinkLost,
+                            format!("the table does not answer: {e}").as_str(),
+                        );
+                    }
+                }
+            }
+            let r = self.link_resyncs();
+            if r > resyncs {
+                self.raise(
+                    FaultKind::LinkResync,
+                    format!(
+                        "the driver resynchronised the link {} times (drain, re-address)",
+                        r - resyncs
+                    ),
+                );
+                resyncs = r;
+            }
+            if n % 2 == 0 && self.link_up() {
+                if let Ok(s) = self.table.status().await {
+                    self.observe_status(s);
+                }
+            }
+            // The sampling loop: a stall (no sample for watchdog_s while it runs) and
+            // a DAS failure stop the table.
+            let samples = self.shared.samples.load(Ordering::Relaxed);
+            let running = self.shared.running.load(Ordering::Relaxed);
+            if samples != progress.0 || !running {
+                progress = (samples, Instant::now());
+                stalled = false;
+            } else if !stalled && progress.1.elapsed().as_secs_f64() > self.cfg.watchdog_s {
+                stalled = true;
+                self.abort_detached(
+                    FaultKind::Watchdog,
+                    &format!(
+                        "no sample for {:.0} ms: the sampling loop stalled",
+                        self.cfg.watchdog_s * 1e3
+                    ),
+                );
+            }
+            let failed = !running && self.shared.failed.load(Ordering::Relaxed) != 0;
+            if failed && !das_failed {
+                // Collect the loop (its thread joined off the async workers) and name
+                // the error that stopped it.
+                let why = match self
+                    .pipeline
+                    .reap()
+                    .await
+                    .or_else(|| self.pipeline.failure())
+                {
+                    Some(e) => format!(
+                        "the DAS failed ({:?}): {}; the sampling loop stopped",
+                        e.kind, e.message
+                    ),
+                    None => "the DAS failed: the sampling loop stopped".to_string(),
+                };
+                self.abort_detached(FaultKind::DasFailure, &why);
+            }
+            das_failed = failed;
+            let s = self
+                .pipeline
+                .counters
+                .saturated_samples
+                .load(Ordering::Relaxed);
+            if s > saturated && !saturating {
+                self.abort_detached(
+                    FaultKind::Saturation,
+                    "the converters saturated: the acceleration was not measured",
+                );
+            }
+            saturating = s > saturated;
+            saturated = s;
+            let d = self
+                .pipeline
+                .counters
+                .degraded_episodes
+                .load(Ordering::Relaxed);
+            if d > degraded {
+                self.raise(FaultKind::Degraded, "samples were lost while moving: the estimate is degraded until the next ZUPT or SetPosition");
+                degraded = d;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn latched(core: &Core, kind: FaultKind) -> Option<bool> {
+        core.fault_records()
+            .iter()
+            .find(|r| r.kind == kind)
+            .map(|r| r.latched)
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn status_edges_become_records_once_per_episode() {
+        let (core, _state) = virtual_core("").await;
+        let homed = Status(Status::READY | Status::HOMED | Status::SERVO_ON);
+        core.observe_status(homed);
+        assert!(core.fault_records().is_empty());
+        // A limit switch: one record per rising edge, not per poll.
+        let limit = Status(homed.0 | Status::POS_LIMIT);
+        core.observe_status(limit);
+        core.observe_status(limit);
+        let r = core.fault_records();
+        let l = r.iter().find(|r| r.kind == FaultKind::LimitSwitch).unwrap();
+        assert_eq!(l.count, 1);
+        assert!(l.latched && l.cause.contains("+limit"), "{l:?}");
+        core.observe_status(homed);
+        core.observe_status(Status(homed.0 | Status::NEG_LIMIT));
+        let r = core.fault_records();
+        assert_eq!(
+            r.iter()
+                .find(|r| r.kind == FaultKind::LimitSwitch)
+                .unwrap()
+                .count,
+            2
+        );
+        // Homing lost (a controller reset) is a table fault.
+        assert_eq!(latched(&core, FaultKind::TableFault), None);
+        core.observe_status(Status(Status::READY));
+        assert_eq!(latched(&core, FaultKind::TableFault), Some(true));
+        core.stop().await;
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_stopped_sampling_loop_is_a_das_failure_named_by_its_error() {
+        let (core, _state) = virtual_core("").await;
+        // Swap the DAS for a recording with a header and nothing else: its first read
+        // fails (a truncated file is Corrupt, naming file and line); the pipeline
+        // reaps the loop and the monitor names the error and its kind.
+        core.pipeline
+            .with_stopped(|p| {
+                let _ = p.das.stop();
+                p.das = Box::new(
+                    crate::das::replay::ReplayDas::from_reader(
+                        std::path::Path::new("empty.csv"),
+                        std::io::Cursor::new(
+                            format!(
+                                "{}\n# rate_hz: 300\n{}\n",
+                                crate::das::record::CSV_MAGIC,
+                                crate::das::record::CSV_COLUMNS
+                            )
+                            .into_bytes(),
+                        ),
+                        None,
+                        1.25,
+                    )
+                    .unwrap(),
+                );
+            })
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let r = core.fault_records();
+        let f = r
+            .iter()
+            .find(|r| r.kind == FaultKind::DasFailure)
+            .expect("a DAS failure");
+        assert!(
+            f.latched && f.cause.contains("(Corrupt)") && f.cause.contains("empty.csv:3"),
+            "{f:?}"
+        );
+        assert!(core.pipeline.failure().is_some());
+        core.stop().await;
+    }
+}

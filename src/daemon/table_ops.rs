@@ -1,0 +1,214 @@
+//! The table's operations on `Core`: every motion passes `safety`'s checks (the
+//! busy guard, latched faults, the lease, the soft limits) before a byte is sent; a
+//! waiting motion owns its move (`OwnerGuard`); waiting polls the controller until
+//! it is still and aborts it past `move_timeout_s`.
+
+use super::*;
+
+impl Core {
+    pub(crate) fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
+        self.table_busy.try_lock().map_err(|_| {
+            CoreError::FailedPrecondition(
+                "the table is busy (a calibration or an experiment)".into(),
+            )
+        })
+    }
+
+    /// Polls the table until the move ends; aborts it on a timeout.
+    pub(crate) async fn wait_table(&self) -> Result<Status, CoreError> {
+        let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.move_timeout_s);
+        loop {
+            let s = self.table.status().await?;
+            self.observe_status(s);
+            if s.fault() {
+                return Err(CoreError::Unavailable(format!("table fault: {s:?}")));
+            }
+            if s.ready() && !s.moving() {
+                return Ok(s);
+            }
+            if Instant::now() > deadline || self.shutdown.is_cancelled() {
+                let _ = self.table.send(vec![Command::AbortX]).await;
+                return Err(CoreError::DeadlineExceeded(
+                    "the move did not finish; the table was stopped".into(),
+                ));
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    pub async fn table_report(&self) -> Result<TableReport, CoreError> {
+        let status = self.table.status().await?;
+        self.observe_status(status);
+        let encoder_in = self.table.position_in().await?;
+        self.pipeline
+            .encoder_bits
+            .store(encoder_in.to_bits(), Ordering::Relaxed);
+        Ok(TableReport { encoder_in, status })
+    }
+
+    /// A motion RPC: refused while the table is busy, a fault is latched or another
+    /// client holds the lease; a waiting call owns its motion (the table is stopped if
+    /// the call goes away first).
+    pub(crate) async fn table_move(
+        &self,
+        cmds: Vec<Command>,
+        wait: bool,
+        lease: Option<&str>,
+    ) -> Result<TableReport, CoreError> {
+        let _g = self.table_guard()?;
+        self.motion_permitted(lease, !wait)?;
+        let mut owner = OwnerGuard {
+            core: self,
+            armed: wait,
+        };
+        let before = lock(&self.faults).latch_count();
+        let r = self.run_move(cmds, wait).await;
+        owner.armed = false;
+        // A fault that latched meanwhile stopped the table: the move did not complete.
+        let faults = lock(&self.faults);
+        if wait && faults.latch_count() != before {
+            let why: Vec<String> = faults
+                .latched()
+                .map(|f| format!("{} ({})", f.kind.name(), f.cause))
+                .collect();
+            return Err(CoreError::Aborted(format!(
+                "the move was stopped by a fault: {}",
+                why.join(", ")
+            )));
+        }
+        r
+    }
+
+    /// The encoder now, for limits relative to it.
+    pub(crate) async fn here_in(&self) -> Result<f64, CoreError> {
+        Ok(self.table.position_in().await?)
+    }
+
+    pub(crate) async fn run_move(
+        &self,
+        cmds: Vec<Command>,
+        wait: bool,
+    ) -> Result<TableReport, CoreError> {
+        self.table.send(cmds).await?;
+        if wait {
+            self.wait_table().await?;
+        }
+        self.table_report().await
+    }
+
+    pub(crate) fn counts(field: &'static str, inches: f64) -> Result<i32, CoreError> {
+        crate::table::units::command_counts(inches).ok_or_else(|| {
+            invalid(
+                field,
+                inches,
+                "must be finite and within ±156 in (seven digits of counts)",
+            )
+        })
+    }
+
+    pub async fn home(&self, wait: bool, lease: Option<&str>) -> Result<TableReport, CoreError> {
+        self.table_move(vec![Command::Home], wait, lease).await
+    }
+
+    pub async fn move_absolute(
+        &self,
+        position_in: f64,
+        wait: bool,
+        lease: Option<&str>,
+    ) -> Result<TableReport, CoreError> {
+        let c = Self::counts("position_in", position_in)?;
+        self.cfg.limits.check_target("position_in", position_in)?;
+        self.table_move(vec![Command::Absolute(c)], wait, lease)
+            .await
+    }
+
+    pub async fn move_incremental(
+        &self,
+        distance_in: f64,
+        wait: bool,
+        lease: Option<&str>,
+    ) -> Result<TableReport, CoreError> {
+        let c = Self::counts("distance_in", distance_in)?;
+        let here = self.here_in().await?;
+        self.cfg
+            .limits
+            .check_target("distance_in", here + distance_in)?;
+        self.table_move(vec![Command::Incremental(c)], wait, lease)
+            .await
+    }
+
+    pub async fn contour(
+        &self,
+        frames: &str,
+        wait: bool,
+        lease: Option<&str>,
+    ) -> Result<TableReport, CoreError> {
+        if frames.len() > MAX_CONTOUR_CHARS {
+            return Err(invalid(
+                "frames",
+                frames,
+                format!("{} characters; at most {MAX_CONTOUR_CHARS}", frames.len()),
+            ));
+        }
+        let f = parse_contour(frames)
+            .map_err(|e| invalid("frames", format!("{frames:?}"), e.to_string()))?;
+        if f.is_empty() {
+            return Err(invalid("frames", format!("{frames:?}"), "no frames"));
+        }
+        let here = self.here_in().await?;
+        self.cfg.limits.check_contour(here, &f)?;
+        self.table_move(vec![Command::Contour(f), Command::Interpolate], wait, lease)
+            .await
+    }
+
+    /// Abort is never refused: it stops the table whoever is driving it.
+    pub async fn abort(&self) -> Result<TableReport, CoreError> {
+        self.table.send(vec![Command::AbortX]).await?;
+        self.table_report().await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test(start_paused = true)]
+    async fn a_move_past_its_timeout_is_stopped_and_says_so() {
+        // move_timeout_s = 0.5 (its minimum); 0.5 → 11 in takes 1.15 s at 10 in/s
+        // with MA7 ramps (96.6 in/s²).
+        let (core, _state) = virtual_core("[table]\nmove_timeout_s = 0.5").await;
+        core.move_absolute(0.5, true, None).await.unwrap();
+        let e = core.move_absolute(11.0, true, None).await.unwrap_err();
+        assert!(
+            matches!(&e, CoreError::DeadlineExceeded(m) if m.contains("stopped")),
+            "{e:?}"
+        );
+        // Stopped 0.5 s in: ramp 0.1035 s (0.518 in), cruise 0.3965 s (3.965 in), and
+        // the abort's ramp down (0.518 in): about 5.0 in from 0.5 in; never 11.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let r = core.table_report().await.unwrap();
+        assert!(!r.status.moving(), "{:?}", r.status);
+        let travelled = r.encoder_in - 0.5;
+        assert!((4.0..5.2).contains(&travelled), "travelled {travelled} in");
+        core.stop().await;
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn motion_is_refused_while_a_fault_is_latched_and_nothing_is_sent() {
+        let (core, _state) = virtual_core("").await;
+        let before = core.table_report().await.unwrap().encoder_in;
+        core.raise(FaultKind::EmergencyStop, "test");
+        let e = core.move_absolute(2.0, true, None).await.unwrap_err();
+        assert!(matches!(e, CoreError::FailedPrecondition(_)), "{e:?}");
+        let e = core.move_absolute(11.9, true, None).await.unwrap_err();
+        assert!(
+            matches!(e, CoreError::OutOfRange { .. }),
+            "limits first: {e:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        assert_eq!(core.table_report().await.unwrap().encoder_in, before);
+        assert_eq!(core.clear_faults(), 1);
+        core.move_absolute(2.0, true, None).await.unwrap();
+        core.stop().await;
+    }
+}
