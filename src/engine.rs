@@ -128,6 +128,7 @@ use crate::dsp::{DoubleIntegrator, Method};
 pub use crate::estimate::kalman::KalmanParams;
 use crate::estimate::kalman::{self, Kalman};
 use crate::estimate::log::{FilterOp, LoggedKalman};
+use crate::estimate::zv::ZvDetector;
 use crate::table::units::G_IN_S2;
 
 /// Which estimator produces the position.
@@ -242,13 +243,18 @@ pub enum EngineCommand {
     /// listing's).
     SetBiasTime(BiasTime),
     /// A reference station: the position is known to `sigma_in` (the encoder at a
-    /// base). Under Kalman a position measurement; under Formula the position is set
-    /// (as SetPosition) and the covariance takes the fix as a measurement. Answered
-    /// with [`Event::PositionSet`].
+    /// base). Under Kalman a position measurement (optimal gain). Under Formula the
+    /// position is set (as SetPosition), and the covariance takes the fix with the
+    /// formulas' gain: `scale_gain` of the relative innovation goes into the scale
+    /// factor (1 when the caller computes a scale factor from this distance as
+    /// calibrate_QA2000 and M1 do, ½ for M2, 0 when it does not), nothing else is
+    /// learnt ([`crate::estimate::kalman::Kalman::update_position_formula`]).
+    /// Answered with [`Event::PositionSet`].
     PositionFix {
         id: u64,
         position_in: f64,
         sigma_in: f64,
+        scale_gain: f64,
     },
 }
 
@@ -306,6 +312,13 @@ pub struct Estimate {
     pub degraded_since_s: f64,
     /// 1-σ of `position_in` (see the module doc, *Uncertainty*).
     pub position_sigma_in: f64,
+    /// The zero-velocity detector reads rest on this sample (false when it is off,
+    /// its window not yet full, or during a commanded ZUPT).
+    pub zv_at_rest: bool,
+    /// The covariance of `position_in` with the scale-factor error over that error's
+    /// σ (in): positions whose errors share only the scale factor have covariance
+    /// the product of theirs.
+    pub position_scale_cov_in: f64,
 }
 
 impl Default for Estimate {
@@ -326,6 +339,8 @@ impl Default for Estimate {
             gap_samples: 0,
             degraded_since_s: f64::NAN,
             position_sigma_in: 0.0,
+            position_scale_cov_in: 0.0,
+            zv_at_rest: false,
         }
     }
 }
@@ -378,6 +393,16 @@ pub struct EngineConfig {
     pub estimator: Estimator,
     /// The filter's noise model (both estimators: under Formula it gives σ).
     pub kalman: KalmanParams,
+    /// The zero-velocity detector ([`crate::estimate::zv`]) on the compensated
+    /// acceleration: its window (0: off), its false-motion probability per still
+    /// window, and the per-sample σ at rest it tests against.
+    pub zv_window_samples: u32,
+    pub zv_alpha: f64,
+    pub zv_sigma_in_s2: f64,
+    /// Under Kalman: a zero-velocity fix once per period of the 27 Hz line (the
+    /// fix's error, that line's velocity, is correlated within a period) while the
+    /// detector reads rest and no commanded ZUPT is under way.
+    pub auto_zupt: bool,
 }
 
 impl Default for EngineConfig {
@@ -398,9 +423,19 @@ impl Default for EngineConfig {
             rest_coast_velocity_in_s: 0.5,
             estimator: Estimator::Formula,
             kalman: KalmanParams::default(),
+            zv_window_samples: 0,
+            zv_alpha: ZV_ALPHA_DEFAULT,
+            zv_sigma_in_s2: ACCEL_NOISE_40HZ_IN_S2,
+            auto_zupt: false,
         }
     }
 }
+
+/// The detector's false-motion probability per still window by default: one still
+/// window in a thousand reads as moving.
+pub const ZV_ALPHA_DEFAULT: f64 = 1e-3;
+/// The 27 Hz line: auto-ZUPT fixes are one per period of it.
+pub const ZV_FIX_LINE_HZ: f64 = 27.0;
 
 impl EngineConfig {
     /// Both rest thresholds at [`REST_MARGIN_SIGMA`] times the given per-sample noise
@@ -581,6 +616,9 @@ pub struct Engine {
     rest_velocity_ref_in_s: f64,
     degraded_since_s: f64,
     kf: LoggedKalman,
+    zv: Option<Box<ZvDetector>>,
+    /// Samples since the last auto-ZUPT fix.
+    zv_since_fix: u32,
 }
 
 impl Engine {
@@ -606,8 +644,30 @@ impl Engine {
             rest_velocity_ref_in_s: 0.0,
             degraded_since_s: f64::NAN,
             kf: LoggedKalman::new(Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz)),
+            zv: Self::zv_detector(&cfg),
+            zv_since_fix: 0,
             cfg,
         }
+    }
+
+    /// The detector the configuration asks for (None when off or invalid: the
+    /// daemon's configuration validates the three values first).
+    fn zv_detector(cfg: &EngineConfig) -> Option<Box<ZvDetector>> {
+        if cfg.zv_window_samples == 0 {
+            return None;
+        }
+        ZvDetector::new(
+            cfg.zv_window_samples as usize,
+            cfg.zv_sigma_in_s2,
+            cfg.zv_alpha,
+        )
+        .ok()
+        .map(Box::new)
+    }
+
+    /// Samples between two auto-ZUPT fixes: one period of the 27 Hz line.
+    fn zv_fix_period(&self) -> u32 {
+        (self.cfg.rate_hz / ZV_FIX_LINE_HZ).ceil().max(1.0) as u32
     }
 
     pub fn config(&self) -> &EngineConfig {
@@ -716,12 +776,21 @@ impl Engine {
                 id,
                 position_in,
                 sigma_in,
+                scale_gain,
             } => {
                 let sigma = (sigma_in.is_finite() && sigma_in >= 0.0).then_some(sigma_in);
-                self.kf.update_position(position_in, sigma);
                 if self.is_kalman() {
+                    self.kf.update_position(position_in, sigma);
                     self.take_filter_state();
                 } else {
+                    let sigma = sigma.unwrap_or(self.cfg.kalman.position_fix_sigma_in);
+                    let gain = if scale_gain.is_finite() {
+                        scale_gain
+                    } else {
+                        0.0
+                    };
+                    self.kf
+                        .update_position_formula(position_in, sigma, gain, self.position_in);
                     self.position_in = position_in;
                 }
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
@@ -767,11 +836,20 @@ impl Engine {
                     );
                     self.kf
                         .rebase_scale_factor(self.comp.scale_factor, c.scale_factor);
+                } else {
+                    // The formulas' new scale factor: the residual is re-expressed
+                    // against it (after a fix taken with the formulas' gain its
+                    // estimate returns to 0; the covariance keeps what the fix left).
+                    self.kf
+                        .rebase_scale_factor(self.comp.scale_factor, c.scale_factor);
                 }
                 self.comp = c;
                 self.last_bias_g = c.bias_g;
                 // The window's values were compensated differently.
                 self.rest.clear();
+                if let Some(zv) = self.zv.as_mut() {
+                    zv.clear();
+                }
             }
         }
     }
@@ -843,6 +921,7 @@ impl Engine {
         self.next_index = Some(s.index + 1);
         let mut event = self.events.pop();
         let mut accel_in_s2 = 0.0;
+        let mut zv_at_rest = false;
         let degraded = |e: &Self| !e.degraded_since_s.is_nan();
         let state;
         if let Some(mut z) = self.zupt {
@@ -858,6 +937,11 @@ impl Engine {
                 };
                 z.reference_bias_g = self.last_bias_g;
                 z.position_before_in = self.position_in;
+                if !self.is_kalman() {
+                    // The formula's bias is this window's average alone.
+                    let prior = self.cfg.kalman.initial_covariance()[(kalman::B, kalman::B)];
+                    self.kf.forget(kalman::B, prior);
+                }
             }
             z.count += 1;
             z.sum_g += s.accel_g;
@@ -943,6 +1027,9 @@ impl Engine {
             self.last_integrated_t_s = t;
             self.last_bias_g = bias_g;
 
+            if let Some(zv) = self.zv.as_mut() {
+                zv_at_rest = zv.push(accel_in_s2);
+            }
             self.rest.push(accel_in_s2);
             let quiet = self.rest.mean().abs() <= self.cfg.rest_accel_mean_in_s2
                 && self.rest.std() <= self.cfg.rest_accel_std_in_s2;
@@ -958,6 +1045,26 @@ impl Engine {
             {
                 self.at_rest = true;
                 self.rest_velocity_ref_in_s = self.velocity_in_s;
+            }
+            // Auto-ZUPT: only where the rest latch agrees — a constant-velocity coast
+            // has no acceleration and reads at rest to the energy test, not to the
+            // latch, which holds Moving until the velocity has come back.
+            if zv_at_rest
+                && self.at_rest
+                && self.cfg.auto_zupt
+                && self.is_kalman()
+                && !s.saturated
+                && !degraded(self)
+            {
+                self.zv_since_fix += 1;
+                if self.zv_since_fix >= self.zv_fix_period() {
+                    self.zv_since_fix = 0;
+                    self.kf.update_zero_velocity();
+                    self.take_filter_state();
+                    self.rest_velocity_ref_in_s = self.velocity_in_s;
+                }
+            } else {
+                self.zv_since_fix = 0;
             }
             state = if s.saturated {
                 MotionState::Fault
@@ -986,6 +1093,8 @@ impl Engine {
             gap_samples: gap,
             degraded_since_s: self.degraded_since_s,
             position_sigma_in: self.kf.position_sigma_in(),
+            position_scale_cov_in: self.kf.position_scale_cov_in(),
+            zv_at_rest,
         }
     }
 }
@@ -1546,13 +1655,27 @@ mod tests {
         let Some(Event::ZuptDone { bias_g, .. }) = done.event else {
             unreachable!()
         };
-        assert!((bias_g - 0.002).abs() < 2e-8, "{bias_g}");
+        // The window measures b + g; the split follows the priors, so the Gauss–Markov
+        // state keeps σ_g²/(σ_b² + σ_g²) = 20²/(2061.55² + 20²) = 9.41e-5 of it (0.19
+        // µG) and the compensation takes the constant rest.
+        let g_g = e.kalman().state()[kalman::GM] / G_IN_S2;
+        assert!((bias_g + g_g - 0.002).abs() < 2e-8, "{bias_g} + {g_g}");
+        // (Within 5 %: g decays over the 3 s the velocity integrates, e^{−3/60} = 0.95.)
+        assert!((g_g / 0.002 / 9.41e-5 - 1.0).abs() < 0.05, "{g_g}");
         assert!(done.position_in.abs() < 1e-3, "{}", done.position_in);
         assert!(done.velocity_in_s.abs() < 1e-5);
         assert_eq!(done.compensation.bias_g, bias_g);
-        // Afterwards at rest the position stays put.
+        // Afterwards at rest the position stays put, but for the Gauss–Markov share
+        // the model lets decay (ĝ·G·t³/(6τ) = 1.83e-7·386.4·27/360 = 5.3e-6 in over
+        // 3 s, the input's bias being in truth constant) and the velocity left at the
+        // ZUPT's end (< 1e-5 in/s, asserted above: < 3e-5 in over 3 s).
         let after = run(&mut e, rate, k, k + 300, 0.002);
-        assert!((after.position_in - done.position_in).abs() < 1e-5);
+        assert!(
+            (after.position_in - done.position_in).abs() < 3.6e-5,
+            "{} vs {}",
+            after.position_in,
+            done.position_in
+        );
     }
 
     #[test]
@@ -1564,6 +1687,7 @@ mod tests {
             id: 5,
             position_in: 0.02,
             sigma_in: 1e-4,
+            scale_gain: 0.0,
         });
         // R ≪ σ_p² (0.039 in from the bias prior after 1 s): p = z·σ_p²/(σ_p² + R) ≈ z,
         // σ² = R·σ_p²/(σ_p² + R) ≈ R.
@@ -1639,6 +1763,7 @@ mod tests {
             id: 3,
             position_in: 1.2,
             sigma_in: 1e-4,
+            scale_gain: 0.0,
         });
         k += 2; // a gap of two samples
         for _ in 0..30 {
@@ -1666,5 +1791,97 @@ mod tests {
         e.record_filter(false);
         let _ = e.step(&sample(k, 200.0, 0.0), 0);
         assert!(e.take_filter_log().is_empty());
+    }
+
+    fn zv_engine(rate: f64, auto_zupt: bool) -> Engine {
+        Engine::new(EngineConfig {
+            rate_hz: rate,
+            estimator: Estimator::Kalman,
+            zv_window_samples: 30,
+            auto_zupt,
+            ..EngineConfig::default()
+        })
+    }
+
+    #[test]
+    fn detected_rest_auto_zupt_holds_a_long_rest_where_free_integration_drifts() {
+        // 60 s at rest with a 20 µG residual the engine does not know (it reads rest
+        // to the detector: Σa²/σ² = 30·(20/75)² = 2.1 against χ²₃₀'s 0.999 quantile,
+        // 59.7; and to the rest latch: 7.7e-3 in/s² under its 0.145). Free, the
+        // filter's trapezoid of a constant a with its first sample held (v_k =
+        // a·dt·(k + 1)) gives p_k = (a/2)·dt²·(k + 1)² = 13.9 in at k = 17 999. With auto-ZUPT a zero-velocity fix every
+        // ⌈300/27⌉ = 12 samples: noise-free, v = 0 at every fix makes b̂ the input
+        // itself (to 1 %), and the velocity at a fix is at most what one fix interval
+        // of the unlearnt residual and the fix's σ allow, b·0.04 s + 2.2e-4 in/s =
+        // 5.3e-4 in/s, so 60 s drift at most 0.032 in.
+        let rate = 300.0;
+        let g = 20e-6;
+        let a = g * G_IN_S2;
+        let dt = 1.0 / rate;
+        let mut free = zv_engine(rate, false);
+        let last = run(&mut free, rate, 0, 18_000, g);
+        let want = a / 2.0 * dt * dt * 18_000f64.powi(2);
+        assert!(
+            (last.position_in / want - 1.0).abs() < 1e-9,
+            "{}",
+            last.position_in
+        );
+        assert!(last.zv_at_rest, "the detector reads the rest");
+        let mut held = zv_engine(rate, true);
+        let last = run(&mut held, rate, 0, 18_000, g);
+        assert!(last.position_in.abs() < 0.032, "{}", last.position_in);
+        let x = held.kalman().state();
+        let b_hat = x[kalman::B] + x[kalman::GM];
+        assert!((b_hat / a - 1.0).abs() < 0.01, "b̂ = {b_hat}, b = {a}");
+    }
+
+    #[test]
+    fn the_zv_detector_reads_the_move_and_auto_zupt_stays_out_of_the_coast() {
+        // Noise-free at 300 Hz: 1 s still, the standard move's shape (±96.5 in/s² for
+        // 31 samples, a 76-sample coast), 1 s still. W = 30. Expected by counting
+        // windows: the first 29 samples read moving (the window is not yet full); a
+        // sample with acceleration in its window reads moving (one sample adds
+        // (96.5/0.029)² ≈ 1.1e7 to the statistic); so the coast reads rest from its
+        // 30th sample after the first pulse, 47 samples (k = 60..106 of the move), and
+        // the rest after the move from its 30th sample (29 rest samples read moving).
+        let rate = 300.0;
+        let mut e = zv_engine(rate, true);
+        let still = 300u64;
+        let accel = |k: u64| -> f64 {
+            match k {
+                0..31 => 96.5,
+                31..107 => 0.0,
+                107..138 => -96.5,
+                _ => 0.0,
+            }
+        };
+        let (mut false_rest, mut missed, mut agree) = (0, 0, 0);
+        let (mut v, mut p, mut a_prev) = (0.0, 0.0, 0.0);
+        let mut last = Estimate::default();
+        for k in 0..(still + 138 + still) {
+            let a = if k >= still { accel(k - still) } else { 0.0 };
+            last = e.step(&sample(k, rate, a / G_IN_S2), 0);
+            // The truth: moving while the velocity is not zero (the trapezoid here).
+            let v1 = v + (a_prev + a) / 2.0 / rate;
+            p += (v + v1) / 2.0 / rate;
+            v = v1;
+            a_prev = a;
+            let moving = v.abs() > 1e-9 || a != 0.0;
+            match (last.zv_at_rest, moving) {
+                (true, true) => false_rest += 1,
+                (false, false) => missed += 1,
+                _ => agree += 1,
+            }
+        }
+        assert_eq!(false_rest, 47, "the coast after its window clears");
+        assert_eq!(missed, 29 + 29, "each rest's first window");
+        assert_eq!(agree, 2 * still + 138 - 47 - 58);
+        // The latch kept the fixes out of the coast: the distance is the trapezoid's.
+        assert!(p > 3.0);
+        assert!(
+            (last.position_in - p).abs() < 1e-6,
+            "{} vs {p}",
+            last.position_in
+        );
     }
 }

@@ -734,3 +734,59 @@ fn a_smoother_set_stores_the_smoothed_values_beside_the_causal_ones() {
     assert!(k["runs"][0]["smoothed_err_in"].is_null());
     assert!(k["summary"]["smoothed_mean_in"].is_null());
 }
+
+/// Honest σ (issue 11 item 2), where the criterion means what it says: 50
+/// independent power-ups (seeds 1..=50, each its own calibration and one run), so
+/// the 50 errors share nothing. With an honest σ each run is inside ±2σ with
+/// probability 0.954 (Gaussian), so the count of 50 is Binomial(50, 0.954): mean
+/// 47.7, σ 1.48, and 3σ puts the share in [0.86, 1.0]; and the mean of (err/σ)² is
+/// χ²₅₀/50 (mean 1, σ √(2/50) = 0.2), so 3σ puts the rms of err/σ in
+/// [√0.4, √1.6] = [0.63, 1.26] — an σ twice too wide (0.5) or too narrow (2) fails.
+/// Kalman in schemes 2 and 6, Formula in scheme 1 (README, *Honest uncertainty*, for
+/// the others and for one 50-run set, whose runs share the set's calibration).
+#[test]
+fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
+    use iar::engine::{EngineConfig, Estimator};
+    for (scheme, est) in [
+        (2, Estimator::Kalman),
+        (6, Estimator::Kalman),
+        (1, Estimator::Formula),
+    ] {
+        let mut runs = Vec::new();
+        for seed in 1..=50 {
+            let mut cfg = VirtualLabConfig {
+                seed,
+                ..VirtualLabConfig::default()
+            };
+            cfg.engine = EngineConfig {
+                estimator: est,
+                ..cfg.engine
+            };
+            let mut rig = VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200);
+            let plan = SetPlan {
+                scheme,
+                mode: Mode::Correct,
+                runs: 1,
+                trace: false,
+                calibration: None,
+            };
+            let (_, r) = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap();
+            runs.extend(r);
+        }
+        let inside = runs
+            .iter()
+            .filter(|r| r.err_in.abs() <= 2.0 * r.sigma_in)
+            .count();
+        let share = inside as f64 / 50.0;
+        let z_rms = (runs
+            .iter()
+            .map(|r| (r.err_in / r.sigma_in).powi(2))
+            .sum::<f64>()
+            / 50.0)
+            .sqrt();
+        assert!(
+            (0.86..=1.0).contains(&share) && (0.63..=1.26).contains(&z_rms),
+            "scheme {scheme} {est:?}: {share} within 2σ, rms err/σ {z_rms}"
+        );
+    }
+}

@@ -228,6 +228,7 @@ impl Rig for LiveRig {
             samples: self.window_samples,
             elapsed_s: self.window_samples as f64 / rate,
             position_sigma_in: e.position_sigma_in,
+            position_scale_cov_in: e.position_scale_cov_in,
         })
     }
 

@@ -2,27 +2,39 @@
 //!
 //! # Model
 //!
-//! State `x = [p, v, b, c, s]`: position (in), velocity (in/s), the residual bias of
-//! the compensated acceleration `b` (in/s², the part the engine's compensation has not
-//! removed), its rate `c` (in/s³), and the residual scale-factor error `s`
-//! (dimensionless). The measured (compensated) acceleration `a_m` relates to the truth
-//! as `a = a_m·(1 + s) − b + w_a`, so in continuous time
+//! State `x = [p, v, b, c, s, g]`: position (in), velocity (in/s), the residual
+//! constant bias of the compensated acceleration `b` (in/s², the part the engine's
+//! compensation has not removed), its rate `c` (in/s³), the residual scale-factor
+//! error `s` (dimensionless), and the sensor's Gauss–Markov bias instability `g`
+//! (in/s², zero-mean). The measured (compensated) acceleration `a_m` relates to the
+//! truth as `a = a_m·(1 + s) − b − g + w_a`, so in continuous time
 //!
 //! ```text
-//! ṗ = v,   v̇ = a_m·(1 + s) − b + w_a,   ḃ = c + w_b,   ċ = w_c,   ṡ = 0
+//! ṗ = v,   v̇ = a_m·(1 + s) − b − g + w_a,   ḃ = c + w_b,   ċ = w_c,   ṡ = 0,
+//! ġ = −g/τ + w_g
 //! ```
 //!
-//! with white `w_a`, `w_b`, `w_c` of two-sided densities `q_a`, `q_b`, `q_c`.
+//! with white `w_a`, `w_b`, `w_c`, `w_g` of two-sided densities `q_a`, `q_b`, `q_c`,
+//! `q_g`.
 //!
-//! - `q_a = (n₀·G)²/2`: `n₀` is the sensor's one-sided white floor (µG/√Hz; the
-//!   QA2000 model's 4.321, [`crate::sensor::NoiseSpec`]); a one-sided density is twice
-//!   the two-sided one. This is the floor the double integral sees: the 27 Hz and
-//!   120 Hz lines and the rising component above 40 Hz integrate to bounded
-//!   oscillations of a few µin (98 µG at 27 Hz: 2.2e-4 in/s, 1.3e-6 in).
-//! - `q_b = 2σ²/τ` (G²/s → (in/s²)²/s): the Gauss–Markov bias instability (σ 20 µG,
-//!   τ 60 s) as the random walk it is over intervals short against τ; a random walk
-//!   rather than the Gauss–Markov itself because the engine folds the estimated bias
-//!   into its compensation, so the residual has no mean to decay to.
+//! - `q_a = (n₀·G)²/2 + (N_das·G)²`: `n₀` is the sensor's one-sided white floor
+//!   (µG/√Hz; the QA2000 model's 4.321, [`crate::sensor::NoiseSpec`]; a one-sided
+//!   density is twice the two-sided one) and `N_das` the converter's two-sided white
+//!   floor ([`crate::characterise::model::das_floor`]: the AD1170's conversion noise at
+//!   the integration time the rate leaves, 2.6 µG/√Hz at 300 Hz — as large as the
+//!   sensor's; 0 unless [`KalmanParams::with_das`] is applied). This is the floor the
+//!   double integral sees: the 27 Hz and 120 Hz lines and the rising component above
+//!   40 Hz integrate to bounded oscillations of a few µin (98 µG at 27 Hz: 2.2e-4 in/s,
+//!   1.3e-6 in).
+//! - `g`: the Gauss–Markov bias instability itself (σ 20 µG, τ 60 s from the sensor
+//!   model), stationary prior σ², `q_g = 2σ²/τ`. Bounded: over a set of 625 s its
+//!   variance stays σ², where a random walk of the same short-term density grew to
+//!   `2σ²·625/60` (the share of runs within 2σ was 100 % in scheme 1 under Formula).
+//!   The engine folds only `b` and `c` into its compensation (their values are
+//!   constants); `g` keeps its absolute meaning and its mean decays to 0.
+//! - `q_b = K²`: a random walk of the bias, from the sensor's (IEEE 1293's K, 0 in
+//!   the Table 1 model) and the converters' offset walk (`das_floor`: 2 µV/√s per
+//!   AD1170, calibration off) in quadrature.
 //! - `q_c` (default 0) and the prior of `c` (default 0): a bias *rate* comes from a
 //!   temperature ramp (30 µG/°C), and the default lab holds its temperature, so the
 //!   state is present but inert unless configured.
@@ -35,11 +47,14 @@
 //! Over one sample period `dt` the input is held at the trapezoid's mean
 //! `ā = (a_{k−1} + a_k)/2` (`a_k` itself at the very first sample), which makes
 //! the mean propagation the engine's trapezoid twice (`v += ā·dt`,
-//! `p += (v_{k−1} + v_k)·dt/2`). With `ā` constant the continuous system is linear and
-//! its matrix `A` nilpotent (`A⁴ = 0`), so `Φ = I + A·dt + A²dt²/2 + A³dt³/6` and
-//! `Q = ∫₀^dt Φ(τ)·G·Qc·Gᵀ·Φ(τ)ᵀ dτ` are exact, entries worked out in
+//! `p += (v_{k−1} + v_k)·dt/2`). With `ā` constant the continuous system is linear;
+//! without `g` its matrix `A` is nilpotent (`A⁴ = 0`), so `Φ = I + A·dt + A²dt²/2 +
+//! A³dt³/6` and `Q = ∫₀^dt Φ(τ)·G·Qc·Gᵀ·Φ(τ)ᵀ dτ` are exact, entries worked out in
 //! [`Kalman::set_dt`]. Exact means: at sample instants the covariance is the
 //! continuous model's, e.g. white `w_a` alone gives `σ_p(t)² = q_a·t³/3` (tested).
+//! `g`'s column of Φ is exact (`e^{−dt/τ}` and its integrals) and so is its own
+//! variance `σ²(1 − e^{−2dt/τ})`; its cross terms in Q are the random walk's, whose
+//! relative error is of order `dt/τ` (6e-5 at 300 Hz).
 //!
 //! # Measurements
 //!
@@ -61,7 +76,7 @@ use crate::table::units::{COUNTS_PER_INCH, G_IN_S2};
 use nalgebra::{SMatrix, SVector};
 
 /// Number of states.
-pub const N: usize = 5;
+pub const N: usize = 6;
 pub type State = SVector<f64, N>;
 pub type Cov = SMatrix<f64, N, N>;
 /// A measurement row.
@@ -73,6 +88,7 @@ pub const V: usize = 1;
 pub const B: usize = 2;
 pub const C: usize = 3;
 pub const S: usize = 4;
+pub const GM: usize = 5;
 
 /// The filter's noise model and measurement variances.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -80,9 +96,13 @@ pub const S: usize = 4;
 pub struct KalmanParams {
     /// White acceleration floor, one-sided, µG/√Hz.
     pub accel_noise_ug_rt_hz: f64,
-    /// Gauss–Markov bias instability: σ and correlation time (→ `q_b = 2σ²/τ`).
+    /// The converter's white floor, two-sided (Allan N), µG/√Hz (0: none).
+    pub das_noise_ug_rt_hz: f64,
+    /// Gauss–Markov bias instability: σ and correlation time (the state `g`).
     pub bias_instability_ug: f64,
     pub bias_correlation_s: f64,
+    /// Random walk of the constant bias `b`, µG/√s (sensor and converter together).
+    pub bias_random_walk_ug_per_rt_s: f64,
     /// Random walk of the bias rate, µG/s per √s (two-sided density `q_c` = square).
     pub bias_rate_noise_ug_per_s_rt_s: f64,
     /// Prior σ of the residual bias and its rate at start.
@@ -112,8 +132,10 @@ impl KalmanParams {
         let leak_ug = p.misalignment_rad.abs() * 1e6;
         Self {
             accel_noise_ug_rt_hz: p.noise.white_ug_rt_hz,
+            das_noise_ug_rt_hz: 0.0,
             bias_instability_ug: p.bias_instability_ug,
             bias_correlation_s: p.bias_correlation_s,
+            bias_random_walk_ug_per_rt_s: p.bias_random_walk_ug_per_rt_s,
             bias_rate_noise_ug_per_s_rt_s: 0.0,
             initial_bias_ug: p.bias_turn_on_ug.hypot(leak_ug),
             // A temperature ramp's bias rate (0 when the temperature is held).
@@ -125,10 +147,25 @@ impl KalmanParams {
         }
     }
 
+    /// The converter's floor added ([`crate::characterise::model::das_floor`]): its
+    /// white noise to `q_a`, its offset walk to the bias random walk (quadrature).
+    pub fn with_das(mut self, floor: &crate::characterise::model::DasFloor) -> Self {
+        self.das_noise_ug_rt_hz = floor.white_g_rt_hz * 1e6;
+        self.bias_random_walk_ug_per_rt_s = self
+            .bias_random_walk_ug_per_rt_s
+            .hypot(floor.random_walk_g_per_rt_s * 1e6);
+        self
+    }
+
     pub fn validate(&self) -> Result<(), ParamError> {
         for (name, v) in [
             ("accel_noise_ug_rt_hz", self.accel_noise_ug_rt_hz),
+            ("das_noise_ug_rt_hz", self.das_noise_ug_rt_hz),
             ("bias_instability_ug", self.bias_instability_ug),
+            (
+                "bias_random_walk_ug_per_rt_s",
+                self.bias_random_walk_ug_per_rt_s,
+            ),
             (
                 "bias_rate_noise_ug_per_s_rt_s",
                 self.bias_rate_noise_ug_per_s_rt_s,
@@ -156,20 +193,33 @@ impl KalmanParams {
         Ok(())
     }
 
-    /// `q_a`, (in/s²)²/Hz two-sided.
+    /// `q_a`, (in/s²)²/Hz two-sided: the sensor's (one-sided, halved) and the
+    /// converter's (two-sided).
     pub fn q_accel(&self) -> f64 {
         let n = self.accel_noise_ug_rt_hz * 1e-6 * G_IN_S2;
-        n * n / 2.0
+        let d = self.das_noise_ug_rt_hz * 1e-6 * G_IN_S2;
+        n * n / 2.0 + d * d
     }
 
-    /// `q_b = 2σ²/τ`, (in/s²)²/s.
+    /// `q_b = K²`, (in/s²)²/s: the constant bias's random walk.
     pub fn q_bias(&self) -> f64 {
-        let s = self.bias_instability_ug * 1e-6 * G_IN_S2;
+        let k = self.bias_random_walk_ug_per_rt_s * 1e-6 * G_IN_S2;
+        k * k
+    }
+
+    /// `q_g = 2σ²/τ`, (in/s²)²/s: the Gauss–Markov state's drive.
+    pub fn q_gauss_markov(&self) -> f64 {
+        let s = self.gm_sigma_in_s2();
         if self.bias_correlation_s > 0.0 {
             2.0 * s * s / self.bias_correlation_s
         } else {
             0.0
         }
+    }
+
+    /// The Gauss–Markov state's stationary σ, in/s².
+    pub fn gm_sigma_in_s2(&self) -> f64 {
+        self.bias_instability_ug * 1e-6 * G_IN_S2
     }
 
     /// `q_c`, (in/s³)²/s.
@@ -180,9 +230,10 @@ impl KalmanParams {
 
     /// The prior covariance at start: position and velocity known (the engine's
     /// frame starts where it is, at rest), bias, bias rate and scale factor from the
-    /// priors.
+    /// priors, the Gauss–Markov state at its stationary variance.
     pub fn initial_covariance(&self) -> Cov {
         let mut p = Cov::zeros();
+        p[(GM, GM)] = self.gm_sigma_in_s2().powi(2);
         p[(B, B)] = (self.initial_bias_ug * 1e-6 * G_IN_S2).powi(2);
         p[(C, C)] = (self.initial_bias_rate_ug_per_s * 1e-6 * G_IN_S2).powi(2);
         p[(S, S)] = (self.scale_factor_sigma_ppm * 1e-6).powi(2);
@@ -249,6 +300,20 @@ impl Kalman {
         phi[(V, B)] = -dt;
         phi[(V, C)] = -d2 / 2.0;
         phi[(B, C)] = dt;
+        // g: ġ = −g/τ, entering v̇ as −g. With β = 1/τ and e = e^{−β·dt}:
+        // Φ_gg = e, Φ_vg = −(1 − e)/β, Φ_pg = −(dt − (1 − e)/β)/β; the latter two by
+        // their series when β·dt is small (the closed forms cancel catastrophically).
+        let beta = 1.0 / self.params.bias_correlation_s;
+        let x = beta * dt;
+        phi[(GM, GM)] = (-x).exp();
+        if x < 1e-3 {
+            phi[(V, GM)] = -dt * (1.0 - x / 2.0 + x * x / 6.0);
+            phi[(P, GM)] = -d2 / 2.0 * (1.0 - x / 3.0 + x * x / 12.0);
+        } else {
+            let one_minus_e = -(-x).exp_m1();
+            phi[(V, GM)] = -one_minus_e / beta;
+            phi[(P, GM)] = -(dt - one_minus_e / beta) / beta;
+        }
         self.phi0 = phi;
         // Q = Σ q_i ∫₀^dt u_i(τ)·u_i(τ)ᵀ dτ with u_i = Φ(τ)·e_i:
         //   u_v = [τ, 1, 0, 0, 0], u_b = [−τ²/2, −τ, 1, 0, 0],
@@ -258,21 +323,35 @@ impl Kalman {
             self.params.q_bias(),
             self.params.q_bias_rate(),
         );
+        let qg = self.params.q_gauss_markov();
         let mut q = Cov::zeros();
         let mut set = |i: usize, j: usize, v: f64| {
             q[(i, j)] = v;
             q[(j, i)] = v;
         };
-        set(P, P, qa * d3 / 3.0 + qb * d5 / 20.0 + qc * d7 / 252.0);
-        set(P, V, qa * d2 / 2.0 + qb * d4 / 8.0 + qc * d6 / 72.0);
+        // b's and g's drives reach p and v alike (to first order in dt/τ for g).
+        let qbg = qb + qg;
+        set(P, P, qa * d3 / 3.0 + qbg * d5 / 20.0 + qc * d7 / 252.0);
+        set(P, V, qa * d2 / 2.0 + qbg * d4 / 8.0 + qc * d6 / 72.0);
         set(P, B, -qb * d3 / 6.0 - qc * d5 / 30.0);
         set(P, C, -qc * d4 / 24.0);
-        set(V, V, qa * dt + qb * d3 / 3.0 + qc * d5 / 20.0);
+        set(V, V, qa * dt + qbg * d3 / 3.0 + qc * d5 / 20.0);
         set(V, B, -qb * d2 / 2.0 - qc * d4 / 8.0);
         set(V, C, -qc * d3 / 6.0);
         set(B, B, qb * dt + qc * d3 / 3.0);
         set(B, C, qc * d2 / 2.0);
         set(C, C, qc * dt);
+        // w_g: u_g = [Φ_pg(τ), Φ_vg(τ), 0, 0, 0, e^{−τ/τ_c}] — the random walk's
+        // terms (u_g ≈ [−τ²/2, −τ, 0, 0, 0, 1]) to first order in dt/τ_c, and g's own
+        // variance exact.
+        set(P, GM, -qg * d3 / 6.0);
+        set(V, GM, -qg * d2 / 2.0);
+        let s2 = self.params.gm_sigma_in_s2().powi(2);
+        set(
+            GM,
+            GM,
+            -s2 * (-2.0 * dt / self.params.bias_correlation_s).exp_m1(),
+        );
         self.q = q;
     }
 
@@ -301,8 +380,23 @@ impl Kalman {
         self.p[(V, V)].max(0.0).sqrt()
     }
 
+    /// 1-σ of the whole residual bias `b + g`.
     pub fn bias_sigma_in_s2(&self) -> f64 {
-        self.p[(B, B)].max(0.0).sqrt()
+        (self.p[(B, B)] + self.p[(GM, GM)] + 2.0 * self.p[(B, GM)])
+            .max(0.0)
+            .sqrt()
+    }
+
+    /// The position's covariance with the scale-factor error over the latter's σ
+    /// (in; 0 without a scale-factor state): two positions whose errors share only
+    /// the scale factor have covariance `k₁·k₂`.
+    pub fn position_scale_cov_in(&self) -> f64 {
+        let ss = self.p[(S, S)];
+        if ss > 0.0 {
+            self.p[(P, S)] / ss.sqrt()
+        } else {
+            0.0
+        }
     }
 
     /// Φ of the last [`Kalman::predict`].
@@ -349,6 +443,35 @@ impl Kalman {
             return 0.0;
         }
         let k = ph / s;
+        self.x += k * y;
+        let ikh = Cov::identity() - k * h;
+        let p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
+        self.p = (p + p.transpose()) * 0.5;
+        y
+    }
+
+    /// A position fix applied with the gain the report's formulas use (not the
+    /// optimal one): the position set to the fix, and `scale_gain` of the relative
+    /// innovation `(z − p̂)/p̂` taken into the scale factor (1 for calibrate_QA2000 and
+    /// M1, ½ for M2), nothing else learnt. Joseph's form holds for any gain, so the
+    /// covariance is that of the formulas' estimate — a scale factor computed from one
+    /// move carries the move's whole position error over its distance.
+    #[inline]
+    pub fn update_position_formula(
+        &mut self,
+        position_in: f64,
+        sigma_in: f64,
+        scale_gain: f64,
+        computed_in: f64,
+    ) -> f64 {
+        let h = Self::row(P);
+        let r = sigma_in * sigma_in;
+        let y = position_in - self.x[P];
+        let mut k = State::zeros();
+        k[P] = 1.0;
+        if computed_in.abs() > 0.0 && computed_in.is_finite() {
+            k[S] = scale_gain / computed_in;
+        }
         self.x += k * y;
         let ikh = Cov::identity() - k * h;
         let p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
@@ -419,8 +542,9 @@ impl Kalman {
         Some(ratio)
     }
 
-    /// The residual bias and bias rate, zeroed: the caller folds them into its
-    /// compensation (the held input moves with them; the covariance stays).
+    /// The residual constant bias and bias rate, zeroed: the caller folds them into
+    /// its compensation (the held input moves with them; the covariance stays). The
+    /// Gauss–Markov state is not a constant and stays in the filter.
     #[inline]
     pub fn take_bias(&mut self) -> (f64, f64) {
         let (b, c) = (self.x[B], self.x[C]);
@@ -428,6 +552,20 @@ impl Kalman {
         self.x[C] = 0.0;
         self.a_prev -= b;
         (b, c)
+    }
+
+    /// Forgets what the filter knew of state `i`: its variance back to `variance`,
+    /// its correlations with the rest gone, its value kept. The report's ZUPT takes
+    /// the bias from its own window alone, so under Formula the filter, which would
+    /// otherwise pool every ZUPT's information about a constant bias, forgets the
+    /// bias at each ZUPT's start (its covariance is then the formula's).
+    #[inline]
+    pub fn forget(&mut self, i: usize, variance: f64) {
+        for j in 0..N {
+            self.p[(i, j)] = 0.0;
+            self.p[(j, i)] = 0.0;
+        }
+        self.p[(i, i)] = variance;
     }
 
     /// Overwrites state and covariance (the smoother's tests, a restored session).
@@ -461,7 +599,9 @@ mod tests {
         assert!((k.q_accel() / (n * n / 2.0) - 1.0).abs() < 1e-12);
         // 20 µG, 60 s: q_b = 2·(20e-6·386.4)²/60.
         let s = 20e-6 * 386.4;
-        assert!((k.q_bias() / (2.0 * s * s / 60.0) - 1.0).abs() < 1e-12);
+        assert!((k.q_gauss_markov() / (2.0 * s * s / 60.0) - 1.0).abs() < 1e-12);
+        // No random walk in the Table 1 model; the converter's is added by with_das.
+        assert_eq!(k.q_bias(), 0.0);
         assert!((k.initial_bias_ug - 2061.55).abs() < 0.01);
         assert_eq!(k.scale_factor_sigma_ppm, 500.0);
         // 98e-6·386.4/(2π·27) = 2.232e-4 in/s.
@@ -662,6 +802,67 @@ mod tests {
             k.state()[S]
         );
         assert!((k.position_in() - p).abs() < 1e-8);
+    }
+
+    #[test]
+    fn the_gauss_markov_state_stays_bounded_and_integrates_to_its_closed_form() {
+        // Only g (σ 20 µG, τ 60 s), at its stationary variance from t = 0, nothing
+        // else uncertain. Stationary: Var g(t) = σ² at every t (a random walk of the
+        // same short-term density 2σ²/τ would reach 2σ²·t/τ = 20σ² at 600 s).
+        // v(t) = −∫₀ᵗ g: Var = 2σ²τ²(t/τ − 1 + e^{−t/τ}) for a stationary
+        // first-order Gauss–Markov process (its autocovariance σ²e^{−|u|/τ}
+        // integrated twice).
+        let prm = KalmanParams {
+            accel_noise_ug_rt_hz: 0.0,
+            initial_bias_ug: 0.0,
+            initial_bias_rate_ug_per_s: 0.0,
+            scale_factor_sigma_ppm: 0.0,
+            ..KalmanParams::default()
+        };
+        let (sigma, tau) = (prm.gm_sigma_in_s2(), prm.bias_correlation_s);
+        let dt = 1.0 / 300.0;
+        let mut k = Kalman::new(prm, dt);
+        for n in 1..=180_000u32 {
+            k.predict(0.0);
+            if n % 18_000 == 0 {
+                let t = n as f64 * dt;
+                let vg = k.covariance()[(GM, GM)];
+                assert!((vg / (sigma * sigma) - 1.0).abs() < 1e-9, "t = {t}: {vg}");
+                let want = 2.0 * sigma * sigma * tau * tau * (t / tau - 1.0 + (-t / tau).exp());
+                let got = k.covariance()[(V, V)];
+                // Q's cross terms are first order in dt/τ (6e-5 relative).
+                assert!((got / want - 1.0).abs() < 1e-3, "t = {t}: {got} vs {want}");
+            }
+        }
+        assert!((k.bias_sigma_in_s2() / sigma - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_fix_with_the_formulas_gain_carries_the_position_error_into_the_scale_factor() {
+        // Before the fix, the position error is σ_p (bias prior over 2 s) and the
+        // scale factor's 500 ppm, nearly independent (no motion: ∂p/∂s = 0). The
+        // formulas set p = z and s = (z − p̂)/d: Joseph's form with that gain gives
+        // Var(s) = σ_s² + (σ_p² + R)/d² and Var(p) = R (hand-derived: the error of
+        // ŝ + y/d is s̃ − p̃/d + r/d).
+        let mut k = Kalman::new(KalmanParams::default(), 1.0 / 300.0);
+        for _ in 0..600 {
+            k.predict(0.0);
+        }
+        let (sp2, ss2) = (k.covariance()[(P, P)], k.covariance()[(S, S)]);
+        let (d, r) = (3.58, 1e-6);
+        k.update_position_formula(0.01, r, 1.0, d);
+        let want = ss2 + (sp2 + r * r) / (d * d);
+        assert!((k.covariance()[(S, S)] / want - 1.0).abs() < 1e-9);
+        assert!((k.position_sigma_in() / r - 1.0).abs() < 1e-9);
+        assert!((k.state()[S] - 0.01 / d).abs() < 1e-15);
+        // Half the gain (M2): Var(s) = σ_s² + (σ_p² + R)/(4d²).
+        let mut k2 = Kalman::new(KalmanParams::default(), 1.0 / 300.0);
+        for _ in 0..600 {
+            k2.predict(0.0);
+        }
+        k2.update_position_formula(0.01, r, 0.5, d);
+        let want = ss2 + (sp2 + r * r) / (4.0 * d * d);
+        assert!((k2.covariance()[(S, S)] / want - 1.0).abs() < 1e-9);
     }
 
     #[test]

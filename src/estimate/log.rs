@@ -112,6 +112,36 @@ impl LoggedKalman {
         self.kf.update_position(position_in, Some(s))
     }
 
+    /// As [`Kalman::update_position_formula`] (the formulas' estimate, never
+    /// smoothed: logged as the position fix it is, for a log that is never replayed
+    /// — the smoother runs over the Kalman estimator only).
+    #[inline]
+    pub fn update_position_formula(
+        &mut self,
+        position_in: f64,
+        sigma_in: f64,
+        scale_gain: f64,
+        computed_in: f64,
+    ) -> f64 {
+        self.push(FilterOp::Position {
+            position_in,
+            sigma_in,
+        });
+        self.kf
+            .update_position_formula(position_in, sigma_in, scale_gain, computed_in)
+    }
+
+    /// As [`Kalman::forget`] (under Formula only, whose log is never smoothed: not
+    /// logged).
+    #[inline]
+    pub fn forget(&mut self, index: usize, variance: f64) {
+        self.kf.forget(index, variance);
+    }
+
+    pub fn position_scale_cov_in(&self) -> f64 {
+        self.kf.position_scale_cov_in()
+    }
+
     #[inline]
     pub fn assign(&mut self, index: usize, value: f64) {
         self.push(FilterOp::Assign { index, value });

@@ -78,6 +78,9 @@ pub struct Window {
     pub elapsed_s: f64,
     /// The engine's 1-σ of `position_in` at the window's end.
     pub position_sigma_in: f64,
+    /// The engine's covariance of `position_in` with its scale-factor error, over
+    /// that error's σ ([`crate::engine::Estimate::position_scale_cov_in`]).
+    pub position_scale_cov_in: f64,
 }
 
 /// One sample seen while integrating: time since the window started, the window's
@@ -118,9 +121,11 @@ pub trait Rig {
     }
     /// A reference station: the current window's true position (the encoder's
     /// distance since the window started) as a measurement for the engine
-    /// ([`crate::engine::EngineCommand::PositionFix`]). The default tells the engine
-    /// nothing (its σ then keeps the scale factor's prior).
-    fn fix_position(&mut self, _window_position_in: f64) -> Result<(), RigError> {
+    /// ([`crate::engine::EngineCommand::PositionFix`]), of which the scheme takes
+    /// `scale_gain` of the relative innovation into its scale factor (1:
+    /// calibrate_QA2000, ½: M2). The default tells the engine nothing (its σ then
+    /// keeps the scale factor's prior).
+    fn fix_position(&mut self, _window_position_in: f64, _scale_gain: f64) -> Result<(), RigError> {
         Ok(())
     }
     /// A run begins (before its return move): a rig that smooths keeps the filter's
@@ -199,7 +204,7 @@ pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
     let dist = end_p - start_p;
     // The encoder's distance is a fix: the engine's σ learns the scale factor from the
     // same number the calibration computes it from.
-    rig.fix_position(dist)?;
+    rig.fix_position(dist, 1.0)?;
     if !(w.position_in.is_finite() && w.position_in.abs() > 0.1 * dist.abs().max(0.1)) {
         return Err(RigError::Failed(format!(
             "calibration failed: computed {:.4} in for an encoder distance of {dist:.4} in",
@@ -249,15 +254,26 @@ struct Outcome {
     v: f64,
     p: f64,
     t: f64,
-    /// The engine's σ of `calc_in`: the windows' end σ in quadrature. Each window
-    /// starts from a Reset (position known in its own frame); their errors share
-    /// only the bias and scale-factor errors left after each ZUPT, which the
-    /// quadrature sum treats as independent.
+    /// The engine's σ of `calc_in`: the windows' end σ combined by [`sum_sigma`].
     sigma_in: f64,
 }
 
-fn rss(sigmas: &[f64]) -> f64 {
-    sigmas.iter().map(|s| s * s).sum::<f64>().sqrt()
+/// The σ of a sum of window end positions. Each window starts from a Reset
+/// (position known in its own frame), so the windows' errors are independent but
+/// for what they share: the scale-factor error (a constant of the session, not
+/// re-measured by a ZUPT), whose part in each is `k_i·s̃/σ_s` with `k_i` the window's
+/// [`Window::position_scale_cov_in`]. So `σ² = Σσ_i² + 2·Σ_{i<j} k_i·k_j` — three
+/// moves of 3.58 in under a scale-factor error σ_s share 3²·(3.58·σ_s)², not 3·.
+/// (The bias errors after separate ZUPTs are independent; their Gauss–Markov drifts
+/// over separate windows nearly so, at 3 s against τ = 60 s.)
+pub fn sum_sigma(windows: &[Window]) -> f64 {
+    let mut var: f64 = windows.iter().map(|w| w.position_sigma_in.powi(2)).sum();
+    for (i, a) in windows.iter().enumerate() {
+        for b in &windows[i + 1..] {
+            var += 2.0 * a.position_scale_cov_in * b.position_scale_cov_in;
+        }
+    }
+    var.max(0.0).sqrt()
 }
 
 /// One run of `scheme` (1..=6); `comp` carries the compensation from run to run.
@@ -317,7 +333,7 @@ pub fn run_once(
             let moves = if scheme == 2 { 3 } else { 2 };
             let mut calc = 0.0;
             let mut last = Window::default();
-            let mut var = 0.0;
+            let mut windows = Vec::new();
             for m in 0..moves {
                 if m > 0 {
                     rig.wait_samples(between)?;
@@ -335,14 +351,14 @@ pub fn run_once(
                 rig.start_window(*comp, compat)?;
                 last = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
                 calc += last.position_in;
-                var += last.position_sigma_in.powi(2);
+                windows.push(last);
             }
             Outcome {
                 calc_in: calc,
                 v: last.velocity_in_s,
                 p: f64::NAN,
                 t: last.elapsed_s,
-                sigma_in: var.sqrt(),
+                sigma_in: sum_sigma(&windows),
             }
         }
         3..=5 => {
@@ -366,7 +382,7 @@ pub fn run_once(
                     p: f64::NAN,
                     // Defect (compat): the 3 s window stands for T.
                     t: WINDOW_S,
-                    sigma_in: rss(&[w1.position_sigma_in, w2.position_sigma_in]),
+                    sigma_in: sum_sigma(&[w1, w2]),
                 }
             } else {
                 // One interval from base to base: move, wait (still integrating), move.
@@ -392,7 +408,7 @@ pub fn run_once(
     if scheme == 6 {
         // M2's second base: the last window's distance is a fix (the σ recorded
         // below is the one reported before it).
-        rig.fix_position(end_p - window_start_p)?;
+        rig.fix_position(end_p - window_start_p, 0.5)?;
     }
     let actual = end_p - start_p;
     let err = out.calc_in - actual;

@@ -198,15 +198,17 @@ impl Rig for VirtualRig {
             samples: self.window_samples,
             elapsed_s: self.window_samples as f64 / rate,
             position_sigma_in: last.position_sigma_in,
+            position_scale_cov_in: last.position_scale_cov_in,
         })
     }
 
-    fn fix_position(&mut self, window_position_in: f64) -> Result<(), RigError> {
+    fn fix_position(&mut self, window_position_in: f64, scale_gain: f64) -> Result<(), RigError> {
         let id = self.id();
         self.lab.engine_command(EngineCommand::PositionFix {
             id,
             position_in: window_position_in,
             sigma_in: super::scheme::ENCODER_SIGMA_IN,
+            scale_gain,
         });
         Ok(())
     }

@@ -206,8 +206,22 @@ impl VirtualLab {
         let actual = das.configure(cfg.rate_hz)?;
         das.start()?;
         let info = das.info();
+        // The filter is told the lab's converter: its white floor and offset walk
+        // at the rate and gain in use (the sensor's own terms are the config's).
+        let mut kalman = cfg.engine.kalman;
+        if let Some(floor) = crate::characterise::model::das_floor(
+            match cfg.das {
+                crate::lab::DasProfile::Ad1170 => "ad1170",
+                crate::lab::DasProfile::Modern => "modern",
+            },
+            actual,
+            analog.volts_per_g(),
+        ) {
+            kalman = kalman.with_das(&floor);
+        }
         let engine = Engine::new(EngineConfig {
             rate_hz: actual,
+            kalman,
             ..cfg.engine
         });
         let table = Table::new(VirtualLine(world.clone()), DriverConfig::default());
