@@ -953,7 +953,12 @@ impl Engine {
                 self.kf.predict(a_m);
             }
             self.kf.predict(a_m);
-            self.kf.update_zero_velocity();
+            if self.is_kalman() {
+                self.kf.update_zero_velocity();
+            } else {
+                // The formula's ZUPT learns the bias, not the scale factor.
+                self.kf.update_zero_velocity_consider_scale();
+            }
             if self.is_kalman() {
                 self.take_filter_state();
                 accel_in_s2 = a_m;

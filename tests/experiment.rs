@@ -742,8 +742,9 @@ fn a_smoother_set_stores_the_smoothed_values_beside_the_causal_ones() {
 /// 47.7, σ 1.48, and 3σ puts the share in [0.86, 1.0]; and the mean of (err/σ)² is
 /// χ²₅₀/50 (mean 1, σ √(2/50) = 0.2), so 3σ puts the rms of err/σ in
 /// [√0.4, √1.6] = [0.63, 1.26] — an σ twice too wide (0.5) or too narrow (2) fails.
-/// Kalman in schemes 2 and 6, Formula in scheme 1 (README, *Honest uncertainty*, for
-/// the others and for one 50-run set, whose runs share the set's calibration).
+/// Kalman in schemes 2 and 6, Formula in schemes 1, 2 and 6 (README, *Honest
+/// uncertainty*, for Kalman in scheme 1 and for one 50-run set, whose runs share the
+/// set's calibration).
 #[test]
 fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
     use iar::engine::{EngineConfig, Estimator};
@@ -751,6 +752,8 @@ fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
         (2, Estimator::Kalman),
         (6, Estimator::Kalman),
         (1, Estimator::Formula),
+        (2, Estimator::Formula),
+        (6, Estimator::Formula),
     ] {
         let mut runs = Vec::new();
         for seed in 1..=50 {

@@ -492,6 +492,30 @@ impl Kalman {
         self.update(&Self::row(V), 0.0, r)
     }
 
+    /// Zero velocity with the scale factor as a *consider* state (Schmidt): the
+    /// other states take their optimal gains, the scale factor's is 0, and Joseph's
+    /// form gives the covariance of that estimate. Under Formula, whose scale factor
+    /// changes only by its own updates (calibration, M1, M2), a ZUPT must not shrink
+    /// the scale factor's variance as the optimal filter's would.
+    #[inline]
+    pub fn update_zero_velocity_consider_scale(&mut self) -> f64 {
+        let h = Self::row(V);
+        let r = self.params.zero_velocity_sigma_in_s.powi(2);
+        let ph = self.p * h.transpose();
+        let s = (h * ph)[(0, 0)] + r;
+        let y = -self.x[V];
+        if !(s > 0.0 && s.is_finite()) {
+            return 0.0;
+        }
+        let mut k = ph / s;
+        k[S] = 0.0;
+        self.x += k * y;
+        let ikh = Cov::identity() - k * h;
+        let p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
+        self.p = (p + p.transpose()) * 0.5;
+        y
+    }
+
     /// A position fix with σ `sigma_in` (the configured one when `None`).
     #[inline]
     pub fn update_position(&mut self, position_in: f64, sigma_in: Option<f64>) -> f64 {
@@ -863,6 +887,33 @@ mod tests {
         k2.update_position_formula(0.01, r, 0.5, d);
         let want = ss2 + (sp2 + r * r) / (4.0 * d * d);
         assert!((k2.covariance()[(S, S)] / want - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_consider_update_leaves_the_scale_factor_as_it_was() {
+        // After a move the velocity is correlated with s (∂v/∂s = ∫a_m); the optimal
+        // ZV fix shrinks Var(s), the consider update (K_s = 0) keeps both ŝ and
+        // Var(s) exactly, and still pins the velocity as the optimal one does. (Bias
+        // known, so the velocity's uncertainty after 10 in/s is mostly s's: 10 in/s ×
+        // 500 ppm = 5e-3 in/s against the white floor's 5e-4.)
+        let prm = KalmanParams {
+            initial_bias_ug: 0.0,
+            bias_instability_ug: 0.0,
+            ..KalmanParams::default()
+        };
+        let mut opt = Kalman::new(prm, 1.0 / 300.0);
+        for i in 0..60 {
+            opt.predict(if i < 31 { 96.5 } else { 0.0 });
+        }
+        let mut con = opt;
+        let ss = opt.covariance()[(S, S)];
+        opt.update_zero_velocity();
+        con.update_zero_velocity_consider_scale();
+        assert!(opt.covariance()[(S, S)] < 0.99 * ss);
+        assert_eq!(con.covariance()[(S, S)], ss);
+        assert_eq!(con.state()[S], 0.0);
+        let r = prm.zero_velocity_sigma_in_s;
+        assert!(con.velocity_sigma_in_s() <= r && opt.velocity_sigma_in_s() <= r);
     }
 
     #[test]

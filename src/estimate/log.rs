@@ -138,6 +138,13 @@ impl LoggedKalman {
         self.kf.forget(index, variance);
     }
 
+    /// As [`Kalman::update_zero_velocity_consider_scale`] (under Formula only, whose
+    /// log is never smoothed: not logged).
+    #[inline]
+    pub fn update_zero_velocity_consider_scale(&mut self) -> f64 {
+        self.kf.update_zero_velocity_consider_scale()
+    }
+
     pub fn position_scale_cov_in(&self) -> f64 {
         self.kf.position_scale_cov_in()
     }
