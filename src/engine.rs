@@ -312,8 +312,8 @@ pub struct Estimate {
     pub degraded_since_s: f64,
     /// 1-σ of `position_in` (see the module doc, *Uncertainty*).
     pub position_sigma_in: f64,
-    /// The zero-velocity detector reads rest on this sample (false when it is off,
-    /// its window not yet full, or during a commanded ZUPT).
+    /// The zero-velocity detector reads rest on this sample (false when it is off or
+    /// its window not yet full).
     pub zv_at_rest: bool,
     /// The covariance of `position_in` with the scale-factor error over that error's
     /// σ (in): positions whose errors share only the scale factor have covariance
@@ -394,11 +394,13 @@ pub struct EngineConfig {
     /// The filter's noise model (both estimators: under Formula it gives σ).
     pub kalman: KalmanParams,
     /// The zero-velocity detector ([`crate::estimate::zv`]) on the compensated
-    /// acceleration: its window (0: off), its false-motion probability per still
-    /// window, and the per-sample σ at rest it tests against.
-    pub zv_window_samples: u32,
+    /// acceleration: its window (`None`: the rest window's; `Some(0)`: off), its
+    /// false-motion probability per still window, and the per-sample σ at rest it
+    /// tests against (`None`: the rest detector's, its std threshold over
+    /// [`REST_MARGIN_SIGMA`] — the noise [`EngineConfig::with_rest_noise`] sets).
+    pub zv_window_samples: Option<u32>,
     pub zv_alpha: f64,
-    pub zv_sigma_in_s2: f64,
+    pub zv_sigma_in_s2: Option<f64>,
     /// Under Kalman: a zero-velocity fix once per period of the 27 Hz line (the
     /// fix's error, that line's velocity, is correlated within a period) while the
     /// detector reads rest and no commanded ZUPT is under way.
@@ -423,9 +425,9 @@ impl Default for EngineConfig {
             rest_coast_velocity_in_s: 0.5,
             estimator: Estimator::Formula,
             kalman: KalmanParams::default(),
-            zv_window_samples: 0,
+            zv_window_samples: None,
             zv_alpha: ZV_ALPHA_DEFAULT,
-            zv_sigma_in_s2: ACCEL_NOISE_40HZ_IN_S2,
+            zv_sigma_in_s2: None,
             auto_zupt: false,
         }
     }
@@ -653,16 +655,22 @@ impl Engine {
     /// The detector the configuration asks for (None when off or invalid: the
     /// daemon's configuration validates the three values first).
     fn zv_detector(cfg: &EngineConfig) -> Option<Box<ZvDetector>> {
-        if cfg.zv_window_samples == 0 {
-            return None;
-        }
-        ZvDetector::new(
-            cfg.zv_window_samples as usize,
-            cfg.zv_sigma_in_s2,
-            cfg.zv_alpha,
-        )
-        .ok()
-        .map(Box::new)
+        let window = match cfg.zv_window_samples {
+            Some(0) => return None,
+            Some(n) => n as usize,
+            None => cfg.rest_window(),
+        };
+        let sigma = cfg
+            .zv_sigma_in_s2
+            .unwrap_or(cfg.rest_accel_std_in_s2 / REST_MARGIN_SIGMA);
+        ZvDetector::new(window, sigma, cfg.zv_alpha)
+            .ok()
+            .map(Box::new)
+    }
+
+    /// Whether the zero-velocity detector runs.
+    pub fn zv_enabled(&self) -> bool {
+        self.zv.is_some()
     }
 
     /// Samples between two auto-ZUPT fixes: one period of the 27 Hz line.
@@ -949,6 +957,10 @@ impl Engine {
             // of the interval (held through the window), then v = 0. Gaps inside the
             // window are propagated over.
             let a_m = self.comp.scale_factor * (s.accel_g - self.last_bias_g) * G_IN_S2;
+            // The detector's verdict is its own, commanded ZUPT or not.
+            if let Some(zv) = self.zv.as_mut() {
+                zv_at_rest = zv.push(a_m);
+            }
             for _ in 0..gap {
                 self.kf.predict(a_m);
             }
@@ -1802,7 +1814,7 @@ mod tests {
         Engine::new(EngineConfig {
             rate_hz: rate,
             estimator: Estimator::Kalman,
-            zv_window_samples: 30,
+            zv_window_samples: Some(30),
             auto_zupt,
             ..EngineConfig::default()
         })

@@ -793,3 +793,51 @@ fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
         );
     }
 }
+
+/// The zero-velocity detector against the table's moving bit (issue 11 item 4), end
+/// to end: `iarctl experiment run --virtual --format json` gives each run its counts
+/// and the summary their sums. Expected, from the scheme's timing at 300.03 Hz: a
+/// scheme 2 run after the first is 8 s of settling (2400 samples), three ZUPTs of
+/// 200, three 3 s windows (900 each) and two 2 s waits (600 each): 6900 samples,
+/// each counted once; the first also holds the set-up calibration, 6 s + 200 + 4 s
+/// (3200). Each run has four moves (A5. back, three standard moves), and each move
+/// a coast at 10 in/s of 0.2545 s (2.545 in of 3.58 at 10 in/s after 0.1035 s of
+/// 0.25 G each way), 76 samples, which the energy test reads as rest once its 30-sample
+/// window has no acceleration left (less the 40 Hz filter's tail, ≤ 26 samples): at
+/// least 20 false rests per move. And after each stop the window still holds the
+/// deceleration for 29 samples: at least 29 missed rests per move.
+#[test]
+fn a_virtual_set_counts_the_zero_velocity_detector_against_the_moving_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    let v = json_of(&[
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "2",
+        "--runs",
+        "3",
+        "--db",
+        &db,
+    ]);
+    let runs = v["runs"].as_array().unwrap();
+    let (mut sum_a, mut sum_f, mut sum_m) = (0, 0, 0);
+    for (i, r) in runs.iter().enumerate() {
+        let n = |k: &str| r["zv"][k].as_u64().unwrap();
+        let (a, f, m) = (n("agree"), n("false_rest"), n("missed_rest"));
+        let want = if i == 0 { 6900 + 3200 } else { 6900 };
+        assert_eq!(a + f + m, want, "run {}", i + 1);
+        assert!(f >= 4 * 20, "run {}: {f} false rests", i + 1);
+        assert!(m >= 4 * 29, "run {}: {m} missed rests", i + 1);
+        (sum_a, sum_f, sum_m) = (sum_a + a, sum_f + f, sum_m + m);
+    }
+    let s = &v["summary"]["zv"];
+    assert_eq!(s["agree"].as_u64(), Some(sum_a));
+    assert_eq!(s["false_rest"].as_u64(), Some(sum_f));
+    assert_eq!(s["missed_rest"].as_u64(), Some(sum_m));
+    // Stored: `experiment show` reads the same counts back.
+    let id = v["set"]["id"].as_i64().unwrap().to_string();
+    let shown = json_of(&["experiment", "show", &id, "--db", &db]);
+    assert_eq!(shown["summary"]["zv"], v["summary"]["zv"]);
+}

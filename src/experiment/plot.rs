@@ -372,6 +372,7 @@ mod tests {
                     smoothed_calc_in: f64::NAN,
                     smoothed_err_in: f64::NAN,
                     smoothed_sigma_in: f64::NAN,
+                    zv: Default::default(),
                 }
             })
             .collect()

@@ -220,6 +220,41 @@ pub struct RunRecord {
     pub smoothed_err_in: f64,
     #[serde(default = "nan")]
     pub smoothed_sigma_in: f64,
+    /// The zero-velocity detector against the table's true moving state over the
+    /// run's samples (all 0 where not counted).
+    #[serde(default)]
+    pub zv: ZvCounts,
+}
+
+/// Samples where the zero-velocity detector ([`crate::estimate::zv`]) and the
+/// table's moving state agree, where the detector read rest while the table moved
+/// (false rests) and where it read motion while the table was still (missed rests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct ZvCounts {
+    pub agree: u64,
+    pub false_rest: u64,
+    pub missed_rest: u64,
+}
+
+impl ZvCounts {
+    /// One sample: the detector's verdict and the table's state.
+    pub fn record(&mut self, detector_at_rest: bool, table_moving: bool) {
+        match (detector_at_rest, table_moving) {
+            (true, true) => self.false_rest += 1,
+            (false, false) => self.missed_rest += 1,
+            _ => self.agree += 1,
+        }
+    }
+
+    pub fn total(&self) -> u64 {
+        self.agree + self.false_rest + self.missed_rest
+    }
+
+    pub fn add(&mut self, o: &ZvCounts) {
+        self.agree += o.agree;
+        self.false_rest += o.false_rest;
+        self.missed_rest += o.missed_rest;
+    }
 }
 
 fn nan() -> f64 {
@@ -258,6 +293,9 @@ pub struct Summary {
     pub smoothed_std_in: f64,
     pub smoothed_max_err_in: f64,
     pub smoothed_within_2sigma: f64,
+    /// The runs' zero-velocity detector counts, summed.
+    #[serde(default)]
+    pub zv: ZvCounts,
 }
 
 /// Mean, population σ (two passes), signed largest, share within 2σ.
@@ -312,6 +350,10 @@ impl Summary {
             smoothed_std_in: ss,
             smoothed_max_err_in: sx,
             smoothed_within_2sigma: sw,
+            zv: runs.iter().fold(ZvCounts::default(), |mut a, r| {
+                a.add(&r.zv);
+                a
+            }),
         }
     }
 }
@@ -349,6 +391,7 @@ mod tests {
             smoothed_calc_in: f64::NAN,
             smoothed_err_in: f64::NAN,
             smoothed_sigma_in: f64::NAN,
+            zv: ZvCounts::default(),
         }
     }
 
@@ -360,6 +403,7 @@ mod tests {
         let sm = |e: f64, s: f64| RunRecord {
             smoothed_err_in: e,
             smoothed_sigma_in: s,
+            zv: ZvCounts::default(),
             ..run(1.0)
         };
         let runs = [sm(0.5, 0.2), run(-3.0), sm(-0.1, 0.2)];

@@ -195,7 +195,7 @@ pub fn write_csv(runs: &[RunRecord], w: impl Write) -> std::io::Result<()> {
 }
 
 /// The CSV header (written even for a set with no runs).
-pub const CSV_HEADER: [&str; 14] = [
+pub const CSV_HEADER: [&str; 17] = [
     "run",
     "calc_in",
     "actual_in",
@@ -210,6 +210,9 @@ pub const CSV_HEADER: [&str; 14] = [
     "smoothed_calc_in",
     "smoothed_err_in",
     "smoothed_sigma_in",
+    "zv_agree",
+    "zv_false_rest",
+    "zv_missed_rest",
 ];
 
 /// A table for the terminal: the set's conditions, one line per run, the summary.
@@ -311,6 +314,13 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
             fmt_g(s.smoothed_std_in, 0, 4),
             fmt_g(s.smoothed_max_err_in, 0, 4),
             fmt_g(s.smoothed_within_2sigma, 0, 4)
+        );
+    }
+    if s.zv.total() > 0 {
+        let _ = writeln!(
+            out,
+            "zero-velocity detector against the table: {} samples agree, {} false rests, {} missed rests",
+            s.zv.agree, s.zv.false_rest, s.zv.missed_rest
         );
     }
     out
@@ -417,6 +427,7 @@ mod tests {
             smoothed_calc_in: f64::NAN,
             smoothed_err_in: f64::NAN,
             smoothed_sigma_in: f64::NAN,
+            zv: Default::default(),
         }
     }
 
@@ -521,7 +532,8 @@ mod tests {
                 "smoothed_std_in",
                 "smoothed_within_2sigma",
                 "std_in",
-                "within_2sigma"
+                "within_2sigma",
+                "zv"
             ]
         );
         assert_eq!(v["summary"]["scheme"], 6);
@@ -532,7 +544,13 @@ mod tests {
         let row = v["runs"][1].as_object().unwrap();
         let mut keys: Vec<&str> = row.keys().map(String::as_str).collect();
         keys.sort_unstable();
-        let mut want = CSV_HEADER.to_vec();
+        // The CSV's three zv_ columns are one object in JSON.
+        let mut want: Vec<&str> = CSV_HEADER
+            .iter()
+            .copied()
+            .filter(|k| !k.starts_with("zv_"))
+            .chain(["zv"])
+            .collect();
         want.sort_unstable();
         assert_eq!(keys, want);
         assert_eq!(v["runs"][1]["run"], 2);
@@ -575,9 +593,9 @@ mod tests {
             [
                 "run,calc_in,actual_in,err_in,velocity_error_in_s,position_error_in,\
                  elapsed_s,b0_g,b1_g_per_s,scale_factor,sigma_in,smoothed_calc_in,\
-                 smoothed_err_in,smoothed_sigma_in",
-                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN",
-                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN",
+                 smoothed_err_in,smoothed_sigma_in,zv_agree,zv_false_rest,zv_missed_rest",
+                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN,0,0,0",
+                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN,0,0,0",
             ]
         );
         let mut buf = Vec::new();

@@ -138,6 +138,12 @@ pub trait Rig {
     fn smoothed_distance(&mut self) -> Result<Option<(f64, f64)>, RigError> {
         Ok(None)
     }
+    /// The zero-velocity detector's counts against the table's moving state since
+    /// the last take (the run's, taken at its end); zeros from a rig that does not
+    /// count.
+    fn take_zv_counts(&mut self) -> super::record::ZvCounts {
+        super::record::ZvCounts::default()
+    }
 }
 
 /// The encoder's σ as a fix: its whole counts, 1/64 000 in, over √12.
@@ -485,6 +491,7 @@ pub fn run_once(
         smoothed_calc_in: smoothed.map_or(f64::NAN, |s| s.0),
         smoothed_err_in: smoothed.map_or(f64::NAN, |s| s.0 - actual),
         smoothed_sigma_in: smoothed.map_or(f64::NAN, |s| s.1),
+        zv: rig.take_zv_counts(),
     };
     Ok((record, tr.points))
 }

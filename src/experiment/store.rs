@@ -21,9 +21,10 @@
 //!   list` beside a daemon that is running a set does not mark the live set.
 //! - **No clock.** Every time is passed in (Unix seconds).
 //!
-//! Schema (version 3; version 1 had no `runs.sigma_in`, version 2 no
+//! Schema (version 4; version 1 had no `runs.sigma_in`, version 2 no
 //! `runs.smoothed_calc_in`/`smoothed_err_in`/`smoothed_sigma_in` and no
-//! `sets.estimator`, which is NULL where not recorded): `sets` (one row per set, its conditions and life), `runs`
+//! `sets.estimator`, which is NULL where not recorded, version 3 no
+//! `runs.zv_agree`/`zv_false_rest`/`zv_missed_rest`, NULL read as 0): `sets` (one row per set, its conditions and life), `runs`
 //! (primary key `(set_id, run)`, the `calc actual err` and what the compensation saw),
 //! `traces` (one row per traced run: the samples as one BLOB of little-endian f64
 //! triples `t_s, position_in, encoder_in`, 24 bytes a sample — compact, bit-exact,
@@ -97,6 +98,11 @@ pub const MIGRATIONS: &[&str] = &[
     ALTER TABLE runs ADD COLUMN smoothed_err_in REAL;
     ALTER TABLE runs ADD COLUMN smoothed_sigma_in REAL;
     ALTER TABLE sets ADD COLUMN estimator TEXT;",
+    // Version 4: each run's zero-velocity detector counts against the table's
+    // moving state (issue 11 item 4); NULL (older runs) reads as 0.
+    "ALTER TABLE runs ADD COLUMN zv_agree INTEGER;
+    ALTER TABLE runs ADD COLUMN zv_false_rest INTEGER;
+    ALTER TABLE runs ADD COLUMN zv_missed_rest INTEGER;",
 ];
 
 /// The schema version this software writes.
@@ -379,8 +385,10 @@ impl Store {
         tx.execute(
             "INSERT INTO runs (set_id, run, calc_in, actual_in, err_in, velocity_error_in_s,
                                position_error_in, elapsed_s, b0_g, b1_g_per_s, scale_factor,
-                               sigma_in, smoothed_calc_in, smoothed_err_in, smoothed_sigma_in)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
+                               sigma_in, smoothed_calc_in, smoothed_err_in, smoothed_sigma_in,
+                               zv_agree, zv_false_rest, zv_missed_rest)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15,
+                     ?16, ?17, ?18)",
             params![
                 set_id,
                 run.run,
@@ -397,6 +405,9 @@ impl Store {
                 run.smoothed_calc_in,
                 run.smoothed_err_in,
                 run.smoothed_sigma_in,
+                run.zv.agree as i64,
+                run.zv.false_rest as i64,
+                run.zv.missed_rest as i64,
             ],
         )
         .map_err(self.sq(format!("set {set_id} run {}: writing the run", run.run)))?;
@@ -480,7 +491,8 @@ impl Store {
             .prepare(
                 "SELECT run, calc_in, actual_in, err_in, velocity_error_in_s, position_error_in,
                         elapsed_s, b0_g, b1_g_per_s, scale_factor, sigma_in,
-                        smoothed_calc_in, smoothed_err_in, smoothed_sigma_in
+                        smoothed_calc_in, smoothed_err_in, smoothed_sigma_in,
+                        zv_agree, zv_false_rest, zv_missed_rest
                  FROM runs WHERE set_id = ?1 ORDER BY run",
             )
             .map_err(self.sq(format!("reading the runs of set {id}")))?;
@@ -488,6 +500,9 @@ impl Store {
             .query_map([id], |r| {
                 let f = |i: usize| -> rusqlite::Result<f64> {
                     Ok(r.get::<_, Option<f64>>(i)?.unwrap_or(f64::NAN))
+                };
+                let n = |i: usize| -> rusqlite::Result<u64> {
+                    Ok(r.get::<_, Option<i64>>(i)?.unwrap_or(0).max(0) as u64)
                 };
                 Ok((
                     r.get::<_, i64>(0)?,
@@ -506,6 +521,11 @@ impl Store {
                         smoothed_calc_in: f(11)?,
                         smoothed_err_in: f(12)?,
                         smoothed_sigma_in: f(13)?,
+                        zv: super::record::ZvCounts {
+                            agree: n(14)?,
+                            false_rest: n(15)?,
+                            missed_rest: n(16)?,
+                        },
                     },
                 ))
             })
@@ -825,6 +845,11 @@ mod tests {
             smoothed_calc_in: 7.1 + 0.002 * k,
             smoothed_err_in: 7.1 + 0.002 * k - 7.15834,
             smoothed_sigma_in: 0.0011 + 1e-6 * k,
+            zv: crate::experiment::record::ZvCounts {
+                agree: 6000 + u64::from(i),
+                false_rest: 200 + u64::from(i),
+                missed_rest: 30 + u64::from(i),
+            },
         }
     }
 
@@ -947,6 +972,7 @@ mod tests {
         assert_eq!(got.len(), 3);
         for (g, w) in got.iter().zip(&runs) {
             assert_eq!(run_bits(g), run_bits(w), "run {}", w.run);
+            assert_eq!(g.zv, w.zv, "run {}", w.run);
         }
         assert!(got[1].velocity_error_in_s.is_nan());
         assert_eq!(trace_bits(&s.trace(id1, 1).unwrap()), trace_bits(&t1));
@@ -1027,17 +1053,17 @@ mod tests {
                 "sigma_in",
                 "smoothed_calc_in",
                 "smoothed_err_in",
-                "smoothed_sigma_in"
+                "smoothed_sigma_in",
+                "zv_agree",
+                "zv_false_rest",
+                "zv_missed_rest"
             ]
         );
         assert_eq!(cols("traces"), ["set_id", "run", "points"]);
         let v: i64 = c
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(
-            v, 3,
-            "the third migration (smoothed values, sets.estimator)"
-        );
+        assert_eq!(v, 4, "the fourth migration (zero-velocity detector counts)");
         let mode: String = c
             .query_row("PRAGMA journal_mode", [], |r| r.get(0))
             .unwrap();
@@ -1069,12 +1095,13 @@ mod tests {
             .unwrap();
         }
         let s = Store::open(&path).unwrap();
-        assert_eq!(s.migrations_applied(), 2);
+        assert_eq!(s.migrations_applied(), 3);
         let (set, runs) = s.get_set(1).unwrap();
         assert_eq!(runs.len(), 1);
         assert_eq!(runs[0].err_in, 0.02);
         assert!(runs[0].sigma_in.is_nan(), "a v1 run has no σ");
         assert!(runs[0].smoothed_err_in.is_nan(), "nor a smoothed value");
+        assert_eq!(runs[0].zv.total(), 0, "nor detector counts");
         assert_eq!(set.estimator, None, "nor its set an estimator");
     }
 
@@ -1126,15 +1153,15 @@ mod tests {
         drop(Store::open(&path).unwrap());
         Connection::open(&path)
             .unwrap()
-            .execute_batch("PRAGMA user_version = 4")
+            .execute_batch("PRAGMA user_version = 5")
             .unwrap();
         let e = Store::open(&path).unwrap_err();
         assert!(
             matches!(
                 e,
                 StoreError::FutureSchema {
-                    found: 4,
-                    known: 3,
+                    found: 5,
+                    known: 4,
                     ..
                 }
             ),
@@ -1142,12 +1169,12 @@ mod tests {
         );
         let msg = e.to_string();
         assert!(msg.contains(&path.display().to_string()), "{msg}");
-        assert!(msg.contains("schema version 4"), "{msg}");
+        assert!(msg.contains("schema version 5"), "{msg}");
         let v: i64 = Connection::open(&path)
             .unwrap()
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 4);
+        assert_eq!(v, 5);
     }
 
     #[test]

@@ -12,6 +12,7 @@
 //! had the rest intervals all along (so, e.g., the calibration's encoder fix teaches
 //! it the scale factor once the bias is known from the rest after the move).
 
+use super::record::ZvCounts;
 use super::scheme::{OnSample, Rig, RigError, Window};
 use crate::engine::{
     BiasTime, Compensation, EngineCommand, Estimate, Estimator, Event, MotionState,
@@ -26,6 +27,7 @@ pub struct VirtualRig {
     next_id: u64,
     window_samples: u64,
     smoothing: Option<RunPass>,
+    zv: ZvCounts,
 }
 
 /// What a smoothed set keeps beside the engine's filter log.
@@ -52,6 +54,7 @@ impl VirtualRig {
             next_id: 1,
             window_samples: 0,
             smoothing: None,
+            zv: ZvCounts::default(),
         }
     }
 
@@ -78,6 +81,14 @@ impl VirtualRig {
     fn step(&mut self) -> Result<Estimate, RigError> {
         let e = self.lab.step().map_err(failed)?;
         self.seen(&e);
+        if self.lab.engine().zv_enabled() {
+            // The controller's commanded trajectory is the table's true motion: it
+            // moves while its velocity or the acceleration of the interrupt that
+            // just ended is not zero.
+            let t = self.lab.true_state();
+            self.zv
+                .record(e.zv_at_rest, t.velocity_in_s != 0.0 || t.accel_in_s2 != 0.0);
+        }
         Ok(e)
     }
 
@@ -211,6 +222,10 @@ impl Rig for VirtualRig {
             scale_gain,
         });
         Ok(())
+    }
+
+    fn take_zv_counts(&mut self) -> ZvCounts {
+        std::mem::take(&mut self.zv)
     }
 
     fn begin_run(&mut self) {

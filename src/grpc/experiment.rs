@@ -39,6 +39,7 @@ pub fn run_from_pb(r: &pb::ExperimentRun) -> RunRecord {
         smoothed_calc_in: f64::NAN,
         smoothed_err_in: f64::NAN,
         smoothed_sigma_in: f64::NAN,
+        zv: Default::default(),
     }
 }
 
