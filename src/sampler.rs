@@ -59,6 +59,9 @@ pub struct SamplerShared {
     pub running: AtomicBool,
     /// The kind of the error that stopped the loop, if one did (as `DasErrorKind` index + 1).
     pub failed: AtomicU64,
+    /// The zero-velocity detector against the table's moving bit (the monitor sets
+    /// the bit, the bridge counts; GetStatus reads).
+    pub zv: crate::estimate::zv::ZvAgreement,
 }
 
 impl SamplerShared {

@@ -1339,6 +1339,13 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
             .unwrap()
             .into_inner();
         assert_eq!(got.set.as_ref().unwrap().status, "completed");
+        // The set records the daemon's estimator (`[engine] estimator`, formula by
+        // default); a live run is causal, so it carries no smoothed value.
+        assert_eq!(
+            got.set.as_ref().unwrap().estimator.as_deref(),
+            Some("formula")
+        );
+        assert_eq!(run.smoothed_calc_in, None);
         assert_eq!(got.runs, vec![run]);
         // The windows restarted the integrators from the encoder, and the daemon
         // realigned once the set ended: what it serves is an absolute position again.

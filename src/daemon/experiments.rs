@@ -7,9 +7,9 @@ use super::rig::LiveRig;
 use super::{Core, CoreError, invalid, lock};
 use crate::engine::EngineCommand;
 use crate::experiment::record::{
-    Conditions, Mode, NewSet, RunRecord, SetRecord, SetStatus, Source, Summary,
+    Conditions, Mode, NewSet, RunRecord, SetEstimator, SetRecord, SetStatus, Source, Summary,
 };
-use crate::experiment::runner::{run_stored, system_unix_s};
+use crate::experiment::runner::{run_stored_with, system_unix_s};
 use crate::experiment::scheme::SetPlan;
 use crate::experiment::store::StoreError;
 use std::sync::Arc;
@@ -131,11 +131,18 @@ impl Core {
             let _guard = guard;
             let mut rig = LiveRig::new(core.clone(), rt, cancel.clone());
             let tx = events.clone();
-            let outcome = run_stored(
+            // The daemon's own estimator (a live set is never smoothed: the filter's
+            // log would allocate on the sampling thread).
+            let estimator = match core.cfg.estimator {
+                crate::engine::Estimator::Formula => SetEstimator::Formula,
+                crate::engine::Estimator::Kalman => SetEstimator::Kalman,
+            };
+            let outcome = run_stored_with(
                 &mut rig,
                 &plan,
                 &core.experiments,
                 &set,
+                Some(estimator),
                 &system_unix_s,
                 |id| {
                     if let Some(r) = lock(&core.running_set).as_mut() {

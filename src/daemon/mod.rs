@@ -286,6 +286,7 @@ impl Core {
 
     /// Rising edges of the table's fault bits become fault records.
     fn observe_status(&self, s: Status) {
+        self.shared.zv.set_table_moving(s.moving());
         let prev = lock(&self.last_status).replace(s);
         let was = |bit: u16| prev.is_some_and(|p| p.has(bit));
         let limit = Status::POS_LIMIT | Status::NEG_LIMIT;

@@ -104,6 +104,55 @@ impl ZvDetector {
     }
 }
 
+/// The live daemon's running agreement between the detector and the table's moving
+/// bit: the monitor stores the bit as it polls it ([`ZvAgreement::set_table_moving`]),
+/// the bridge thread counts each sample against the bit last seen
+/// ([`ZvAgreement::record`]), GetStatus reads [`ZvAgreement::snapshot`]. Atomics only:
+/// no lock, no allocation. (The bit is as old as the monitor's last poll, so samples
+/// within one poll period of a start or stop are counted against the previous state.)
+#[derive(Debug, Default)]
+pub struct ZvAgreement {
+    table_moving: std::sync::atomic::AtomicBool,
+    /// Whether the bit has been seen at all (no count before the first poll).
+    known: std::sync::atomic::AtomicBool,
+    agree: std::sync::atomic::AtomicU64,
+    false_rest: std::sync::atomic::AtomicU64,
+    missed_rest: std::sync::atomic::AtomicU64,
+}
+
+impl ZvAgreement {
+    pub fn set_table_moving(&self, moving: bool) {
+        use std::sync::atomic::Ordering::Relaxed;
+        self.table_moving.store(moving, Relaxed);
+        self.known.store(true, Relaxed);
+    }
+
+    /// One sample's verdict against the last moving bit (nothing before the first).
+    #[inline]
+    pub fn record(&self, detector_at_rest: bool) {
+        use std::sync::atomic::Ordering::Relaxed;
+        if !self.known.load(Relaxed) {
+            return;
+        }
+        let c = match (detector_at_rest, self.table_moving.load(Relaxed)) {
+            (true, true) => &self.false_rest,
+            (false, false) => &self.missed_rest,
+            _ => &self.agree,
+        };
+        c.fetch_add(1, Relaxed);
+    }
+
+    /// (agreements, false rests, missed rests).
+    pub fn snapshot(&self) -> (u64, u64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        (
+            self.agree.load(Relaxed),
+            self.false_rest.load(Relaxed),
+            self.missed_rest.load(Relaxed),
+        )
+    }
+}
+
 /// ln Γ(x), x > 0 (Lanczos, g = 7, n = 9; relative error < 1e-13).
 fn ln_gamma(x: f64) -> f64 {
     const C: [f64; 9] = [
@@ -295,5 +344,23 @@ mod tests {
             ZvDetector::new(30, sigma, 1.0).err().unwrap().name,
             "zv_alpha"
         );
+    }
+
+    #[test]
+    fn the_live_agreement_counts_each_sample_against_the_last_bit() {
+        // Before the first poll nothing is counted; then each sample goes to one of
+        // the three counts by (detector, bit): rest/still agrees, rest/moving is a
+        // false rest, moving/still a missed rest, moving/moving agrees.
+        let z = ZvAgreement::default();
+        z.record(true);
+        assert_eq!(z.snapshot(), (0, 0, 0));
+        z.set_table_moving(false);
+        z.record(true);
+        z.record(false);
+        z.set_table_moving(true);
+        z.record(true);
+        z.record(false);
+        z.record(false);
+        assert_eq!(z.snapshot(), (3, 1, 1));
     }
 }

@@ -3,8 +3,17 @@
 
 use super::pb;
 use crate::experiment::record::{
-    Conditions, Mode, RunRecord, SetRecord, SetStatus, Source, Summary,
+    Conditions, Mode, RunRecord, SetEstimator, SetRecord, SetStatus, Source, Summary, ZvCounts,
 };
+
+/// NaN (not known) is an absent optional field, both ways.
+fn opt(x: f64) -> Option<f64> {
+    (!x.is_nan()).then_some(x)
+}
+
+fn nan(x: Option<f64>) -> f64 {
+    x.unwrap_or(f64::NAN)
+}
 
 pub fn run_to_pb(r: &RunRecord) -> pb::ExperimentRun {
     pb::ExperimentRun {
@@ -19,10 +28,15 @@ pub fn run_to_pb(r: &RunRecord) -> pb::ExperimentRun {
         b1_g_per_s: r.b1_g_per_s,
         scale_factor: r.scale_factor,
         sigma_in: r.sigma_in,
+        smoothed_calc_in: opt(r.smoothed_calc_in),
+        smoothed_err_in: opt(r.smoothed_err_in),
+        smoothed_sigma_in: opt(r.smoothed_sigma_in),
+        zv_agree: r.zv.agree,
+        zv_false_rest: r.zv.false_rest,
+        zv_missed_rest: r.zv.missed_rest,
     }
 }
 
-/// (The daemon's runs are causal: the proto carries no smoothed values.)
 pub fn run_from_pb(r: &pb::ExperimentRun) -> RunRecord {
     RunRecord {
         run: r.run,
@@ -36,10 +50,14 @@ pub fn run_from_pb(r: &pb::ExperimentRun) -> RunRecord {
         b1_g_per_s: r.b1_g_per_s,
         scale_factor: r.scale_factor,
         sigma_in: r.sigma_in,
-        smoothed_calc_in: f64::NAN,
-        smoothed_err_in: f64::NAN,
-        smoothed_sigma_in: f64::NAN,
-        zv: Default::default(),
+        smoothed_calc_in: nan(r.smoothed_calc_in),
+        smoothed_err_in: nan(r.smoothed_err_in),
+        smoothed_sigma_in: nan(r.smoothed_sigma_in),
+        zv: ZvCounts {
+            agree: r.zv_agree,
+            false_rest: r.zv_false_rest,
+            missed_rest: r.zv_missed_rest,
+        },
     }
 }
 
@@ -53,6 +71,13 @@ pub fn summary_to_pb(s: &Summary) -> pb::ExperimentSummary {
         std_in: s.std_in,
         max_err_in: s.max_err_in,
         within_2sigma: s.within_2sigma,
+        smoothed_mean_in: opt(s.smoothed_mean_in),
+        smoothed_std_in: opt(s.smoothed_std_in),
+        smoothed_max_err_in: opt(s.smoothed_max_err_in),
+        smoothed_within_2sigma: opt(s.smoothed_within_2sigma),
+        zv_agree: s.zv.agree,
+        zv_false_rest: s.zv.false_rest,
+        zv_missed_rest: s.zv.missed_rest,
     }
 }
 
@@ -75,6 +100,7 @@ pub fn set_to_pb(s: &SetRecord) -> pb::ExperimentSet {
         ended_unix_s: s.ended_unix_s,
         error: s.error.clone().unwrap_or_default(),
         seed: s.conditions.seed,
+        estimator: s.estimator.map(|e| e.name().to_string()),
     }
 }
 
@@ -103,6 +129,99 @@ pub fn set_from_pb(s: &pb::ExperimentSet) -> Result<SetRecord, String> {
         status: SetStatus::from_name(&s.status).ok_or_else(|| bad("status", &s.status))?,
         runs_done: s.runs_done,
         error: (!s.error.is_empty()).then(|| s.error.clone()),
-        estimator: None,
+        estimator: match s.estimator.as_deref() {
+            None => None,
+            Some(e) => Some(SetEstimator::from_name(e).ok_or_else(|| bad("estimator", e))?),
+        },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(smoothed: f64) -> RunRecord {
+        RunRecord {
+            run: 3,
+            calc_in: 3.581,
+            actual_in: 3.5792,
+            err_in: 0.0018,
+            velocity_error_in_s: 1e-4,
+            position_error_in: 2e-4,
+            elapsed_s: 3.0,
+            b0_g: 0.0023,
+            b1_g_per_s: 0.0,
+            scale_factor: 1.0021,
+            sigma_in: 0.013,
+            smoothed_calc_in: smoothed,
+            smoothed_err_in: smoothed - 3.5792,
+            smoothed_sigma_in: smoothed / 1e4,
+            zv: ZvCounts {
+                agree: 6400,
+                false_rest: 180,
+                missed_rest: 320,
+            },
+        }
+    }
+
+    #[test]
+    fn runs_and_sets_cross_the_wire_with_their_smoothed_values_and_counts() {
+        // A smoothed run comes back bit for bit, counts included; an unsmoothed one
+        // sends no smoothed field (absent, not 0) and reads back NaN.
+        let r = run(3.5795);
+        assert_eq!(run_from_pb(&run_to_pb(&r)), r);
+        let causal = run(f64::NAN);
+        let pb = run_to_pb(&causal);
+        assert_eq!(
+            (
+                pb.smoothed_calc_in,
+                pb.smoothed_err_in,
+                pb.smoothed_sigma_in
+            ),
+            (None, None, None)
+        );
+        let back = run_from_pb(&pb);
+        assert!(back.smoothed_calc_in.is_nan() && back.smoothed_sigma_in.is_nan());
+        assert_eq!(back.zv, causal.zv);
+        // The summary carries the smoothed statistics and the summed counts.
+        let s = Summary::of(2, Mode::Correct, 300.03, &[r, r]);
+        let p = summary_to_pb(&s);
+        assert_eq!(p.smoothed_mean_in, Some(s.smoothed_mean_in));
+        assert_eq!(
+            (p.zv_agree, p.zv_false_rest, p.zv_missed_rest),
+            (12800, 360, 640)
+        );
+        // The set's estimator both ways; one this iarctl does not know is named.
+        let set = SetRecord {
+            id: 4,
+            scheme: 2,
+            mode: Mode::Correct,
+            runs_asked: 2,
+            conditions: Conditions {
+                rate_hz: 300.03,
+                filter_hz: 40.0,
+                range_g: 1.0,
+                method: "trapezoidal".into(),
+                das_profile: "ad1170".into(),
+                seed: Some(1),
+                source: Source::Live,
+            },
+            software_version: "t".into(),
+            started_unix_s: 1.0,
+            ended_unix_s: Some(2.0),
+            status: SetStatus::Completed,
+            runs_done: 2,
+            error: None,
+            estimator: Some(SetEstimator::Kalman),
+        };
+        assert_eq!(set_from_pb(&set_to_pb(&set)).unwrap(), set);
+        let none = SetRecord {
+            estimator: None,
+            ..set.clone()
+        };
+        assert_eq!(set_from_pb(&set_to_pb(&none)).unwrap(), none);
+        let mut bad = set_to_pb(&set);
+        bad.estimator = Some("oracle".into());
+        assert!(set_from_pb(&bad).unwrap_err().contains("estimator"));
+    }
 }

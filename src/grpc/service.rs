@@ -568,6 +568,7 @@ impl pb::system_service_server::SystemService for Api {
         if !c.link_up() {
             faults.push("the table does not answer".into());
         }
+        let zv = sh.zv.snapshot();
         let records = c.fault_records();
         for r in records.iter().filter(|r| r.latched) {
             faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
@@ -600,6 +601,9 @@ impl pb::system_service_server::SystemService for Api {
                 .collect(),
             table_link_up: c.link_up(),
             table_link_resyncs: c.link_resyncs(),
+            zv_agree: zv.0,
+            zv_false_rest: zv.1,
+            zv_missed_rest: zv.2,
         }))
     }
 
