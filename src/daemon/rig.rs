@@ -232,6 +232,26 @@ impl Rig for LiveRig {
         })
     }
 
+    /// The encoder's distance since the window started, as the engine's position
+    /// fix (absolute: the window's origin added back), so the live σ learns what the
+    /// scheme learns from the same distance (calibrate_QA2000, M2).
+    fn fix_position(&mut self, window_position_in: f64, scale_gain: f64) -> Result<(), RigError> {
+        self.check()?;
+        let position_in = self.window_origin_in + window_position_in;
+        self.rt
+            .block_on(self.core.engine_call(
+                |id| EngineCommand::PositionFix {
+                    id,
+                    position_in,
+                    sigma_in: crate::experiment::scheme::ENCODER_SIGMA_IN,
+                    scale_gain,
+                },
+                Duration::from_secs(5),
+            ))
+            .map_err(failed)?;
+        Ok(())
+    }
+
     fn cancelled(&self) -> bool {
         self.cancel.is_cancelled() || self.core.shutdown.is_cancelled()
     }
