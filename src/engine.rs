@@ -91,6 +91,15 @@
 //! (velocity 0 by assertion) ends an episode.
 
 //!
+//! # Zero-velocity detector
+//!
+//! Beside the rest latch, the windowed energy test of [`crate::estimate::zv`] runs on
+//! the compensated acceleration of every sample (commanded ZUPT or not) and each
+//! [`Estimate`] says `zv_at_rest`. With [`EngineConfig::auto_zupt`] under Kalman, a
+//! zero-velocity fix is taken once per period of the 27 Hz line while the detector and
+//! the rest latch both read rest (a coast has no acceleration, so the detector alone
+//! would fix a table at 10 in/s).
+//!
 //! # Estimators and uncertainty
 //!
 //! [`EngineConfig::estimator`] selects who produces the position. [`Estimator::Formula`]
@@ -109,11 +118,18 @@
 //!
 //! Every [`Estimate`] carries `position_sigma_in`, the filter's 1-σ, under both
 //! estimators: the covariance does not depend on the measured values, so under Formula
-//! the filter runs beside the formulas with the same events as measurements (ZUPT
-//! samples as zero-velocity fixes; Reset and SetPosition assign velocity and position
+//! the filter runs beside the formulas with the same events, each taken as the
+//! formulas take it — the covariance is then that of the formulas' (suboptimal)
+//! estimate, by Joseph's form, which holds for any gain: a ZUPT's samples as
+//! zero-velocity fixes that learn the bias from this window alone (what the filter
+//! knew of the constant bias is forgotten at its start) and never the scale factor (a
+//! Schmidt consider state); Reset and SetPosition assign velocity and position
 //! without informing anything, because the formulas learn nothing from them; a
-//! PositionFix as a fix, which is honest when the caller uses the fix as the schemes
-//! use the encoder — for the scale factor). Why that σ fits the formulas' error: the
+//! PositionFix sets the position and takes its `scale_gain` of the relative
+//! innovation into the scale factor, as calibrate_QA2000 (1) and M2 (½) do, so the
+//! scale factor computed from one move carries that move's position error; the new
+//! scale factor a SetCompensation then brings is re-expressed against (its estimate
+//! returns to 0). Why that σ fits the formulas' error: the
 //! constant-bias ZUPT correction `P = V·T/2` is the filter's own correction in the
 //! limit where the bias prior dominates (`cov(p, v)/var(v) → σ_b²·(T²/2)·T/(σ_b²·T²) = T/2`), and its
 //! averaged bias has the variance the filter's window gives it (`q_a/T_w`, 3.7 µG for
