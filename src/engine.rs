@@ -272,6 +272,9 @@ pub enum EngineCommand {
         sigma_in: f64,
         scale_gain: f64,
     },
+    /// The converters self-calibrated (SCAL): their offset was drawn afresh, a step
+    /// in the bias of σ [`KalmanParams::das_recalibration_ug`] the filter is told of.
+    ConvertersRecalibrated,
 }
 
 /// Something that happened on this sample, for whoever asked.
@@ -848,6 +851,11 @@ impl Engine {
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
             }
             EngineCommand::SetBiasTime(b) => self.cfg.bias_time = b,
+            EngineCommand::ConvertersRecalibrated => {
+                let s =
+                    self.cfg.kalman.das_recalibration_ug * 1e-6 * G_IN_S2 * self.comp.scale_factor;
+                self.kf.add_bias_variance(s * s);
+            }
             EngineCommand::SetCompensation(c) => {
                 if self.is_kalman() {
                     // The filter keeps the total bias it believes in; the new
@@ -1760,13 +1768,24 @@ mod tests {
         // replayed from the log (nothing added) gives, at every sample, the position
         // and σ the engine reported. The log starts from the filter as it was.
         use crate::estimate::smoother::{Extra, smooth_log};
+        // (And a converter recalibration: a bias step, 2.5 µG as the AD1170's.)
         let rate = 300.0;
-        let mut e = kalman_engine(rate);
+        let mut e = Engine::new(EngineConfig {
+            rate_hz: rate,
+            zupt_samples: 50,
+            estimator: Estimator::Kalman,
+            kalman: KalmanParams {
+                das_recalibration_ug: 2.5,
+                ..KalmanParams::default()
+            },
+            ..EngineConfig::default()
+        });
         let _ = run(&mut e, rate, 0, 50, 0.001);
         e.record_filter(true);
         let mut seen = Vec::new();
         let mut k = 50;
         let mut push = |x: Estimate| seen.push((x.sequence, x.position_in, x.position_sigma_in));
+        e.apply(EngineCommand::ConvertersRecalibrated);
         e.apply(EngineCommand::Zupt { id: 1, samples: 40 });
         for _ in 0..60 {
             push(e.step(&sample(k, rate, 0.001), 0));

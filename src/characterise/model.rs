@@ -30,6 +30,9 @@ pub struct DasFloor {
     pub white_g_rt_hz: f64,
     /// Random walk, G/√s.
     pub random_walk_g_per_rt_s: f64,
+    /// σ of the converters' mean offset as a self-calibration (SCAL) leaves it, G:
+    /// each SCAL draws it afresh (0 for a DAS without one).
+    pub calibration_offset_g: f64,
     pub what: String,
 }
 
@@ -47,9 +50,16 @@ pub fn das_floor(profile: &str, rate_hz: f64, volts_per_g: f64) -> Option<DasFlo
             // Two converters alternate, each walking independently: the mean of two
             // walks walks by 1/√2 of one.
             let rw = ad::chip::OFFSET_DRIFT_V_PER_RT_S / volts_per_g / 2f64.sqrt();
+            // A SCAL measures zero with conversion noise at T(cal) of its own
+            // (`ad1170::chip`: σ/√2 per converter), and the mean of the two
+            // converters' offsets has 1/√2 of one's: σ(T(cal))/2.
+            let code = usize::from(ad::driver::Ad1170Config::default().tcal_code);
+            let tcal = ad::PRESET_TINT_S[code.min(ad::PRESET_TINT_S.len() - 1)];
+            let cal = ad::noise_ppm(tcal) * 1e-6 * ad::SPAN_V / 1.96 / 2.0 / volts_per_g;
             Some(DasFloor {
                 white_g_rt_hz: white,
                 random_walk_g_per_rt_s: rw,
+                calibration_offset_g: cal,
                 what: format!(
                     "AD1170 conversion noise at T(int) = {:.3} ms ({:.1} µG per sample) and \
                      the converters' offset walk (2 µV/√s each, calibration off)",
@@ -65,6 +75,7 @@ pub fn das_floor(profile: &str, rate_hz: f64, volts_per_g: f64) -> Option<DasFlo
             Some(DasFloor {
                 white_g_rt_hz: lsb_g / 12f64.sqrt() / raw.sqrt(),
                 random_walk_g_per_rt_s: 0.0,
+                calibration_offset_g: 0.0,
                 what: format!(
                     "16-bit quantisation at {raw} Hz raw (LSB {:.1} µG)",
                     lsb_g * 1e6
@@ -284,6 +295,7 @@ mod tests {
         let floor = DasFloor {
             white_g_rt_hz: 2.541e-6,
             random_walk_g_per_rt_s: 0.3e-6,
+            calibration_offset_g: 0.0,
             what: String::new(),
         };
         let total = (3.055f64.powi(2) + 2.541f64.powi(2)).sqrt() * 1e-6;

@@ -116,6 +116,9 @@ impl Rig for LiveRig {
         // driver's start, which SCALs both converters and re-arms the counter.
         self.rt
             .block_on(self.core.with_sampler_stopped(|_| Ok(())))
+            .map_err(failed)?;
+        self.core
+            .engine_send(EngineCommand::ConvertersRecalibrated)
             .map_err(failed)
     }
 

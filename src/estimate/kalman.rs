@@ -103,6 +103,9 @@ pub struct KalmanParams {
     pub bias_correlation_s: f64,
     /// Random walk of the constant bias `b`, µG/√s (sensor and converter together).
     pub bias_random_walk_ug_per_rt_s: f64,
+    /// σ of the step in the constant bias at a converter self-calibration (the old
+    /// offset gone, a new one drawn: √2 × the calibrated offset's σ), µG.
+    pub das_recalibration_ug: f64,
     /// Random walk of the bias rate, µG/s per √s (two-sided density `q_c` = square).
     pub bias_rate_noise_ug_per_s_rt_s: f64,
     /// Prior σ of the residual bias and its rate at start.
@@ -133,6 +136,7 @@ impl KalmanParams {
         Self {
             accel_noise_ug_rt_hz: p.noise.white_ug_rt_hz,
             das_noise_ug_rt_hz: 0.0,
+            das_recalibration_ug: 0.0,
             bias_instability_ug: p.bias_instability_ug,
             bias_correlation_s: p.bias_correlation_s,
             bias_random_walk_ug_per_rt_s: p.bias_random_walk_ug_per_rt_s,
@@ -151,6 +155,7 @@ impl KalmanParams {
     /// white noise to `q_a`, its offset walk to the bias random walk (quadrature).
     pub fn with_das(mut self, floor: &crate::characterise::model::DasFloor) -> Self {
         self.das_noise_ug_rt_hz = floor.white_g_rt_hz * 1e6;
+        self.das_recalibration_ug = floor.calibration_offset_g * 1e6 * 2f64.sqrt();
         self.bias_random_walk_ug_per_rt_s = self
             .bias_random_walk_ug_per_rt_s
             .hypot(floor.random_walk_g_per_rt_s * 1e6);
@@ -161,6 +166,7 @@ impl KalmanParams {
         for (name, v) in [
             ("accel_noise_ug_rt_hz", self.accel_noise_ug_rt_hz),
             ("das_noise_ug_rt_hz", self.das_noise_ug_rt_hz),
+            ("das_recalibration_ug", self.das_recalibration_ug),
             ("bias_instability_ug", self.bias_instability_ug),
             (
                 "bias_random_walk_ug_per_rt_s",
@@ -578,6 +584,15 @@ impl Kalman {
         (b, c)
     }
 
+    /// A step of unknown size in the constant bias (variance in (in/s²)²): the
+    /// converters recalibrated, their offset drawn afresh.
+    #[inline]
+    pub fn add_bias_variance(&mut self, variance: f64) {
+        if variance.is_finite() && variance > 0.0 {
+            self.p[(B, B)] += variance;
+        }
+    }
+
     /// Forgets what the filter knew of state `i`: its variance back to `variance`,
     /// its correlations with the rest gone, its value kept. The report's ZUPT takes
     /// the bias from its own window alone, so under Formula the filter, which would
@@ -914,6 +929,26 @@ mod tests {
         assert_eq!(con.state()[S], 0.0);
         let r = prm.zero_velocity_sigma_in_s;
         assert!(con.velocity_sigma_in_s() <= r && opt.velocity_sigma_in_s() <= r);
+    }
+
+    #[test]
+    fn a_converter_recalibration_steps_the_bias_variance_and_from_das_its_size() {
+        // The AD1170 at T(cal) = 300 ms: 3.5 ppm of 10 V for 95 % of conversions, σ =
+        // 35 µV/1.96 = 17.86 µV; a SCAL leaves σ/√2 per converter, their mean σ/2 =
+        // 8.93 µV = 1.786 µG at 5 V/G; old gone and new drawn: √2 × that = 2.526 µG.
+        let f = crate::characterise::model::das_floor("ad1170", 300.0, 5.0).unwrap();
+        let k = KalmanParams::default().with_das(&f);
+        assert!(
+            (k.das_recalibration_ug - 2.526).abs() < 1e-3,
+            "{}",
+            k.das_recalibration_ug
+        );
+        let mut kf = Kalman::new(k, 1.0 / 300.0);
+        let before = kf.covariance()[(B, B)];
+        kf.add_bias_variance(0.01);
+        assert_eq!(kf.covariance()[(B, B)], before + 0.01);
+        kf.add_bias_variance(f64::NAN);
+        assert_eq!(kf.covariance()[(B, B)], before + 0.01);
     }
 
     #[test]

@@ -38,6 +38,10 @@ pub enum FilterOp {
         old: f64,
         new: f64,
     },
+    /// A step of this variance in the constant bias (the converters recalibrated).
+    BiasStep {
+        variance: f64,
+    },
     /// The end of one sample's step: the estimate reported for it.
     Sample {
         sequence: u64,
@@ -168,6 +172,12 @@ impl LoggedKalman {
     pub fn rebase_scale_factor(&mut self, old: f64, new: f64) {
         self.push(FilterOp::RebaseScale { old, new });
         self.kf.rebase_scale_factor(old, new);
+    }
+
+    #[inline]
+    pub fn add_bias_variance(&mut self, variance: f64) {
+        self.push(FilterOp::BiasStep { variance });
+        self.kf.add_bias_variance(variance);
     }
 
     /// As [`Kalman::take_bias`]; logged as the rebase it is.

@@ -141,6 +141,13 @@ impl ForwardPass {
         self.push(f);
     }
 
+    /// A bias step between samples: a transition F = I whose prediction carries the
+    /// step's variance (RTS treats it as the process noise it is).
+    pub fn bias_step(&mut self, variance: f64) {
+        self.kf.add_bias_variance(variance);
+        self.push(Cov::identity());
+    }
+
     pub fn rebase_bias(&mut self, bias_in_s2: f64, rate_in_s3: f64) {
         self.kf.rebase_bias(bias_in_s2, rate_in_s3);
         self.push(Cov::identity());
@@ -193,6 +200,7 @@ impl ForwardPass {
                 rate_in_s3,
             } => self.rebase_bias(bias_in_s2, rate_in_s3),
             FilterOp::RebaseScale { old, new } => self.rebase_scale_factor(old, new),
+            FilterOp::BiasStep { variance } => self.bias_step(variance),
             FilterOp::Sample { sequence } => self.end_sample(sequence),
         }
         Ok(())

@@ -131,7 +131,10 @@ impl Rig for VirtualRig {
         let das = self.lab.das_mut();
         das.stop()
             .and_then(|_| das.start())
-            .map_err(|e| RigError::Failed(format!("SCAL: {e}")))
+            .map_err(|e| RigError::Failed(format!("SCAL: {e}")))?;
+        self.lab
+            .engine_command(EngineCommand::ConvertersRecalibrated);
+        Ok(())
     }
 
     fn read_position_in(&mut self) -> Result<f64, RigError> {
