@@ -241,11 +241,17 @@ fn replay_positions_of_a_constant_acceleration_is_the_trapezoids_closed_form() {
     // defaults from the QA2000 model): the bias prior √(500² + 2000²) = 2061.55 µG as
     // b·t²/2, the 500 ppm scale factor times the distance its model integrates
     // (a·t²/2: the filter holds its first sample), the white floor 4.321 µG/√Hz as
-    // q_a·t³/3 with q_a = (n₀·G)²/2; independent priors, so they add in quadrature.
+    // q_a·t³/3 with q_a = (n₀·G)²/2; and the Gauss–Markov bias state (σ_g 20 µG,
+    // τ 60 s, stationary from the start): Var ∫₀ᵗ(t − u)·g(u) du =
+    // σ_g²·∫∫(t−u)(t−u')·e^{−|u−u'|/τ} = σ_g²·(t⁴/4 − t⁵/(15τ) + t⁶/(72τ²) − …)
+    // (the exponential's series integrated term by term); independent priors, so
+    // they add in quadrature.
     let sb = 500f64.hypot(2000.0) * 1e-6 * G * 0.5;
     let ss = 500e-6 * a * 0.5;
     let qa = (4.321e-6 * G).powi(2) / 2.0;
-    let want_sigma = (sb * sb + ss * ss + qa / 3.0).sqrt();
+    let (sg, tau) = (20e-6 * G, 60.0);
+    let vg = sg * sg * (0.25 - 1.0 / (15.0 * tau) + 1.0 / (72.0 * tau * tau));
+    let want_sigma = (sb * sb + ss * ss + qa / 3.0 + vg).sqrt();
     let sigma = num(&s, "final_position_sigma_in");
     assert!(
         (sigma / want_sigma - 1.0).abs() < 1e-6,
