@@ -91,6 +91,15 @@
 //! (velocity 0 by assertion) ends an episode.
 
 //!
+//! # Zero-velocity detector
+//!
+//! Beside the rest latch, the windowed energy test of [`crate::estimate::zv`] runs on
+//! the compensated acceleration of every sample (commanded ZUPT or not) and each
+//! [`Estimate`] says `zv_at_rest`. With [`EngineConfig::auto_zupt`] under Kalman, a
+//! zero-velocity fix is taken once per period of the 27 Hz line while the detector and
+//! the rest latch both read rest (a coast has no acceleration, so the detector alone
+//! would fix a table at 10 in/s).
+//!
 //! # Estimators and uncertainty
 //!
 //! [`EngineConfig::estimator`] selects who produces the position. [`Estimator::Formula`]
@@ -109,11 +118,18 @@
 //!
 //! Every [`Estimate`] carries `position_sigma_in`, the filter's 1-σ, under both
 //! estimators: the covariance does not depend on the measured values, so under Formula
-//! the filter runs beside the formulas with the same events as measurements (ZUPT
-//! samples as zero-velocity fixes; Reset and SetPosition assign velocity and position
+//! the filter runs beside the formulas with the same events, each taken as the
+//! formulas take it — the covariance is then that of the formulas' (suboptimal)
+//! estimate, by Joseph's form, which holds for any gain: a ZUPT's samples as
+//! zero-velocity fixes that learn the bias from this window alone (what the filter
+//! knew of the constant bias is forgotten at its start) and never the scale factor (a
+//! Schmidt consider state); Reset and SetPosition assign velocity and position
 //! without informing anything, because the formulas learn nothing from them; a
-//! PositionFix as a fix, which is honest when the caller uses the fix as the schemes
-//! use the encoder — for the scale factor). Why that σ fits the formulas' error: the
+//! PositionFix sets the position and takes its `scale_gain` of the relative
+//! innovation into the scale factor, as calibrate_QA2000 (1) and M2 (½) do, so the
+//! scale factor computed from one move carries that move's position error; the new
+//! scale factor a SetCompensation then brings is re-expressed against (its estimate
+//! returns to 0). Why that σ fits the formulas' error: the
 //! constant-bias ZUPT correction `P = V·T/2` is the filter's own correction in the
 //! limit where the bias prior dominates (`cov(p, v)/var(v) → σ_b²·(T²/2)·T/(σ_b²·T²) = T/2`), and its
 //! averaged bias has the variance the filter's window gives it (`q_a/T_w`, 3.7 µG for
@@ -128,6 +144,7 @@ use crate::dsp::{DoubleIntegrator, Method};
 pub use crate::estimate::kalman::KalmanParams;
 use crate::estimate::kalman::{self, Kalman};
 use crate::estimate::log::{FilterOp, LoggedKalman};
+use crate::estimate::zv::ZvDetector;
 use crate::table::units::G_IN_S2;
 
 /// Which estimator produces the position.
@@ -242,14 +259,22 @@ pub enum EngineCommand {
     /// listing's).
     SetBiasTime(BiasTime),
     /// A reference station: the position is known to `sigma_in` (the encoder at a
-    /// base). Under Kalman a position measurement; under Formula the position is set
-    /// (as SetPosition) and the covariance takes the fix as a measurement. Answered
-    /// with [`Event::PositionSet`].
+    /// base). Under Kalman a position measurement (optimal gain). Under Formula the
+    /// position is set (as SetPosition), and the covariance takes the fix with the
+    /// formulas' gain: `scale_gain` of the relative innovation goes into the scale
+    /// factor (1 when the caller computes a scale factor from this distance as
+    /// calibrate_QA2000 and M1 do, ½ for M2, 0 when it does not), nothing else is
+    /// learnt ([`crate::estimate::kalman::Kalman::update_position_formula`]).
+    /// Answered with [`Event::PositionSet`].
     PositionFix {
         id: u64,
         position_in: f64,
         sigma_in: f64,
+        scale_gain: f64,
     },
+    /// The converters self-calibrated (SCAL): their offset was drawn afresh, a step
+    /// in the bias of σ [`KalmanParams::das_recalibration_ug`] the filter is told of.
+    ConvertersRecalibrated,
 }
 
 /// Something that happened on this sample, for whoever asked.
@@ -312,6 +337,13 @@ pub struct Estimate {
     /// ZUPT; it cannot tell rest from a cruise at constant speed (nothing can, from
     /// the signal alone).
     pub signal_quiet: bool,
+    /// The zero-velocity detector reads rest on this sample (false when it is off or
+    /// its window not yet full).
+    pub zv_at_rest: bool,
+    /// The covariance of `position_in` with the scale-factor error over that error's
+    /// σ (in): positions whose errors share only the scale factor have covariance
+    /// the product of theirs.
+    pub position_scale_cov_in: f64,
 }
 
 impl Default for Estimate {
@@ -333,6 +365,8 @@ impl Default for Estimate {
             degraded_since_s: f64::NAN,
             position_sigma_in: 0.0,
             signal_quiet: false,
+            position_scale_cov_in: 0.0,
+            zv_at_rest: false,
         }
     }
 }
@@ -385,6 +419,18 @@ pub struct EngineConfig {
     pub estimator: Estimator,
     /// The filter's noise model (both estimators: under Formula it gives σ).
     pub kalman: KalmanParams,
+    /// The zero-velocity detector ([`crate::estimate::zv`]) on the compensated
+    /// acceleration: its window (`None`: the rest window's; `Some(0)`: off), its
+    /// false-motion probability per still window, and the per-sample σ at rest it
+    /// tests against (`None`: the rest detector's, its std threshold over
+    /// [`REST_MARGIN_SIGMA`] — the noise [`EngineConfig::with_rest_noise`] sets).
+    pub zv_window_samples: Option<u32>,
+    pub zv_alpha: f64,
+    pub zv_sigma_in_s2: Option<f64>,
+    /// Under Kalman: a zero-velocity fix once per period of the 27 Hz line (the
+    /// fix's error, that line's velocity, is correlated within a period) while the
+    /// detector reads rest and no commanded ZUPT is under way.
+    pub auto_zupt: bool,
 }
 
 impl Default for EngineConfig {
@@ -405,9 +451,19 @@ impl Default for EngineConfig {
             rest_coast_velocity_in_s: 0.5,
             estimator: Estimator::Formula,
             kalman: KalmanParams::default(),
+            zv_window_samples: None,
+            zv_alpha: ZV_ALPHA_DEFAULT,
+            zv_sigma_in_s2: None,
+            auto_zupt: false,
         }
     }
 }
+
+/// The detector's false-motion probability per still window by default: one still
+/// window in a thousand reads as moving.
+pub const ZV_ALPHA_DEFAULT: f64 = 1e-3;
+/// The 27 Hz line: auto-ZUPT fixes are one per period of it.
+pub const ZV_FIX_LINE_HZ: f64 = 27.0;
 
 impl EngineConfig {
     /// Both rest thresholds at [`REST_MARGIN_SIGMA`] times the given per-sample noise
@@ -590,6 +646,9 @@ pub struct Engine {
     rest_velocity_ref_in_s: f64,
     degraded_since_s: f64,
     kf: LoggedKalman,
+    zv: Option<Box<ZvDetector>>,
+    /// Samples since the last auto-ZUPT fix.
+    zv_since_fix: u32,
 }
 
 impl Engine {
@@ -616,8 +675,36 @@ impl Engine {
             rest_velocity_ref_in_s: 0.0,
             degraded_since_s: f64::NAN,
             kf: LoggedKalman::new(Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz)),
+            zv: Self::zv_detector(&cfg),
+            zv_since_fix: 0,
             cfg,
         }
+    }
+
+    /// The detector the configuration asks for (None when off or invalid: the
+    /// daemon's configuration validates the three values first).
+    fn zv_detector(cfg: &EngineConfig) -> Option<Box<ZvDetector>> {
+        let window = match cfg.zv_window_samples {
+            Some(0) => return None,
+            Some(n) => n as usize,
+            None => cfg.rest_window(),
+        };
+        let sigma = cfg
+            .zv_sigma_in_s2
+            .unwrap_or(cfg.rest_accel_std_in_s2 / REST_MARGIN_SIGMA);
+        ZvDetector::new(window, sigma, cfg.zv_alpha)
+            .ok()
+            .map(Box::new)
+    }
+
+    /// Whether the zero-velocity detector runs.
+    pub fn zv_enabled(&self) -> bool {
+        self.zv.is_some()
+    }
+
+    /// Samples between two auto-ZUPT fixes: one period of the 27 Hz line.
+    fn zv_fix_period(&self) -> u32 {
+        (self.cfg.rate_hz / ZV_FIX_LINE_HZ).ceil().max(1.0) as u32
     }
 
     pub fn config(&self) -> &EngineConfig {
@@ -726,12 +813,21 @@ impl Engine {
                 id,
                 position_in,
                 sigma_in,
+                scale_gain,
             } => {
                 let sigma = (sigma_in.is_finite() && sigma_in >= 0.0).then_some(sigma_in);
-                self.kf.update_position(position_in, sigma);
                 if self.is_kalman() {
+                    self.kf.update_position(position_in, sigma);
                     self.take_filter_state();
                 } else {
+                    let sigma = sigma.unwrap_or(self.cfg.kalman.position_fix_sigma_in);
+                    let gain = if scale_gain.is_finite() {
+                        scale_gain
+                    } else {
+                        0.0
+                    };
+                    self.kf
+                        .update_position_formula(position_in, sigma, gain, self.position_in);
                     self.position_in = position_in;
                 }
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
@@ -765,6 +861,11 @@ impl Engine {
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
             }
             EngineCommand::SetBiasTime(b) => self.cfg.bias_time = b,
+            EngineCommand::ConvertersRecalibrated => {
+                let s =
+                    self.cfg.kalman.das_recalibration_ug * 1e-6 * G_IN_S2 * self.comp.scale_factor;
+                self.kf.add_bias_variance(s * s);
+            }
             EngineCommand::SetCompensation(c) => {
                 if self.is_kalman() {
                     // The filter keeps the total bias it believes in; the new
@@ -777,11 +878,20 @@ impl Engine {
                     );
                     self.kf
                         .rebase_scale_factor(self.comp.scale_factor, c.scale_factor);
+                } else {
+                    // The formulas' new scale factor: the residual is re-expressed
+                    // against it (after a fix taken with the formulas' gain its
+                    // estimate returns to 0; the covariance keeps what the fix left).
+                    self.kf
+                        .rebase_scale_factor(self.comp.scale_factor, c.scale_factor);
                 }
                 self.comp = c;
                 self.last_bias_g = c.bias_g;
                 // The window's values were compensated differently.
                 self.rest.clear();
+                if let Some(zv) = self.zv.as_mut() {
+                    zv.clear();
+                }
             }
         }
     }
@@ -853,6 +963,7 @@ impl Engine {
         self.next_index = Some(s.index + 1);
         let mut event = self.events.pop();
         let mut accel_in_s2 = 0.0;
+        let mut zv_at_rest = false;
         let degraded = |e: &Self| !e.degraded_since_s.is_nan();
         let state;
         if let Some(mut z) = self.zupt {
@@ -868,6 +979,11 @@ impl Engine {
                 };
                 z.reference_bias_g = self.last_bias_g;
                 z.position_before_in = self.position_in;
+                if !self.is_kalman() {
+                    // The formula's bias is this window's average alone.
+                    let prior = self.cfg.kalman.initial_covariance()[(kalman::B, kalman::B)];
+                    self.kf.forget(kalman::B, prior);
+                }
             }
             z.count += 1;
             z.sum_g += s.accel_g;
@@ -875,11 +991,20 @@ impl Engine {
             // of the interval (held through the window), then v = 0. Gaps inside the
             // window are propagated over.
             let a_m = self.comp.scale_factor * (s.accel_g - self.last_bias_g) * G_IN_S2;
+            // The detector's verdict is its own, commanded ZUPT or not.
+            if let Some(zv) = self.zv.as_mut() {
+                zv_at_rest = zv.push(a_m);
+            }
             for _ in 0..gap {
                 self.kf.predict(a_m);
             }
             self.kf.predict(a_m);
-            self.kf.update_zero_velocity();
+            if self.is_kalman() {
+                self.kf.update_zero_velocity();
+            } else {
+                // The formula's ZUPT learns the bias, not the scale factor.
+                self.kf.update_zero_velocity_consider_scale();
+            }
             if self.is_kalman() {
                 self.take_filter_state();
                 accel_in_s2 = a_m;
@@ -953,6 +1078,9 @@ impl Engine {
             self.last_integrated_t_s = t;
             self.last_bias_g = bias_g;
 
+            if let Some(zv) = self.zv.as_mut() {
+                zv_at_rest = zv.push(accel_in_s2);
+            }
             self.rest.push(accel_in_s2);
             self.signal_quiet = self.rest.std() <= self.cfg.rest_accel_std_in_s2;
             let quiet =
@@ -969,6 +1097,26 @@ impl Engine {
             {
                 self.at_rest = true;
                 self.rest_velocity_ref_in_s = self.velocity_in_s;
+            }
+            // Auto-ZUPT: only where the rest latch agrees — a constant-velocity coast
+            // has no acceleration and reads at rest to the energy test, not to the
+            // latch, which holds Moving until the velocity has come back.
+            if zv_at_rest
+                && self.at_rest
+                && self.cfg.auto_zupt
+                && self.is_kalman()
+                && !s.saturated
+                && !degraded(self)
+            {
+                self.zv_since_fix += 1;
+                if self.zv_since_fix >= self.zv_fix_period() {
+                    self.zv_since_fix = 0;
+                    self.kf.update_zero_velocity();
+                    self.take_filter_state();
+                    self.rest_velocity_ref_in_s = self.velocity_in_s;
+                }
+            } else {
+                self.zv_since_fix = 0;
             }
             state = if s.saturated {
                 MotionState::Fault
@@ -998,6 +1146,8 @@ impl Engine {
             degraded_since_s: self.degraded_since_s,
             position_sigma_in: self.kf.position_sigma_in(),
             signal_quiet: self.signal_quiet,
+            position_scale_cov_in: self.kf.position_scale_cov_in(),
+            zv_at_rest,
         }
     }
 }
@@ -1558,13 +1708,27 @@ mod tests {
         let Some(Event::ZuptDone { bias_g, .. }) = done.event else {
             unreachable!()
         };
-        assert!((bias_g - 0.002).abs() < 2e-8, "{bias_g}");
+        // The window measures b + g; the split follows the priors, so the Gauss–Markov
+        // state keeps σ_g²/(σ_b² + σ_g²) = 20²/(2061.55² + 20²) = 9.41e-5 of it (0.19
+        // µG) and the compensation takes the constant rest.
+        let g_g = e.kalman().state()[kalman::GM] / G_IN_S2;
+        assert!((bias_g + g_g - 0.002).abs() < 2e-8, "{bias_g} + {g_g}");
+        // (Within 5 %: g decays over the 3 s the velocity integrates, e^{−3/60} = 0.95.)
+        assert!((g_g / 0.002 / 9.41e-5 - 1.0).abs() < 0.05, "{g_g}");
         assert!(done.position_in.abs() < 1e-3, "{}", done.position_in);
         assert!(done.velocity_in_s.abs() < 1e-5);
         assert_eq!(done.compensation.bias_g, bias_g);
-        // Afterwards at rest the position stays put.
+        // Afterwards at rest the position stays put, but for the Gauss–Markov share
+        // the model lets decay (ĝ·G·t³/(6τ) = 1.83e-7·386.4·27/360 = 5.3e-6 in over
+        // 3 s, the input's bias being in truth constant) and the velocity left at the
+        // ZUPT's end (< 1e-5 in/s, asserted above: < 3e-5 in over 3 s).
         let after = run(&mut e, rate, k, k + 300, 0.002);
-        assert!((after.position_in - done.position_in).abs() < 1e-5);
+        assert!(
+            (after.position_in - done.position_in).abs() < 3.6e-5,
+            "{} vs {}",
+            after.position_in,
+            done.position_in
+        );
     }
 
     #[test]
@@ -1576,6 +1740,7 @@ mod tests {
             id: 5,
             position_in: 0.02,
             sigma_in: 1e-4,
+            scale_gain: 0.0,
         });
         // R ≪ σ_p² (0.039 in from the bias prior after 1 s): p = z·σ_p²/(σ_p² + R) ≈ z,
         // σ² = R·σ_p²/(σ_p² + R) ≈ R.
@@ -1615,13 +1780,24 @@ mod tests {
         // replayed from the log (nothing added) gives, at every sample, the position
         // and σ the engine reported. The log starts from the filter as it was.
         use crate::estimate::smoother::{Extra, smooth_log};
+        // (And a converter recalibration: a bias step, 2.5 µG as the AD1170's.)
         let rate = 300.0;
-        let mut e = kalman_engine(rate);
+        let mut e = Engine::new(EngineConfig {
+            rate_hz: rate,
+            zupt_samples: 50,
+            estimator: Estimator::Kalman,
+            kalman: KalmanParams {
+                das_recalibration_ug: 2.5,
+                ..KalmanParams::default()
+            },
+            ..EngineConfig::default()
+        });
         let _ = run(&mut e, rate, 0, 50, 0.001);
         e.record_filter(true);
         let mut seen = Vec::new();
         let mut k = 50;
         let mut push = |x: Estimate| seen.push((x.sequence, x.position_in, x.position_sigma_in));
+        e.apply(EngineCommand::ConvertersRecalibrated);
         e.apply(EngineCommand::Zupt { id: 1, samples: 40 });
         for _ in 0..60 {
             push(e.step(&sample(k, rate, 0.001), 0));
@@ -1651,6 +1827,7 @@ mod tests {
             id: 3,
             position_in: 1.2,
             sigma_in: 1e-4,
+            scale_gain: 0.0,
         });
         k += 2; // a gap of two samples
         for _ in 0..30 {
@@ -1678,5 +1855,97 @@ mod tests {
         e.record_filter(false);
         let _ = e.step(&sample(k, 200.0, 0.0), 0);
         assert!(e.take_filter_log().is_empty());
+    }
+
+    fn zv_engine(rate: f64, auto_zupt: bool) -> Engine {
+        Engine::new(EngineConfig {
+            rate_hz: rate,
+            estimator: Estimator::Kalman,
+            zv_window_samples: Some(30),
+            auto_zupt,
+            ..EngineConfig::default()
+        })
+    }
+
+    #[test]
+    fn detected_rest_auto_zupt_holds_a_long_rest_where_free_integration_drifts() {
+        // 60 s at rest with a 20 µG residual the engine does not know (it reads rest
+        // to the detector: Σa²/σ² = 30·(20/75)² = 2.1 against χ²₃₀'s 0.999 quantile,
+        // 59.7; and to the rest latch: 7.7e-3 in/s² under its 0.145). Free, the
+        // filter's trapezoid of a constant a with its first sample held (v_k =
+        // a·dt·(k + 1)) gives p_k = (a/2)·dt²·(k + 1)² = 13.9 in at k = 17 999. With auto-ZUPT a zero-velocity fix every
+        // ⌈300/27⌉ = 12 samples: noise-free, v = 0 at every fix makes b̂ the input
+        // itself (to 1 %), and the velocity at a fix is at most what one fix interval
+        // of the unlearnt residual and the fix's σ allow, b·0.04 s + 2.2e-4 in/s =
+        // 5.3e-4 in/s, so 60 s drift at most 0.032 in.
+        let rate = 300.0;
+        let g = 20e-6;
+        let a = g * G_IN_S2;
+        let dt = 1.0 / rate;
+        let mut free = zv_engine(rate, false);
+        let last = run(&mut free, rate, 0, 18_000, g);
+        let want = a / 2.0 * dt * dt * 18_000f64.powi(2);
+        assert!(
+            (last.position_in / want - 1.0).abs() < 1e-9,
+            "{}",
+            last.position_in
+        );
+        assert!(last.zv_at_rest, "the detector reads the rest");
+        let mut held = zv_engine(rate, true);
+        let last = run(&mut held, rate, 0, 18_000, g);
+        assert!(last.position_in.abs() < 0.032, "{}", last.position_in);
+        let x = held.kalman().state();
+        let b_hat = x[kalman::B] + x[kalman::GM];
+        assert!((b_hat / a - 1.0).abs() < 0.01, "b̂ = {b_hat}, b = {a}");
+    }
+
+    #[test]
+    fn the_zv_detector_reads_the_move_and_auto_zupt_stays_out_of_the_coast() {
+        // Noise-free at 300 Hz: 1 s still, the standard move's shape (±96.5 in/s² for
+        // 31 samples, a 76-sample coast), 1 s still. W = 30. Expected by counting
+        // windows: the first 29 samples read moving (the window is not yet full); a
+        // sample with acceleration in its window reads moving (one sample adds
+        // (96.5/0.029)² ≈ 1.1e7 to the statistic); so the coast reads rest from its
+        // 30th sample after the first pulse, 47 samples (k = 60..106 of the move), and
+        // the rest after the move from its 30th sample (29 rest samples read moving).
+        let rate = 300.0;
+        let mut e = zv_engine(rate, true);
+        let still = 300u64;
+        let accel = |k: u64| -> f64 {
+            match k {
+                0..31 => 96.5,
+                31..107 => 0.0,
+                107..138 => -96.5,
+                _ => 0.0,
+            }
+        };
+        let (mut false_rest, mut missed, mut agree) = (0, 0, 0);
+        let (mut v, mut p, mut a_prev) = (0.0, 0.0, 0.0);
+        let mut last = Estimate::default();
+        for k in 0..(still + 138 + still) {
+            let a = if k >= still { accel(k - still) } else { 0.0 };
+            last = e.step(&sample(k, rate, a / G_IN_S2), 0);
+            // The truth: moving while the velocity is not zero (the trapezoid here).
+            let v1 = v + (a_prev + a) / 2.0 / rate;
+            p += (v + v1) / 2.0 / rate;
+            v = v1;
+            a_prev = a;
+            let moving = v.abs() > 1e-9 || a != 0.0;
+            match (last.zv_at_rest, moving) {
+                (true, true) => false_rest += 1,
+                (false, false) => missed += 1,
+                _ => agree += 1,
+            }
+        }
+        assert_eq!(false_rest, 47, "the coast after its window clears");
+        assert_eq!(missed, 29 + 29, "each rest's first window");
+        assert_eq!(agree, 2 * still + 138 - 47 - 58);
+        // The latch kept the fixes out of the coast: the distance is the trapezoid's.
+        assert!(p > 3.0);
+        assert!(
+            (last.position_in - p).abs() < 1e-6,
+            "{} vs {p}",
+            last.position_in
+        );
     }
 }

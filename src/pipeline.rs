@@ -82,12 +82,15 @@ pub struct Bridge {
     counters: Arc<Counters>,
     gaps: Arc<Mutex<VecDeque<GapRecord>>>,
     was_degraded: bool,
+    /// The zero-velocity detector's verdicts against the table's moving bit.
+    shared: Arc<SamplerShared>,
 }
 
 impl Bridge {
     /// One estimate to the subscribers; returns it as they got it.
     fn publish(&mut self, mut e: Estimate) -> Estimate {
         e.encoder_in = f64::from_bits(self.encoder_bits.load(Ordering::Relaxed));
+        self.shared.zv.record(e.zv_at_rest);
         if e.saturated {
             self.counters
                 .saturated_samples
@@ -216,6 +219,7 @@ impl Pipeline {
         let encoder_bits = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
         let counters = Arc::new(Counters::default());
         let gaps = Arc::new(Mutex::new(VecDeque::with_capacity(GAP_RECORDS_KEPT)));
+        let shared = Arc::new(SamplerShared::default());
         let bridge = Bridge {
             rx: est_rx,
             stream: stream.clone(),
@@ -225,8 +229,8 @@ impl Pipeline {
             counters: counters.clone(),
             gaps: gaps.clone(),
             was_degraded: false,
+            shared: shared.clone(),
         };
-        let shared = Arc::new(SamplerShared::default());
         let bridge_stop = Arc::new(AtomicBool::new(false));
         let mut parts = SamplerParts {
             das,
@@ -551,6 +555,7 @@ mod tests {
                 counters: Arc::default(),
                 gaps: Arc::default(),
                 was_degraded: false,
+                shared: Arc::default(),
             },
             tx,
             sub,

@@ -63,6 +63,9 @@ pub struct SamplerShared {
     /// waits is a second exposure to scheduling latency after the deadline sleep.
     pub read_histogram: [AtomicU64; HISTOGRAM_BUCKETS],
     pub max_read_ns: AtomicU64,
+    /// The zero-velocity detector against the table's moving bit (the monitor sets
+    /// the bit, the bridge counts; GetStatus reads).
+    pub zv: crate::estimate::zv::ZvAgreement,
 }
 
 impl SamplerShared {

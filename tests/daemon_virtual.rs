@@ -213,6 +213,7 @@ fn the_standard_move_ends_at_the_encoder_distance() {
         pos.set_position(pb::SetPositionRequest { position_in: e0 })
             .await
             .unwrap();
+        let before = system(&ch).await;
         let t0 = Instant::now();
         let after = TableServiceClient::new(ch.clone())
             .contour(pb::ContourRequest {
@@ -247,11 +248,22 @@ fn the_standard_move_ends_at_the_encoder_distance() {
         );
         assert_eq!(last.state, pb::MotionState::AtRest as i32);
         assert!((last.encoder_in.unwrap() - e1).abs() < 1e-3);
+        let now = system(&ch).await;
+        assert_eq!(now.lost_samples, 0, "virtual time loses nothing");
+        // The zero-velocity detector against the table's moving bit, over the move:
+        // every sample is counted once (the bit is known from the first poll on), and
+        // the standard move's 0.25 s coast at constant speed (75 samples, the
+        // detector's window 30 of them, the bit polled at 10 Hz) reads rest on the
+        // signal while the table moves: false rests, which is why auto-ZUPT also asks
+        // the rest latch.
+        let counted = |s: &pb::SystemStatus| s.zv_agree + s.zv_false_rest + s.zv_missed_rest;
         assert_eq!(
-            system(&ch).await.lost_samples,
-            0,
-            "virtual time loses nothing"
+            counted(&now) - counted(&before),
+            now.samples - before.samples,
+            "{now:?}"
         );
+        assert!(now.zv_false_rest > before.zv_false_rest, "{now:?}");
+        assert!(now.zv_agree - before.zv_agree > (now.samples - before.samples) / 2);
     });
 }
 

@@ -734,3 +734,110 @@ fn a_smoother_set_stores_the_smoothed_values_beside_the_causal_ones() {
     assert!(k["runs"][0]["smoothed_err_in"].is_null());
     assert!(k["summary"]["smoothed_mean_in"].is_null());
 }
+
+/// Honest σ (issue 11 item 2), where the criterion means what it says: 50
+/// independent power-ups (seeds 1..=50, each its own calibration and one run), so
+/// the 50 errors share nothing. With an honest σ each run is inside ±2σ with
+/// probability 0.954 (Gaussian), so the count of 50 is Binomial(50, 0.954): mean
+/// 47.7, σ 1.48, and 3σ puts the share in [0.86, 1.0]; and the mean of (err/σ)² is
+/// χ²₅₀/50 (mean 1, σ √(2/50) = 0.2), so 3σ puts the rms of err/σ in
+/// [√0.4, √1.6] = [0.63, 1.26] — an σ twice too wide (0.5) or too narrow (2) fails.
+/// Kalman in schemes 2 and 6, Formula in schemes 1, 2 and 6 (README, *Honest
+/// uncertainty*, for Kalman in scheme 1 and for one 50-run set, whose runs share the
+/// set's calibration).
+#[test]
+fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
+    use iar::engine::{EngineConfig, Estimator};
+    for (scheme, est) in [
+        (2, Estimator::Kalman),
+        (6, Estimator::Kalman),
+        (1, Estimator::Formula),
+        (2, Estimator::Formula),
+        (6, Estimator::Formula),
+    ] {
+        let mut runs = Vec::new();
+        for seed in 1..=50 {
+            let mut cfg = VirtualLabConfig {
+                seed,
+                ..VirtualLabConfig::default()
+            };
+            cfg.engine = EngineConfig {
+                estimator: est,
+                ..cfg.engine
+            };
+            let mut rig = VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200);
+            let plan = SetPlan {
+                scheme,
+                mode: Mode::Correct,
+                runs: 1,
+                trace: false,
+                calibration: None,
+            };
+            let (_, r) = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap();
+            runs.extend(r);
+        }
+        let inside = runs
+            .iter()
+            .filter(|r| r.err_in.abs() <= 2.0 * r.sigma_in)
+            .count();
+        let share = inside as f64 / 50.0;
+        let z_rms = (runs
+            .iter()
+            .map(|r| (r.err_in / r.sigma_in).powi(2))
+            .sum::<f64>()
+            / 50.0)
+            .sqrt();
+        assert!(
+            (0.86..=1.0).contains(&share) && (0.63..=1.26).contains(&z_rms),
+            "scheme {scheme} {est:?}: {share} within 2σ, rms err/σ {z_rms}"
+        );
+    }
+}
+
+/// The zero-velocity detector against the table's moving bit (issue 11 item 4), end
+/// to end: `iarctl experiment run --virtual --format json` gives each run its counts
+/// and the summary their sums. Expected, from the scheme's timing at 300.03 Hz: a
+/// scheme 2 run after the first is 8 s of settling (2400 samples), three ZUPTs of
+/// 200, three 3 s windows (900 each) and two 2 s waits (600 each): 6900 samples,
+/// each counted once; the first also holds the set-up calibration, 6 s + 200 + 4 s
+/// (3200). Each run has four moves (A5. back, three standard moves), and each move
+/// a coast at 10 in/s of 0.2545 s (2.545 in of 3.58 at 10 in/s after 0.1035 s of
+/// 0.25 G each way), 76 samples, which the energy test reads as rest once its 30-sample
+/// window has no acceleration left (less the 40 Hz filter's tail, ≤ 26 samples): at
+/// least 20 false rests per move. And after each stop the window still holds the
+/// deceleration for 29 samples: at least 29 missed rests per move.
+#[test]
+fn a_virtual_set_counts_the_zero_velocity_detector_against_the_moving_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = db_arg(dir.path());
+    let v = json_of(&[
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "2",
+        "--runs",
+        "3",
+        "--db",
+        &db,
+    ]);
+    let runs = v["runs"].as_array().unwrap();
+    let (mut sum_a, mut sum_f, mut sum_m) = (0, 0, 0);
+    for (i, r) in runs.iter().enumerate() {
+        let n = |k: &str| r["zv"][k].as_u64().unwrap();
+        let (a, f, m) = (n("agree"), n("false_rest"), n("missed_rest"));
+        let want = if i == 0 { 6900 + 3200 } else { 6900 };
+        assert_eq!(a + f + m, want, "run {}", i + 1);
+        assert!(f >= 4 * 20, "run {}: {f} false rests", i + 1);
+        assert!(m >= 4 * 29, "run {}: {m} missed rests", i + 1);
+        (sum_a, sum_f, sum_m) = (sum_a + a, sum_f + f, sum_m + m);
+    }
+    let s = &v["summary"]["zv"];
+    assert_eq!(s["agree"].as_u64(), Some(sum_a));
+    assert_eq!(s["false_rest"].as_u64(), Some(sum_f));
+    assert_eq!(s["missed_rest"].as_u64(), Some(sum_m));
+    // Stored: `experiment show` reads the same counts back.
+    let id = v["set"]["id"].as_i64().unwrap().to_string();
+    let shown = json_of(&["experiment", "show", &id, "--db", &db]);
+    assert_eq!(shown["summary"]["zv"], v["summary"]["zv"]);
+}

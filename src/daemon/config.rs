@@ -175,6 +175,12 @@ pub struct RawEngine {
     pub align_at_start: bool,
     /// `formula` (the report's compensation) or `kalman`.
     pub estimator: String,
+    /// Zero-velocity fixes during detected rest (Kalman only).
+    pub auto_zupt: bool,
+    /// The zero-velocity detector's window; absent: the rest window; 0: off.
+    pub zv_window_samples: Option<u32>,
+    /// Its false-rest probability per window at rest (the χ² threshold's tail).
+    pub zv_alpha: f64,
 }
 
 impl Default for RawEngine {
@@ -184,6 +190,9 @@ impl Default for RawEngine {
             zupt_samples: 200,
             align_at_start: true,
             estimator: "formula".into(),
+            auto_zupt: false,
+            zv_window_samples: None,
+            zv_alpha: crate::engine::ZV_ALPHA_DEFAULT,
         }
     }
 }
@@ -280,6 +289,11 @@ pub const POLL_HZ: (f64, f64) = (0.1, 100.0);
 pub const MOVE_TIMEOUT_S: (f64, f64) = (0.5, 3600.0);
 /// `engine.zupt_samples`: the same bound a ZUPT request has.
 pub const ZUPT_SAMPLES: (u32, u32) = (1, 1_000_000);
+/// `engine.zv_window_samples`: 0 (off) up to the rest window's own maximum.
+pub const ZV_WINDOW_SAMPLES: (u32, u32) = (0, crate::engine::REST_WINDOW_MAX_SAMPLES as u32);
+/// `engine.zv_alpha`: a detector that calls rest wrongly in more than one window in
+/// ten is not a detector.
+pub const ZV_ALPHA_MAX: f64 = 0.1;
 /// `rt.priority`: SCHED_FIFO's 1–99, 0 for none.
 pub const RT_PRIORITY: (i32, i32) = (0, 99);
 /// `stream.buffer_samples`.
@@ -338,6 +352,9 @@ pub struct Config {
     pub zupt_samples: u32,
     pub align_at_start: bool,
     pub estimator: Estimator,
+    pub auto_zupt: bool,
+    pub zv_window_samples: Option<u32>,
+    pub zv_alpha: f64,
     pub poll_hz: f64,
     pub table_setup: bool,
     pub move_timeout_s: f64,
@@ -494,6 +511,21 @@ impl RawConfig {
                 ),
             )
         })?;
+        if self.engine.auto_zupt && estimator != Estimator::Kalman {
+            return Err(err(
+                "engine.auto_zupt",
+                "true needs estimator = \"kalman\" (the formulas have no zero-velocity measurement)",
+            ));
+        }
+        if let Some(n) = self.engine.zv_window_samples {
+            int_in("engine.zv_window_samples", n, ZV_WINDOW_SAMPLES)?;
+        }
+        if !(self.engine.zv_alpha > 0.0 && self.engine.zv_alpha <= ZV_ALPHA_MAX) {
+            return Err(err(
+                "engine.zv_alpha",
+                format!("{}: must be in (0, {ZV_ALPHA_MAX}]", self.engine.zv_alpha),
+            ));
+        }
         int_in(
             "engine.zupt_samples",
             self.engine.zupt_samples,
@@ -625,6 +657,9 @@ impl RawConfig {
             method,
             zupt_samples: self.engine.zupt_samples,
             estimator,
+            auto_zupt: self.engine.auto_zupt,
+            zv_window_samples: self.engine.zv_window_samples,
+            zv_alpha: self.engine.zv_alpha,
             align_at_start: self.engine.align_at_start,
             poll_hz: self.table.poll_hz,
             table_setup: self.table.setup,

@@ -644,6 +644,19 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
             compensation: persisted.compensation,
             zupt_samples: cfg.zupt_samples,
             estimator: cfg.estimator,
+            auto_zupt: cfg.auto_zupt,
+            zv_window_samples: cfg.zv_window_samples,
+            zv_alpha: cfg.zv_alpha,
+            // The filter knows the converter: its white floor, offset walk and
+            // self-calibration steps at the rate and gain in use.
+            kalman: match crate::characterise::model::das_floor(
+                &info.profile,
+                actual,
+                cfg.gain_v_per_a * 1.25e-3,
+            ) {
+                Some(floor) => EngineConfig::default().kalman.with_das(&floor),
+                None => EngineConfig::default().kalman,
+            },
             ..EngineConfig::default()
         }
         .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)),

@@ -38,6 +38,10 @@ pub enum FilterOp {
         old: f64,
         new: f64,
     },
+    /// A step of this variance in the constant bias (the converters recalibrated).
+    BiasStep {
+        variance: f64,
+    },
     /// The end of one sample's step: the estimate reported for it.
     Sample {
         sequence: u64,
@@ -112,6 +116,43 @@ impl LoggedKalman {
         self.kf.update_position(position_in, Some(s))
     }
 
+    /// As [`Kalman::update_position_formula`] (the formulas' estimate, never
+    /// smoothed: logged as the position fix it is, for a log that is never replayed
+    /// — the smoother runs over the Kalman estimator only).
+    #[inline]
+    pub fn update_position_formula(
+        &mut self,
+        position_in: f64,
+        sigma_in: f64,
+        scale_gain: f64,
+        computed_in: f64,
+    ) -> f64 {
+        self.push(FilterOp::Position {
+            position_in,
+            sigma_in,
+        });
+        self.kf
+            .update_position_formula(position_in, sigma_in, scale_gain, computed_in)
+    }
+
+    /// As [`Kalman::forget`] (under Formula only, whose log is never smoothed: not
+    /// logged).
+    #[inline]
+    pub fn forget(&mut self, index: usize, variance: f64) {
+        self.kf.forget(index, variance);
+    }
+
+    /// As [`Kalman::update_zero_velocity_consider_scale`] (under Formula only, whose
+    /// log is never smoothed: not logged).
+    #[inline]
+    pub fn update_zero_velocity_consider_scale(&mut self) -> f64 {
+        self.kf.update_zero_velocity_consider_scale()
+    }
+
+    pub fn position_scale_cov_in(&self) -> f64 {
+        self.kf.position_scale_cov_in()
+    }
+
     #[inline]
     pub fn assign(&mut self, index: usize, value: f64) {
         self.push(FilterOp::Assign { index, value });
@@ -131,6 +172,12 @@ impl LoggedKalman {
     pub fn rebase_scale_factor(&mut self, old: f64, new: f64) {
         self.push(FilterOp::RebaseScale { old, new });
         self.kf.rebase_scale_factor(old, new);
+    }
+
+    #[inline]
+    pub fn add_bias_variance(&mut self, variance: f64) {
+        self.push(FilterOp::BiasStep { variance });
+        self.kf.add_bias_variance(variance);
     }
 
     /// As [`Kalman::take_bias`]; logged as the rebase it is.

@@ -563,6 +563,7 @@ impl pb::system_service_server::SystemService for Api {
         if !c.link_up() {
             faults.push("the table does not answer".into());
         }
+        let zv = sh.zv.snapshot();
         let records = c.fault_records();
         for r in records.iter().filter(|r| r.latched) {
             faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
@@ -613,6 +614,9 @@ impl pb::system_service_server::SystemService for Api {
                 .failure()
                 .map(|e| format!("{:?}: {}", e.kind, e.message))
                 .unwrap_or_default(),
+            zv_agree: zv.0,
+            zv_false_rest: zv.1,
+            zv_missed_rest: zv.2,
         }))
     }
 
