@@ -570,3 +570,70 @@ fn calibration_runs_the_listing_procedure_and_agrees_with_the_virtual_lab() {
         assert_eq!(got.scale_factor, r.scale_factor);
     });
 }
+
+#[test]
+fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position() {
+    // A standard move recorded in the virtual lab by iarctl (1 s at rest first).
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("move.csv");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args([
+            "record",
+            "--das",
+            "sim",
+            "--rate",
+            "300",
+            "--samples",
+            "6000",
+            "--move",
+        ])
+        .arg(STANDARD_MOVE)
+        .arg("--out")
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Offline: the same file through `process::run` and an engine at its rate.
+    let mut das = iar::das::replay::ReplayDas::open(&file, None, 1.25).unwrap();
+    let mut engine = iar::engine::Engine::new(iar::engine::EngineConfig {
+        rate_hz: das.rate_hz(),
+        ..Default::default()
+    });
+    let offline = iar::process::run(&mut das, &mut engine, |_, _| {});
+    let offline = offline.summary.last.unwrap();
+    assert_eq!(offline.sequence, 5999);
+    // Live: the daemon's pipeline with the recording as its DAS (no homing, no
+    // alignment: nothing but the recording reaches the engine).
+    let cfg = format!(
+        "[das]\nreplay = {:?}\n[engine]\nalign_at_start = false\n[table]\nsetup = false\n",
+        file
+    );
+    with_daemon(&cfg, |ch| async move {
+        // The recording's end stops the sampling loop, and says so.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let status = loop {
+            let s = system(&ch).await;
+            if !s.das_failure.is_empty() {
+                break s;
+            }
+            assert!(Instant::now() < deadline, "the replay did not end: {s:?}");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        assert!(
+            status.das_failure.contains("end of recording"),
+            "{status:?}"
+        );
+        assert_eq!((status.samples, status.lost_samples), (6000, 0));
+        let last = latest(&ch).await;
+        // The same samples through the same engine: the same position, bit for bit.
+        assert_eq!(last.sequence, offline.sequence);
+        assert_eq!(last.position_in, offline.position_in);
+        assert_eq!(last.velocity_in_s, offline.velocity_in_s);
+        // The move is in the recording: 3.579 in (less the drift of 20 s unaligned).
+        assert!(last.position_in.abs() > 1.0, "{}", last.position_in);
+    });
+}

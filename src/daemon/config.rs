@@ -152,6 +152,10 @@ pub struct RawDas {
     pub rate_hz: f64,
     pub filter_hz: f64,
     pub range_g: f64,
+    /// A recording (`iarctl record`) to replay through the pipeline instead of the
+    /// simulated DAS, at its own rate; the simulated table stays. Its end stops the
+    /// sampling loop (reported as the DAS's end, `das_failure`).
+    pub replay: Option<PathBuf>,
 }
 
 impl Default for RawDas {
@@ -161,6 +165,7 @@ impl Default for RawDas {
             rate_hz: 300.0,
             filter_hz: 40.0,
             range_g: 1.0,
+            replay: None,
         }
     }
 }
@@ -346,6 +351,8 @@ pub struct Config {
     pub hardware: Option<RawHardware>,
     pub das: DasProfile,
     pub rate_hz: f64,
+    /// `das.replay`, checked to open as a recording.
+    pub replay: Option<PathBuf>,
     pub filter_hz: f64,
     pub gain_v_per_a: f64,
     pub method: Method,
@@ -463,6 +470,16 @@ impl RawConfig {
                     "\"modern\" exists only in the simulated lab; with [hardware] the DAS is the AD1170 card (profile = \"ad1170\")",
                 ));
             }
+        }
+        if let Some(path) = &self.das.replay {
+            if self.hardware.is_some() {
+                return Err(err(
+                    "das.replay",
+                    "a recording is replayed in the simulated lab; remove [hardware]",
+                ));
+            }
+            crate::das::replay::ReplayDas::open(path, Some(self.das.rate_hz), 1.25)
+                .map_err(|e| err("das.replay", e.message))?;
         }
         let d = &self.das;
         // The profile's own limits, before anything starts.
@@ -648,6 +665,7 @@ impl RawConfig {
             hardware: self.hardware,
             das: d.profile,
             rate_hz: d.rate_hz,
+            replay: d.replay.clone(),
             filter_hz: if d.profile == DasProfile::Modern {
                 2000.0
             } else {
@@ -767,6 +785,12 @@ mod tests {
             ("[das]\nrate_hz = 600", "das.rate_hz"),
             ("[das]\nrate_hz = nan", "das.rate_hz"),
             ("[engine]\nzupt_samples = 0", "engine.zupt_samples"),
+            ("[engine]\nauto_zupt = true", "engine.auto_zupt"),
+            ("[engine]\nzv_alpha = 0.5", "engine.zv_alpha"),
+            ("[engine]\nzv_alpha = 0", "engine.zv_alpha"),
+            ("[engine]\nzv_window_samples = 513", "engine.zv_window_samples"),
+            ("[das]\nreplay = \"/nonexistent/run.csv\"", "das.replay"),
+            ("[lab]\nclock = \"virtual\"\nfault_injection = true", "lab.clock"),
             ("[engine]\nzupt_samples = 1000001", "engine.zupt_samples"),
             ("[rt]\npriority = 100", "rt.priority"),
             ("[rt]\npriority = -1", "rt.priority"),

@@ -618,6 +618,17 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     if cfg.table_setup {
         table.send(DriverConfig::default().setup).await?;
     }
+    // A recording instead of the simulated DAS: the same pipeline at its own rate.
+    if let Some(path) = &cfg.replay {
+        let r = crate::das::replay::ReplayDas::open(
+            path,
+            Some(cfg.rate_hz),
+            cfg.gain_v_per_a * 1.25e-3,
+        )
+        .map_err(|e| anyhow::anyhow!("das.replay: {}", e.message))?;
+        persisted.rate_hz = r.rate_hz();
+        das = Box::new(r);
+    }
 
     // The DAS at the persisted rate (configure waits out the converters' own timing;
     // the virtual lab's takes no time).
