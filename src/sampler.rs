@@ -256,9 +256,12 @@ impl Sampler {
 
 /// Samples lost to a wake-up `late_s` after its deadline (woken `offset_s` after
 /// each sample is due). A DAS holding one result per converter (`buffered` = 2, the
-/// AD1170 pair, read window `window_s`) loses a result once its window has passed,
-/// and then offers the one two samples later; a DAS with a FIFO of `buffered`
-/// samples loses what overflowed it.
+/// AD1170 pair, read window `window_s`): sample k's result stays until its
+/// converter's next trigger, `window_s` after it is due; the other converter's
+/// k+1 stays one period longer, and so on. Woken `over` past k's window, the reader
+/// has lost k and the ⌊over/period⌋ after it, and reads the next one still held
+/// (`Das::skip` keeps the A/B order). A DAS with a FIFO of `buffered` samples loses
+/// what overflowed it.
 pub fn lost_after_late(
     late_s: f64,
     offset_s: f64,
@@ -269,7 +272,7 @@ pub fn lost_after_late(
     if buffered == 2 {
         let over = late_s + offset_s - window_s;
         if over > 0.0 {
-            2 * (over / (2.0 * period_s)).ceil() as u64
+            (over / period_s).floor() as u64 + 1
         } else {
             0
         }
@@ -374,13 +377,14 @@ mod tests {
     }
 
     #[test]
-    fn the_pair_loses_results_in_pairs_once_a_window_has_passed() {
-        // Just past the window: this converter's result is gone and the reader
-        // resumes at its next one, two samples on — samples k and k+1.
-        assert_eq!(lost_after_late(W - O + 1e-6, O, W, P, 2), 2);
-        // Past the window by more than two periods: the next one is gone too.
-        assert_eq!(lost_after_late(W - O + 2.0 * P + 1e-6, O, W, P, 2), 4);
-        assert_eq!(lost_after_late(W - O + 2.0 * P - 1e-6, O, W, P, 2), 2);
+    fn the_pair_loses_one_result_per_period_past_the_window() {
+        // Just past sample k's window: k is gone (its converter was triggered
+        // again), k+1 on the other converter is held one period longer.
+        assert_eq!(lost_after_late(W - O + 1e-6, O, W, P, 2), 1);
+        assert_eq!(lost_after_late(W - O + P - 1e-6, O, W, P, 2), 1);
+        // A period past it, k+1 is gone too; two periods, k+2.
+        assert_eq!(lost_after_late(W - O + P + 1e-6, O, W, P, 2), 2);
+        assert_eq!(lost_after_late(W - O + 2.0 * P + 1e-6, O, W, P, 2), 3);
     }
 
     #[test]

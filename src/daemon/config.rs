@@ -788,9 +788,15 @@ mod tests {
             ("[engine]\nauto_zupt = true", "engine.auto_zupt"),
             ("[engine]\nzv_alpha = 0.5", "engine.zv_alpha"),
             ("[engine]\nzv_alpha = 0", "engine.zv_alpha"),
-            ("[engine]\nzv_window_samples = 513", "engine.zv_window_samples"),
+            (
+                "[engine]\nzv_window_samples = 513",
+                "engine.zv_window_samples",
+            ),
             ("[das]\nreplay = \"/nonexistent/run.csv\"", "das.replay"),
-            ("[lab]\nclock = \"virtual\"\nfault_injection = true", "lab.clock"),
+            (
+                "[lab]\nclock = \"virtual\"\nfault_injection = true",
+                "lab.clock",
+            ),
             ("[engine]\nzupt_samples = 1000001", "engine.zupt_samples"),
             ("[rt]\npriority = 100", "rt.priority"),
             ("[rt]\npriority = -1", "rt.priority"),

@@ -149,13 +149,20 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
     let pipeline = runtime
         .block_on(async { Pipeline::start(d, engine, Clock::RealTime(rt.clone()), 1024) })
         .map_err(other)?;
+    // The baseline runs beside the sampler, over the same seconds: the machine's
+    // hiccups (a hypervisor's steal, another tenant) hit both, not one of them.
+    let baseline = {
+        let rt = rt.clone();
+        let period = Duration::from_secs_f64(1.0 / actual);
+        std::thread::spawn(move || cyclictest(period, seconds, &rt))
+    };
     std::thread::sleep(Duration::from_secs_f64(seconds + 2.0));
     if let Some(e) = runtime.block_on(pipeline.stop()) {
         return Err(other(e.message));
     }
     let shared = pipeline.shared.clone();
     let n = shared.samples.load(Ordering::Relaxed);
-    let base = cyclictest(Duration::from_secs_f64(1.0 / actual), seconds, &rt);
+    let base = baseline.join().unwrap_or_default();
     // A wake-up later than the AD1170 pair's read window (the conversion result is
     // overwritten ≈1 ms after DATA RDY) loses a sample whatever the software does.
     // Woken L late, the loop misses ⌊(L − window)/period⌋ + 1 samples.
@@ -196,7 +203,7 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
         "  simulated table trajectory not yet published when read: {} times",
         lab.underruns.load(Ordering::Relaxed)
     );
-    println!("cyclictest-style baseline, same period and priority, same run:");
+    println!("cyclictest-style baseline, same period and priority, running beside it:");
     println!(
         "  wake-up lateness p50 {b50:.0} µs, p99 {b99:.0} µs, p99.9 {b999:.0} µs, max {bmax:.0} µs; later than 1 ms: {past_window} (at this period a reader woken that late loses {unavoidable} samples: the AD1170's floor)"
     );
