@@ -3,7 +3,7 @@
 //! card or the modern profile — whose accelerometer reads the table's true motion.
 //!
 //! Clocks: the table's servo and the DAS share one epoch. The table's serving loop
-//! publishes every interrupt's acceleration ≈127 ms ahead of the servo on a
+//! publishes every interrupt's acceleration ≈255 ms ahead of the servo on a
 //! `TrajectoryBoard` (seqlock slots; exact, since the controller's future is fixed by
 //! its state until it receives bytes, and it is re-predicted when it does); the DAS
 //! runs `delay` (5 ms) behind the wall clock, so the sampling thread's read finds the
@@ -27,7 +27,7 @@ pub mod faults;
 pub mod virtual_lab;
 
 /// The table's acceleration as the accelerometer feels it, from the published
-/// trajectory (`TrajectoryBoard`: the serving loop publishes each interrupt ≈127 ms
+/// trajectory (`TrajectoryBoard`: the serving loop publishes each interrupt ≈255 ms
 /// ahead of the servo, exactly, so the read finds it without waiting unless the
 /// serving thread was starved for longer than that plus the DAS's delay). An instant
 /// not yet published is waited for (bounded) and counted.

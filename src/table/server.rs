@@ -76,11 +76,12 @@ pub struct TrajectoryPoint {
     pub velocity_in_s: f64,
 }
 
-/// Interrupts the serving loop publishes ahead of the servo (≈127 ms): the simulated
+/// Interrupts the serving loop publishes ahead of the servo (≈255 ms; 127 ms was
+/// shorter than the 136 ms stalls this VM showed in a 10-minute run): the simulated
 /// accelerometer, reading the table from the real-time sampling thread, finds its
 /// instant already published unless the serving thread has been starved for longer
 /// than this plus the DAS's delay.
-pub const PREDICT_AHEAD_INTERRUPTS: u64 = 256;
+pub const PREDICT_AHEAD_INTERRUPTS: u64 = 512;
 
 /// Slots on the board: ≈1.02 s of interrupts.
 pub const BOARD_SLOTS: usize = 2048;
