@@ -2,6 +2,8 @@
 //! pseudo-terminal, driven through its gRPC API with generated clients; and the
 //! `iard` binary for signals and configuration errors.
 
+mod common;
+use common::{STANDARD_MOVE, reach_in, record, system, table_still};
 use iar::daemon::config::RawConfig;
 use iar::grpc::pb;
 use pb::calibration_service_client::CalibrationServiceClient;
@@ -128,8 +130,6 @@ async fn channel(d: &Daemon) -> Channel {
         .unwrap()
 }
 
-const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
-
 #[test]
 fn the_standard_move_streamed_ends_at_the_encoder_distance() {
     let _t = table_lock();
@@ -246,20 +246,8 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
         let estimate = last.position_in - e0;
         // The encoder: 208·719·0x1881D/65536 counts = 3.5792 in, less the floor.
         assert!((encoder - 3.579182).abs() < 2e-4, "encoder moved {encoder}");
-        // Tolerance from the configured sensor errors over the window since the ZUPT:
-        // - residual bias after averaging 200 samples: the 40 Hz-filtered noise (75 µG rms,
-        //   ≈ 2·41 Hz·T independent values in T = 200/rate s), 5σ;
-        // - the Gauss–Markov drift over the window (20 µG, τ 60 s): 20·√(2·T/60), 5σ;
-        // position error = ½·b·386.4 in/s²·T²;
-        // - the scale factor's power-up draw (500 ppm, 5σ) times the distance;
-        // - the AD1170 codes (2.4 µV = 0.5 µG) and the trapezoid's error (< 1e-5 in at
-        //   300 Hz, §5.1 study) are far smaller; 0.002 in is allowed for them.
-        let zupt_t = 200.0 / rate;
-        let b_noise = 5.0 * 75e-6 / (2.0 * 41.0 * zupt_t).sqrt();
-        let b_drift = 5.0 * 20e-6 * (2.0 * window_s / 60.0).sqrt();
-        let tol = 0.5 * (b_noise + b_drift) * 386.4 * window_s * window_s
-            + 5.0 * 500e-6 * encoder
-            + 0.002;
+        // Derived from the configured sensor errors (tests/common: standard_move_tolerance_in).
+        let tol = common::standard_move_tolerance_in(window_s, 200.0, rate, encoder);
         let lost_now = sys.get_status(pb::GetStatusRequest {}).await.unwrap().into_inner().lost_samples - lost_before;
         if lost_now > 0 && attempt < 4 {
             eprintln!("attempt {attempt}: {lost_now} samples lost during the move; again");
@@ -1833,43 +1821,6 @@ fn health_serving_means_working_and_follows_the_sampling_loop() {
 }
 
 // ---- Safety (issue 10): ownership, leases, soft limits, latched faults, injection ----
-
-async fn table_still(ch: &Channel) -> pb::TableStatus {
-    let mut t = TableServiceClient::new(ch.clone());
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        if let Ok(s) = t.get_table_status(pb::GetTableStatusRequest {}).await {
-            let s = s.into_inner();
-            if !s.moving {
-                return s;
-            }
-        }
-        assert!(Instant::now() < deadline, "the table did not stop");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
-
-async fn system(ch: &Channel) -> pb::SystemStatus {
-    SystemServiceClient::new(ch.clone())
-        .get_status(pb::GetStatusRequest {})
-        .await
-        .unwrap()
-        .into_inner()
-}
-
-fn record<'a>(s: &'a pb::SystemStatus, kind: &str) -> Option<&'a pb::FaultRecord> {
-    s.fault_records.iter().find(|r| r.kind == kind)
-}
-
-/// The farthest a 0 → 11 in move started at rest can get if it is stopped `t_s` after
-/// it began: accelerate at MA7 (386.4/512·2⁷ = 96.6 in/s²) to 10 in/s (0.1035 s,
-/// 0.518 in), cruise, then the abort's deceleration at the same rate (0.518 in).
-fn reach_in(t_s: f64) -> f64 {
-    let (a, v) = (96.6, 10.0);
-    let t_acc = v / a;
-    let cruise = (t_s - t_acc).max(0.0) * v;
-    v * v / (2.0 * a) + cruise + v * v / (2.0 * a)
-}
 
 async fn inject(ch: &Channel, kind: &str, duration_s: f64, bytes: &[u8]) {
     pb::lab_service_client::LabServiceClient::new(ch.clone())

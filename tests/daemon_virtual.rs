@@ -7,6 +7,8 @@
 //! bounds below are the physics' alone. The real-time end-to-end tests (pty, the
 //! real-time thread, faults, the iard binary) are in `tests/daemon.rs`.
 
+mod common;
+use common::{STANDARD_MOVE, reach_in, record, system, table_still};
 use iar::daemon::config::RawConfig;
 use iar::grpc::pb;
 use pb::calibration_service_client::CalibrationServiceClient;
@@ -18,8 +20,6 @@ use std::time::Duration;
 use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 use tonic::transport::Channel;
-
-const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
 
 /// Runs `test` against a fresh virtual-time daemon with `extra_toml`, then stops the
 /// daemon and checks that it ended cleanly. Returns the wall time it took.
@@ -78,45 +78,6 @@ where
     });
     drop(state);
     wall.elapsed()
-}
-
-async fn table_still(ch: &Channel) -> pb::TableStatus {
-    let mut t = TableServiceClient::new(ch.clone());
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let s = t
-            .get_table_status(pb::GetTableStatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
-        if !s.moving {
-            return s;
-        }
-        assert!(Instant::now() < deadline, "the table did not stop");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
-
-async fn system(ch: &Channel) -> pb::SystemStatus {
-    SystemServiceClient::new(ch.clone())
-        .get_status(pb::GetStatusRequest {})
-        .await
-        .unwrap()
-        .into_inner()
-}
-
-fn record<'a>(s: &'a pb::SystemStatus, kind: &str) -> Option<&'a pb::FaultRecord> {
-    s.fault_records.iter().find(|r| r.kind == kind)
-}
-
-/// The farthest a 0 → 11 in move started at rest can get if it is stopped `t_s` after
-/// it began: accelerate at MA7 (386.4/512·2⁷ = 96.6 in/s²) to 10 in/s (0.1035 s,
-/// 0.518 in), cruise, then the abort's deceleration at the same rate (0.518 in).
-fn reach_in(t_s: f64) -> f64 {
-    let (a, v) = (96.6, 10.0);
-    let t_acc = v / a;
-    let cruise = (t_s - t_acc).max(0.0) * v;
-    v * v / (2.0 * a) + cruise + v * v / (2.0 * a)
 }
 
 async fn move_to(ch: &Channel, position_in: f64) {
@@ -231,17 +192,8 @@ fn the_standard_move_ends_at_the_encoder_distance() {
         let (encoder, estimate) = (e1 - e0, last.position_in - e0);
         // 208·719·0x1881D/65536 counts = 3.5792 in.
         assert!((encoder - 3.579182).abs() < 2e-4, "encoder moved {encoder}");
-        // Tolerance from the configured sensor errors (as in tests/daemon.rs):
-        // residual bias after 200 samples of 40 Hz-filtered 75 µG noise (5σ), the
-        // Gauss–Markov drift (20 µG, τ 60 s, 5σ) over the window, ½·b·g·T²; the
-        // scale factor's 500 ppm draw (5σ) times the distance; 0.002 in for codes and
-        // the trapezoid.
-        let zupt_t: f64 = 200.0 / 300.0;
-        let b_noise = 5.0 * 75e-6 / (2.0 * 41.0 * zupt_t).sqrt();
-        let b_drift = 5.0 * 20e-6 * (2.0 * window_s / 60.0).sqrt();
-        let tol = 0.5 * (b_noise + b_drift) * 386.4 * window_s * window_s
-            + 5.0 * 500e-6 * encoder
-            + 0.002;
+        // Derived from the configured sensor errors (tests/common: standard_move_tolerance_in).
+        let tol = common::standard_move_tolerance_in(window_s, 200.0, 300.0, encoder);
         assert!(
             (estimate - encoder).abs() < tol,
             "estimate {estimate:.5} vs encoder {encoder:.5} (tolerance {tol:.5})"

@@ -1,0 +1,71 @@
+//! Helpers the daemon's test binaries share (`tests/daemon.rs`, real time, and
+//! `tests/daemon_virtual.rs`, virtual time): `tokio::time` works under either clock.
+#![allow(dead_code)]
+
+use iar::grpc::pb;
+use pb::system_service_client::SystemServiceClient;
+use pb::table_service_client::TableServiceClient;
+use std::time::Duration;
+use tokio::time::Instant;
+use tonic::transport::Channel;
+
+pub const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
+
+/// Polls until the table reports it is not moving (20 s of the runtime's clock).
+pub async fn table_still(ch: &Channel) -> pb::TableStatus {
+    let mut t = TableServiceClient::new(ch.clone());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Ok(s) = t.get_table_status(pb::GetTableStatusRequest {}).await {
+            let s = s.into_inner();
+            if !s.moving {
+                return s;
+            }
+        }
+        assert!(Instant::now() < deadline, "the table did not stop");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+pub async fn system(ch: &Channel) -> pb::SystemStatus {
+    SystemServiceClient::new(ch.clone())
+        .get_status(pb::GetStatusRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+pub fn record<'a>(s: &'a pb::SystemStatus, kind: &str) -> Option<&'a pb::FaultRecord> {
+    s.fault_records.iter().find(|r| r.kind == kind)
+}
+
+/// The farthest a 0 → 11 in move started at rest can get if it is stopped `t_s` after
+/// it began: accelerate at MA7 (386.4/512·2⁷ = 96.6 in/s²) to 10 in/s (0.1035 s,
+/// 0.518 in), cruise, then the abort's deceleration at the same rate (0.518 in).
+pub fn reach_in(t_s: f64) -> f64 {
+    let (a, v) = (96.6, 10.0);
+    let t_acc = v / a;
+    let cruise = (t_s - t_acc).max(0.0) * v;
+    v * v / (2.0 * a) + cruise + v * v / (2.0 * a)
+}
+
+/// How far a ZUPT-then-move estimate may be from the encoder, from the configured
+/// sensor errors over `window_s` since a ZUPT of `zupt_samples` at `rate_hz`:
+/// - residual bias after the ZUPT's average: the 40 Hz-filtered noise (75 µG rms,
+///   ≈ 2·41 Hz·T independent values in T = zupt_samples/rate s), 5σ;
+/// - the Gauss–Markov drift over the window (20 µG, τ 60 s): 20·√(2·T/60), 5σ;
+///   position error = ½·b·386.4 in/s²·T²;
+/// - the scale factor's power-up draw (500 ppm, 5σ) times the distance;
+/// - the AD1170 codes (2.4 µV = 0.5 µG) and the trapezoid's error (< 1e-5 in at
+///   300 Hz, §5.1 study) are far smaller; 0.002 in is allowed for them.
+pub fn standard_move_tolerance_in(
+    window_s: f64,
+    zupt_samples: f64,
+    rate_hz: f64,
+    distance_in: f64,
+) -> f64 {
+    let zupt_t = zupt_samples / rate_hz;
+    let b_noise = 5.0 * 75e-6 / (2.0 * 41.0 * zupt_t).sqrt();
+    let b_drift = 5.0 * 20e-6 * (2.0 * window_s / 60.0).sqrt();
+    0.5 * (b_noise + b_drift) * 386.4 * window_s * window_s + 5.0 * 500e-6 * distance_in + 0.002
+}
