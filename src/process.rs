@@ -41,7 +41,7 @@ pub struct Summary {
 
 /// How a run ended: its summary and the DAS's error that ended it. For a recording
 /// read to its end line the error's kind is
-/// [`Disconnected`](crate::das::DasErrorKind::Disconnected); anything else (a corrupt
+/// [`EndOfRecording`](crate::das::DasErrorKind::EndOfRecording); anything else (a corrupt
 /// or truncated file) comes after every good sample before it was processed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Run {
@@ -140,7 +140,7 @@ mod tests {
             let (index, accel_g) = self
                 .samples
                 .next()
-                .ok_or_else(|| DasError::new(DasErrorKind::Disconnected, "end"))?;
+                .ok_or_else(|| DasError::new(DasErrorKind::EndOfRecording, "end"))?;
             Ok(Sample {
                 index,
                 time_s: (index + 1) as f64 / self.rate,
@@ -188,7 +188,7 @@ mod tests {
         let want_v = a * t * (nf - 0.5);
         let last = r.summary.last.unwrap();
         assert_eq!((r.summary.samples, seen, r.summary.gaps), (n, n, 0));
-        assert_eq!(r.end.kind, DasErrorKind::Disconnected);
+        assert_eq!(r.end.kind, DasErrorKind::EndOfRecording);
         assert!(
             (last.position_in - want_p).abs() < 1e-12,
             "{}",

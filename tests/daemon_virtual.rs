@@ -90,6 +90,29 @@ async fn move_to(ch: &Channel, position_in: f64) {
         .unwrap();
 }
 
+/// What `grpc.health.v1` says for `service` once its 50 ms poll has seen the change.
+async fn health(ch: &Channel, service: &str) -> i32 {
+    tokio::time::sleep(Duration::from_millis(120)).await;
+    tonic_health::pb::health_client::HealthClient::new(ch.clone())
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: service.into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .status
+}
+
+const SERVING: i32 = tonic_health::pb::health_check_response::ServingStatus::Serving as i32;
+const NOT_SERVING: i32 = tonic_health::pb::health_check_response::ServingStatus::NotServing as i32;
+/// The services whose RPCs move the table, and those that only read the position.
+const MOTION_SERVICES: [&str; 3] = [
+    "iar.v1.TableService",
+    "iar.v1.CalibrationService",
+    "iar.v1.ExperimentService",
+];
+const POSITION_SERVICES: [&str; 3] = ["", "iar.v1.PositionService", "iar.v1.SystemService"];
+
 async fn latest(ch: &Channel) -> pb::PositionSample {
     PositionServiceClient::new(ch.clone())
         .get_position(pb::GetPositionRequest {})
@@ -458,12 +481,28 @@ fn soft_limits_and_the_emergency_stop() {
                 .unwrap()
                 .latched
         );
+        // Health tells a client the same before it tries: the services that move the
+        // table are NOT_SERVING while the fault is latched, the position still serves,
+        // and GetStatus says why.
+        for name in MOTION_SERVICES {
+            assert_eq!(health(&ch, name).await, NOT_SERVING, "{name}");
+        }
+        for name in POSITION_SERVICES {
+            assert_eq!(health(&ch, name).await, SERVING, "{name:?}");
+        }
+        let st = system(&ch).await;
+        assert!(st.not_serving.is_empty(), "{st:?}");
+        assert!(st.motion_not_serving.contains("emergency-stop"), "{st:?}");
         let c = sys
             .clear_faults(pb::ClearFaultsRequest {})
             .await
             .unwrap()
             .into_inner();
         assert_eq!(c.cleared, 1);
+        for name in MOTION_SERVICES {
+            assert_eq!(health(&ch, name).await, SERVING, "{name}");
+        }
+        assert!(system(&ch).await.motion_not_serving.is_empty());
         move_to(&ch, 1.0).await;
         let r = record(&system(&ch).await, "emergency-stop")
             .cloned()
@@ -565,20 +604,29 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
         file
     );
     with_daemon(&cfg, |ch| async move {
-        // The recording's end stops the sampling loop, and says so.
+        // The recording's end stops the sampling loop, and says so: not as a DAS
+        // failure (nothing failed, nothing latches), but health is NOT_SERVING, as no
+        // sample comes any more.
         let deadline = Instant::now() + Duration::from_secs(60);
         let status = loop {
             let s = system(&ch).await;
-            if !s.das_failure.is_empty() {
+            if s.recording_ended {
                 break s;
             }
             assert!(Instant::now() < deadline, "the replay did not end: {s:?}");
             tokio::time::sleep(Duration::from_millis(200)).await;
         };
+        assert!(status.das_failure.is_empty(), "{status:?}");
         assert!(
-            status.das_failure.contains("end of recording"),
+            status.not_serving.contains("end of recording"),
             "{status:?}"
         );
+        let r = record(&system(&ch).await, "recording-ended").cloned();
+        assert!(r.as_ref().is_some_and(|r| !r.latched), "{r:?}");
+        assert!(record(&system(&ch).await, "das-failure").is_none());
+        for name in POSITION_SERVICES.iter().chain(&MOTION_SERVICES) {
+            assert_eq!(health(&ch, name).await, NOT_SERVING, "{name:?}");
+        }
         assert_eq!((status.samples, status.lost_samples), (6000, 0));
         let last = latest(&ch).await;
         // The same samples through the same engine: the same position, bit for bit.

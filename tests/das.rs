@@ -437,7 +437,7 @@ fn record_then_replay_is_bit_exact_in_both_formats() {
     assert!((r.rate_hz() - 2.0e6 / 8000.0).abs() < 1e-9);
     assert_eq!(r.meta()["das"], "ad1170");
     let (back, end) = replay_all(&mut r);
-    assert_eq!(end.kind, DasErrorKind::Disconnected);
+    assert_eq!(end.kind, DasErrorKind::EndOfRecording);
     assert_eq!(back.len(), 500);
     for (a, b) in orig.iter().zip(&back) {
         assert_eq!(
@@ -451,7 +451,7 @@ fn record_then_replay_is_bit_exact_in_both_formats() {
         "a legacy file needs its rate"
     );
     let (back, end) = replay_all(&mut ReplayDas::open(&legacy, Some(250.0), 5.0).unwrap());
-    assert_eq!(end.kind, DasErrorKind::Disconnected);
+    assert_eq!(end.kind, DasErrorKind::EndOfRecording);
     assert!(
         orig.iter()
             .zip(&back)

@@ -765,7 +765,7 @@ fn a_recording_replayed_gives_the_estimates_its_source_gave_the_engine() {
     let mut engine = Engine::new(cfg);
     let mut again = Vec::new();
     let run = iar::process::run(&mut replay, &mut engine, |_, e| again.push(*e));
-    assert_eq!(run.end.kind, iar::das::DasErrorKind::Disconnected);
+    assert_eq!(run.end.kind, iar::das::DasErrorKind::EndOfRecording);
     assert_eq!(run.summary.samples, 4000);
     assert_eq!(live.len(), again.len());
     for (a, b) in live.iter().zip(&again) {

@@ -55,7 +55,7 @@ pub fn recording(path: &Path, legacy_rate_hz: Option<f64>) -> Result<Series, Str
                 saturated += s.saturated as u64;
                 y.push(s.accel_g);
             }
-            Err(e) if e.kind() == DasErrorKind::Disconnected => break,
+            Err(e) if e.kind() == DasErrorKind::EndOfRecording => break,
             Err(e) => return Err(e.to_string()),
         }
     }

@@ -139,6 +139,15 @@ pub struct CalibrationStep {
     pub result: Option<PersistedState>,
 }
 
+/// Health in two parts. `position`: the position services work (sampling, the table
+/// answering). `motion`: the services that move the table work too (no latched
+/// fault). Each is the reason when it does not.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Health {
+    pub position: Result<(), String>,
+    pub motion: Result<(), String>,
+}
+
 pub struct Core {
     pub cfg: Config,
     table: AsyncTable,
@@ -229,7 +238,36 @@ impl Core {
 
     /// Whether health may say SERVING: sampling and the table answering.
     pub fn serving(&self) -> bool {
-        self.shared.running.load(Ordering::Relaxed) && self.link_up.load(Ordering::Relaxed)
+        self.health().position.is_ok()
+    }
+
+    /// What health says, and why not: the one answer behind both `grpc.health.v1` and
+    /// GetStatus, so they never disagree.
+    pub fn health(&self) -> Health {
+        let position = if !self.shared.running.load(Ordering::Relaxed) {
+            Err(match self.pipeline.failure() {
+                Some(e) if e.kind == crate::das::DasErrorKind::EndOfRecording => {
+                    format!("the recording was replayed to its end ({})", e.message)
+                }
+                Some(e) => format!(
+                    "the sampling loop stopped: the DAS failed ({:?}): {}",
+                    e.kind, e.message
+                ),
+                None => {
+                    "the sampling loop is stopped (a rate change or an ADC calibration)".to_string()
+                }
+            })
+        } else if !self.link_up.load(Ordering::Relaxed) {
+            Err("the table does not answer: samples carry no encoder".to_string())
+        } else {
+            Ok(())
+        };
+        let motion = match (&position, lock(&self.faults).check_motion()) {
+            (Err(why), _) => Err(why.clone()),
+            (Ok(()), Err(e)) => Err(e.to_string()),
+            (Ok(()), Ok(())) => Ok(()),
+        };
+        Health { position, motion }
     }
 
     pub fn link_up(&self) -> bool {

@@ -108,19 +108,29 @@ impl Core {
             if failed && !das_failed {
                 // Collect the loop (its thread joined off the async workers) and name
                 // the error that stopped it.
-                let why = match self
+                match self
                     .pipeline
                     .reap()
                     .await
                     .or_else(|| self.pipeline.failure())
                 {
-                    Some(e) => format!(
-                        "the DAS failed ({:?}): {}; the sampling loop stopped",
-                        e.kind, e.message
+                    // A replay's end is not a failure: recorded, and nothing stopped.
+                    Some(e) if e.kind == crate::das::DasErrorKind::EndOfRecording => self.raise(
+                        FaultKind::RecordingEnded,
+                        format!("{}; the sampling loop stopped", e.message),
                     ),
-                    None => "the DAS failed: the sampling loop stopped".to_string(),
-                };
-                self.abort_detached(FaultKind::DasFailure, &why);
+                    Some(e) => self.abort_detached(
+                        FaultKind::DasFailure,
+                        &format!(
+                            "the DAS failed ({:?}): {}; the sampling loop stopped",
+                            e.kind, e.message
+                        ),
+                    ),
+                    None => self.abort_detached(
+                        FaultKind::DasFailure,
+                        "the DAS failed: the sampling loop stopped",
+                    ),
+                }
             }
             das_failed = failed;
             let s = self

@@ -35,6 +35,8 @@ pub enum FaultKind {
     Watchdog,
     /// SystemService/EmergencyStop.
     EmergencyStop,
+    /// A replayed recording was read to its end: the sampling loop stopped there.
+    RecordingEnded,
     /// A motion's owner went away (call cancelled, deadline, lease expired): the
     /// table was stopped.
     OwnerLost,
@@ -53,6 +55,7 @@ impl FaultKind {
             FaultKind::Watchdog => "watchdog",
             FaultKind::EmergencyStop => "emergency-stop",
             FaultKind::OwnerLost => "owner-lost",
+            FaultKind::RecordingEnded => "recording-ended",
         }
     }
 
@@ -60,12 +63,16 @@ impl FaultKind {
     /// latched: a degraded estimate (the table itself is fine, moving it to a ZUPT or a
     /// reference is how the estimate is repaired, and every sample says DEGRADED
     /// meanwhile), a stopped motion whose owner left (the stop was the remedy), and a
-    /// link resynchronisation that got its answer. Saturation latches: the sensor saw
+    /// link resynchronisation that got its answer, and a replay's end (nothing failed;
+    /// health says NOT_SERVING as no sample comes). Saturation latches: the sensor saw
     /// more than its range (a collision, or a wrong range), which wants a look.
     pub fn latches(self) -> bool {
         !matches!(
             self,
-            FaultKind::Degraded | FaultKind::OwnerLost | FaultKind::LinkResync
+            FaultKind::Degraded
+                | FaultKind::OwnerLost
+                | FaultKind::LinkResync
+                | FaultKind::RecordingEnded
         )
     }
 }

@@ -39,8 +39,11 @@ pub enum DasErrorKind {
     Saturated,
     /// The hardware did not answer in time.
     Timeout,
-    /// The source is gone: end of a recording, device closed.
+    /// The source is gone: device closed, file unreadable.
     Disconnected,
+    /// A recording was read to its end: every sample it holds was delivered. Not a
+    /// failure of anything; the sampling loop that reads it stops there.
+    EndOfRecording,
     /// A rate, range, gain or filter the DAS cannot do.
     InvalidConfiguration,
     /// A recording that cannot be parsed.

@@ -258,7 +258,7 @@ impl Das for ReplayDas {
     fn read(&mut self) -> Result<Sample, DasError> {
         if self.done {
             return Err(DasError::new(
-                DasErrorKind::Disconnected,
+                DasErrorKind::EndOfRecording,
                 format!("{}: end of recording", self.path.display()),
             ));
         }
@@ -284,7 +284,7 @@ impl Das for ReplayDas {
                     )
                 } else {
                     DasError::new(
-                        DasErrorKind::Disconnected,
+                        DasErrorKind::EndOfRecording,
                         format!("{}: end of recording", self.path.display()),
                     )
                 });
@@ -298,7 +298,7 @@ impl Das for ReplayDas {
                     let n: Option<u64> = rest.strip_suffix(" samples").and_then(|n| n.parse().ok());
                     return Err(match n {
                         Some(n) if n == self.delivered => DasError::new(
-                            DasErrorKind::Disconnected,
+                            DasErrorKind::EndOfRecording,
                             format!("{}: end of recording", self.path.display()),
                         ),
                         _ => corrupt(

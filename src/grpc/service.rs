@@ -3,7 +3,7 @@
 
 use super::pb;
 use crate::daemon::{CalibrationStep, Core, CoreError, TableReport, invalid};
-use crate::das::AdcPhase;
+use crate::das::{AdcPhase, DasErrorKind};
 use crate::engine::{Estimate, MotionState};
 use crate::table::protocol::Status as TableStatusWord;
 use std::pin::Pin;
@@ -544,6 +544,12 @@ impl pb::system_service_server::SystemService for Api {
         if !sh.running.load(Ordering::Relaxed) {
             faults.push(if sh.failed.load(Ordering::Relaxed) != 0 {
                 match c.pipeline.failure() {
+                    Some(e) if e.kind == DasErrorKind::EndOfRecording => {
+                        format!(
+                            "sampling loop stopped at the recording's end: {}",
+                            e.message
+                        )
+                    }
                     Some(e) => format!(
                         "sampling loop stopped on a DAS error ({:?}): {}",
                         e.kind, e.message
@@ -564,6 +570,7 @@ impl pb::system_service_server::SystemService for Api {
             faults.push("the table does not answer".into());
         }
         let zv = sh.zv.snapshot();
+        let health = c.health();
         let records = c.fault_records();
         for r in records.iter().filter(|r| r.latched) {
             faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
@@ -612,8 +619,15 @@ impl pb::system_service_server::SystemService for Api {
             das_failure: c
                 .pipeline
                 .failure()
+                .filter(|e| e.kind != DasErrorKind::EndOfRecording)
                 .map(|e| format!("{:?}: {}", e.kind, e.message))
                 .unwrap_or_default(),
+            recording_ended: c
+                .pipeline
+                .failure()
+                .is_some_and(|e| e.kind == DasErrorKind::EndOfRecording),
+            not_serving: health.position.err().unwrap_or_default(),
+            motion_not_serving: health.motion.err().unwrap_or_default(),
             zv_agree: zv.0,
             zv_false_rest: zv.1,
             zv_missed_rest: zv.2,
@@ -700,43 +714,58 @@ fn incoming(
 /// Serves the API, health and reflection on `listener` until `shutdown`.
 pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
     let (health, health_svc) = tonic_health::server::health_reporter();
-    const SERVICES: [&str; 6] = [
-        "iar.v1.PositionService",
-        "iar.v1.CalibrationService",
+    // The position path's services (and the server as a whole, ""), and the services
+    // whose RPCs move the table, which also need no fault latched.
+    const POSITION: [&str; 3] = ["iar.v1.PositionService", "iar.v1.SystemService", ""];
+    const MOTION: [&str; 3] = [
         "iar.v1.TableService",
-        "iar.v1.SystemService",
+        "iar.v1.CalibrationService",
         "iar.v1.ExperimentService",
-        "",
     ];
     // Serving is only called once the core is up, aligned and sampling; from then on
-    // health follows the sampling loop: NOT_SERVING while it is stopped (a rate change,
-    // an ADC calibration, a DAS failure — GetStatus says which).
-    for name in SERVICES {
-        health
-            .set_service_status(name, tonic_health::ServingStatus::Serving)
-            .await;
-    }
+    // health follows `Core::health` (GetStatus gives the same answer's reasons): the
+    // sampling loop stopped (a rate change, an ADC calibration, a DAS failure, a
+    // replay's end) or the table silent turns everything NOT_SERVING; a latched fault
+    // turns the motion services NOT_SERVING.
+    let status = |ok: bool| {
+        if ok {
+            tonic_health::ServingStatus::Serving
+        } else {
+            tonic_health::ServingStatus::NotServing
+        }
+    };
+    let set = {
+        let health = health.clone();
+        move |names: &'static [&'static str], ok: bool| {
+            let health = health.clone();
+            async move {
+                for name in names {
+                    health.set_service_status(*name, status(ok)).await;
+                }
+            }
+        }
+    };
+    let h = core.health();
+    let mut last = (h.position.is_ok(), h.motion.is_ok());
+    set(&POSITION, last.0).await;
+    set(&MOTION, last.1).await;
     {
-        let (health, core) = (health.clone(), core.clone());
+        let core = core.clone();
         tokio::spawn(async move {
-            let mut serving = true;
             loop {
                 tokio::select! {
                     _ = core.shutdown.cancelled() => break,
                     _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
                 }
-                let now = core.serving();
-                if now != serving {
-                    serving = now;
-                    let st = if now {
-                        tonic_health::ServingStatus::Serving
-                    } else {
-                        tonic_health::ServingStatus::NotServing
-                    };
-                    for name in SERVICES {
-                        health.set_service_status(name, st).await;
-                    }
+                let h = core.health();
+                let now = (h.position.is_ok(), h.motion.is_ok());
+                if now.0 != last.0 {
+                    set(&POSITION, now.0).await;
                 }
+                if now.1 != last.1 {
+                    set(&MOTION, now.1).await;
+                }
+                last = now;
             }
         });
     }

@@ -498,7 +498,7 @@ pub fn replay(args: ReplayArgs) -> Result<(), Failure> {
             if n > 0 { gsum / n as f64 } else { 0.0 }
         );
     }
-    if end.kind == DasErrorKind::Disconnected {
+    if end.kind == DasErrorKind::EndOfRecording {
         Ok(())
     } else {
         Err(Failure::Other(anyhow::anyhow!(

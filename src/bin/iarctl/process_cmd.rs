@@ -80,7 +80,7 @@ fn open(path: &Path) -> Result<ReplayDas, Failure> {
 /// A run that ended on anything but the recording's end line: an error naming the
 /// file and line, after the samples before it were processed.
 fn clean_end(end: &DasError, samples: u64) -> Result<(), Failure> {
-    if end.kind == DasErrorKind::Disconnected {
+    if end.kind == DasErrorKind::EndOfRecording {
         Ok(())
     } else {
         Err(Failure::Other(anyhow::anyhow!(
