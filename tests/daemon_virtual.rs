@@ -22,13 +22,12 @@ use tokio_util::sync::CancellationToken;
 use tonic::transport::Channel;
 
 /// Runs `test` against a fresh virtual-time daemon with `extra_toml`, then stops the
-/// daemon and checks that it ended cleanly. Returns the wall time it took.
-fn with_daemon<F, Fut>(extra_toml: &str, test: F) -> Duration
+/// daemon and checks that it ended cleanly. Returns what `test` returned.
+fn with_daemon<T, F, Fut>(extra_toml: &str, test: F) -> T
 where
     F: FnOnce(Channel) -> Fut,
-    Fut: Future<Output = ()>,
+    Fut: Future<Output = T>,
 {
-    let wall = std::time::Instant::now();
     let state = tempfile::tempdir().unwrap();
     let text = format!(
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n",
@@ -42,7 +41,7 @@ where
         .start_paused(true)
         .build()
         .unwrap();
-    rt.block_on(async move {
+    let out = rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let url = format!("http://{}", listener.local_addr().unwrap());
         let shutdown = CancellationToken::new();
@@ -72,12 +71,13 @@ where
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        test(ch).await;
+        let out = test(ch).await;
         shutdown.cancel();
         daemon.await.unwrap().expect("the daemon ran cleanly");
+        out
     });
     drop(state);
-    wall.elapsed()
+    out
 }
 
 async fn move_to(ch: &Channel, position_in: f64) {
@@ -636,4 +636,72 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
         // The move is in the recording: 3.579 in (less the drift of 20 s unaligned).
         assert!(last.position_in.abs() > 1.0, "{}", last.position_in);
     });
+}
+
+#[test]
+fn a_virtual_session_from_one_seed_is_bit_identical_every_time() {
+    // Start-up (homing, alignment), rest, a standard move at a fixed virtual time,
+    // rest, a ZUPT: every sample the daemon streams over those 12 s of sample time,
+    // as bits. Two sessions from the same seed must agree on every one, and a third
+    // from another seed must not (else the comparison could not fail).
+    let session = |seed: u64| {
+        with_daemon(&format!("[lab]\nseed = {seed}\n"), |ch| async move {
+            let t0 = Instant::now();
+            let mut stream = PositionServiceClient::new(ch.clone())
+                .stream_position(pb::StreamPositionRequest {
+                    lag_policy: pb::LagPolicy::Lossless as i32,
+                    ..Default::default()
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            let reader = tokio::spawn(async move {
+                let mut seen = Vec::new();
+                while let Some(b) = stream.message().await.unwrap() {
+                    assert_eq!(b.gap_count, 0);
+                    for s in b.samples {
+                        let done = s.sample_time_s >= 12.0;
+                        seen.push((
+                            s.sequence,
+                            s.position_in.to_bits(),
+                            s.velocity_in_s.to_bits(),
+                            s.position_sigma_in.to_bits(),
+                            s.state,
+                            s.encoder_in.map(f64::to_bits),
+                        ));
+                        if done {
+                            return seen;
+                        }
+                    }
+                }
+                seen
+            });
+            tokio::time::sleep_until(t0 + Duration::from_secs(2)).await;
+            TableServiceClient::new(ch.clone())
+                .contour(pb::ContourRequest {
+                    frames: STANDARD_MOVE.into(),
+                    no_wait: false,
+                })
+                .await
+                .unwrap();
+            tokio::time::sleep_until(t0 + Duration::from_secs(8)).await;
+            PositionServiceClient::new(ch.clone())
+                .zupt(pb::ZuptRequest::default())
+                .await
+                .unwrap();
+            reader.await.unwrap()
+        })
+    };
+    let a = session(7);
+    let b = session(7);
+    let c = session(8);
+    // The stream starts where the subscription found it; from there on, all of it.
+    assert!(a.len() > 2_000, "{} samples", a.len());
+    assert_eq!(a.len(), b.len());
+    let first_diff = a.iter().zip(&b).position(|(x, y)| x != y);
+    assert_eq!(
+        first_diff, None,
+        "the sessions part at sample {first_diff:?}"
+    );
+    assert_ne!(a, c, "another seed gave the same samples");
 }
