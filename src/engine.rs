@@ -406,6 +406,10 @@ pub struct EngineConfig {
     pub bias_time: BiasTime,
     /// The longest gap (in samples) bridged at rest without degrading the estimate.
     pub max_bridged_gap_samples: u32,
+    /// The σ of the acceleration a degrading gap did not see (in/s²): the position's
+    /// σ grows by σ_a·T²/2 over a gap of T s ([`Kalman::add_unknown_input`]).
+    /// Default 1 G, the AD1170 board's range: all the DAS could have measured.
+    pub gap_accel_sigma_in_s2: f64,
     /// Rest-detector window; `None`: 0.1 s at `rate_hz`. Clamped to
     /// 1..=[`REST_WINDOW_MAX_SAMPLES`].
     pub rest_window_samples: Option<u32>,
@@ -443,6 +447,7 @@ impl Default for EngineConfig {
             zupt_model: ZuptModel::ConstantBias,
             bias_time: BiasTime::SinceReset,
             max_bridged_gap_samples: 3,
+            gap_accel_sigma_in_s2: G_IN_S2,
             rest_window_samples: None,
             rest_accel_mean_in_s2: REST_MARGIN_SIGMA * ACCEL_NOISE_40HZ_IN_S2,
             rest_accel_std_in_s2: REST_MARGIN_SIGMA * ACCEL_NOISE_40HZ_IN_S2,
@@ -1057,6 +1062,12 @@ impl Engine {
                     }
                     self.kf.predict(held);
                 }
+                if !bridge {
+                    // What the table did meanwhile was not measured: the held
+                    // acceleration is a guess, and σ says how poor.
+                    self.kf
+                        .add_unknown_input(self.cfg.gap_accel_sigma_in_s2, gap as f64 * dt);
+                }
                 self.samples_since_reset += gap;
             }
             let tau_s = match self.cfg.bias_time {
@@ -1612,18 +1623,35 @@ mod tests {
     #[test]
     fn every_sample_carries_sigma_and_a_gap_grows_it_as_received_samples_would() {
         // The covariance does not depend on the values, and lost samples are
-        // propagated over: after a 4-sample gap σ equals a gapless run's at the same
-        // index, and exceeds the σ just before the gap (the bias prior alone grows
-        // σ_p as b·t²/2).
+        // propagated over: after a bridged 3-sample gap σ equals a gapless run's at
+        // the same index, and exceeds the σ just before the gap (the bias prior alone
+        // grows σ_p as b·t²/2).
         let rate = 100.0;
         let full = gappy(&mut engine(rate), rate, 80, 1e-4, 0..0);
-        let g = gappy(&mut engine(rate), rate, 80, 1e-4, 40..44);
+        let g = gappy(&mut engine(rate), rate, 80, 1e-4, 40..43);
         assert!(full.iter().all(|s| s.position_sigma_in > 0.0));
-        let after = g.iter().find(|s| s.sequence == 44).unwrap();
+        let after = g.iter().find(|s| s.sequence == 43).unwrap();
+        assert_eq!(after.state, MotionState::AtRest, "the gap was bridged");
         let before = g.iter().find(|s| s.sequence == 39).unwrap();
-        let same = full.iter().find(|s| s.sequence == 44).unwrap();
+        let same = full.iter().find(|s| s.sequence == 43).unwrap();
         assert_eq!(after.position_sigma_in, same.position_sigma_in);
         assert!(after.position_sigma_in > before.position_sigma_in);
+        // A gap that degrades (4 samples, past the 3 bridged) adds an unseen
+        // acceleration of σ_a = 1 G over T = 4·dt: one step later (Φ's position row
+        // [1, dt] on the added block) the position variance has grown by
+        // σ_a²·T²·(T/2 + dt)², here (386.09·0.04·0.03)² = 0.4633² in².
+        let d = gappy(&mut engine(rate), rate, 80, 1e-4, 40..44);
+        let after = d.iter().find(|s| s.sequence == 44).unwrap();
+        assert_eq!(after.state, MotionState::Degraded);
+        let same = full.iter().find(|s| s.sequence == 44).unwrap();
+        let (dt, big_t) = (1.0 / rate, 4.0 / rate);
+        let added = G_IN_S2 * big_t * (big_t / 2.0 + dt);
+        let want = (same.position_sigma_in.powi(2) + added * added).sqrt();
+        assert!(
+            (after.position_sigma_in / want - 1.0).abs() < 1e-9,
+            "σ {} after a degrading gap, want {want}",
+            after.position_sigma_in
+        );
         // σ_p at t = 0.45 s from the 2062 µG bias prior: 2062e-6·386.4·0.45²/2 = 0.0807 in
         // (the white floor adds √(q_a·t³/3) ≈ 2.5e-4 in in quadrature, the scale factor
         // nothing at rest).

@@ -23,7 +23,8 @@
 use crate::das::{DasError, DasErrorKind, Sample};
 use crate::engine::{Engine, EngineCommand, Estimate, Event, MotionState};
 use crate::sampler::{
-    RtConfig, Sampler, SamplerParts, SamplerShared, apply_commands, process_sample,
+    Pacing, RtConfig, Sampler, SamplerParts, SamplerShared, apply_commands, catch_up,
+    process_sample,
 };
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -489,18 +490,27 @@ async fn run_virtual(
         shared.failed.store(1, Ordering::Relaxed);
         return (parts, bridge, Some(e));
     }
-    let period = 1.0 / parts.das.info().rate_hz;
+    // Read when each sample is due (no wake-up latency to allow for); only an
+    // injected freeze makes a wake-up late, and it is caught up as the real-time
+    // loop catches up.
+    let pacing = Pacing::for_das(parts.das.as_ref(), false);
     shared.running.store(true, Ordering::Relaxed);
     let mut origin: Option<(tokio::time::Instant, f64)> = None;
-    let mut next_time = period;
+    let mut next_time = pacing.period_s;
     let mut err = None;
     loop {
         if let Some((w0, t0)) = origin {
             let due = w0 + Duration::from_secs_f64((next_time - t0).max(0.0));
+            let wake = due + Duration::from_nanos(shared.freeze_ns.swap(0, Ordering::Relaxed));
             tokio::select! {
                 biased;
                 _ = stop.cancelled() => break,
-                _ = tokio::time::sleep_until(due) => {}
+                _ = tokio::time::sleep_until(wake) => {}
+            }
+            let late = tokio::time::Instant::now().saturating_duration_since(due);
+            if let Err(e) = catch_up(&mut parts, &shared, &pacing, late) {
+                err = Some(e);
+                break;
             }
         } else if stop.is_cancelled() {
             break;
@@ -518,7 +528,7 @@ async fn run_virtual(
         if origin.is_none() {
             origin = Some((now, sample.time_s));
         }
-        next_time = sample.time_s + period;
+        next_time = sample.time_s + pacing.period_s;
         let unix_ns = epoch.1 + now.duration_since(epoch.0).as_nanos() as i64;
         process_sample(&mut parts, &shared, &sample, unix_ns);
         bridge.drain();

@@ -66,6 +66,10 @@ pub struct SamplerShared {
     /// The zero-velocity detector against the table's moving bit (the monitor sets
     /// the bit, the bridge counts; GetStatus reads).
     pub zv: crate::estimate::zv::ZvAgreement,
+    /// An injected freeze (the simulated lab's `sampler-freeze`): the loop's next
+    /// wake-up comes this many ns late, as a descheduled thread's would, and it then
+    /// catches up as from any late wake-up (`catch_up`). 0: none.
+    pub freeze_ns: AtomicU64,
 }
 
 impl SamplerShared {
@@ -219,12 +223,9 @@ impl Sampler {
                     shared.failed.store(1, Ordering::Relaxed);
                     return (parts, Some(e));
                 }
-                let rate = parts.das.info().rate_hz;
-                let period = 1.0 / rate;
-                let buffered = parts.das.buffered_samples();
-                let window = parts.das.read_window_s();
+                let pacing = Pacing::for_das(parts.das.as_ref(), true);
                 shared.running.store(true, Ordering::Relaxed);
-                let err = run_loop(&mut parts, &shared, &s, period, buffered, window);
+                let err = run_loop(&mut parts, &shared, &s, pacing);
                 shared.running.store(false, Ordering::Relaxed);
                 let _ = parts.das.stop();
                 if err.is_some() {
@@ -306,39 +307,84 @@ pub(crate) fn process_sample(
     shared.samples.fetch_add(1, Ordering::Relaxed);
 }
 
+/// How a loop paces its reads of one DAS: its period, how long after each sample is
+/// due it wakes, and what the DAS holds for a late reader.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Pacing {
+    pub period_s: f64,
+    pub offset_s: f64,
+    pub window_s: f64,
+    pub buffered: u64,
+}
+
+impl Pacing {
+    /// The real-time loop's: a little after each sample is due, well inside the
+    /// converters' read window.
+    pub fn for_das(das: &dyn crate::das::Das, offset: bool) -> Self {
+        let period_s = 1.0 / das.info().rate_hz;
+        let window_s = das.read_window_s();
+        Self {
+            period_s,
+            offset_s: if offset {
+                (0.25 * period_s).min(200e-6).min(window_s / 4.0)
+            } else {
+                0.0
+            },
+            window_s,
+            buffered: das.buffered_samples(),
+        }
+    }
+}
+
+/// A wake-up `late` past its deadline, accounted (every clock shares it): the period
+/// error recorded, a late wake-up counted, and what the DAS no longer holds skipped
+/// and counted as lost.
+pub(crate) fn catch_up(
+    parts: &mut SamplerParts,
+    shared: &SamplerShared,
+    pacing: &Pacing,
+    late: Duration,
+) -> Result<(), DasError> {
+    shared.record(late);
+    let late_s = late.as_secs_f64();
+    if (late_s / pacing.period_s) as u64 >= 1 {
+        shared.late_wakeups.fetch_add(1, Ordering::Relaxed);
+    }
+    let lost = lost_after_late(
+        late_s,
+        pacing.offset_s,
+        pacing.window_s,
+        pacing.period_s,
+        pacing.buffered,
+    );
+    if lost > 0 {
+        parts.das.skip(lost)?;
+        shared.lost_samples.fetch_add(lost, Ordering::Relaxed);
+    }
+    Ok(())
+}
+
 fn run_loop(
     parts: &mut SamplerParts,
     shared: &SamplerShared,
     stop: &AtomicBool,
-    period: f64,
-    buffered: u64,
-    window: f64,
+    pacing: Pacing,
 ) -> Option<DasError> {
     let mut origin: Option<(Instant, f64)> = None;
-    // Wake a little after each sample is due, well inside the converters' read window.
-    let offset = (0.25 * period).min(200e-6).min(window / 4.0);
-    let mut next_time = period;
+    let mut next_time = pacing.period_s;
     while !stop.load(Ordering::Relaxed) {
         apply_commands(parts);
         if let Some((w0, t0)) = origin {
-            // A little after the sample is due, inside the converters' read window.
-            let deadline = w0 + Duration::from_secs_f64((next_time - t0).max(0.0) + offset);
+            let deadline =
+                w0 + Duration::from_secs_f64((next_time - t0).max(0.0) + pacing.offset_s);
+            let wake = deadline + Duration::from_nanos(shared.freeze_ns.swap(0, Ordering::Relaxed));
             let now = Instant::now();
-            if now < deadline {
-                std::thread::sleep(deadline - now);
+            if now < wake {
+                std::thread::sleep(wake - now);
             }
             let late = Instant::now().saturating_duration_since(deadline);
-            shared.record(late);
-            let behind = (late.as_secs_f64() / period) as u64;
-            if behind >= 1 {
-                shared.late_wakeups.fetch_add(1, Ordering::Relaxed);
-            }
-            let lost = lost_after_late(late.as_secs_f64(), offset, window, period, buffered);
-            if lost > 0 {
-                if let Err(e) = parts.das.skip(lost) {
-                    return Some(e);
-                }
-                shared.lost_samples.fetch_add(lost, Ordering::Relaxed);
+            if let Err(e) = catch_up(parts, shared, &pacing, late) {
+                return Some(e);
             }
         }
         let read_start = Instant::now();
@@ -353,7 +399,7 @@ fn run_loop(
         if origin.is_none() {
             origin = Some((Instant::now(), sample.time_s));
         }
-        next_time = sample.time_s + period;
+        next_time = sample.time_s + pacing.period_s;
         process_sample(parts, shared, &sample, unix_ns());
     }
     None

@@ -41,19 +41,19 @@ pub async fn run(
     let server = tokio::spawn(crate::grpc::service::serve(core.clone(), listener));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
-    if let Some(faults) = core.lab_faults() {
-        for f in core.cfg.inject.clone() {
-            let (faults, stop) = (faults.clone(), core.shutdown.clone());
-            tokio::spawn(async move {
-                tokio::select! {
-                    _ = stop.cancelled() => {}
-                    _ = tokio::time::sleep(Duration::from_secs_f64(f.at_s)) => {
-                        tracing::warn!(kind = ?f.kind, at_s = f.at_s, "injecting a scheduled fault");
-                        faults.inject(f.kind, f.duration_s, &f.bytes);
+    for f in core.cfg.inject.clone() {
+        let c = core.clone();
+        tokio::spawn(async move {
+            tokio::select! {
+                _ = c.shutdown.cancelled() => {}
+                _ = tokio::time::sleep(Duration::from_secs_f64(f.at_s)) => {
+                    tracing::warn!(kind = ?f.kind, at_s = f.at_s, "injecting a scheduled fault");
+                    if let Err(e) = c.inject(f.kind, f.duration_s, &f.bytes) {
+                        tracing::error!("the scheduled fault was not injected: {e}");
                     }
                 }
-            });
-        }
+            }
+        });
     }
     if let Some(timeout) = sd_notify::watchdog_enabled() {
         let c = core.clone();

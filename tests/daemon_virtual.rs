@@ -705,3 +705,110 @@ fn a_virtual_session_from_one_seed_is_bit_identical_every_time() {
     );
     assert_ne!(a, c, "another seed gave the same samples");
 }
+
+#[test]
+fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
+    use pb::lab_service_client::LabServiceClient;
+    // The frozen daemon: 2 s without a sample in the middle of the standard
+    // move. At 300 Hz the card triggers 2 s × 300 = 600 conversions meanwhile, and
+    // each is overwritten by its converter's next one long before the reader wakes:
+    // all 600 are lost (sampler::lost_after_late, the AD1170 pair).
+    const FREEZE_S: f64 = 2.0;
+    let lost_expected = (FREEZE_S * 300.0) as u64;
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        move_to(&ch, 1.0).await;
+        table_still(&ch).await;
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        let before = system(&ch).await;
+        assert_eq!(before.lost_samples, 0);
+        let mut stream = PositionServiceClient::new(ch.clone())
+            .stream_position(pb::StreamPositionRequest {
+                lag_policy: pb::LagPolicy::Lossless as i32,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move {
+                TableServiceClient::new(ch)
+                    .contour(pb::ContourRequest {
+                        frames: STANDARD_MOVE.into(),
+                        no_wait: false,
+                    })
+                    .await
+            })
+        };
+        tokio::time::sleep(Duration::from_millis(150)).await;
+        LabServiceClient::new(ch.clone())
+            .inject_fault(pb::InjectFaultRequest {
+                kind: "sampler-freeze".into(),
+                duration_s: FREEZE_S,
+                bytes: vec![],
+            })
+            .await
+            .unwrap();
+        // No sample for longer than the watchdog's 0.5 s: the monitor stopped the
+        // table (the move's call says so) and latched the fault.
+        let e = mover.await.unwrap().unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        assert!(e.message().contains("watchdog"), "{e:?}");
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let enc = table_still(&ch).await.encoder_in;
+        let st = system(&ch).await;
+        assert!(record(&st, "watchdog").is_some_and(|r| r.latched), "{st:?}");
+        // Every lost sample is in one counted gap, listed with the state it left.
+        assert_eq!(st.lost_samples, lost_expected, "{st:?}");
+        assert_eq!(st.gaps_total, 1, "{st:?}");
+        assert_eq!(st.gap_samples_total, lost_expected);
+        let gap = st.gaps.last().unwrap();
+        assert_eq!(gap.samples, lost_expected);
+        assert_eq!(gap.state, pb::MotionState::Degraded as i32, "{gap:?}");
+        assert!(record(&st, "degraded-estimate").is_some_and(|r| !r.latched));
+        // The position is not confident: every sample since the gap says DEGRADED,
+        // and its σ covers its error.
+        let last = latest(&ch).await;
+        assert_eq!(last.state, pb::MotionState::Degraded as i32);
+        let err = last.position_in - enc;
+        // (Measured: 19.2 in off, held acceleration; σ ≈ 1200 in from the unseen
+        // 1 G over 2 s — it was 0.014 in before gaps grew σ: a confident lie.)
+        assert!(
+            err.abs() < 2.0 * last.position_sigma_in,
+            "error {err:.3} in against σ {:.3} in",
+            last.position_sigma_in
+        );
+        let (mut seen_gap, mut n_after) = (false, 0u64);
+        let mut prev_seq = None;
+        'read: while let Some(b) = stream.message().await.unwrap() {
+            assert_eq!(b.gap_count, 0, "the stream itself lost nothing");
+            for s in b.samples {
+                if let Some(p) = prev_seq {
+                    if s.sequence != p + 1 {
+                        assert_eq!(s.sequence - p - 1, lost_expected);
+                        seen_gap = true;
+                    }
+                }
+                prev_seq = Some(s.sequence);
+                if seen_gap {
+                    n_after += 1;
+                    assert_eq!(s.state, pb::MotionState::Degraded as i32, "{s:?}");
+                    if s.sequence >= last.sequence {
+                        break 'read;
+                    }
+                }
+            }
+        }
+        assert!(seen_gap && n_after > 100, "{n_after} samples after the gap");
+        // A ZUPT at rest ends it.
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert_eq!(latest(&ch).await.state, pb::MotionState::AtRest as i32);
+    });
+}

@@ -626,13 +626,22 @@ impl RawConfig {
                 "\"virtual\" is the simulated lab's; remove [hardware] or use \"real-time\"",
             ));
         }
-        if self.lab.clock == LabClock::Virtual
-            && (self.lab.fault_injection || !self.lab.inject.is_empty())
-        {
-            return Err(err(
-                "lab.clock",
-                "faults are injected into the real-time lab only (its serial line and card)",
-            ));
+        if self.lab.clock == LabClock::Virtual {
+            if let Some((i, f)) = self
+                .lab
+                .inject
+                .iter()
+                .enumerate()
+                .find(|(_, f)| f.kind != crate::lab::faults::FaultInjection::SamplerFreeze)
+            {
+                return Err(err(
+                    &format!("lab.inject[{i}].kind"),
+                    format!(
+                        "{:?} is injected into the real-time lab only (its serial line and card); the virtual lab takes sampler-freeze",
+                        f.kind
+                    ),
+                ));
+            }
         }
         if !self.lab.inject.is_empty() && self.hardware.is_some() {
             return Err(err(
@@ -794,8 +803,8 @@ mod tests {
             ),
             ("[das]\nreplay = \"/nonexistent/run.csv\"", "das.replay"),
             (
-                "[lab]\nclock = \"virtual\"\nfault_injection = true",
-                "lab.clock",
+                "[lab]\nclock = \"virtual\"\n[[lab.inject]]\nat_s = 1\nkind = \"sampler-freeze\"\n[[lab.inject]]\nat_s = 2\nkind = \"das-stall\"",
+                "lab.inject[1].kind",
             ),
             ("[engine]\nzupt_samples = 1000001", "engine.zupt_samples"),
             ("[rt]\npriority = 100", "rt.priority"),

@@ -278,6 +278,31 @@ impl Core {
         self.link_stats.resyncs.load(Ordering::Relaxed)
     }
 
+    /// Injects one lab fault now (LabService/InjectFault, `[[lab.inject]]`). The
+    /// sampler freeze is the sampling loop's own, so both clocks take it; the rest
+    /// are the real-time lab's serial line and card.
+    pub fn inject(
+        &self,
+        kind: crate::lab::faults::FaultInjection,
+        duration_s: f64,
+        bytes: &[u8],
+    ) -> Result<(), CoreError> {
+        use crate::lab::faults::FaultInjection;
+        if kind == FaultInjection::SamplerFreeze {
+            self.shared
+                .freeze_ns
+                .store((duration_s * 1e9) as u64, Ordering::Relaxed);
+            return Ok(());
+        }
+        let faults = self.lab_faults().ok_or_else(|| {
+            CoreError::FailedPrecondition(format!(
+                "{kind:?} is injected into the real-time simulated lab (its serial line and card); this daemon's lab takes sampler-freeze only"
+            ))
+        })?;
+        faults.inject(kind, duration_s, bytes);
+        Ok(())
+    }
+
     /// The lab's fault switches (simulated lab only).
     pub fn lab_faults(&self) -> Option<Arc<crate::lab::faults::LabFaults>> {
         lock(&self.lab).as_ref().map(|l| l.faults.clone())

@@ -587,6 +587,21 @@ impl Kalman {
     /// A step of unknown size in the constant bias (variance in (in/s²)²): the
     /// converters recalibrated, their offset drawn afresh.
     #[inline]
+    /// An acceleration the filter did not see for `duration_s` (samples lost while
+    /// moving): modelled as an unknown constant `a` of σ `sigma_a_in_s2` over the
+    /// interval, it moved the position by a·T²/2 and the velocity by a·T, fully
+    /// correlated: P gains σ_a²·[T⁴/4, T³/2; T³/2, T²] in its position–velocity block.
+    pub fn add_unknown_input(&mut self, sigma_a_in_s2: f64, duration_s: f64) {
+        if !(sigma_a_in_s2.is_finite() && duration_s.is_finite() && duration_s > 0.0) {
+            return;
+        }
+        let (q, t) = (sigma_a_in_s2 * sigma_a_in_s2, duration_s);
+        self.p[(P, P)] += q * t.powi(4) / 4.0;
+        self.p[(P, V)] += q * t.powi(3) / 2.0;
+        self.p[(V, P)] += q * t.powi(3) / 2.0;
+        self.p[(V, V)] += q * t * t;
+    }
+
     pub fn add_bias_variance(&mut self, variance: f64) {
         if variance.is_finite() && variance > 0.0 {
             self.p[(B, B)] += variance;

@@ -42,6 +42,11 @@ pub enum FilterOp {
     BiasStep {
         variance: f64,
     },
+    /// An acceleration not seen for `duration_s` (a gap while moving), of this σ.
+    UnknownInput {
+        sigma_a_in_s2: f64,
+        duration_s: f64,
+    },
     /// The end of one sample's step: the estimate reported for it.
     Sample {
         sequence: u64,
@@ -189,6 +194,15 @@ impl LoggedKalman {
             rate_in_s3: c,
         });
         (b, c)
+    }
+
+    #[inline]
+    pub fn add_unknown_input(&mut self, sigma_a_in_s2: f64, duration_s: f64) {
+        self.push(FilterOp::UnknownInput {
+            sigma_a_in_s2,
+            duration_s,
+        });
+        self.kf.add_unknown_input(sigma_a_in_s2, duration_s);
     }
 
     /// Marks the end of a sample's step.

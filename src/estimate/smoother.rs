@@ -148,6 +148,11 @@ impl ForwardPass {
         self.push(Cov::identity());
     }
 
+    pub fn unknown_input(&mut self, sigma_a_in_s2: f64, duration_s: f64) {
+        self.kf.add_unknown_input(sigma_a_in_s2, duration_s);
+        self.push(Cov::identity());
+    }
+
     pub fn rebase_bias(&mut self, bias_in_s2: f64, rate_in_s3: f64) {
         self.kf.rebase_bias(bias_in_s2, rate_in_s3);
         self.push(Cov::identity());
@@ -201,6 +206,10 @@ impl ForwardPass {
             } => self.rebase_bias(bias_in_s2, rate_in_s3),
             FilterOp::RebaseScale { old, new } => self.rebase_scale_factor(old, new),
             FilterOp::BiasStep { variance } => self.bias_step(variance),
+            FilterOp::UnknownInput {
+                sigma_a_in_s2,
+                duration_s,
+            } => self.unknown_input(sigma_a_in_s2, duration_s),
             FilterOp::Sample { sequence } => self.end_sample(sequence),
         }
         Ok(())

@@ -665,7 +665,7 @@ impl pb::lab_service_server::LabService for Api {
             Status::from(invalid(
                 "kind",
                 &r.kind,
-                "serial-silence, garbage-bytes, controller-reset, limit-hit, das-stall or converter-saturation",
+                "serial-silence, garbage-bytes, controller-reset, limit-hit, das-stall, converter-saturation or sampler-freeze",
             ))
         })?;
         let duration_s = if r.duration_s == 0.0 {
@@ -674,12 +674,8 @@ impl pb::lab_service_server::LabService for Api {
             r.duration_s
         };
         check(duration_s, &r.bytes).map_err(Status::invalid_argument)?;
-        let faults = self
-            .0
-            .lab_faults()
-            .ok_or_else(|| Status::failed_precondition("no simulated lab"))?;
         tracing::warn!(kind = r.kind, duration_s, "injecting a fault");
-        faults.inject(kind, duration_s, &r.bytes);
+        self.0.inject(kind, duration_s, &r.bytes)?;
         Ok(Response::new(pb::InjectFaultResponse {}))
     }
 }

@@ -32,6 +32,10 @@ pub enum FaultInjection {
     /// The accelerometer sees 3 G more than the table's motion for `duration_s`: the
     /// converters saturate.
     ConverterSaturation,
+    /// The sampling loop is descheduled for `duration_s` (a frozen daemon): its next
+    /// wake-up comes that late, and what the DAS overwrote meanwhile is lost. The
+    /// one fault of the virtual-time lab too (`SamplerShared::freeze_ns`).
+    SamplerFreeze,
 }
 
 impl FaultInjection {
@@ -43,6 +47,7 @@ impl FaultInjection {
             "limit-hit" => Self::LimitHit,
             "das-stall" => Self::DasStall,
             "converter-saturation" => Self::ConverterSaturation,
+            "sampler-freeze" => Self::SamplerFreeze,
             _ => return None,
         })
     }
@@ -137,6 +142,8 @@ impl LabFaults {
                 let until = ((now + duration_s) * 1e9) as u64;
                 self.stall_until_ns.fetch_max(until, Ordering::Relaxed);
             }
+            // The sampling loop's, injected through `SamplerShared` (Core::inject).
+            FaultInjection::SamplerFreeze => {}
             FaultInjection::ConverterSaturation => {
                 // The DAS reads the table up to its delay behind the wall clock: start
                 // from the wall clock's now, which covers the samples about to be read.
