@@ -2,8 +2,10 @@
 //! the daemon, `iarctl bench` and the tests, under either clock:
 //!
 //! - [`Clock::RealTime`]: the dedicated real-time sampling thread (`sampler`), paced
-//!   by the wall clock, and a bridge thread that moves estimates from its ring to the
-//!   tokio broadcast/watch channels.
+//!   by the wall clock, and a bridge task on the tokio runtime, woken by the
+//!   sampler's eventfd ([`crate::sampler::Wakeup`]), that moves estimates from its
+//!   ring to the broadcast/watch channels: one cross-thread wake-up from sample to
+//!   subscriber (a bridge *thread* made it two, and doubled the stream's latency).
 //! - [`Clock::Virtual`]: one tokio task reads each sample when the runtime's clock
 //!   reaches its time and bridges it at once. Under a paused tokio clock
 //!   (`start_paused`, tests and benches) the runtime jumps from sample to sample, so
@@ -23,11 +25,11 @@
 use crate::das::{DasError, DasErrorKind, Sample};
 use crate::engine::{Engine, EngineCommand, Estimate, Event, MotionState};
 use crate::sampler::{
-    Pacing, RtConfig, Sampler, SamplerParts, SamplerShared, apply_commands, catch_up,
+    Pacing, RtConfig, Sampler, SamplerParts, SamplerShared, Wakeup, apply_commands, catch_up,
     process_sample,
 };
 use std::collections::{HashMap, VecDeque};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{broadcast, oneshot, watch};
@@ -36,7 +38,7 @@ use tokio_util::sync::CancellationToken;
 /// How the pipeline keeps time.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Clock {
-    /// The real-time sampling thread with these settings, and a bridge thread.
+    /// The real-time sampling thread with these settings, and the bridge task.
     RealTime(RtConfig),
     /// One task on the tokio runtime's clock (see the module doc).
     Virtual,
@@ -188,9 +190,9 @@ pub struct Pipeline {
     pub counters: Arc<Counters>,
     gaps: Arc<Mutex<VecDeque<GapRecord>>>,
     runner: tokio::sync::Mutex<Option<Runner>>,
-    /// The real-time clock's bridge thread (it outlives sampler restarts).
-    bridge: Mutex<Option<std::thread::JoinHandle<()>>>,
-    bridge_stop: Arc<AtomicBool>,
+    /// The real-time clock's bridge task (it outlives sampler restarts).
+    bridge: Mutex<Option<tokio::task::JoinHandle<()>>>,
+    bridge_stop: CancellationToken,
     /// The bridge while the virtual task is stopped (handed back and forth with it).
     failure: Mutex<Option<DasError>>,
     /// The virtual clock's origin: (runtime instant, Unix ns) at start.
@@ -232,7 +234,7 @@ impl Pipeline {
             was_degraded: false,
             shared: shared.clone(),
         };
-        let bridge_stop = Arc::new(AtomicBool::new(false));
+        let bridge_stop = CancellationToken::new();
         let mut parts = SamplerParts {
             das,
             engine,
@@ -243,18 +245,18 @@ impl Pipeline {
         let epoch = (tokio::time::Instant::now(), unix_ns_now());
         let (runner, bridge_thread) = match &clock {
             Clock::RealTime(rt) => {
-                let stop = bridge_stop.clone();
-                let mut b = bridge;
-                let t = std::thread::Builder::new()
-                    .name("iar-bridge".into())
-                    .spawn(move || {
-                        while !stop.load(Ordering::Relaxed) {
-                            b.drain();
-                            std::thread::park_timeout(Duration::from_millis(20));
-                        }
-                        b.drain();
-                    })?;
-                parts.notify = Some(t.thread().clone());
+                let wake = Arc::new(Wakeup::new()?);
+                // SAFETY: WakeFd holds the Wakeup that owns the descriptor, so it stays
+                // open and the same for the AsyncFd's whole life.
+                let fd = unsafe {
+                    tokio::io::unix::AsyncFd::register_with_interest(
+                        WakeFd(wake.clone()),
+                        tokio::io::Interest::READABLE,
+                    )
+                }
+                .map_err(|e| e.into_parts().1)?;
+                let t = tokio::spawn(run_bridge(bridge, fd, bridge_stop.clone()));
+                parts.notify = Some(wake);
                 let sampler = Sampler::spawn(parts, shared.clone(), rt.clone())?;
                 (Runner::RealTime { sampler }, Some(t))
             }
@@ -467,14 +469,49 @@ impl Pipeline {
             Some(r) => Self::take_apart(r).await.ok().and_then(|(_, _, e)| e),
             None => None,
         };
-        self.bridge_stop.store(true, Ordering::Relaxed);
+        self.bridge_stop.cancel();
         let b = lock(&self.bridge).take();
         if let Some(b) = b {
-            b.thread().unpark();
-            let _ = tokio::task::spawn_blocking(move || b.join()).await;
+            let _ = b.await;
         }
         err.or_else(|| self.failure())
     }
+}
+
+/// The eventfd as tokio's I/O driver sees it.
+struct WakeFd(Arc<Wakeup>);
+
+impl std::os::fd::AsRawFd for WakeFd {
+    fn as_raw_fd(&self) -> std::os::fd::RawFd {
+        self.0.as_raw_fd()
+    }
+}
+
+/// The real-time clock's bridge: a task on the runtime, woken by the sampling
+/// thread's eventfd, draining each estimate to the subscribers as it comes; it
+/// outlives sampler restarts and drains once more when stopped.
+async fn run_bridge(mut b: Bridge, fd: tokio::io::unix::AsyncFd<WakeFd>, stop: CancellationToken) {
+    loop {
+        tokio::select! {
+            biased;
+            _ = stop.cancelled() => break,
+            r = fd.readable() => match r {
+                // Readiness is cleared only once the counter reads empty, so a ring
+                // between the read and the clear is never missed.
+                Ok(mut g) => {
+                    if g.try_io(|f| f.get_ref().0.take()).is_err() {
+                        continue;
+                    }
+                }
+                Err(e) => {
+                    tracing::error!("the bridge's eventfd failed ({e}); polling every 10 ms");
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+            },
+        }
+        b.drain();
+    }
+    b.drain();
 }
 
 /// The virtual clock's loop: sample k is read when the runtime's clock reaches

@@ -5,8 +5,8 @@
 //! Architecture invariant: after the loop starts it never allocates, locks, logs or
 //! blocks except for the deadline sleep itself and the DAS read; commands come in on
 //! an `rtrb` ring, estimates go out on another (a full ring is an overrun, counted),
-//! counters are atomics, and the bridge thread is woken with `Thread::unpark`
-//! (an atomic and a futex wake). Set-up (priority, affinity, memory locking) happens
+//! counters are atomics, and the bridge is woken through an eventfd ([`Wakeup`]: one
+//! non-blocking 8-byte write, which the bridge task on the tokio runtime awaits). Set-up (priority, affinity, memory locking) happens
 //! before the loop, where warnings may still be logged.
 //!
 //! Pacing: sample k is due at `w₀ + (t_k − t₀)` (the first sample's wall and sample
@@ -17,9 +17,10 @@
 
 use crate::das::{Das, DasError, DasErrorKind};
 use crate::engine::{Engine, EngineCommand, Estimate};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::thread::{JoinHandle, Thread};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Log2 buckets of period error in µs: bucket 0 is < 1 µs, bucket i is [2^(i−1), 2^i).
@@ -133,9 +134,58 @@ pub struct SamplerParts {
     pub engine: Engine,
     pub commands: rtrb::Consumer<EngineCommand>,
     pub estimates: rtrb::Producer<Estimate>,
-    /// Woken after each estimate (the bridge thread; none when the bridge runs on
+    /// Woken after each estimate (the bridge task; none when the bridge runs on
     /// the same task, as in virtual time).
-    pub notify: Option<Thread>,
+    pub notify: Option<Arc<Wakeup>>,
+}
+
+/// The sampling thread's doorbell: an eventfd. `wake` is one non-blocking write
+/// (no lock, no allocation, never blocks: the counter cannot reach its 2⁶⁴ − 1
+/// limit between reads); the bridge awaits readability on the tokio runtime, so the
+/// estimate reaches the runtime's workers in one cross-thread wake-up.
+#[derive(Debug)]
+pub struct Wakeup(OwnedFd);
+
+impl Wakeup {
+    pub fn new() -> std::io::Result<Self> {
+        // SAFETY: eventfd returns a new descriptor or −1.
+        let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        // SAFETY: fd is a fresh descriptor we own.
+        Ok(Self(unsafe { OwnedFd::from_raw_fd(fd) }))
+    }
+
+    /// Rings (from the sampling thread).
+    #[inline]
+    pub fn wake(&self) {
+        let one: u64 = 1;
+        // SAFETY: writes 8 bytes from a live u64 to our descriptor; a failure (none
+        // is possible but EAGAIN at the counter's limit) loses nothing, the bridge
+        // drains everything at its next wake.
+        unsafe {
+            libc::write(self.0.as_raw_fd(), (&one as *const u64).cast(), 8);
+        }
+    }
+
+    /// Takes the rings so far: `WouldBlock` when there were none.
+    pub fn take(&self) -> std::io::Result<u64> {
+        let mut n: u64 = 0;
+        // SAFETY: reads 8 bytes into a live u64 from our descriptor.
+        let r = unsafe { libc::read(self.0.as_raw_fd(), (&mut n as *mut u64).cast(), 8) };
+        if r == 8 {
+            Ok(n)
+        } else {
+            Err(std::io::Error::last_os_error())
+        }
+    }
+}
+
+impl AsRawFd for Wakeup {
+    fn as_raw_fd(&self) -> RawFd {
+        self.0.as_raw_fd()
+    }
 }
 
 pub struct Sampler {
@@ -301,8 +351,8 @@ pub(crate) fn process_sample(
     if parts.estimates.push(est).is_err() {
         shared.overruns.fetch_add(1, Ordering::Relaxed);
     }
-    if let Some(t) = &parts.notify {
-        t.unpark();
+    if let Some(w) = &parts.notify {
+        w.wake();
     }
     shared.samples.fetch_add(1, Ordering::Relaxed);
 }

@@ -2,8 +2,9 @@
 //! sampling thread, the bridge from it to subscribers, the table, calibration, and
 //! shutdown. The gRPC layer (`grpc::service`) converts messages and calls in here.
 //!
-//! Threads: the sampling thread (real-time, `sampler`), a bridge thread (rtrb →
-//! tokio broadcast/watch; completes pending ZUPT/SetPosition requests), the table
+//! Threads: the sampling thread (real-time, `sampler`), the bridge task on the
+//! runtime (rtrb → tokio broadcast/watch, woken by the sampler's eventfd; completes
+//! pending ZUPT/SetPosition requests), the table
 //! driver's worker thread (`AsyncTable`), the table simulator's thread (simulated lab),
 //! and the tokio runtime.
 

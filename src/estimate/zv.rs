@@ -106,7 +106,7 @@ impl ZvDetector {
 
 /// The live daemon's running agreement between the detector and the table's moving
 /// bit: the monitor stores the bit as it polls it ([`ZvAgreement::set_table_moving`]),
-/// the bridge thread counts each sample against the bit last seen
+/// the bridge counts each sample against the bit last seen
 /// ([`ZvAgreement::record`]), GetStatus reads [`ZvAgreement::snapshot`]. Atomics only:
 /// no lock, no allocation. (The bit is as old as the monitor's last poll, so samples
 /// within one poll period of a start or stop are counted against the previous state.)

@@ -628,6 +628,7 @@ impl pb::system_service_server::SystemService for Api {
                 .is_some_and(|e| e.kind == DasErrorKind::EndOfRecording),
             not_serving: health.position.err().unwrap_or_default(),
             motion_not_serving: health.motion.err().unwrap_or_default(),
+            trajectory_underruns: underruns,
             zv_agree: zv.0,
             zv_false_rest: zv.1,
             zv_missed_rest: zv.2,

@@ -90,7 +90,7 @@ pub(crate) fn percentiles(mut v: Vec<f64>) -> (f64, f64, f64, f64) {
 
 /// Deadline-sleep lateness of a bare loop at `period` — cyclictest's measurement —
 /// on a thread set up like the sampler's.
-fn cyclictest(period: Duration, seconds: f64, rt: &RtConfig) -> Vec<f64> {
+pub(crate) fn cyclictest(period: Duration, seconds: f64, rt: &RtConfig) -> Vec<f64> {
     let rt = rt.clone();
     std::thread::spawn(move || {
         // SAFETY: plain libc calls on this thread.
@@ -156,7 +156,8 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
         let period = Duration::from_secs_f64(1.0 / actual);
         std::thread::spawn(move || cyclictest(period, seconds, &rt))
     };
-    std::thread::sleep(Duration::from_secs_f64(seconds + 2.0));
+    // The runtime runs the bridge task meanwhile.
+    runtime.block_on(tokio::time::sleep(Duration::from_secs_f64(seconds + 2.0)));
     if let Some(e) = runtime.block_on(pipeline.stop()) {
         return Err(other(e.message));
     }

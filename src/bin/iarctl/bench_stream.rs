@@ -1,6 +1,9 @@
 //! `iarctl bench stream`: the daemon's subscriber streams beside a bare tonic stream of
-//! the same messages in the same run; slow readers on the push and the pull stream;
-//! what frozen clients hold in the daemon. Figures printed, nothing asserted.
+//! the same messages in the same run (and a second baseline, the bare stream fed
+//! through the daemon's thread hop, to tell the architecture's cost from the
+//! code's); the sampling loop's losses and underruns with the subscribers on, beside
+//! a cyclictest-style loop; slow readers on the push and the pull stream; what frozen
+//! clients hold in the daemon. Figures printed, nothing asserted.
 
 use super::Failure;
 use super::bench_cmd::{in_process_daemon, other, percentiles, wait_ready};
@@ -26,6 +29,98 @@ fn unix_now_ns() -> i64 {
 /// stamped when it is made (as the daemon stamps a sample when the engine has it).
 struct Bare {
     rate_hz: f64,
+    /// The hopped baseline's broadcast (None: a tokio interval per stream).
+    hopped: Option<tokio::sync::broadcast::Sender<pb::PositionSample>>,
+}
+
+/// A sample of the daemon's magnitudes (so the messages encode alike), stamped now.
+fn bare_sample(k: u64, rate_hz: f64) -> pb::PositionSample {
+    pb::PositionSample {
+        sequence: k,
+        sample_time_s: k as f64 / rate_hz,
+        wall_time_unix_ns: unix_now_ns(),
+        position_in: 5.000_123,
+        velocity_in_s: 1e-5,
+        accel_in_s2: -2e-4,
+        bias_g: 1.2e-4,
+        bias_rate_g_per_s: 1e-7,
+        scale_factor: 1.000_3,
+        time_since_zupt_s: k as f64 / rate_hz,
+        state: pb::MotionState::AtRest as i32,
+        encoder_in: Some(5.0),
+        position_sigma_in: 3e-4,
+    }
+}
+
+/// The daemon's one thread hop and nothing else: a paced thread (the sampler's
+/// priority) stamps each sample, pushes it on an rtrb ring and rings an eventfd
+/// (`iar::sampler::Wakeup`); a task on the server's runtime awaits it and
+/// broadcasts to the streams — the daemon's architecture without a DAS, an engine
+/// or the lab. Runs until `stop`; call inside the server's runtime.
+fn hopped_source(
+    rate_hz: f64,
+    priority: i32,
+    tx: tokio::sync::broadcast::Sender<pb::PositionSample>,
+    stop: tokio_util::sync::CancellationToken,
+) -> std::io::Result<()> {
+    let (mut ring_tx, mut ring_rx) = rtrb::RingBuffer::<pb::PositionSample>::new(4096);
+    let wake = Arc::new(iar::sampler::Wakeup::new()?);
+    struct Fd(Arc<iar::sampler::Wakeup>);
+    impl std::os::fd::AsRawFd for Fd {
+        fn as_raw_fd(&self) -> std::os::fd::RawFd {
+            self.0.as_raw_fd()
+        }
+    }
+    // SAFETY: Fd holds the Wakeup that owns the descriptor for the AsyncFd's life.
+    let fd = unsafe {
+        tokio::io::unix::AsyncFd::register_with_interest(
+            Fd(wake.clone()),
+            tokio::io::Interest::READABLE,
+        )
+    }
+    .map_err(|e| e.into_parts().1)?;
+    let s = stop.clone();
+    tokio::spawn(async move {
+        loop {
+            tokio::select! {
+                _ = s.cancelled() => break,
+                r = fd.readable() => {
+                    let Ok(mut g) = r else { break };
+                    if g.try_io(|f| f.get_ref().0.take()).is_err() {
+                        continue;
+                    }
+                }
+            }
+            while let Ok(x) = ring_rx.pop() {
+                let _ = tx.send(x);
+            }
+        }
+    });
+    std::thread::spawn(move || {
+        if priority > 0 {
+            // SAFETY: plain libc call on this thread.
+            unsafe {
+                let p = libc::sched_param {
+                    sched_priority: priority,
+                };
+                libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &p);
+            }
+        }
+        let period = Duration::from_secs_f64(1.0 / rate_hz);
+        let start = Instant::now();
+        let mut k = 0u64;
+        while !stop.is_cancelled() {
+            k += 1;
+            let deadline = start + period * k as u32;
+            let now = Instant::now();
+            if now < deadline {
+                std::thread::sleep(deadline - now);
+            }
+            let _ = ring_tx.push(bare_sample(k, rate_hz));
+            wake.wake();
+        }
+    });
+    Ok(())
 }
 
 type Batches = Pin<Box<dyn tokio_stream::Stream<Item = Result<pb::PositionBatch, Status>> + Send>>;
@@ -41,29 +136,25 @@ impl pb::position_service_server::PositionService for Bare {
     ) -> Result<Response<Batches>, Status> {
         use futures_util::StreamExt;
         let rate_hz = self.rate_hz;
+        if let Some(tx) = &self.hopped {
+            let s = tokio_stream::wrappers::BroadcastStream::new(tx.subscribe()).filter_map(
+                |x| async move {
+                    x.ok().map(|x| {
+                        Ok(pb::PositionBatch {
+                            samples: vec![x],
+                            gap_count: 0,
+                        })
+                    })
+                },
+            );
+            return Ok(Response::new(Box::pin(s)));
+        }
         let tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
         let s = tokio_stream::wrappers::IntervalStream::new(tick)
             .enumerate()
             .map(move |(k, _)| {
-                let k = k as u64;
-                let x = pb::PositionSample {
-                    sequence: k,
-                    sample_time_s: k as f64 / rate_hz,
-                    wall_time_unix_ns: unix_now_ns(),
-                    // Values of the daemon's magnitudes, so the messages encode alike.
-                    position_in: 5.000_123,
-                    velocity_in_s: 1e-5,
-                    accel_in_s2: -2e-4,
-                    bias_g: 1.2e-4,
-                    bias_rate_g_per_s: 1e-7,
-                    scale_factor: 1.000_3,
-                    time_since_zupt_s: k as f64 / rate_hz,
-                    state: pb::MotionState::AtRest as i32,
-                    encoder_in: Some(5.0),
-                    position_sigma_in: 3e-4,
-                };
                 Ok(pb::PositionBatch {
-                    samples: vec![x],
+                    samples: vec![bare_sample(k as u64, rate_hz)],
                     gap_count: 0,
                 })
             });
@@ -99,6 +190,7 @@ impl pb::position_service_server::PositionService for Bare {
 /// The bare server on a 2-worker runtime of its own, as the daemon has.
 fn bare_server(
     rate_hz: f64,
+    hopped: Option<i32>,
 ) -> Result<(std::net::SocketAddr, tokio_util::sync::CancellationToken), Failure> {
     let stop = tokio_util::sync::CancellationToken::new();
     let (tx, rx) = std::sync::mpsc::channel();
@@ -116,10 +208,20 @@ fn bare_server(
                 return;
             };
             let Ok(addr) = l.local_addr() else { return };
+            let hopped = match hopped {
+                Some(priority) => {
+                    let (btx, _) = tokio::sync::broadcast::channel(65_536);
+                    if hopped_source(rate_hz, priority, btx.clone(), s.clone()).is_err() {
+                        return;
+                    }
+                    Some(btx)
+                }
+                None => None,
+            };
             let _ = tx.send(addr);
             let _ = tonic::transport::Server::builder()
                 .add_service(pb::position_service_server::PositionServiceServer::new(
-                    Bare { rate_hz },
+                    Bare { rate_hz, hopped },
                 ))
                 .serve_with_incoming_shutdown(
                     tonic::transport::server::TcpIncoming::from(l).with_nodelay(Some(true)),
@@ -543,31 +645,65 @@ pub fn stream(
             .map_err(other)?
             .into_inner()
             .rate_hz;
-        let (bare_addr, bare_stop) = bare_server(rate_hz)?;
+        let (bare_addr, bare_stop) = bare_server(rate_hz, None)?;
         let sys = || pb::system_service_client::SystemServiceClient::connect(url.clone());
         let status = || async {
             Ok::<_, Failure>(
                 sys().await.map_err(other)?.get_status(pb::GetStatusRequest {}).await.map_err(other)?.into_inner(),
             )
         };
-        let expected = (rate_hz * seconds) as u64 * u64::from(subscribers);
-        // The baseline first, then the daemon, one after the other on the same machine.
-        let bare = push_subscribers(&format!("http://{bare_addr}"), subscribers, seconds).await;
+        // The baseline first (its latency settles within a minute), then the daemon,
+        // one after the other on the same machine; a cyclictest-style loop at the
+        // sampler's period and priority runs beside each phase (the same load on
+        // both), and the daemon phase's is the sampler's baseline.
+        let bare_seconds = seconds.min(60.0);
+        let beside = |s: f64| {
+            let period = Duration::from_secs_f64(1.0 / rate_hz);
+            let rt = iar::sampler::RtConfig {
+                priority,
+                ..Default::default()
+            };
+            std::thread::spawn(move || super::bench_cmd::cyclictest(period, s, &rt))
+        };
+        let cyc = beside(bare_seconds);
+        let bare =
+            push_subscribers(&format!("http://{bare_addr}"), subscribers, bare_seconds).await;
         bare_stop.cancel();
+        let _ = cyc.join();
+        let (hop_addr, hop_stop) = bare_server(rate_hz, Some(priority))?;
+        let cyc = beside(bare_seconds);
+        let hopped =
+            push_subscribers(&format!("http://{hop_addr}"), subscribers, bare_seconds).await;
+        hop_stop.cancel();
+        let _ = cyc.join();
+        let expected_bare = (rate_hz * bare_seconds) as u64 * u64::from(subscribers);
+        let expected = (rate_hz * seconds) as u64 * u64::from(subscribers);
         let st0 = status().await?;
+        let cyc = beside(seconds);
         let dmn = push_subscribers(&url, subscribers, seconds).await;
         let st = status().await?;
+        let base = cyc.join().unwrap_or_default();
         println!(
             "{subscribers} lossless push subscribers, {profile} at {rate_hz:.1} Hz, {seconds} s each (load average {}):",
             std::fs::read_to_string("/proc/loadavg").unwrap_or_default().split_whitespace().take(3).collect::<Vec<_>>().join(" ")
         );
-        let (b50, b99) = print_latency("bare", &bare, expected);
+        let (b50, b99) = print_latency(&format!("bare ({bare_seconds} s)"), &bare, expected_bare);
+        let (h50, h99) = print_latency(
+            &format!("bare + the daemon's thread hop ({bare_seconds} s)"),
+            &hopped,
+            expected_bare,
+        );
         let (d50, d99) = print_latency("daemon", &dmn, expected);
         println!(
             "  daemon / bare: p50 {:.2}× (target ≤ 1.2×), p99 {:.2}×; daemon p99 {:.0} µs (target ≤ 1000 µs)",
             d50 / b50.max(1e-9),
             d99 / b99.max(1e-9),
             d99
+        );
+        println!(
+            "  daemon / bare with the hop: p50 {:.2}×, p99 {:.2}× (the hop from the sampling thread to the runtime, an eventfd, costs the hopped baseline's excess over the bare one; the rest is the daemon's)",
+            d50 / h50.max(1e-9),
+            d99 / h99.max(1e-9),
         );
         // A sample the DAS lost is a jump in every subscriber's sequence.
         let lost = st.lost_samples - st0.lost_samples;
@@ -579,6 +715,17 @@ pub fn stream(
             dmn.subscribers_done,
             dmn.jumps.saturating_sub(reported),
             st.overruns - st0.overruns
+        );
+        let (c50, c99, c999, cmax) = percentiles(base);
+        println!(
+            "  the daemon's sampling loop over its {seconds} s with these subscribers: lost {} samples, trajectory underruns {}; period error since start p99 ≤ {:.0} µs, max {:.0} µs (log2 buckets)",
+            st.lost_samples - st0.lost_samples,
+            st.trajectory_underruns - st0.trajectory_underruns,
+            st.period_error_p99_us,
+            st.period_error_max_us,
+        );
+        println!(
+            "  cyclictest-style baseline beside it, same period and priority: lateness p50 {c50:.0} µs, p99 {c99:.0} µs, p99.9 {c999:.0} µs, max {cmax:.0} µs"
         );
         slow_readers(&url, 4).await?;
         frozen(addr, &url, 10, 1.5, STALL_S).await?;
