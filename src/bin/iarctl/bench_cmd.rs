@@ -157,7 +157,7 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
         std::thread::spawn(move || cyclictest(period, seconds, &rt))
     };
     // The runtime runs the bridge task meanwhile.
-    runtime.block_on(tokio::time::sleep(Duration::from_secs_f64(seconds + 2.0)));
+    runtime.block_on(async { tokio::time::sleep(Duration::from_secs_f64(seconds + 2.0)).await });
     if let Some(e) = runtime.block_on(pipeline.stop()) {
         return Err(other(e.message));
     }
