@@ -275,6 +275,14 @@ pub enum EngineCommand {
     /// The converters self-calibrated (SCAL): their offset was drawn afresh, a step
     /// in the bias of σ [`KalmanParams::das_recalibration_ug`] the filter is told of.
     ConvertersRecalibrated,
+    /// The sample clock stopped for `elapsed_s` beyond its period, the table at rest
+    /// (a SCAL stops the counter for ≈1.2 s): nothing was integrated, so the filter
+    /// grows only its bias processes' uncertainty over the elapsed time
+    /// ([`crate::estimate::kalman::Kalman::pause`]), under both estimators. A value
+    /// that is not finite and positive changes nothing.
+    SampleClockPaused {
+        elapsed_s: f64,
+    },
 }
 
 /// Something that happened on this sample, for whoever asked.
@@ -866,6 +874,7 @@ impl Engine {
                     self.cfg.kalman.das_recalibration_ug * 1e-6 * G_IN_S2 * self.comp.scale_factor;
                 self.kf.add_bias_variance(s * s);
             }
+            EngineCommand::SampleClockPaused { elapsed_s } => self.kf.pause(elapsed_s),
             EngineCommand::SetCompensation(c) => {
                 if self.is_kalman() {
                     // The filter keeps the total bias it believes in; the new
@@ -1774,13 +1783,64 @@ mod tests {
     }
 
     #[test]
+    fn a_pause_of_the_sample_clock_widens_the_next_window_by_the_bias_drift_over_it() {
+        // Only the Gauss–Markov bias uncertain (σ 20 µG, τ 60 s), zero velocity read
+        // to 1e-6 in/s: a 1 s ZUPT learns g to ≈2e-7 in/s², far below σ. A pause of
+        // Δ = 1.2 s then gives g back σ²(1 − e^{−2Δ/τ}) of variance (Kalman::pause),
+        // and nothing to position or velocity. With no measurement in a window after
+        // the Reset, the window's position variance is linear in the covariance it
+        // starts from, so the pause adds exactly that variance times the square of
+        // ∂p(T)/∂g₀ = −(τT − τ²(1 − e^{−T/τ})) (g₀e^{−t/τ} integrated twice;
+        // 4.425 in per in/s² at T = 3 s) — up to the cross terms the ZUPT leaves
+        // (relative 1e-3 here). Without the command the two windows are identical.
+        let rate = 300.0;
+        let prm = KalmanParams {
+            accel_noise_ug_rt_hz: 0.0,
+            initial_bias_ug: 0.0,
+            initial_bias_rate_ug_per_s: 0.0,
+            scale_factor_sigma_ppm: 0.0,
+            zero_velocity_sigma_in_s: 1e-6,
+            ..KalmanParams::default()
+        };
+        let window = |pause_s: Option<f64>| {
+            let mut e = Engine::new(EngineConfig {
+                rate_hz: rate,
+                zupt_samples: 300,
+                estimator: Estimator::Kalman,
+                kalman: prm,
+                ..EngineConfig::default()
+            });
+            let (_, k) = zupt(&mut e, rate, 0, 0.0, 1);
+            let before = e.kalman().position_sigma_in();
+            if let Some(d) = pause_s {
+                e.apply(EngineCommand::SampleClockPaused { elapsed_s: d });
+            }
+            assert_eq!(e.kalman().position_sigma_in(), before, "no sample, no σ_p");
+            e.apply(EngineCommand::Reset {
+                id: 2,
+                position_in: 0.0,
+            });
+            run(&mut e, rate, k, k + 900, 0.0).position_sigma_in
+        };
+        let (plain, paused) = (window(None), window(Some(1.2)));
+        let (sigma, tau, t, d) = (prm.gm_sigma_in_s2(), prm.bias_correlation_s, 3.0, 1.2);
+        let m = tau * t - tau * tau * (1.0 - f64::exp(-t / tau));
+        assert!((m - 4.425).abs() < 1e-3, "{m}");
+        let added = sigma * sigma * (1.0 - f64::exp(-2.0 * d / tau)) * m * m;
+        let got = paused * paused - plain * plain;
+        assert!((got / added - 1.0).abs() < 1e-3, "{got} vs {added}");
+        assert_eq!(plain, window(Some(0.0)));
+    }
+
+    #[test]
     fn the_filter_log_replays_to_the_engines_kalman_estimates_bit_for_bit() {
         // Under Kalman, with the log on through ZUPTs, a Reset, SetCompensation, a
         // PositionFix, SetPosition, a gap and a rate change: the forward pass
         // replayed from the log (nothing added) gives, at every sample, the position
         // and σ the engine reported. The log starts from the filter as it was.
         use crate::estimate::smoother::{Extra, smooth_log};
-        // (And a converter recalibration: a bias step, 2.5 µG as the AD1170's.)
+        // (And a converter recalibration: a bias step, 2.5 µG as the AD1170's, and
+        // the SCAL's 1.2 s pause of the sample clock.)
         let rate = 300.0;
         let mut e = Engine::new(EngineConfig {
             rate_hz: rate,
@@ -1798,6 +1858,7 @@ mod tests {
         let mut k = 50;
         let mut push = |x: Estimate| seen.push((x.sequence, x.position_in, x.position_sigma_in));
         e.apply(EngineCommand::ConvertersRecalibrated);
+        e.apply(EngineCommand::SampleClockPaused { elapsed_s: 1.2 });
         e.apply(EngineCommand::Zupt { id: 1, samples: 40 });
         for _ in 0..60 {
             push(e.step(&sample(k, rate, 0.001), 0));

@@ -742,17 +742,23 @@ fn a_smoother_set_stores_the_smoothed_values_beside_the_causal_ones() {
 /// 47.7, σ 1.48, and 3σ puts the share in [0.86, 1.0]; and the mean of (err/σ)² is
 /// χ²₅₀/50 (mean 1, σ √(2/50) = 0.2), so 3σ puts the rms of err/σ in
 /// [√0.4, √1.6] = [0.63, 1.26] — an σ twice too wide (0.5) or too narrow (2) fails.
-/// Kalman in schemes 2 and 6, Formula in schemes 1, 2 and 6 (README, *Honest
-/// uncertainty*, for Kalman in scheme 1 and for one 50-run set, whose runs share the
-/// set's calibration).
+/// Every scheme under both estimators (scheme 4 runs scheme 3's first run; README,
+/// *Honest uncertainty*, for one 50-run set, whose runs share the set's calibration).
+/// Schemes 1, 3 and 5 under Kalman depend on the run's SCAL being told to the engine
+/// as the pause of the sample clock it is (they were at 0.86 without).
 #[test]
 fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
     use iar::engine::{EngineConfig, Estimator};
     for (scheme, est) in [
+        (1, Estimator::Kalman),
         (2, Estimator::Kalman),
+        (3, Estimator::Kalman),
+        (5, Estimator::Kalman),
         (6, Estimator::Kalman),
         (1, Estimator::Formula),
         (2, Estimator::Formula),
+        (3, Estimator::Formula),
+        (5, Estimator::Formula),
         (6, Estimator::Formula),
     ] {
         let mut runs = Vec::new();

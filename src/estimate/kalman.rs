@@ -584,6 +584,40 @@ impl Kalman {
         (b, c)
     }
 
+    /// The sample clock stopped for `elapsed_s` with the table at rest (a SCAL, a DAS
+    /// restart): no sample was integrated, so position and velocity neither move nor
+    /// gain uncertainty (the velocity's error is what it was: the bias is integrated
+    /// only through samples), while the bias processes run on over the elapsed time —
+    /// `b ← b + c·Δ`, `g ← e^{−Δ/τ}·g`, with their drives exactly: `Q_bb = q_b·Δ +
+    /// q_c·Δ³/3`, `Q_bc = q_c·Δ²/2`, `Q_cc = q_c·Δ`, `Q_gg = σ²(1 − e^{−2Δ/τ})`. The
+    /// trapezoid's history is kept (the table is at rest on both sides). Φ is kept as
+    /// [`Kalman::last_transition`] for the smoother. A non-positive or non-finite
+    /// `elapsed_s` changes nothing (Φ = I).
+    #[inline]
+    pub fn pause(&mut self, elapsed_s: f64) {
+        let mut phi = Cov::identity();
+        if !(elapsed_s.is_finite() && elapsed_s > 0.0) {
+            self.last_phi = phi;
+            return;
+        }
+        let d = elapsed_s;
+        let e = (-d / self.params.bias_correlation_s).exp();
+        phi[(B, C)] = d;
+        phi[(GM, GM)] = e;
+        let (qb, qc) = (self.params.q_bias(), self.params.q_bias_rate());
+        let mut q = Cov::zeros();
+        q[(B, B)] = qb * d + qc * d.powi(3) / 3.0;
+        q[(B, C)] = qc * d * d / 2.0;
+        q[(C, B)] = q[(B, C)];
+        q[(C, C)] = qc * d;
+        q[(GM, GM)] = -self.params.gm_sigma_in_s2().powi(2)
+            * (-2.0 * d / self.params.bias_correlation_s).exp_m1();
+        self.x = phi * self.x;
+        let p = phi * self.p * phi.transpose() + q;
+        self.p = (p + p.transpose()) * 0.5;
+        self.last_phi = phi;
+    }
+
     /// A step of unknown size in the constant bias (variance in (in/s²)²): the
     /// converters recalibrated, their offset drawn afresh.
     #[inline]
@@ -949,6 +983,66 @@ mod tests {
         assert_eq!(kf.covariance()[(B, B)], before + 0.01);
         kf.add_bias_variance(f64::NAN);
         assert_eq!(kf.covariance()[(B, B)], before + 0.01);
+    }
+
+    #[test]
+    fn a_pause_of_the_sample_clock_grows_the_bias_processes_not_velocity() {
+        // A SCAL's 1.2 s with nothing integrated. Closed forms over Δ: g's
+        // first-order Gauss–Markov, from a known value g₀ (variance 0):
+        // E g = g₀·e^{−Δ/τ}, Var g = σ²(1 − e^{−2Δ/τ}); b a random walk with a rate
+        // c of prior variance σ_c²: E b = b₀ + c₀·Δ, Var b = q_b·Δ + q_c·Δ³/3 +
+        // σ_c²·Δ², Cov(b, c) = q_c·Δ²/2 + σ_c²·Δ, Var c = σ_c² + q_c·Δ. Position and
+        // velocity: value, variance and their mutual covariance as they were.
+        let prm = KalmanParams {
+            bias_random_walk_ug_per_rt_s: 3.0,
+            bias_rate_noise_ug_per_s_rt_s: 0.5,
+            initial_bias_rate_ug_per_s: 2.0,
+            ..KalmanParams::default()
+        };
+        let mut k = Kalman::new(prm, 1.0 / 300.0);
+        for _ in 0..900 {
+            k.predict(0.001);
+        }
+        k.update_zero_velocity();
+        let (g0, b0, c0) = (4e-3, 1e-3, 2e-4);
+        k.assign(GM, g0);
+        k.x[B] = b0;
+        k.x[C] = c0;
+        k.assign(C, c0);
+        k.p[(C, C)] = (prm.initial_bias_rate_ug_per_s * 1e-6 * G_IN_S2).powi(2);
+        let before = k;
+        let d = 1.2;
+        k.pause(d);
+        let (sigma, tau) = (prm.gm_sigma_in_s2(), prm.bias_correlation_s);
+        let (qb, qc, sc2) = (prm.q_bias(), prm.q_bias_rate(), before.p[(C, C)]);
+        let close = |got: f64, want: f64| (got - want).abs() <= 1e-12 * want.abs().max(1e-30);
+        assert!(close(k.x[GM], g0 * (-d / tau).exp()));
+        let want_gg = sigma * sigma * (1.0 - (-2.0 * d / tau).exp());
+        assert!(
+            close(k.p[(GM, GM)], want_gg),
+            "{} vs {want_gg}",
+            k.p[(GM, GM)]
+        );
+        assert!(close(k.x[B], b0 + c0 * d));
+        let want_bb = before.p[(B, B)] + qb * d + qc * d.powi(3) / 3.0 + sc2 * d * d;
+        assert!(close(k.p[(B, B)], want_bb), "{} vs {want_bb}", k.p[(B, B)]);
+        assert!(close(k.p[(B, C)], qc * d * d / 2.0 + sc2 * d));
+        assert!(close(k.p[(C, C)], sc2 + qc * d));
+        for (i, j) in [(P, P), (P, V), (V, V), (S, S), (P, S)] {
+            assert_eq!(k.p[(i, j)], before.p[(i, j)], "({i}, {j})");
+        }
+        assert_eq!((k.x[P], k.x[V]), (before.x[P], before.x[V]));
+        // Φ for the smoother: b ← b + c·Δ, g ← e^{−Δ/τ}g, the rest identity.
+        let phi = k.last_transition();
+        assert_eq!(phi[(B, C)], d);
+        assert!(close(phi[(GM, GM)], (-d / tau).exp()));
+        assert_eq!(phi[(V, B)], 0.0);
+        // Nothing elapsed, or nonsense: nothing changes.
+        let mut z = before;
+        z.pause(0.0);
+        z.pause(f64::NAN);
+        z.pause(-1.0);
+        assert_eq!((z.x, z.p), (before.x, before.p));
     }
 
     #[test]

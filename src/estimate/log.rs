@@ -42,6 +42,11 @@ pub enum FilterOp {
     BiasStep {
         variance: f64,
     },
+    /// The sample clock stopped this long with the table at rest
+    /// ([`Kalman::pause`]).
+    Pause {
+        elapsed_s: f64,
+    },
     /// The end of one sample's step: the estimate reported for it.
     Sample {
         sequence: u64,
@@ -178,6 +183,12 @@ impl LoggedKalman {
     pub fn add_bias_variance(&mut self, variance: f64) {
         self.push(FilterOp::BiasStep { variance });
         self.kf.add_bias_variance(variance);
+    }
+
+    #[inline]
+    pub fn pause(&mut self, elapsed_s: f64) {
+        self.push(FilterOp::Pause { elapsed_s });
+        self.kf.pause(elapsed_s);
     }
 
     /// As [`Kalman::take_bias`]; logged as the rebase it is.

@@ -6,7 +6,8 @@
 //! [`ForwardPass`] drives a `Kalman` and keeps, per *node*, the transition `F` into
 //! it, the predicted state and covariance, and the filtered ones after the node's
 //! measurements. A node is made by every step that moves the state: a sample's
-//! prediction (`F = Φ`, `Q` the step's), and the engine's between-sample operations,
+//! prediction (`F = Φ`, `Q` the step's), a pause of the sample clock (the bias states'
+//! `Φ` and `Q` over it, [`Kalman::pause`]), and the engine's between-sample operations,
 //! which are affine and noise-free — assigning a component (`F = I` with that diagonal
 //! 0, which zeroes its row and column of `P` as [`Kalman::assign`] does), shifting the
 //! residual bias when the compensation takes it (`F = I`), re-expressing the scale
@@ -148,6 +149,13 @@ impl ForwardPass {
         self.push(Cov::identity());
     }
 
+    /// The sample clock stopped ([`Kalman::pause`]): a transition of the bias states
+    /// with its own process noise, a node as a prediction is.
+    pub fn pause(&mut self, elapsed_s: f64) {
+        self.kf.pause(elapsed_s);
+        self.push(*self.kf.last_transition());
+    }
+
     pub fn rebase_bias(&mut self, bias_in_s2: f64, rate_in_s3: f64) {
         self.kf.rebase_bias(bias_in_s2, rate_in_s3);
         self.push(Cov::identity());
@@ -201,6 +209,7 @@ impl ForwardPass {
             } => self.rebase_bias(bias_in_s2, rate_in_s3),
             FilterOp::RebaseScale { old, new } => self.rebase_scale_factor(old, new),
             FilterOp::BiasStep { variance } => self.bias_step(variance),
+            FilterOp::Pause { elapsed_s } => self.pause(elapsed_s),
             FilterOp::Sample { sequence } => self.end_sample(sequence),
         }
         Ok(())

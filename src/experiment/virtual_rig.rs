@@ -128,12 +128,20 @@ impl Rig for VirtualRig {
     }
 
     fn self_calibrate(&mut self) -> Result<(), RigError> {
+        // The sample clock stops from the last sample to the restarted counter (the
+        // table's servo clock, which never stops, measures it); the next sample comes
+        // one period after the restart, as it would have without the pause.
+        let before_s = self.lab.time_total_s();
         let das = self.lab.das_mut();
         das.stop()
             .and_then(|_| das.start())
             .map_err(|e| RigError::Failed(format!("SCAL: {e}")))?;
+        let paused_s = self.lab.time_total_s() - before_s;
         self.lab
             .engine_command(EngineCommand::ConvertersRecalibrated);
+        self.lab.engine_command(EngineCommand::SampleClockPaused {
+            elapsed_s: paused_s,
+        });
         Ok(())
     }
 
