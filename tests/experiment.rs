@@ -847,3 +847,112 @@ fn a_virtual_set_counts_the_zero_velocity_detector_against_the_moving_bit() {
     let shown = json_of(&["experiment", "show", &id, "--db", &db]);
     assert_eq!(shown["summary"]["zv"], v["summary"]["zv"]);
 }
+
+/// A rig that keeps the calibration window's end (the σ the engine reported and the
+/// window's computed distance) for the fix that follows it.
+struct CalibrationProbe {
+    rig: VirtualRig,
+    last: iar::experiment::scheme::Window,
+    /// (error against the encoder, σ) of each calibration window.
+    windows: Vec<(f64, f64)>,
+}
+
+impl iar::experiment::scheme::Rig for CalibrationProbe {
+    fn rate_hz(&self) -> f64 {
+        self.rig.rate_hz()
+    }
+    fn zupt_samples(&self) -> u32 {
+        self.rig.zupt_samples()
+    }
+    fn command_table(&mut self, text: &str) -> Result<(), iar::experiment::scheme::RigError> {
+        self.rig.command_table(text)
+    }
+    fn wait_samples(&mut self, n: u64) -> Result<(), iar::experiment::scheme::RigError> {
+        self.rig.wait_samples(n)
+    }
+    fn self_calibrate(&mut self) -> Result<(), iar::experiment::scheme::RigError> {
+        self.rig.self_calibrate()
+    }
+    fn read_position_in(&mut self) -> Result<f64, iar::experiment::scheme::RigError> {
+        self.rig.read_position_in()
+    }
+    fn zupt(&mut self, samples: u32) -> Result<f64, iar::experiment::scheme::RigError> {
+        self.rig.zupt(samples)
+    }
+    fn start_window(
+        &mut self,
+        comp: Compensation,
+        listing_time: bool,
+    ) -> Result<(), iar::experiment::scheme::RigError> {
+        self.rig.start_window(comp, listing_time)
+    }
+    fn integrate(
+        &mut self,
+        n: u64,
+        commands: Option<&str>,
+        on_sample: iar::experiment::scheme::OnSample<'_>,
+    ) -> Result<iar::experiment::scheme::Window, iar::experiment::scheme::RigError> {
+        self.last = self.rig.integrate(n, commands, on_sample)?;
+        Ok(self.last)
+    }
+    fn fix_position(
+        &mut self,
+        window_position_in: f64,
+        scale_gain: f64,
+    ) -> Result<(), iar::experiment::scheme::RigError> {
+        self.windows.push((
+            self.last.position_in - window_position_in,
+            self.last.position_sigma_in,
+        ));
+        self.rig.fix_position(window_position_in, scale_gain)
+    }
+}
+
+/// Issue 11's "first calibration after power-up is off" (rms 0.025 in against σ
+/// 0.020 over seeds 1–40), looked at over 100 independent power-ups: calibrate_QA2000's
+/// window error against the σ the engine reports for it, each power-up its own draw of
+/// every error source, so the 100 errors share nothing. The same bands as the honest-σ
+/// test, for 100: the count within ±2σ is Binomial(100, 0.954), mean 95.4, σ 2.09, so
+/// 3σ puts the share in [0.89, 1.0]; the mean of (err/σ)² is χ²₁₀₀/100 (σ 0.141), so
+/// 3σ puts rms(err/σ) in [√0.576, √1.424] = [0.76, 1.19]. (Seeds 1–40 hold seed 3's
+/// −0.074 in, 4.1σ: the sensor's Gauss–Markov bias, rebuilt from the sensor model
+/// with the seed, falls 19 µG from the ZUPT's second to the window's last (2.6σ of a
+/// 4 s change, 7.2 µG), and the white floors' one-second mean is −11 µG (2.8σ of
+/// 4.0 µG) as the window begins: two in-model excursions together; README.)
+#[test]
+fn the_first_calibration_after_power_up_reports_an_honest_sigma() {
+    use iar::engine::{EngineConfig, Estimator};
+    for est in [Estimator::Kalman, Estimator::Formula] {
+        let mut z = Vec::new();
+        for seed in 1..=100 {
+            let mut cfg = VirtualLabConfig {
+                seed,
+                ..VirtualLabConfig::default()
+            };
+            cfg.engine = EngineConfig {
+                estimator: est,
+                ..cfg.engine
+            };
+            let mut probe = CalibrationProbe {
+                rig: VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200),
+                last: Default::default(),
+                windows: Vec::new(),
+            };
+            iar::experiment::scheme::calibrate(&mut probe).unwrap();
+            let [(err, sigma)] = probe.windows[..] else {
+                panic!("one fix per calibration: {:?}", probe.windows)
+            };
+            assert!(
+                sigma > 0.0 && err.is_finite(),
+                "seed {seed}: {err} ± {sigma}"
+            );
+            z.push(err / sigma);
+        }
+        let share = z.iter().filter(|x| x.abs() <= 2.0).count() as f64 / 100.0;
+        let rms = (z.iter().map(|x| x * x).sum::<f64>() / 100.0).sqrt();
+        assert!(
+            (0.89..=1.0).contains(&share) && (0.76..=1.19).contains(&rms),
+            "{est:?}: {share} within 2σ, rms err/σ {rms}"
+        );
+    }
+}
