@@ -135,7 +135,10 @@
 //! averaged bias has the variance the filter's window gives it (`q_a/T_w`, 3.7 µG for
 //! 200 samples at 300 Hz, against 3.9 µG measured above); where the formula throws
 //! information away (a Reset's velocity), the filter is told nothing either. Lost
-//! samples are propagated over, so a gap grows σ as received samples would.
+//! samples are propagated over, so a gap grows σ as received samples would. A stopped
+//! sample clock ([`EngineCommand::SampleClockPaused`]: a SCAL stops the counter) is
+//! not a gap: nothing was integrated, so only the bias processes grow, over the time
+//! that elapsed.
 
 pub use crate::compensation::ZuptModel;
 use crate::compensation::{self, ZuptCorrection};
