@@ -22,13 +22,12 @@ use tokio_util::sync::CancellationToken;
 use tonic::transport::Channel;
 
 /// Runs `test` against a fresh virtual-time daemon with `extra_toml`, then stops the
-/// daemon and checks that it ended cleanly. Returns the wall time it took.
-fn with_daemon<F, Fut>(extra_toml: &str, test: F) -> Duration
+/// daemon and checks that it ended cleanly. Returns what `test` returned.
+fn with_daemon<T, F, Fut>(extra_toml: &str, test: F) -> T
 where
     F: FnOnce(Channel) -> Fut,
-    Fut: Future<Output = ()>,
+    Fut: Future<Output = T>,
 {
-    let wall = std::time::Instant::now();
     let state = tempfile::tempdir().unwrap();
     let text = format!(
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n",
@@ -42,7 +41,7 @@ where
         .start_paused(true)
         .build()
         .unwrap();
-    rt.block_on(async move {
+    let out = rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let url = format!("http://{}", listener.local_addr().unwrap());
         let shutdown = CancellationToken::new();
@@ -72,12 +71,13 @@ where
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        test(ch).await;
+        let out = test(ch).await;
         shutdown.cancel();
         daemon.await.unwrap().expect("the daemon ran cleanly");
+        out
     });
     drop(state);
-    wall.elapsed()
+    out
 }
 
 async fn move_to(ch: &Channel, position_in: f64) {
@@ -89,6 +89,29 @@ async fn move_to(ch: &Channel, position_in: f64) {
         .await
         .unwrap();
 }
+
+/// What `grpc.health.v1` says for `service` once its 50 ms poll has seen the change.
+async fn health(ch: &Channel, service: &str) -> i32 {
+    tokio::time::sleep(Duration::from_millis(120)).await;
+    tonic_health::pb::health_client::HealthClient::new(ch.clone())
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: service.into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .status
+}
+
+const SERVING: i32 = tonic_health::pb::health_check_response::ServingStatus::Serving as i32;
+const NOT_SERVING: i32 = tonic_health::pb::health_check_response::ServingStatus::NotServing as i32;
+/// The services whose RPCs move the table, and those that only read the position.
+const MOTION_SERVICES: [&str; 3] = [
+    "iar.v1.TableService",
+    "iar.v1.CalibrationService",
+    "iar.v1.ExperimentService",
+];
+const POSITION_SERVICES: [&str; 3] = ["", "iar.v1.PositionService", "iar.v1.SystemService"];
 
 async fn latest(ch: &Channel) -> pb::PositionSample {
     PositionServiceClient::new(ch.clone())
@@ -458,12 +481,28 @@ fn soft_limits_and_the_emergency_stop() {
                 .unwrap()
                 .latched
         );
+        // Health tells a client the same before it tries: the services that move the
+        // table are NOT_SERVING while the fault is latched, the position still serves,
+        // and GetStatus says why.
+        for name in MOTION_SERVICES {
+            assert_eq!(health(&ch, name).await, NOT_SERVING, "{name}");
+        }
+        for name in POSITION_SERVICES {
+            assert_eq!(health(&ch, name).await, SERVING, "{name:?}");
+        }
+        let st = system(&ch).await;
+        assert!(st.not_serving.is_empty(), "{st:?}");
+        assert!(st.motion_not_serving.contains("emergency-stop"), "{st:?}");
         let c = sys
             .clear_faults(pb::ClearFaultsRequest {})
             .await
             .unwrap()
             .into_inner();
         assert_eq!(c.cleared, 1);
+        for name in MOTION_SERVICES {
+            assert_eq!(health(&ch, name).await, SERVING, "{name}");
+        }
+        assert!(system(&ch).await.motion_not_serving.is_empty());
         move_to(&ch, 1.0).await;
         let r = record(&system(&ch).await, "emergency-stop")
             .cloned()
@@ -565,20 +604,29 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
         file
     );
     with_daemon(&cfg, |ch| async move {
-        // The recording's end stops the sampling loop, and says so.
+        // The recording's end stops the sampling loop, and says so: not as a DAS
+        // failure (nothing failed, nothing latches), but health is NOT_SERVING, as no
+        // sample comes any more.
         let deadline = Instant::now() + Duration::from_secs(60);
         let status = loop {
             let s = system(&ch).await;
-            if !s.das_failure.is_empty() {
+            if s.recording_ended {
                 break s;
             }
             assert!(Instant::now() < deadline, "the replay did not end: {s:?}");
             tokio::time::sleep(Duration::from_millis(200)).await;
         };
+        assert!(status.das_failure.is_empty(), "{status:?}");
         assert!(
-            status.das_failure.contains("end of recording"),
+            status.not_serving.contains("end of recording"),
             "{status:?}"
         );
+        let r = record(&system(&ch).await, "recording-ended").cloned();
+        assert!(r.as_ref().is_some_and(|r| !r.latched), "{r:?}");
+        assert!(record(&system(&ch).await, "das-failure").is_none());
+        for name in POSITION_SERVICES.iter().chain(&MOTION_SERVICES) {
+            assert_eq!(health(&ch, name).await, NOT_SERVING, "{name:?}");
+        }
         assert_eq!((status.samples, status.lost_samples), (6000, 0));
         let last = latest(&ch).await;
         // The same samples through the same engine: the same position, bit for bit.
@@ -587,5 +635,180 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
         assert_eq!(last.velocity_in_s, offline.velocity_in_s);
         // The move is in the recording: 3.579 in (less the drift of 20 s unaligned).
         assert!(last.position_in.abs() > 1.0, "{}", last.position_in);
+    });
+}
+
+#[test]
+fn a_virtual_session_from_one_seed_is_bit_identical_every_time() {
+    // Start-up (homing, alignment), rest, a standard move at a fixed virtual time,
+    // rest, a ZUPT: every sample the daemon streams over those 12 s of sample time,
+    // as bits. Two sessions from the same seed must agree on every one, and a third
+    // from another seed must not (else the comparison could not fail).
+    let session = |seed: u64| {
+        with_daemon(&format!("[lab]\nseed = {seed}\n"), |ch| async move {
+            let t0 = Instant::now();
+            let mut stream = PositionServiceClient::new(ch.clone())
+                .stream_position(pb::StreamPositionRequest {
+                    lag_policy: pb::LagPolicy::Lossless as i32,
+                    ..Default::default()
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            let reader = tokio::spawn(async move {
+                let mut seen = Vec::new();
+                while let Some(b) = stream.message().await.unwrap() {
+                    assert_eq!(b.gap_count, 0);
+                    for s in b.samples {
+                        let done = s.sample_time_s >= 12.0;
+                        seen.push((
+                            s.sequence,
+                            s.position_in.to_bits(),
+                            s.velocity_in_s.to_bits(),
+                            s.position_sigma_in.to_bits(),
+                            s.state,
+                            s.encoder_in.map(f64::to_bits),
+                        ));
+                        if done {
+                            return seen;
+                        }
+                    }
+                }
+                seen
+            });
+            tokio::time::sleep_until(t0 + Duration::from_secs(2)).await;
+            TableServiceClient::new(ch.clone())
+                .contour(pb::ContourRequest {
+                    frames: STANDARD_MOVE.into(),
+                    no_wait: false,
+                })
+                .await
+                .unwrap();
+            tokio::time::sleep_until(t0 + Duration::from_secs(8)).await;
+            PositionServiceClient::new(ch.clone())
+                .zupt(pb::ZuptRequest::default())
+                .await
+                .unwrap();
+            reader.await.unwrap()
+        })
+    };
+    let a = session(7);
+    let b = session(7);
+    let c = session(8);
+    // The stream starts where the subscription found it; from there on, all of it.
+    assert!(a.len() > 2_000, "{} samples", a.len());
+    assert_eq!(a.len(), b.len());
+    let first_diff = a.iter().zip(&b).position(|(x, y)| x != y);
+    assert_eq!(
+        first_diff, None,
+        "the sessions part at sample {first_diff:?}"
+    );
+    assert_ne!(a, c, "another seed gave the same samples");
+}
+
+#[test]
+fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
+    use pb::lab_service_client::LabServiceClient;
+    // The frozen daemon: 2 s without a sample in the middle of the standard
+    // move. At 300 Hz the card triggers 2 s × 300 = 600 conversions meanwhile, and
+    // each is overwritten by its converter's next one long before the reader wakes:
+    // all 600 are lost (sampler::lost_after_late, the AD1170 pair).
+    const FREEZE_S: f64 = 2.0;
+    let lost_expected = (FREEZE_S * 300.0) as u64;
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        move_to(&ch, 1.0).await;
+        table_still(&ch).await;
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        let before = system(&ch).await;
+        assert_eq!(before.lost_samples, 0);
+        let mut stream = PositionServiceClient::new(ch.clone())
+            .stream_position(pb::StreamPositionRequest {
+                lag_policy: pb::LagPolicy::Lossless as i32,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move {
+                TableServiceClient::new(ch)
+                    .contour(pb::ContourRequest {
+                        frames: STANDARD_MOVE.into(),
+                        no_wait: false,
+                    })
+                    .await
+            })
+        };
+        tokio::time::sleep(Duration::from_millis(150)).await;
+        LabServiceClient::new(ch.clone())
+            .inject_fault(pb::InjectFaultRequest {
+                kind: "sampler-freeze".into(),
+                duration_s: FREEZE_S,
+                bytes: vec![],
+            })
+            .await
+            .unwrap();
+        // No sample for longer than the watchdog's 0.5 s: the monitor stopped the
+        // table (the move's call says so) and latched the fault.
+        let e = mover.await.unwrap().unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        assert!(e.message().contains("watchdog"), "{e:?}");
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let enc = table_still(&ch).await.encoder_in;
+        let st = system(&ch).await;
+        assert!(record(&st, "watchdog").is_some_and(|r| r.latched), "{st:?}");
+        // Every lost sample is in one counted gap, listed with the state it left.
+        assert_eq!(st.lost_samples, lost_expected, "{st:?}");
+        assert_eq!(st.gaps_total, 1, "{st:?}");
+        assert_eq!(st.gap_samples_total, lost_expected);
+        let gap = st.gaps.last().unwrap();
+        assert_eq!(gap.samples, lost_expected);
+        assert_eq!(gap.state, pb::MotionState::Degraded as i32, "{gap:?}");
+        assert!(record(&st, "degraded-estimate").is_some_and(|r| !r.latched));
+        // The position is not confident: every sample since the gap says DEGRADED,
+        // and its σ covers its error.
+        let last = latest(&ch).await;
+        assert_eq!(last.state, pb::MotionState::Degraded as i32);
+        let err = last.position_in - enc;
+        // (Measured: 19.2 in off, held acceleration; σ ≈ 1200 in from the unseen
+        // 1 G over 2 s — it was 0.014 in before gaps grew σ: a confident lie.)
+        assert!(
+            err.abs() < 2.0 * last.position_sigma_in,
+            "error {err:.3} in against σ {:.3} in",
+            last.position_sigma_in
+        );
+        let (mut seen_gap, mut n_after) = (false, 0u64);
+        let mut prev_seq = None;
+        'read: while let Some(b) = stream.message().await.unwrap() {
+            assert_eq!(b.gap_count, 0, "the stream itself lost nothing");
+            for s in b.samples {
+                if let Some(p) = prev_seq {
+                    if s.sequence != p + 1 {
+                        assert_eq!(s.sequence - p - 1, lost_expected);
+                        seen_gap = true;
+                    }
+                }
+                prev_seq = Some(s.sequence);
+                if seen_gap {
+                    n_after += 1;
+                    assert_eq!(s.state, pb::MotionState::Degraded as i32, "{s:?}");
+                    if s.sequence >= last.sequence {
+                        break 'read;
+                    }
+                }
+            }
+        }
+        assert!(seen_gap && n_after > 100, "{n_after} samples after the gap");
+        // A ZUPT at rest ends it.
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert_eq!(latest(&ch).await.state, pb::MotionState::AtRest as i32);
     });
 }
