@@ -2,11 +2,17 @@
 //! pass again: [`FilterOp`] is one call on [`Kalman`], [`LoggedKalman`] a `Kalman`
 //! that can write its calls down.
 //!
+//! One mapping from a step to its call, [`FilterOp::apply_to`]: the engine's filter
+//! takes its logged steps through it ([`LoggedKalman`]), and the smoother's replay
+//! does the same ([`super::smoother::ForwardPass::apply`]), so a replay runs the
+//! filter's own step by construction, not a copy of it.
+//!
 //! Invariant: with the log off (the default, and always on the sampling thread)
-//! [`LoggedKalman`] is the filter and nothing else: every method delegates, no
-//! allocation. With it on, each call pushes one [`FilterOp`] (offline only).
+//! [`LoggedKalman`] is the filter and nothing else: every method builds its step on
+//! the stack and applies it, no allocation. With it on, each call pushes one
+//! [`FilterOp`] (offline only).
 
-use super::kalman::{Kalman, State};
+use super::kalman::{Kalman, N, State};
 
 /// One step of the filter, in the order the engine made it.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,6 +64,48 @@ pub enum FilterOp {
     },
 }
 
+impl FilterOp {
+    /// This step's call on `kf`: the one place a step becomes a call, for the filter
+    /// that logs it and for every replay. Returns the innovation of a measurement,
+    /// the ratio `old/new` a [`FilterOp::RebaseScale`] applied (1 when it changed
+    /// nothing), 0 otherwise. [`FilterOp::Init`] restarts `kf` from its copy,
+    /// [`FilterOp::Sample`] changes nothing, an [`FilterOp::Assign`] to no state
+    /// (index ≥ N) is ignored (a replay refuses it first).
+    #[inline]
+    pub fn apply_to(&self, kf: &mut Kalman) -> f64 {
+        match *self {
+            FilterOp::Init(ref k) => *kf = **k,
+            FilterOp::SetDt(dt) => kf.set_dt(dt),
+            FilterOp::Predict(a) => kf.predict(a),
+            FilterOp::ZeroVelocity => return kf.update_zero_velocity(),
+            FilterOp::Position {
+                position_in,
+                sigma_in,
+            } => return kf.update_position(position_in, Some(sigma_in)),
+            FilterOp::Assign { index, value } => {
+                if index < N {
+                    kf.assign(index, value);
+                }
+            }
+            FilterOp::RebaseBias {
+                bias_in_s2,
+                rate_in_s3,
+            } => kf.rebase_bias(bias_in_s2, rate_in_s3),
+            FilterOp::RebaseScale { old, new } => {
+                return kf.rebase_scale_factor(old, new).unwrap_or(1.0);
+            }
+            FilterOp::BiasStep { variance } => kf.add_bias_variance(variance),
+            FilterOp::Pause { elapsed_s } => kf.pause(elapsed_s),
+            FilterOp::UnknownInput {
+                sigma_a_in_s2,
+                duration_s,
+            } => kf.add_unknown_input(sigma_a_in_s2, duration_s),
+            FilterOp::Sample { .. } => {}
+        }
+        0.0
+    }
+}
+
 /// A [`Kalman`] with an optional log of its calls.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoggedKalman {
@@ -99,31 +147,37 @@ impl LoggedKalman {
         }
     }
 
+    /// One step: applied to the filter ([`FilterOp::apply_to`]), then logged.
+    #[inline]
+    fn run(&mut self, op: FilterOp) -> f64 {
+        let y = op.apply_to(&mut self.kf);
+        self.push(op);
+        y
+    }
+
     pub fn set_dt(&mut self, dt: f64) {
-        self.kf.set_dt(dt);
-        self.push(FilterOp::SetDt(dt));
+        self.run(FilterOp::SetDt(dt));
     }
 
     #[inline]
     pub fn predict(&mut self, accel_in_s2: f64) {
-        self.kf.predict(accel_in_s2);
-        self.push(FilterOp::Predict(accel_in_s2));
+        self.run(FilterOp::Predict(accel_in_s2));
     }
 
     #[inline]
     pub fn update_zero_velocity(&mut self) -> f64 {
-        self.push(FilterOp::ZeroVelocity);
-        self.kf.update_zero_velocity()
+        self.run(FilterOp::ZeroVelocity)
     }
 
+    /// A position fix with σ `sigma_in` (the configured one when `None`, logged
+    /// resolved).
     #[inline]
     pub fn update_position(&mut self, position_in: f64, sigma_in: Option<f64>) -> f64 {
         let s = sigma_in.unwrap_or(self.kf.params().position_fix_sigma_in);
-        self.push(FilterOp::Position {
+        self.run(FilterOp::Position {
             position_in,
             sigma_in: s,
-        });
-        self.kf.update_position(position_in, Some(s))
+        })
     }
 
     /// As [`Kalman::update_position_formula`] (the formulas' estimate, never
@@ -163,37 +217,34 @@ impl LoggedKalman {
         self.kf.position_scale_cov_in()
     }
 
+    /// As [`Kalman::assign`]; `index` must be a state (< N).
     #[inline]
     pub fn assign(&mut self, index: usize, value: f64) {
-        self.push(FilterOp::Assign { index, value });
-        self.kf.assign(index, value);
+        debug_assert!(index < N, "state index {index}");
+        self.run(FilterOp::Assign { index, value });
     }
 
     #[inline]
     pub fn rebase_bias(&mut self, bias_in_s2: f64, rate_in_s3: f64) {
-        self.push(FilterOp::RebaseBias {
+        self.run(FilterOp::RebaseBias {
             bias_in_s2,
             rate_in_s3,
         });
-        self.kf.rebase_bias(bias_in_s2, rate_in_s3);
     }
 
     #[inline]
     pub fn rebase_scale_factor(&mut self, old: f64, new: f64) {
-        self.push(FilterOp::RebaseScale { old, new });
-        self.kf.rebase_scale_factor(old, new);
+        self.run(FilterOp::RebaseScale { old, new });
     }
 
     #[inline]
     pub fn add_bias_variance(&mut self, variance: f64) {
-        self.push(FilterOp::BiasStep { variance });
-        self.kf.add_bias_variance(variance);
+        self.run(FilterOp::BiasStep { variance });
     }
 
     #[inline]
     pub fn pause(&mut self, elapsed_s: f64) {
-        self.push(FilterOp::Pause { elapsed_s });
-        self.kf.pause(elapsed_s);
+        self.run(FilterOp::Pause { elapsed_s });
     }
 
     /// As [`Kalman::take_bias`]; logged as the rebase it is.
@@ -209,17 +260,16 @@ impl LoggedKalman {
 
     #[inline]
     pub fn add_unknown_input(&mut self, sigma_a_in_s2: f64, duration_s: f64) {
-        self.push(FilterOp::UnknownInput {
+        self.run(FilterOp::UnknownInput {
             sigma_a_in_s2,
             duration_s,
         });
-        self.kf.add_unknown_input(sigma_a_in_s2, duration_s);
     }
 
     /// Marks the end of a sample's step.
     #[inline]
     pub fn end_sample(&mut self, sequence: u64) {
-        self.push(FilterOp::Sample { sequence });
+        self.run(FilterOp::Sample { sequence });
     }
 
     pub fn state(&self) -> &State {
@@ -236,5 +286,70 @@ impl LoggedKalman {
 
     pub fn position_sigma_in(&self) -> f64 {
         self.kf.position_sigma_in()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::kalman::{B, KalmanParams, P, V};
+
+    #[test]
+    fn a_logged_filter_is_the_plain_one_and_its_log_replays_it_bit_for_bit() {
+        // The reference: the same calls made directly on a plain Kalman. Every kind
+        // of logged step once, with the log on; then the log applied step by step to
+        // its Init copy (what a replay does) ends where the logged filter did.
+        let prm = KalmanParams::default();
+        let mut plain = Kalman::new(prm, 1.0 / 300.0);
+        let mut lk = LoggedKalman::new(plain);
+        lk.record(true);
+        for i in 0..40 {
+            let a = if i < 20 { 0.3 } else { -0.3 };
+            plain.predict(a);
+            lk.predict(a);
+        }
+        assert_eq!(lk.update_zero_velocity(), plain.update_zero_velocity());
+        assert_eq!(
+            lk.update_position(0.1, Some(1e-4)),
+            plain.update_position(0.1, Some(1e-4))
+        );
+        lk.update_position(0.1, None);
+        plain.update_position(0.1, None);
+        lk.assign(P, 0.0);
+        plain.assign(P, 0.0);
+        lk.rebase_bias(1e-3, 0.0);
+        plain.rebase_bias(1e-3, 0.0);
+        lk.rebase_scale_factor(1.0, 1.0004);
+        plain.rebase_scale_factor(1.0, 1.0004);
+        lk.add_bias_variance(1e-6);
+        plain.add_bias_variance(1e-6);
+        lk.pause(1.2);
+        plain.pause(1.2);
+        lk.add_unknown_input(10.0, 0.01);
+        plain.add_unknown_input(10.0, 0.01);
+        lk.set_dt(1.0 / 200.0);
+        plain.set_dt(1.0 / 200.0);
+        lk.predict(0.0);
+        plain.predict(0.0);
+        lk.end_sample(7);
+        assert_eq!(*lk.filter(), plain);
+        let log = lk.take_log();
+        // Init, 40 predictions, 3 fixes, and one of each other step.
+        assert_eq!(log.len(), 1 + 40 + 3 + 9);
+        assert!(matches!(log[0], FilterOp::Init(_)));
+        let mut replay = Kalman::new(prm, 1.0);
+        for op in &log {
+            op.apply_to(&mut replay);
+        }
+        assert_eq!(replay, plain);
+        assert_eq!(replay.state()[V], plain.state()[V]);
+        assert_ne!(replay.state()[B], 0.0, "the rebase moved the bias");
+        // An assignment to no state changes nothing.
+        FilterOp::Assign {
+            index: N,
+            value: 1.0,
+        }
+        .apply_to(&mut replay);
+        assert_eq!(replay, plain);
     }
 }

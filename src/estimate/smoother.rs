@@ -113,66 +113,102 @@ impl ForwardPass {
     }
 
     pub fn set_dt(&mut self, dt: f64) {
-        self.kf.set_dt(dt);
+        self.step(&FilterOp::SetDt(dt));
     }
 
     pub fn predict(&mut self, accel_in_s2: f64) {
-        self.kf.predict(accel_in_s2);
-        self.push(*self.kf.last_transition());
-        self.zv_here = false;
+        self.step(&FilterOp::Predict(accel_in_s2));
     }
 
     pub fn zero_velocity(&mut self) {
-        self.unseal();
-        self.kf.update_zero_velocity();
-        self.zv_here = true;
-        self.updated();
+        self.step(&FilterOp::ZeroVelocity);
     }
 
     pub fn position(&mut self, position_in: f64, sigma_in: f64) {
-        self.unseal();
-        self.kf.update_position(position_in, Some(sigma_in));
-        self.updated();
+        self.step(&FilterOp::Position {
+            position_in,
+            sigma_in,
+        });
     }
 
+    /// Panics for an index that is no state (a replay refuses it first).
     pub fn assign(&mut self, index: usize, value: f64) {
-        self.kf.assign(index, value);
-        let mut f = Cov::identity();
-        f[(index, index)] = 0.0;
-        self.push(f);
+        assert!(index < N, "state index {index}");
+        self.step(&FilterOp::Assign { index, value });
     }
 
     /// A bias step between samples: a transition F = I whose prediction carries the
     /// step's variance (RTS treats it as the process noise it is).
     pub fn bias_step(&mut self, variance: f64) {
-        self.kf.add_bias_variance(variance);
-        self.push(Cov::identity());
+        self.step(&FilterOp::BiasStep { variance });
     }
 
     /// The sample clock stopped ([`Kalman::pause`]): a transition of the bias states
     /// with its own process noise, a node as a prediction is.
     pub fn pause(&mut self, elapsed_s: f64) {
-        self.kf.pause(elapsed_s);
-        self.push(*self.kf.last_transition());
+        self.step(&FilterOp::Pause { elapsed_s });
     }
 
     /// An acceleration not seen over a gap while moving ([`Kalman::add_unknown_input`]):
     /// its variance added between samples, a node with F = I.
     pub fn unknown_input(&mut self, sigma_a_in_s2: f64, duration_s: f64) {
-        self.kf.add_unknown_input(sigma_a_in_s2, duration_s);
-        self.push(Cov::identity());
+        self.step(&FilterOp::UnknownInput {
+            sigma_a_in_s2,
+            duration_s,
+        });
     }
 
     pub fn rebase_bias(&mut self, bias_in_s2: f64, rate_in_s3: f64) {
-        self.kf.rebase_bias(bias_in_s2, rate_in_s3);
-        self.push(Cov::identity());
+        self.step(&FilterOp::RebaseBias {
+            bias_in_s2,
+            rate_in_s3,
+        });
     }
 
     pub fn rebase_scale_factor(&mut self, old: f64, new: f64) {
-        if let Some(ratio) = self.kf.rebase_scale_factor(old, new) {
-            let mut f = Cov::identity();
-            f[(S, S)] = ratio;
-            self.push(f);
+        self.step(&FilterOp::RebaseScale { old, new });
+    }
+
+    /// One step other than [`FilterOp::Init`]: the filter's own call
+    /// ([`FilterOp::apply_to`], as the engine's filter made it), and the node it
+    /// makes — a prediction or a pause its Φ, an assignment `I` with that diagonal 0,
+    /// a rebase of the scale factor `I` with `F_ss = old/new` (none when nothing
+    /// changed), the other between-sample steps `I`; a measurement updates the
+    /// current node (a new one, `F = I`, after a sample's end).
+    fn step(&mut self, op: &FilterOp) {
+        let measurement = matches!(op, FilterOp::ZeroVelocity | FilterOp::Position { .. });
+        if measurement {
+            self.unseal();
+        }
+        let r = op.apply_to(&mut self.kf);
+        match *op {
+            FilterOp::Init(_) | FilterOp::SetDt(_) => {}
+            FilterOp::Predict(_) => {
+                self.push(*self.kf.last_transition());
+                self.zv_here = false;
+            }
+            FilterOp::Pause { .. } => self.push(*self.kf.last_transition()),
+            FilterOp::ZeroVelocity => {
+                self.zv_here = true;
+                self.updated();
+            }
+            FilterOp::Position { .. } => self.updated(),
+            FilterOp::Assign { index, .. } => {
+                let mut f = Cov::identity();
+                f[(index, index)] = 0.0;
+                self.push(f);
+            }
+            FilterOp::RebaseScale { .. } => {
+                if r != 1.0 {
+                    let mut f = Cov::identity();
+                    f[(S, S)] = r;
+                    self.push(f);
+                }
+            }
+            FilterOp::BiasStep { .. }
+            | FilterOp::UnknownInput { .. }
+            | FilterOp::RebaseBias { .. } => self.push(Cov::identity()),
+            FilterOp::Sample { sequence } => self.end_sample(sequence),
         }
     }
 
@@ -197,31 +233,10 @@ impl ForwardPass {
                 }
                 *self = Self::new(**k);
             }
-            FilterOp::SetDt(dt) => self.set_dt(dt),
-            FilterOp::Predict(a) => self.predict(a),
-            FilterOp::ZeroVelocity => self.zero_velocity(),
-            FilterOp::Position {
-                position_in,
-                sigma_in,
-            } => self.position(position_in, sigma_in),
-            FilterOp::Assign { index, value } => {
-                if index >= N {
-                    return Err(SmoothError::BadIndex(index));
-                }
-                self.assign(index, value)
+            FilterOp::Assign { index, .. } if index >= N => {
+                return Err(SmoothError::BadIndex(index));
             }
-            FilterOp::RebaseBias {
-                bias_in_s2,
-                rate_in_s3,
-            } => self.rebase_bias(bias_in_s2, rate_in_s3),
-            FilterOp::RebaseScale { old, new } => self.rebase_scale_factor(old, new),
-            FilterOp::BiasStep { variance } => self.bias_step(variance),
-            FilterOp::Pause { elapsed_s } => self.pause(elapsed_s),
-            FilterOp::UnknownInput {
-                sigma_a_in_s2,
-                duration_s,
-            } => self.unknown_input(sigma_a_in_s2, duration_s),
-            FilterOp::Sample { sequence } => self.end_sample(sequence),
+            _ => self.step(op),
         }
         Ok(())
     }
