@@ -135,7 +135,9 @@
 //! averaged bias has the variance the filter's window gives it (`q_a/T_w`, 3.7 µG for
 //! 200 samples at 300 Hz, against 3.9 µG measured above); where the formula throws
 //! information away (a Reset's velocity), the filter is told nothing either. Lost
-//! samples are propagated over, so a gap grows σ as received samples would. A stopped
+//! samples are propagated over, so a bridged gap grows σ as received samples would;
+//! a gap that degrades adds the acceleration nobody saw
+//! ([`EngineConfig::gap_accel_sigma_in_s2`]). A stopped
 //! sample clock ([`EngineCommand::SampleClockPaused`]: a SCAL stops the counter) is
 //! not a gap: nothing was integrated, so only the bias processes grow, over the time
 //! that elapsed.
@@ -654,6 +656,13 @@ pub struct Engine {
     zupt: Option<ZuptRun>,
     events: EventQueue,
     next_index: Option<u64>,
+    /// A DAS reconfigured to a new rate counts its samples and time from 0 again;
+    /// the engine's time base goes on (`set_rate` arms `rebase`, the next sample sets
+    /// the offsets that make it follow the last one by one new period).
+    rebase: bool,
+    last_t_s: Option<f64>,
+    time_offset_s: f64,
+    index_offset: u64,
     last_accel_in_s2: f64,
     rest: RestWindow,
     at_rest: bool,
@@ -684,6 +693,10 @@ impl Engine {
             zupt: None,
             events: EventQueue::new(),
             next_index: None,
+            rebase: false,
+            last_t_s: None,
+            time_offset_s: 0.0,
+            index_offset: 0,
             last_accel_in_s2: 0.0,
             rest: RestWindow::new(cfg.rest_window()),
             at_rest: true,
@@ -767,6 +780,7 @@ impl Engine {
         self.integ.reset_to(self.velocity_in_s, self.position_in);
         self.rest = RestWindow::new(self.cfg.rest_window());
         self.kf.set_dt(1.0 / rate_hz);
+        self.rebase = true;
     }
 
     /// A known state from here on: a new interval, and no longer degraded.
@@ -971,13 +985,21 @@ impl Engine {
 
     #[inline]
     pub fn step(&mut self, s: &Sample, wall_time_unix_ns: i64) -> Estimate {
-        let t = s.time_s;
         let dt = 1.0 / self.cfg.rate_hz;
+        if std::mem::take(&mut self.rebase) {
+            if let (Some(last_t), Some(next)) = (self.last_t_s, self.next_index) {
+                self.time_offset_s = last_t + dt - s.time_s;
+                self.index_offset = next.wrapping_sub(s.index);
+            }
+        }
+        let t = s.time_s + self.time_offset_s;
+        let index = s.index.wrapping_add(self.index_offset);
+        self.last_t_s = Some(t);
         let gap = match self.next_index {
-            Some(n) if s.index > n => s.index - n,
+            Some(n) if index > n => index - n,
             _ => 0,
         };
-        self.next_index = Some(s.index + 1);
+        self.next_index = Some(index + 1);
         let mut event = self.events.pop();
         let mut accel_in_s2 = 0.0;
         let mut zv_at_rest = false;
@@ -1151,9 +1173,9 @@ impl Engine {
                 MotionState::Moving
             };
         }
-        self.kf.end_sample(s.index);
+        self.kf.end_sample(index);
         Estimate {
-            sequence: s.index,
+            sequence: index,
             sample_time_s: t,
             wall_time_unix_ns,
             position_in: self.position_in,
@@ -1947,6 +1969,25 @@ mod tests {
         e.record_filter(false);
         let _ = e.step(&sample(k, 200.0, 0.0), 0);
         assert!(e.take_filter_log().is_empty());
+    }
+
+    #[test]
+    fn a_rate_change_keeps_the_time_base_and_the_sequence_going() {
+        // A reconfigured DAS counts from index 0, time 0 again: the engine's samples
+        // follow the last one by one new period, and no gap is seen.
+        let mut e = engine(300.0);
+        let mut last = None;
+        for k in 0..90 {
+            last = Some(e.step(&sample(k, 300.0, 0.0), 0));
+        }
+        let last = last.unwrap();
+        e.set_rate(250.0);
+        let a = e.step(&sample(0, 250.0, 0.0), 0);
+        let b = e.step(&sample(1, 250.0, 0.0), 0);
+        assert_eq!((a.sequence, b.sequence), (90, 91));
+        assert_eq!((a.gap_samples, b.gap_samples), (0, 0));
+        assert!((a.sample_time_s - (last.sample_time_s + 1.0 / 250.0)).abs() < 1e-12);
+        assert!((b.sample_time_s - a.sample_time_s - 1.0 / 250.0).abs() < 1e-12);
     }
 
     fn zv_engine(rate: f64, auto_zupt: bool) -> Engine {

@@ -812,3 +812,54 @@ fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
         assert_eq!(latest(&ch).await.state, pb::MotionState::AtRest as i32);
     });
 }
+
+#[test]
+fn the_sampling_loop_is_not_stopped_under_a_moving_table() {
+    // A rate change stops the sampling loop; a motion it did not sample would be
+    // lost with no gap in the sample index to show for it. Mid-move it is refused;
+    // at rest it goes through and the samples go on, AT_REST.
+    with_daemon("", |ch| async move {
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move { move_to(&ch, 9.0).await })
+        };
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let e = cal
+            .set_sampling_rate(pb::SetSamplingRateRequest { rate_hz: 250.0 })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        // The waiting move owns the table: the table is busy.
+        assert!(e.message().contains("busy (a move"), "{e:?}");
+        mover.await.unwrap();
+        table_still(&ch).await;
+        let before = latest(&ch).await;
+        let r = cal
+            .set_sampling_rate(pb::SetSamplingRateRequest { rate_hz: 250.0 })
+            .await
+            .unwrap()
+            .into_inner();
+        // The AD1170 pair's nearest rate: 2 MHz / 8000 counts = 250 Hz exactly.
+        assert_eq!(r.actual_rate_hz, 250.0);
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let st = system(&ch).await;
+        assert_eq!(st.rate_hz, 250.0);
+        assert_eq!(st.lost_samples, 0);
+        // The stop waited for the deceleration's tail (asked the instant the table
+        // reported still, it used to keep the tail's 0.85 in/s for good), and the
+        // sample clock goes on: time and sequence continue, the estimate at rest
+        // within its σ of the encoder.
+        let after = latest(&ch).await;
+        assert_eq!(after.state, pb::MotionState::AtRest as i32);
+        assert!(after.sample_time_s > before.sample_time_s + 2.0);
+        assert!(after.sequence > before.sequence + 500);
+        let err = after.position_in - table_still(&ch).await.encoder_in;
+        assert!(
+            after.velocity_in_s.abs() < 0.01 && err.abs() < 3.0 * after.position_sigma_in,
+            "v {} in/s, error {err} in, σ {} in",
+            after.velocity_in_s,
+            after.position_sigma_in
+        );
+    });
+}

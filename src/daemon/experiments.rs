@@ -81,7 +81,7 @@ impl Core {
         }
         let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
             CoreError::FailedPrecondition(
-                "the table is busy (a calibration or an experiment)".into(),
+                "the table is busy (a move, a calibration or an experiment)".into(),
             )
         })?;
         let cancel = CancellationToken::new();

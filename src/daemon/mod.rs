@@ -530,12 +530,38 @@ impl Core {
         self.persist(|p| p.method = m.name().to_string()).await
     }
 
-    /// Stops the sampling thread, runs `f` on what it owned, and restarts it.
+    /// Stops the sampling thread, runs `f` on what it owned, and restarts it: for an
+    /// operator's request (a rate change, an ADC calibration), so it owns the table
+    /// meanwhile (no motion starts; refused during a move, a calibration or an
+    /// experiment) and waits for rest as a ZUPT does, refused if it does not come —
+    /// a motion the loop did not sample would be lost without a gap to show for it.
     async fn with_sampler_stopped<R: Send + 'static>(
         &self,
         f: impl FnOnce(&mut SamplerParts) -> Result<R, CoreError> + Send + 'static,
     ) -> Result<R, CoreError> {
-        self.pipeline.with_stopped(f).await?
+        let _g = self.table_guard()?;
+        // As for a ZUPT: the table still *and* the signal quiet — stopped on the
+        // deceleration's tail (the table still, the estimate not yet), the rest of
+        // the tail would never be integrated (measured: 0.85 in/s left for good).
+        self.wait_for_rest().await?;
+        self.sampler_stopped_at_rest(f).await
+    }
+
+    /// The stop itself, for a caller that owns the still table (the live experiment
+    /// rig's SCAL): the estimate is told how long the sample clock stood
+    /// ([`EngineCommand::SampleClockPaused`]: nothing integrated, the bias processes
+    /// ran on).
+    pub(crate) async fn sampler_stopped_at_rest<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut SamplerParts) -> Result<R, CoreError> + Send + 'static,
+    ) -> Result<R, CoreError> {
+        let t0 = Instant::now();
+        let r = self.pipeline.with_stopped(f).await?;
+        let elapsed_s = t0.elapsed().as_secs_f64();
+        if self.pipeline.running() {
+            self.engine_send(EngineCommand::SampleClockPaused { elapsed_s })?;
+        }
+        r
     }
 
     pub async fn set_rate(&self, rate_hz: f64) -> Result<f64, CoreError> {

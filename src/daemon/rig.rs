@@ -115,7 +115,7 @@ impl Rig for LiveRig {
         // Stopping the sampling thread stops the counter; restarting it runs the
         // driver's start, which SCALs both converters and re-arms the counter.
         self.rt
-            .block_on(self.core.with_sampler_stopped(|_| Ok(())))
+            .block_on(self.core.sampler_stopped_at_rest(|_| Ok(())))
             .map_err(failed)?;
         self.core
             .engine_send(EngineCommand::ConvertersRecalibrated)

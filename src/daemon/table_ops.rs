@@ -9,7 +9,7 @@ impl Core {
     pub(crate) fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
         self.table_busy.try_lock().map_err(|_| {
             CoreError::FailedPrecondition(
-                "the table is busy (a calibration or an experiment)".into(),
+                "the table is busy (a move, a calibration or an experiment)".into(),
             )
         })
     }
