@@ -2026,6 +2026,65 @@ fn every_injected_fault_is_typed_stops_the_table_latches_and_the_stream_goes_on(
         .await
         .unwrap();
 
+        // 4b. The sampling loop frozen mid-move for 0.3 s (under the watchdog): the
+        // real-time loop wakes that late and catches up. The AD1170 pair holds a
+        // result ≈1 ms past its trigger, so at least ⌊(0.3 − 0.001)·300.03⌋ + 1 = 90
+        // samples are lost (more if the machine adds lateness), in one gap left
+        // DEGRADED; the move completes; every sample says DEGRADED until a ZUPT.
+        let before = system(&ch).await;
+        let mover = {
+            let mut t = t.clone();
+            tokio::spawn(async move {
+                t.move_absolute(pb::MoveAbsoluteRequest {
+                    position_in: 9.0,
+                    no_wait: false,
+                })
+                .await
+            })
+        };
+        tokio::time::sleep(Duration::from_millis(250)).await;
+        inject(&ch, "sampler-freeze", 0.3, &[]).await;
+        mover.await.unwrap().unwrap();
+        table_still(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let s = system(&ch).await;
+        let lost = s.lost_samples - before.lost_samples;
+        let min_lost = ((0.3 - 0.001) * 300.03f64).floor() as u64 + 1;
+        assert!(
+            lost >= min_lost,
+            "{lost} lost, at least {min_lost} expected"
+        );
+        let gap = s
+            .gaps
+            .iter()
+            .find(|g| g.samples >= min_lost)
+            .unwrap_or_else(|| panic!("no gap of the freeze: {:?}", s.gaps));
+        assert_eq!(gap.state, pb::MotionState::Degraded as i32, "{gap:?}");
+        assert!(record(&s, "degraded-estimate").is_some_and(|r| !r.latched));
+        let last = PositionServiceClient::new(ch.clone())
+            .get_position(pb::GetPositionRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(last.state, pb::MotionState::Degraded as i32, "{last:?}");
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let last = PositionServiceClient::new(ch.clone())
+            .get_position(pb::GetPositionRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(last.state, pb::MotionState::AtRest as i32, "{last:?}");
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 0.5,
+            no_wait: false,
+        })
+        .await
+        .unwrap();
+
         // 5. Converter saturation mid-move.
         fault_during_move(&ch, 11.0, "converter-saturation", 0.3, "saturation").await;
         t.move_absolute(pb::MoveAbsoluteRequest {
