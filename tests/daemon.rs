@@ -1455,6 +1455,9 @@ fn iarctl_drives_the_daemon() {
         out.status.success() && s.contains("ad1170 at 300.030 Hz (simulated lab)"),
         "{s}"
     );
+    // Health as GetStatus explains it (no fault latched on the shared daemon).
+    assert!(s.contains("health: position SERVING"), "{s}");
+    assert!(s.contains("health: motion SERVING"), "{s}");
     let out = iarctl(d, &["zupt", "--samples", "100"]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("samples: 100"));
     let out = iarctl(d, &["table", "standard-move"]);

@@ -273,6 +273,38 @@ pub fn status(c: Conn) -> Result<(), Failure> {
                 s.table_link_resyncs
             );
         }
+        // What health says, and why (GetStatus gives the same answer's reasons).
+        let why = |w: &str| {
+            if w.is_empty() {
+                "SERVING".to_string()
+            } else {
+                format!("NOT_SERVING ({w})")
+            }
+        };
+        println!("health: position {}", why(&s.not_serving));
+        println!("health: motion {}", why(&s.motion_not_serving));
+        println!(
+            "gaps: {} ({} samples){}",
+            s.gaps_total,
+            s.gap_samples_total,
+            s.gaps
+                .last()
+                .map(|g| format!(
+                    ", newest at {:.3} s: {} samples, left {}",
+                    g.sample_time_s,
+                    g.samples,
+                    pb::MotionState::try_from(g.state)
+                        .map(|m| m.as_str_name())
+                        .unwrap_or("?")
+                ))
+                .unwrap_or_default()
+        );
+        if s.recording_ended {
+            println!("das: the replayed recording ended");
+        }
+        if !s.das_failure.is_empty() {
+            println!("das failure: {}", s.das_failure);
+        }
         if !s.faults.is_empty() {
             println!("faults: {}", s.faults.join(", "));
         }
