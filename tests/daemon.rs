@@ -1779,11 +1779,13 @@ fn health_serving_means_working_and_follows_the_sampling_loop() {
             .zupt(pb::ZuptRequest { samples: 50 })
             .await
             .unwrap();
-        // ECAL with the sampling loop stopped: watch health meanwhile.
+        // ECAL with the sampling loop stopped: watch health meanwhile, and what
+        // GetPosition answers (never the stale last sample as if it were current).
         let watch = {
             let mut h = h.clone();
+            let mut p = PositionServiceClient::new(ch.clone());
             tokio::spawn(async move {
-                let mut seen = Vec::new();
+                let (mut seen, mut refused) = (Vec::new(), None);
                 let t0 = Instant::now();
                 while t0.elapsed() < Duration::from_secs(6) {
                     if let Ok(r) = h
@@ -1797,9 +1799,12 @@ fn health_serving_means_working_and_follows_the_sampling_loop() {
                             seen.push(s);
                         }
                     }
+                    if let Err(e) = p.get_position(pb::GetPositionRequest {}).await {
+                        refused.get_or_insert(e);
+                    }
                     tokio::time::sleep(Duration::from_millis(20)).await;
                 }
-                seen
+                (seen, refused)
             })
         };
         CalibrationServiceClient::new(ch.clone())
@@ -1810,7 +1815,10 @@ fn health_serving_means_working_and_follows_the_sampling_loop() {
             })
             .await
             .unwrap();
-        let seen = watch.await.unwrap();
+        let (seen, refused) = watch.await.unwrap();
+        let e = refused.expect("GetPosition answered throughout the ECAL");
+        assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+        assert!(e.message().contains("sampling loop is stopped"), "{e:?}");
         let (s, n) = (
             ServingStatus::Serving as i32,
             ServingStatus::NotServing as i32,

@@ -606,7 +606,27 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
     with_daemon(&cfg, |ch| async move {
         // The recording's end stops the sampling loop, and says so: not as a DAS
         // failure (nothing failed, nothing latches), but health is NOT_SERVING, as no
-        // sample comes any more.
+        // sample comes any more. The last sample is the stream's.
+        let mut stream = PositionServiceClient::new(ch.clone())
+            .stream_position(pb::StreamPositionRequest {
+                lag_policy: pb::LagPolicy::Lossless as i32,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let reader = tokio::spawn(async move {
+            let mut last = None;
+            while let Ok(Some(b)) = stream.message().await {
+                if let Some(s) = b.samples.last() {
+                    last = Some(s.clone());
+                    if s.sequence == 5999 {
+                        break;
+                    }
+                }
+            }
+            last
+        });
         let deadline = Instant::now() + Duration::from_secs(60);
         let status = loop {
             let s = system(&ch).await;
@@ -628,7 +648,17 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
             assert_eq!(health(&ch, name).await, NOT_SERVING, "{name:?}");
         }
         assert_eq!((status.samples, status.lost_samples), (6000, 0));
-        let last = latest(&ch).await;
+        // GetPosition does not pass the last sample off as a current position.
+        let e = PositionServiceClient::new(ch.clone())
+            .get_position(pb::GetPositionRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+        assert!(e.message().contains("end of recording"), "{e:?}");
+        let last = reader
+            .await
+            .unwrap()
+            .expect("the stream carried the replay");
         // The same samples through the same engine: the same position, bit for bit.
         assert_eq!(last.sequence, offline.sequence);
         assert_eq!(last.position_in, offline.position_in);

@@ -374,6 +374,21 @@ impl Core {
         self.pipeline.latest()
     }
 
+    /// PositionService/GetPosition: the newest sample, only while the sampling loop
+    /// runs — stopped (a rate change, an ECAL, a DAS failure, a replay's end), the
+    /// newest sample is a stale one, and a robot controller must not take it for
+    /// where the end-effector is. UNAVAILABLE then, with the reason health gives.
+    pub fn current_position(&self) -> Result<Estimate, CoreError> {
+        if !self.shared.running.load(Ordering::Relaxed) {
+            let why = self.health().position.err().unwrap_or_default();
+            return Err(CoreError::Unavailable(format!(
+                "no current position: {why}"
+            )));
+        }
+        self.latest()
+            .ok_or_else(|| CoreError::Unavailable("no sample yet".into()))
+    }
+
     pub fn subscribe(&self) -> broadcast::Receiver<Estimate> {
         self.pipeline.subscribe()
     }

@@ -244,10 +244,7 @@ impl pb::position_service_server::PositionService for Api {
         &self,
         _: Request<pb::GetPositionRequest>,
     ) -> Result<Response<pb::PositionSample>, Status> {
-        self.0
-            .latest()
-            .map(|e| Response::new(sample(&e)))
-            .ok_or_else(|| Status::unavailable("no sample yet"))
+        Ok(Response::new(sample(&self.0.current_position()?)))
     }
 
     async fn zupt(
