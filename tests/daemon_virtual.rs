@@ -782,6 +782,15 @@ fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
             })
             .await
             .unwrap();
+        // Meanwhile no current position is claimed: past the watchdog's 0.5 s
+        // without a sample, GetPosition is UNAVAILABLE.
+        tokio::time::sleep(Duration::from_millis(700)).await;
+        let e = PositionServiceClient::new(ch.clone())
+            .get_position(pb::GetPositionRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+        assert!(e.message().contains("no sample for"), "{e:?}");
         // No sample for longer than the watchdog's 0.5 s: the monitor stopped the
         // table (the move's call says so) and latched the fault.
         let e = mover.await.unwrap().unwrap_err();

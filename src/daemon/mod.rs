@@ -385,8 +385,19 @@ impl Core {
                 "no current position: {why}"
             )));
         }
-        self.latest()
-            .ok_or_else(|| CoreError::Unavailable("no sample yet".into()))
+        let e = self
+            .latest()
+            .ok_or_else(|| CoreError::Unavailable("no sample yet".into()))?;
+        // Running but stalled (the watchdog's case): as stale.
+        let age_s = (self.pipeline.unix_ns() - e.wall_time_unix_ns) as f64 / 1e9;
+        if age_s > self.cfg.watchdog_s {
+            return Err(CoreError::Unavailable(format!(
+                "no current position: no sample for {:.0} ms (safety.watchdog_s {} s)",
+                age_s * 1e3,
+                self.cfg.watchdog_s
+            )));
+        }
+        Ok(e)
     }
 
     pub fn subscribe(&self) -> broadcast::Receiver<Estimate> {
