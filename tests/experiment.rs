@@ -800,6 +800,51 @@ fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
     }
 }
 
+/// The smoother's σ by the same criterion and the same bands (see above): 50
+/// independent power-ups of schemes 1, 2 and 6 under the Kalman filter, each run
+/// smoothed (RTS over the forward pass); its smoothed error against its smoothed σ.
+#[test]
+fn independent_power_ups_smoothed_land_within_2_sigma_too() {
+    use iar::engine::{EngineConfig, Estimator};
+    for scheme in [1, 2, 6] {
+        let mut z = Vec::new();
+        for seed in 1..=50 {
+            let mut cfg = VirtualLabConfig {
+                seed,
+                ..VirtualLabConfig::default()
+            };
+            cfg.engine = EngineConfig {
+                estimator: Estimator::Kalman,
+                ..cfg.engine
+            };
+            let mut rig = VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200);
+            rig.set_smoothing(true).unwrap();
+            let plan = SetPlan {
+                scheme,
+                mode: Mode::Correct,
+                runs: 1,
+                trace: false,
+                calibration: None,
+            };
+            let (_, r) = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap();
+            for r in r {
+                assert!(
+                    r.smoothed_err_in.is_finite() && r.smoothed_sigma_in > 0.0,
+                    "scheme {scheme} seed {seed}: not smoothed"
+                );
+                z.push(r.smoothed_err_in / r.smoothed_sigma_in);
+            }
+        }
+        assert_eq!(z.len(), 50);
+        let share = z.iter().filter(|x| x.abs() <= 2.0).count() as f64 / 50.0;
+        let rms = (z.iter().map(|x| x * x).sum::<f64>() / 50.0).sqrt();
+        assert!(
+            (0.86..=1.0).contains(&share) && (0.63..=1.26).contains(&rms),
+            "scheme {scheme} smoothed: {share} within 2σ, rms err/σ {rms}"
+        );
+    }
+}
+
 /// The zero-velocity detector against the table's moving bit (issue 11 item 4), end
 /// to end: `iarctl experiment run --virtual --format json` gives each run its counts
 /// and the summary their sums. Expected, from the scheme's timing at 300.03 Hz: a
