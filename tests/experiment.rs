@@ -735,6 +735,34 @@ fn a_smoother_set_stores_the_smoothed_values_beside_the_causal_ones() {
     assert!(k["summary"]["smoothed_mean_in"].is_null());
 }
 
+/// One power-up of the virtual lab from `seed` (its own calibration) and one run of
+/// `scheme` under `estimator`, smoothed if asked.
+fn one_power_up(
+    seed: u64,
+    scheme: u8,
+    estimator: iar::engine::Estimator,
+    smoothing: bool,
+) -> Vec<iar::experiment::record::RunRecord> {
+    let mut cfg = VirtualLabConfig {
+        seed,
+        ..VirtualLabConfig::default()
+    };
+    cfg.engine = iar::engine::EngineConfig {
+        estimator,
+        ..cfg.engine
+    };
+    let mut rig = VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200);
+    rig.set_smoothing(smoothing).unwrap();
+    let plan = SetPlan {
+        scheme,
+        mode: Mode::Correct,
+        runs: 1,
+        trace: false,
+        calibration: None,
+    };
+    run_set(&mut rig, &plan, |_, _| Ok(())).unwrap().1
+}
+
 /// Honest σ (issue 11 item 2), where the criterion means what it says: 50
 /// independent power-ups (seeds 1..=50, each its own calibration and one run), so
 /// the 50 errors share nothing. With an honest σ each run is inside ±2σ with
@@ -748,7 +776,7 @@ fn a_smoother_set_stores_the_smoothed_values_beside_the_causal_ones() {
 /// as the pause of the sample clock it is (they were at 0.86 without).
 #[test]
 fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
-    use iar::engine::{EngineConfig, Estimator};
+    use iar::engine::Estimator;
     for (scheme, est) in [
         (1, Estimator::Kalman),
         (2, Estimator::Kalman),
@@ -761,27 +789,9 @@ fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
         (5, Estimator::Formula),
         (6, Estimator::Formula),
     ] {
-        let mut runs = Vec::new();
-        for seed in 1..=50 {
-            let mut cfg = VirtualLabConfig {
-                seed,
-                ..VirtualLabConfig::default()
-            };
-            cfg.engine = EngineConfig {
-                estimator: est,
-                ..cfg.engine
-            };
-            let mut rig = VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200);
-            let plan = SetPlan {
-                scheme,
-                mode: Mode::Correct,
-                runs: 1,
-                trace: false,
-                calibration: None,
-            };
-            let (_, r) = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap();
-            runs.extend(r);
-        }
+        let runs: Vec<_> = (1..=50)
+            .flat_map(|seed| one_power_up(seed, scheme, est, false))
+            .collect();
         let inside = runs
             .iter()
             .filter(|r| r.err_in.abs() <= 2.0 * r.sigma_in)
@@ -805,29 +815,11 @@ fn independent_power_ups_land_within_2_sigma_as_an_honest_sigma_must() {
 /// smoothed (RTS over the forward pass); its smoothed error against its smoothed σ.
 #[test]
 fn independent_power_ups_smoothed_land_within_2_sigma_too() {
-    use iar::engine::{EngineConfig, Estimator};
+    use iar::engine::Estimator;
     for scheme in [1, 2, 6] {
         let mut z = Vec::new();
         for seed in 1..=50 {
-            let mut cfg = VirtualLabConfig {
-                seed,
-                ..VirtualLabConfig::default()
-            };
-            cfg.engine = EngineConfig {
-                estimator: Estimator::Kalman,
-                ..cfg.engine
-            };
-            let mut rig = VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200);
-            rig.set_smoothing(true).unwrap();
-            let plan = SetPlan {
-                scheme,
-                mode: Mode::Correct,
-                runs: 1,
-                trace: false,
-                calibration: None,
-            };
-            let (_, r) = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap();
-            for r in r {
+            for r in one_power_up(seed, scheme, Estimator::Kalman, true) {
                 assert!(
                     r.smoothed_err_in.is_finite() && r.smoothed_sigma_in > 0.0,
                     "scheme {scheme} seed {seed}: not smoothed"
