@@ -25,8 +25,8 @@
 use crate::das::{DasError, DasErrorKind, Sample};
 use crate::engine::{Engine, EngineCommand, Estimate, Event, MotionState};
 use crate::sampler::{
-    Pacing, RtConfig, Sampler, SamplerParts, SamplerShared, Wakeup, apply_commands, catch_up,
-    process_sample,
+    Pacing, RtConfig, Sampler, SamplerParts, SamplerShared, Wakeup, WakeupListener, apply_commands,
+    catch_up, process_sample,
 };
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -246,16 +246,8 @@ impl Pipeline {
         let (runner, bridge_thread) = match &clock {
             Clock::RealTime(rt) => {
                 let wake = Arc::new(Wakeup::new()?);
-                // SAFETY: WakeFd holds the Wakeup that owns the descriptor, so it stays
-                // open and the same for the AsyncFd's whole life.
-                let fd = unsafe {
-                    tokio::io::unix::AsyncFd::register_with_interest(
-                        WakeFd(wake.clone()),
-                        tokio::io::Interest::READABLE,
-                    )
-                }
-                .map_err(|e| e.into_parts().1)?;
-                let t = tokio::spawn(run_bridge(bridge, fd, bridge_stop.clone()));
+                let rung = WakeupListener::new(wake.clone())?;
+                let t = tokio::spawn(run_bridge(bridge, rung, bridge_stop.clone()));
                 parts.notify = Some(wake);
                 let sampler = Sampler::spawn(parts, shared.clone(), rt.clone())?;
                 (Runner::RealTime { sampler }, Some(t))
@@ -478,35 +470,17 @@ impl Pipeline {
     }
 }
 
-/// The eventfd as tokio's I/O driver sees it.
-struct WakeFd(Arc<Wakeup>);
-
-impl std::os::fd::AsRawFd for WakeFd {
-    fn as_raw_fd(&self) -> std::os::fd::RawFd {
-        self.0.as_raw_fd()
-    }
-}
-
 /// The real-time clock's bridge: a task on the runtime, woken by the sampling
 /// thread's eventfd, draining each estimate to the subscribers as it comes; it
 /// outlives sampler restarts and drains once more when stopped.
-async fn run_bridge(mut b: Bridge, fd: tokio::io::unix::AsyncFd<WakeFd>, stop: CancellationToken) {
+async fn run_bridge(mut b: Bridge, rung: WakeupListener, stop: CancellationToken) {
     loop {
         tokio::select! {
             biased;
             _ = stop.cancelled() => break,
-            r = fd.readable() => match r {
-                // Readiness is cleared only once the counter reads empty, so a ring
-                // between the read and the clear is never missed.
-                Ok(mut g) => {
-                    if g.try_io(|f| f.get_ref().0.take()).is_err() {
-                        continue;
-                    }
-                }
-                Err(e) => {
-                    tracing::error!("the bridge's eventfd failed ({e}); polling every 10 ms");
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
+            r = rung.rung() => if let Err(e) = r {
+                tracing::error!("the bridge's eventfd failed ({e}); polling every 10 ms");
+                tokio::time::sleep(Duration::from_millis(10)).await;
             },
         }
         b.drain();

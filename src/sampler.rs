@@ -188,6 +188,45 @@ impl AsRawFd for Wakeup {
     }
 }
 
+/// The other end of a [`Wakeup`], on the tokio runtime (its I/O driver).
+pub struct WakeupListener(tokio::io::unix::AsyncFd<Shared>);
+
+struct Shared(Arc<Wakeup>);
+
+impl AsRawFd for Shared {
+    fn as_raw_fd(&self) -> RawFd {
+        self.0.as_raw_fd()
+    }
+}
+
+impl WakeupListener {
+    /// Registers `wake` with the current runtime's I/O driver.
+    pub fn new(wake: Arc<Wakeup>) -> std::io::Result<Self> {
+        // SAFETY: `Shared` holds the Wakeup that owns the descriptor, so it stays
+        // open and the same for the AsyncFd's whole life.
+        let fd = unsafe {
+            tokio::io::unix::AsyncFd::register_with_interest(
+                Shared(wake),
+                tokio::io::Interest::READABLE,
+            )
+        }
+        .map_err(|e| e.into_parts().1)?;
+        Ok(Self(fd))
+    }
+
+    /// Until the doorbell has rung (at least once since the last return).
+    /// Readiness is cleared only once the counter reads empty, so a ring between
+    /// the read and the clear is never missed.
+    pub async fn rung(&self) -> std::io::Result<()> {
+        loop {
+            let mut g = self.0.readable().await?;
+            if let Ok(r) = g.try_io(|f| f.get_ref().0.take()) {
+                return r.map(|_| ());
+            }
+        }
+    }
+}
+
 pub struct Sampler {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<(SamplerParts, Option<DasError>)>>,

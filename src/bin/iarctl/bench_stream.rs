@@ -65,31 +65,13 @@ fn hopped_source(
 ) -> std::io::Result<()> {
     let (mut ring_tx, mut ring_rx) = rtrb::RingBuffer::<pb::PositionSample>::new(4096);
     let wake = Arc::new(iar::sampler::Wakeup::new()?);
-    struct Fd(Arc<iar::sampler::Wakeup>);
-    impl std::os::fd::AsRawFd for Fd {
-        fn as_raw_fd(&self) -> std::os::fd::RawFd {
-            self.0.as_raw_fd()
-        }
-    }
-    // SAFETY: Fd holds the Wakeup that owns the descriptor for the AsyncFd's life.
-    let fd = unsafe {
-        tokio::io::unix::AsyncFd::register_with_interest(
-            Fd(wake.clone()),
-            tokio::io::Interest::READABLE,
-        )
-    }
-    .map_err(|e| e.into_parts().1)?;
+    let rung = iar::sampler::WakeupListener::new(wake.clone())?;
     let s = stop.clone();
     tokio::spawn(async move {
         loop {
             tokio::select! {
                 _ = s.cancelled() => break,
-                r = fd.readable() => {
-                    let Ok(mut g) = r else { break };
-                    if g.try_io(|f| f.get_ref().0.take()).is_err() {
-                        continue;
-                    }
-                }
+                r = rung.rung() => if r.is_err() { break },
             }
             while let Ok(x) = ring_rx.pop() {
                 let _ = tx.send(x);
