@@ -8,7 +8,7 @@
 //! real-time thread, faults, the iard binary) are in `tests/daemon.rs`.
 
 mod common;
-use common::{STANDARD_MOVE, reach_in, record, system, table_still};
+use common::{STANDARD_MOVE, lossless_stream, reach_in, record, system, table_still};
 use iar::daemon::config::RawConfig;
 use iar::grpc::pb;
 use pb::calibration_service_client::CalibrationServiceClient;
@@ -133,14 +133,7 @@ fn a_minute_at_rest_after_start_up_reads_at_rest_and_the_sigma_covers_the_drift(
             "aligned at {} vs encoder {enc0}",
             first.position_in
         );
-        let mut stream = PositionServiceClient::new(ch.clone())
-            .stream_position(pb::StreamPositionRequest {
-                lag_policy: pb::LagPolicy::Lossless as i32,
-                ..Default::default()
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = lossless_stream(&ch).await;
         // 60 s of sample time at rest (300 Hz: 18 000 samples).
         let (mut n, mut moving, mut first_t, mut last) = (0u64, 0u64, None, None);
         while let Some(b) = stream.message().await.unwrap() {
@@ -607,14 +600,7 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
         // The recording's end stops the sampling loop, and says so: not as a DAS
         // failure (nothing failed, nothing latches), but health is NOT_SERVING, as no
         // sample comes any more. The last sample is the stream's.
-        let mut stream = PositionServiceClient::new(ch.clone())
-            .stream_position(pb::StreamPositionRequest {
-                lag_policy: pb::LagPolicy::Lossless as i32,
-                ..Default::default()
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = lossless_stream(&ch).await;
         let reader = tokio::spawn(async move {
             let mut last = None;
             while let Ok(Some(b)) = stream.message().await {
@@ -677,14 +663,7 @@ fn a_virtual_session_from_one_seed_is_bit_identical_every_time() {
     let session = |seed: u64| {
         with_daemon(&format!("[lab]\nseed = {seed}\n"), |ch| async move {
             let t0 = Instant::now();
-            let mut stream = PositionServiceClient::new(ch.clone())
-                .stream_position(pb::StreamPositionRequest {
-                    lag_policy: pb::LagPolicy::Lossless as i32,
-                    ..Default::default()
-                })
-                .await
-                .unwrap()
-                .into_inner();
+            let mut stream = lossless_stream(&ch).await;
             let reader = tokio::spawn(async move {
                 let mut seen = Vec::new();
                 while let Some(b) = stream.message().await.unwrap() {
@@ -754,14 +733,7 @@ fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
             .unwrap();
         let before = system(&ch).await;
         assert_eq!(before.lost_samples, 0);
-        let mut stream = PositionServiceClient::new(ch.clone())
-            .stream_position(pb::StreamPositionRequest {
-                lag_policy: pb::LagPolicy::Lossless as i32,
-                ..Default::default()
-            })
-            .await
-            .unwrap()
-            .into_inner();
+        let mut stream = lossless_stream(&ch).await;
         let mover = {
             let ch = ch.clone();
             tokio::spawn(async move {

@@ -9,6 +9,18 @@ use std::time::Duration;
 use tokio::time::Instant;
 use tonic::transport::Channel;
 
+/// A lossless push subscription to every sample from now on, one per batch.
+pub async fn lossless_stream(ch: &Channel) -> tonic::Streaming<pb::PositionBatch> {
+    pb::position_service_client::PositionServiceClient::new(ch.clone())
+        .stream_position(pb::StreamPositionRequest {
+            lag_policy: pb::LagPolicy::Lossless as i32,
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner()
+}
+
 pub const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
 
 /// Polls until the table reports it is not moving (20 s of the runtime's clock).
