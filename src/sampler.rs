@@ -33,6 +33,12 @@ pub struct RtConfig {
     pub priority: i32,
     /// Pin to this CPU.
     pub cpu: Option<usize>,
+    /// Pin the tokio runtime's threads (workers and blocking pool: the bridge task,
+    /// gRPC, state writes) to these CPUs; empty leaves them to the scheduler. A thread
+    /// started from one of them inherits the mask (the sampler too, unless `cpu`). Naming the sampler's `cpu`
+    /// here makes its wake-up of the bridge a local one, not an inter-processor
+    /// interrupt to another core (see `iarctl bench stream --cpu`).
+    pub runtime_cpus: Vec<usize>,
     /// mlockall, only where CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK allow it.
     pub lock_memory: bool,
 }
@@ -42,6 +48,7 @@ impl Default for RtConfig {
         Self {
             priority: 80,
             cpu: None,
+            runtime_cpus: Vec::new(),
             lock_memory: false,
         }
     }
@@ -232,6 +239,50 @@ pub struct Sampler {
     thread: Option<JoinHandle<(SamplerParts, Option<DasError>)>>,
 }
 
+/// Pins the calling thread to `cpus` (threads it spawns inherit the mask). Each must be
+/// below `CPU_SETSIZE` (the daemon's configuration checks them against the machine).
+pub fn pin_current_thread(cpus: &[usize]) -> std::io::Result<()> {
+    if cpus.iter().any(|&c| c >= libc::CPU_SETSIZE as usize) {
+        return Err(std::io::Error::from(std::io::ErrorKind::InvalidInput));
+    }
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET is given indices below
+    // CPU_SETSIZE (checked above); sched_setaffinity on this thread (pid 0).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &cpu in cpus {
+            libc::CPU_SET(cpu, &mut set);
+        }
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// A runtime builder's `on_thread_start` hook that pins each of the runtime's threads to
+/// `cpus` (nothing when empty). A refusal cannot be reported from inside the hook, so
+/// callers check it first with [`pin_current_thread`] on a scratch thread
+/// ([`check_runtime_cpus`]).
+pub fn runtime_pinning(cpus: Vec<usize>) -> impl Fn() + Send + Sync + 'static {
+    move || {
+        if !cpus.is_empty() {
+            let _ = pin_current_thread(&cpus);
+        }
+    }
+}
+
+/// Whether the runtime's threads can be pinned to `cpus`: tried on a scratch thread, so
+/// the caller's own mask is untouched.
+pub fn check_runtime_cpus(cpus: &[usize]) -> std::io::Result<()> {
+    if cpus.is_empty() {
+        return Ok(());
+    }
+    let cpus = cpus.to_vec();
+    std::thread::spawn(move || pin_current_thread(&cpus))
+        .join()
+        .unwrap_or_else(|_| Err(std::io::Error::other("the pinning thread panicked")))
+}
+
 /// Applies priority, affinity and memory locking where permitted; returns warnings.
 fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
     let mut warnings = Vec::new();
@@ -255,13 +306,8 @@ fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
             }
         }
         if let Some(cpu) = rt.cpu {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                warnings.push(format!(
-                    "pinning to CPU {cpu} refused: {}",
-                    std::io::Error::last_os_error()
-                ));
+            if let Err(e) = pin_current_thread(&[cpu]) {
+                warnings.push(format!("pinning to CPU {cpu} refused: {e}"));
             }
         }
         if rt.lock_memory {

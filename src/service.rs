@@ -8,6 +8,27 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
+/// The daemon's tokio runtime: two workers, every thread of it pinned to
+/// `rt.runtime_cpus` when set. The returned warning says why pinning was refused (a
+/// CPU outside the process's allowed set); the runtime then runs unpinned.
+pub fn runtime(cfg: &Config) -> std::io::Result<(tokio::runtime::Runtime, Option<String>)> {
+    let mut cpus = cfg.rt.runtime_cpus.clone();
+    let warning = match crate::sampler::check_runtime_cpus(&cpus) {
+        Ok(()) => None,
+        Err(e) => {
+            let w = format!("rt.runtime_cpus = {cpus:?} refused ({e}): the runtime runs unpinned");
+            cpus.clear();
+            Some(w)
+        }
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .on_thread_start(crate::sampler::runtime_pinning(cpus))
+        .enable_all()
+        .build()?;
+    Ok((rt, warning))
+}
+
 /// Runs the daemon on `listener` until `shutdown`: starts the core, serves, tells
 /// systemd when ready, pings the watchdog only while the sampling loop advances,
 /// and on shutdown stops the table, ends every stream and the sampling thread.

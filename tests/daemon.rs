@@ -767,6 +767,8 @@ fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
             "300",
             "--priority",
             "50",
+            "--cpu",
+            "0",
         ])
         .output()
         .unwrap();
@@ -777,9 +779,13 @@ fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
         String::from_utf8_lossy(&out.stderr)
     );
     for line in [
-        "  bare ",
+        "sampler and servers' runtimes on CPU 0",
+        "  bare (",
+        "  bare, one source fanned out (",
+        "  bare + the daemon's thread hop (",
         "  daemon ",
-        "daemon / bare: p50",
+        "daemon / bare fanned out (one message per sample to every subscriber, as the daemon sends them): p50",
+        "daemon / bare per stream",
         "unreported",
         "StreamPosition (push):",
         "SubscribePosition (pull):",
@@ -791,6 +797,23 @@ fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
         assert!(text.contains(line), "{line:?} missing:\n{text}");
     }
     assert!(!text.contains("NOT "), "{text}");
+    // Every server, the three baselines and the daemon, streamed: at least half of
+    // what 2 subscribers × 300 Hz × 1 s make (a connection's start-up costs a little).
+    let received: Vec<(u64, u64)> = text
+        .lines()
+        .filter_map(|l| {
+            let r = l.split("received ").nth(1)?;
+            let mut w = r.split_whitespace();
+            let n = w.next()?.parse().ok()?;
+            let of = w.nth(1)?.trim_start_matches('≈').parse().ok()?;
+            Some((n, of))
+        })
+        .collect();
+    assert_eq!(received.len(), 4, "{text}");
+    for (n, of) in received {
+        assert_eq!(of, 600, "{text}");
+        assert!(2 * n >= of, "{n} of {of}:\n{text}");
+    }
 }
 
 #[test]
@@ -1097,6 +1120,78 @@ fn sigterm_ends_the_streams_and_exits_zero_within_a_second() {
     });
 }
 
+/// Each of `pid`'s threads: (name, the CPUs it may run on, as /proc lists them).
+fn thread_cpus(pid: u32) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let Ok(status) = std::fs::read_to_string(t.unwrap().path().join("status")) else {
+            continue; // a thread that ended while listed
+        };
+        let field = |k: &str| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix(k))
+                .map(|v| v.trim().to_string())
+                .unwrap_or_default()
+        };
+        out.push((field("Name:"), field("Cpus_allowed_list:")));
+    }
+    out
+}
+
+#[test]
+fn rt_runtime_cpus_pins_the_runtime_and_the_sampler_but_not_the_process() {
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("iard.toml");
+    std::fs::write(&cfg, "[rt]\npriority = 0\ncpu = 0\nruntime_cpus = [0]\n").unwrap();
+    let port = free_port();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--config", cfg.to_str().unwrap()])
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(["--state-dir", state.path().to_str().unwrap()])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    rt().block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(mut c) = PositionServiceClient::connect(url.clone()).await {
+                if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
+                    break;
+                }
+            }
+            assert!(Instant::now() < deadline, "iard did not come up");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    });
+    let threads = thread_cpus(child.id());
+    let ours = std::fs::read_to_string("/proc/self/status")
+        .unwrap()
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("Cpus_allowed_list:")
+                .map(|v| v.trim().to_string())
+        })
+        .unwrap();
+    assert_eq!(terminate(child), Some(0));
+    // The runtime's threads ("tokio-rt-worker") and the sampling thread on CPU 0.
+    let workers: Vec<_> = threads
+        .iter()
+        .filter(|(n, _)| n.starts_with("tokio-r"))
+        .collect();
+    assert!(workers.len() >= 2, "{threads:?}");
+    for (name, cpus) in workers {
+        assert_eq!(cpus, "0", "{name}: {threads:?}");
+    }
+    let sampler = threads.iter().find(|(n, _)| n == "iar-sampler");
+    assert_eq!(sampler.map(|s| s.1.as_str()), Some("0"), "{threads:?}");
+    // The main thread keeps the mask it was started with (what this test has): the
+    // pinning is the runtime's, not the whole process's.
+    let main = threads.iter().find(|(n, _)| n == "iard").unwrap();
+    assert_eq!(main.1, ours, "{threads:?}");
+}
+
 #[test]
 fn a_bad_config_key_fails_with_its_name() {
     let dir = tempfile::tempdir().unwrap();
@@ -1109,6 +1204,7 @@ fn a_bad_config_key_fails_with_its_name() {
         ("[table]\nmove_timeout_s = 1e20", "table.move_timeout_s"),
         ("[table]\npoll_hz = 1e-300", "table.poll_hz"),
         ("[rt]\ncpu = 1024", "rt.cpu"),
+        ("[rt]\nruntime_cpus = [0, 4096]", "rt.runtime_cpus[1]"),
         ("[das]\nrate_hz = 10", "das.rate_hz"),
         ("[das]\nrate_hz = \"fast\"", "das.rate_hz"),
     ] {

@@ -73,12 +73,13 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let rt = match tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-    {
-        Ok(rt) => rt,
+    let rt = match iar::service::runtime(&cfg) {
+        Ok((rt, warning)) => {
+            if let Some(w) = warning {
+                tracing::warn!("{w}");
+            }
+            rt
+        }
         Err(e) => {
             eprintln!("error: starting the runtime: {e}");
             return ExitCode::FAILURE;

@@ -559,6 +559,13 @@ impl RawConfig {
         if let Some(cpu) = self.rt.cpu {
             int_in("rt.cpu", cpu, (0, cpus_configured() - 1))?;
         }
+        for (i, &cpu) in self.rt.runtime_cpus.iter().enumerate() {
+            int_in(
+                &format!("rt.runtime_cpus[{i}]"),
+                cpu,
+                (0, cpus_configured() - 1),
+            )?;
+        }
         int_in(
             "stream.buffer_samples",
             self.stream.buffer_samples,
@@ -786,6 +793,7 @@ mod tests {
             ("[table]\npoll_hz = 1e-300", "table.poll_hz"),
             // CPU_SET(1024) indexes past cpu_set_t (abort, exit 134).
             ("[rt]\ncpu = 1024", "rt.cpu"),
+            ("[rt]\nruntime_cpus = [0, 1024]", "rt.runtime_cpus[1]"),
             // The AD1170 counter's slowest is 2 MHz / 65535 = 30.5 Hz (was exit 1, late).
             ("[das]\nrate_hz = 10", "das.rate_hz"),
             // The modern profile's fastest is 20 kHz / 4 = 5 kHz.
@@ -860,6 +868,7 @@ mod tests {
         for (text, key) in [
             ("[das]\nrate_hz = \"fast\"", "das.rate_hz"),
             ("[rt]\ncpu = \"one\"", "rt.cpu"),
+            ("[rt]\nruntime_cpus = 1", "rt.runtime_cpus"),
             ("[rt]\npriority = 1e3", "rt.priority"),
             ("[lab]\nseed = -1", "lab.seed"),
             (

@@ -34,11 +34,10 @@ pub(crate) fn in_process_daemon(
     let (addr_tx, addr_rx) = std::sync::mpsc::channel();
     let sd = shutdown.clone();
     let daemon = std::thread::spawn(move || -> Result<(), String> {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .map_err(|e| e.to_string())?;
+        let (rt, warning) = iar::service::runtime(&cfg).map_err(|e| e.to_string())?;
+        if let Some(w) = warning {
+            eprintln!("warning: {w}");
+        }
         rt.block_on(async move {
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
                 .await

@@ -1,7 +1,10 @@
-//! `iarctl bench stream`: the daemon's subscriber streams beside a bare tonic stream of
-//! the same messages in the same run (and a second baseline, the bare stream fed
-//! through the daemon's thread hop, to tell the architecture's cost from the
-//! code's); the sampling loop's losses and underruns with the subscribers on, beside
+//! `iarctl bench stream`: the daemon's subscriber streams beside bare tonic streams of
+//! the same messages in the same run: one sample source on the runtime fanned out to
+//! every subscriber, as the daemon does (the target's baseline); a stream per
+//! subscriber making its own samples (no fan-out wait); and the fan-out fed through
+//! the daemon's thread hop (to tell the architecture's cost from the code's). `--cpu`
+//! places the sampler and every server's runtime on one CPU and the subscribers on
+//! the others. Then the sampling loop's losses and underruns with the subscribers on, beside
 //! a cyclictest-style loop; slow readers on the push and the pull stream; what frozen
 //! clients hold in the daemon. Figures printed, nothing asserted.
 
@@ -24,13 +27,116 @@ fn unix_now_ns() -> i64 {
         .map_or(0, |d| d.as_nanos() as i64)
 }
 
-/// The baseline: a bare tonic server streaming the daemon's message type, one
-/// `PositionSample` per tick of a plain tokio interval at the daemon's rate, each
-/// stamped when it is made (as the daemon stamps a sample when the engine has it).
+/// The baselines: a bare tonic server streaming the daemon's message type at the
+/// daemon's rate, each sample stamped when it is made (as the daemon stamps a sample
+/// when the sampling thread has it).
 struct Bare {
     rate_hz: f64,
-    /// The hopped baseline's broadcast (None: a tokio interval per stream).
-    hopped: Option<tokio::sync::broadcast::Sender<pb::PositionSample>>,
+    /// The fanned-out baselines' broadcast (None: a tokio interval per stream).
+    fanned: Option<tokio::sync::broadcast::Sender<pb::PositionSample>>,
+}
+
+/// Where a baseline's samples come from.
+#[derive(Clone, Copy)]
+enum Source {
+    /// A tokio interval in each stream, stamped as that stream makes its sample:
+    /// each subscriber gets its own messages, and no stream waits for another.
+    PerStream,
+    /// One paced task on the runtime (a timerfd, for the daemon's µs pacing) makes
+    /// each sample once, stamped, and broadcasts it to every stream: the same
+    /// messages to all, as the daemon sends them, with no thread in between.
+    FanOut,
+    /// The fan-out fed from a paced thread at this SCHED_FIFO priority through the
+    /// daemon's hop (rtrb, eventfd).
+    Hop(i32),
+}
+
+/// A periodic timerfd (CLOCK_MONOTONIC) as an async source of tick counts.
+struct Ticker(tokio::io::unix::AsyncFd<std::os::fd::OwnedFd>);
+
+impl Ticker {
+    fn new(period: Duration) -> std::io::Result<Self> {
+        use std::os::fd::FromRawFd;
+        // SAFETY: timerfd_create returns a new descriptor (or −1), owned from here;
+        // timerfd_settime reads a valid itimerspec; the registration's condition
+        // is held (below).
+        unsafe {
+            let fd = libc::timerfd_create(
+                libc::CLOCK_MONOTONIC,
+                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
+            );
+            if fd < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let fd = std::os::fd::OwnedFd::from_raw_fd(fd);
+            let ts = libc::timespec {
+                tv_sec: period.as_secs() as libc::time_t,
+                tv_nsec: period.subsec_nanos() as libc::c_long,
+            };
+            let spec = libc::itimerspec {
+                it_interval: ts,
+                it_value: ts,
+            };
+            use std::os::fd::AsRawFd;
+            if libc::timerfd_settime(fd.as_raw_fd(), 0, &spec, std::ptr::null_mut()) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // An OwnedFd stays open and the same for the AsyncFd's whole life.
+            let fd =
+                tokio::io::unix::AsyncFd::register_with_interest(fd, tokio::io::Interest::READABLE)
+                    .map_err(|e| e.into_parts().1)?;
+            Ok(Self(fd))
+        }
+    }
+
+    /// Periods elapsed since the last call (at least one).
+    async fn tick(&self) -> std::io::Result<u64> {
+        use std::os::fd::AsRawFd;
+        loop {
+            let mut guard = self.0.readable().await?;
+            let mut n = 0u64;
+            // SAFETY: an 8-byte read into a u64 from the timerfd.
+            let r = unsafe {
+                libc::read(
+                    self.0.get_ref().as_raw_fd(),
+                    (&raw mut n).cast(),
+                    std::mem::size_of::<u64>(),
+                )
+            };
+            if r == 8 {
+                return Ok(n);
+            }
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::WouldBlock {
+                return Err(e);
+            }
+            guard.clear_ready();
+        }
+    }
+}
+
+/// The fan-out baseline's source: a task on the server's runtime woken by a timerfd at
+/// the rate, one sample per period elapsed, each stamped as it is made and broadcast.
+fn fanned_source(
+    rate_hz: f64,
+    tx: tokio::sync::broadcast::Sender<pb::PositionSample>,
+    stop: tokio_util::sync::CancellationToken,
+) -> std::io::Result<()> {
+    let ticker = Ticker::new(Duration::from_secs_f64(1.0 / rate_hz))?;
+    tokio::spawn(async move {
+        let mut k = 0u64;
+        loop {
+            let n = tokio::select! {
+                _ = stop.cancelled() => break,
+                r = ticker.tick() => match r { Ok(n) => n, Err(_) => break },
+            };
+            for _ in 0..n {
+                k += 1;
+                let _ = tx.send(bare_sample(k, rate_hz));
+            }
+        }
+    });
+    Ok(())
 }
 
 /// A sample of the daemon's magnitudes (so the messages encode alike), stamped now.
@@ -118,7 +224,7 @@ impl pb::position_service_server::PositionService for Bare {
     ) -> Result<Response<Batches>, Status> {
         use futures_util::StreamExt;
         let rate_hz = self.rate_hz;
-        if let Some(tx) = &self.hopped {
+        if let Some(tx) = &self.fanned {
             let s = tokio_stream::wrappers::BroadcastStream::new(tx.subscribe()).filter_map(
                 |x| async move {
                     x.ok().map(|x| {
@@ -169,10 +275,12 @@ impl pb::position_service_server::PositionService for Bare {
     }
 }
 
-/// The bare server on a 2-worker runtime of its own, as the daemon has.
+/// The bare server on a 2-worker runtime of its own, as the daemon has, pinned where
+/// the daemon's runtime is (`cpu`).
 fn bare_server(
     rate_hz: f64,
-    hopped: Option<i32>,
+    source: Source,
+    cpu: Option<usize>,
 ) -> Result<(std::net::SocketAddr, tokio_util::sync::CancellationToken), Failure> {
     let stop = tokio_util::sync::CancellationToken::new();
     let (tx, rx) = std::sync::mpsc::channel();
@@ -180,6 +288,7 @@ fn bare_server(
     std::thread::spawn(move || {
         let Ok(rt) = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
+            .on_thread_start(iar::sampler::runtime_pinning(cpu.into_iter().collect()))
             .enable_all()
             .build()
         else {
@@ -190,20 +299,26 @@ fn bare_server(
                 return;
             };
             let Ok(addr) = l.local_addr() else { return };
-            let hopped = match hopped {
-                Some(priority) => {
+            let fanned = match source {
+                Source::PerStream => None,
+                Source::FanOut | Source::Hop(_) => {
                     let (btx, _) = tokio::sync::broadcast::channel(65_536);
-                    if hopped_source(rate_hz, priority, btx.clone(), s.clone()).is_err() {
+                    let started = match source {
+                        Source::Hop(priority) => {
+                            hopped_source(rate_hz, priority, btx.clone(), s.clone())
+                        }
+                        _ => fanned_source(rate_hz, btx.clone(), s.clone()),
+                    };
+                    if started.is_err() {
                         return;
                     }
                     Some(btx)
                 }
-                None => None,
             };
             let _ = tx.send(addr);
             let _ = tonic::transport::Server::builder()
                 .add_service(pb::position_service_server::PositionServiceServer::new(
-                    Bare { rate_hz, hopped },
+                    Bare { rate_hz, fanned },
                 ))
                 .serve_with_incoming_shutdown(
                     tonic::transport::server::TcpIncoming::from(l).with_nodelay(Some(true)),
@@ -226,6 +341,23 @@ struct Seen {
     gaps: u64,
     jumps: u64,
     subscribers_done: u32,
+}
+
+impl Seen {
+    /// Another slice's, pooled; `subscribers_done` counts those that finished every
+    /// slice.
+    fn absorb(&mut self, other: Seen) {
+        let first = self.received == 0 && self.latency_us.is_empty();
+        self.latency_us.extend(other.latency_us);
+        self.received += other.received;
+        self.gaps += other.gaps;
+        self.jumps += other.jumps;
+        self.subscribers_done = if first {
+            other.subscribers_done
+        } else {
+            self.subscribers_done.min(other.subscribers_done)
+        };
+    }
 }
 
 /// N lossless push subscribers, each on its own connection, for `seconds`.
@@ -587,6 +719,7 @@ pub fn stream(
     seconds: f64,
     das: DasProfile,
     priority: i32,
+    cpu: Option<usize>,
 ) -> Result<(), Failure> {
     // Frozen and dropped clients leave sockets that a write finds closed: with SIGPIPE
     // at its default (main sets it, for `| head`) that killed the whole bench without
@@ -605,13 +738,30 @@ pub fn stream(
         DasProfile::Modern => "modern",
     };
     const STALL_S: f64 = 2.0;
+    let placement = match cpu {
+        Some(c) => {
+            iar::sampler::check_runtime_cpus(&[c]).map_err(|e| other(format!("--cpu {c}: {e}")))?;
+            format!("cpu = {c}\nruntime_cpus = [{c}]\n")
+        }
+        None => String::new(),
+    };
     let text = format!(
-        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n[das]\nprofile = \"{profile}\"\nrate_hz = {rate}\n[stream]\nbuffer_samples = 65536\nstall_s = {STALL_S}\n[rt]\npriority = {}\n",
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n[das]\nprofile = \"{profile}\"\nrate_hz = {rate}\n[stream]\nbuffer_samples = 65536\nstall_s = {STALL_S}\n[rt]\npriority = {}\n{placement}",
         state, priority
     );
     let (addr, shutdown, daemon) = in_process_daemon(&text)?;
+    // The subscribers on every CPU but the daemon's.
+    let others: Vec<usize> = match cpu {
+        Some(c) => (0..std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .max(2))
+            .filter(|&o| o != c)
+            .collect(),
+        None => Vec::new(),
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
+        .on_thread_start(iar::sampler::runtime_pinning(others))
         .enable_all()
         .build()
         .map_err(other)?;
@@ -627,82 +777,122 @@ pub fn stream(
             .map_err(other)?
             .into_inner()
             .rate_hz;
-        let (bare_addr, bare_stop) = bare_server(rate_hz, None)?;
         let sys = || pb::system_service_client::SystemServiceClient::connect(url.clone());
         let status = || async {
             Ok::<_, Failure>(
                 sys().await.map_err(other)?.get_status(pb::GetStatusRequest {}).await.map_err(other)?.into_inner(),
             )
         };
-        // The baseline first (its latency settles within a minute), then the daemon,
-        // one after the other on the same machine; a cyclictest-style loop at the
-        // sampler's period and priority runs beside each phase (the same load on
-        // both), and the daemon phase's is the sampler's baseline.
+        // Rounds, each the three baselines then the daemon, one after the other on the
+        // same machine, a cyclictest-style loop at the sampler's period and priority
+        // beside each slice (the same load on all; the daemon slices' is the sampler's
+        // baseline). Interleaving cancels the machine's drift (other work comes and
+        // goes), and the spread of the per-round ratio is the machine's noise.
         let bare_seconds = seconds.min(60.0);
+        let rounds = (bare_seconds / 10.0).ceil().max(1.0) as u32;
+        let slice_bare = bare_seconds / f64::from(rounds);
+        let slice_daemon = seconds / f64::from(rounds);
         let beside = |s: f64| {
             let period = Duration::from_secs_f64(1.0 / rate_hz);
             let rt = iar::sampler::RtConfig {
                 priority,
+                cpu,
                 ..Default::default()
             };
             std::thread::spawn(move || super::bench_cmd::cyclictest(period, s, &rt))
         };
-        let cyc = beside(bare_seconds);
-        let bare =
-            push_subscribers(&format!("http://{bare_addr}"), subscribers, bare_seconds).await;
-        bare_stop.cancel();
-        let _ = cyc.join();
-        let (hop_addr, hop_stop) = bare_server(rate_hz, Some(priority))?;
-        let cyc = beside(bare_seconds);
-        let hopped =
-            push_subscribers(&format!("http://{hop_addr}"), subscribers, bare_seconds).await;
-        hop_stop.cancel();
-        let _ = cyc.join();
+        let p50 = |s: &Seen| percentiles(s.latency_us.clone()).0;
+        // Per stream, fanned out, through the hop, the daemon.
+        let mut seen: [Seen; 4] = Default::default();
+        let mut ratios = Vec::new();
+        let mut base = Vec::new();
+        let (mut lost, mut reported, mut underruns, mut overruns) = (0u64, 0u64, 0u64, 0u64);
+        let mut st = status().await?;
+        for _ in 0..rounds {
+            let mut fan_p50 = 0.0;
+            for (i, source) in [Source::PerStream, Source::FanOut, Source::Hop(priority)]
+                .into_iter()
+                .enumerate()
+            {
+                let (at, stop) = bare_server(rate_hz, source, cpu)?;
+                let cyc = beside(slice_bare);
+                let one = push_subscribers(&format!("http://{at}"), subscribers, slice_bare).await;
+                stop.cancel();
+                let _ = cyc.join();
+                if i == 1 {
+                    fan_p50 = p50(&one);
+                }
+                seen[i].absorb(one);
+            }
+            let st0 = status().await?;
+            let cyc = beside(slice_daemon);
+            let one = push_subscribers(&url, subscribers, slice_daemon).await;
+            st = status().await?;
+            base.extend(cyc.join().unwrap_or_default());
+            // A sample the DAS lost is a jump in every subscriber's sequence.
+            let l = st.lost_samples - st0.lost_samples;
+            lost += l;
+            reported += one.gaps + u64::from(one.subscribers_done) * l;
+            underruns += st.trajectory_underruns - st0.trajectory_underruns;
+            overruns += st.overruns - st0.overruns;
+            ratios.push(p50(&one) / fan_p50.max(1e-9));
+            seen[3].absorb(one);
+        }
+        let [bare, fanned, hopped, dmn] = seen;
         let expected_bare = (rate_hz * bare_seconds) as u64 * u64::from(subscribers);
         let expected = (rate_hz * seconds) as u64 * u64::from(subscribers);
-        let st0 = status().await?;
-        let cyc = beside(seconds);
-        let dmn = push_subscribers(&url, subscribers, seconds).await;
-        let st = status().await?;
-        let base = cyc.join().unwrap_or_default();
         println!(
-            "{subscribers} lossless push subscribers, {profile} at {rate_hz:.1} Hz, {seconds} s each (load average {}):",
+            "{subscribers} lossless push subscribers, {profile} at {rate_hz:.1} Hz, in {rounds} rounds of {slice_bare:.0} s per baseline and {slice_daemon:.0} s of the daemon, {} (load average {}):",
+            match cpu {
+                Some(c) => format!("sampler and servers' runtimes on CPU {c}, subscribers on the others"),
+                None => "threads placed by the scheduler".to_string(),
+            },
             std::fs::read_to_string("/proc/loadavg").unwrap_or_default().split_whitespace().take(3).collect::<Vec<_>>().join(" ")
         );
         let (b50, b99) = print_latency(&format!("bare ({bare_seconds} s)"), &bare, expected_bare);
+        let (f50, f99) = print_latency(
+            &format!("bare, one source fanned out ({bare_seconds} s)"),
+            &fanned,
+            expected_bare,
+        );
         let (h50, h99) = print_latency(
             &format!("bare + the daemon's thread hop ({bare_seconds} s)"),
             &hopped,
             expected_bare,
         );
-        let (d50, d99) = print_latency("daemon", &dmn, expected);
+        let (d50, d99) = print_latency(&format!("daemon ({seconds} s)"), &dmn, expected);
         println!(
-            "  daemon / bare: p50 {:.2}× (target ≤ 1.2×), p99 {:.2}×; daemon p99 {:.0} µs (target ≤ 1000 µs)",
-            d50 / b50.max(1e-9),
-            d99 / b99.max(1e-9),
+            "  daemon / bare fanned out (one message per sample to every subscriber, as the daemon sends them): p50 {:.2}× (target ≤ 1.2×), p99 {:.2}×; daemon p99 {:.0} µs (target ≤ 1000 µs)",
+            d50 / f50.max(1e-9),
+            d99 / f99.max(1e-9),
             d99
         );
+        ratios.sort_by(f64::total_cmp);
         println!(
-            "  daemon / bare with the hop: p50 {:.2}×, p99 {:.2}× (the hop from the sampling thread to the runtime, an eventfd, costs the hopped baseline's excess over the bare one; the rest is the daemon's)",
+            "  the same p50 ratio round by round (the machine's noise): median {:.2}×, {:.2}–{:.2}× over {rounds} rounds",
+            (ratios[(ratios.len() - 1) / 2] + ratios[ratios.len() / 2]) / 2.0,
+            ratios[0],
+            ratios[ratios.len() - 1],
+        );
+        println!(
+            "  daemon / bare per stream (each stream's own messages, stamped when that stream is polled, after the writes before it): p50 {:.2}×, p99 {:.2}×",
+            d50 / b50.max(1e-9),
+            d99 / b99.max(1e-9),
+        );
+        println!(
+            "  daemon / bare with the hop: p50 {:.2}×, p99 {:.2}× (the hop from a paced thread to the runtime, an eventfd, costs the hopped baseline's excess over the fanned-out one)",
             d50 / h50.max(1e-9),
             d99 / h99.max(1e-9),
         );
-        // A sample the DAS lost is a jump in every subscriber's sequence.
-        let lost = st.lost_samples - st0.lost_samples;
-        let reported = dmn.gaps + u64::from(dmn.subscribers_done) * lost;
         println!(
-            "  daemon loss: sequence jumps {} against gap counts {} + {} subscribers × {lost} samples the DAS lost (reported): {} unreported; overruns {}",
+            "  daemon loss: sequence jumps {} against gap counts {} + subscribers × {lost} samples the DAS lost (reported): {} unreported; overruns {overruns}",
             dmn.jumps,
             dmn.gaps,
-            dmn.subscribers_done,
             dmn.jumps.saturating_sub(reported),
-            st.overruns - st0.overruns
         );
         let (c50, c99, c999, cmax) = percentiles(base);
         println!(
-            "  the daemon's sampling loop over its {seconds} s with these subscribers: lost {} samples, trajectory underruns {}; period error since start p99 ≤ {:.0} µs, max {:.0} µs (log2 buckets)",
-            st.lost_samples - st0.lost_samples,
-            st.trajectory_underruns - st0.trajectory_underruns,
+            "  the daemon's sampling loop over its {seconds} s with these subscribers: lost {lost} samples, trajectory underruns {underruns}; period error since start p99 ≤ {:.0} µs, max {:.0} µs (log2 buckets)",
             st.period_error_p99_us,
             st.period_error_max_us,
         );

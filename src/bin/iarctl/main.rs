@@ -366,6 +366,11 @@ enum BenchCommand {
         /// The sampling thread's SCHED_FIFO priority (0: none).
         #[arg(long, default_value = "80", value_parser = clap::value_parser!(i32).range(0..=99))]
         priority: i32,
+        /// Put the sampling thread and the daemon's runtime on this CPU
+        /// (`rt.cpu`, `rt.runtime_cpus`), the subscribers on the others; the baselines
+        /// (bare server, hop thread, cyclictest loop) get the same placement.
+        #[arg(long, value_parser = clap::value_parser!(u16).range(0..1024))]
+        cpu: Option<u16>,
     },
     /// Position queries per second over a pseudo-terminal, with character timing
     /// off (protocol and driver overhead) and on (against the physical 9.17 ms).
@@ -585,7 +590,15 @@ fn run(cli: Cli) -> Result<(), Failure> {
             seconds,
             das,
             priority,
-        }) => bench_stream::stream(subscribers, rate, seconds, das.into(), priority)?,
+            cpu,
+        }) => bench_stream::stream(
+            subscribers,
+            rate,
+            seconds,
+            das.into(),
+            priority,
+            cpu.map(usize::from),
+        )?,
         Command::TableSim {
             char_timing,
             start_in,
