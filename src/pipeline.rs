@@ -136,6 +136,21 @@ impl Bridge {
         e
     }
 
+    /// Everything waiting on the ring, as [`Bridge::drain`], each sample's age at
+    /// `now_unix_ns` (wall clock, as the sampling thread stamps) recorded.
+    fn drain_at(&mut self, now_unix_ns: i64) {
+        let mut last = None;
+        while let Ok(e) = self.rx.pop() {
+            let age_ns = now_unix_ns.saturating_sub(e.wall_time_unix_ns).max(0);
+            self.shared
+                .record_publish_age(Duration::from_nanos(age_ns as u64));
+            last = Some(self.publish(e));
+        }
+        if last.is_some() {
+            self.latest.send_replace(last);
+        }
+    }
+
     /// Everything waiting on the ring; `latest` ends at the newest.
     fn drain(&mut self) {
         let mut last = None;
@@ -483,7 +498,7 @@ async fn run_bridge(mut b: Bridge, rung: WakeupListener, stop: CancellationToken
                 tokio::time::sleep(Duration::from_millis(10)).await;
             },
         }
-        b.drain();
+        b.drain_at(unix_ns_now());
     }
     b.drain();
 }
@@ -645,6 +660,35 @@ mod tests {
             b.counters.gaps.load(Ordering::Relaxed),
             GAP_RECORDS_KEPT as u64 + 10
         );
+    }
+
+    #[test]
+    fn the_bridge_records_each_samples_age_when_it_publishes() {
+        let (mut b, mut tx, mut sub) = bridge_parts();
+        // Stamped 5 µs, 100 µs and 3 ms before the drain: log2 buckets [4, 8),
+        // [64, 128) and [2048, 4096) µs; one stamped after "now" (a stepped clock)
+        // counts as 0, bucket 0. Of the four, the 2nd is at p50 (upper edge 8 µs),
+        // the 3rd at p75 (128 µs), the 4th at p100 (4096 µs); the maximum is 3 ms.
+        let now_ns = 1_000_000_000_i64;
+        for (i, age_ns) in [5_000_i64, 100_000, 3_000_000, -7].into_iter().enumerate() {
+            tx.push(Estimate {
+                sequence: i as u64,
+                wall_time_unix_ns: now_ns - age_ns,
+                ..Estimate::default()
+            })
+            .unwrap();
+        }
+        b.drain_at(now_ns);
+        let sh = &b.shared;
+        assert_eq!(sh.publish_age_percentile_us(0.5), 8.0);
+        assert_eq!(sh.publish_age_percentile_us(0.75), 128.0);
+        assert_eq!(sh.publish_age_percentile_us(1.0), 4096.0);
+        assert_eq!(sh.max_publish_age_ns.load(Ordering::Relaxed), 3_000_000);
+        assert_eq!(sh.publish_histogram[0].load(Ordering::Relaxed), 1);
+        // Published, all four, in order.
+        for i in 0..4 {
+            assert_eq!(sub.try_recv().unwrap().sequence, i);
+        }
     }
 
     #[test]

@@ -71,6 +71,12 @@ pub struct SamplerShared {
     /// waits is a second exposure to scheduling latency after the deadline sleep.
     pub read_histogram: [AtomicU64; HISTOGRAM_BUCKETS],
     pub max_read_ns: AtomicU64,
+    /// How old each sample was when the bridge published it to the subscribers: the
+    /// sampling thread's wall stamp to the bridge task's drain (the hop to the
+    /// runtime plus any queueing), log2 µs buckets as `histogram`. Real-time clock
+    /// only (under the virtual clock the bridge runs in the sampling task itself).
+    pub publish_histogram: [AtomicU64; HISTOGRAM_BUCKETS],
+    pub max_publish_age_ns: AtomicU64,
     /// The zero-velocity detector against the table's moving bit (the monitor sets
     /// the bit, the bridge counts; GetStatus reads).
     pub zv: crate::estimate::zv::ZvAgreement,
@@ -89,6 +95,11 @@ impl SamplerShared {
     /// `Das::read` duration percentile in µs (the upper edge of its bucket).
     pub fn read_percentile_us(&self, p: f64) -> f64 {
         Self::percentile_of(&self.read_histogram, p)
+    }
+
+    /// Publish-age percentile in µs (the upper edge of its bucket); 0 before any.
+    pub fn publish_age_percentile_us(&self, p: f64) -> f64 {
+        Self::percentile_of(&self.publish_histogram, p)
     }
 
     fn percentile_of(histogram: &[AtomicU64; HISTOGRAM_BUCKETS], p: f64) -> f64 {
@@ -115,6 +126,12 @@ impl SamplerShared {
         self.histogram[bucket(error)].fetch_add(1, Ordering::Relaxed);
         self.max_error_ns
             .fetch_max(error.as_nanos() as u64, Ordering::Relaxed);
+    }
+
+    pub(crate) fn record_publish_age(&self, age: Duration) {
+        self.publish_histogram[bucket(age)].fetch_add(1, Ordering::Relaxed);
+        self.max_publish_age_ns
+            .fetch_max(age.as_nanos() as u64, Ordering::Relaxed);
     }
 
     pub(crate) fn record_read(&self, took: Duration) {

@@ -241,6 +241,13 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
             missing <= lost,
             "{missing} samples missing from the stream but {lost} reported lost"
         );
+        // Every sample streamed went through the bridge, so its age at publish was
+        // recorded: a filled histogram (p50 ≥ 1 µs, bucket 0's edge), ordered, and
+        // whose p99 bucket cannot lie above the maximum's (upper edge ≤ 2 × max).
+        let st = sys.get_status(pb::GetStatusRequest {}).await.unwrap().into_inner();
+        assert!(st.publish_age_p50_us >= 1.0, "{st:?}");
+        assert!(st.publish_age_p50_us <= st.publish_age_p99_us, "{st:?}");
+        assert!(st.publish_age_p99_us <= 2.0 * st.publish_age_max_us.max(1.0), "{st:?}");
         let last = last.expect("samples");
         let encoder = e1 - e0;
         let estimate = last.position_in - e0;
@@ -786,6 +793,7 @@ fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
         "  daemon ",
         "daemon / bare fanned out (one message per sample to every subscriber, as the daemon sends them): p50",
         "daemon / bare per stream",
+        "the daemon's own share, each sample's age when the bridge published it",
         "unreported",
         "StreamPosition (push):",
         "SubscribePosition (pull):",
@@ -1554,6 +1562,10 @@ fn iarctl_drives_the_daemon() {
     // Health as GetStatus explains it (no fault latched on the shared daemon).
     assert!(s.contains("health: position SERVING"), "{s}");
     assert!(s.contains("health: motion SERVING"), "{s}");
+    assert!(
+        s.contains("sample age at publish (sampling thread → subscribers)"),
+        "{s}"
+    );
     let out = iarctl(d, &["zupt", "--samples", "100"]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("samples: 100"));
     let out = iarctl(d, &["table", "standard-move"]);

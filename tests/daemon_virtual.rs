@@ -218,6 +218,12 @@ fn the_standard_move_ends_at_the_encoder_distance() {
         assert!((last.encoder_in.unwrap() - e1).abs() < 1e-3);
         let now = system(&ch).await;
         assert_eq!(now.lost_samples, 0, "virtual time loses nothing");
+        // Under the virtual clock the bridge runs in the sampling task: no hop, no age.
+        assert_eq!(
+            (now.publish_age_p50_us, now.publish_age_max_us),
+            (0.0, 0.0),
+            "{now:?}"
+        );
         // The zero-velocity detector against the table's moving bit, over the move:
         // every sample is counted once (the bit is known from the first poll on), and
         // the standard move's 0.25 s coast at constant speed (75 samples, the

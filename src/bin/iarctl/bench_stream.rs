@@ -897,6 +897,10 @@ pub fn stream(
             st.period_error_max_us,
         );
         println!(
+            "  the daemon's own share, each sample's age when the bridge published it (since start, log2 buckets): p50 ≤ {:.0} µs, p99 ≤ {:.0} µs, max {:.0} µs",
+            st.publish_age_p50_us, st.publish_age_p99_us, st.publish_age_max_us,
+        );
+        println!(
             "  cyclictest-style baseline beside it, same period and priority: lateness p50 {c50:.0} µs, p99 {c99:.0} µs, p99.9 {c999:.0} µs, max {cmax:.0} µs"
         );
         slow_readers(&url, 4).await?;

@@ -264,6 +264,10 @@ pub fn status(c: Conn) -> Result<(), Failure> {
             s.realtime_priority
         );
         println!(
+            "sample age at publish (sampling thread → subscribers) p50/p99/max: {:.0}/{:.0}/{:.0} µs",
+            s.publish_age_p50_us, s.publish_age_p99_us, s.publish_age_max_us
+        );
+        println!(
             "calibration: SF {:.6}  bias {:+.6} G  B1 {:+.3e} G/s  method {}",
             cal.scale_factor, cal.bias_g, cal.bias_rate_g_per_s, cal.integration_method
         );
