@@ -280,6 +280,10 @@ fn bad_input_is_one_line_naming_flag_and_value_exit_2() {
             "'0'",
         ),
         (&["study", "integrators", "--fs", "8"], "--fs", "'8'"),
+        // No machine here has 1024 CPUs; 4096 is past the kernel's CPU set.
+        (&["bench", "stream", "--cpu", "1023"], "--cpu", "'1023'"),
+        (&["bench", "stream", "--cpu", "4096"], "--cpu", "'4096'"),
+        (&["bench", "stream", "--cpu", "one"], "--cpu", "'one'"),
     ];
     for (args, flag, value) in cases {
         let out = iarctl(args);

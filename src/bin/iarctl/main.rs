@@ -369,8 +369,8 @@ enum BenchCommand {
         /// Put the sampling thread and the daemon's runtime on this CPU
         /// (`rt.cpu`, `rt.runtime_cpus`), the subscribers on the others; the baselines
         /// (bare server, hop thread, cyclictest loop) get the same placement.
-        #[arg(long, value_parser = clap::value_parser!(u16).range(0..1024))]
-        cpu: Option<u16>,
+        #[arg(long, value_parser = allowed_cpu)]
+        cpu: Option<usize>,
     },
     /// Position queries per second over a pseudo-terminal, with character timing
     /// off (protocol and driver overhead) and on (against the physical 9.17 ms).
@@ -387,6 +387,35 @@ pub(crate) fn finite(s: &str) -> Result<f64, String> {
         Ok(v) if v.is_finite() => Ok(v),
         Ok(_) => Err("must be a finite number".into()),
         Err(_) => Err("not a number".into()),
+    }
+}
+
+/// A CPU this process may run on (its affinity mask, as the kernel reports it).
+pub(crate) fn allowed_cpu(s: &str) -> Result<usize, String> {
+    let cpu: usize = s
+        .trim()
+        .parse()
+        .map_err(|_| "not a CPU number".to_string())?;
+    // SAFETY: a zeroed cpu_set_t is a valid empty set, filled by sched_getaffinity for
+    // this process; CPU_ISSET reads indices below CPU_SETSIZE only.
+    let allowed: Vec<usize> = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Err(format!(
+                "reading this process's CPUs: {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    };
+    if allowed.contains(&cpu) {
+        Ok(cpu)
+    } else {
+        Err(format!(
+            "not a CPU this process may run on (it may use {allowed:?})"
+        ))
     }
 }
 
@@ -591,14 +620,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             das,
             priority,
             cpu,
-        }) => bench_stream::stream(
-            subscribers,
-            rate,
-            seconds,
-            das.into(),
-            priority,
-            cpu.map(usize::from),
-        )?,
+        }) => bench_stream::stream(subscribers, rate, seconds, das.into(), priority, cpu)?,
         Command::TableSim {
             char_timing,
             start_in,
