@@ -1062,36 +1062,41 @@ fn free_port() -> u16 {
         .port()
 }
 
-#[test]
-fn sigterm_ends_the_streams_and_exits_zero_within_a_second() {
+/// iard as a process on a free port with `config` (which sets `[rt]` itself), once it
+/// answers GetPosition: the child, its state directory and its URL.
+fn iard_answering(config: &str) -> (std::process::Child, tempfile::TempDir, String) {
     let state = tempfile::tempdir().unwrap();
     let cfg = state.path().join("iard.toml");
-    std::fs::write(&cfg, "[rt]\npriority = 0\n").unwrap();
+    std::fs::write(&cfg, config).unwrap();
     let port = free_port();
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
-        .args([
-            "--config",
-            cfg.to_str().unwrap(),
-            "--listen",
-            &format!("127.0.0.1:{port}"),
-            "--state-dir",
-            state.path().to_str().unwrap(),
-        ])
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--config", cfg.to_str().unwrap()])
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(["--state-dir", state.path().to_str().unwrap()])
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
     let url = format!("http://127.0.0.1:{port}");
     rt().block_on(async {
         let deadline = Instant::now() + Duration::from_secs(60);
-        let mut client = loop {
+        loop {
             if let Ok(mut c) = PositionServiceClient::connect(url.clone()).await {
                 if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
-                    break c;
+                    break;
                 }
             }
             assert!(Instant::now() < deadline, "iard did not come up");
             tokio::time::sleep(Duration::from_millis(100)).await;
-        };
+        }
+    });
+    (child, state, url)
+}
+
+#[test]
+fn sigterm_ends_the_streams_and_exits_zero_within_a_second() {
+    let (mut child, _state, url) = iard_answering("[rt]\npriority = 0\n");
+    rt().block_on(async {
+        let mut client = PositionServiceClient::connect(url).await.unwrap();
         let mut stream = client
             .stream_position(pb::StreamPositionRequest::default())
             .await
@@ -1149,30 +1154,7 @@ fn thread_cpus(pid: u32) -> Vec<(String, String)> {
 
 #[test]
 fn rt_runtime_cpus_pins_the_runtime_and_the_sampler_but_not_the_process() {
-    let state = tempfile::tempdir().unwrap();
-    let cfg = state.path().join("iard.toml");
-    std::fs::write(&cfg, "[rt]\npriority = 0\ncpu = 0\nruntime_cpus = [0]\n").unwrap();
-    let port = free_port();
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
-        .args(["--config", cfg.to_str().unwrap()])
-        .args(["--listen", &format!("127.0.0.1:{port}")])
-        .args(["--state-dir", state.path().to_str().unwrap()])
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let url = format!("http://127.0.0.1:{port}");
-    rt().block_on(async {
-        let deadline = Instant::now() + Duration::from_secs(60);
-        loop {
-            if let Ok(mut c) = PositionServiceClient::connect(url.clone()).await {
-                if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
-                    break;
-                }
-            }
-            assert!(Instant::now() < deadline, "iard did not come up");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    });
+    let (child, _state, _) = iard_answering("[rt]\npriority = 0\ncpu = 0\nruntime_cpus = [0]\n");
     let threads = thread_cpus(child.id());
     let ours = std::fs::read_to_string("/proc/self/status")
         .unwrap()
