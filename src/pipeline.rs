@@ -136,25 +136,17 @@ impl Bridge {
         e
     }
 
-    /// Everything waiting on the ring, as [`Bridge::drain`], each sample's age at
-    /// `now_unix_ns` (wall clock, as the sampling thread stamps) recorded.
-    fn drain_at(&mut self, now_unix_ns: i64) {
+    /// Everything waiting on the ring; `latest` ends at the newest. With `now_unix_ns`
+    /// (wall clock, as the sampling thread stamps: the real-time bridge), each
+    /// sample's age at publish is recorded.
+    fn drain(&mut self, now_unix_ns: Option<i64>) {
         let mut last = None;
         while let Ok(e) = self.rx.pop() {
-            let age_ns = now_unix_ns.saturating_sub(e.wall_time_unix_ns).max(0);
-            self.shared
-                .record_publish_age(Duration::from_nanos(age_ns as u64));
-            last = Some(self.publish(e));
-        }
-        if last.is_some() {
-            self.latest.send_replace(last);
-        }
-    }
-
-    /// Everything waiting on the ring; `latest` ends at the newest.
-    fn drain(&mut self) {
-        let mut last = None;
-        while let Ok(e) = self.rx.pop() {
+            if let Some(now) = now_unix_ns {
+                let age_ns = now.saturating_sub(e.wall_time_unix_ns).max(0);
+                self.shared
+                    .record_publish_age(Duration::from_nanos(age_ns as u64));
+            }
             last = Some(self.publish(e));
         }
         if last.is_some() {
@@ -498,9 +490,9 @@ async fn run_bridge(mut b: Bridge, rung: WakeupListener, stop: CancellationToken
                 tokio::time::sleep(Duration::from_millis(10)).await;
             },
         }
-        b.drain_at(unix_ns_now());
+        b.drain(Some(unix_ns_now()));
     }
-    b.drain();
+    b.drain(Some(unix_ns_now()));
 }
 
 /// The virtual clock's loop: sample k is read when the runtime's clock reaches
@@ -557,7 +549,7 @@ async fn run_virtual(
         next_time = sample.time_s + pacing.period_s;
         let unix_ns = epoch.1 + now.duration_since(epoch.0).as_nanos() as i64;
         process_sample(&mut parts, &shared, &sample, unix_ns);
-        bridge.drain();
+        bridge.drain(None);
     }
     shared.running.store(false, Ordering::Relaxed);
     let _ = parts.das.stop();
@@ -619,7 +611,7 @@ mod tests {
             })
             .unwrap();
         }
-        b.drain();
+        b.drain(None);
         // Three gaps of 2, 5 and 1 samples; Degraded entered twice.
         assert_eq!(b.counters.gaps.load(Ordering::Relaxed), 3);
         assert_eq!(b.counters.gap_samples.load(Ordering::Relaxed), 8);
@@ -651,7 +643,7 @@ mod tests {
                 ..Estimate::default()
             })
             .unwrap();
-            b.drain();
+            b.drain(None);
         }
         let g = lock(&b.gaps).clone();
         assert_eq!(g.len(), GAP_RECORDS_KEPT);
@@ -678,7 +670,7 @@ mod tests {
             })
             .unwrap();
         }
-        b.drain_at(now_ns);
+        b.drain(Some(now_ns));
         let sh = &b.shared;
         assert_eq!(sh.publish_age_percentile_us(0.5), 8.0);
         assert_eq!(sh.publish_age_percentile_us(0.75), 128.0);
@@ -703,7 +695,7 @@ mod tests {
             ..Estimate::default()
         })
         .unwrap();
-        b.drain();
+        b.drain(None);
         assert_eq!(erx.try_recv().unwrap(), Event::PositionSet { id: 7 });
         assert_eq!(latest.borrow().unwrap().sequence, 3);
     }

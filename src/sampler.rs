@@ -181,6 +181,38 @@ impl Wakeup {
         Ok(Self(unsafe { OwnedFd::from_raw_fd(fd) }))
     }
 
+    /// A doorbell that rings by itself every `period` (a CLOCK_MONOTONIC timerfd; its
+    /// count, like an eventfd's, is the rings since the last [`Wakeup::take`]): a
+    /// runtime task paced at µs resolution, as `iarctl bench stream`'s fan-out
+    /// baseline is, where tokio's own timer has 1 ms.
+    pub fn periodic(period: Duration) -> std::io::Result<Self> {
+        // SAFETY: timerfd_create returns a new descriptor or −1.
+        let fd = unsafe {
+            libc::timerfd_create(
+                libc::CLOCK_MONOTONIC,
+                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
+            )
+        };
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        // SAFETY: fd is a fresh descriptor we own.
+        let w = Self(unsafe { OwnedFd::from_raw_fd(fd) });
+        let ts = libc::timespec {
+            tv_sec: period.as_secs() as libc::time_t,
+            tv_nsec: period.subsec_nanos() as libc::c_long,
+        };
+        let spec = libc::itimerspec {
+            it_interval: ts,
+            it_value: ts,
+        };
+        // SAFETY: arms our timerfd from a live itimerspec.
+        if unsafe { libc::timerfd_settime(w.0.as_raw_fd(), 0, &spec, std::ptr::null_mut()) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(w)
+    }
+
     /// Rings (from the sampling thread).
     #[inline]
     pub fn wake(&self) {
@@ -238,14 +270,14 @@ impl WakeupListener {
         Ok(Self(fd))
     }
 
-    /// Until the doorbell has rung (at least once since the last return).
+    /// Until the doorbell has rung: how many times since the last return (≥ 1).
     /// Readiness is cleared only once the counter reads empty, so a ring between
     /// the read and the clear is never missed.
-    pub async fn rung(&self) -> std::io::Result<()> {
+    pub async fn rung(&self) -> std::io::Result<u64> {
         loop {
             let mut g = self.0.readable().await?;
             if let Ok(r) = g.try_io(|f| f.get_ref().0.take()) {
-                return r.map(|_| ());
+                return r;
             }
         }
     }
@@ -278,8 +310,7 @@ pub fn pin_current_thread(cpus: &[usize]) -> std::io::Result<()> {
 
 /// A runtime builder's `on_thread_start` hook that pins each of the runtime's threads to
 /// `cpus` (nothing when empty). A refusal cannot be reported from inside the hook, so
-/// callers check it first with [`pin_current_thread`] on a scratch thread
-/// ([`check_runtime_cpus`]).
+/// callers check the list first ([`check_runtime_cpus`]).
 pub fn runtime_pinning(cpus: Vec<usize>) -> impl Fn() + Send + Sync + 'static {
     move || {
         if !cpus.is_empty() {
@@ -288,16 +319,32 @@ pub fn runtime_pinning(cpus: Vec<usize>) -> impl Fn() + Send + Sync + 'static {
     }
 }
 
-/// Whether the runtime's threads can be pinned to `cpus`: tried on a scratch thread, so
-/// the caller's own mask is untouched.
-pub fn check_runtime_cpus(cpus: &[usize]) -> std::io::Result<()> {
-    if cpus.is_empty() {
-        return Ok(());
+/// The CPUs the calling thread may run on (at start, the process's own mask).
+pub fn allowed_cpus() -> std::io::Result<Vec<usize>> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set, filled by sched_getaffinity
+    // for this thread; CPU_ISSET reads indices below CPU_SETSIZE only.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok((0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect())
     }
-    let cpus = cpus.to_vec();
-    std::thread::spawn(move || pin_current_thread(&cpus))
-        .join()
-        .unwrap_or_else(|_| Err(std::io::Error::other("the pinning thread panicked")))
+}
+
+/// Whether the runtime's threads can be pinned to `cpus`: each is one the caller
+/// may run on (the kernel refuses a mask with none of them; this refuses any).
+pub fn check_runtime_cpus(cpus: &[usize]) -> std::io::Result<()> {
+    let allowed = allowed_cpus()?;
+    match cpus.iter().find(|c| !allowed.contains(c)) {
+        None => Ok(()),
+        Some(c) => Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("CPU {c} is not one this process may run on (it may use {allowed:?})"),
+        )),
+    }
 }
 
 /// Applies priority, affinity and memory locking where permitted; returns warnings.

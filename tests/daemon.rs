@@ -3,7 +3,7 @@
 //! `iard` binary for signals and configuration errors.
 
 mod common;
-use common::{STANDARD_MOVE, reach_in, record, system, table_still};
+use common::{STANDARD_MOVE, latest, reach_in, record, system, table_still};
 use iar::daemon::config::RawConfig;
 use iar::grpc::pb;
 use pb::calibration_service_client::CalibrationServiceClient;
@@ -480,11 +480,7 @@ fn a_pull_subscriber_reading_once_a_second_gets_fresh_samples_and_counts_the_res
             tx.send(ask(1)).await.unwrap();
             let b = s.message().await.unwrap().unwrap();
             let age_s = (unix_now_ns() - b.samples[0].wall_time_unix_ns) as f64 / 1e9;
-            let latest = PositionServiceClient::new(ch.clone())
-                .get_position(pb::GetPositionRequest {})
-                .await
-                .unwrap()
-                .into_inner();
+            let latest = latest(&ch).await;
             let x = &b.samples[0];
             // The bound: no older than 0.5 s when read (it is a few ms), and
             // at most 0.5 s of samples behind the newest one the daemon has.
@@ -1727,11 +1723,7 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
         assert_eq!(got.runs, vec![run]);
         // The windows restarted the integrators from the encoder, and the daemon
         // realigned once the set ended: what it serves is an absolute position again.
-        let p = PositionServiceClient::new(ch.clone())
-            .get_position(pb::GetPositionRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let p = latest(&ch).await;
         let enc = p.encoder_in.expect("encoder");
         assert!(enc > 3.0, "the set's move: encoder {enc}");
         assert!((p.position_in - enc).abs() < 0.05, "after the set: {p:?}");
@@ -1855,11 +1847,7 @@ fn health_serving_means_working_and_follows_the_sampling_loop() {
             .into_inner();
         assert_eq!(status(first), ServingStatus::Serving as i32);
         // At once: a position (aligned to the encoder at start), and a ZUPT.
-        let p = PositionServiceClient::new(ch.clone())
-            .get_position(pb::GetPositionRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let p = latest(&ch).await;
         assert!(p.encoder_in.is_some());
         assert!(
             (p.position_in - p.encoder_in.unwrap()).abs() < 0.05,
@@ -2162,22 +2150,14 @@ fn every_injected_fault_is_typed_stops_the_table_latches_and_the_stream_goes_on(
             .unwrap_or_else(|| panic!("no gap of the freeze: {:?}", s.gaps));
         assert_eq!(gap.state, pb::MotionState::Degraded as i32, "{gap:?}");
         assert!(record(&s, "degraded-estimate").is_some_and(|r| !r.latched));
-        let last = PositionServiceClient::new(ch.clone())
-            .get_position(pb::GetPositionRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let last = latest(&ch).await;
         assert_eq!(last.state, pb::MotionState::Degraded as i32, "{last:?}");
         PositionServiceClient::new(ch.clone())
             .zupt(pb::ZuptRequest::default())
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_millis(100)).await;
-        let last = PositionServiceClient::new(ch.clone())
-            .get_position(pb::GetPositionRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let last = latest(&ch).await;
         assert_eq!(last.state, pb::MotionState::AtRest as i32, "{last:?}");
         t.move_absolute(pb::MoveAbsoluteRequest {
             position_in: 0.5,

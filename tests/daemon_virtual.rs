@@ -8,7 +8,7 @@
 //! real-time thread, faults, the iard binary) are in `tests/daemon.rs`.
 
 mod common;
-use common::{STANDARD_MOVE, lossless_stream, reach_in, record, system, table_still};
+use common::{STANDARD_MOVE, latest, lossless_stream, reach_in, record, system, table_still};
 use iar::daemon::config::RawConfig;
 use iar::grpc::pb;
 use pb::calibration_service_client::CalibrationServiceClient;
@@ -112,14 +112,6 @@ const MOTION_SERVICES: [&str; 3] = [
     "iar.v1.ExperimentService",
 ];
 const POSITION_SERVICES: [&str; 3] = ["", "iar.v1.PositionService", "iar.v1.SystemService"];
-
-async fn latest(ch: &Channel) -> pb::PositionSample {
-    PositionServiceClient::new(ch.clone())
-        .get_position(pb::GetPositionRequest {})
-        .await
-        .unwrap()
-        .into_inner()
-}
 
 #[test]
 fn a_minute_at_rest_after_start_up_reads_at_rest_and_the_sigma_covers_the_drift() {

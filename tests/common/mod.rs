@@ -39,6 +39,15 @@ pub async fn table_still(ch: &Channel) -> pb::TableStatus {
     }
 }
 
+/// GetPosition, which must answer.
+pub async fn latest(ch: &Channel) -> pb::PositionSample {
+    pb::position_service_client::PositionServiceClient::new(ch.clone())
+        .get_position(pb::GetPositionRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+}
+
 pub async fn system(ch: &Channel) -> pb::SystemStatus {
     SystemServiceClient::new(ch.clone())
         .get_status(pb::GetStatusRequest {})

@@ -51,70 +51,6 @@ enum Source {
     Hop(i32),
 }
 
-/// A periodic timerfd (CLOCK_MONOTONIC) as an async source of tick counts.
-struct Ticker(tokio::io::unix::AsyncFd<std::os::fd::OwnedFd>);
-
-impl Ticker {
-    fn new(period: Duration) -> std::io::Result<Self> {
-        use std::os::fd::FromRawFd;
-        // SAFETY: timerfd_create returns a new descriptor (or −1), owned from here;
-        // timerfd_settime reads a valid itimerspec; the registration's condition
-        // is held (below).
-        unsafe {
-            let fd = libc::timerfd_create(
-                libc::CLOCK_MONOTONIC,
-                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
-            );
-            if fd < 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            let fd = std::os::fd::OwnedFd::from_raw_fd(fd);
-            let ts = libc::timespec {
-                tv_sec: period.as_secs() as libc::time_t,
-                tv_nsec: period.subsec_nanos() as libc::c_long,
-            };
-            let spec = libc::itimerspec {
-                it_interval: ts,
-                it_value: ts,
-            };
-            use std::os::fd::AsRawFd;
-            if libc::timerfd_settime(fd.as_raw_fd(), 0, &spec, std::ptr::null_mut()) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            // An OwnedFd stays open and the same for the AsyncFd's whole life.
-            let fd =
-                tokio::io::unix::AsyncFd::register_with_interest(fd, tokio::io::Interest::READABLE)
-                    .map_err(|e| e.into_parts().1)?;
-            Ok(Self(fd))
-        }
-    }
-
-    /// Periods elapsed since the last call (at least one).
-    async fn tick(&self) -> std::io::Result<u64> {
-        use std::os::fd::AsRawFd;
-        loop {
-            let mut guard = self.0.readable().await?;
-            let mut n = 0u64;
-            // SAFETY: an 8-byte read into a u64 from the timerfd.
-            let r = unsafe {
-                libc::read(
-                    self.0.get_ref().as_raw_fd(),
-                    (&raw mut n).cast(),
-                    std::mem::size_of::<u64>(),
-                )
-            };
-            if r == 8 {
-                return Ok(n);
-            }
-            let e = std::io::Error::last_os_error();
-            if e.kind() != std::io::ErrorKind::WouldBlock {
-                return Err(e);
-            }
-            guard.clear_ready();
-        }
-    }
-}
-
 /// The fan-out baseline's source: a task on the server's runtime woken by a timerfd at
 /// the rate, one sample per period elapsed, each stamped as it is made and broadcast.
 fn fanned_source(
@@ -122,13 +58,15 @@ fn fanned_source(
     tx: tokio::sync::broadcast::Sender<pb::PositionSample>,
     stop: tokio_util::sync::CancellationToken,
 ) -> std::io::Result<()> {
-    let ticker = Ticker::new(Duration::from_secs_f64(1.0 / rate_hz))?;
+    let ticks = iar::sampler::WakeupListener::new(Arc::new(iar::sampler::Wakeup::periodic(
+        Duration::from_secs_f64(1.0 / rate_hz),
+    )?))?;
     tokio::spawn(async move {
         let mut k = 0u64;
         loop {
             let n = tokio::select! {
                 _ = stop.cancelled() => break,
-                r = ticker.tick() => match r { Ok(n) => n, Err(_) => break },
+                r = ticks.rung() => match r { Ok(n) => n, Err(_) => break },
             };
             for _ in 0..n {
                 k += 1;
@@ -738,11 +676,9 @@ pub fn stream(
         DasProfile::Modern => "modern",
     };
     const STALL_S: f64 = 2.0;
+    // `--cpu` was checked against this process's CPUs when it was parsed.
     let placement = match cpu {
-        Some(c) => {
-            iar::sampler::check_runtime_cpus(&[c]).map_err(|e| other(format!("--cpu {c}: {e}")))?;
-            format!("cpu = {c}\nruntime_cpus = [{c}]\n")
-        }
+        Some(c) => format!("cpu = {c}\nruntime_cpus = [{c}]\n"),
         None => String::new(),
     };
     let text = format!(
@@ -752,9 +688,9 @@ pub fn stream(
     let (addr, shutdown, daemon) = in_process_daemon(&text)?;
     // The subscribers on every CPU but the daemon's.
     let others: Vec<usize> = match cpu {
-        Some(c) => (0..std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .max(2))
+        Some(c) => iar::sampler::allowed_cpus()
+            .map_err(other)?
+            .into_iter()
             .filter(|&o| o != c)
             .collect(),
         None => Vec::new(),

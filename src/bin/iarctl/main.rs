@@ -396,20 +396,8 @@ pub(crate) fn allowed_cpu(s: &str) -> Result<usize, String> {
         .trim()
         .parse()
         .map_err(|_| "not a CPU number".to_string())?;
-    // SAFETY: a zeroed cpu_set_t is a valid empty set, filled by sched_getaffinity for
-    // this process; CPU_ISSET reads indices below CPU_SETSIZE only.
-    let allowed: Vec<usize> = unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Err(format!(
-                "reading this process's CPUs: {}",
-                std::io::Error::last_os_error()
-            ));
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
-    };
+    let allowed =
+        iar::sampler::allowed_cpus().map_err(|e| format!("reading this process's CPUs: {e}"))?;
     if allowed.contains(&cpu) {
         Ok(cpu)
     } else {
