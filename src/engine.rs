@@ -344,11 +344,12 @@ pub struct Estimate {
     pub degraded_since_s: f64,
     /// 1-σ of `position_in` (see the module doc, *Uncertainty*).
     pub position_sigma_in: f64,
-    /// The rest window's standard deviation is within `rest_accel_std_in_s2`: no
-    /// change of acceleration (ramps, the filter's ringing) in the last window. Unlike
-    /// `state`, it does not depend on the bias being known, so it can gate the first
-    /// ZUPT; it cannot tell rest from a cruise at constant speed (nothing can, from
-    /// the signal alone).
+    /// The rest window's standard deviation is within `rest_accel_std_in_s2` (no
+    /// change of acceleration: ramps, the filter's ringing) and its mean within what
+    /// a bias can read (3σ of the filter's bias prior: no constant acceleration, as
+    /// a braking table's). Unlike `state`, it does not depend on the bias being
+    /// known, so it can gate the first ZUPT; it cannot tell rest from a cruise at
+    /// constant speed (nothing can, from the signal alone).
     pub signal_quiet: bool,
     /// The zero-velocity detector reads rest on this sample (false when it is off or
     /// its window not yet full).
@@ -482,6 +483,19 @@ impl Default for EngineConfig {
 pub const ZV_ALPHA_DEFAULT: f64 = 1e-3;
 /// The 27 Hz line: auto-ZUPT fixes are one per period of it.
 pub const ZV_FIX_LINE_HZ: f64 = 27.0;
+/// Its peak, µG (SPEC §2's spectral lines).
+pub const ZV_FIX_LINE_PEAK_UG: f64 = 98.0;
+
+/// What a mean over `n` samples of period `dt` leaves of the 27 Hz line's velocity
+/// (peak `A/ω`), in/s: the mean of a sinusoid over a window `T` is its amplitude
+/// times |sin(π·f·T)/(π·f·T)|, at most (a window of whole periods cancels it; 11
+/// samples at 300 Hz, 0.99 of a period, leave 1 %).
+fn line_residual_in_s(n: u32, dt: f64) -> f64 {
+    let omega = 2.0 * std::f64::consts::PI * ZV_FIX_LINE_HZ;
+    let amplitude = ZV_FIX_LINE_PEAK_UG * 1e-6 * G_IN_S2 / omega;
+    let x = std::f64::consts::PI * ZV_FIX_LINE_HZ * f64::from(n) * dt;
+    amplitude * if x > 0.0 { (x.sin() / x).abs() } else { 1.0 }
+}
 
 impl EngineConfig {
     /// Both rest thresholds at [`REST_MARGIN_SIGMA`] times the given per-sample noise
@@ -674,6 +688,8 @@ pub struct Engine {
     zv: Option<Box<ZvDetector>>,
     /// Samples since the last auto-ZUPT fix.
     zv_since_fix: u32,
+    /// The filter's velocity summed over the samples since the last auto-ZUPT fix.
+    zv_velocity_sum_in_s: f64,
 }
 
 impl Engine {
@@ -706,6 +722,7 @@ impl Engine {
             kf: LoggedKalman::new(Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz)),
             zv: Self::zv_detector(&cfg),
             zv_since_fix: 0,
+            zv_velocity_sum_in_s: 0.0,
             cfg,
         }
     }
@@ -731,9 +748,20 @@ impl Engine {
         self.zv.is_some()
     }
 
-    /// Samples between two auto-ZUPT fixes: one period of the 27 Hz line.
+    /// The most a bias can plausibly read at rest, in/s² of compensated
+    /// acceleration: 3σ of the filter's bias prior (the turn-on draw and the
+    /// misalignment's gravity leak, 2062 µG by default: 2.4 in/s²). A window whose
+    /// mean is beyond it is no rest, whatever the bias: a constant deceleration has
+    /// no spread (96.5 in/s² on the standard move), and a ZUPT taken in one (an
+    /// aborted move still braking) put the scale-factor error at −0.48.
+    fn bias_bound_in_s2(&self) -> f64 {
+        3.0 * self.cfg.kalman.initial_bias_ug * 1e-6 * G_IN_S2 * self.comp.scale_factor
+    }
+
+    /// Samples between two auto-ZUPT fixes: the whole number of samples nearest one
+    /// period of the 27 Hz line (the fix measures the mean velocity over them).
     fn zv_fix_period(&self) -> u32 {
-        (self.cfg.rate_hz / ZV_FIX_LINE_HZ).ceil().max(1.0) as u32
+        (self.cfg.rate_hz / ZV_FIX_LINE_HZ).round().max(1.0) as u32
     }
 
     pub fn config(&self) -> &EngineConfig {
@@ -828,13 +856,15 @@ impl Engine {
                 });
             }
             EngineCommand::SetPosition { id, position_in } => {
-                if self.is_kalman() {
-                    self.kf.update_position(position_in, None);
-                    self.take_filter_state();
-                } else {
-                    self.kf.assign(kalman::P, position_in);
-                    self.position_in = position_in;
-                }
+                // The operator's word (and the start-up alignment's): the position
+                // *is* this, a new frame, under either estimator — not a measurement
+                // for the filter to learn from. As one (the Kalman's optimal gains),
+                // the start-up alignment's 0.012 in of drift during its ZUPT was
+                // half put down to the scale factor, −0.10 against a prior of
+                // 500 ppm, and every later move read 10 % short. A reference station
+                // is `PositionFix`.
+                self.kf.assign(kalman::P, position_in);
+                self.position_in = position_in;
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
                 self.new_interval(self.velocity_in_s);
                 self.events.push(Event::PositionSet { id });
@@ -866,9 +896,10 @@ impl Engine {
             }
             EngineCommand::Reset { id, position_in } => {
                 if self.is_kalman() {
-                    // At rest: a zero-velocity fix (it informs the bias), then the
-                    // position as a new frame (it informs nothing).
-                    self.kf.update_zero_velocity();
+                    // At rest: a zero-velocity fix (it informs the bias, never the
+                    // scale factor, as a ZUPT's), then the position as a new frame
+                    // (it informs nothing).
+                    self.kf.update_zero_velocity_consider_scale();
                 } else {
                     self.kf.assign(kalman::V, 0.0);
                 }
@@ -1038,12 +1069,12 @@ impl Engine {
                 self.kf.predict(a_m);
             }
             self.kf.predict(a_m);
-            if self.is_kalman() {
-                self.kf.update_zero_velocity();
-            } else {
-                // The formula's ZUPT learns the bias, not the scale factor.
-                self.kf.update_zero_velocity_consider_scale();
-            }
+            // Neither estimator learns the scale factor from a ZUPT: at rest its
+            // sensitivity is the true velocity, zero, so all a ZUPT could teach it is
+            // the motion a ZUPT taken too early still saw — the modern profile's
+            // start-up alignment after homing put it at −0.93 that way (the Kalman's
+            // scale factor is learnt from distances: fixes and references).
+            self.kf.update_zero_velocity_consider_scale();
             if self.is_kalman() {
                 self.take_filter_state();
                 accel_in_s2 = a_m;
@@ -1127,7 +1158,8 @@ impl Engine {
                 zv_at_rest = zv.push(accel_in_s2);
             }
             self.rest.push(accel_in_s2);
-            self.signal_quiet = self.rest.std() <= self.cfg.rest_accel_std_in_s2;
+            self.signal_quiet = self.rest.std() <= self.cfg.rest_accel_std_in_s2
+                && self.rest.mean().abs() <= self.bias_bound_in_s2();
             let quiet =
                 self.rest.mean().abs() <= self.cfg.rest_accel_mean_in_s2 && self.signal_quiet;
             if self.at_rest {
@@ -1154,14 +1186,28 @@ impl Engine {
                 && !degraded(self)
             {
                 self.zv_since_fix += 1;
+                self.zv_velocity_sum_in_s += self.velocity_in_s;
                 if self.zv_since_fix >= self.zv_fix_period() {
+                    // Zero mean velocity over one period of the 27 Hz line, not zero
+                    // velocity at this instant: the line (98 µG, SPEC §2) integrates
+                    // to a velocity swinging ±2.2e-4 in/s that is no motion; a fix at
+                    // an instant takes its phase there for a velocity error, and the
+                    // fixes, a beat apart from the line, walked the position off at
+                    // rest (0.011 in in 60 s, σ saying 0.001). The mean over the
+                    // period cancels the line (to 1 % at 300 Hz: 11 samples for its
+                    // 11.1) and keeps what a bias leaves.
+                    let n = self.zv_since_fix;
+                    let mean_in_s = self.zv_velocity_sum_in_s / f64::from(n);
                     self.zv_since_fix = 0;
-                    self.kf.update_zero_velocity();
+                    self.zv_velocity_sum_in_s = 0.0;
+                    let line = line_residual_in_s(n, dt);
+                    self.kf.update_mean_zero_velocity(n, mean_in_s, line);
                     self.take_filter_state();
                     self.rest_velocity_ref_in_s = self.velocity_in_s;
                 }
             } else {
                 self.zv_since_fix = 0;
+                self.zv_velocity_sum_in_s = 0.0;
             }
             state = if s.saturated {
                 MotionState::Fault
@@ -2027,9 +2073,124 @@ mod tests {
         let mut held = zv_engine(rate, true);
         let last = run(&mut held, rate, 0, 18_000, g);
         assert!(last.position_in.abs() < 0.032, "{}", last.position_in);
+        // (The fixes are now one per round(300/27) = 11 samples, each of the mean
+        // velocity over them, which the bound above covers a fortiori.)
         let x = held.kalman().state();
         let b_hat = x[kalman::B] + x[kalman::GM];
         assert!((b_hat / a - 1.0).abs() < 0.01, "b̂ = {b_hat}, b = {a}");
+    }
+
+    #[test]
+    fn neither_a_zupt_nor_set_position_teaches_the_kalman_scale_factor() {
+        // The daemon's start-up: no compensation yet (a 2300 µG bias the engine does
+        // not know, 0.89 in/s²), a move (the homing), rest, a ZUPT, SetPosition to
+        // the encoder. The scale-factor error is observable only through a true
+        // acceleration over a known distance; at rest its sensitivity, the true
+        // velocity, is 0, so neither step carries any information about it and its
+        // estimate must stay at its prior mean, 0, exactly. (Learnt from them, the
+        // raw input's bias taken for acceleration and the drift during the ZUPT put
+        // it at −0.06 and −0.10 in the live daemon: every later move read short.)
+        let rate = 300.0;
+        let mut e = Engine::new(EngineConfig {
+            rate_hz: rate,
+            estimator: Estimator::Kalman,
+            ..EngineConfig::default()
+        });
+        let bias = 2300e-6;
+        let mut k = 0;
+        for i in 0..400u64 {
+            let g = bias
+                + if (100..130).contains(&i) {
+                    0.25
+                } else if (130..160).contains(&i) {
+                    -0.25
+                } else {
+                    0.0
+                };
+            e.step(&sample(k, rate, g), 0);
+            k += 1;
+        }
+        let s_of = |e: &Engine| e.kalman().state()[kalman::S];
+        assert_eq!(s_of(&e), 0.0, "no fix yet");
+        e.apply(EngineCommand::Zupt { id: 1, samples: 0 });
+        loop {
+            let s = e.step(&sample(k, rate, bias), 0);
+            k += 1;
+            if matches!(s.event, Some(Event::ZuptDone { .. })) {
+                break;
+            }
+            assert!(k < 10_000);
+        }
+        assert_eq!(s_of(&e), 0.0, "after the ZUPT");
+        e.apply(EngineCommand::SetPosition {
+            id: 2,
+            position_in: 0.0,
+        });
+        e.step(&sample(k, rate, bias), 0);
+        assert_eq!(s_of(&e), 0.0, "after SetPosition");
+        e.apply(EngineCommand::Reset {
+            id: 3,
+            position_in: 0.0,
+        });
+        assert_eq!(s_of(&e), 0.0, "after a reset at rest");
+    }
+
+    #[test]
+    fn a_constant_deceleration_is_not_a_quiet_signal() {
+        // Noise-free at 300 Hz. A table braking at the standard move's 96.5 in/s²
+        // (0.2497 G) for a whole rest window has no spread at all, which alone read
+        // quiet, so a ZUPT could start there. Its mean is 40 × the bound (3σ of the
+        // 2062 µG bias prior: 6186 µG, 2.39 in/s²); a bias of 2000 µG at rest is
+        // inside it and still quiet.
+        let rate = 300.0;
+        let mut e = engine(rate);
+        let braking = run(&mut e, rate, 0, 90, -96.5 / G_IN_S2);
+        assert!(!braking.signal_quiet, "{braking:?}");
+        let mut e = engine(rate);
+        let biased = run(&mut e, rate, 0, 90, 2000e-6);
+        assert!(biased.signal_quiet, "{biased:?}");
+    }
+
+    #[test]
+    fn auto_zupt_at_rest_is_not_walked_off_by_the_27_hz_line() {
+        // At rest, the sensor's 27 Hz line alone (98 µG peak, SPEC §2) and nothing
+        // else, at 297 Hz so that a fix window of round(297/27) = 11 samples is
+        // exactly one period. The line is no motion: integrated, it swings the
+        // velocity by A/ω = 98e-6·386.4/(2π·27) = 2.2e-4 in/s and the position by
+        // A/ω² = 1.3e-6 in, and drifts nothing. A fix of zero velocity at an instant
+        // takes the line's phase there for a velocity error; fixes 11 samples apart
+        // sample it at a fixed phase, so each leaves v off by −v_line(φ) and the
+        // position walks at that rate: up to 2.2e-4 in/s, 0.013 in in 60 s. A fix
+        // of the mean over the period sees the line's mean, 0 (to the trapezoid's
+        // O((ω·dt)²) = 0.3 % of A/ω), so the position stays within a few A/ω² —
+        // 1e-5 in is 8 of them — and the filter learns no bias from the line.
+        let rate = 297.0;
+        let omega = 2.0 * std::f64::consts::PI * ZV_FIX_LINE_HZ;
+        let peak_g = ZV_FIX_LINE_PEAK_UG * 1e-6;
+        for phase in [0.0, 0.7, 1.9] {
+            let mut e = zv_engine(rate, true);
+            let mut last = Estimate::default();
+            // From 1 s on (the first fixes have taken out the velocity the line's
+            // start left: v = A/ω·cos φ on average, no motion either).
+            let (mut worst, mut p1): (f64, Option<f64>) = (0.0, None);
+            for k in 0..17_820u64 {
+                let t = (k + 1) as f64 / rate;
+                let g = peak_g * (omega * t + phase).sin();
+                last = e.step(&sample(k, rate, g), 0);
+                if k >= 297 {
+                    let p1 = *p1.get_or_insert(last.position_in);
+                    worst = worst.max((last.position_in - p1).abs());
+                }
+            }
+            assert!(last.zv_at_rest && last.state == MotionState::AtRest);
+            assert!(
+                worst < 1e-5,
+                "phase {phase}: position walked {worst:.2e} in at rest"
+            );
+            let x = e.kalman().state();
+            let b_hat_ug = (x[kalman::B] + x[kalman::GM]) / G_IN_S2 * 1e6;
+            assert!(b_hat_ug.abs() < 1.0, "phase {phase}: b̂ = {b_hat_ug:.2} µG");
+        }
     }
 
     #[test]

@@ -660,7 +660,8 @@ mod tests {
         // Stamped 5 µs, 100 µs and 3 ms before the drain: log2 buckets [4, 8),
         // [64, 128) and [2048, 4096) µs; one stamped after "now" (a stepped clock)
         // counts as 0, bucket 0. Of the four, the 2nd is at p50 (upper edge 8 µs),
-        // the 3rd at p75 (128 µs), the 4th at p100 (4096 µs); the maximum is 3 ms.
+        // the 3rd at p75 (128 µs), the 4th at p100 (its bucket's edge is 4096 µs,
+        // above the 3 ms maximum: the bound printed is the maximum, never above it).
         let now_ns = 1_000_000_000_i64;
         for (i, age_ns) in [5_000_i64, 100_000, 3_000_000, -7].into_iter().enumerate() {
             tx.push(Estimate {
@@ -674,7 +675,7 @@ mod tests {
         let sh = &b.shared;
         assert_eq!(sh.publish_age_percentile_us(0.5), 8.0);
         assert_eq!(sh.publish_age_percentile_us(0.75), 128.0);
-        assert_eq!(sh.publish_age_percentile_us(1.0), 4096.0);
+        assert_eq!(sh.publish_age_percentile_us(1.0), 3000.0);
         assert_eq!(sh.max_publish_age_ns.load(Ordering::Relaxed), 3_000_000);
         assert_eq!(sh.publish_histogram[0].load(Ordering::Relaxed), 1);
         // Published, all four, in order.

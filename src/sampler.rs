@@ -87,22 +87,37 @@ pub struct SamplerShared {
 }
 
 impl SamplerShared {
-    /// Period-error percentile in µs (the upper edge of the bucket holding it).
+    /// Period-error percentile in µs: a bound, not a figure — the percentile is at
+    /// most this (the upper edge of the log2 bucket holding it, or the maximum seen
+    /// when that is smaller; never above the maximum). Print it as "≤".
     pub fn percentile_us(&self, p: f64) -> f64 {
-        Self::percentile_of(&self.histogram, p)
+        Self::percentile_of(&self.histogram, p, &self.max_error_ns)
     }
 
-    /// `Das::read` duration percentile in µs (the upper edge of its bucket).
+    /// `Das::read` duration percentile in µs, a bound as `percentile_us`.
     pub fn read_percentile_us(&self, p: f64) -> f64 {
-        Self::percentile_of(&self.read_histogram, p)
+        Self::percentile_of(&self.read_histogram, p, &self.max_read_ns)
     }
 
-    /// Publish-age percentile in µs (the upper edge of its bucket); 0 before any.
+    /// Publish-age percentile in µs, a bound as `percentile_us`; 0 before any.
     pub fn publish_age_percentile_us(&self, p: f64) -> f64 {
-        Self::percentile_of(&self.publish_histogram, p)
+        Self::percentile_of(&self.publish_histogram, p, &self.max_publish_age_ns)
     }
 
-    fn percentile_of(histogram: &[AtomicU64; HISTOGRAM_BUCKETS], p: f64) -> f64 {
+    fn percentile_of(
+        histogram: &[AtomicU64; HISTOGRAM_BUCKETS],
+        p: f64,
+        max_ns: &AtomicU64,
+    ) -> f64 {
+        let edge = Self::bucket_edge_of(histogram, p);
+        // The maximum is read after the counts: a sample recorded between the two
+        // reads can only raise it, so the bound stays a bound.
+        let max_us = max_ns.load(Ordering::Relaxed) as f64 / 1e3;
+        if edge > 0.0 { edge.min(max_us) } else { edge }
+    }
+
+    /// The upper edge (µs) of the log2 bucket holding the p-quantile; 0 when empty.
+    fn bucket_edge_of(histogram: &[AtomicU64; HISTOGRAM_BUCKETS], p: f64) -> f64 {
         let counts: Vec<u64> = histogram
             .iter()
             .map(|c| c.load(Ordering::Relaxed))

@@ -286,24 +286,26 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
 }
 
 #[test]
-fn a_slow_subscriber_gets_gap_counts_and_a_fast_one_does_not() {
+fn a_push_stream_refuses_latest_only_and_a_fast_subscriber_gets_no_gaps() {
     let d = shared();
     rt().block_on(async {
-        // A client with a small receive window fills up fast when it reads slowly.
-        let small = Channel::from_shared(d.url())
-            .unwrap()
-            .initial_stream_window_size(Some(16 * 1024))
-            .connect()
-            .await
-            .unwrap();
-        let mut slow = PositionServiceClient::new(small)
+        // Latest-only cannot be kept by a push stream (what the client's window holds
+        // is as old as the client is slow): refused, naming the stream that keeps it.
+        let refused = PositionServiceClient::new(channel(d).await)
             .stream_position(pb::StreamPositionRequest {
                 lag_policy: pb::LagPolicy::LatestOnly as i32,
                 ..Default::default()
             })
             .await
-            .unwrap()
-            .into_inner();
+            .unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::InvalidArgument);
+        assert!(
+            refused.message().contains("lag_policy")
+                && refused.message().contains("SubscribePosition"),
+            "{}",
+            refused.message()
+        );
+        // Unspecified is lossless on a push stream: every sample in order, no gaps.
         let mut fast = PositionServiceClient::new(channel(d).await)
             .stream_position(pb::StreamPositionRequest {
                 batch_size: 10,
@@ -319,41 +321,23 @@ fn a_slow_subscriber_gets_gap_counts_and_a_fast_one_does_not() {
             .unwrap()
             .into_inner()
             .lost_samples;
-        let fast_task = tokio::spawn(async move {
-            let (mut prev, mut n, mut gaps, mut missing) = (None, 0, 0, 0);
-            let end = Instant::now() + Duration::from_secs(15);
-            while Instant::now() < end {
-                let Ok(Some(b)) = fast.message().await else {
-                    break;
-                };
-                gaps += b.gap_count;
-                assert!(b.samples.len() == 10);
-                for s in b.samples {
-                    if let Some(p) = prev {
-                        assert!(s.sequence > p);
-                        missing += s.sequence - p - 1;
-                    }
-                    prev = Some(s.sequence);
-                    n += 1;
-                }
-            }
-            (n, gaps, missing)
-        });
-        // The slow one reads nothing for 5 s (under stream.stall_s, 10 s): its client
-        // window (16 KiB) and what the server buffers behind it fill, hyper stops
-        // polling its stream, and when it is polled again it skips to the newest sample
-        // and counts the rest. It reads on until a batch carries the count.
-        tokio::time::sleep(Duration::from_secs(5)).await;
-        let mut slow_gaps = 0;
-        for _ in 0..20_000 {
-            let b = slow.message().await.unwrap().unwrap();
-            slow_gaps += b.gap_count;
-            if slow_gaps > 0 {
+        let (mut prev, mut n, mut gaps, mut missing) = (None, 0u64, 0u64, 0u64);
+        let end = Instant::now() + Duration::from_secs(15);
+        while Instant::now() < end {
+            let Ok(Some(b)) = fast.message().await else {
                 break;
+            };
+            gaps += b.gap_count;
+            assert!(b.samples.len() == 10);
+            for s in b.samples {
+                if let Some(p) = prev {
+                    assert!(s.sequence > p);
+                    missing += s.sequence - p - 1;
+                }
+                prev = Some(s.sequence);
+                n += 1;
             }
         }
-        assert!(slow_gaps > 0, "the slow subscriber was told what it missed");
-        let (n, gaps, missing) = fast_task.await.unwrap();
         assert_eq!(gaps, 0);
         // Any jump in its sequence numbers is a sample the DAS itself lost, reported.
         let lost = sys
@@ -791,8 +775,9 @@ fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
         "daemon / bare per stream",
         "the daemon's own share, each sample's age when the bridge published it",
         "unreported",
-        "StreamPosition (push):",
-        "SubscribePosition (pull):",
+        "StreamPosition with LAG_POLICY_LATEST_ONLY: InvalidArgument",
+        "StreamPosition (push, lossless",
+        "SubscribePosition (pull, latest-only):",
         "10 frozen push subscribers",
         "connections closed by keep-alive",
         "10 frozen pull subscribers",
@@ -1667,6 +1652,7 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
                 mode: pb::ExperimentMode::Correct as i32,
                 trace: false,
                 recalibrate: false,
+                detach: false,
             })
             .await
             .unwrap()
@@ -1713,11 +1699,12 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
             .unwrap()
             .into_inner();
         assert_eq!(got.set.as_ref().unwrap().status, "completed");
-        // The set records the daemon's estimator (`[engine] estimator`, formula by
-        // default); a live run is causal, so it carries no smoothed value.
+        // The set records the daemon's estimator (`[engine] estimator`: the Kalman
+        // filter under the default profile); a live run is causal, so it carries no
+        // smoothed value.
         assert_eq!(
             got.set.as_ref().unwrap().estimator.as_deref(),
-            Some("formula")
+            Some("kalman")
         );
         assert_eq!(run.smoothed_calc_in, None);
         assert_eq!(got.runs, vec![run]);
@@ -1811,6 +1798,139 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
             assert!(Instant::now() < deadline, "still {:?}", g.set);
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
+        // Detached: a set that outlives its call needs a lease, as no_wait motion does.
+        let refused = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                detach: true,
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(
+            refused.code(),
+            tonic::Code::FailedPrecondition,
+            "{refused:?}"
+        );
+        assert!(refused.message().contains("lease"), "{refused:?}");
+        let status_of = |id: i64| {
+            let mut ex = ex.clone();
+            async move {
+                ex.get_experiment(pb::GetExperimentRequest { id })
+                    .await
+                    .unwrap()
+                    .into_inner()
+                    .set
+                    .unwrap()
+            }
+        };
+        // Under a held lease the client may go away: the set runs to its end.
+        let hold_lease = || async {
+            let (beat, beats) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+            beat.send(pb::LeaseRequest {
+                ttl_s: 1.0,
+                release: false,
+            })
+            .await
+            .unwrap();
+            let mut lease = TableServiceClient::new(ch.clone())
+                .lease(tokio_stream::wrappers::ReceiverStream::new(beats))
+                .await
+                .unwrap()
+                .into_inner();
+            let id = lease.message().await.unwrap().unwrap().lease_id;
+            let keep = beat.clone();
+            let beating = tokio::spawn(async move {
+                while keep.send(pb::LeaseRequest::default()).await.is_ok() {
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                }
+            });
+            (id, beat, lease, beating)
+        };
+        let detached = |lease_id: String, scheme: u32, runs: u32| {
+            let mut ex = ex.clone();
+            async move {
+                // A set marked ended may still hold the table while it realigns.
+                let deadline = Instant::now() + Duration::from_secs(15);
+                let mut s = loop {
+                    let mut r = tonic::Request::new(pb::StartExperimentRequest {
+                        scheme,
+                        runs,
+                        detach: true,
+                        ..Default::default()
+                    });
+                    r.metadata_mut()
+                        .insert("iar-lease", lease_id.parse().unwrap());
+                    match ex.start_experiment(r).await {
+                        Ok(s) => break s.into_inner(),
+                        Err(e) if e.message().contains("busy") && Instant::now() < deadline => {
+                            tokio::time::sleep(Duration::from_millis(100)).await;
+                        }
+                        Err(e) => panic!("{e:?}"),
+                    }
+                };
+                let Some(Event::Started(set)) = s.message().await.unwrap().unwrap().event else {
+                    panic!()
+                };
+                drop(s); // the client goes away
+                set
+            }
+        };
+        let (id, beat, lease, beating) = hold_lease().await;
+        let set4 = detached(id.clone(), 1, 1).await;
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let done = loop {
+            let st = status_of(set4.id).await;
+            if st.status != "running" {
+                break st;
+            }
+            assert!(Instant::now() < deadline, "still running: {st:?}");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        assert_eq!(
+            (done.status.as_str(), done.runs_done),
+            ("completed", 1),
+            "{done:?}"
+        );
+        // The lease ends (released): the detached set is cancelled and the table stops.
+        let set5 = detached(id, 2, 5).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        beating.abort();
+        beat.send(pb::LeaseRequest {
+            ttl_s: 0.0,
+            release: true,
+        })
+        .await
+        .unwrap();
+        drop((beat, lease));
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let ended = loop {
+            let st = status_of(set5.id).await;
+            if st.status != "running" {
+                break st;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "still running after the lease ended: {st:?}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        };
+        assert_eq!(ended.status, "cancelled", "{ended:?}");
+        let still_by = Instant::now() + Duration::from_millis(500);
+        while table
+            .get_table_status(pb::GetTableStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .moving
+        {
+            assert!(
+                Instant::now() < still_by,
+                "the table still moves after the lease ended"
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
         let sets = ex
             .list_experiments(pb::ListExperimentsRequest {})
             .await
@@ -1818,7 +1938,16 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
             .into_inner()
             .sets;
         let statuses: Vec<&str> = sets.iter().map(|s| s.status.as_str()).collect();
-        assert_eq!(statuses, vec!["cancelled", "cancelled", "completed"]);
+        assert_eq!(
+            statuses,
+            vec![
+                "cancelled",
+                "completed",
+                "cancelled",
+                "cancelled",
+                "completed"
+            ]
+        );
     });
     daemon.stop();
 }

@@ -158,6 +158,10 @@ fn a_minute_at_rest_after_start_up_reads_at_rest_and_the_sigma_covers_the_drift(
         // Double integration drifts at rest; the reported σ must cover it. 3σ: a
         // Gaussian error exceeds it with probability 0.27 %.
         let err = last.position_in - enc0;
+        // The default engine (Kalman, zero mean velocity over each 27 Hz period at
+        // detected rest) holds a tool at rest: the target, 0.003 in after a
+        // minute (the formulas drift inches here: −3.6 in).
+        assert!(err.abs() < 0.003, "after 60 s at rest: error {err:.4} in");
         assert!(
             last.position_sigma_in > 0.0 && err.abs() < 3.0 * last.position_sigma_in,
             "after 60 s at rest: error {err:.4} in, σ {:.4} in",
@@ -579,21 +583,31 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // Offline: the same file through `process::run` and an engine at its rate.
-    let mut das = iar::das::replay::ReplayDas::open(&file, None, 1.25).unwrap();
-    let mut engine = iar::engine::Engine::new(iar::engine::EngineConfig {
-        rate_hz: das.rate_hz(),
-        ..Default::default()
-    });
-    let offline = iar::process::run(&mut das, &mut engine, |_, _| {});
-    let offline = offline.summary.last.unwrap();
-    assert_eq!(offline.sequence, 5999);
     // Live: the daemon's pipeline with the recording as its DAS (no homing, no
     // alignment: nothing but the recording reaches the engine).
     let cfg = format!(
         "[das]\nreplay = {:?}\n[engine]\nalign_at_start = false\n[table]\nsetup = false\n",
         file
     );
+    // Offline: the same file through `process::run` and the engine the daemon builds
+    // for this configuration and DAS (its default estimator, the Kalman filter with
+    // zero-velocity fixes, is stateful: the same input must meet the same filter).
+    let daemon_cfg = RawConfig::from_toml(&cfg).unwrap().validate().unwrap();
+    let mut das = iar::das::replay::ReplayDas::open(
+        &file,
+        None,
+        daemon_cfg.gain_v_per_a * iar::daemon::QA2000_A_PER_G,
+    )
+    .unwrap();
+    let mut engine = iar::engine::Engine::new(iar::daemon::engine_config(
+        &daemon_cfg,
+        &iar::das::Das::info(&das),
+        daemon_cfg.method,
+        Default::default(),
+    ));
+    let offline = iar::process::run(&mut das, &mut engine, |_, _| {});
+    let offline = offline.summary.last.unwrap();
+    assert_eq!(offline.sequence, 5999);
     with_daemon(&cfg, |ch| async move {
         // The recording's end stops the sampling loop, and says so: not as a DAS
         // failure (nothing failed, nothing latches), but health is NOT_SERVING, as no
@@ -717,12 +731,20 @@ fn a_virtual_session_from_one_seed_is_bit_identical_every_time() {
 fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
     use pb::lab_service_client::LabServiceClient;
     // The frozen daemon: 2 s without a sample in the middle of the standard
-    // move. At 300 Hz the card triggers 2 s × 300 = 600 conversions meanwhile, and
-    // each is overwritten by its converter's next one long before the reader wakes:
-    // all 600 are lost (sampler::lost_after_late, the AD1170 pair).
+    // move. At the card's 300.03 Hz it triggers 2 s × 300.03 = 600.06 conversions
+    // meanwhile, and each is overwritten by its converter's next one long before the
+    // reader wakes: all are lost (sampler::lost_after_late, the AD1170 pair:
+    // ⌊(late + phase − window)/period⌋ + 1), 600 or 601 by the freeze's phase
+    // within a sample period.
     const FREEZE_S: f64 = 2.0;
-    let lost_expected = (FREEZE_S * 300.0) as u64;
     with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        let rate_hz = CalibrationServiceClient::new(ch.clone())
+            .get_config(pb::GetConfigRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .rate_hz;
+        let fewest = (FREEZE_S * rate_hz).floor() as u64;
         move_to(&ch, 1.0).await;
         table_still(&ch).await;
         PositionServiceClient::new(ch.clone())
@@ -771,7 +793,8 @@ fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
         let st = system(&ch).await;
         assert!(record(&st, "watchdog").is_some_and(|r| r.latched), "{st:?}");
         // Every lost sample is in one counted gap, listed with the state it left.
-        assert_eq!(st.lost_samples, lost_expected, "{st:?}");
+        let lost_expected = st.lost_samples;
+        assert!((fewest..=fewest + 1).contains(&lost_expected), "{st:?}");
         assert_eq!(st.gaps_total, 1, "{st:?}");
         assert_eq!(st.gap_samples_total, lost_expected);
         let gap = st.gaps.last().unwrap();

@@ -123,6 +123,22 @@ impl Core {
                 "the table is not at rest ({s:?}): no alignment"
             )));
         }
+        // Known at rest at the encoder: what the engine integrated before (power-up,
+        // the homing move, an experiment set) is no information about the state now.
+        // Restarting from it first keeps a ZUPT from explaining that integral's
+        // error with the filter's other states: after the modern profile's homing
+        // the estimate read 0.40 in/s at rest, and the full zero-velocity update put
+        // the scale-factor error at −0.93 (a prior of 500 ppm) and the bias at
+        // −2000 µG, so every later move read 7 % of its distance.
+        let origin_in = self.table_report().await?.encoder_in;
+        self.engine_call(
+            |id| EngineCommand::Reset {
+                id,
+                position_in: origin_in,
+            },
+            Duration::from_secs(5),
+        )
+        .await?;
         let (_, _, n) = self.zupt_unsaved(0).await?;
         let encoder_in = self.table_report().await?.encoder_in;
         self.set_position(encoder_in).await?;

@@ -170,6 +170,49 @@ impl Default for RawDas {
     }
 }
 
+/// `engine.profile`: the defaults of the estimator keys, as one switch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EngineProfile {
+    /// The best this project knows, and what a new user gets: the Kalman filter
+    /// (ZUPTs as zero-velocity measurements, positions as fixes, an honest σ) with
+    /// zero-velocity fixes wherever the detector and the rest latch agree the table
+    /// is still, so a tool held at rest is reported at rest without anyone asking.
+    Iar,
+    /// The 1989 report's behaviour: its compensation formulas (scale factor,
+    /// B0 + B1·t, a ZUPT's P = V·T/2), ZUPTs only when an operator asks for one.
+    Report1989,
+}
+
+impl EngineProfile {
+    pub fn name(self) -> &'static str {
+        match self {
+            EngineProfile::Iar => "iar",
+            EngineProfile::Report1989 => "report-1989",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "iar" => Some(EngineProfile::Iar),
+            "report-1989" => Some(EngineProfile::Report1989),
+            _ => None,
+        }
+    }
+
+    /// `engine.estimator` when the key is absent.
+    pub fn estimator(self) -> Estimator {
+        match self {
+            EngineProfile::Iar => Estimator::Kalman,
+            EngineProfile::Report1989 => Estimator::Formula,
+        }
+    }
+
+    /// `engine.auto_zupt` when the key is absent (and the estimator can take them).
+    pub fn auto_zupt(self) -> bool {
+        self == EngineProfile::Iar
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RawEngine {
@@ -178,10 +221,14 @@ pub struct RawEngine {
     /// At start, with the table at rest: a ZUPT for the bias, then the position set to
     /// the encoder, before the daemon serves.
     pub align_at_start: bool,
-    /// `formula` (the report's compensation) or `kalman`.
-    pub estimator: String,
-    /// Zero-velocity fixes during detected rest (Kalman only).
-    pub auto_zupt: bool,
+    /// What the keys below default to: `"iar"` (the best this project knows: the
+    /// Kalman filter with zero-velocity fixes at detected rest) or `"report-1989"`
+    /// (the report's compensation formulas, ZUPTs only when asked for).
+    pub profile: String,
+    /// `formula` (the report's compensation) or `kalman`; absent: the profile's.
+    pub estimator: Option<String>,
+    /// Zero-velocity fixes during detected rest (Kalman only); absent: the profile's.
+    pub auto_zupt: Option<bool>,
     /// The zero-velocity detector's window; absent: the rest window; 0: off.
     pub zv_window_samples: Option<u32>,
     /// Its false-rest probability per window at rest (the χ² threshold's tail).
@@ -194,8 +241,9 @@ impl Default for RawEngine {
             method: "trapezoidal".into(),
             zupt_samples: 200,
             align_at_start: true,
-            estimator: "formula".into(),
-            auto_zupt: false,
+            profile: EngineProfile::Iar.name().into(),
+            estimator: None,
+            auto_zupt: None,
             zv_window_samples: None,
             zv_alpha: crate::engine::ZV_ALPHA_DEFAULT,
         }
@@ -358,6 +406,8 @@ pub struct Config {
     pub method: Method,
     pub zupt_samples: u32,
     pub align_at_start: bool,
+    /// `engine.profile`: what `estimator` and `auto_zupt` defaulted to.
+    pub engine_profile: EngineProfile,
     pub estimator: Estimator,
     pub auto_zupt: bool,
     pub zv_window_samples: Option<u32>,
@@ -519,21 +569,37 @@ impl RawConfig {
                 format!("{:?} is not an integrator", short(&self.engine.method)),
             )
         })?;
-        let estimator = Estimator::from_name(&self.engine.estimator).ok_or_else(|| {
+        let profile = EngineProfile::from_name(&self.engine.profile).ok_or_else(|| {
             err(
-                "engine.estimator",
+                "engine.profile",
                 format!(
-                    "{:?}: must be \"formula\" or \"kalman\"",
-                    self.engine.estimator
+                    "{:?}: must be \"iar\" or \"report-1989\"",
+                    short(&self.engine.profile)
                 ),
             )
         })?;
-        if self.engine.auto_zupt && estimator != Estimator::Kalman {
-            return Err(err(
-                "engine.auto_zupt",
-                "true needs estimator = \"kalman\" (the formulas have no zero-velocity measurement)",
-            ));
-        }
+        let estimator = match &self.engine.estimator {
+            None => profile.estimator(),
+            Some(name) => Estimator::from_name(name).ok_or_else(|| {
+                err(
+                    "engine.estimator",
+                    format!("{:?}: must be \"formula\" or \"kalman\"", short(name)),
+                )
+            })?,
+        };
+        // An explicit formula estimator under the default profile turns the automatic
+        // fixes off with it (the formulas have no zero-velocity measurement); asked
+        // for explicitly, the combination is refused.
+        let auto_zupt = match self.engine.auto_zupt {
+            Some(true) if estimator != Estimator::Kalman => {
+                return Err(err(
+                    "engine.auto_zupt",
+                    "true needs estimator = \"kalman\" (the formulas have no zero-velocity measurement)",
+                ));
+            }
+            Some(on) => on,
+            None => profile.auto_zupt() && estimator == Estimator::Kalman,
+        };
         if let Some(n) = self.engine.zv_window_samples {
             int_in("engine.zv_window_samples", n, ZV_WINDOW_SAMPLES)?;
         }
@@ -690,8 +756,9 @@ impl RawConfig {
             gain_v_per_a: gain,
             method,
             zupt_samples: self.engine.zupt_samples,
+            engine_profile: profile,
             estimator,
-            auto_zupt: self.engine.auto_zupt,
+            auto_zupt,
             zv_window_samples: self.engine.zv_window_samples,
             zv_alpha: self.engine.zv_alpha,
             align_at_start: self.engine.align_at_start,
@@ -749,12 +816,22 @@ mod tests {
             (c.das, c.rate_hz, c.gain_v_per_a),
             (DasProfile::Ad1170, 300.0, 4000.0)
         );
-        assert_eq!(c.estimator, Estimator::Formula);
-        let k = RawConfig::from_toml("[engine]\nestimator = \"kalman\"")
-            .unwrap()
-            .validate()
-            .unwrap();
-        assert_eq!(k.estimator, Estimator::Kalman);
+        // The best by default: the Kalman filter with fixes at detected rest.
+        assert_eq!(
+            (c.engine_profile, c.estimator, c.auto_zupt),
+            (EngineProfile::Iar, Estimator::Kalman, true)
+        );
+        let parse = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap();
+        // The report's behaviour is one switch away.
+        let r = parse("[engine]\nprofile = \"report-1989\"");
+        assert_eq!((r.estimator, r.auto_zupt), (Estimator::Formula, false));
+        // An explicit key wins over its profile's default.
+        let f = parse("[engine]\nestimator = \"formula\"");
+        assert_eq!((f.estimator, f.auto_zupt), (Estimator::Formula, false));
+        let k = parse("[engine]\nprofile = \"report-1989\"\nestimator = \"kalman\"");
+        assert_eq!((k.estimator, k.auto_zupt), (Estimator::Kalman, false));
+        let m = parse("[engine]\nauto_zupt = false");
+        assert_eq!((m.estimator, m.auto_zupt), (Estimator::Kalman, false));
     }
 
     #[test]
@@ -802,7 +879,15 @@ mod tests {
             ("[das]\nrate_hz = 600", "das.rate_hz"),
             ("[das]\nrate_hz = nan", "das.rate_hz"),
             ("[engine]\nzupt_samples = 0", "engine.zupt_samples"),
-            ("[engine]\nauto_zupt = true", "engine.auto_zupt"),
+            (
+                "[engine]\nprofile = \"report-1989\"\nauto_zupt = true",
+                "engine.auto_zupt",
+            ),
+            (
+                "[engine]\nestimator = \"formula\"\nauto_zupt = true",
+                "engine.auto_zupt",
+            ),
+            ("[engine]\nprofile = \"kalman\"", "engine.profile"),
             ("[engine]\nzv_alpha = 0.5", "engine.zv_alpha"),
             ("[engine]\nzv_alpha = 0", "engine.zv_alpha"),
             (

@@ -45,13 +45,17 @@ pub struct RunningSet {
     pub cancel: CancellationToken,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ExperimentRequest {
     pub scheme: u32,
     pub runs: u32,
     pub mode: Mode,
     pub trace: bool,
     pub recalibrate: bool,
+    /// The set outlives its caller's channel, owned by `lease` instead (required).
+    pub detach: bool,
+    /// The lease the request named (`iar-lease`).
+    pub lease: Option<String>,
 }
 
 fn store_error(e: StoreError) -> CoreError {
@@ -113,13 +117,41 @@ impl Core {
             trace: req.trace,
             calibration: (!req.recalibrate).then_some(persisted.compensation),
         };
-        // The client going away cancels the set.
+        // Who owns the set: its caller (the caller's channel closing cancels it) or,
+        // detached, the lease (its end cancels it). Either way a latched fault (an
+        // EmergencyStop) cancels it: the blocking thread then stops the table.
+        if req.detach && req.lease.is_none() {
+            return Err(CoreError::FailedPrecondition(
+                "detach: a set that outlives its call needs a lease: open TableService/Lease and send its id in the `iar-lease` metadata".into(),
+            ));
+        }
         {
-            let (events, cancel) = (events.clone(), cancel.clone());
+            let (events, cancel, core) = (events.clone(), cancel.clone(), self.clone());
+            let (detach, lease) = (req.detach, req.lease.clone());
             tokio::spawn(async move {
-                tokio::select! {
-                    _ = events.closed() => cancel.cancel(),
-                    _ = cancel.cancelled() => {}
+                let mut tick = tokio::time::interval(std::time::Duration::from_millis(20));
+                loop {
+                    tokio::select! {
+                        _ = events.closed(), if !detach => {
+                            cancel.cancel();
+                            break;
+                        }
+                        _ = cancel.cancelled() => break,
+                        _ = tick.tick() => {
+                            let lease_gone = detach
+                                && lease.as_deref().is_some_and(|id| core.lease_deadline(id).is_none());
+                            let latched = lock(&core.faults).check_motion().is_err();
+                            if lease_gone || latched {
+                                tracing::warn!(
+                                    lease_gone,
+                                    latched,
+                                    "experiment set cancelled: its owner is gone or a fault latched"
+                                );
+                                cancel.cancel();
+                                break;
+                            }
+                        }
+                    }
                 }
             });
         }

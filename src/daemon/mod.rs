@@ -649,6 +649,45 @@ impl Core {
     }
 }
 
+/// The QA2000's nominal output, 1.25 mA/G: with the chain's gain in V/A, the volts
+/// per G the DAS sees.
+pub const QA2000_A_PER_G: f64 = 1.25e-3;
+
+/// The daemon's engine for a configuration and the DAS it runs on (configured: its
+/// `info` carries the actual rate), starting from `compensation` with `method`: the
+/// one place the daemon's estimator, its zero-velocity fixes and the filter's
+/// knowledge of the converter are put together (a replay of the daemon's input
+/// through this engine gives the daemon's estimates).
+pub fn engine_config(
+    cfg: &Config,
+    info: &crate::das::DasInfo,
+    method: Method,
+    compensation: Compensation,
+) -> EngineConfig {
+    EngineConfig {
+        method,
+        rate_hz: info.rate_hz,
+        compensation,
+        zupt_samples: cfg.zupt_samples,
+        estimator: cfg.estimator,
+        auto_zupt: cfg.auto_zupt,
+        zv_window_samples: cfg.zv_window_samples,
+        zv_alpha: cfg.zv_alpha,
+        // The filter knows the converter: its white floor, offset walk and
+        // self-calibration steps at the rate and gain in use.
+        kalman: match crate::characterise::model::das_floor(
+            &info.profile,
+            info.rate_hz,
+            cfg.gain_v_per_a * QA2000_A_PER_G,
+        ) {
+            Some(floor) => EngineConfig::default().kalman.with_das(&floor),
+            None => EngineConfig::default().kalman,
+        },
+        ..EngineConfig::default()
+    }
+    .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz))
+}
+
 /// The set-up and a running core.
 pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     // The state directory is this daemon's first (a `StateError` is exit 2 in iard).
@@ -712,7 +751,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                 Some(h) => {
                     let port = crate::das::port::DevPort::open(h.card_base)?;
                     let dcfg = crate::das::ad1170::driver::Ad1170Config {
-                        volts_per_g: cfg.gain_v_per_a * 1.25e-3,
+                        volts_per_g: cfg.gain_v_per_a * QA2000_A_PER_G,
                         filter_hz: cfg.filter_hz,
                         gain_v_per_a: cfg.gain_v_per_a,
                         ..Default::default()
@@ -739,7 +778,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         let r = crate::das::replay::ReplayDas::open(
             path,
             Some(cfg.rate_hz),
-            cfg.gain_v_per_a * 1.25e-3,
+            cfg.gain_v_per_a * QA2000_A_PER_G,
         )
         .map_err(|e| anyhow::anyhow!("das.replay: {}", e.message))?;
         persisted.rate_hz = r.rate_hz();
@@ -764,30 +803,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     persisted.rate_hz = actual;
     let info = das.info();
 
-    let engine = Engine::new(
-        EngineConfig {
-            method,
-            rate_hz: actual,
-            compensation: persisted.compensation,
-            zupt_samples: cfg.zupt_samples,
-            estimator: cfg.estimator,
-            auto_zupt: cfg.auto_zupt,
-            zv_window_samples: cfg.zv_window_samples,
-            zv_alpha: cfg.zv_alpha,
-            // The filter knows the converter: its white floor, offset walk and
-            // self-calibration steps at the rate and gain in use.
-            kalman: match crate::characterise::model::das_floor(
-                &info.profile,
-                actual,
-                cfg.gain_v_per_a * 1.25e-3,
-            ) {
-                Some(floor) => EngineConfig::default().kalman.with_das(&floor),
-                None => EngineConfig::default().kalman,
-            },
-            ..EngineConfig::default()
-        }
-        .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)),
-    );
+    let engine = Engine::new(engine_config(&cfg, &info, method, persisted.compensation));
     let clock = if virtual_clock {
         PipelineClock::Virtual
     } else {

@@ -498,6 +498,40 @@ impl Kalman {
         self.update(&Self::row(V), 0.0, r)
     }
 
+    /// Zero mean velocity over the last `samples` sample periods (the table at
+    /// rest through them), given the filter's own velocity estimates over them,
+    /// `mean_estimate_in_s`. Returns the innovation (−`mean_estimate_in_s`).
+    ///
+    /// Read backwards through Φ (`v_k = v_{k−1} − (b + g)·dt + a·dt`), the velocity
+    /// `j` periods ago is `v_k + j·dt·(b + g)` less the measured input, so the mean
+    /// over `j = 0..N−1` is `H·x` with `H = e_v + (N−1)·dt/2·(e_b + e_g)` plus a known
+    /// part; the measurement is `z = H·x̂ − mean(v̂)`. Its noise is what that leaves
+    /// out: the white input's walk within the window, `v_k − mean` of variance
+    /// `q_a·dt·Σ_{i<N}(1 − i/N)² ≈ q_a·T/3` (T = N·dt), and `line_sigma_in_s`, what
+    /// the caller's window does not cancel of a periodic input (the 27 Hz line).
+    /// The bias ramp is in H, so a fix does not mistake half a window's ramp for
+    /// velocity.
+    #[inline]
+    pub fn update_mean_zero_velocity(
+        &mut self,
+        samples: u32,
+        mean_estimate_in_s: f64,
+        line_sigma_in_s: f64,
+    ) -> f64 {
+        let n = f64::from(samples.max(1));
+        let dt = self.dt_s;
+        let mut h = Self::row(V);
+        h[(0, B)] = (n - 1.0) * dt / 2.0;
+        h[(0, GM)] = (n - 1.0) * dt / 2.0;
+        let z = (h * self.x)[(0, 0)] - mean_estimate_in_s;
+        let walk: f64 = (1..samples.max(1))
+            .map(|i| (1.0 - f64::from(i) / n).powi(2))
+            .sum::<f64>()
+            * self.params.q_accel()
+            * dt;
+        self.update(&h, z, walk + line_sigma_in_s * line_sigma_in_s)
+    }
+
     /// Zero velocity with the scale factor as a *consider* state (Schmidt): the
     /// other states take their optimal gains, the scale factor's is 0, and Joseph's
     /// form gives the covariance of that estimate. Under Formula, whose scale factor

@@ -24,6 +24,17 @@ pub enum FilterOp {
     Predict(f64),
     /// A zero-velocity measurement with the configured σ.
     ZeroVelocity,
+    /// The same with the scale factor a consider state (its gain 0: a ZUPT and a
+    /// reset at rest never teach it, [`Kalman::update_zero_velocity_consider_scale`]).
+    ZeroVelocityConsiderScale,
+    /// Zero mean velocity over the last `samples` periods, the filter's own mean
+    /// estimate over them given ([`Kalman::update_mean_zero_velocity`]: the
+    /// engine's fixes at detected rest).
+    MeanZeroVelocity {
+        samples: u32,
+        mean_estimate_in_s: f64,
+        line_sigma_in_s: f64,
+    },
     /// A position measurement with this σ (the configured one resolved).
     Position {
         position_in: f64,
@@ -78,6 +89,14 @@ impl FilterOp {
             FilterOp::SetDt(dt) => kf.set_dt(dt),
             FilterOp::Predict(a) => kf.predict(a),
             FilterOp::ZeroVelocity => return kf.update_zero_velocity(),
+            FilterOp::ZeroVelocityConsiderScale => {
+                return kf.update_zero_velocity_consider_scale();
+            }
+            FilterOp::MeanZeroVelocity {
+                samples,
+                mean_estimate_in_s,
+                line_sigma_in_s,
+            } => return kf.update_mean_zero_velocity(samples, mean_estimate_in_s, line_sigma_in_s),
             FilterOp::Position {
                 position_in,
                 sigma_in,
@@ -169,6 +188,20 @@ impl LoggedKalman {
         self.run(FilterOp::ZeroVelocity)
     }
 
+    #[inline]
+    pub fn update_mean_zero_velocity(
+        &mut self,
+        samples: u32,
+        mean_estimate_in_s: f64,
+        line_sigma_in_s: f64,
+    ) -> f64 {
+        self.run(FilterOp::MeanZeroVelocity {
+            samples,
+            mean_estimate_in_s,
+            line_sigma_in_s,
+        })
+    }
+
     /// A position fix with σ `sigma_in` (the configured one when `None`, logged
     /// resolved).
     #[inline]
@@ -206,11 +239,11 @@ impl LoggedKalman {
         self.kf.forget(index, variance);
     }
 
-    /// As [`Kalman::update_zero_velocity_consider_scale`] (under Formula only, whose
-    /// log is never smoothed: not logged).
+    /// As [`Kalman::update_zero_velocity_consider_scale`] (a commanded ZUPT's and a
+    /// reset's zero velocity under either estimator).
     #[inline]
     pub fn update_zero_velocity_consider_scale(&mut self) -> f64 {
-        self.kf.update_zero_velocity_consider_scale()
+        self.run(FilterOp::ZeroVelocityConsiderScale)
     }
 
     pub fn position_scale_cov_in(&self) -> f64 {

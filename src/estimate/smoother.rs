@@ -176,7 +176,13 @@ impl ForwardPass {
     /// changed), the other between-sample steps `I`; a measurement updates the
     /// current node (a new one, `F = I`, after a sample's end).
     fn step(&mut self, op: &FilterOp) {
-        let measurement = matches!(op, FilterOp::ZeroVelocity | FilterOp::Position { .. });
+        let measurement = matches!(
+            op,
+            FilterOp::ZeroVelocity
+                | FilterOp::ZeroVelocityConsiderScale
+                | FilterOp::MeanZeroVelocity { .. }
+                | FilterOp::Position { .. }
+        );
         if measurement {
             self.unseal();
         }
@@ -188,7 +194,9 @@ impl ForwardPass {
                 self.zv_here = false;
             }
             FilterOp::Pause { .. } => self.push(*self.kf.last_transition()),
-            FilterOp::ZeroVelocity => {
+            FilterOp::ZeroVelocity
+            | FilterOp::ZeroVelocityConsiderScale
+            | FilterOp::MeanZeroVelocity { .. } => {
                 self.zv_here = true;
                 self.updated();
             }

@@ -133,8 +133,24 @@ type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 #[derive(Clone)]
 pub struct Api(pub Arc<Core>);
 
+/// Which position stream a request's options are for: their lag policy means
+/// different things on the two.
+#[derive(Clone, Copy, PartialEq)]
+enum StreamKind {
+    /// `StreamPosition`: the server pushes while the client's HTTP/2 window has room,
+    /// so what sits in that window is as old as the client is slow. It cannot keep
+    /// "latest only" (a reader of one batch a second read samples 1–4 s old), so it
+    /// refuses it; unspecified means lossless there.
+    Push,
+    /// `SubscribePosition`: each batch built when the client asks for it.
+    Pull,
+}
+
 /// A stream request's options, checked.
-fn policy(r: &pb::StreamPositionRequest) -> Result<super::subscriber::Policy, Status> {
+fn policy(
+    r: &pb::StreamPositionRequest,
+    kind: StreamKind,
+) -> Result<super::subscriber::Policy, Status> {
     if !(r.max_rate_hz.is_finite() && r.max_rate_hz >= 0.0) {
         return Err(invalid(
             "max_rate_hz",
@@ -146,10 +162,19 @@ fn policy(r: &pb::StreamPositionRequest) -> Result<super::subscriber::Policy, St
     if r.batch_size > 10_000 {
         return Err(invalid("batch_size", r.batch_size, "at most 10000").into());
     }
-    let lossless = match pb::LagPolicy::try_from(r.lag_policy) {
-        Ok(pb::LagPolicy::Lossless) => true,
-        Ok(_) => false,
-        Err(_) => return Err(invalid("lag_policy", r.lag_policy, "unknown policy").into()),
+    let lossless = match (pb::LagPolicy::try_from(r.lag_policy), kind) {
+        (Ok(pb::LagPolicy::Lossless), _) => true,
+        (Ok(pb::LagPolicy::Unspecified), StreamKind::Push) => true,
+        (Ok(pb::LagPolicy::LatestOnly), StreamKind::Push) => {
+            return Err(invalid(
+                "lag_policy",
+                "LAG_POLICY_LATEST_ONLY",
+                "a pushed stream (StreamPosition) cannot keep it: what the client's HTTP/2 window holds is as old as the client is slow; for the newest samples use SubscribePosition",
+            )
+            .into());
+        }
+        (Ok(_), StreamKind::Pull) => false,
+        (Err(_), _) => return Err(invalid("lag_policy", r.lag_policy, "unknown policy").into()),
     };
     Ok(super::subscriber::Policy {
         batch: r.batch_size.max(1) as usize,
@@ -194,13 +219,13 @@ impl pb::position_service_server::PositionService for Api {
         &self,
         req: Request<pb::StreamPositionRequest>,
     ) -> Result<Response<Self::StreamPositionStream>, Status> {
-        let policy = policy(&req.into_inner())?;
+        let policy = policy(&req.into_inner(), StreamKind::Push)?;
         let sub = self.subscription(policy);
         // The response stream reads the broadcast directly (no extra task or queue):
         // hyper polls it whenever the client's HTTP/2 window has room; a subscriber
-        // that falls behind the ring gets `Lagged(n)`, reported as its gap count; with
-        // latest-only it also skips whatever is queued beyond one batch. What sits in
-        // the client's window is as old as the client is slow (see `subscriber`).
+        // that falls behind the ring gets `Lagged(n)`, reported as its gap count. What
+        // sits in the client's window is as old as the client is slow (see
+        // `subscriber`), which is why latest-only is refused here.
         let stream = Box::pin(futures_util::stream::unfold(sub, |mut sub| async move {
             let b = sub.next_batch().await?;
             Some((Ok(b), sub))
@@ -227,7 +252,7 @@ impl pb::position_service_server::PositionService for Api {
                 "options: the first PositionDemand carries the stream's options",
             )
         })?;
-        let policy = policy(&first.options.unwrap_or_default())?;
+        let policy = policy(&first.options.unwrap_or_default(), StreamKind::Pull)?;
         let mut demand = super::subscriber::Demand::new(policy.batch);
         demand
             .ask(first.batches)
@@ -379,6 +404,9 @@ impl pb::calibration_service_server::CalibrationService for Api {
             lease_ttl_s: c.lease_ttl_s,
             watchdog_s: c.watchdog_s,
             stall_s: c.stream_stall_s,
+            engine_profile: c.engine_profile.name().into(),
+            estimator: c.estimator.name().into(),
+            auto_zupt: c.auto_zupt,
         }))
     }
 }
@@ -826,7 +854,9 @@ impl pb::experiment_service_server::ExperimentService for Api {
         use crate::daemon::experiments::{ExperimentRequest, SetEvent};
         use crate::experiment::record::Mode;
         authorize(&self.0, &req)?;
-        self.0.motion_permitted(lease_of(&req).as_deref(), false)?;
+        let lease = lease_of(&req);
+        let detach = req.get_ref().detach;
+        self.0.motion_permitted(lease.as_deref(), detach)?;
         let r = req.into_inner();
         let mode = match pb::ExperimentMode::try_from(r.mode) {
             Ok(pb::ExperimentMode::Unspecified | pb::ExperimentMode::Correct) => Mode::Correct,
@@ -843,6 +873,8 @@ impl pb::experiment_service_server::ExperimentService for Api {
                 mode,
                 trace: r.trace,
                 recalibrate: r.recalibrate,
+                detach,
+                lease,
             },
             etx,
         )?;

@@ -566,7 +566,8 @@ async fn frozen(
     Ok(())
 }
 
-/// One push and one pull latest-only subscriber, each reading once a second.
+/// A push subscriber (lossless: latest-only is refused there) and a pull latest-only
+/// one, each reading once a second.
 async fn slow_readers(url: &str, reads: u32) -> Result<(), Failure> {
     // Two connections: the push stream's may be torn down by its own client.
     let connect = || async {
@@ -575,6 +576,16 @@ async fn slow_readers(url: &str, reads: u32) -> Result<(), Failure> {
             .connect()
             .await
             .map_err(other)
+    };
+    let refused = PositionServiceClient::new(connect().await?)
+        .stream_position(pb::StreamPositionRequest {
+            lag_policy: pb::LagPolicy::LatestOnly as i32,
+            ..Default::default()
+        })
+        .await;
+    let refused = match refused {
+        Ok(_) => "ACCEPTED (it cannot keep it)".to_string(),
+        Err(e) => format!("{:?}: {}", e.code(), e.message()),
     };
     let mut push = PositionServiceClient::new(connect().await?)
         .stream_position(pb::StreamPositionRequest::default())
@@ -639,13 +650,15 @@ async fn slow_readers(url: &str, reads: u32) -> Result<(), Failure> {
             .collect::<Vec<_>>()
             .join(" ")
     };
-    println!("latest-only subscribers reading one batch a second, age of each sample read (s):");
+    println!("StreamPosition with LAG_POLICY_LATEST_ONLY: {refused}");
+    println!("subscribers reading one batch a second, age of each sample read (s):");
     println!(
-        "  StreamPosition (push):    {}   gap counts {push_gap}",
-        fmt(&push_age)
+        "  StreamPosition (push, lossless: as old as the reader is slow): {}   gap counts {push_gap}{}",
+        fmt(&push_age),
+        push_end.map_or(String::new(), |e| format!(" ({e})"))
     );
     println!(
-        "  SubscribePosition (pull): {}   gap counts {pull_gap}",
+        "  SubscribePosition (pull, latest-only): {}   gap counts {pull_gap}",
         fmt(&pull_age)
     );
     Ok(())

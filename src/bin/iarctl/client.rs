@@ -256,7 +256,7 @@ pub fn status(c: Conn) -> Result<(), Failure> {
             s.uptime_s, s.samples, s.overruns, s.lost_samples, s.subscribers
         );
         println!(
-            "period error p50/p99/p99.9/max: {:.0}/{:.0}/{:.0}/{:.0} µs  realtime priority: {}",
+            "period error p50 ≤ {:.0}, p99 ≤ {:.0}, p99.9 ≤ {:.0}, max {:.0} µs  realtime priority: {}",
             s.period_error_p50_us,
             s.period_error_p99_us,
             s.period_error_p999_us,
@@ -264,7 +264,7 @@ pub fn status(c: Conn) -> Result<(), Failure> {
             s.realtime_priority
         );
         println!(
-            "sample age at publish (sampling thread → subscribers) p50/p99/max: {:.0}/{:.0}/{:.0} µs",
+            "sample age at publish (sampling thread → subscribers) p50 ≤ {:.0}, p99 ≤ {:.0}, max {:.0} µs",
             s.publish_age_p50_us, s.publish_age_p99_us, s.publish_age_max_us
         );
         println!(

@@ -230,6 +230,8 @@ fn run_live(conn: Conn, a: RunArgs, mode: Mode) -> Result<(), Failure> {
             } as i32,
             trace: a.trace,
             recalibrate: a.recalibrate,
+            // iarctl holds no lease beyond its own call: the call owns the set.
+            detach: false,
         };
         let mut stream = c
             .start_experiment(client::req(&conn, req)?)
