@@ -66,10 +66,21 @@
 //!
 //! An index gap is integrated over (the time base is kept). At rest, a gap of at most
 //! [`EngineConfig::max_bridged_gap_samples`] is bridged with the rest window's mean
-//! acceleration (the best estimate of the residual there). A gap while not at rest, or a
-//! longer one, puts the estimate in [`MotionState::Degraded`] on every sample until the
-//! next completed ZUPT, Reset or SetPosition; [`Estimate::gap_samples`] and
+//! acceleration (the best estimate of the residual there). While moving, a gap of at
+//! most [`EngineConfig::max_bridged_moving_gap_samples`] is bridged by the straight
+//! line from the last sample before it to the first after it, and σ widened by the
+//! bound the anti-alias filter and the table's acceleration steps put on that line's
+//! error ([`crate::estimate::bridge`], where the bound is derived). Bridged samples are
+//! counted ([`Estimate::bridged_samples`]). A longer gap puts the estimate in
+//! [`MotionState::Degraded`] on every sample until the next *position fix*: Reset,
+//! SetPosition or PositionFix; [`Estimate::gap_samples`] and
 //! [`Estimate::degraded_since_s`] say where and since when.
+//!
+//! A ZUPT does not end it: a zero-velocity update learns the velocity and the bias,
+//! not the position, and the position the gap lost is still unknown (σ says by how
+//! much). The state enum has no "degraded at rest": `Degraded` wins over `AtRest`
+//! (and over `ZuptInProgress`), so a client that sees AT_REST may trust the position
+//! to its σ; velocity and `zv_at_rest` still say the table is still.
 //!
 //! # Rest detector
 //!
@@ -190,8 +201,10 @@ pub enum MotionState {
     Moving,
     ZuptInProgress,
     Fault,
-    /// Samples were lost while moving (or more than the bridgeable few at rest): the
-    /// estimate is not to be trusted until the next ZUPT, Reset or SetPosition.
+    /// More samples were lost than could be bridged: the position is not to be
+    /// trusted until the next position fix (Reset, SetPosition, PositionFix) — a ZUPT
+    /// does not end it (it fixes velocity and bias, not position). Reported at rest
+    /// too: there is no separate "degraded at rest".
     Degraded,
 }
 
@@ -339,6 +352,9 @@ pub struct Estimate {
     pub event: Option<Event>,
     /// Samples lost just before this one (0 normally).
     pub gap_samples: u64,
+    /// Of those, the samples bridged (at rest, while moving within the bound, or
+    /// inside a ZUPT's window) rather than degrading the estimate: `gap_samples` or 0.
+    pub bridged_samples: u64,
     /// Sample time of the first sample after the gap that degraded the estimate; NaN
     /// when the estimate is not degraded.
     pub degraded_since_s: f64,
@@ -375,6 +391,7 @@ impl Default for Estimate {
             saturated: false,
             event: None,
             gap_samples: 0,
+            bridged_samples: 0,
             degraded_since_s: f64::NAN,
             position_sigma_in: 0.0,
             signal_quiet: false,
@@ -419,6 +436,17 @@ pub struct EngineConfig {
     pub bias_time: BiasTime,
     /// The longest gap (in samples) bridged at rest without degrading the estimate.
     pub max_bridged_gap_samples: u32,
+    /// The longest gap bridged while moving, by interpolation with σ widened by
+    /// [`crate::estimate::bridge::interpolation_bound_in_s2`] (0: none). Default 3:
+    /// the bound is above the sensor noise from one sample on (at the worst instant;
+    /// see [`crate::estimate::bridge`]), but at 3 it is 0.16 G, six times below the
+    /// 1 G a degrading gap must assume.
+    pub max_bridged_moving_gap_samples: u32,
+    /// `S`, the bound on the filtered acceleration's second derivative (in/s⁴) the
+    /// moving bridge's error bound comes from
+    /// ([`crate::estimate::bridge::curvature_bound_in_s4`]; default: the AD1170 lab's
+    /// 40 Hz filter and a ¼ G reversal). Not finite: no moving bridge.
+    pub bridge_curvature_in_s4: f64,
     /// The σ of the acceleration a degrading gap did not see (in/s²): the position's
     /// σ grows by σ_a·T²/2 over a gap of T s ([`Kalman::add_unknown_input`]).
     /// Default 1 G, the AD1170 board's range: all the DAS could have measured.
@@ -460,6 +488,11 @@ impl Default for EngineConfig {
             zupt_model: ZuptModel::ConstantBias,
             bias_time: BiasTime::SinceReset,
             max_bridged_gap_samples: 3,
+            max_bridged_moving_gap_samples: 3,
+            bridge_curvature_in_s4: crate::estimate::bridge::curvature_bound_in_s4(
+                crate::estimate::bridge::LAB_FILTER_HZ,
+                crate::estimate::bridge::TABLE_ACCEL_STEP_IN_S2,
+            ),
             gap_accel_sigma_in_s2: G_IN_S2,
             rest_window_samples: None,
             rest_accel_mean_in_s2: REST_MARGIN_SIGMA * ACCEL_NOISE_40HZ_IN_S2,
@@ -783,12 +816,16 @@ impl Engine {
         self.rebase = true;
     }
 
-    /// A known state from here on: a new interval, and no longer degraded.
-    fn new_interval(&mut self, velocity_in_s: f64) {
+    /// A new interval from here on; no longer degraded when `position_fixed` (a
+    /// Reset, SetPosition or PositionFix — not a ZUPT, which says nothing of where
+    /// the table is).
+    fn new_interval(&mut self, velocity_in_s: f64, position_fixed: bool) {
         self.reset_pending = true;
         self.samples_since_reset = 0;
         self.velocity_at_reset_in_s = velocity_in_s;
-        self.degraded_since_s = f64::NAN;
+        if position_fixed {
+            self.degraded_since_s = f64::NAN;
+        }
         if self.is_kalman() {
             // τ restarts: the ramp accrued so far becomes the constant part, so the
             // compensation in front of the filter stays continuous.
@@ -836,7 +873,7 @@ impl Engine {
                     self.position_in = position_in;
                 }
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
-                self.new_interval(self.velocity_in_s);
+                self.new_interval(self.velocity_in_s, true);
                 self.events.push(Event::PositionSet { id });
             }
             EngineCommand::PositionFix {
@@ -861,7 +898,7 @@ impl Engine {
                     self.position_in = position_in;
                 }
                 self.integ.reset_to(self.velocity_in_s, self.position_in);
-                self.new_interval(self.velocity_in_s);
+                self.new_interval(self.velocity_in_s, true);
                 self.events.push(Event::PositionSet { id });
             }
             EngineCommand::Reset { id, position_in } => {
@@ -880,7 +917,7 @@ impl Engine {
                     0.0
                 };
                 self.integ.reset_to(0.0, position_in);
-                self.new_interval(0.0);
+                self.new_interval(0.0, true);
                 self.at_rest = true;
                 self.rest_velocity_ref_in_s = 0.0;
                 self.events.push(Event::Reset { id });
@@ -944,7 +981,7 @@ impl Engine {
         self.last_bias_g = b1_g;
         self.integ.reset_to(0.0, self.position_in);
         self.zupt = None;
-        self.new_interval(0.0);
+        self.new_interval(0.0, false);
         self.last_zupt_end_s = t;
         self.rest.clear();
         self.at_rest = true;
@@ -968,7 +1005,7 @@ impl Engine {
         self.comp.bias_rate_g_per_s += c / k;
         self.take_filter_state();
         self.zupt = None;
-        self.new_interval(self.velocity_in_s);
+        self.new_interval(self.velocity_in_s, false);
         self.last_zupt_end_s = t;
         self.rest.clear();
         self.at_rest = true;
@@ -1003,6 +1040,7 @@ impl Engine {
         let mut event = self.events.pop();
         let mut accel_in_s2 = 0.0;
         let mut zv_at_rest = false;
+        let mut bridged_samples = 0;
         let degraded = |e: &Self| !e.degraded_since_s.is_nan();
         let state;
         if let Some(mut z) = self.zupt {
@@ -1037,6 +1075,7 @@ impl Engine {
             for _ in 0..gap {
                 self.kf.predict(a_m);
             }
+            bridged_samples = gap;
             self.kf.predict(a_m);
             if self.is_kalman() {
                 self.kf.update_zero_velocity();
@@ -1060,7 +1099,12 @@ impl Engine {
                     None => event = Some(done),
                     Some(_) => self.events.push(done),
                 }
-                state = MotionState::AtRest;
+                // Still degraded if it was: the ZUPT did not learn the position.
+                state = if degraded(self) {
+                    MotionState::Degraded
+                } else {
+                    MotionState::AtRest
+                };
             } else {
                 self.zupt = Some(z);
                 state = if degraded(self) {
@@ -1076,27 +1120,63 @@ impl Engine {
                 self.reset_pending = false;
                 self.samples_since_reset = 0;
             }
+            // This sample's compensated acceleration first: a gap while moving is
+            // bridged towards it. (The listing's time base counts the gap's samples.)
+            let tau_s = match self.cfg.bias_time {
+                BiasTime::SinceReset => t - self.t_reset_s,
+                BiasTime::Listing1989 => dt * ((self.samples_since_reset + gap) / 2) as f64,
+            };
+            let bias_g = self.comp.bias_g + self.comp.bias_rate_g_per_s * tau_s;
+            accel_in_s2 = self.comp.scale_factor * (s.accel_g - bias_g) * G_IN_S2;
             if gap > 0 {
-                let bridge = self.at_rest
+                let mean = self.rest.mean();
+                // At rest, and the sample after the gap still looks it (the latch
+                // lags the onset of a move by its window).
+                let still = (accel_in_s2 - mean).abs()
+                    <= self.cfg.rest_accel_mean_in_s2 + self.cfg.rest_accel_std_in_s2;
+                let rest_bridge = self.at_rest
+                    && still
                     && !degraded(self)
                     && gap <= u64::from(self.cfg.max_bridged_gap_samples);
-                let held = if bridge {
-                    self.rest.mean()
-                } else {
-                    if !degraded(self) {
-                        self.degraded_since_s = t;
-                    }
-                    self.last_accel_in_s2
-                };
-                // Integrate across the lost samples so the time base is kept (and
-                // the covariance grows over them).
-                for _ in 0..gap {
-                    if !self.is_kalman() {
-                        self.integ.step(held);
-                    }
-                    self.kf.predict(held);
+                let moving_bridge = !rest_bridge
+                    && !degraded(self)
+                    && gap <= u64::from(self.cfg.max_bridged_moving_gap_samples)
+                    && self.cfg.bridge_curvature_in_s4.is_finite();
+                if rest_bridge || moving_bridge {
+                    bridged_samples = gap;
+                } else if !degraded(self) {
+                    self.degraded_since_s = t;
                 }
-                if !bridge {
+                // Integrate across the lost samples so the time base is kept (and
+                // the covariance grows over them): at rest the window's mean, moving
+                // the line from the last sample to this one, otherwise the last
+                // acceleration held.
+                let (a0, a1) = (self.last_accel_in_s2, accel_in_s2);
+                let span = (gap + 1) as f64;
+                for k in 1..=gap {
+                    let a = if rest_bridge {
+                        mean
+                    } else if moving_bridge {
+                        a0 + (a1 - a0) * k as f64 / span
+                    } else {
+                        a0
+                    };
+                    if !self.is_kalman() {
+                        self.integ.step(a);
+                    }
+                    self.kf.predict(a);
+                }
+                if moving_bridge {
+                    // The line's error bound and the noise its two ends carry, as an
+                    // unknown acceleration over the gap (crate::estimate::bridge).
+                    let eps = crate::estimate::bridge::interpolation_bound_in_s2(
+                        self.cfg.bridge_curvature_in_s4,
+                        gap,
+                        dt,
+                    );
+                    let noise = self.cfg.rest_accel_std_in_s2 / REST_MARGIN_SIGMA;
+                    self.kf.add_unknown_input(eps.hypot(noise), gap as f64 * dt);
+                } else if !rest_bridge {
                     // What the table did meanwhile was not measured: the held
                     // acceleration is a guess, and σ says how poor.
                     self.kf
@@ -1104,12 +1184,6 @@ impl Engine {
                 }
                 self.samples_since_reset += gap;
             }
-            let tau_s = match self.cfg.bias_time {
-                BiasTime::SinceReset => t - self.t_reset_s,
-                BiasTime::Listing1989 => dt * (self.samples_since_reset / 2) as f64,
-            };
-            let bias_g = self.comp.bias_g + self.comp.bias_rate_g_per_s * tau_s;
-            accel_in_s2 = self.comp.scale_factor * (s.accel_g - bias_g) * G_IN_S2;
             self.last_accel_in_s2 = accel_in_s2;
             self.kf.predict(accel_in_s2);
             if self.is_kalman() {
@@ -1188,6 +1262,7 @@ impl Engine {
             saturated: s.saturated,
             event,
             gap_samples: gap,
+            bridged_samples,
             degraded_since_s: self.degraded_since_s,
             position_sigma_in: self.kf.position_sigma_in(),
             signal_quiet: self.signal_quiet,
@@ -1518,23 +1593,24 @@ mod tests {
         assert_eq!(s.state, MotionState::AtRest);
         assert!(s.degraded_since_s.is_nan());
 
-        // Moving (10 mG = 3.9 in/s²): one lost sample degrades; the acceleration is held
-        // across it, so a constant input still ends where the full run ends.
+        // Moving (10 mG = 3.9 in/s²), 4 lost (> the 3 bridged while moving): degraded
+        // from the sample after the gap; the acceleration is held across it, so a
+        // constant input still ends where the full run ends.
         let full = gappy(&mut engine(rate), rate, 20, 0.01, 0..0);
         let mut e = engine(rate);
-        let g = gappy(&mut e, rate, 20, 0.01, 5..6);
+        let g = gappy(&mut e, rate, 20, 0.01, 5..9);
         assert!((g.last().unwrap().position_in - full.last().unwrap().position_in).abs() < 1e-12);
         assert!(
             g.iter()
-                .filter(|s| s.sequence >= 6)
-                .all(|s| s.state == MotionState::Degraded)
+                .filter(|s| s.sequence >= 9)
+                .all(|s| s.state == MotionState::Degraded && s.bridged_samples == 0)
         );
         assert!(
             g.iter()
-                .filter(|s| s.sequence < 6)
+                .filter(|s| s.sequence < 5)
                 .all(|s| s.state == MotionState::Moving)
         );
-        // SetPosition ends it too; so does a completed ZUPT.
+        // SetPosition ends it.
         e.apply(EngineCommand::SetPosition {
             id: 4,
             position_in: 1.0,
@@ -1543,11 +1619,96 @@ mod tests {
             e.step(&sample(20, rate, 0.01), 0).state,
             MotionState::Moving
         );
-        let mut e = engine(rate);
-        gappy(&mut e, rate, 20, 0.01, 5..6);
-        let (done, k) = zupt(&mut e, rate, 20, 0.0, 5);
-        assert_eq!(done.state, MotionState::AtRest);
-        assert_eq!(e.step(&sample(k, rate, 0.0), 0).state, MotionState::AtRest);
+    }
+
+    /// Issue 19 item 5: a ZUPT fixes velocity and bias, not the position a gap lost —
+    /// it used to clear DEGRADED and report AT_REST at a position 7 in off. Only a
+    /// position fix ends it (Reset and SetPosition above; PositionFix here).
+    #[test]
+    fn a_zupt_does_not_end_a_degraded_estimate_a_position_fix_does() {
+        let rate = 100.0;
+        for estimator in [Estimator::Formula, Estimator::Kalman] {
+            let mut e = Engine::new(EngineConfig {
+                rate_hz: rate,
+                estimator,
+                ..EngineConfig::default()
+            });
+            gappy(&mut e, rate, 20, 0.01, 5..9);
+            e.apply(EngineCommand::Zupt { id: 5, samples: 0 });
+            let mut k = 20;
+            let done = loop {
+                let s = e.step(&sample(k, rate, 0.0), 0);
+                k += 1;
+                if matches!(s.event, Some(Event::ZuptDone { .. })) {
+                    break s;
+                }
+                assert_eq!(s.state, MotionState::Degraded, "during the ZUPT");
+                assert!(k < 1_000);
+            };
+            assert_eq!(done.state, MotionState::Degraded, "{estimator:?}");
+            assert!(!done.degraded_since_s.is_nan());
+            let after = e.step(&sample(k, rate, 0.0), 0);
+            assert_eq!(after.state, MotionState::Degraded, "{estimator:?}");
+            assert!(after.velocity_in_s.abs() < 1e-6, "the ZUPT zeroed v");
+            e.apply(EngineCommand::PositionFix {
+                id: 6,
+                position_in: 0.5,
+                sigma_in: 1e-4,
+                scale_gain: 0.0,
+            });
+            let fixed = e.step(&sample(k + 1, rate, 0.0), 0);
+            assert_eq!(fixed.state, MotionState::AtRest, "{estimator:?}");
+            assert!(fixed.degraded_since_s.is_nan());
+        }
+    }
+
+    /// Issue 18 item 2: a short gap while moving is bridged by the line between its
+    /// neighbours. On a ramp of acceleration (which the line follows exactly and a
+    /// held value does not) the estimate ends where the full run ends; the state stays
+    /// Moving; the sample after says 2 bridged; and σ grows by exactly the bound's
+    /// unknown input carried forward: σ_a = √(ε(2)² + σ_n²) held over the gap's
+    /// T = 2·dt moves p by a·T²/2 + a·T·τ at τ after it, so the variance gains
+    /// σ_a²·(T²/2 + T·τ)² over the full run's (the same predictions otherwise).
+    #[test]
+    fn a_short_gap_while_moving_is_bridged_and_widens_sigma_by_its_bound() {
+        let rate = 100.0;
+        let dt = 1.0 / rate;
+        let ramp = |k: u64| 0.01 + 0.002 * k as f64;
+        let run = |lost: std::ops::Range<u64>| {
+            let mut e = engine(rate);
+            (0..20)
+                .filter(|k| !lost.contains(k))
+                .map(|k| e.step(&sample(k, rate, ramp(k)), 0))
+                .collect::<Vec<_>>()
+        };
+        let full = run(0..0);
+        let g = run(7..9);
+        let (lf, lg) = (full.last().unwrap(), g.last().unwrap());
+        assert!(
+            (lg.position_in - lf.position_in).abs() < 1e-9 * lf.position_in.abs(),
+            "{} against {}",
+            lg.position_in,
+            lf.position_in
+        );
+        assert!(g.iter().all(|s| s.state == MotionState::Moving));
+        let after = g.iter().find(|s| s.sequence == 9).unwrap();
+        assert_eq!((after.gap_samples, after.bridged_samples), (2, 2));
+        assert_eq!(g.iter().map(|s| s.bridged_samples).sum::<u64>(), 2);
+        let cfg = EngineConfig::default();
+        // ε(2) = S·(3·dt)²/8, S from the filter and the table (estimate::bridge).
+        let eps = cfg.bridge_curvature_in_s4 * (3.0 * dt).powi(2) / 8.0;
+        let noise = ACCEL_NOISE_40HZ_IN_S2;
+        let sa2 = eps * eps + noise * noise;
+        let (big_t, tau) = (2.0 * dt, (19 - 8) as f64 * dt);
+        let want = sa2 * (big_t * big_t / 2.0 + big_t * tau).powi(2);
+        let got = lg.position_sigma_in.powi(2) - lf.position_sigma_in.powi(2);
+        assert!(
+            (got - want).abs() < 1e-6 * want,
+            "variance gained {got}, want {want}"
+        );
+        // Held instead of interpolated, the ramp would be off by 0.002 G per sample.
+        let held: f64 = (1..=2).map(|k| 0.002 * k as f64 * G_IN_S2 * dt).sum();
+        assert!(held * 11.0 * dt > 100.0 * (lg.position_in - lf.position_in).abs());
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! [`log::LoggedKalman`] allocates only when its log is on (offline), and the
 //! smoother is offline. [`zv`]: the windowed zero-velocity test (χ² threshold).
 
+pub mod bridge;
 pub mod kalman;
 pub mod log;
 pub mod smoother;

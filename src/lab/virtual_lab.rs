@@ -184,6 +184,14 @@ pub struct VirtualLab {
     info: DasInfo,
     analog: AnalogParams,
     samples: u64,
+    /// Samples read from the DAS (processed or lost), the index [`VirtualLab::lose`]
+    /// counts in.
+    reads: u64,
+    /// Reads to drop before the engine sees them (a test hook: lost samples at
+    /// chosen instants, as the sampler skips those it was too late for).
+    to_lose: std::collections::BTreeSet<u64>,
+    lost: u64,
+    bridged: u64,
 }
 
 /// The virtual lab's simulated controller as a pipeline outside [`VirtualLab`] sees
@@ -285,6 +293,10 @@ impl VirtualLab {
             info,
             analog,
             samples: 0,
+            reads: 0,
+            to_lose: std::collections::BTreeSet::new(),
+            lost: 0,
+            bridged: 0,
         };
         if cfg.table_setup {
             lab.table.setup()?;
@@ -297,12 +309,42 @@ impl VirtualLab {
     }
 
     /// One sample through the pipeline: DAS → engine ([`crate::process::step`]).
+    /// Reads marked by [`VirtualLab::lose`] are read and dropped first (not
+    /// [`Das::skip`]ped: the emulated card's draws follow its reads, so a skip
+    /// would change every later sample — tested): the engine sees an index
+    /// gap, as after the sampler's skips.
     pub fn step(&mut self) -> Result<Estimate, LabError> {
+        while self.to_lose.remove(&self.reads) {
+            self.das.read()?;
+            self.reads += 1;
+            self.lost += 1;
+        }
         let (_, mut e) = crate::process::step(self.das.as_mut(), &mut self.engine, 0)?;
+        self.reads += 1;
         e.encoder_in = self.encoder_in();
+        self.bridged += e.bridged_samples;
         self.last = e;
         self.samples += 1;
         Ok(e)
+    }
+
+    /// Loses the DAS's reads at these positions (counted from the lab's first read,
+    /// lost ones included: [`VirtualLab::reads`]); a position already read is ignored.
+    /// The samples are drawn as they would have been, so a session with losses
+    /// differs from the same seed without them only by what the engine did not see.
+    pub fn lose(&mut self, reads: impl IntoIterator<Item = u64>) {
+        let next = self.reads;
+        self.to_lose.extend(reads.into_iter().filter(|&k| k >= next));
+    }
+
+    /// Reads from the DAS so far, processed or lost.
+    pub fn reads(&self) -> u64 {
+        self.reads
+    }
+
+    /// Samples lost so far, and of them the ones the engine bridged.
+    pub fn gap_counts(&self) -> (u64, u64) {
+        (self.lost, self.bridged)
     }
 
     /// `n` samples; `f` sees each estimate.
@@ -527,5 +569,39 @@ mod restart {
             }
             last = now;
         }
+    }
+
+}
+
+#[cfg(test)]
+mod losses {
+    use super::*;
+
+    /// The loss hook: a lab that loses reads 100 and 101 sees the same samples as
+    /// the same seed without the loss everywhere else (the compensated acceleration
+    /// of every sample it processed is bit-identical: the loss draws nothing), the
+    /// engine sees one index gap of 2, and the lab counts 2 lost, 2 bridged (at
+    /// rest). A read already past is ignored.
+    #[test]
+    fn lost_reads_are_an_index_gap_and_nothing_else() {
+        let cfg = VirtualLabConfig::default();
+        let mut full = VirtualLab::new(&cfg).unwrap();
+        let mut lossy = VirtualLab::new(&cfg).unwrap();
+        let r0 = lossy.reads();
+        assert_eq!(r0, full.reads());
+        lossy.lose([r0 + 100, r0 + 101, 0]);
+        let a: Vec<Estimate> = (0..300).map(|_| full.step().unwrap()).collect();
+        let b: Vec<Estimate> = (0..298).map(|_| lossy.step().unwrap()).collect();
+        assert_eq!(lossy.reads(), full.reads());
+        let gaps: Vec<_> = b.iter().filter(|e| e.gap_samples > 0).collect();
+        assert_eq!(gaps.len(), 1);
+        assert_eq!((gaps[0].gap_samples, gaps[0].bridged_samples), (2, 2));
+        assert_eq!(gaps[0].sequence, a[102].sequence);
+        for e in &b {
+            let f = a.iter().find(|x| x.sequence == e.sequence).unwrap();
+            assert_eq!(e.accel_in_s2.to_bits(), f.accel_in_s2.to_bits(), "{}", e.sequence);
+        }
+        assert_eq!(lossy.gap_counts(), (2, 2));
+        assert_eq!(full.gap_counts(), (0, 0));
     }
 }
