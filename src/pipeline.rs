@@ -51,7 +51,14 @@ pub struct GapRecord {
     pub sample_time_s: f64,
     pub wall_time_unix_ns: i64,
     pub samples: u64,
-    /// The estimate's state after it: bridged at rest, or `Degraded`.
+    /// Of those, the samples the engine bridged (all of them, or none).
+    pub bridged: u64,
+    /// Sample time from the last sample before the gap to the first after it.
+    pub duration_s: f64,
+    /// The table moved across it: the estimate before it read `Moving`, or the
+    /// table's moving bit (the monitor's last status poll) was set.
+    pub table_moving: bool,
+    /// The estimate's state after it: bridged (`AtRest`, `Moving`), or `Degraded`.
     pub state: MotionState,
 }
 
@@ -66,6 +73,9 @@ pub struct Counters {
     pub degraded_episodes: AtomicU64,
     pub gaps: AtomicU64,
     pub gap_samples: AtomicU64,
+    /// Of the lost samples, those the engine bridged (at rest, or moving within the
+    /// bound of `estimate::bridge`) instead of degrading the estimate.
+    pub bridged_samples: AtomicU64,
 }
 
 type Pending = Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>>;
@@ -85,6 +95,9 @@ pub struct Bridge {
     counters: Arc<Counters>,
     gaps: Arc<Mutex<VecDeque<GapRecord>>>,
     was_degraded: bool,
+    /// The previous estimate's state and sample time (what a gap interrupted).
+    prev_state: MotionState,
+    prev_time_s: f64,
     /// The zero-velocity detector's verdicts against the table's moving bit.
     shared: Arc<SamplerShared>,
 }
@@ -111,6 +124,9 @@ impl Bridge {
             self.counters
                 .gap_samples
                 .fetch_add(e.gap_samples, Ordering::Relaxed);
+            self.counters
+                .bridged_samples
+                .fetch_add(e.bridged_samples, Ordering::Relaxed);
             let mut g = lock(&self.gaps);
             if g.len() == GAP_RECORDS_KEPT {
                 g.pop_front();
@@ -119,9 +135,15 @@ impl Bridge {
                 sample_time_s: e.sample_time_s,
                 wall_time_unix_ns: e.wall_time_unix_ns,
                 samples: e.gap_samples,
+                bridged: e.bridged_samples,
+                duration_s: e.sample_time_s - self.prev_time_s,
+                table_moving: self.prev_state == MotionState::Moving
+                    || self.shared.zv.table_moving(),
                 state: e.state,
             });
         }
+        self.prev_state = e.state;
+        self.prev_time_s = e.sample_time_s;
         if let Some(ev) = e.event {
             // Whoever is answered reads the state after the event.
             self.latest.send_replace(Some(e));
@@ -239,6 +261,8 @@ impl Pipeline {
             counters: counters.clone(),
             gaps: gaps.clone(),
             was_degraded: false,
+            prev_state: MotionState::AtRest,
+            prev_time_s: 0.0,
             shared: shared.clone(),
         };
         let bridge_stop = CancellationToken::new();
@@ -583,6 +607,8 @@ mod tests {
                 counters: Arc::default(),
                 gaps: Arc::default(),
                 was_degraded: false,
+                prev_state: MotionState::AtRest,
+                prev_time_s: 0.0,
                 shared: Arc::default(),
             },
             tx,
@@ -597,31 +623,42 @@ mod tests {
             (0, MotionState::AtRest),
             (2, MotionState::AtRest),
             (5, MotionState::Degraded),
-            (0, MotionState::Degraded),
-            (0, MotionState::AtRest),
+            (0, MotionState::Moving),
+            (3, MotionState::Moving),
             (1, MotionState::Degraded),
         ];
         for (i, (gap, state)) in states.iter().enumerate() {
+            let bridged = if *state == MotionState::Degraded { 0 } else { *gap };
             tx.push(Estimate {
                 sequence: i as u64,
-                sample_time_s: i as f64,
+                sample_time_s: (i * i) as f64,
                 gap_samples: *gap,
+                bridged_samples: bridged,
                 state: *state,
                 ..Estimate::default()
             })
             .unwrap();
         }
         b.drain(None);
-        // Three gaps of 2, 5 and 1 samples; Degraded entered twice.
-        assert_eq!(b.counters.gaps.load(Ordering::Relaxed), 3);
-        assert_eq!(b.counters.gap_samples.load(Ordering::Relaxed), 8);
+        // Four gaps of 2, 5, 3 and 1 samples, 2 and 3 of them bridged; Degraded
+        // entered twice. Each record has its duration (sample time since the
+        // previous sample: t = i²) and whether the table moved (the estimate before
+        // it read Moving: only before the last two).
+        assert_eq!(b.counters.gaps.load(Ordering::Relaxed), 4);
+        assert_eq!(b.counters.gap_samples.load(Ordering::Relaxed), 11);
+        assert_eq!(b.counters.bridged_samples.load(Ordering::Relaxed), 5);
         assert_eq!(b.counters.degraded_episodes.load(Ordering::Relaxed), 2);
         let g = lock(&b.gaps).clone();
         assert_eq!(
             g.iter()
-                .map(|r| (r.sample_time_s, r.samples))
+                .map(|r| (r.sample_time_s, r.samples, r.bridged, r.duration_s, r.table_moving))
                 .collect::<Vec<_>>(),
-            [(1.0, 2), (2.0, 5), (5.0, 1)]
+            [
+                (1.0, 2, 2, 1.0, false),
+                (4.0, 5, 0, 3.0, false),
+                (16.0, 3, 3, 7.0, true),
+                (25.0, 1, 0, 9.0, true)
+            ]
         );
         assert_eq!(g[1].state, MotionState::Degraded);
         for i in 0..states.len() as u64 {

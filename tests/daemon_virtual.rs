@@ -812,13 +812,74 @@ fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
             }
         }
         assert!(seen_gap && n_after > 100, "{n_after} samples after the gap");
-        // A ZUPT at rest ends it.
+        // A ZUPT at rest does not end it (issue 19 item 5: it used to, and reported
+        // AT_REST 7 in off): it fixes velocity and bias, not the position the gap
+        // lost. The position is still off by about as much, and still DEGRADED.
         PositionServiceClient::new(ch.clone())
             .zupt(pb::ZuptRequest::default())
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_millis(100)).await;
-        assert_eq!(latest(&ch).await.state, pb::MotionState::AtRest as i32);
+        let z = latest(&ch).await;
+        assert_eq!(z.state, pb::MotionState::Degraded as i32, "{z:?}");
+        assert!(z.velocity_in_s.abs() < 0.05, "the ZUPT fixed the velocity: {z:?}");
+        // A position fix does: SetPosition to the encoder.
+        PositionServiceClient::new(ch.clone())
+            .set_position(pb::SetPositionRequest { position_in: enc })
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let f = latest(&ch).await;
+        assert_eq!(f.state, pb::MotionState::AtRest as i32, "{f:?}");
+        assert!((f.position_in - enc).abs() < 0.01, "{f:?}");
+    });
+}
+
+/// Issue 19 item 5: the whole daemon frozen mid-move (SIGSTOP: the monitor stands
+/// still too). In virtual time that is `tokio::time::advance` with nothing else
+/// polled meanwhile: 2 s pass at once, and on resume the sampling loop catches up
+/// (600 samples lost, the AD1170's one result per converter) before anyone looks.
+/// The monitor never saw a stall while it lasted; the gap itself — 2 s of sample
+/// time while the table moved, past the watchdog's 0.5 s — must latch the watchdog
+/// fault, and the move must not report success.
+#[test]
+fn a_daemon_frozen_whole_mid_move_latches_the_watchdog_from_the_gap() {
+    const FREEZE_S: f64 = 2.0;
+    with_daemon("", |ch| async move {
+        move_to(&ch, 1.0).await;
+        table_still(&ch).await;
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move {
+                TableServiceClient::new(ch)
+                    .contour(pb::ContourRequest {
+                        frames: STANDARD_MOVE.into(),
+                        no_wait: false,
+                    })
+                    .await
+            })
+        };
+        tokio::time::sleep(Duration::from_millis(150)).await;
+        tokio::time::advance(Duration::from_secs_f64(FREEZE_S)).await;
+        let r = mover.await.unwrap();
+        let e = r.expect_err("a move across a 2 s freeze reported success");
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        assert!(e.message().contains("watchdog"), "{e:?}");
+        let st = system(&ch).await;
+        let w = record(&st, "watchdog").expect("a watchdog record");
+        assert!(w.latched, "{w:?}");
+        let gap = st
+            .gaps
+            .iter()
+            .find(|g| g.samples as f64 >= 0.9 * FREEZE_S * 300.0)
+            .unwrap_or_else(|| panic!("no gap of the freeze: {:?}", st.gaps));
+        assert_eq!(gap.state, pb::MotionState::Degraded as i32, "{gap:?}");
+        let last = latest(&ch).await;
+        assert_eq!(last.state, pb::MotionState::Degraded as i32, "{last:?}");
     });
 }
 

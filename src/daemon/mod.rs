@@ -176,6 +176,8 @@ pub struct Core {
     lease: Mutex<Lease>,
     /// The table answered the last poll (cleared while the driver cannot reach it).
     link_up: AtomicBool,
+    /// Gap records already checked for a freeze (`Core::check_frozen_gaps`).
+    gaps_checked: AtomicU64,
     link_stats: Arc<crate::table::driver::LinkStats>,
     /// The last status word seen, for fault edges.
     last_status: Mutex<Option<Status>>,
@@ -818,6 +820,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         faults: Mutex::new(Faults::default()),
         lease: Mutex::new(Lease::default()),
         link_up: AtomicBool::new(true),
+        gaps_checked: AtomicU64::new(0),
         link_stats,
         last_status: Mutex::new(None),
         cfg,

@@ -32,6 +32,47 @@ impl Core {
         }
     }
 
+    /// A freeze of the whole daemon (SIGSTOP, a paused VM) mid-move, seen from the
+    /// gap it leaves: while everything stood still the monitor could not see the
+    /// stall, and on resume the sampler catches up at once, so the only trace is a
+    /// gap of more than `safety.watchdog_s` of sample time. One across which the
+    /// table moved latches the watchdog fault and stops the table, as a stall seen
+    /// while it lasts does (unless that already latched it). Called by the monitor
+    /// on every poll and by a waiting move before it reports success.
+    pub(crate) fn check_frozen_gaps(&self) {
+        let total = self.pipeline.counters.gaps.load(Ordering::Relaxed);
+        let seen = self.gaps_checked.swap(total, Ordering::Relaxed);
+        if total <= seen {
+            return;
+        }
+        let new = (total - seen).min(crate::pipeline::GAP_RECORDS_KEPT as u64) as usize;
+        let gaps = self.pipeline.gaps();
+        let Some(g) = gaps
+            .iter()
+            .rev()
+            .take(new)
+            .find(|g| g.table_moving && g.duration_s > self.cfg.watchdog_s)
+        else {
+            return;
+        };
+        if lock(&self.faults)
+            .latched()
+            .any(|r| r.kind == FaultKind::Watchdog)
+        {
+            return;
+        }
+        self.abort_detached(
+            FaultKind::Watchdog,
+            &format!(
+                "{} samples ({:.2} s of sample time) were lost while the table moved: the \
+                 daemon was frozen past the watchdog's {:.0} ms",
+                g.samples,
+                g.duration_s,
+                self.cfg.watchdog_s * 1e3
+            ),
+        );
+    }
+
     /// Polls the table and watches the sampling loop until shutdown: each fault
     /// becomes a record on its rising edge, and every latching one stops the table.
     pub(crate) async fn monitor(&self) {
@@ -48,6 +89,7 @@ impl Core {
                 _ = tick.tick() => {}
             }
             n += 1;
+            self.check_frozen_gaps();
             match self.table.position_in().await {
                 Ok(p) => {
                     self.pipeline
@@ -152,7 +194,7 @@ impl Core {
                 .degraded_episodes
                 .load(Ordering::Relaxed);
             if d > degraded {
-                self.raise(FaultKind::Degraded, "samples were lost while moving: the estimate is degraded until the next ZUPT or SetPosition");
+                self.raise(FaultKind::Degraded, "samples were lost while moving: the estimate is degraded until the next position fix (SetPosition; a ZUPT does not fix the position)");
                 degraded = d;
             }
         }

@@ -64,6 +64,8 @@ impl Core {
         let before = lock(&self.faults).latch_count();
         let r = self.run_move(cmds, wait).await;
         owner.armed = false;
+        // A freeze of the whole daemon shows only as the gap it left (monitor.rs).
+        self.check_frozen_gaps();
         // A fault that latched meanwhile stopped the table: the move did not complete.
         let faults = lock(&self.faults);
         if wait && faults.latch_count() != before {

@@ -127,6 +127,12 @@ impl ZvAgreement {
         self.known.store(true, Relaxed);
     }
 
+    /// The table's moving bit as last stored.
+    pub fn table_moving(&self) -> bool {
+        self.table_moving
+            .load(std::sync::atomic::Ordering::Relaxed)
+    }
+
     /// One sample's verdict against the last moving bit (nothing before the first).
     #[inline]
     pub fn record(&self, detector_at_rest: bool) {
