@@ -30,6 +30,8 @@ pub struct LiveRig {
     /// daemon streams to everyone stays an absolute position during a set; the
     /// window's own (relative) position is the estimate less this.
     window_origin_in: f64,
+    /// The pipeline's (lost, bridged) counters when the run began.
+    gaps_at_run: (u64, u64),
 }
 
 fn failed(e: CoreError) -> RigError {
@@ -46,7 +48,15 @@ impl LiveRig {
             window_first: None,
             window_samples: 0,
             window_origin_in: 0.0,
+            gaps_at_run: (0, 0),
         }
+    }
+
+    /// The pipeline's lost and bridged sample counters.
+    fn gap_counters(&self) -> (u64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        let c = &self.core.pipeline.counters;
+        (c.gap_samples.load(Relaxed), c.bridged_samples.load(Relaxed))
     }
 
     fn check(&self) -> Result<(), RigError> {
@@ -201,10 +211,13 @@ impl Rig for LiveRig {
                     }
                     let first = self.window_first.unwrap_or(e.sequence);
                     let samples = e.sequence - first + 1;
-                    if samples > self.window_samples + 1 {
-                        // The sampler lost samples inside the window (a sequence jump):
-                        // the window's integral is not a measurement of the move.
-                        break Err(RigError::SamplesLost(samples - self.window_samples - 1));
+                    let jump = samples.saturating_sub(self.window_samples + 1);
+                    if jump > 0 && e.bridged_samples < jump {
+                        // The sampler lost samples inside the window (a sequence jump)
+                        // and the engine could not bridge them: the window's integral
+                        // is not a measurement of the move. (Bridged, the run goes on
+                        // with σ widened; the counters record it.)
+                        break Err(RigError::SamplesLost(jump));
                     }
                     self.window_samples = samples;
                     on_sample(
@@ -253,6 +266,16 @@ impl Rig for LiveRig {
             ))
             .map_err(failed)?;
         Ok(())
+    }
+
+    fn begin_run(&mut self) {
+        self.gaps_at_run = self.gap_counters();
+    }
+
+    fn take_gap_counts(&mut self) -> (u64, u64) {
+        let now = self.gap_counters();
+        let (l0, b0) = std::mem::replace(&mut self.gaps_at_run, now);
+        (now.0.saturating_sub(l0), now.1.saturating_sub(b0))
     }
 
     fn cancelled(&self) -> bool {

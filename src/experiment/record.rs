@@ -224,6 +224,15 @@ pub struct RunRecord {
     /// run's samples (all 0 where not counted).
     #[serde(default)]
     pub zv: ZvCounts,
+    /// Samples lost during the run (the sampler's, or the virtual lab's injected
+    /// losses), and of them those the engine bridged
+    /// ([`crate::engine::Estimate::bridged_samples`]): a window keeps a run whose
+    /// losses were all bridged, its σ widened by the bridge's bound (0 where not
+    /// recorded).
+    #[serde(default)]
+    pub lost_samples: u64,
+    #[serde(default)]
+    pub bridged_samples: u64,
 }
 
 /// Samples where the zero-velocity detector ([`crate::estimate::zv`]) and the
@@ -392,6 +401,8 @@ mod tests {
             smoothed_err_in: f64::NAN,
             smoothed_sigma_in: f64::NAN,
             zv: ZvCounts::default(),
+            lost_samples: 0,
+            bridged_samples: 0,
         }
     }
 

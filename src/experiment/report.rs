@@ -195,7 +195,7 @@ pub fn write_csv(runs: &[RunRecord], w: impl Write) -> std::io::Result<()> {
 }
 
 /// The CSV header (written even for a set with no runs).
-pub const CSV_HEADER: [&str; 17] = [
+pub const CSV_HEADER: [&str; 19] = [
     "run",
     "calc_in",
     "actual_in",
@@ -213,6 +213,8 @@ pub const CSV_HEADER: [&str; 17] = [
     "zv_agree",
     "zv_false_rest",
     "zv_missed_rest",
+    "lost_samples",
+    "bridged_samples",
 ];
 
 /// A table for the terminal: the set's conditions, one line per run, the summary.
@@ -428,6 +430,8 @@ mod tests {
             smoothed_err_in: f64::NAN,
             smoothed_sigma_in: f64::NAN,
             zv: Default::default(),
+            lost_samples: 0,
+            bridged_samples: 0,
         }
     }
 
@@ -593,9 +597,10 @@ mod tests {
             [
                 "run,calc_in,actual_in,err_in,velocity_error_in_s,position_error_in,\
                  elapsed_s,b0_g,b1_g_per_s,scale_factor,sigma_in,smoothed_calc_in,\
-                 smoothed_err_in,smoothed_sigma_in,zv_agree,zv_false_rest,zv_missed_rest",
-                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN,0,0,0",
-                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN,0,0,0",
+                 smoothed_err_in,smoothed_sigma_in,zv_agree,zv_false_rest,zv_missed_rest,\
+                 lost_samples,bridged_samples",
+                "1,7.30441,7.15834,0.146061,0.01,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN,0,0,0,0,0",
+                "2,7.1865,7.15834,0.0281605,0.02,-0.02,11.5,0.000125,-3e-7,1.002,NaN,NaN,NaN,NaN,0,0,0,0,0",
             ]
         );
         let mut buf = Vec::new();

@@ -59,13 +59,16 @@ pub enum RigError {
     /// The set was cancelled (the table has been stopped).
     #[error("cancelled")]
     Cancelled,
-    /// Samples were lost inside an integration window: the run measured nothing.
-    #[error("{0} samples were lost inside an integration window")]
+    /// Samples were lost inside an integration window and the engine could not
+    /// bridge them (more than a few: the estimate degraded): the run measured
+    /// nothing. (A bridged loss keeps the run, its σ widened, its count recorded.)
+    #[error("{0} samples were lost inside an integration window, too many to bridge")]
     SamplesLost(u64),
 }
 
-/// A run whose window lost samples is run again, at most this many times, before
-/// the set fails: a stored run is always one the lab saw whole.
+/// A run whose window lost samples it could not bridge is run again, at most this
+/// many times, before the set fails: a stored run is always one the lab saw whole or
+/// bridged (its σ widened by the bridge, the count in the record).
 pub const RUN_ATTEMPTS: u32 = 3;
 
 /// The end of an integration window, relative to its start.
@@ -143,6 +146,12 @@ pub trait Rig {
     /// count.
     fn take_zv_counts(&mut self) -> super::record::ZvCounts {
         super::record::ZvCounts::default()
+    }
+    /// Samples lost since [`Rig::begin_run`] and, of them, those the engine bridged
+    /// ([`crate::engine::Estimate::bridged_samples`]); zeros from a rig that does not
+    /// count.
+    fn take_gap_counts(&mut self) -> (u64, u64) {
+        (0, 0)
     }
 }
 
@@ -492,6 +501,14 @@ pub fn run_once(
         smoothed_err_in: smoothed.map_or(f64::NAN, |s| s.0 - actual),
         smoothed_sigma_in: smoothed.map_or(f64::NAN, |s| s.1),
         zv: rig.take_zv_counts(),
+        lost_samples: 0,
+        bridged_samples: 0,
+    };
+    let (lost, bridged) = rig.take_gap_counts();
+    let record = RunRecord {
+        lost_samples: lost,
+        bridged_samples: bridged,
+        ..record
     };
     Ok((record, tr.points))
 }

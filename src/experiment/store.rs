@@ -103,6 +103,11 @@ pub const MIGRATIONS: &[&str] = &[
     "ALTER TABLE runs ADD COLUMN zv_agree INTEGER;
     ALTER TABLE runs ADD COLUMN zv_false_rest INTEGER;
     ALTER TABLE runs ADD COLUMN zv_missed_rest INTEGER;",
+    // Version 5: each run's lost samples and, of them, those the engine bridged
+    // (issue 18 item 2: a window keeps a run whose losses were bridged); NULL
+    // (older runs) reads as 0.
+    "ALTER TABLE runs ADD COLUMN lost_samples INTEGER;
+    ALTER TABLE runs ADD COLUMN bridged_samples INTEGER;",
 ];
 
 /// The schema version this software writes.
@@ -386,9 +391,10 @@ impl Store {
             "INSERT INTO runs (set_id, run, calc_in, actual_in, err_in, velocity_error_in_s,
                                position_error_in, elapsed_s, b0_g, b1_g_per_s, scale_factor,
                                sigma_in, smoothed_calc_in, smoothed_err_in, smoothed_sigma_in,
-                               zv_agree, zv_false_rest, zv_missed_rest)
+                               zv_agree, zv_false_rest, zv_missed_rest,
+                               lost_samples, bridged_samples)
              VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15,
-                     ?16, ?17, ?18)",
+                     ?16, ?17, ?18, ?19, ?20)",
             params![
                 set_id,
                 run.run,
@@ -408,6 +414,8 @@ impl Store {
                 run.zv.agree as i64,
                 run.zv.false_rest as i64,
                 run.zv.missed_rest as i64,
+                run.lost_samples as i64,
+                run.bridged_samples as i64,
             ],
         )
         .map_err(self.sq(format!("set {set_id} run {}: writing the run", run.run)))?;
@@ -492,7 +500,8 @@ impl Store {
                 "SELECT run, calc_in, actual_in, err_in, velocity_error_in_s, position_error_in,
                         elapsed_s, b0_g, b1_g_per_s, scale_factor, sigma_in,
                         smoothed_calc_in, smoothed_err_in, smoothed_sigma_in,
-                        zv_agree, zv_false_rest, zv_missed_rest
+                        zv_agree, zv_false_rest, zv_missed_rest,
+                        lost_samples, bridged_samples
                  FROM runs WHERE set_id = ?1 ORDER BY run",
             )
             .map_err(self.sq(format!("reading the runs of set {id}")))?;
@@ -526,6 +535,8 @@ impl Store {
                             false_rest: n(15)?,
                             missed_rest: n(16)?,
                         },
+                        lost_samples: n(17)?,
+                        bridged_samples: n(18)?,
                     },
                 ))
             })
@@ -850,6 +861,8 @@ mod tests {
                 false_rest: 200 + u64::from(i),
                 missed_rest: 30 + u64::from(i),
             },
+            lost_samples: 4 + u64::from(i),
+            bridged_samples: 2 + u64::from(i),
         }
     }
 
@@ -1056,14 +1069,16 @@ mod tests {
                 "smoothed_sigma_in",
                 "zv_agree",
                 "zv_false_rest",
-                "zv_missed_rest"
+                "zv_missed_rest",
+                "lost_samples",
+                "bridged_samples"
             ]
         );
         assert_eq!(cols("traces"), ["set_id", "run", "points"]);
         let v: i64 = c
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 4, "the fourth migration (zero-velocity detector counts)");
+        assert_eq!(v, 5, "the fifth migration (lost and bridged samples)");
         let mode: String = c
             .query_row("PRAGMA journal_mode", [], |r| r.get(0))
             .unwrap();
@@ -1095,13 +1110,18 @@ mod tests {
             .unwrap();
         }
         let s = Store::open(&path).unwrap();
-        assert_eq!(s.migrations_applied(), 3);
+        assert_eq!(s.migrations_applied(), SCHEMA_VERSION as u32 - 1);
         let (set, runs) = s.get_set(1).unwrap();
         assert_eq!(runs.len(), 1);
         assert_eq!(runs[0].err_in, 0.02);
         assert!(runs[0].sigma_in.is_nan(), "a v1 run has no σ");
         assert!(runs[0].smoothed_err_in.is_nan(), "nor a smoothed value");
         assert_eq!(runs[0].zv.total(), 0, "nor detector counts");
+        assert_eq!(
+            (runs[0].lost_samples, runs[0].bridged_samples),
+            (0, 0),
+            "nor lost and bridged counts"
+        );
         assert_eq!(set.estimator, None, "nor its set an estimator");
     }
 
@@ -1153,15 +1173,15 @@ mod tests {
         drop(Store::open(&path).unwrap());
         Connection::open(&path)
             .unwrap()
-            .execute_batch("PRAGMA user_version = 5")
+            .execute_batch("PRAGMA user_version = 6")
             .unwrap();
         let e = Store::open(&path).unwrap_err();
         assert!(
             matches!(
                 e,
                 StoreError::FutureSchema {
-                    found: 5,
-                    known: 4,
+                    found: 6,
+                    known: 5,
                     ..
                 }
             ),
@@ -1169,12 +1189,12 @@ mod tests {
         );
         let msg = e.to_string();
         assert!(msg.contains(&path.display().to_string()), "{msg}");
-        assert!(msg.contains("schema version 5"), "{msg}");
+        assert!(msg.contains("schema version 6"), "{msg}");
         let v: i64 = Connection::open(&path)
             .unwrap()
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .unwrap();
-        assert_eq!(v, 5);
+        assert_eq!(v, 6);
     }
 
     #[test]

@@ -28,6 +28,8 @@ pub struct VirtualRig {
     window_samples: u64,
     smoothing: Option<RunPass>,
     zv: ZvCounts,
+    /// The lab's (lost, bridged) counts when the run began.
+    gaps_at_run: (u64, u64),
 }
 
 /// What a smoothed set keeps beside the engine's filter log.
@@ -55,6 +57,7 @@ impl VirtualRig {
             window_samples: 0,
             smoothing: None,
             zv: ZvCounts::default(),
+            gaps_at_run: (0, 0),
         }
     }
 
@@ -202,6 +205,10 @@ impl Rig for VirtualRig {
         let mut last = self.lab.last();
         for _ in 0..n {
             last = self.step()?;
+            if last.bridged_samples < last.gap_samples {
+                // Lost inside the window and not bridged (the estimate degraded).
+                return Err(RigError::SamplesLost(last.gap_samples));
+            }
             if let Some(r) = self.smoothing.as_mut() {
                 if let Some(end) = r.window_ends.last_mut() {
                     *end = Some(r.at_rest.len() - 1);
@@ -239,7 +246,14 @@ impl Rig for VirtualRig {
         std::mem::take(&mut self.zv)
     }
 
+    fn take_gap_counts(&mut self) -> (u64, u64) {
+        let (l, b) = self.lab.gap_counts();
+        let (l0, b0) = std::mem::replace(&mut self.gaps_at_run, (l, b));
+        (l - l0, b - b0)
+    }
+
     fn begin_run(&mut self) {
+        self.gaps_at_run = self.lab.gap_counts();
         if let Some(r) = self.smoothing.as_mut() {
             r.window_ends.clear();
         }

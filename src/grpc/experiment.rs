@@ -34,6 +34,8 @@ pub fn run_to_pb(r: &RunRecord) -> pb::ExperimentRun {
         zv_agree: r.zv.agree,
         zv_false_rest: r.zv.false_rest,
         zv_missed_rest: r.zv.missed_rest,
+        lost_samples: r.lost_samples,
+        bridged_samples: r.bridged_samples,
     }
 }
 
@@ -58,6 +60,8 @@ pub fn run_from_pb(r: &pb::ExperimentRun) -> RunRecord {
             false_rest: r.zv_false_rest,
             missed_rest: r.zv_missed_rest,
         },
+        lost_samples: r.lost_samples,
+        bridged_samples: r.bridged_samples,
     }
 }
 
@@ -161,6 +165,8 @@ mod tests {
                 false_rest: 180,
                 missed_rest: 320,
             },
+            lost_samples: 3,
+            bridged_samples: 2,
         }
     }
 

@@ -605,6 +605,7 @@ impl pb::system_service_server::SystemService for Api {
             table_link_resyncs: c.link_resyncs(),
             gaps_total: c.pipeline.counters.gaps.load(Ordering::Relaxed),
             gap_samples_total: c.pipeline.counters.gap_samples.load(Ordering::Relaxed),
+            bridged_samples: c.pipeline.counters.bridged_samples.load(Ordering::Relaxed),
             gaps: c
                 .pipeline
                 .gaps()

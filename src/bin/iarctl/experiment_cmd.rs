@@ -266,6 +266,8 @@ mod tests {
                     smoothed_err_in: f64::NAN,
                     smoothed_sigma_in: f64::NAN,
                     zv: Default::default(),
+                    lost_samples: 0,
+                    bridged_samples: 0,
                 },
                 None,
             )
