@@ -993,3 +993,229 @@ fn the_first_calibration_after_power_up_reports_an_honest_sigma() {
         );
     }
 }
+
+// ---- Short gaps bridged honestly (issue 18 item 2) ----
+
+/// What the rig saw of one sample: its DAS read, the estimate, the table's true
+/// velocity and acceleration.
+#[derive(Clone, Copy)]
+struct Seen {
+    read: u64,
+    est: iar::engine::Estimate,
+    v_in_s: f64,
+    a_in_s2: f64,
+}
+
+/// One power-up of the AD1170 lab from `seed` (its own calibration) and one scheme 1
+/// run, the DAS reads in `lose` lost before the engine sees them; the run and every
+/// sample the rig stepped.
+fn power_up_losing(seed: u64, lose: &[u64]) -> (RunRecord, Vec<Seen>) {
+    use std::cell::RefCell;
+    use std::rc::Rc;
+    let cfg = VirtualLabConfig {
+        seed,
+        ..VirtualLabConfig::default()
+    };
+    let mut rig = VirtualRig::new(VirtualLab::new(&cfg).unwrap(), 200);
+    let log = Rc::new(RefCell::new(Vec::new()));
+    let sink = log.clone();
+    rig.observe(Box::new(move |read, e, t| {
+        sink.borrow_mut().push(Seen {
+            read,
+            est: *e,
+            v_in_s: t.velocity_in_s,
+            a_in_s2: t.accel_in_s2,
+        })
+    }));
+    rig.lab().lose(lose.iter().copied());
+    let plan = SetPlan {
+        scheme: 1,
+        mode: Mode::Correct,
+        runs: 1,
+        trace: false,
+        calibration: None,
+    };
+    let mut runs = run_set(&mut rig, &plan, |_, _| Ok(())).unwrap().1;
+    drop(rig);
+    let seen = log.borrow().clone();
+    (runs.remove(0), seen)
+}
+
+/// The run's integration window in DAS reads: from the sample that carries its
+/// Reset (the last one of the session) for the window's 900 samples (3 s at
+/// 300.03 Hz, even).
+fn run_window(seen: &[Seen]) -> std::ops::Range<u64> {
+    let w0 = seen
+        .iter()
+        .rev()
+        .find(|s| matches!(s.est.event, Some(iar::engine::Event::Reset { .. })))
+        .expect("a window")
+        .read;
+    w0..w0 + 900
+}
+
+/// What a loss of read `k` may change in a bridged scheme 1 run's error beyond the
+/// σ it widened: the lost sample's own deviation from what replaced it (at rest the
+/// window's mean: at most 3σ of the report's 75 µG behind the 40 Hz filter), carried
+/// as a velocity error of dt·3σ_n for the rest of the window (`window.end − k`
+/// samples), where the window's end position is the measurement.
+fn rest_allowance_in(k: u64, window: &std::ops::Range<u64>) -> f64 {
+    let dt = 1.0 / 300.03;
+    let sigma_n = 75e-6 * G;
+    3.0 * sigma_n * dt * ((window.end - k) as f64 * dt)
+}
+
+/// Losses at chosen instants of a scheme 1 window (AD1170 lab, 300 Hz, 40 Hz
+/// filter): at rest after the move, at the signal's sharpest bend (the filter's
+/// response to the move's first acceleration step: the largest second difference of
+/// the measured acceleration, where the bridge's bound is met), and mid-coast. Each
+/// run is kept (1 lost, 1 bridged; it used to be thrown away and run again), and its
+/// error differs from the same seed's without the loss by no more than the σ the
+/// bridge added (√(σ² − σ₀²), the bound as a 1-σ) plus the lost sample's own noise
+/// (see `rest_allowance_in`). At rest the bridge adds no variance (the window's
+/// mean stands in, propagated as a received sample); moving it adds the bound's.
+#[test]
+fn a_lost_sample_at_rest_at_the_sharpest_bend_or_mid_coast_is_bridged_within_its_sigma() {
+    let seed = 11;
+    let (full, seen) = power_up_losing(seed, &[]);
+    assert_eq!((full.lost_samples, full.bridged_samples), (0, 0));
+    let w = run_window(&seen);
+    let win: Vec<&Seen> = seen.iter().filter(|s| w.contains(&s.read)).collect();
+    assert_eq!(win.len(), 900);
+    let moving: Vec<&&Seen> = win
+        .iter()
+        .filter(|s| s.v_in_s != 0.0 || s.a_in_s2 != 0.0)
+        .collect();
+    let (m0, m1) = (moving[0].read, moving.last().unwrap().read);
+    let at_rest = m1 + 150;
+    let bend = win
+        .windows(3)
+        .filter(|t| t[1].read < (m0 + m1) / 2)
+        .max_by(|a, b| {
+            let d2 = |t: &[&Seen]| {
+                (t[0].est.accel_in_s2 - 2.0 * t[1].est.accel_in_s2 + t[2].est.accel_in_s2).abs()
+            };
+            d2(a).total_cmp(&d2(b))
+        })
+        .unwrap()[1]
+        .read;
+    let coast: Vec<u64> = win
+        .iter()
+        .filter(|s| s.a_in_s2 == 0.0 && s.v_in_s != 0.0)
+        .map(|s| s.read)
+        .collect();
+    let mid_coast = coast[coast.len() / 2];
+    assert!(w.contains(&at_rest) && m0 < bend && bend < mid_coast && mid_coast < m1);
+    for (name, k, moved) in [
+        ("at rest", at_rest, false),
+        ("sharpest bend", bend, true),
+        ("mid-coast", mid_coast, true),
+    ] {
+        let (r, _) = power_up_losing(seed, &[k]);
+        assert_eq!(
+            (r.lost_samples, r.bridged_samples),
+            (1, 1),
+            "{name}: the run is kept with its loss bridged"
+        );
+        let added_var = r.sigma_in.powi(2) - full.sigma_in.powi(2);
+        let d = (r.err_in - full.err_in).abs();
+        let allowed = added_var.max(0.0).sqrt() + rest_allowance_in(k, &w);
+        eprintln!(
+            "{name} (read {k}): error {:.6} in against {:.6} without the loss, σ {:.6} → {:.6} in, |Δ| {d:.2e} ≤ {allowed:.2e}",
+            r.err_in, full.err_in, full.sigma_in, r.sigma_in
+        );
+        assert!(d <= allowed, "{name}: the error moved {d} in, allowed {allowed}");
+        if moved {
+            assert!(added_var > 0.0, "{name}: σ not widened");
+        } else {
+            // Nothing but the filter's Φ, which depends on the acceleration through
+            // the scale-factor state (the window's mean for the lost sample).
+            assert!(
+                (r.sigma_in / full.sigma_in - 1.0).abs() < 1e-5,
+                "{name}: a rest bridge costs nothing"
+            );
+        }
+    }
+}
+
+/// Fifty power-ups (seeds 1..=50), each one scheme 1 run that loses 1–3 reads at
+/// random inside its window (splitmix64 from the seed): every run kept with all its
+/// losses bridged, each within its widened σ of the same seed without the losses
+/// (as above), and the set's σ still honest. With an honest σ each error is inside
+/// ±2σ with probability p = 0.9545, so the count of 50 is Binomial(50, p): the band
+/// holding all but ≤ 0.5 % on each side is computed here from its CDF ([43, 50], i.e.
+/// 86–100 %: at n = 50 an honest σ puts all 50 inside 9.7 % of the time, so no
+/// upper cut below 100 % is derivable — the issue's 90–98 % is the ±1.5σ region). A σ
+/// too wide shows in the rms of err/σ instead: χ²₅₀/50 has σ √(2/50), so 3σ puts
+/// it in [√0.4, √1.6] = [0.63, 1.26] (the bridge's bound is a worst case, so runs
+/// that lost a moving sample pull it down; it must not fall out).
+#[test]
+fn fifty_runs_with_random_losses_are_all_kept_and_their_sigma_stays_honest() {
+    let splitmix = |x: &mut u64| {
+        *x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = *x;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    let (mut inside, mut z2, mut moving_losses, mut lost_total) = (0u32, 0.0, 0u64, 0u64);
+    for seed in 1..=50u64 {
+        let (full, seen) = power_up_losing(seed, &[]);
+        let w = run_window(&seen);
+        let mut x = seed;
+        let n = 1 + splitmix(&mut x) % 3;
+        let mut lose = std::collections::BTreeSet::new();
+        while lose.len() < n as usize {
+            lose.insert(w.start + splitmix(&mut x) % 900);
+        }
+        let lose: Vec<u64> = lose.into_iter().collect();
+        moving_losses += lose
+            .iter()
+            .filter(|&&k| {
+                seen.iter()
+                    .find(|s| s.read == k)
+                    .is_some_and(|s| s.v_in_s != 0.0 || s.a_in_s2 != 0.0)
+            })
+            .count() as u64;
+        let (r, _) = power_up_losing(seed, &lose);
+        assert_eq!(
+            (r.lost_samples, r.bridged_samples),
+            (n, n),
+            "seed {seed}: losses {lose:?}"
+        );
+        lost_total += n;
+        let added_var = r.sigma_in.powi(2) - full.sigma_in.powi(2);
+        let allowed = added_var.max(0.0).sqrt()
+            + lose.iter().map(|&k| rest_allowance_in(k, &w)).sum::<f64>();
+        let d = (r.err_in - full.err_in).abs();
+        assert!(
+            d <= allowed,
+            "seed {seed}, losses {lose:?}: the error moved {d} in, allowed {allowed}"
+        );
+        if r.err_in.abs() <= 2.0 * r.sigma_in {
+            inside += 1;
+        }
+        z2 += (r.err_in / r.sigma_in).powi(2);
+    }
+    // Binomial(50, p) CDF, and the band it gives.
+    let p = 0.9545_f64;
+    let pmf = |k: u32| -> f64 {
+        let ln_choose: f64 = (1..=k).map(|i| ((50 - k + i) as f64 / i as f64).ln()).sum();
+        (ln_choose + k as f64 * p.ln() + (50 - k) as f64 * (1.0 - p).ln()).exp()
+    };
+    let below = |k: u32| -> f64 { (0..k).map(pmf).sum() };
+    let lo = (0..=50).rev().find(|&k| below(k) <= 0.005).unwrap();
+    let hi = (0..=50)
+        .find(|&k| ((k + 1)..=50).map(pmf).sum::<f64>() <= 0.005)
+        .unwrap();
+    let rms = (z2 / 50.0).sqrt();
+    eprintln!(
+        "{lost_total} samples lost in 50 runs ({moving_losses} while moving), all bridged; {inside}/50 within 2σ (band [{lo}, {hi}]), rms err/σ {rms:.3}"
+    );
+    assert_eq!((lo, hi), (43, 50), "the band derived above");
+    assert!(
+        (lo..=hi).contains(&inside) && (0.63..=1.26).contains(&rms),
+        "{inside}/50 within 2σ, rms err/σ {rms}"
+    );
+    assert!(moving_losses > 0, "no loss fell in the move");
+}

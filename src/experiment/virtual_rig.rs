@@ -30,7 +30,12 @@ pub struct VirtualRig {
     zv: ZvCounts,
     /// The lab's (lost, bridged) counts when the run began.
     gaps_at_run: (u64, u64),
+    observer: Option<Observer>,
 }
+
+/// Sees every sample the rig steps: its DAS read ([`VirtualLab::reads`] counts them),
+/// the estimate, and the table's true state then.
+pub type Observer = Box<dyn FnMut(u64, &Estimate, &crate::table::sim::TrueState)>;
 
 /// What a smoothed set keeps beside the engine's filter log.
 #[derive(Default)]
@@ -58,6 +63,7 @@ impl VirtualRig {
             smoothing: None,
             zv: ZvCounts::default(),
             gaps_at_run: (0, 0),
+            observer: None,
         }
     }
 
@@ -81,9 +87,19 @@ impl VirtualRig {
         }
     }
 
+    /// Hands every sample stepped from here on to `f` (tests: where in a session a
+    /// loss lands, [`VirtualLab::lose`]).
+    pub fn observe(&mut self, f: Observer) {
+        self.observer = Some(f);
+    }
+
     fn step(&mut self) -> Result<Estimate, RigError> {
         let e = self.lab.step().map_err(failed)?;
         self.seen(&e);
+        if let Some(o) = self.observer.as_mut() {
+            let t = self.lab.true_state();
+            o(self.lab.reads() - 1, &e, &t);
+        }
         if self.lab.engine().zv_enabled() {
             // The controller's commanded trajectory is the table's true motion: it
             // moves while its velocity or the acceleration of the interrupt that
@@ -123,9 +139,11 @@ impl Rig for VirtualRig {
             .map_err(|e| RigError::Failed(format!("table: {e}")))
     }
 
+    /// Counted by sequence, as the live rig counts: a lost sample is time passed.
     fn wait_samples(&mut self, n: u64) -> Result<(), RigError> {
-        for _ in 0..n {
-            self.step()?;
+        let mut seen = 0;
+        while seen < n {
+            seen += 1 + self.step()?.gap_samples;
         }
         Ok(())
     }
@@ -203,7 +221,9 @@ impl Rig for VirtualRig {
         }
         let rate = self.rate_hz();
         let mut last = self.lab.last();
-        for _ in 0..n {
+        // Counted by sequence, as the live rig counts: a lost sample is time passed.
+        let target = self.window_samples + n;
+        while self.window_samples < target {
             last = self.step()?;
             if last.bridged_samples < last.gap_samples {
                 // Lost inside the window and not bridged (the estimate degraded).
@@ -214,7 +234,7 @@ impl Rig for VirtualRig {
                     *end = Some(r.at_rest.len() - 1);
                 }
             }
-            self.window_samples += 1;
+            self.window_samples += 1 + last.gap_samples;
             on_sample(
                 self.window_samples as f64 / rate,
                 last.position_in,
