@@ -1088,6 +1088,62 @@ fn iard_answering(config: &str) -> (std::process::Child, tempfile::TempDir, Stri
     (child, state, url)
 }
 
+/// Issue 19 item 5 as the probe did it: iard SIGSTOPped for 2 s in the middle of a
+/// move to 11 in. The whole process stops — sampler, monitor and the simulated lab's
+/// table with it — so no one sees the stall while it lasts; on SIGCONT the sampler
+/// catches up (≈600 samples lost) and the table finishes its move at once. The gap
+/// itself (2 s of sample time while the table moved, past the 0.5 s watchdog) must
+/// latch the watchdog fault and the move must not report success (it returned OK,
+/// and a ZUPT then claimed AT_REST 7 in off).
+#[test]
+fn a_sigstopped_daemon_latches_the_watchdog_and_the_move_fails() {
+    let _t = table_lock();
+    let (child, _state, url) = iard_answering("[rt]\npriority = 0\n");
+    // Killed if the test fails (a stopped or running daemon is not left behind).
+    struct Reap(Option<std::process::Child>);
+    impl Drop for Reap {
+        fn drop(&mut self) {
+            if let Some(mut c) = self.0.take() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+    let mut child = Reap(Some(child));
+    let pid = child.0.as_ref().unwrap().id() as i32;
+    rt().block_on(async {
+        let ch = Channel::from_shared(url).unwrap().connect().await.unwrap();
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move {
+                TableServiceClient::new(ch)
+                    .move_absolute(pb::MoveAbsoluteRequest {
+                        position_in: 11.0,
+                        no_wait: false,
+                    })
+                    .await
+            })
+        };
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        let e = mover
+            .await
+            .unwrap()
+            .expect_err("a move across a 2 s freeze reported success");
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        assert!(e.message().contains("watchdog"), "{e:?}");
+        let st = system(&ch).await;
+        assert!(record(&st, "watchdog").is_some_and(|r| r.latched), "{st:?}");
+        assert!(st.lost_samples >= 500, "{} lost", st.lost_samples);
+        let last = latest(&ch).await;
+        assert_eq!(last.state, pb::MotionState::Degraded as i32, "{last:?}");
+    });
+    assert_eq!(terminate(child.0.take().unwrap()), Some(0));
+}
+
 #[test]
 fn sigterm_ends_the_streams_and_exits_zero_within_a_second() {
     let (mut child, _state, url) = iard_answering("[rt]\npriority = 0\n");
@@ -2119,7 +2175,8 @@ fn every_injected_fault_is_typed_stops_the_table_latches_and_the_stream_goes_on(
         // real-time loop wakes that late and catches up. The AD1170 pair holds a
         // result ≈1 ms past its trigger, so at least ⌊(0.3 − 0.001)·300.03⌋ + 1 = 90
         // samples are lost (more if the machine adds lateness), in one gap left
-        // DEGRADED; the move completes; every sample says DEGRADED until a ZUPT.
+        // DEGRADED; the move completes; every sample says DEGRADED until a position
+        // fix — a ZUPT fixes velocity and bias, not position (issue 19 item 5).
         let before = system(&ch).await;
         let mover = {
             let mut t = t.clone();
@@ -2154,6 +2211,14 @@ fn every_injected_fault_is_typed_stops_the_table_latches_and_the_stream_goes_on(
         assert_eq!(last.state, pb::MotionState::Degraded as i32, "{last:?}");
         PositionServiceClient::new(ch.clone())
             .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let last = latest(&ch).await;
+        assert_eq!(last.state, pb::MotionState::Degraded as i32, "{last:?}");
+        let enc = table_still(&ch).await.encoder_in;
+        PositionServiceClient::new(ch.clone())
+            .set_position(pb::SetPositionRequest { position_in: enc })
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -2291,4 +2356,82 @@ fn a_fault_scheduled_in_the_configuration_fires_and_latches() {
         assert_eq!(clear(&ch).await, 1);
     });
     daemon.stop();
+}
+
+/// Issue 18 item 2 through the live rig: a set of scheme 1 on the default (AD1170)
+/// daemon whose sampling loop freezes for 6 ms in the middle of the run's move (a
+/// few samples lost past the converters' 1 ms read window). The window used to throw
+/// the run away ("samples were lost inside an integration window", three times in a
+/// row failed the set); the engine bridges the loss, the run is kept and stored with
+/// its lost and bridged counts, and GetStatus counts the bridged samples. (The
+/// machine may lose samples of its own meanwhile: counted too.)
+#[test]
+fn a_live_set_keeps_a_run_whose_loss_was_bridged() {
+    use common::lossless_stream;
+    use pb::experiment_event::Event;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    let _t = table_lock();
+    let daemon = start("[lab]\nfault_injection = true\n", None);
+    let d = &daemon;
+    rt().block_on(async {
+        let ch = channel(d).await;
+        PositionServiceClient::new(ch.clone())
+            .zupt(pb::ZuptRequest::default())
+            .await
+            .unwrap();
+        let mut ex = ExperimentServiceClient::new(ch.clone());
+        let mut s = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                mode: pb::ExperimentMode::Correct as i32,
+                trace: false,
+                recalibrate: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let first = s.message().await.unwrap().unwrap();
+        let Some(Event::Started(set)) = first.event else {
+            panic!("first event {first:?}")
+        };
+        // Mid-move: the encoder past 1 in on the way to 3.58 in.
+        let mut stream = lossless_stream(&ch).await;
+        'watch: while let Some(b) = stream.message().await.unwrap() {
+            for p in b.samples {
+                if p.encoder_in.is_some_and(|e| e > 1.0) {
+                    break 'watch;
+                }
+            }
+        }
+        drop(stream);
+        inject(&ch, "sampler-freeze", 0.006, &[]).await;
+        let mut run = None;
+        while let Some(ev) = s.message().await.unwrap() {
+            if let Some(Event::Run(r)) = ev.event {
+                run = Some(r);
+            }
+        }
+        let run = run.expect("the run was kept");
+        let st = system(&ch).await;
+        assert!(
+            run.bridged_samples >= 1 && run.bridged_samples <= run.lost_samples,
+            "{run:?}"
+        );
+        assert!(st.bridged_samples >= run.bridged_samples, "{st:?}");
+        assert!(
+            st.gaps
+                .iter()
+                .any(|g| g.state == pb::MotionState::Moving as i32),
+            "a gap bridged while moving: {:?}",
+            st.gaps
+        );
+        let got = ex
+            .get_experiment(pb::GetExperimentRequest { id: set.id })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(got.set.as_ref().unwrap().status, "completed");
+        assert_eq!(got.runs, vec![run]);
+    });
 }

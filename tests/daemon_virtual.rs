@@ -933,3 +933,4 @@ fn the_sampling_loop_is_not_stopped_under_a_moving_table() {
         );
     });
 }
+

@@ -38,7 +38,8 @@ impl Core {
     /// gap of more than `safety.watchdog_s` of sample time. One across which the
     /// table moved latches the watchdog fault and stops the table, as a stall seen
     /// while it lasts does (unless that already latched it). Called by the monitor
-    /// on every poll and by a waiting move before it reports success.
+    /// on every poll and, through `check_frozen_gaps_now`, by a waiting move before
+    /// it reports success.
     pub(crate) fn check_frozen_gaps(&self) {
         let total = self.pipeline.counters.gaps.load(Ordering::Relaxed);
         let seen = self.gaps_checked.swap(total, Ordering::Relaxed);
@@ -71,6 +72,28 @@ impl Core {
                 self.cfg.watchdog_s * 1e3
             ),
         );
+    }
+
+    /// Before a waiting move reports success: a freeze's gap shows only once the
+    /// sampler has read past it and the bridge published it, and on resume the
+    /// table's own reply may come first. So wait (at most `watchdog_s`) until the
+    /// newest sample is fresh — then every gap that ended before now is in the
+    /// records, in order — and check them. A stream still stale then is a stall the
+    /// monitor latches itself.
+    pub(crate) async fn check_frozen_gaps_now(&self) {
+        const FRESH_S: f64 = 0.1;
+        let deadline =
+            tokio::time::Instant::now() + Duration::from_secs_f64(self.cfg.watchdog_s);
+        while self.shared.running.load(Ordering::Relaxed) {
+            let fresh = self.latest().is_some_and(|e| {
+                ((self.pipeline.unix_ns() - e.wall_time_unix_ns) as f64 / 1e9) < FRESH_S
+            });
+            if fresh || tokio::time::Instant::now() >= deadline {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        self.check_frozen_gaps();
     }
 
     /// Polls the table and watches the sampling loop until shutdown: each fault

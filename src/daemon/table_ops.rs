@@ -65,7 +65,9 @@ impl Core {
         let r = self.run_move(cmds, wait).await;
         owner.armed = false;
         // A freeze of the whole daemon shows only as the gap it left (monitor.rs).
-        self.check_frozen_gaps();
+        if wait {
+            self.check_frozen_gaps_now().await;
+        }
         // A fault that latched meanwhile stopped the table: the move did not complete.
         let faults = lock(&self.faults);
         if wait && faults.latch_count() != before {
