@@ -2132,6 +2132,40 @@ mod tests {
         assert!(e.take_filter_log().is_empty());
     }
 
+    /// The moving bridge's widening is a step of the filter's log (an unknown input
+    /// over the gap), so the smoother's replay reports what the engine did, bit for
+    /// bit, across it.
+    #[test]
+    fn a_gap_bridged_while_moving_is_in_the_filter_log_and_replays() {
+        use crate::estimate::smoother::{Extra, smooth_log};
+        let rate = 300.0;
+        let mut e = Engine::new(EngineConfig {
+            rate_hz: rate,
+            estimator: Estimator::Kalman,
+            ..EngineConfig::default()
+        });
+        e.record_filter(true);
+        let mut seen = Vec::new();
+        for k in (0..60).filter(|k| !(30..32).contains(k)) {
+            let s = e.step(&sample(k, rate, 0.01 + 0.001 * k as f64), 0);
+            seen.push((s.sequence, s.position_in, s.position_sigma_in, s.bridged_samples));
+        }
+        assert!(seen.iter().any(|x| x.3 == 2), "bridged while moving");
+        let log = e.take_filter_log();
+        assert_eq!(
+            log.iter()
+                .filter(|op| matches!(op, FilterOp::UnknownInput { .. }))
+                .count(),
+            1
+        );
+        let s = smooth_log(&log, &Extra::default()).unwrap();
+        for (i, &(seq, p, sigma, _)) in seen.iter().enumerate() {
+            assert_eq!(s.sequence(i), seq);
+            assert_eq!(s.filtered(i).0[kalman::P], p, "sample {seq}");
+            assert_eq!(s.filtered_position_sigma_in(i), sigma, "sample {seq}");
+        }
+    }
+
     #[test]
     fn a_rate_change_keeps_the_time_base_and_the_sequence_going() {
         // A reconfigured DAS counts from index 0, time 0 again: the engine's samples

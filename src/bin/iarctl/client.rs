@@ -288,9 +288,10 @@ pub fn status(c: Conn) -> Result<(), Failure> {
         println!("health: position {}", why(&s.not_serving));
         println!("health: motion {}", why(&s.motion_not_serving));
         println!(
-            "gaps: {} ({} samples){}",
+            "gaps: {} ({} samples, {} bridged){}",
             s.gaps_total,
             s.gap_samples_total,
+            s.bridged_samples,
             s.gaps
                 .last()
                 .map(|g| format!(
