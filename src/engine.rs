@@ -2148,7 +2148,12 @@ mod tests {
         let mut seen = Vec::new();
         for k in (0..60).filter(|k| !(30..32).contains(k)) {
             let s = e.step(&sample(k, rate, 0.01 + 0.001 * k as f64), 0);
-            seen.push((s.sequence, s.position_in, s.position_sigma_in, s.bridged_samples));
+            seen.push((
+                s.sequence,
+                s.position_in,
+                s.position_sigma_in,
+                s.bridged_samples,
+            ));
         }
         assert!(seen.iter().any(|x| x.3 == 2), "bridged while moving");
         let log = e.take_filter_log();

@@ -628,7 +628,11 @@ mod tests {
             (1, MotionState::Degraded),
         ];
         for (i, (gap, state)) in states.iter().enumerate() {
-            let bridged = if *state == MotionState::Degraded { 0 } else { *gap };
+            let bridged = if *state == MotionState::Degraded {
+                0
+            } else {
+                *gap
+            };
             tx.push(Estimate {
                 sequence: i as u64,
                 sample_time_s: (i * i) as f64,
@@ -651,7 +655,13 @@ mod tests {
         let g = lock(&b.gaps).clone();
         assert_eq!(
             g.iter()
-                .map(|r| (r.sample_time_s, r.samples, r.bridged, r.duration_s, r.table_moving))
+                .map(|r| (
+                    r.sample_time_s,
+                    r.samples,
+                    r.bridged,
+                    r.duration_s,
+                    r.table_moving
+                ))
                 .collect::<Vec<_>>(),
             [
                 (1.0, 2, 2, 1.0, false),

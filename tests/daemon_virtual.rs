@@ -822,7 +822,10 @@ fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
         tokio::time::sleep(Duration::from_millis(100)).await;
         let z = latest(&ch).await;
         assert_eq!(z.state, pb::MotionState::Degraded as i32, "{z:?}");
-        assert!(z.velocity_in_s.abs() < 0.05, "the ZUPT fixed the velocity: {z:?}");
+        assert!(
+            z.velocity_in_s.abs() < 0.05,
+            "the ZUPT fixed the velocity: {z:?}"
+        );
         // A position fix does: SetPosition to the encoder.
         PositionServiceClient::new(ch.clone())
             .set_position(pb::SetPositionRequest { position_in: enc })
@@ -933,4 +936,3 @@ fn the_sampling_loop_is_not_stopped_under_a_moving_table() {
         );
     });
 }
-

@@ -1124,7 +1124,10 @@ fn a_lost_sample_at_rest_at_the_sharpest_bend_or_mid_coast_is_bridged_within_its
             "{name} (read {k}): error {:.6} in against {:.6} without the loss, σ {:.6} → {:.6} in, |Δ| {d:.2e} ≤ {allowed:.2e}",
             r.err_in, full.err_in, full.sigma_in, r.sigma_in
         );
-        assert!(d <= allowed, "{name}: the error moved {d} in, allowed {allowed}");
+        assert!(
+            d <= allowed,
+            "{name}: the error moved {d} in, allowed {allowed}"
+        );
         if moved {
             assert!(added_var > 0.0, "{name}: σ not widened");
         } else {
@@ -1185,8 +1188,8 @@ fn fifty_runs_with_random_losses_are_all_kept_and_their_sigma_stays_honest() {
         );
         lost_total += n;
         let added_var = r.sigma_in.powi(2) - full.sigma_in.powi(2);
-        let allowed = added_var.max(0.0).sqrt()
-            + lose.iter().map(|&k| rest_allowance_in(k, &w)).sum::<f64>();
+        let allowed =
+            added_var.max(0.0).sqrt() + lose.iter().map(|&k| rest_allowance_in(k, &w)).sum::<f64>();
         let d = (r.err_in - full.err_in).abs();
         assert!(
             d <= allowed,

@@ -82,8 +82,7 @@ impl Core {
     /// monitor latches itself.
     pub(crate) async fn check_frozen_gaps_now(&self) {
         const FRESH_S: f64 = 0.1;
-        let deadline =
-            tokio::time::Instant::now() + Duration::from_secs_f64(self.cfg.watchdog_s);
+        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(self.cfg.watchdog_s);
         while self.shared.running.load(Ordering::Relaxed) {
             let fresh = self.latest().is_some_and(|e| {
                 ((self.pipeline.unix_ns() - e.wall_time_unix_ns) as f64 / 1e9) < FRESH_S

@@ -129,8 +129,7 @@ impl ZvAgreement {
 
     /// The table's moving bit as last stored.
     pub fn table_moving(&self) -> bool {
-        self.table_moving
-            .load(std::sync::atomic::Ordering::Relaxed)
+        self.table_moving.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// One sample's verdict against the last moving bit (nothing before the first).

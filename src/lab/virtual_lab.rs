@@ -334,7 +334,8 @@ impl VirtualLab {
     /// differs from the same seed without them only by what the engine did not see.
     pub fn lose(&mut self, reads: impl IntoIterator<Item = u64>) {
         let next = self.reads;
-        self.to_lose.extend(reads.into_iter().filter(|&k| k >= next));
+        self.to_lose
+            .extend(reads.into_iter().filter(|&k| k >= next));
     }
 
     /// Reads from the DAS so far, processed or lost.
@@ -570,7 +571,6 @@ mod restart {
             last = now;
         }
     }
-
 }
 
 #[cfg(test)]
@@ -599,7 +599,12 @@ mod losses {
         assert_eq!(gaps[0].sequence, a[102].sequence);
         for e in &b {
             let f = a.iter().find(|x| x.sequence == e.sequence).unwrap();
-            assert_eq!(e.accel_in_s2.to_bits(), f.accel_in_s2.to_bits(), "{}", e.sequence);
+            assert_eq!(
+                e.accel_in_s2.to_bits(),
+                f.accel_in_s2.to_bits(),
+                "{}",
+                e.sequence
+            );
         }
         assert_eq!(lossy.gap_counts(), (2, 2));
         assert_eq!(full.gap_counts(), (0, 0));
