@@ -786,6 +786,11 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
                 Some(floor) => EngineConfig::default().kalman.with_das(&floor),
                 None => EngineConfig::default().kalman,
             },
+            // The moving bridge's bound behind this DAS's anti-alias filter.
+            bridge_curvature_in_s4: crate::estimate::bridge::curvature_bound_in_s4(
+                info.filter_hz,
+                crate::estimate::bridge::TABLE_ACCEL_STEP_IN_S2,
+            ),
             ..EngineConfig::default()
         }
         .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz)),

@@ -278,9 +278,22 @@ impl VirtualLab {
         ) {
             kalman = kalman.with_das(&floor);
         }
+        // The moving bridge's bound behind the lab's anti-alias filter (unless the
+        // caller set one other than the default's).
+        let bridge_curvature_in_s4 = if cfg.engine.bridge_curvature_in_s4
+            == EngineConfig::default().bridge_curvature_in_s4
+        {
+            crate::estimate::bridge::curvature_bound_in_s4(
+                info.filter_hz,
+                crate::estimate::bridge::TABLE_ACCEL_STEP_IN_S2,
+            )
+        } else {
+            cfg.engine.bridge_curvature_in_s4
+        };
         let engine = Engine::new(EngineConfig {
             rate_hz: actual,
             kalman,
+            bridge_curvature_in_s4,
             ..cfg.engine
         });
         let table = Table::new(line, DriverConfig::default());
