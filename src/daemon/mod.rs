@@ -176,6 +176,8 @@ pub struct Core {
     lease: Mutex<Lease>,
     /// The table answered the last poll (cleared while the driver cannot reach it).
     link_up: AtomicBool,
+    /// Gap records already checked for a freeze (`Core::check_frozen_gaps`).
+    gaps_checked: AtomicU64,
     link_stats: Arc<crate::table::driver::LinkStats>,
     /// The last status word seen, for fault edges.
     last_status: Mutex<Option<Status>>,
@@ -683,6 +685,11 @@ pub fn engine_config(
             Some(floor) => EngineConfig::default().kalman.with_das(&floor),
             None => EngineConfig::default().kalman,
         },
+        // The moving bridge's bound behind this DAS's anti-alias filter.
+        bridge_curvature_in_s4: crate::estimate::bridge::curvature_bound_in_s4(
+            info.filter_hz,
+            crate::estimate::bridge::TABLE_ACCEL_STEP_IN_S2,
+        ),
         ..EngineConfig::default()
     }
     .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz))
@@ -834,6 +841,7 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         faults: Mutex::new(Faults::default()),
         lease: Mutex::new(Lease::default()),
         link_up: AtomicBool::new(true),
+        gaps_checked: AtomicU64::new(0),
         link_stats,
         last_status: Mutex::new(None),
         cfg,

@@ -28,7 +28,14 @@ pub struct VirtualRig {
     window_samples: u64,
     smoothing: Option<RunPass>,
     zv: ZvCounts,
+    /// The lab's (lost, bridged) counts when the run began.
+    gaps_at_run: (u64, u64),
+    observer: Option<Observer>,
 }
+
+/// Sees every sample the rig steps: its DAS read ([`VirtualLab::reads`] counts them),
+/// the estimate, and the table's true state then.
+pub type Observer = Box<dyn FnMut(u64, &Estimate, &crate::table::sim::TrueState)>;
 
 /// What a smoothed set keeps beside the engine's filter log.
 #[derive(Default)]
@@ -55,6 +62,8 @@ impl VirtualRig {
             window_samples: 0,
             smoothing: None,
             zv: ZvCounts::default(),
+            gaps_at_run: (0, 0),
+            observer: None,
         }
     }
 
@@ -78,9 +87,19 @@ impl VirtualRig {
         }
     }
 
+    /// Hands every sample stepped from here on to `f` (tests: where in a session a
+    /// loss lands, [`VirtualLab::lose`]).
+    pub fn observe(&mut self, f: Observer) {
+        self.observer = Some(f);
+    }
+
     fn step(&mut self) -> Result<Estimate, RigError> {
         let e = self.lab.step().map_err(failed)?;
         self.seen(&e);
+        if let Some(o) = self.observer.as_mut() {
+            let t = self.lab.true_state();
+            o(self.lab.reads() - 1, &e, &t);
+        }
         if self.lab.engine().zv_enabled() {
             // The controller's commanded trajectory is the table's true motion: it
             // moves while its velocity or the acceleration of the interrupt that
@@ -120,9 +139,11 @@ impl Rig for VirtualRig {
             .map_err(|e| RigError::Failed(format!("table: {e}")))
     }
 
+    /// Counted by sequence, as the live rig counts: a lost sample is time passed.
     fn wait_samples(&mut self, n: u64) -> Result<(), RigError> {
-        for _ in 0..n {
-            self.step()?;
+        let mut seen = 0;
+        while seen < n {
+            seen += 1 + self.step()?.gap_samples;
         }
         Ok(())
     }
@@ -200,14 +221,20 @@ impl Rig for VirtualRig {
         }
         let rate = self.rate_hz();
         let mut last = self.lab.last();
-        for _ in 0..n {
+        // Counted by sequence, as the live rig counts: a lost sample is time passed.
+        let target = self.window_samples + n;
+        while self.window_samples < target {
             last = self.step()?;
+            if last.bridged_samples < last.gap_samples {
+                // Lost inside the window and not bridged (the estimate degraded).
+                return Err(RigError::SamplesLost(last.gap_samples));
+            }
             if let Some(r) = self.smoothing.as_mut() {
                 if let Some(end) = r.window_ends.last_mut() {
                     *end = Some(r.at_rest.len() - 1);
                 }
             }
-            self.window_samples += 1;
+            self.window_samples += 1 + last.gap_samples;
             on_sample(
                 self.window_samples as f64 / rate,
                 last.position_in,
@@ -239,7 +266,14 @@ impl Rig for VirtualRig {
         std::mem::take(&mut self.zv)
     }
 
+    fn take_gap_counts(&mut self) -> (u64, u64) {
+        let (l, b) = self.lab.gap_counts();
+        let (l0, b0) = std::mem::replace(&mut self.gaps_at_run, (l, b));
+        (l - l0, b - b0)
+    }
+
     fn begin_run(&mut self) {
+        self.gaps_at_run = self.lab.gap_counts();
         if let Some(r) = self.smoothing.as_mut() {
             r.window_ends.clear();
         }
