@@ -301,6 +301,11 @@ pub enum EngineCommand {
     SampleClockPaused {
         elapsed_s: f64,
     },
+    /// The table's controller reports it is moving (`true`) or still: the daemon's
+    /// monitor sends each change of the status word's moving bit. A degraded
+    /// estimate takes its fixes at detected rest only where the controller also
+    /// says still (its velocity, and so the rest latch, are not to be trusted).
+    TableMoving(bool),
 }
 
 /// Something that happened on this sample, for whoever asked.
@@ -721,6 +726,8 @@ pub struct Engine {
     zv: Option<Box<ZvDetector>>,
     /// Samples since the last auto-ZUPT fix.
     zv_since_fix: u32,
+    /// The controller's moving bit as the daemon last reported it (None: never).
+    table_moving: Option<bool>,
     /// The filter's velocity summed over the samples since the last auto-ZUPT fix.
     zv_velocity_sum_in_s: f64,
 }
@@ -755,6 +762,7 @@ impl Engine {
             kf: LoggedKalman::new(Kalman::new(cfg.kalman, 1.0 / cfg.rate_hz)),
             zv: Self::zv_detector(&cfg),
             zv_since_fix: 0,
+            table_moving: None,
             zv_velocity_sum_in_s: 0.0,
             cfg,
         }
@@ -936,7 +944,7 @@ impl Engine {
                     // At rest: a zero-velocity fix (it informs the bias, never the
                     // scale factor, as a ZUPT's), then the position as a new frame
                     // (it informs nothing).
-                    self.kf.update_zero_velocity_consider_scale();
+                    self.kf.update_zero_velocity_consider_scale(false);
                 } else {
                     self.kf.assign(kalman::V, 0.0);
                 }
@@ -965,6 +973,7 @@ impl Engine {
                 self.kf.add_bias_variance(s * s);
             }
             EngineCommand::SampleClockPaused { elapsed_s } => self.kf.pause(elapsed_s),
+            EngineCommand::TableMoving(moving) => self.table_moving = Some(moving),
             EngineCommand::SetCompensation(c) => {
                 if self.is_kalman() {
                     // The filter keeps the total bias it believes in; the new
@@ -1113,7 +1122,7 @@ impl Engine {
             // the motion a ZUPT taken too early still saw — the modern profile's
             // start-up alignment after homing put it at −0.93 that way (the Kalman's
             // scale factor is learnt from distances: fixes and references).
-            self.kf.update_zero_velocity_consider_scale();
+            self.kf.update_zero_velocity_consider_scale(degraded(self));
             if self.is_kalman() {
                 self.take_filter_state();
                 accel_in_s2 = a_m;
@@ -1251,14 +1260,18 @@ impl Engine {
             }
             // Auto-ZUPT: only where the rest latch agrees — a constant-velocity coast
             // has no acceleration and reads at rest to the energy test, not to the
-            // latch, which holds Moving until the velocity has come back.
-            if zv_at_rest
-                && self.at_rest
-                && self.cfg.auto_zupt
-                && self.is_kalman()
-                && !s.saturated
-                && !degraded(self)
-            {
+            // latch, which holds Moving until the velocity has come back. A degraded
+            // estimate's velocity (and so its latch) is off by what the gap did not
+            // see: there the controller's word that the table is still stands in
+            // for the latch. The fixes then stop the velocity's walk (a freeze
+            // mid-move left it at several in/s, the position running away for good);
+            // the position stays DEGRADED, as only a position fix can end that.
+            let still = if degraded(self) {
+                self.table_moving == Some(false)
+            } else {
+                self.at_rest
+            };
+            if zv_at_rest && still && self.cfg.auto_zupt && self.is_kalman() && !s.saturated {
                 self.zv_since_fix += 1;
                 self.zv_velocity_sum_in_s += self.velocity_in_s;
                 if self.zv_since_fix >= self.zv_fix_period() {
@@ -1275,7 +1288,8 @@ impl Engine {
                     self.zv_since_fix = 0;
                     self.zv_velocity_sum_in_s = 0.0;
                     let line = line_residual_in_s(n, dt);
-                    self.kf.update_mean_zero_velocity(n, mean_in_s, line);
+                    self.kf
+                        .update_mean_zero_velocity(n, mean_in_s, line, degraded(self));
                     self.take_filter_state();
                     self.rest_velocity_ref_in_s = self.velocity_in_s;
                 }

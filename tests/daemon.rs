@@ -2516,6 +2516,7 @@ fn a_live_set_keeps_a_run_whose_loss_was_bridged() {
                 mode: pb::ExperimentMode::Correct as i32,
                 trace: false,
                 recalibrate: false,
+                detach: false,
             })
             .await
             .unwrap()

@@ -835,6 +835,24 @@ fn a_sampler_frozen_mid_move_degrades_every_sample_until_the_next_zupt() {
             }
         }
         assert!(seen_gap && n_after > 100, "{n_after} samples after the gap");
+        // Degraded and at rest, the table reporting still: the fixes at detected rest
+        // go on (cross-checked with the controller, the degraded velocity's latch
+        // being no guide), so the velocity the gap left is taken out and the
+        // position, however wrong, stops running away. Without them the gap's
+        // velocity error stays: the position walks by it for good. Over 5 s with
+        // the fixes: |v| ≤ a few ×1e-4 in/s (as a still table's), so well under
+        // 0.01 in of change.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let a = latest(&ch).await;
+        tokio::time::sleep(Duration::from_secs(5)).await;
+        let b = latest(&ch).await;
+        assert_eq!(b.state, pb::MotionState::Degraded as i32, "{b:?}");
+        assert!(
+            (b.position_in - a.position_in).abs() < 0.01 && b.velocity_in_s.abs() < 0.01,
+            "degraded at rest, the position walked {:.4} in in 5 s (v {:+.4} in/s)",
+            b.position_in - a.position_in,
+            b.velocity_in_s
+        );
         // A ZUPT at rest does not end it (issue 19 item 5: it used to, and reported
         // AT_REST 7 in off): it fixes velocity and bias, not the position the gap
         // lost. The position is still off by about as much, and still DEGRADED.

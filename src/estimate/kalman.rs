@@ -517,6 +517,7 @@ impl Kalman {
         samples: u32,
         mean_estimate_in_s: f64,
         line_sigma_in_s: f64,
+        hold_position: bool,
     ) -> f64 {
         let n = f64::from(samples.max(1));
         let dt = self.dt_s;
@@ -529,7 +530,8 @@ impl Kalman {
             .sum::<f64>()
             * self.params.q_accel()
             * dt;
-        self.update(&h, z, walk + line_sigma_in_s * line_sigma_in_s)
+        let r = walk + line_sigma_in_s * line_sigma_in_s;
+        self.update_consider(&h, z, r, false, hold_position)
     }
 
     /// Zero velocity with the scale factor as a *consider* state (Schmidt): the
@@ -538,17 +540,41 @@ impl Kalman {
     /// changes only by its own updates (calibration, M1, M2), a ZUPT must not shrink
     /// the scale factor's variance as the optimal filter's would.
     #[inline]
-    pub fn update_zero_velocity_consider_scale(&mut self) -> f64 {
-        let h = Self::row(V);
+    pub fn update_zero_velocity_consider_scale(&mut self, hold_position: bool) -> f64 {
         let r = self.params.zero_velocity_sigma_in_s.powi(2);
+        self.update_consider(&Self::row(V), 0.0, r, true, hold_position)
+    }
+
+    /// A scalar measurement in which the scale factor (`consider_scale`) and the
+    /// position (`hold_position`) take no gain (Schmidt: their estimates stay, the
+    /// other states take their optimal gains, and Joseph's form gives the covariance
+    /// of that estimate). A degraded position holds: after a gap while moving its
+    /// error and the velocity's are modelled as one unseen constant acceleration,
+    /// fully correlated, so a zero velocity would "tell" the position — and the
+    /// accelerations a gap hides are no constant (σ fell from 1200 to 0.011 in with
+    /// the error 20 in).
+    #[inline]
+    pub fn update_consider(
+        &mut self,
+        h: &Row,
+        z: f64,
+        r: f64,
+        consider_scale: bool,
+        hold_position: bool,
+    ) -> f64 {
         let ph = self.p * h.transpose();
         let s = (h * ph)[(0, 0)] + r;
-        let y = -self.x[V];
+        let y = z - (h * self.x)[(0, 0)];
         if !(s > 0.0 && s.is_finite()) {
             return 0.0;
         }
         let mut k = ph / s;
-        k[S] = 0.0;
+        if consider_scale {
+            k[S] = 0.0;
+        }
+        if hold_position {
+            k[P] = 0.0;
+        }
         self.x += k * y;
         let ikh = Cov::identity() - k * h;
         let p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
@@ -1006,7 +1032,7 @@ mod tests {
         let mut con = opt;
         let ss = opt.covariance()[(S, S)];
         opt.update_zero_velocity();
-        con.update_zero_velocity_consider_scale();
+        con.update_zero_velocity_consider_scale(false);
         assert!(opt.covariance()[(S, S)] < 0.99 * ss);
         assert_eq!(con.covariance()[(S, S)], ss);
         assert_eq!(con.state()[S], 0.0);

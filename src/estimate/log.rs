@@ -26,7 +26,9 @@ pub enum FilterOp {
     ZeroVelocity,
     /// The same with the scale factor a consider state (its gain 0: a ZUPT and a
     /// reset at rest never teach it, [`Kalman::update_zero_velocity_consider_scale`]).
-    ZeroVelocityConsiderScale,
+    ZeroVelocityConsiderScale {
+        hold_position: bool,
+    },
     /// Zero mean velocity over the last `samples` periods, the filter's own mean
     /// estimate over them given ([`Kalman::update_mean_zero_velocity`]: the
     /// engine's fixes at detected rest).
@@ -34,6 +36,7 @@ pub enum FilterOp {
         samples: u32,
         mean_estimate_in_s: f64,
         line_sigma_in_s: f64,
+        hold_position: bool,
     },
     /// A position measurement with this σ (the configured one resolved).
     Position {
@@ -89,14 +92,22 @@ impl FilterOp {
             FilterOp::SetDt(dt) => kf.set_dt(dt),
             FilterOp::Predict(a) => kf.predict(a),
             FilterOp::ZeroVelocity => return kf.update_zero_velocity(),
-            FilterOp::ZeroVelocityConsiderScale => {
-                return kf.update_zero_velocity_consider_scale();
+            FilterOp::ZeroVelocityConsiderScale { hold_position } => {
+                return kf.update_zero_velocity_consider_scale(hold_position);
             }
             FilterOp::MeanZeroVelocity {
                 samples,
                 mean_estimate_in_s,
                 line_sigma_in_s,
-            } => return kf.update_mean_zero_velocity(samples, mean_estimate_in_s, line_sigma_in_s),
+                hold_position,
+            } => {
+                return kf.update_mean_zero_velocity(
+                    samples,
+                    mean_estimate_in_s,
+                    line_sigma_in_s,
+                    hold_position,
+                );
+            }
             FilterOp::Position {
                 position_in,
                 sigma_in,
@@ -194,11 +205,13 @@ impl LoggedKalman {
         samples: u32,
         mean_estimate_in_s: f64,
         line_sigma_in_s: f64,
+        hold_position: bool,
     ) -> f64 {
         self.run(FilterOp::MeanZeroVelocity {
             samples,
             mean_estimate_in_s,
             line_sigma_in_s,
+            hold_position,
         })
     }
 
@@ -242,8 +255,8 @@ impl LoggedKalman {
     /// As [`Kalman::update_zero_velocity_consider_scale`] (a commanded ZUPT's and a
     /// reset's zero velocity under either estimator).
     #[inline]
-    pub fn update_zero_velocity_consider_scale(&mut self) -> f64 {
-        self.run(FilterOp::ZeroVelocityConsiderScale)
+    pub fn update_zero_velocity_consider_scale(&mut self, hold_position: bool) -> f64 {
+        self.run(FilterOp::ZeroVelocityConsiderScale { hold_position })
     }
 
     pub fn position_scale_cov_in(&self) -> f64 {

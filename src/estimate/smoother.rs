@@ -179,7 +179,7 @@ impl ForwardPass {
         let measurement = matches!(
             op,
             FilterOp::ZeroVelocity
-                | FilterOp::ZeroVelocityConsiderScale
+                | FilterOp::ZeroVelocityConsiderScale { .. }
                 | FilterOp::MeanZeroVelocity { .. }
                 | FilterOp::Position { .. }
         );
@@ -195,7 +195,7 @@ impl ForwardPass {
             }
             FilterOp::Pause { .. } => self.push(*self.kf.last_transition()),
             FilterOp::ZeroVelocity
-            | FilterOp::ZeroVelocityConsiderScale
+            | FilterOp::ZeroVelocityConsiderScale { .. }
             | FilterOp::MeanZeroVelocity { .. } => {
                 self.zv_here = true;
                 self.updated();
