@@ -872,3 +872,246 @@ fn the_sampling_loop_is_not_stopped_under_a_moving_table() {
         );
     });
 }
+
+async fn inject(ch: &Channel, kind: &str, bytes: &[u8]) {
+    pb::lab_service_client::LabServiceClient::new(ch.clone())
+        .inject_fault(pb::InjectFaultRequest {
+            kind: kind.into(),
+            duration_s: 1.0,
+            bytes: bytes.to_vec(),
+        })
+        .await
+        .unwrap();
+}
+
+async fn clear_faults(ch: &Channel) -> Result<u32, tonic::Status> {
+    SystemServiceClient::new(ch.clone())
+        .clear_faults(pb::ClearFaultsRequest {})
+        .await
+        .map(|r| r.into_inner().cleared)
+}
+
+/// A 0 → 11 in move whose call waits, spawned; the table at 0 first.
+async fn far_move(ch: &Channel) -> tokio::task::JoinHandle<Result<pb::TableStatus, tonic::Status>> {
+    move_to(ch, 0.0).await;
+    table_still(ch).await;
+    let mut t = TableServiceClient::new(ch.clone());
+    tokio::spawn(async move {
+        t.move_absolute(pb::MoveAbsoluteRequest {
+            position_in: 11.0,
+            no_wait: false,
+        })
+        .await
+        .map(|r| r.into_inner())
+    })
+}
+
+#[test]
+fn a_lapsed_lease_raced_for_by_three_clients_is_taken_only_after_the_table_stopped() {
+    // Issue 19, defect 1: A holds a 50 ms lease, sends no heartbeat after its
+    // no_wait move to 11 in; three clients ask for the lease every millisecond from
+    // 40 ms on. `Lease::grant` replaced the lapsed holder and the old holder's watch
+    // found no lease and left without stopping: the table ran on to 11 in.
+    with_daemon("", |ch| async move {
+        let mut t = TableServiceClient::new(ch.clone());
+        move_to(&ch, 0.0).await;
+        let start_in = table_still(&ch).await.encoder_in;
+        let (beat, beats) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+        beat.send(pb::LeaseRequest {
+            ttl_s: 0.05,
+            release: false,
+        })
+        .await
+        .unwrap();
+        let mut a = t
+            .lease(tokio_stream::wrappers::ReceiverStream::new(beats))
+            .await
+            .unwrap()
+            .into_inner();
+        let grant = a.message().await.unwrap().unwrap();
+        let mut r = tonic::Request::new(pb::MoveAbsoluteRequest {
+            position_in: 11.0,
+            no_wait: true,
+        });
+        r.metadata_mut()
+            .insert("iar-lease", grant.lease_id.parse().unwrap());
+        beat.send(pb::LeaseRequest::default()).await.unwrap();
+        let t0 = Instant::now();
+        t.move_absolute(r).await.unwrap();
+        let racers: Vec<_> = (0..3)
+            .map(|_| {
+                let mut t = t.clone();
+                tokio::spawn(async move {
+                    tokio::time::sleep_until(t0 + Duration::from_millis(40)).await;
+                    loop {
+                        let (b, bs) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+                        b.send(pb::LeaseRequest {
+                            ttl_s: 5.0,
+                            release: false,
+                        })
+                        .await
+                        .unwrap();
+                        let got = match t
+                            .lease(tokio_stream::wrappers::ReceiverStream::new(bs))
+                            .await
+                        {
+                            Ok(s) => s.into_inner().message().await.ok().flatten(),
+                            Err(_) => None,
+                        };
+                        if got.is_some() {
+                            return (Instant::now() - t0, b);
+                        }
+                        tokio::time::sleep(Duration::from_millis(1)).await;
+                    }
+                })
+            })
+            .collect();
+        // Exactly one racer gets it (the others are refused while it holds it).
+        let (won_after, _keep) = futures_util::future::select_all(racers).await.0.unwrap();
+        let s = system(&ch).await;
+        // The lease changed hands only after a confirmed standstill: the stop path
+        // confirmed one, and by then the table was still.
+        assert!(s.stops_confirmed >= 1, "{s:?}");
+        let still = table_still(&ch).await;
+        // Stopped within the TTL and the confirmation: reach_in of 50 ms plus the
+        // stop path's first step (2 × 0.1035 + 0.05 s) at most — never 11 in.
+        assert!(
+            still.encoder_in - start_in < reach_in(0.05 + 0.257),
+            "the table ran on to {} in (lease taken after {won_after:?})",
+            still.encoder_in
+        );
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let end = table_still(&ch).await.encoder_in;
+        assert!((end - still.encoder_in).abs() < 1e-3, "moved on to {end}");
+        assert!(record(&system(&ch).await, "owner-lost").is_some());
+        drop(beat);
+    });
+}
+
+#[test]
+fn line_noise_mid_move_stops_the_table_and_confirms_it() {
+    // Issue 19, defect 2: a command error and a stray address byte (the controller
+    // deselected) 0.3 s into a 0 → 11 in move. The fault latched and the waiting
+    // move returned ABORTED, but nothing stopped the table — the bare X the monitor
+    // might send a deselected controller ignores: it ran on to 11 in.
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        let call = far_move(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        inject(&ch, "garbage-bytes", &[0x01, b'?', 0x05]).await;
+        let e = call.await.unwrap().unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        let s = table_still(&ch).await;
+        // Stopped from 10 in/s within the stop path's first step of the fault's
+        // detection: short of reach_in(0.3 + 0.257 + 0.05).
+        assert!(
+            s.encoder_in < reach_in(0.3 + 0.307),
+            "ran on to {} in",
+            s.encoder_in
+        );
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let later = table_still(&ch).await;
+        assert!((later.encoder_in - s.encoder_in).abs() < 1e-3, "{later:?}");
+        let st = system(&ch).await;
+        assert!(
+            st.stops_confirmed >= 1 && st.stops_unconfirmed == 0,
+            "{st:?}"
+        );
+        assert!(!st.last_stop_escalation.is_empty(), "{st:?}");
+        assert!(
+            record(&st, "table-fault").is_some_and(|r| r.latched),
+            "{st:?}"
+        );
+        // Cleared, the table moves again.
+        assert!(clear_faults(&ch).await.unwrap() >= 1);
+        move_to(&ch, 2.0).await;
+        assert!((table_still(&ch).await.encoder_in - 2.0).abs() < 1e-3);
+    });
+}
+
+#[test]
+fn a_servo_turned_off_by_noise_is_turned_on_by_clear_faults() {
+    // Issue 19, defect 2's burst: noise that holds an abort and a servo-off (X, J)
+    // leaves the controller servo-off (status 0xA05). ClearFaults said "cleared" but
+    // Home and every move were ABORTED until the daemon restarted.
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        move_to(&ch, 1.0).await;
+        inject(&ch, "garbage-bytes", &[0x01, b'X', b'J']).await;
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let st = system(&ch).await;
+        let r = record(&st, "table-fault").cloned();
+        assert!(
+            r.as_ref()
+                .is_some_and(|r| r.latched && r.cause.contains("servo")),
+            "{st:?}"
+        );
+        let mut t = TableServiceClient::new(ch.clone());
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        assert!(clear_faults(&ch).await.unwrap() >= 1);
+        // Cleared means it moves: the servo is on again.
+        move_to(&ch, 2.0).await;
+        let s = table_still(&ch).await;
+        assert!((s.encoder_in - 2.0).abs() < 1e-3, "{s:?}");
+        t.home(pb::HomeRequest { no_wait: false }).await.unwrap();
+    });
+}
+
+#[test]
+fn after_a_controller_reset_only_homing_moves_the_table() {
+    // Issue 19, defect 3: a controller reset mid-move; the encoder restarts at 0
+    // where the table stops, homed = false. After ClearFaults a MoveAbsolute(11.5) —
+    // inside the soft limits by the reset encoder — drove into the +limit switch.
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        let call = far_move(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        inject(&ch, "controller-reset", &[]).await;
+        let _ = call.await.unwrap();
+        let s = table_still(&ch).await;
+        assert!(
+            s.encoder_in.abs() < 0.6,
+            "the encoder restarted near 0: {s:?}"
+        );
+        clear_faults(&ch).await.unwrap();
+        let mut t = TableServiceClient::new(ch.clone());
+        for e in [
+            t.move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 11.5,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err(),
+            t.move_incremental(pb::MoveIncrementalRequest {
+                distance_in: 1.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err(),
+            t.contour(pb::ContourRequest {
+                frames: STANDARD_MOVE.into(),
+                no_wait: false,
+            })
+            .await
+            .unwrap_err(),
+        ] {
+            assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+            assert!(
+                e.message().contains("home") && e.message().contains("reset"),
+                "{e:?}"
+            );
+        }
+        let st = system(&ch).await;
+        assert!(record(&st, "limit-switch").is_none(), "{st:?}");
+        // Homed again, the reference is back: 11.5 in is inside the switches.
+        t.home(pb::HomeRequest { no_wait: false }).await.unwrap();
+        move_to(&ch, 11.5).await;
+        let s = table_still(&ch).await;
+        assert!((s.encoder_in - 11.5).abs() < 1e-3, "{s:?}");
+        assert!(record(&system(&ch).await, "limit-switch").is_none());
+    });
+}

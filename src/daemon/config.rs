@@ -594,6 +594,29 @@ impl RawConfig {
                 ),
             ));
         }
+        // Soft limits inside the switches: a target at or past one runs the table
+        // into it. The switches are the table's (the simulated table models the
+        // report's Anorad axis: 12 in of travel, homed 0.25 in from its − end).
+        let (switch_min_in, switch_max_in) =
+            crate::table::sim::SimConfig::default().switches_reported_in();
+        if t.travel_min_in <= switch_min_in {
+            return Err(err(
+                "table.travel_min_in",
+                format!(
+                    "{}: at or past the table's −limit switch at {switch_min_in} in (homed); soft limits must lie inside the switches",
+                    t.travel_min_in
+                ),
+            ));
+        }
+        if t.travel_max_in >= switch_max_in {
+            return Err(err(
+                "table.travel_max_in",
+                format!(
+                    "{}: at or past the table's +limit switch at {switch_max_in} in (homed); soft limits must lie inside the switches",
+                    t.travel_max_in
+                ),
+            ));
+        }
         // The point-to-point speed and acceleration the set-up sequence gives the
         // controller must fit the limits too.
         if t.setup {
@@ -634,17 +657,17 @@ impl RawConfig {
             ));
         }
         if self.lab.clock == LabClock::Virtual {
-            if let Some((i, f)) = self
-                .lab
-                .inject
-                .iter()
-                .enumerate()
-                .find(|(_, f)| f.kind != crate::lab::faults::FaultInjection::SamplerFreeze)
-            {
+            if let Some((i, f)) = self.lab.inject.iter().enumerate().find(|(_, f)| {
+                use crate::lab::faults::FaultInjection as F;
+                !matches!(
+                    f.kind,
+                    F::SamplerFreeze | F::GarbageBytes | F::ControllerReset | F::LimitHit
+                )
+            }) {
                 return Err(err(
                     &format!("lab.inject[{i}].kind"),
                     format!(
-                        "{:?} is injected into the real-time lab only (its serial line and card); the virtual lab takes sampler-freeze",
+                        "{:?} is injected into the real-time lab only (its serial line's timing and card); the virtual lab takes sampler-freeze, garbage-bytes, controller-reset and limit-hit",
                         f.kind
                     ),
                 ));
@@ -1034,6 +1057,16 @@ mod tests {
     fn soft_limits_are_ranged_and_must_admit_the_setup() {
         let bad = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap_err().key;
         assert_eq!(bad("[table]\ntravel_max_in = -1"), "table.travel_max_in");
+        // Past the switches (−0.25 and 11.75 in homed): a move to −0.9 would hit one.
+        assert_eq!(bad("[table]\ntravel_min_in = -1"), "table.travel_min_in");
+        assert_eq!(bad("[table]\ntravel_min_in = -0.25"), "table.travel_min_in");
+        assert_eq!(bad("[table]\ntravel_max_in = 11.75"), "table.travel_max_in");
+        assert_eq!(bad("[table]\ntravel_max_in = 20"), "table.travel_max_in");
+        assert!(
+            RawConfig::from_toml("[table]\ntravel_min_in = -0.2\ntravel_max_in = 11.7")
+                .and_then(|r| r.validate())
+                .is_ok()
+        );
         assert_eq!(
             bad("[table]\nmax_speed_in_s = 1e300"),
             "table.max_speed_in_s"

@@ -15,6 +15,7 @@ mod monitor;
 pub mod rig;
 pub mod safety;
 pub mod state;
+pub mod stop;
 mod table_ops;
 pub mod tls;
 
@@ -179,6 +180,12 @@ pub struct Core {
     link_stats: Arc<crate::table::driver::LinkStats>,
     /// The last status word seen, for fault edges.
     last_status: Mutex<Option<Status>>,
+    /// Why the encoder's reference was lost (the controller lost its homing), until
+    /// the table is homed again.
+    reference_lost: Mutex<Option<String>>,
+    /// The one stop path's state (`stop`), and the stopper task's doorbell.
+    stops: Mutex<stop::StopState>,
+    stop_wake: tokio::sync::Notify,
 }
 
 /// Aborts the table if dropped armed: a waiting motion RPC's future is dropped when
@@ -207,33 +214,92 @@ impl Core {
             .map_or(0.0, |d| d.as_secs_f64())
     }
 
-    /// Records a fault episode (logged once per episode).
+    /// Records a fault episode (logged once per episode); a latching one stops the
+    /// table through the one stop path (but the stop path's own failure, which only
+    /// records that it could not).
     pub fn raise(&self, kind: FaultKind, cause: impl Into<String>) {
         let cause = cause.into();
         tracing::warn!(fault = kind.name(), latched = kind.latches(), "{cause}");
+        let stop = (kind.latches() && kind != FaultKind::StopUnconfirmed)
+            .then(|| format!("{}: {cause}", kind.name()));
         lock(&self.faults).raise(kind, cause, Self::now_unix_s());
+        if let Some(why) = stop {
+            self.request_stop(&why);
+        }
     }
 
     pub fn fault_records(&self) -> Vec<FaultRecord> {
         lock(&self.faults).records().to_vec()
     }
 
-    /// SystemService/ClearFaults: unlatches every fault; returns how many were.
-    pub fn clear_faults(&self) -> usize {
+    /// SystemService/ClearFaults: unlatches every fault; returns how many were. Only
+    /// once the controller can move again: a servo that is off (line noise, or the
+    /// stop path's last step) is turned on (P) and the set-up's parameters (but
+    /// homing) are sent again, as noise may have changed them; a servo that stays
+    /// off is FAILED_PRECONDITION, naming why, and nothing is cleared.
+    pub async fn clear_faults(&self) -> Result<usize, CoreError> {
+        self.await_stops().await?;
+        let s = self.table.status().await.map_err(|e| {
+            CoreError::Unavailable(format!(
+                "faults not cleared: the table does not answer ({e})"
+            ))
+        })?;
+        if s.moving() {
+            return Err(CoreError::FailedPrecondition(format!(
+                "faults not cleared: the table is moving ({s:?}); stop it first"
+            )));
+        }
+        let mut cmds = vec![Command::Address(AXIS_ADDRESS)];
+        if !s.has(Status::SERVO_ON) {
+            cmds.push(Command::PointToPoint);
+        }
+        if self.cfg.table_setup {
+            cmds.extend(
+                DriverConfig::default()
+                    .setup
+                    .into_iter()
+                    .filter(|c| !matches!(c, Command::Home | Command::Address(_))),
+            );
+        }
+        self.table.send(cmds).await?;
+        if !s.has(Status::SERVO_ON) {
+            // P is buffered: it takes effect at the next servo interrupt.
+            let deadline = Instant::now() + Duration::from_millis(200);
+            loop {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+                let now = self.table.status().await?;
+                self.observe_status(now);
+                if now.has(Status::SERVO_ON) {
+                    tracing::info!("the controller's servo was off ({s:?}); turned on again (P)");
+                    break;
+                }
+                if Instant::now() >= deadline {
+                    return Err(CoreError::FailedPrecondition(format!(
+                        "faults not cleared: the controller's servo is off ({now:?}) and P did not turn it on; the controller needs attention (power-cycle it, then restart iard)"
+                    )));
+                }
+            }
+        }
         let n = lock(&self.faults).clear();
         tracing::info!("{n} latched faults cleared");
-        n
+        Ok(n)
     }
 
-    /// Stops the table without waiting (from a drop guard or a monitor), and records why.
+    /// Stops the table without waiting (from a drop guard or a monitor), and records
+    /// why; the stopper task confirms the stop.
     pub fn abort_detached(&self, kind: FaultKind, cause: &str) {
-        self.table.abort_now();
+        if !kind.latches() {
+            // A latching fault's `raise` requests the stop itself.
+            self.request_stop(&format!("{}: {cause}", kind.name()));
+        }
         self.raise(kind, cause);
     }
 
-    /// SystemService/EmergencyStop: abort now, latch, then report the table.
+    /// SystemService/EmergencyStop: abort now, latch, wait for the stop's
+    /// confirmation, then report the table.
     pub async fn emergency_stop(&self) -> Result<TableReport, CoreError> {
         self.abort_detached(FaultKind::EmergencyStop, "emergency stop requested");
+        self.await_stops().await?;
         self.table_report().await
     }
 
@@ -295,9 +361,27 @@ impl Core {
                 .store((duration_s * 1e9) as u64, Ordering::Relaxed);
             return Ok(());
         }
+        // The virtual lab's line takes the line's faults at the current instant.
+        if let Some(w) = &self.virtual_world {
+            match kind {
+                FaultInjection::GarbageBytes => {
+                    w.garbage(if bytes.is_empty() { &[0x05] } else { bytes });
+                    return Ok(());
+                }
+                FaultInjection::ControllerReset => {
+                    w.reset_controller();
+                    return Ok(());
+                }
+                FaultInjection::LimitHit => {
+                    w.trip_limit(true);
+                    return Ok(());
+                }
+                _ => {}
+            }
+        }
         let faults = self.lab_faults().ok_or_else(|| {
             CoreError::FailedPrecondition(format!(
-                "{kind:?} is injected into the real-time simulated lab (its serial line and card); this daemon's lab takes sampler-freeze only"
+                "{kind:?} is injected into the real-time simulated lab (its serial line and card); this daemon's (virtual) lab takes sampler-freeze, garbage-bytes, controller-reset and limit-hit"
             ))
         })?;
         faults.inject(kind, duration_s, bytes);
@@ -320,8 +404,26 @@ impl Core {
         lock(&self.lease).check(lease, outlives_call)
     }
 
-    /// TableService/Lease: grants the lease (`ttl_s` 0: the configured TTL).
-    pub fn lease_grant(&self, ttl_s: f64) -> Result<(String, Duration), CoreError> {
+    /// Motion other than homing needs the encoder's reference: refused while the
+    /// controller reports itself not homed (after a controller reset, or never homed).
+    pub(crate) async fn require_homed(&self) -> Result<(), CoreError> {
+        let s = self.table.status().await?;
+        self.observe_status(s);
+        if s.has(Status::HOMED) {
+            return Ok(());
+        }
+        let why = lock(&self.reference_lost)
+            .clone()
+            .unwrap_or_else(|| "the controller reports it is not homed".into());
+        Err(CoreError::FailedPrecondition(format!(
+            "motion refused: the table's encoder has no reference ({why}); home it first (TableService/Home)"
+        )))
+    }
+
+    /// TableService/Lease: grants the lease (`ttl_s` 0: the configured TTL). A holder
+    /// whose TTL passed loses the lease only once its motion is confirmed stopped
+    /// (before, `Lease::grant` replaced it and its motion ran on unowned).
+    pub async fn lease_grant(&self, ttl_s: f64) -> Result<(String, Duration), CoreError> {
         let ttl_s = if ttl_s == 0.0 {
             self.cfg.lease_ttl_s
         } else {
@@ -339,6 +441,22 @@ impl Core {
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64)
             ^ LEASE_SALT.fetch_add(1, Ordering::Relaxed).rotate_left(32);
+        // A stop in progress (a lease just ended by its watch) is confirmed first.
+        self.await_stops().await?;
+        let lapsed = lock(&self.lease).lapsed(Instant::now().into_std());
+        if let Some(old) = lapsed {
+            let cause = format!(
+                "lease {} lapsed (no heartbeat within its TTL) and another client asked for the lease",
+                clip(&old)
+            );
+            self.stop_confirmed(&cause).await?;
+            if lock(&self.lease).release(&old) {
+                self.raise(
+                    FaultKind::OwnerLost,
+                    format!("{cause}: the table was stopped"),
+                );
+            }
+        }
         let id = lock(&self.lease).grant(ttl, Instant::now().into_std(), salt)?;
         Ok((id, ttl))
     }
@@ -354,11 +472,14 @@ impl Core {
     /// Ends `id`'s lease and stops the table: motion that outlived its call has no
     /// owner any more. `lost`: why, when the holder did not release it.
     pub fn lease_end(&self, id: &str, lost: Option<&str>) {
-        if lock(&self.lease).release(id) {
+        if lock(&self.lease).holder() == Some(id) {
+            // The stop is requested before the lease is free, so a grant that finds
+            // no holder finds the stop to wait for.
             match lost {
                 Some(cause) => self.abort_detached(FaultKind::OwnerLost, cause),
-                None => self.table.abort_now(),
+                None => self.request_stop("the lease was released"),
             }
+            lock(&self.lease).release(id);
         }
     }
 
@@ -632,11 +753,12 @@ impl Core {
             .map_or(0, |l| l.underruns.load(Ordering::Relaxed))
     }
 
-    /// Stops the table and the sampling thread, ends the bridge.
+    /// Stops the table (confirmed, at most 2 s) and the sampling thread, ends the
+    /// bridge.
     pub async fn stop(&self) {
         let _ = tokio::time::timeout(
-            Duration::from_millis(300),
-            self.table.send(vec![Command::AbortX]),
+            Duration::from_secs(2),
+            self.stop_confirmed("the daemon is stopping"),
         )
         .await;
         if let Some(e) = self.pipeline.stop().await {
@@ -688,7 +810,18 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
             )
             .map_err(|e| anyhow::anyhow!("virtual lab: {e}"))?;
             virtual_world = Some(parts.world);
-            let mut driver = Table::new(parts.line, DriverConfig::default());
+            // The virtual line answers within the write or never (a deselected
+            // controller): a reply is waited for no longer than the wall clock's
+            // millisecond, and a resynchronisation does not sleep — which request
+            // times out is the same either way, so sessions stay deterministic.
+            let mut driver = Table::new(
+                parts.line,
+                DriverConfig {
+                    reply_timeout: Duration::from_millis(1),
+                    resync_backoff: Duration::ZERO,
+                    ..DriverConfig::default()
+                },
+            );
             let stats = driver.stats();
             driver.send(&[Command::Address(AXIS_ADDRESS)])?;
             (parts.das, None, AsyncTable::inline(driver), stats)
@@ -820,8 +953,16 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
         link_up: AtomicBool::new(true),
         link_stats,
         last_status: Mutex::new(None),
+        reference_lost: Mutex::new(None),
+        stops: Mutex::new(Default::default()),
+        stop_wake: tokio::sync::Notify::new(),
         cfg,
     });
+    // The stopper: confirms the stops of callers that cannot await.
+    {
+        let c = core.clone();
+        tokio::spawn(async move { c.stopper().await });
+    }
 
     // Wait for the set-up's homing before taking requests.
     if core.cfg.table_setup {

@@ -24,11 +24,20 @@ impl Core {
                 "the controller reported a command error",
             );
         }
-        if prev.is_some_and(|p| p.has(Status::HOMED)) && !s.has(Status::HOMED) {
-            self.abort_detached(
+        if was(Status::SERVO_ON) && !s.has(Status::SERVO_ON) {
+            // Motion commands are refused until P (ClearFaults sends it).
+            self.raise(
                 FaultKind::TableFault,
-                "the controller lost its homing (a controller reset?): home the table again",
+                "the controller's servo turned off (line noise, or the stop path's last resort): ClearFaults turns it on again",
             );
+        }
+        if prev.is_some_and(|p| p.has(Status::HOMED)) && !s.has(Status::HOMED) {
+            let why = "the controller lost its homing (a controller reset?): home the table again";
+            // Until it is homed again, only homing moves it (`Core::require_homed`).
+            *lock(&self.reference_lost) = Some(why.into());
+            self.abort_detached(FaultKind::TableFault, why);
+        } else if s.has(Status::HOMED) {
+            *lock(&self.reference_lost) = None;
         }
     }
 
@@ -55,8 +64,10 @@ impl Core {
                         .store(p.to_bits(), Ordering::Relaxed);
                     if !self.link_up.swap(true, Ordering::Relaxed) {
                         // What the table did meanwhile is unknown: stop it.
-                        self.table.abort_now();
-                        tracing::info!("table link recovered; the table was stopped");
+                        self.request_stop(
+                            "the table link recovered: what it did meanwhile is unknown",
+                        );
+                        tracing::info!("table link recovered; the table is being stopped");
                     }
                 }
                 Err(e) => {

@@ -89,6 +89,16 @@ impl Rig for LiveRig {
         self.check()?;
         let cmds = parse_commands(text)
             .map_err(|e| RigError::Failed(format!("table command {text:?}: {e}")))?;
+        // As every motion but homing: only with the encoder's reference.
+        use crate::table::protocol::Command as C;
+        if cmds
+            .iter()
+            .any(|c| matches!(c, C::Absolute(_) | C::Incremental(_) | C::Interpolate))
+        {
+            self.rt
+                .block_on(self.core.require_homed())
+                .map_err(failed)?;
+        }
         self.rt
             .block_on(self.core.table.send(cmds))
             .map_err(|e| failed(e.into()))

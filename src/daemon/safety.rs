@@ -40,6 +40,9 @@ pub enum FaultKind {
     /// A motion's owner went away (call cancelled, deadline, lease expired): the
     /// table was stopped.
     OwnerLost,
+    /// The stop path could not confirm standstill (X, X after a resynchronisation,
+    /// servo off): the table may still be moving.
+    StopUnconfirmed,
 }
 
 impl FaultKind {
@@ -56,6 +59,7 @@ impl FaultKind {
             FaultKind::EmergencyStop => "emergency-stop",
             FaultKind::OwnerLost => "owner-lost",
             FaultKind::RecordingEnded => "recording-ended",
+            FaultKind::StopUnconfirmed => "stop-unconfirmed",
         }
     }
 
@@ -178,14 +182,19 @@ struct Held {
 }
 
 impl Lease {
-    /// Grants a lease, or FAILED_PRECONDITION while another is held and alive.
+    /// Grants a lease, or FAILED_PRECONDITION while another is held — alive, or
+    /// lapsed but not yet ended: a lapsed holder's motion must be stopped (and
+    /// confirmed) and its lease released first ([`Lease::lapsed`]), never replaced
+    /// under it.
     pub fn grant(&mut self, ttl: Duration, now: Instant, salt: u64) -> Result<String, CoreError> {
         if let Some(h) = &self.held {
-            if now.duration_since(h.last_beat) <= h.ttl {
-                return Err(CoreError::FailedPrecondition(
-                    "the table is leased by another client".into(),
-                ));
-            }
+            return Err(CoreError::FailedPrecondition(
+                if now.duration_since(h.last_beat) <= h.ttl {
+                    "the table is leased by another client".into()
+                } else {
+                    "the table's lease lapsed and its motion is being stopped; try again".into()
+                },
+            ));
         }
         self.next += 1;
         let id = format!("L{}-{:016x}", self.next, salt);
@@ -195,6 +204,15 @@ impl Lease {
             last_beat: now,
         });
         Ok(id)
+    }
+
+    /// The holder whose TTL passed without a heartbeat, if any (still holding until
+    /// released).
+    pub fn lapsed(&self, now: Instant) -> Option<String> {
+        self.held
+            .as_ref()
+            .filter(|h| now.duration_since(h.last_beat) > h.ttl)
+            .map(|h| h.id.clone())
     }
 
     /// A heartbeat; false if `id` no longer holds the lease.
@@ -407,8 +425,19 @@ mod tests {
         assert!(l.check(Some("L9-x"), false).is_err());
         assert!(l.beat(&a, t0 + Duration::from_millis(900)));
         assert_eq!(l.deadline(&a), Some(t0 + Duration::from_millis(1900)));
-        // Past its TTL without a heartbeat another client may take it.
-        let b = l.grant(ttl, t0 + Duration::from_millis(2000), 9).unwrap();
+        // Past its TTL without a heartbeat the lease is not replaced under its holder
+        // (whose motion would run on unowned): it is lapsed, to be ended first.
+        let late = t0 + Duration::from_millis(2000);
+        assert_eq!(l.lapsed(t0 + Duration::from_millis(1900)), None);
+        assert_eq!(l.lapsed(late), Some(a.clone()));
+        let e = l.grant(ttl, late, 9).unwrap_err();
+        assert!(
+            matches!(&e, CoreError::FailedPrecondition(m) if m.contains("lapsed")),
+            "{e:?}"
+        );
+        assert_eq!(l.holder(), Some(a.as_str()));
+        assert!(l.release(&a));
+        let b = l.grant(ttl, late, 9).unwrap();
         assert_ne!(a, b);
         assert!(!l.beat(&a, t0 + Duration::from_millis(2001)));
         assert!(l.release(&b));

@@ -1,7 +1,9 @@
 //! The table's operations on `Core`: every motion passes `safety`'s checks (the
-//! busy guard, latched faults, the lease, the soft limits) before a byte is sent; a
-//! waiting motion owns its move (`OwnerGuard`); waiting polls the controller until
-//! it is still and aborts it past `move_timeout_s`.
+//! busy guard, latched faults, the lease, the soft limits), waits for any stop in
+//! progress to be confirmed, and — but homing — needs the encoder's reference (the
+//! controller homed) before a byte is sent; a waiting motion owns its move
+//! (`OwnerGuard`); waiting polls the controller until it is still and stops it
+//! through the one stop path (`stop`) past `move_timeout_s` or on a fault.
 
 use super::*;
 
@@ -21,16 +23,22 @@ impl Core {
             let s = self.table.status().await?;
             self.observe_status(s);
             if s.fault() {
-                return Err(CoreError::Unavailable(format!("table fault: {s:?}")));
+                let why = format!("table fault: {s:?}");
+                let _ = self.stop_confirmed(&why).await;
+                return Err(CoreError::Unavailable(why));
             }
             if s.ready() && !s.moving() {
                 return Ok(s);
             }
             if Instant::now() > deadline || self.shutdown.is_cancelled() {
-                let _ = self.table.send(vec![Command::AbortX]).await;
-                return Err(CoreError::DeadlineExceeded(
-                    "the move did not finish; the table was stopped".into(),
-                ));
+                let why = format!(
+                    "the move did not finish within table.move_timeout_s = {} s",
+                    self.cfg.move_timeout_s
+                );
+                return Err(match self.stop_confirmed(&why).await {
+                    Ok(_) => CoreError::DeadlineExceeded(format!("{why}; the table was stopped")),
+                    Err(e) => e,
+                });
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
@@ -62,18 +70,28 @@ impl Core {
             armed: wait,
         };
         let before = lock(&self.faults).latch_count();
+        let stops = self.stops_requested();
         let r = self.run_move(cmds, wait).await;
         owner.armed = false;
         // A fault that latched meanwhile stopped the table: the move did not complete.
-        let faults = lock(&self.faults);
-        if wait && faults.latch_count() != before {
-            let why: Vec<String> = faults
-                .latched()
-                .map(|f| format!("{} ({})", f.kind.name(), f.cause))
-                .collect();
+        {
+            let faults = lock(&self.faults);
+            if wait && faults.latch_count() != before {
+                let why: Vec<String> = faults
+                    .latched()
+                    .map(|f| format!("{} ({})", f.kind.name(), f.cause))
+                    .collect();
+                return Err(CoreError::Aborted(format!(
+                    "the move was stopped by a fault: {}",
+                    why.join(", ")
+                )));
+            }
+        }
+        // So did any other stop (Abort, a lease's end).
+        if wait && r.is_ok() && self.stops_requested() != stops {
             return Err(CoreError::Aborted(format!(
-                "the move was stopped by a fault: {}",
-                why.join(", ")
+                "the move was stopped: {}",
+                clip(&self.last_stop_cause())
             )));
         }
         r
@@ -84,11 +102,17 @@ impl Core {
         Ok(self.table.position_in().await?)
     }
 
+    /// Sends a motion and (`wait`) waits for it: after any stop in progress is
+    /// confirmed, and — unless it is only homing — with the encoder's reference.
     pub(crate) async fn run_move(
         &self,
         cmds: Vec<Command>,
         wait: bool,
     ) -> Result<TableReport, CoreError> {
+        self.await_stops().await?;
+        if !cmds.iter().all(|c| matches!(c, Command::Home)) {
+            self.require_homed().await?;
+        }
         self.table.send(cmds).await?;
         if wait {
             self.wait_table().await?;
@@ -161,9 +185,10 @@ impl Core {
             .await
     }
 
-    /// Abort is never refused: it stops the table whoever is driving it.
+    /// Abort is never refused: it stops the table whoever is driving it, and
+    /// answers once the standstill is confirmed.
     pub async fn abort(&self) -> Result<TableReport, CoreError> {
-        self.table.send(vec![Command::AbortX]).await?;
+        self.stop_confirmed("Abort requested").await?;
         self.table_report().await
     }
 }
@@ -207,7 +232,7 @@ mod tests {
         );
         tokio::time::sleep(Duration::from_millis(200)).await;
         assert_eq!(core.table_report().await.unwrap().encoder_in, before);
-        assert_eq!(core.clear_faults(), 1);
+        assert_eq!(core.clear_faults().await.unwrap(), 1);
         core.move_absolute(2.0, true, None).await.unwrap();
         core.stop().await;
     }

@@ -477,7 +477,7 @@ impl pb::table_service_server::TableService for Api {
             .message()
             .await?
             .ok_or_else(|| Status::invalid_argument("send a first LeaseRequest (ttl_s)"))?;
-        let (id, ttl) = self.0.lease_grant(first.ttl_s)?;
+        let (id, ttl) = self.0.lease_grant(first.ttl_s).await?;
         let (tx, out) = tokio::sync::mpsc::channel(4);
         let _ = tx
             .send(Ok(pb::LeaseResponse {
@@ -567,6 +567,7 @@ impl pb::system_service_server::SystemService for Api {
             faults.push("the table does not answer".into());
         }
         let zv = sh.zv.snapshot();
+        let stops = c.stop_stats();
         let health = c.health();
         let records = c.fault_records();
         for r in records.iter().filter(|r| r.latched) {
@@ -632,6 +633,19 @@ impl pb::system_service_server::SystemService for Api {
             zv_agree: zv.0,
             zv_false_rest: zv.1,
             zv_missed_rest: zv.2,
+            stops_confirmed: stops.0,
+            stops_unconfirmed: stops.1,
+            last_stop_cause: stops
+                .2
+                .as_ref()
+                .map(|r| r.cause.clone())
+                .unwrap_or_default(),
+            last_stop_confirmed_s: stops.2.as_ref().map_or(0.0, |r| r.confirmed_s),
+            last_stop_escalation: stops
+                .2
+                .as_ref()
+                .map(|r| r.escalation.name().into())
+                .unwrap_or_default(),
         }))
     }
 
@@ -641,7 +655,7 @@ impl pb::system_service_server::SystemService for Api {
     ) -> Result<Response<pb::ClearFaultsResponse>, Status> {
         authorize(&self.0, &req)?;
         Ok(Response::new(pb::ClearFaultsResponse {
-            cleared: self.0.clear_faults() as u32,
+            cleared: self.0.clear_faults().await? as u32,
         }))
     }
 

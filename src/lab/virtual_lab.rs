@@ -200,6 +200,33 @@ impl VirtualWorld {
     pub fn encoder_in(&self) -> f64 {
         lock(&self.0).controller.reported_counts() as f64 / COUNTS_PER_INCH
     }
+
+    /// The controller's status word now (as `W` would report it, without reading it).
+    pub fn status(&self) -> Status {
+        lock(&self.0).controller.status()
+    }
+
+    /// Line noise at the current instant, as the real-time lab's serving loop makes
+    /// it: the controller receives `bytes` (a stray address byte deselects it, a
+    /// stray command acts) and so does the driver (ahead of any reply).
+    pub fn garbage(&self, bytes: &[u8]) {
+        let mut w = lock(&self.0);
+        w.controller.receive(bytes);
+        // Whatever the noise made the controller say goes out first, then the noise.
+        let said = w.controller.take_output();
+        w.out.extend(said);
+        w.out.extend(bytes.iter().copied());
+    }
+
+    /// The controller's processor resets now (`Controller::reset_cpu`).
+    pub fn reset_controller(&self) {
+        lock(&self.0).controller.reset_cpu();
+    }
+
+    /// A limit switch trips where the table is (`Controller::trip_limit`).
+    pub fn trip_limit(&self, positive: bool) {
+        lock(&self.0).controller.trip_limit(positive);
+    }
 }
 
 /// A virtual lab in pieces, for a pipeline that steps them itself: the DAS (not yet

@@ -11,6 +11,9 @@ use super::units::counts_to_inches;
 use std::io;
 use std::time::{Duration, Instant};
 
+/// What an abort sends: the axis address, then X (immediate).
+pub const ABORT: [Command; 2] = [Command::Address(AXIS_ADDRESS), Command::AbortX];
+
 /// The experiments' standard move (§6.2): 208 interrupts accelerating, 511
 /// coasting, 208 decelerating, then G.
 pub const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
@@ -39,7 +42,11 @@ impl Default for DriverConfig {
         Self {
             reply_timeout: Duration::from_millis(250),
             retries: 3,
-            plausible_min_in: -1.0,
+            // The 12 in axis from any reference: a controller reset zeroes the
+            // counter where the axis stops, so until it is homed again the
+            // reported position may be anywhere in ±12 in (−1 refused the homing
+            // run after a reset as implausible).
+            plausible_min_in: -13.0,
             plausible_max_in: 13.0,
             poll_interval: Duration::from_millis(10),
             resync_backoff: Duration::from_millis(5),
@@ -126,6 +133,12 @@ impl<T: Transport> Table<T> {
         self.stats.clone()
     }
 
+    /// Drains the line and re-addresses the axis now (no backoff): the stop path's
+    /// escalation, when an abort did not take (a deselected or confused controller).
+    pub fn resync_now(&mut self) -> Result<(), TableError> {
+        self.resync(Duration::ZERO)
+    }
+
     /// Drains the line and re-addresses the axis, after `backoff`.
     fn resync(&mut self, backoff: Duration) -> Result<(), TableError> {
         use std::sync::atomic::Ordering;
@@ -163,19 +176,24 @@ impl<T: Transport> Table<T> {
         self.send(&[cmd])?;
         let deadline = Instant::now() + self.cfg.reply_timeout;
         let mut buf = [0u8; 64];
+        // Once past the deadline, what has arrived is still read (without waiting)
+        // before the request times out: a thread descheduled past its deadline does
+        // not take a reply waiting in the buffer for silence.
+        let mut last_look = false;
         loop {
             if let Some(r) = self.decoder.next_reply(kind)? {
                 return Ok(r);
             }
             let now = Instant::now();
-            if now >= deadline {
+            if now >= deadline && last_look {
                 return Err(TableError::Timeout {
                     what,
                     after: self.cfg.reply_timeout,
                 });
             }
+            last_look = now >= deadline;
             self.io
-                .set_read_timeout(deadline - now)
+                .set_read_timeout(deadline.saturating_duration_since(now))
                 .map_err(disconnected)?;
             match self.io.read(&mut buf) {
                 Ok(0) => return Err(TableError::Disconnected("end of stream".into())),
@@ -323,9 +341,10 @@ impl<T: Transport> Table<T> {
         self.send(&[Command::Contour(frames), Command::Interpolate])
     }
 
-    /// X: abort with deceleration.
+    /// X: abort with deceleration, after the axis address — line noise may have
+    /// deselected the controller (a stray address byte), which would ignore a bare X.
     pub fn abort(&mut self) -> Result<(), TableError> {
-        self.send(&[Command::AbortX])
+        self.send(&ABORT)
     }
 
     /// Gives back the transport.
@@ -389,6 +408,7 @@ pub trait TableOps {
     fn status(&mut self) -> Result<Status, TableError>;
     fn send(&mut self, commands: &[Command]) -> Result<(), TableError>;
     fn wait_until_ready(&mut self, timeout: Duration) -> Result<Status, TableError>;
+    fn resync_now(&mut self) -> Result<(), TableError>;
 }
 
 impl<T: Transport> TableOps for Table<T> {
@@ -403,6 +423,9 @@ impl<T: Transport> TableOps for Table<T> {
     }
     fn wait_until_ready(&mut self, timeout: Duration) -> Result<Status, TableError> {
         Table::wait_until_ready(self, timeout)
+    }
+    fn resync_now(&mut self) -> Result<(), TableError> {
+        Table::resync_now(self)
     }
 }
 
@@ -468,21 +491,27 @@ impl AsyncTable {
         self.call(move |t| t.wait_until_ready(timeout)).await
     }
 
-    /// Queues an abort (X) without waiting for it: for drop guards and monitors, which
-    /// cannot await. The worker sends it as soon as the request in hand (at most one
-    /// reply timeout and its retries) is done.
+    /// Drains the line and re-addresses the axis.
+    pub async fn resync_now(&self) -> Result<(), TableError> {
+        self.call(|t| t.resync_now()).await
+    }
+
+    /// Queues an abort (address, X) without waiting for it: for drop guards and
+    /// monitors, which cannot await. The worker sends it as soon as the request in
+    /// hand (at most one reply timeout and its retries) is done. Only the first half
+    /// of a stop: `daemon::stop` confirms it.
     pub fn abort_now(&self) {
         match &self.worker {
             Worker::Thread(tx) => {
                 let job: Job = Box::new(|t| {
-                    let _ = t.send(&[Command::AbortX]);
+                    let _ = t.send(&ABORT);
                 });
                 let _ = tx.send(job);
             }
             Worker::Inline(t) => {
                 // No call holds the lock across an await, so this never waits long.
                 let mut t = t.lock().unwrap_or_else(|e| e.into_inner());
-                let _ = t.send(&[Command::AbortX]);
+                let _ = t.send(&ABORT);
             }
         }
     }

@@ -45,6 +45,18 @@ pub struct SimConfig {
     pub address: u8,
 }
 
+impl SimConfig {
+    /// The limit switches in reported inches once homed (the home switch is the
+    /// reference, offsets zero): the travel a soft limit must stay inside. Default:
+    /// −0.25 and 11.75 in.
+    pub fn switches_reported_in(&self) -> (f64, f64) {
+        (
+            self.travel_min_in - self.home_switch_in,
+            self.travel_max_in - self.home_switch_in,
+        )
+    }
+}
+
 impl Default for SimConfig {
     fn default() -> Self {
         Self {

@@ -6,6 +6,17 @@
 //! stop 0.4 s in, and polls GetTableStatus every 2 ms until the table is still. The
 //! time to standstill includes the deceleration from 10 in/s at MA7 (96.6 in/s²:
 //! 0.1035 s), which is subtracted to give the command latency: trigger → X applied.
+//! Beside it, the daemon's own figure (GetStatus `last_stop_confirmed_s`): from the
+//! stop's request to the standstill its stop path confirmed from the controller's
+//! status, and how it took (`last_stop_escalation`).
+//!
+//! The drills, through `LabService/InjectFault` (the lab's fault switches): a
+//! takeover race (a lease with a 50 ms TTL and no heartbeat after the move, three
+//! clients asking for the lease every 2 ms from 30 ms after the last beat; timed
+//! from the lapse), a garbage burst (64 bytes from a seeded generator on the line,
+//! both ways), and a sampler freeze (1 s: the watchdog, `safety.watchdog_s`, stops the
+//! table). After each drill the faults are cleared and the table homed again (noise
+//! may have moved its reference). "ran on" counts trials whose table got past 10.5 in.
 
 use super::Failure;
 use super::bench_cmd::{in_process_daemon, other, percentiles, wait_ready};
@@ -26,6 +37,9 @@ enum Trigger {
     Deadline,
     Disconnect,
     LeaseLapse,
+    TakeoverRace,
+    GarbageBurst,
+    Freeze,
 }
 
 impl Trigger {
@@ -36,8 +50,113 @@ impl Trigger {
             Trigger::Deadline => "call deadline",
             Trigger::Disconnect => "client gone (call dropped)",
             Trigger::LeaseLapse => "lease lapse (TTL after the last beat)",
+            Trigger::TakeoverRace => "lease takeover race (3 clients)",
+            Trigger::GarbageBurst => "garbage burst (64 bytes)",
+            Trigger::Freeze => "sampler freeze (1 s; watchdog)",
         }
     }
+
+    /// A drill leaves faults latched, and maybe the reference moved.
+    fn drill(self) -> bool {
+        matches!(
+            self,
+            Trigger::EmergencyStop | Trigger::GarbageBurst | Trigger::Freeze
+        )
+    }
+}
+
+/// What one trial measured.
+struct Trial {
+    /// Trigger → standstill as the client saw it, seconds.
+    still_s: f64,
+    /// The daemon's request → confirmed standstill, seconds (None: no new stop).
+    confirmed_s: Option<f64>,
+    escalation: String,
+    /// The encoder where the table stood.
+    end_in: f64,
+}
+
+async fn status(ch: &Channel) -> Result<pb::SystemStatus, Failure> {
+    Ok(SystemServiceClient::new(ch.clone())
+        .get_status(pb::GetStatusRequest {})
+        .await
+        .map_err(other)?
+        .into_inner())
+}
+
+/// The daemon's last stop once its confirmed count passed `before` (bounded).
+async fn confirmed_after(ch: &Channel, before: u64) -> Result<Option<(f64, String)>, Failure> {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let s = status(ch).await?;
+        // Settled: a new stop, and none being confirmed.
+        if s.stops_confirmed + s.stops_unconfirmed > before {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            let s = status(ch).await?;
+            return Ok(Some((s.last_stop_confirmed_s, s.last_stop_escalation)));
+        }
+        if Instant::now() > deadline {
+            return Ok(None);
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+async fn inject(ch: &Channel, kind: &str, duration_s: f64, bytes: Vec<u8>) -> Result<(), Failure> {
+    pb::lab_service_client::LabServiceClient::new(ch.clone())
+        .inject_fault(pb::InjectFaultRequest {
+            kind: kind.into(),
+            duration_s,
+            bytes,
+        })
+        .await
+        .map_err(other)?;
+    Ok(())
+}
+
+/// A lease stream: its id and the heartbeat sender (dropping it ends the stream).
+async fn lease(
+    t: &mut TableServiceClient<Channel>,
+    ttl_s: f64,
+) -> Result<
+    (
+        String,
+        tokio::sync::mpsc::Sender<pb::LeaseRequest>,
+        tonic::Streaming<pb::LeaseResponse>,
+    ),
+    Failure,
+> {
+    let (beat, beats) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+    let _ = beat
+        .send(pb::LeaseRequest {
+            ttl_s,
+            release: false,
+        })
+        .await;
+    let mut stream = t
+        .lease(tokio_stream::wrappers::ReceiverStream::new(beats))
+        .await
+        .map_err(other)?
+        .into_inner();
+    let grant = stream
+        .message()
+        .await
+        .map_err(other)?
+        .ok_or_else(|| other("no lease"))?;
+    Ok((grant.lease_id, beat, stream))
+}
+
+/// 64 bytes of line noise from `seed` (xorshift64*).
+fn noise(seed: u64) -> Vec<u8> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..64)
+        .map(|_| {
+            x ^= x >> 12;
+            x ^= x << 25;
+            x ^= x >> 27;
+            (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 56) as u8
+        })
+        .collect()
 }
 
 /// Seconds from `from` (which may be just ahead) until the table reports still.
@@ -73,9 +192,13 @@ async fn back(t: &mut TableServiceClient<Channel>) -> Result<(), Failure> {
     Ok(())
 }
 
-async fn trial(ch: &Channel, how: Trigger) -> Result<f64, Failure> {
+async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
     let mut t = TableServiceClient::new(ch.clone());
     back(&mut t).await?;
+    let before = {
+        let s = status(ch).await?;
+        s.stops_confirmed + s.stops_unconfirmed
+    };
     let far = pb::MoveAbsoluteRequest {
         position_in: 11.0,
         no_wait: false,
@@ -147,19 +270,103 @@ async fn trial(ch: &Channel, how: Trigger) -> Result<f64, Failure> {
             drop(beat);
             s
         }
+        Trigger::TakeoverRace => {
+            let ttl_s = 0.05;
+            let (id, beat, _stream) = lease(&mut t, ttl_s).await?;
+            let mut r = tonic::Request::new(pb::MoveAbsoluteRequest {
+                no_wait: true,
+                ..far
+            });
+            r.metadata_mut()
+                .insert("iar-lease", id.parse().map_err(other)?);
+            let _ = beat.send(pb::LeaseRequest::default()).await;
+            let last_beat = Instant::now();
+            t.move_absolute(r).await.map_err(other)?;
+            let t0 = last_beat + Duration::from_secs_f64(ttl_s);
+            // Three clients race for the lease from 30 ms after the last beat.
+            let racers: Vec<_> = (0..3)
+                .map(|_| {
+                    let mut t = t.clone();
+                    tokio::spawn(async move {
+                        tokio::time::sleep_until((last_beat + Duration::from_millis(30)).into())
+                            .await;
+                        while last_beat.elapsed() < Duration::from_secs(3) {
+                            if let Ok(got) = lease(&mut t, 1.0).await {
+                                // Hold it briefly, then release it.
+                                tokio::time::sleep(Duration::from_millis(50)).await;
+                                let _ = got
+                                    .1
+                                    .send(pb::LeaseRequest {
+                                        ttl_s: 0.0,
+                                        release: true,
+                                    })
+                                    .await;
+                                return true;
+                            }
+                            tokio::time::sleep(Duration::from_millis(2)).await;
+                        }
+                        false
+                    })
+                })
+                .collect();
+            let s = still_after(&mut t, t0).await?;
+            for r in racers {
+                let _ = r.await;
+            }
+            drop(beat);
+            s
+        }
+        Trigger::GarbageBurst | Trigger::Freeze => {
+            let call = {
+                let mut t = t.clone();
+                tokio::spawn(async move { t.move_absolute(far).await })
+            };
+            tokio::time::sleep(INTO_MOVE).await;
+            let t0 = Instant::now();
+            if matches!(how, Trigger::GarbageBurst) {
+                inject(ch, "garbage-bytes", 1.0, noise(u64::from(k) + 1)).await?;
+            } else {
+                inject(ch, "sampler-freeze", 1.0, Vec::new()).await?;
+            }
+            let s = still_after(&mut t, t0).await?;
+            let _ = call.await;
+            s
+        }
     };
-    if matches!(how, Trigger::EmergencyStop) {
+    let end_in = t
+        .get_table_status(pb::GetTableStatusRequest {})
+        .await
+        .map_err(other)?
+        .into_inner()
+        .encoder_in;
+    let (confirmed_s, escalation) = match confirmed_after(ch, before).await? {
+        Some((c, e)) => (Some(c), e),
+        None => (None, String::new()),
+    };
+    if how.drill() {
+        // A freeze's watchdog clears once samples flow again.
+        tokio::time::sleep(Duration::from_millis(1200)).await;
         SystemServiceClient::new(ch.clone())
             .clear_faults(pb::ClearFaultsRequest {})
             .await
             .map_err(other)?;
+        t.home(pb::HomeRequest { no_wait: false })
+            .await
+            .map_err(other)?;
     }
-    Ok(stop_s)
+    Ok(Trial {
+        still_s: stop_s,
+        confirmed_s,
+        escalation,
+        end_in,
+    })
 }
 
 pub fn run(trials: u32) -> Result<(), Failure> {
     let state = std::env::temp_dir().join(format!("iar-bench-safety-{}", std::process::id()));
-    let text = format!("listen = \"127.0.0.1:0\"\nstate_dir = {state:?}\n[rt]\npriority = 50\n");
+    let text = format!(
+        "listen = \"127.0.0.1:0\"\nstate_dir = {state:?}\n[rt]\npriority = 50\n[lab]\nfault_injection = true\n"
+    );
     let (addr, shutdown, daemon) = in_process_daemon(&text)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -171,10 +378,13 @@ pub fn run(trials: u32) -> Result<(), Failure> {
         wait_ready(&url, &daemon).await?;
         let ch = Channel::from_shared(url).map_err(other)?.connect().await.map_err(other)?;
         println!(
-            "{trials} trials each; stop 0.4 s into a move at 10 in/s; command latency = time to standstill − {:.1} ms of deceleration",
+            "{trials} trials each; stop 0.4 s into a move at 10 in/s; command latency = time to standstill − {:.1} ms of deceleration; confirmed = the daemon's stop request → standstill confirmed from the controller's status",
             DECEL_S * 1e3
         );
-        println!("{:<40} {:>12} {:>12} {:>12}", "trigger", "p50 ms", "max ms", "÷ baseline");
+        println!(
+            "{:<36} {:>8} {:>8} {:>8} {:>14} {:>14} {:>7}  escalation",
+            "trigger", "p50 ms", "max ms", "÷ base", "confirmed p50", "confirmed max", "ran on"
+        );
         let mut baseline = None;
         for how in [
             Trigger::Abort,
@@ -182,19 +392,41 @@ pub fn run(trials: u32) -> Result<(), Failure> {
             Trigger::Deadline,
             Trigger::Disconnect,
             Trigger::LeaseLapse,
+            Trigger::TakeoverRace,
+            Trigger::GarbageBurst,
+            Trigger::Freeze,
         ] {
-            let mut v = Vec::new();
-            for _ in 0..trials {
-                v.push((trial(&ch, how).await? - DECEL_S) * 1e3);
+            let (mut v, mut c, mut ran_on, mut esc) = (Vec::new(), Vec::new(), 0, Vec::new());
+            for k in 0..trials {
+                let r = trial(&ch, how, k).await?;
+                v.push((r.still_s - DECEL_S) * 1e3);
+                if let Some(s) = r.confirmed_s {
+                    c.push(s * 1e3);
+                }
+                ran_on += (r.end_in > 10.5) as u32;
+                if !esc.contains(&r.escalation) {
+                    esc.push(r.escalation);
+                }
             }
+            let unconfirmed = trials as usize - c.len();
             let (p50, _, _, max) = percentiles(v);
+            let (c50, _, _, cmax) = percentiles(c);
             let b = *baseline.get_or_insert(p50);
             println!(
-                "{:<40} {:>12.1} {:>12.1} {:>12.2}",
+                "{:<36} {:>8.1} {:>8.1} {:>8.2} {:>14.1} {:>14.1} {:>7}  {}{}",
                 how.name(),
                 p50,
                 max,
-                p50 / b
+                p50 / b,
+                c50,
+                cmax,
+                ran_on,
+                esc.join(","),
+                if unconfirmed > 0 {
+                    format!(" ({unconfirmed} with no stop recorded)")
+                } else {
+                    String::new()
+                }
             );
         }
         let mut t = TableServiceClient::new(ch.clone());
