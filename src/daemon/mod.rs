@@ -299,7 +299,8 @@ impl Core {
     /// confirmation, then report the table.
     pub async fn emergency_stop(&self) -> Result<TableReport, CoreError> {
         self.abort_detached(FaultKind::EmergencyStop, "emergency stop requested");
-        self.await_stops().await?;
+        // An unconfirmed stop is latched as such; the table is reported either way.
+        let _ = self.await_stops().await;
         self.table_report().await
     }
 
@@ -401,7 +402,16 @@ impl Core {
         outlives_call: bool,
     ) -> Result<(), CoreError> {
         lock(&self.faults).check_motion()?;
-        lock(&self.lease).check(lease, outlives_call)
+        let l = lock(&self.lease);
+        if let Some(g) = lease {
+            if l.lapsed(Instant::now().into_std()).as_deref() == Some(g) {
+                return Err(CoreError::FailedPrecondition(format!(
+                    "lease {:?} lapsed (no heartbeat within its TTL): its motion is being stopped",
+                    clip(g)
+                )));
+            }
+        }
+        l.check(lease, outlives_call)
     }
 
     /// Motion other than homing needs the encoder's reference: refused while the

@@ -372,6 +372,12 @@ mod tests {
         let (a, _) = core.lease_grant(0.05).await.unwrap();
         core.move_absolute(11.0, false, Some(&a)).await.unwrap();
         tokio::time::sleep(Duration::from_millis(60)).await;
+        // Lapsed, it moves nothing more.
+        let e = core.move_absolute(5.0, false, Some(&a)).await.unwrap_err();
+        assert!(
+            matches!(&e, CoreError::FailedPrecondition(m) if m.contains("lapsed")),
+            "{e:?}"
+        );
         let (b, _) = core.lease_grant(1.0).await.unwrap();
         assert_ne!(a, b);
         // Granted only once still: from at most 0.06 s of MA7's ramp (5.8 in/s,
