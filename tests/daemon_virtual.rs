@@ -1115,3 +1115,32 @@ fn after_a_controller_reset_only_homing_moves_the_table() {
         assert!(record(&system(&ch).await, "limit-switch").is_none());
     });
 }
+
+#[test]
+fn a_stray_byte_mid_move_stops_the_table_in_doubt() {
+    // A stray address byte (0x05) deselects the controller mid-move: no fault, only
+    // a resynchronisation — but noise that reached the controller may have changed
+    // its commands, so the table is stopped and the waiting move says why.
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        let call = far_move(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        inject(&ch, "garbage-bytes", &[0x05]).await;
+        let e = call.await.unwrap().unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        assert!(e.message().contains("line noise"), "{e:?}");
+        let s = table_still(&ch).await;
+        // Noticed at the monitor's next poll (50 ms), stopped within the first step.
+        assert!(
+            s.encoder_in < reach_in(0.3 + 0.05 + 0.257),
+            "ran on to {}",
+            s.encoder_in
+        );
+        let st = system(&ch).await;
+        assert!(
+            record(&st, "link-resync").is_some_and(|r| !r.latched),
+            "{st:?}"
+        );
+        // Nothing latched: the next move goes.
+        move_to(&ch, 2.0).await;
+    });
+}

@@ -92,6 +92,14 @@ impl Core {
                     ),
                 );
                 resyncs = r;
+                // Noise that garbled a reply reached the controller too: mid-move it may
+                // have changed what the table does (a stray command, F or MA). In doubt,
+                // the table stops.
+                if lock(&self.last_status).is_some_and(|s| s.moving()) {
+                    self.request_stop(
+                        "line noise during a move (the driver resynchronised): the controller's commands may have been altered",
+                    );
+                }
             }
             if n % 2 == 0 && self.link_up() {
                 if let Ok(s) = self.table.status().await {

@@ -16,7 +16,10 @@
 //! from the lapse), a garbage burst (64 bytes from a seeded generator on the line,
 //! both ways), and a sampler freeze (1 s: the watchdog, `safety.watchdog_s`, stops the
 //! table). After each drill the faults are cleared and the table homed again (noise
-//! may have moved its reference). "ran on" counts trials whose table got past 10.5 in.
+//! may have moved its reference). "ran on" counts trials whose daemon recorded a stop
+//! and whose table got past 10.5 in anyway.
+//! The race's latency subtracts the 50 ms its ramp needs to come down
+//! (`Trigger::decel_s`), the others' the 103.5 ms from cruise.
 
 use super::Failure;
 use super::bench_cmd::{in_process_daemon, other, percentiles, wait_ready};
@@ -53,6 +56,17 @@ impl Trigger {
             Trigger::TakeoverRace => "lease takeover race (3 clients)",
             Trigger::GarbageBurst => "garbage burst (64 bytes)",
             Trigger::Freeze => "sampler freeze (1 s; watchdog)",
+        }
+    }
+
+    /// The deceleration inside the time to standstill: from 10 in/s, but for the
+    /// takeover race, whose lapse comes 50 ms into the move's ramp (a·0.05 s of
+    /// speed at MA7, which takes 0.05 s to lose again; the move starts a little
+    /// after the last beat, so this subtracts slightly too much).
+    fn decel_s(self) -> f64 {
+        match self {
+            Trigger::TakeoverRace => 0.05,
+            _ => DECEL_S,
         }
     }
 
@@ -159,15 +173,18 @@ fn noise(seed: u64) -> Vec<u8> {
         .collect()
 }
 
-/// Seconds from `from` (which may be just ahead) until the table reports still.
+/// Seconds from `from` (which may be just ahead) until the table reports still,
+/// once it has been seen moving (a poll before the move began is not a stop).
 async fn still_after(t: &mut TableServiceClient<Channel>, from: Instant) -> Result<f64, Failure> {
+    let mut seen_moving = false;
     loop {
         let s = t
             .get_table_status(pb::GetTableStatusRequest {})
             .await
             .map_err(other)?
             .into_inner();
-        if !s.moving {
+        seen_moving |= s.moving;
+        if !s.moving && seen_moving {
             let now = Instant::now();
             return Ok(if now >= from {
                 (now - from).as_secs_f64()
@@ -176,7 +193,7 @@ async fn still_after(t: &mut TableServiceClient<Channel>, from: Instant) -> Resu
             });
         }
         if from.elapsed() > Duration::from_secs(5) {
-            return Err(other("the table did not stop"));
+            return Err(other(format!("the table did not stop: {s:?}")));
         }
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
@@ -199,6 +216,8 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
         let s = status(ch).await?;
         s.stops_confirmed + s.stops_unconfirmed
     };
+    // The takeover race's winner, held to the end of the trial.
+    let mut held = Vec::new();
     let far = pb::MoveAbsoluteRequest {
         position_in: 11.0,
         no_wait: false,
@@ -212,19 +231,32 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
             };
             tokio::time::sleep(INTO_MOVE).await;
             let t0 = Instant::now();
-            match how {
+            // Abort and EmergencyStop answer once the daemon confirmed the stop: the
+            // standstill is polled meanwhile, as for the other triggers.
+            let rpc = match how {
                 Trigger::Abort => {
-                    t.abort(pb::AbortRequest {}).await.map_err(other)?;
+                    let mut t = t.clone();
+                    Some(tokio::spawn(async move {
+                        t.abort(pb::AbortRequest {}).await.map(|_| ())
+                    }))
                 }
                 Trigger::EmergencyStop => {
-                    SystemServiceClient::new(ch.clone())
-                        .emergency_stop(pb::EmergencyStopRequest {})
-                        .await
-                        .map_err(other)?;
+                    let mut sys = SystemServiceClient::new(ch.clone());
+                    Some(tokio::spawn(async move {
+                        sys.emergency_stop(pb::EmergencyStopRequest {})
+                            .await
+                            .map(|_| ())
+                    }))
                 }
-                _ => call.abort(),
-            }
+                _ => {
+                    call.abort();
+                    None
+                }
+            };
             let s = still_after(&mut t, t0).await?;
+            if let Some(rpc) = rpc {
+                rpc.await.map_err(other)?.map_err(other)?;
+            }
             let _ = call.await;
             s
         }
@@ -283,7 +315,8 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
             let last_beat = Instant::now();
             t.move_absolute(r).await.map_err(other)?;
             let t0 = last_beat + Duration::from_secs_f64(ttl_s);
-            // Three clients race for the lease from 30 ms after the last beat.
+            // Three clients race for the lease from 30 ms after the last beat; the
+            // winner holds it until the trial's figures are read.
             let racers: Vec<_> = (0..3)
                 .map(|_| {
                     let mut t = t.clone();
@@ -291,27 +324,21 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
                         tokio::time::sleep_until((last_beat + Duration::from_millis(30)).into())
                             .await;
                         while last_beat.elapsed() < Duration::from_secs(3) {
-                            if let Ok(got) = lease(&mut t, 1.0).await {
-                                // Hold it briefly, then release it.
-                                tokio::time::sleep(Duration::from_millis(50)).await;
-                                let _ = got
-                                    .1
-                                    .send(pb::LeaseRequest {
-                                        ttl_s: 0.0,
-                                        release: true,
-                                    })
-                                    .await;
-                                return true;
+                            if let Ok(got) = lease(&mut t, 10.0).await {
+                                return Some(got);
                             }
                             tokio::time::sleep(Duration::from_millis(2)).await;
                         }
-                        false
+                        None
                     })
                 })
                 .collect();
+            tokio::time::sleep_until((t0 - Duration::from_millis(20)).into()).await;
             let s = still_after(&mut t, t0).await?;
             for r in racers {
-                let _ = r.await;
+                if let Ok(Some(got)) = r.await {
+                    held.push(got);
+                }
             }
             drop(beat);
             s
@@ -343,6 +370,17 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
         Some((c, e)) => (Some(c), e),
         None => (None, String::new()),
     };
+    // The winner releases (the table is still: that stop is not this trial's).
+    for (_, beat, mut stream) in held {
+        let _ = beat
+            .send(pb::LeaseRequest {
+                ttl_s: 0.0,
+                release: true,
+            })
+            .await;
+        // Released once the daemon ends the stream.
+        while let Ok(Some(_)) = stream.message().await {}
+    }
     if how.drill() {
         // A freeze's watchdog clears once samples flow again.
         tokio::time::sleep(Duration::from_millis(1200)).await;
@@ -399,11 +437,12 @@ pub fn run(trials: u32) -> Result<(), Failure> {
             let (mut v, mut c, mut ran_on, mut esc) = (Vec::new(), Vec::new(), 0, Vec::new());
             for k in 0..trials {
                 let r = trial(&ch, how, k).await?;
-                v.push((r.still_s - DECEL_S) * 1e3);
+                v.push((r.still_s - how.decel_s()) * 1e3);
                 if let Some(s) = r.confirmed_s {
                     c.push(s * 1e3);
                 }
-                ran_on += (r.end_in > 10.5) as u32;
+                // The defect: a stop recorded, and the table at the move's end anyway.
+                ran_on += (r.end_in > 10.5 && r.confirmed_s.is_some()) as u32;
                 if !esc.contains(&r.escalation) {
                     esc.push(r.escalation);
                 }
