@@ -17,7 +17,8 @@
 //! both ways), and a sampler freeze (1 s: the watchdog, `safety.watchdog_s`, stops the
 //! table). After each drill the faults are cleared and the table homed again (noise
 //! may have moved its reference). "ran on" counts trials whose daemon recorded a stop
-//! and whose table got past 10.5 in anyway.
+//! and whose table reached the move's end (past 10.95 in) anyway. (A freeze stops
+//! the table 0.5 s late — the watchdog — near 10.5 in: that is not running on.)
 //! The race's latency subtracts the 50 ms its ramp needs to come down
 //! (`Trigger::decel_s`), the others' the 103.5 ms from cruise.
 
@@ -173,10 +174,15 @@ fn noise(seed: u64) -> Vec<u8> {
         .collect()
 }
 
-/// Seconds from `from` (which may be just ahead) until the table reports still,
-/// once it has been seen moving (a poll before the move began is not a stop).
-async fn still_after(t: &mut TableServiceClient<Channel>, from: Instant) -> Result<f64, Failure> {
-    let mut seen_moving = false;
+/// Seconds from `from` (which may be just ahead) until the table reports still —
+/// with `seen_moving`, once it has been seen moving (for a no_wait move polled from
+/// before the lapse: a poll before the move began is not a stop; a trigger 0.4 s
+/// into a move knows it was moving).
+async fn still_after(
+    t: &mut TableServiceClient<Channel>,
+    from: Instant,
+    mut seen_moving: bool,
+) -> Result<f64, Failure> {
     loop {
         let s = t
             .get_table_status(pb::GetTableStatusRequest {})
@@ -253,7 +259,7 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
                     None
                 }
             };
-            let s = still_after(&mut t, t0).await?;
+            let s = still_after(&mut t, t0, true).await?;
             if let Some(rpc) = rpc {
                 rpc.await.map_err(other)?.map_err(other)?;
             }
@@ -265,7 +271,7 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
             r.set_timeout(INTO_MOVE);
             let t0 = Instant::now() + INTO_MOVE;
             let _ = t.move_absolute(r).await;
-            still_after(&mut t, t0).await?
+            still_after(&mut t, t0, true).await?
         }
         Trigger::LeaseLapse => {
             let ttl_s = 0.3;
@@ -298,7 +304,7 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
             let t0 = last_beat + Duration::from_secs_f64(ttl_s);
             // Poll from just before the lapse (the table moves until then).
             tokio::time::sleep_until((t0 - Duration::from_millis(50)).into()).await;
-            let s = still_after(&mut t, t0).await?;
+            let s = still_after(&mut t, t0, false).await?;
             drop(beat);
             s
         }
@@ -334,7 +340,7 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
                 })
                 .collect();
             tokio::time::sleep_until((t0 - Duration::from_millis(20)).into()).await;
-            let s = still_after(&mut t, t0).await?;
+            let s = still_after(&mut t, t0, false).await?;
             for r in racers {
                 if let Ok(Some(got)) = r.await {
                     held.push(got);
@@ -355,7 +361,7 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
             } else {
                 inject(ch, "sampler-freeze", 1.0, Vec::new()).await?;
             }
-            let s = still_after(&mut t, t0).await?;
+            let s = still_after(&mut t, t0, true).await?;
             let _ = call.await;
             s
         }
@@ -442,7 +448,7 @@ pub fn run(trials: u32) -> Result<(), Failure> {
                     c.push(s * 1e3);
                 }
                 // The defect: a stop recorded, and the table at the move's end anyway.
-                ran_on += (r.end_in > 10.5 && r.confirmed_s.is_some()) as u32;
+                ran_on += (r.end_in > 10.95 && r.confirmed_s.is_some()) as u32;
                 if !esc.contains(&r.escalation) {
                     esc.push(r.escalation);
                 }
