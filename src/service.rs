@@ -3,7 +3,7 @@
 //! never depends on the API layer over it.
 
 use crate::daemon::config::Config;
-use crate::daemon::{CoreError, start};
+use crate::daemon::{Core, CoreError, StartCancelled, start_until};
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -37,17 +37,41 @@ pub async fn run(
     listener: tokio::net::TcpListener,
     shutdown: CancellationToken,
 ) -> anyhow::Result<()> {
-    let core = start(cfg).await?;
+    // SIGTERM is honoured at every stage: during the set-up (its homing stops the
+    // table), during the alignment, and from then on.
+    let core = match start_until(cfg, shutdown.clone()).await {
+        Ok(core) => core,
+        Err(e) if e.is::<StartCancelled>() => {
+            tracing::info!("shut down during start-up");
+            return Ok(());
+        }
+        Err(e) => return Err(e),
+    };
     if core.cfg.align_at_start {
-        match core.align().await {
-            Ok(()) => {}
-            // A table that is not at rest (hardware left moving): serve unaligned, say so.
-            Err(CoreError::FailedPrecondition(m)) => {
+        let aligned = tokio::select! {
+            r = core.align() => Some(r),
+            _ = shutdown.cancelled() => None,
+            // The loop stopped (a DAS failure, a replay's end): no sample will come,
+            // so nothing to wait for; the monitor reports why.
+            _ = sampling_stopped(&core) => Some(Err(CoreError::FailedPrecondition(
+                "the sampling loop stopped".into(),
+            ))),
+        };
+        match aligned {
+            Some(Ok(())) => {}
+            // A table that is not at rest (hardware left moving), a loop that stopped:
+            // serve unaligned, say so.
+            Some(Err(CoreError::FailedPrecondition(m))) => {
                 tracing::warn!("start-up alignment skipped: {m}")
             }
-            Err(e) => {
+            Some(Err(e)) => {
                 core.stop().await;
                 return Err(anyhow::anyhow!("start-up alignment: {e}"));
+            }
+            None => {
+                tracing::info!("shut down during the start-up alignment");
+                core.stop().await;
+                return Ok(());
             }
         }
     }
@@ -102,5 +126,18 @@ pub async fn run(
         Ok(Ok(r)) => r,
         Ok(Err(e)) => Err(e.into()),
         Err(_) => Ok(()),
+    }
+}
+
+/// Returns once the sampling loop has stopped on an error (a DAS failure, a replay's
+/// end), polled as the monitor polls it.
+async fn sampling_stopped(core: &Core) {
+    loop {
+        if !core.shared.running.load(Ordering::Relaxed)
+            && core.shared.failed.load(Ordering::Relaxed) != 0
+        {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }

@@ -1306,6 +1306,81 @@ fn a_bad_calibration_file_exits_2_naming_file_and_key() {
     }
 }
 
+/// A CSV recording's header (line 5 is the column row) and `rows` after it.
+fn recording_text(header_rate: &str, rows: &[String], end: bool) -> String {
+    let mut t = format!(
+        "# iar recording: 1\n# das: ad1170\n# rate_hz: {header_rate}\n# range_g: 1\nindex,volts,accel_g\n"
+    );
+    for r in rows {
+        t.push_str(r);
+        t.push('\n');
+    }
+    if end {
+        t.push_str(&format!("# end: {} samples\n", rows.len()));
+    }
+    t
+}
+
+/// `n` good rows at rest, then `bad` (if any).
+fn rows(n: usize, bad: Option<&str>) -> Vec<String> {
+    let mut r: Vec<String> = (0..n).map(|i| format!("{i},0.001,0.0002")).collect();
+    r.extend(bad.map(str::to_string));
+    r
+}
+
+/// The recordings of issue 19's item 6, each with the line (or what) its error must
+/// name: each used to be served (1e308: SERVING at −∞, σ 0), to hang start-up for
+/// 29 s and exit 1 (a corrupt first sample), to abort the process (a file without
+/// newlines) or to exit 1 (the rate).
+fn bad_recordings(dir: &std::path::Path) -> Vec<(std::path::PathBuf, String)> {
+    let rate = "300.03000300030004";
+    let huge = "x".repeat(1 << 20);
+    let cases: Vec<(&str, String, &str)> = vec![
+        ("huge.csv", recording_text(rate, &rows(0, Some("0,1e308,1e308")), true), ":6: volts 1e308"),
+        ("nan.csv", recording_text(rate, &rows(0, Some("0,NaN,NaN")), true), ":6: volts NaN"),
+        ("columns.csv", recording_text(rate, &rows(0, Some("0,0.1")), true), ":6: expected 3 fields"),
+        ("order.csv", recording_text(rate, &[ "5,0,0".into(), "3,0,0".into()], true), ":7: index 3 does not increase"),
+        ("version.csv", recording_text(rate, &rows(3, None), true).replacen("recording: 1", "recording: 99", 1), ":1: recording format version \"99\""),
+        ("long.csv", recording_text(rate, &rows(0, Some(&huge)), true), ":6: line longer than 4096 bytes"),
+        ("rate.csv", recording_text("1e9", &rows(3, None), true), ":3: header rate_hz 1000000000"),
+        ("accel.csv", recording_text(rate, &rows(0, Some("0,0.1,50")), true), ":6: accel_g 50"),
+        // After 1000 good samples: refused before any is served.
+        ("late.csv", recording_text(rate, &rows(1000, Some("1000,-1e308,0")), true), ":1006: volts -1e308"),
+        ("empty.csv", recording_text(rate, &[], true), ":6: the recording holds no sample"),
+    ];
+    let mut out = Vec::new();
+    for (name, text, want) in cases {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        let want = if want.starts_with(':') {
+            format!("{}{want}", p.display())
+        } else {
+            want.to_string()
+        };
+        out.push((p, want));
+    }
+    out
+}
+
+#[test]
+fn a_bad_recording_exits_2_naming_das_replay_and_the_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cases = bad_recordings(dir.path());
+    // A device is not a recording (it used to abort iard: "memory allocation of
+    // 4294967296 bytes failed", exit 134).
+    cases.push(("/dev/zero".into(), "/dev/zero: not a regular file".into()));
+    for (file, want) in cases {
+        let state = dir.path().join("state");
+        let (code, err) = iard_exit(&format!("[das]\nreplay = {file:?}\n"), &state);
+        assert_eq!(code, Some(2), "{}: {err}", file.display());
+        assert!(
+            err.contains("das.replay") && err.contains(&want),
+            "{}: wanted {want:?} in {err}",
+            file.display()
+        );
+    }
+}
+
 /// `insecure` serves a network address in clear text and opens nothing else: a
 /// non-loopback peer reads, and its operator RPCs are PERMISSION_DENIED without
 /// tokens (what deploy/iard.toml says; nothing on the network moves the table

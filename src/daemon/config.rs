@@ -351,7 +351,7 @@ pub struct Config {
     pub hardware: Option<RawHardware>,
     pub das: DasProfile,
     pub rate_hz: f64,
-    /// `das.replay`, checked to open as a recording.
+    /// `das.replay`, read whole and checked (`ReplayDas::check`).
     pub replay: Option<PathBuf>,
     pub filter_hz: f64,
     pub gain_v_per_a: f64,
@@ -478,7 +478,9 @@ impl RawConfig {
                     "a recording is replayed in the simulated lab; remove [hardware]",
                 ));
             }
-            crate::das::replay::ReplayDas::open(path, Some(self.das.rate_hz), 1.25)
+            // The whole file, as the replay will read it: a bad line anywhere is
+            // refused here, naming it, not served up to it.
+            crate::das::replay::ReplayDas::check(path, Some(self.das.rate_hz), 1.25)
                 .map_err(|e| err("das.replay", e.message))?;
         }
         let d = &self.das;

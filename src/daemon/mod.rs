@@ -651,6 +651,19 @@ impl Core {
 
 /// The set-up and a running core.
 pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
+    start_until(cfg, CancellationToken::new()).await
+}
+
+/// `start` cut short by `stop` (SIGTERM during start-up): [`StartCancelled`].
+#[derive(Debug, thiserror::Error)]
+#[error("shut down during start-up")]
+pub struct StartCancelled;
+
+/// The set-up and a running core, unless `stop` is cancelled first: then the table is
+/// stopped (its set-up homing aborted), the sampling loop ended, and the answer is
+/// [`StartCancelled`]. Only the waits that are not bounded by a timeout of their own
+/// (the set-up's homing) watch `stop`; the set-up's other steps are checked between.
+pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result<Arc<Core>> {
     // The state directory is this daemon's first (a `StateError` is exit 2 in iard).
     let store = StateStore::open(&cfg.state_dir, cfg.das)?;
     let experiments = {
@@ -825,9 +838,16 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
 
     // Wait for the set-up's homing before taking requests.
     if core.cfg.table_setup {
-        core.wait_table()
-            .await
-            .map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
+        tokio::select! {
+            r = core.wait_table() => {
+                r.map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
+            }
+            _ = stop.cancelled() => {}
+        }
+    }
+    if stop.is_cancelled() {
+        core.stop().await;
+        return Err(StartCancelled.into());
     }
     // The monitor: encoder and status polling (every sample carries the truth beside
     // the estimate, absent while the link is down), and the watchdogs.

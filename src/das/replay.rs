@@ -1,6 +1,15 @@
 //! Replay of a recording through the same [`Das`] interface as live hardware.
 //! Streaming: a corrupt or truncated line ends the replay with an error naming the
 //! file and line, after every sample before it has been delivered.
+//!
+//! What a recording may hold is what a DAS can produce: lines of at most
+//! [`MAX_LINE_BYTES`] (read with that bound, so a file without newlines — `/dev/zero`
+//! — is an error, not an unbounded allocation), every value finite, volts within the
+//! converters' ±5 V, acceleration within the range (header `range_g`, at most the
+//! widest profile's ±2 G) plus the 1 G gravity-offset jumper, and a header rate within
+//! the recorded profile's (`das`; any profile's when unnamed). [`ReplayDas::check`]
+//! reads a whole file so, for callers (the daemon's `das.replay`) that refuse a bad
+//! one before serving any of it.
 
 use super::record::{CSV_COLUMNS, CSV_MAGIC};
 use super::{Das, DasError, DasErrorKind, DasInfo, Sample};
@@ -8,9 +17,26 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 
+/// The longest line a recording may hold (bytes, without its newline). A data row is
+/// under 80 bytes (an index and two shortest-round-trip `f64`s); header lines are
+/// short `key: value` pairs.
+pub const MAX_LINE_BYTES: usize = 4096;
+
+/// The converters' full scale: the AD1170's and the modern profile's ±5 V.
+pub const VOLTS_FULL_SCALE: f64 = 5.0;
+
+/// The widest range any profile records (the modern profile's ±2 G; the AD1170's is
+/// 1 G or 0.5 G by its gain).
+pub const MAX_RANGE_G: f64 = 2.0;
+
+/// The gravity-offset jumper adds up to ±1 G to the recorded acceleration.
+const GRAVITY_OFFSET_MAX_G: f64 = 1.0;
+
 pub struct ReplayDas {
     path: PathBuf,
-    lines: std::io::Lines<Box<dyn BufRead + Send>>,
+    reader: Box<dyn BufRead + Send>,
+    /// The line being read, reused (no allocation per sample once it has grown).
+    buf: Vec<u8>,
     line_no: u64,
     csv: bool,
     meta: BTreeMap<String, String>,
@@ -58,7 +84,8 @@ impl ReplayDas {
         let reader: Box<dyn BufRead + Send> = Box::new(reader);
         let mut r = Self {
             path: path.to_path_buf(),
-            lines: reader.lines(),
+            reader,
+            buf: Vec::with_capacity(256),
             line_no: 0,
             csv: false,
             meta: BTreeMap::new(),
@@ -77,8 +104,24 @@ impl ReplayDas {
                 Some(l) => break l,
             }
         };
+        let magic_prefix = CSV_MAGIC.trim_end_matches(|c: char| c.is_ascii_digit());
+        if let Some(v) = first.trim_end().strip_prefix(magic_prefix) {
+            if first.trim_end() != CSV_MAGIC {
+                return Err(corrupt(
+                    path,
+                    r.line_no,
+                    format!(
+                        "recording format version {:?}: this build reads version {}",
+                        truncated(v),
+                        &CSV_MAGIC[magic_prefix.len()..]
+                    ),
+                ));
+            }
+        }
         if first.trim_end() == CSV_MAGIC {
             r.csv = true;
+            // Where the keys the replay uses were given (errors name them).
+            let (mut rate_line, mut range_line) = (0, 0);
             loop {
                 let Some(l) = r.next_line()? else {
                     return Err(corrupt(path, r.line_no, "truncated header: no column row"));
@@ -88,9 +131,14 @@ impl ReplayDas {
                         return Err(corrupt(
                             path,
                             r.line_no,
-                            format!("header line {l:?} is not '# key: value'"),
+                            format!("header line {:?} is not '# key: value'", truncated(&l)),
                         ));
                     };
+                    if k == "rate_hz" {
+                        rate_line = r.line_no;
+                    } else if k == "range_g" {
+                        range_line = r.line_no;
+                    }
                     r.meta.insert(k.to_string(), v.trim().to_string());
                 } else if l.trim_end() == CSV_COLUMNS {
                     break;
@@ -98,24 +146,45 @@ impl ReplayDas {
                     return Err(corrupt(
                         path,
                         r.line_no,
-                        format!("expected the column row {CSV_COLUMNS:?}, got {l:?}"),
+                        format!(
+                            "expected the column row {CSV_COLUMNS:?}, got {:?}",
+                            truncated(&l)
+                        ),
                     ));
                 }
             }
+            let header_line = if rate_line > 0 { rate_line } else { r.line_no };
             let rate = r
                 .meta
                 .get("rate_hz")
                 .and_then(|v| v.parse::<f64>().ok())
-                .filter(|v| *v > 0.0);
-            r.rate_hz =
-                rate.ok_or_else(|| corrupt(path, r.line_no, "header lacks a positive rate_hz"))?;
-            if let Some(range) = r
-                .meta
-                .get("range_g")
-                .and_then(|v| v.parse::<f64>().ok())
-                .filter(|v| *v > 0.0)
-            {
-                r.volts_per_g = 5.0 / range;
+                .filter(|v| v.is_finite() && *v > 0.0);
+            r.rate_hz = rate
+                .ok_or_else(|| corrupt(path, header_line, "header lacks a positive rate_hz"))?;
+            let profile = r.meta.get("das").map(String::as_str);
+            if let Err(why) = check_recorded_rate(profile, r.rate_hz) {
+                return Err(corrupt(
+                    path,
+                    header_line,
+                    format!("header rate_hz {}: {why}", r.rate_hz),
+                ));
+            }
+            if let Some(v) = r.meta.get("range_g") {
+                match v.parse::<f64>() {
+                    Ok(range) if range > 0.0 && range <= MAX_RANGE_G => {
+                        r.volts_per_g = VOLTS_FULL_SCALE / range
+                    }
+                    _ => {
+                        return Err(corrupt(
+                            path,
+                            range_line,
+                            format!(
+                                "header range_g {:?}: a DAS records a range in (0, {MAX_RANGE_G}] G",
+                                truncated(v)
+                            ),
+                        ));
+                    }
+                }
             }
         } else {
             r.rate_hz = legacy_rate_hz
@@ -134,14 +203,82 @@ impl ReplayDas {
         Ok(r)
     }
 
-    fn next_line(&mut self) -> Result<Option<String>, DasError> {
-        match self.lines.next() {
-            None => Ok(None),
-            Some(Ok(l)) => {
-                self.line_no += 1;
-                Ok(Some(l))
+    /// The next line into `self.buf` (its newline and a `\r` before it removed), read
+    /// with a bound: `Ok(false)` at the end of the file.
+    fn fill_line(&mut self) -> Result<bool, DasError> {
+        use std::io::Read;
+        self.buf.clear();
+        let n = (&mut self.reader)
+            .take(MAX_LINE_BYTES as u64 + 2)
+            .read_until(b'\n', &mut self.buf)
+            .map_err(|e| corrupt(&self.path, self.line_no + 1, e))?;
+        if n == 0 {
+            return Ok(false);
+        }
+        self.line_no += 1;
+        if self.buf.last() == Some(&b'\n') {
+            self.buf.pop();
+            if self.buf.last() == Some(&b'\r') {
+                self.buf.pop();
             }
-            Some(Err(e)) => Err(corrupt(&self.path, self.line_no + 1, e)),
+        }
+        if self.buf.len() > MAX_LINE_BYTES {
+            return Err(corrupt(
+                &self.path,
+                self.line_no,
+                format!("line longer than {MAX_LINE_BYTES} bytes"),
+            ));
+        }
+        if std::str::from_utf8(&self.buf).is_err() {
+            return Err(corrupt(
+                &self.path,
+                self.line_no,
+                "stream did not contain valid UTF-8",
+            ));
+        }
+        Ok(true)
+    }
+
+    /// The next line as an owned string (the header's; samples are parsed in place).
+    fn next_line(&mut self) -> Result<Option<String>, DasError> {
+        Ok(self.fill_line()?.then(|| self.line().to_string()))
+    }
+
+    /// The line `fill_line` read (checked UTF-8 there).
+    fn line(&self) -> &str {
+        std::str::from_utf8(&self.buf).unwrap_or_default()
+    }
+
+    /// Reads the whole recording as a replay would, without serving any of it: the
+    /// number of samples, or the first error (file and line). A recording without a
+    /// sample, and a path that is not a regular file (a device or a FIFO never ends
+    /// as a recording does), are refused too.
+    pub fn check(
+        path: &Path,
+        legacy_rate_hz: Option<f64>,
+        volts_per_g: f64,
+    ) -> Result<u64, DasError> {
+        match std::fs::metadata(path) {
+            Ok(m) if !m.is_file() => {
+                return Err(DasError::new(
+                    DasErrorKind::InvalidConfiguration,
+                    format!("{}: not a regular file", path.display()),
+                ));
+            }
+            _ => {}
+        }
+        let mut r = Self::open(path, legacy_rate_hz, volts_per_g)?;
+        loop {
+            match r.read() {
+                Ok(_) => {}
+                Err(e) if e.kind == DasErrorKind::EndOfRecording => {
+                    if r.delivered == 0 {
+                        return Err(corrupt(path, r.line_no, "the recording holds no sample"));
+                    }
+                    return Ok(r.delivered);
+                }
+                Err(e) => return Err(e),
+            }
         }
     }
 
@@ -175,20 +312,32 @@ impl ReplayDas {
         &self.path
     }
 
-    fn parse_legacy(&mut self, l: &str) -> Result<Sample, DasError> {
-        let volts: f64 = l
-            .trim()
-            .parse()
-            .map_err(|_| corrupt(&self.path, self.line_no, format!("{l:?} is not a number")))?;
-        if !volts.is_finite() {
+    fn parse_legacy(&self, l: &str) -> Result<Sample, DasError> {
+        let volts: f64 = l.trim().parse().map_err(|_| {
+            corrupt(
+                &self.path,
+                self.line_no,
+                format!("{:?} is not a number", truncated(l)),
+            )
+        })?;
+        self.check_volts(volts, l.trim())?;
+        let index = self.delivered;
+        Ok(self.sample(index, volts, volts / self.volts_per_g))
+    }
+
+    /// A converter's value (`raw` as written): finite, within its full scale.
+    fn check_volts(&self, volts: f64, raw: &str) -> Result<(), DasError> {
+        if !(volts.is_finite() && volts.abs() <= VOLTS_FULL_SCALE) {
             return Err(corrupt(
                 &self.path,
                 self.line_no,
-                format!("{l:?} is not finite"),
+                format!(
+                    "volts {}: outside the converters' ±{VOLTS_FULL_SCALE} V",
+                    truncated(raw)
+                ),
             ));
         }
-        let index = self.delivered;
-        Ok(self.sample(index, volts, volts / self.volts_per_g))
+        Ok(())
     }
 
     fn sample(&self, index: u64, volts: f64, accel_g: f64) -> Sample {
@@ -202,27 +351,44 @@ impl ReplayDas {
         }
     }
 
-    fn parse_csv(&mut self, l: &str) -> Result<Sample, DasError> {
-        let fields: Vec<&str> = l.split(',').collect();
-        let [i, v, a] = fields.as_slice() else {
+    /// A data row: `index,volts,accel_g`, each in range, the index increasing.
+    fn parse_csv(&self, l: &str) -> Result<Sample, DasError> {
+        let mut fields = l.split(',');
+        let (Some(i), Some(v), Some(a), None) =
+            (fields.next(), fields.next(), fields.next(), fields.next())
+        else {
             return Err(corrupt(
                 &self.path,
                 self.line_no,
-                format!("expected 3 fields, got {} in {l:?}", fields.len()),
+                format!(
+                    "expected 3 fields, got {} in {:?}",
+                    l.split(',').count(),
+                    truncated(l)
+                ),
             ));
         };
         let bad = |what: &str, x: &str| {
             corrupt(
                 &self.path,
                 self.line_no,
-                format!("{what} {x:?} is not a number"),
+                format!("{what} {:?} is not a number", truncated(x)),
             )
         };
         let index: u64 = i.trim().parse().map_err(|_| bad("index", i))?;
         let volts: f64 = v.trim().parse().map_err(|_| bad("volts", v))?;
         let accel_g: f64 = a.trim().parse().map_err(|_| bad("accel_g", a))?;
-        if !(volts.is_finite() && accel_g.is_finite()) {
-            return Err(corrupt(&self.path, self.line_no, "non-finite value"));
+        self.check_volts(volts, v.trim())?;
+        let range_g = VOLTS_FULL_SCALE / self.volts_per_g + GRAVITY_OFFSET_MAX_G;
+        if !(accel_g.is_finite() && accel_g.abs() <= range_g) {
+            return Err(corrupt(
+                &self.path,
+                self.line_no,
+                format!(
+                    "accel_g {}: outside the recorded range ±{} G (and the ±{GRAVITY_OFFSET_MAX_G} G gravity offset)",
+                    truncated(a.trim()),
+                    VOLTS_FULL_SCALE / self.volts_per_g
+                ),
+            ));
         }
         if self.last_index.is_some_and(|last| index <= last) {
             return Err(corrupt(
@@ -231,9 +397,51 @@ impl ReplayDas {
                 format!("index {index} does not increase"),
             ));
         }
-        self.last_index = Some(index);
         Ok(self.sample(index, volts, accel_g))
     }
+}
+
+impl ReplayDas {
+    /// The end line `l` (`# end: N samples`): the end of the recording when N is the
+    /// count delivered, else a corrupt line.
+    fn end_line(&self, l: &str) -> DasError {
+        let rest = &l["# end: ".len()..];
+        let n: Option<u64> = rest.strip_suffix(" samples").and_then(|n| n.parse().ok());
+        match n {
+            Some(n) if n == self.delivered => DasError::new(
+                DasErrorKind::EndOfRecording,
+                format!("{}: end of recording", self.path.display()),
+            ),
+            _ => corrupt(
+                &self.path,
+                self.line_no,
+                format!(
+                    "end line says {:?} but {} were read",
+                    truncated(rest),
+                    self.delivered
+                ),
+            ),
+        }
+    }
+}
+
+/// At most `MAX_QUOTED_CHARS` of a value quoted in an error (a line can be 4 KiB).
+fn truncated(s: &str) -> std::borrow::Cow<'_, str> {
+    const MAX_QUOTED_CHARS: usize = 40;
+    match s.char_indices().nth(MAX_QUOTED_CHARS) {
+        None => s.into(),
+        Some((at, _)) => format!("{}…", &s[..at]).into(),
+    }
+}
+
+/// A recorded rate a profile can produce: the profile's own check when the header
+/// names one (`das`), else the widest any profile has (the modern profile's).
+fn check_recorded_rate(profile: Option<&str>, rate_hz: f64) -> Result<(), String> {
+    let r = match profile {
+        Some("ad1170") => super::ad1170::driver::check_rate(rate_hz),
+        _ => super::modern::check_rate(rate_hz),
+    };
+    r.map_err(|e| e.message)
 }
 
 impl Das for ReplayDas {
@@ -263,18 +471,23 @@ impl Das for ReplayDas {
             ));
         }
         loop {
-            let line = match self.pending.take() {
-                Some(l) => Some(l),
-                // An unreadable line (not UTF-8) ends the replay like a corrupt one.
-                None => match self.next_line() {
-                    Ok(l) => l,
+            let have = match self.pending.take() {
+                Some(l) => {
+                    self.buf.clear();
+                    self.buf.extend_from_slice(l.as_bytes());
+                    true
+                }
+                // An unreadable line (not UTF-8, too long) ends the replay like a
+                // corrupt one.
+                None => match self.fill_line() {
+                    Ok(have) => have,
                     Err(e) => {
                         self.done = true;
                         return Err(e);
                     }
                 },
             };
-            let Some(l) = line else {
+            if !have {
                 self.done = true;
                 return Err(if self.csv {
                     corrupt(
@@ -288,35 +501,27 @@ impl Das for ReplayDas {
                         format!("{}: end of recording", self.path.display()),
                     )
                 });
-            };
+            }
+            let l = self.line();
             if l.trim().is_empty() {
                 continue;
             }
-            if self.csv {
-                if let Some(rest) = l.strip_prefix("# end: ") {
-                    self.done = true;
-                    let n: Option<u64> = rest.strip_suffix(" samples").and_then(|n| n.parse().ok());
-                    return Err(match n {
-                        Some(n) if n == self.delivered => DasError::new(
-                            DasErrorKind::EndOfRecording,
-                            format!("{}: end of recording", self.path.display()),
-                        ),
-                        _ => corrupt(
-                            &self.path,
-                            self.line_no,
-                            format!("end line says {rest:?} but {} were read", self.delivered),
-                        ),
-                    });
-                }
+            if self.csv && l.starts_with("# end: ") {
+                let e = self.end_line(l);
+                self.done = true;
+                return Err(e);
             }
             let s = if self.csv {
-                self.parse_csv(&l)
+                self.parse_csv(l)
             } else {
-                self.parse_legacy(&l)
+                self.parse_legacy(l)
             };
             match s {
                 Ok(s) => {
                     self.delivered += 1;
+                    if self.csv {
+                        self.last_index = Some(s.index);
+                    }
                     return Ok(s);
                 }
                 Err(e) => {
