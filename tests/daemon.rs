@@ -1336,17 +1336,57 @@ fn bad_recordings(dir: &std::path::Path) -> Vec<(std::path::PathBuf, String)> {
     let rate = "300.03000300030004";
     let huge = "x".repeat(1 << 20);
     let cases: Vec<(&str, String, &str)> = vec![
-        ("huge.csv", recording_text(rate, &rows(0, Some("0,1e308,1e308")), true), ":6: volts 1e308"),
-        ("nan.csv", recording_text(rate, &rows(0, Some("0,NaN,NaN")), true), ":6: volts NaN"),
-        ("columns.csv", recording_text(rate, &rows(0, Some("0,0.1")), true), ":6: expected 3 fields"),
-        ("order.csv", recording_text(rate, &[ "5,0,0".into(), "3,0,0".into()], true), ":7: index 3 does not increase"),
-        ("version.csv", recording_text(rate, &rows(3, None), true).replacen("recording: 1", "recording: 99", 1), ":1: recording format version \"99\""),
-        ("long.csv", recording_text(rate, &rows(0, Some(&huge)), true), ":6: line longer than 4096 bytes"),
-        ("rate.csv", recording_text("1e9", &rows(3, None), true), ":3: header rate_hz 1000000000"),
-        ("accel.csv", recording_text(rate, &rows(0, Some("0,0.1,50")), true), ":6: accel_g 50"),
+        (
+            "huge.csv",
+            recording_text(rate, &rows(0, Some("0,1e308,1e308")), true),
+            ":6: volts 1e308",
+        ),
+        (
+            "nan.csv",
+            recording_text(rate, &rows(0, Some("0,NaN,NaN")), true),
+            ":6: volts NaN",
+        ),
+        (
+            "columns.csv",
+            recording_text(rate, &rows(0, Some("0,0.1")), true),
+            ":6: expected 3 fields",
+        ),
+        (
+            "order.csv",
+            recording_text(rate, &["5,0,0".into(), "3,0,0".into()], true),
+            ":7: index 3 does not increase",
+        ),
+        (
+            "version.csv",
+            recording_text(rate, &rows(3, None), true).replacen("recording: 1", "recording: 99", 1),
+            ":1: recording format version \"99\"",
+        ),
+        (
+            "long.csv",
+            recording_text(rate, &rows(0, Some(&huge)), true),
+            ":6: line longer than 4096 bytes",
+        ),
+        (
+            "rate.csv",
+            recording_text("1e9", &rows(3, None), true),
+            ":3: header rate_hz 1000000000",
+        ),
+        (
+            "accel.csv",
+            recording_text(rate, &rows(0, Some("0,0.1,50")), true),
+            ":6: accel_g 50",
+        ),
         // After 1000 good samples: refused before any is served.
-        ("late.csv", recording_text(rate, &rows(1000, Some("1000,-1e308,0")), true), ":1006: volts -1e308"),
-        ("empty.csv", recording_text(rate, &[], true), ":6: the recording holds no sample"),
+        (
+            "late.csv",
+            recording_text(rate, &rows(1000, Some("1000,-1e308,0")), true),
+            ":1006: volts -1e308",
+        ),
+        (
+            "empty.csv",
+            recording_text(rate, &[], true),
+            ":6: the recording holds no sample",
+        ),
     ];
     let mut out = Vec::new();
     for (name, text, want) in cases {
@@ -1379,6 +1419,123 @@ fn a_bad_recording_exits_2_naming_das_replay_and_the_line() {
             file.display()
         );
     }
+}
+
+/// iard as a process with its descriptor limit set to `nofile` (soft and hard, so it
+/// cannot raise it), once it answers: the child, its state directory and its URL.
+fn iard_with_nofile(config: &str, nofile: u64) -> (std::process::Child, tempfile::TempDir, String) {
+    use std::os::unix::process::CommandExt;
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("iard.toml");
+    std::fs::write(&cfg, format!("{config}\n[rt]\npriority = 0\n")).unwrap();
+    let port = free_port();
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_iard"));
+    cmd.args(["--config", cfg.to_str().unwrap()])
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(["--state-dir", state.path().to_str().unwrap()])
+        .stderr(std::fs::File::create(state.path().join("stderr.log")).unwrap());
+    // SAFETY: setrlimit is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            let r = libc::rlimit {
+                rlim_cur: nofile as libc::rlim_t,
+                rlim_max: nofile as libc::rlim_t,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &r) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let child = cmd.spawn().unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    rt().block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(mut c) = PositionServiceClient::connect(url.clone()).await {
+                if c.get_position(pb::GetPositionRequest {}).await.is_ok() {
+                    break;
+                }
+            }
+            assert!(Instant::now() < deadline, "iard did not come up");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    });
+    (child, state, url)
+}
+
+/// Issue 19, item 4: under RLIMIT_NOFILE 256, 320 TCP connections that send nothing
+/// used to take every descriptor — accept failing with EMFILE, EmergencyStop never
+/// answered. The cap (256 − 64 descriptors kept = 192) and eviction of the
+/// handshake-less connections let it through, and GetStatus counts what happened.
+#[test]
+fn idle_connections_past_the_descriptor_limit_do_not_keep_emergency_stop_out() {
+    // A long handshake deadline: the cap, not the deadline, is what is tested.
+    let (child, _state, url) = iard_with_nofile("[connections]\nhandshake_s = 600\n", 256);
+    let addr = url.trim_start_matches("http://").to_string();
+    let idle: Vec<std::net::TcpStream> = (0..320)
+        .map(|_| std::net::TcpStream::connect(&addr).unwrap())
+        .collect();
+    let status = rt().block_on(async {
+        let ch = Channel::from_shared(url.clone())
+            .unwrap()
+            .timeout(Duration::from_secs(20))
+            .connect_timeout(Duration::from_secs(20))
+            .connect()
+            .await
+            .expect("a new client connects");
+        let stopped = SystemServiceClient::new(ch.clone())
+            .emergency_stop(pb::EmergencyStopRequest {})
+            .await;
+        assert!(stopped.is_ok(), "{stopped:?}");
+        system(&ch).await
+    });
+    drop(idle);
+    assert_eq!(terminate(child), Some(0));
+    assert_eq!(status.connections_max, 256 - 64, "{status:?}");
+    assert!(status.connections_open <= 192, "{status:?}");
+    // Every connection past the cap displaced one that had sent nothing.
+    assert!(status.connections_evicted >= 320 - 192, "{status:?}");
+    assert_eq!(status.connections_accept_errors, 0, "{status:?}");
+}
+
+/// A connection that sends no handshake within `connections.handshake_s` is closed
+/// (plaintext had no such deadline: it stayed open for ever); one that does stays.
+#[test]
+fn a_connection_without_a_handshake_is_closed_after_handshake_s() {
+    use std::io::Read;
+    let (child, _state, url) =
+        iard_answering("[connections]\nhandshake_s = 0.5\n[rt]\npriority = 0\n");
+    let addr = url.trim_start_matches("http://").to_string();
+    let mut quiet = std::net::TcpStream::connect(&addr).unwrap();
+    quiet
+        .set_read_timeout(Some(Duration::from_secs(20)))
+        .unwrap();
+    let mut buf = [0u8; 64];
+    // The server's own preface (its SETTINGS frame), then closed by the daemon: end
+    // of file or a reset, not the read timing out.
+    loop {
+        match quiet.read(&mut buf) {
+            Ok(0) => break,
+            Ok(_) => continue,
+            Err(e) => {
+                assert_eq!(e.kind(), std::io::ErrorKind::ConnectionReset, "{e}");
+                break;
+            }
+        }
+    }
+    let status = rt().block_on(async {
+        let ch = Channel::from_shared(url.clone())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        // Longer than handshake_s on an established connection: still served.
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        system(&ch).await
+    });
+    assert!(status.connections_handshake_timeouts >= 1, "{status:?}");
+    assert_eq!(terminate(child), Some(0));
 }
 
 /// `insecure` serves a network address in clear text and opens nothing else: a
@@ -1582,6 +1739,14 @@ fn the_unit_is_type_notify_with_a_watchdog() {
         "LimitRTPRIO={rtprio}"
     );
     assert_eq!(get("LimitMEMLOCK"), vec!["infinity"]);
+    // The default connection cap fits the descriptor limit with the daemon's own
+    // reserve (at the shell's 1024, 1100 idle connections took every descriptor).
+    let nofile: u64 = get("LimitNOFILE")[0].parse().unwrap();
+    let raw = iar::daemon::config::RawConfig::default();
+    assert!(
+        nofile >= raw.connections.max + iar::grpc::connections::FD_RESERVE,
+        "LimitNOFILE={nofile}"
+    );
     let caps: Vec<&str> = get("AmbientCapabilities")
         .iter()
         .flat_map(|v| v.split_whitespace())

@@ -719,13 +719,37 @@ fn values_a_das_cannot_produce_end_the_replay_naming_the_line() {
         r
     };
     for (text, good_n, want) in [
-        (recording_text(rate, &with(2, "2,1e308,1e308"), true), 2, "x.csv:8: volts 1e308"),
-        (recording_text(rate, &with(2, "2,-5.0000001,0"), true), 2, "x.csv:8: volts -5.0000001"),
-        (recording_text(rate, &with(0, "0,NaN,0"), true), 0, "x.csv:6: volts NaN"),
-        (recording_text(rate, &with(1, "1,0,inf"), true), 1, "x.csv:7: accel_g inf"),
+        (
+            recording_text(rate, &with(2, "2,1e308,1e308"), true),
+            2,
+            "x.csv:8: volts 1e308",
+        ),
+        (
+            recording_text(rate, &with(2, "2,-5.0000001,0"), true),
+            2,
+            "x.csv:8: volts -5.0000001",
+        ),
+        (
+            recording_text(rate, &with(0, "0,NaN,0"), true),
+            0,
+            "x.csv:6: volts NaN",
+        ),
+        (
+            recording_text(rate, &with(1, "1,0,inf"), true),
+            1,
+            "x.csv:7: accel_g inf",
+        ),
         // ±1 G of range and the 1 G gravity-offset jumper: 2 G is the most.
-        (recording_text(rate, &with(1, "1,0,2.001"), true), 1, "x.csv:7: accel_g 2.001"),
-        (recording_text(rate, &with(3, &"7".repeat(5000)), true), 3, "x.csv:9: line longer than 4096 bytes"),
+        (
+            recording_text(rate, &with(1, "1,0,2.001"), true),
+            1,
+            "x.csv:7: accel_g 2.001",
+        ),
+        (
+            recording_text(rate, &with(3, &"7".repeat(5000)), true),
+            3,
+            "x.csv:9: line longer than 4096 bytes",
+        ),
     ] {
         let src = std::io::Cursor::new(text.into_bytes());
         let mut r = ReplayDas::from_reader(std::path::Path::new("x.csv"), src, None, 5.0).unwrap();
@@ -751,11 +775,26 @@ fn values_a_das_cannot_produce_end_the_replay_naming_the_line() {
     // at most ≈494 Hz; an unnamed profile at most the modern 5 kHz), a range no
     // profile records, another format version.
     for (text, want) in [
-        (recording_text("1e9", &good(1), true), "x.csv:3: header rate_hz 1000000000"),
-        (recording_text("1000", &good(1), true), "x.csv:3: header rate_hz 1000: "),
-        (recording_text("6000", &good(1), true).replace("# das: ad1170\n", ""), "x.csv:2: header rate_hz 6000"),
-        (recording_text(rate, &good(1), true).replace("range_g: 1", "range_g: 1e308"), "x.csv:4: header range_g \"1e308\""),
-        (recording_text(rate, &good(1), true).replacen("recording: 1", "recording: 99", 1), "x.csv:1: recording format version \"99\""),
+        (
+            recording_text("1e9", &good(1), true),
+            "x.csv:3: header rate_hz 1000000000",
+        ),
+        (
+            recording_text("1000", &good(1), true),
+            "x.csv:3: header rate_hz 1000: ",
+        ),
+        (
+            recording_text("6000", &good(1), true).replace("# das: ad1170\n", ""),
+            "x.csv:2: header rate_hz 6000",
+        ),
+        (
+            recording_text(rate, &good(1), true).replace("range_g: 1", "range_g: 1e308"),
+            "x.csv:4: header range_g \"1e308\"",
+        ),
+        (
+            recording_text(rate, &good(1), true).replacen("recording: 1", "recording: 99", 1),
+            "x.csv:1: recording format version \"99\"",
+        ),
     ] {
         let e = ReplayDas::from_reader(
             std::path::Path::new("x.csv"),
@@ -769,7 +808,15 @@ fn values_a_das_cannot_produce_end_the_replay_naming_the_line() {
     }
     // The modern profile's 5 kHz in a file that names no profile is a rate.
     let text = recording_text("5000", &good(1), true).replace("# das: ad1170\n", "");
-    assert!(ReplayDas::from_reader(std::path::Path::new("x.csv"), std::io::Cursor::new(text.into_bytes()), None, 5.0).is_ok());
+    assert!(
+        ReplayDas::from_reader(
+            std::path::Path::new("x.csv"),
+            std::io::Cursor::new(text.into_bytes()),
+            None,
+            5.0
+        )
+        .is_ok()
+    );
 }
 
 /// A file without a newline is read to the bound, not into memory (it aborted the
@@ -787,7 +834,11 @@ fn a_file_without_newlines_is_an_error_at_the_bound() {
     .err()
     .expect("refused");
     assert_eq!(e.kind, DasErrorKind::Corrupt);
-    assert!(e.message.contains("zero:1: line longer than 4096 bytes"), "{}", e.message);
+    assert!(
+        e.message.contains("zero:1: line longer than 4096 bytes"),
+        "{}",
+        e.message
+    );
 }
 
 /// `ReplayDas::check` reads the whole file: the samples, or the first bad line.
@@ -802,7 +853,12 @@ fn check_reads_the_whole_recording() {
     bad[400] = "400,0.25,NaN".into();
     std::fs::write(&p, recording_text("250", &bad, true)).unwrap();
     let e = ReplayDas::check(&p, None, 5.0).unwrap_err();
-    assert!(e.message.contains(&format!("{}:406: accel_g NaN", p.display())), "{}", e.message);
+    assert!(
+        e.message
+            .contains(&format!("{}:406: accel_g NaN", p.display())),
+        "{}",
+        e.message
+    );
     // No end line: truncated, refused as a whole.
     std::fs::write(&p, recording_text("250", &rows, false)).unwrap();
     let e = ReplayDas::check(&p, None, 5.0).unwrap_err();
@@ -822,10 +878,22 @@ fn iarctl_replay_of_a_bad_recording_names_the_line() {
     let huge = "x".repeat(1 << 20);
     let rate = "300.03000300030004";
     let cases: Vec<(String, String)> = vec![
-        (recording_text(rate, &["0,1e308,1e308".into()], true), ":6: volts 1e308".into()),
-        (recording_text(rate, &["0,0.1".into()], true), ":6: expected 3 fields".into()),
-        (recording_text(rate, &[huge], true), ":6: line longer than 4096 bytes".into()),
-        (recording_text("1e9", &["0,0,0".into()], true), ":3: header rate_hz".into()),
+        (
+            recording_text(rate, &["0,1e308,1e308".into()], true),
+            ":6: volts 1e308".into(),
+        ),
+        (
+            recording_text(rate, &["0,0.1".into()], true),
+            ":6: expected 3 fields".into(),
+        ),
+        (
+            recording_text(rate, &[huge], true),
+            ":6: line longer than 4096 bytes".into(),
+        ),
+        (
+            recording_text("1e9", &["0,0,0".into()], true),
+            ":3: header rate_hz".into(),
+        ),
     ];
     for (i, (text, want)) in cases.into_iter().enumerate() {
         let p = dir.path().join(format!("{i}.csv"));
@@ -833,10 +901,16 @@ fn iarctl_replay_of_a_bad_recording_names_the_line() {
         let r = iarctl(&["replay", p.to_str().unwrap()]);
         let err = String::from_utf8_lossy(&r.stderr);
         assert_eq!(r.status.code(), Some(1), "{want}: {err}");
-        assert!(err.contains(&format!("{}{want}", p.display())), "{want}: {err}");
+        assert!(
+            err.contains(&format!("{}{want}", p.display())),
+            "{want}: {err}"
+        );
     }
     let r = iarctl(&["replay", "/dev/zero", "--rate", "300"]);
     let err = String::from_utf8_lossy(&r.stderr);
     assert_eq!(r.status.code(), Some(1), "{err}");
-    assert!(err.contains("/dev/zero:1: line longer than 4096 bytes"), "{err}");
+    assert!(
+        err.contains("/dev/zero:1: line longer than 4096 bytes"),
+        "{err}"
+    );
 }

@@ -25,6 +25,48 @@ pub struct RawConfig {
     pub rt: RtConfig,
     pub stream: RawStream,
     pub safety: RawSafety,
+    pub connections: RawConnections,
+    pub auth: RawAuth,
+}
+
+/// `[connections]`: how many clients are served at once and how long a connection may
+/// stay silent before its handshake (`grpc::connections`).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawConnections {
+    /// Connections served at once; at the cap a new one displaces the one silent
+    /// longest. Lowered to fit `RLIMIT_NOFILE` (less 64 for the daemon's own files).
+    pub max: u64,
+    /// A connection that has not sent its handshake (the HTTP/2 preface, a TLS
+    /// ClientHello) within this long is closed.
+    pub handshake_s: f64,
+}
+
+impl Default for RawConnections {
+    fn default() -> Self {
+        Self {
+            max: 1024,
+            handshake_s: 5.0,
+        }
+    }
+}
+
+/// `[auth]`: who may call the operator RPCs (motion, calibration, faults).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawAuth {
+    /// With no tokens configured, loopback peers are operators. `false`: they are
+    /// not — an operator RPC needs a token or a verified client certificate even from
+    /// loopback.
+    pub local_operators: bool,
+}
+
+impl Default for RawAuth {
+    fn default() -> Self {
+        Self {
+            local_operators: true,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -90,6 +132,8 @@ impl Default for RawConfig {
             rt: RtConfig::default(),
             stream: RawStream::default(),
             safety: RawSafety::default(),
+            connections: RawConnections::default(),
+            auth: RawAuth::default(),
         }
     }
 }
@@ -306,6 +350,11 @@ pub const BUFFER_SAMPLES: (usize, usize) = (16, 1_000_000);
 /// `stream.stall_s`: a tenth of a second (a few batches at the slowest useful rate)
 /// to an hour (the longest a client may hold a subscription without asking).
 pub const STALL_S: (f64, f64) = (0.1, 3600.0);
+/// `connections.max`: one connection (the operator's) up to a million.
+pub const CONNECTIONS_MAX: (u64, u64) = (1, 1_000_000);
+/// `connections.handshake_s`: a tenth of a second (a loopback or LAN round trip with
+/// room) to ten minutes.
+pub const HANDSHAKE_S: (f64, f64) = (0.1, 600.0);
 /// `hardware.card_base`: the card decodes 16 ports in the ISA I/O space (10 bits)
 /// above the mainboard's 0x000–0x0FF, on a 16-port boundary.
 pub const CARD_BASE: (u16, u16) = (0x100, 0x3F0);
@@ -376,6 +425,12 @@ pub struct Config {
     pub lab_clock: LabClock,
     /// The simulated sensor (datasheet defaults, or a noise model file applied).
     pub sensor: crate::sensor::Qa2000Params,
+    /// `connections.max`, as configured (`grpc::connections` fits it to the
+    /// descriptor limit).
+    pub connections_max: u64,
+    pub handshake_s: f64,
+    /// `auth.local_operators`.
+    pub local_operators: bool,
 }
 
 impl RawConfig {
@@ -433,7 +488,7 @@ impl RawConfig {
             None => None,
         };
         // Tokens and positions in clear text on a network: only when asked for.
-        if !listen.ip().is_loopback() && tls.is_none() && !self.insecure {
+        if !listen.ip().to_canonical().is_loopback() && tls.is_none() && !self.insecure {
             return Err(err(
                 "listen",
                 format!(
@@ -574,6 +629,13 @@ impl RawConfig {
             BUFFER_SAMPLES,
         )?;
         float_in("stream.stall_s", self.stream.stall_s, STALL_S, " s")?;
+        int_in("connections.max", self.connections.max, CONNECTIONS_MAX)?;
+        float_in(
+            "connections.handshake_s",
+            self.connections.handshake_s,
+            HANDSHAKE_S,
+            " s",
+        )?;
         let t = &self.table;
         for (key, v, lo, hi) in [
             ("table.travel_min_in", t.travel_min_in, -156.0, 156.0),
@@ -715,6 +777,9 @@ impl RawConfig {
             inject: self.lab.inject,
             lab_clock: self.lab.clock,
             sensor,
+            connections_max: self.connections.max,
+            handshake_s: self.connections.handshake_s,
+            local_operators: self.auth.local_operators,
         })
     }
 }

@@ -159,8 +159,8 @@ impl ReplayDas {
                 .get("rate_hz")
                 .and_then(|v| v.parse::<f64>().ok())
                 .filter(|v| v.is_finite() && *v > 0.0);
-            r.rate_hz = rate
-                .ok_or_else(|| corrupt(path, header_line, "header lacks a positive rate_hz"))?;
+            r.rate_hz =
+                rate.ok_or_else(|| corrupt(path, header_line, "header lacks a positive rate_hz"))?;
             let profile = r.meta.get("das").map(String::as_str);
             if let Err(why) = check_recorded_rate(profile, r.rate_hz) {
                 return Err(corrupt(

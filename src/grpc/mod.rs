@@ -1,3 +1,4 @@
+pub mod connections;
 pub mod experiment;
 pub mod pb;
 pub mod service;

@@ -130,8 +130,9 @@ fn calibration(p: &crate::daemon::state::PersistedState) -> pb::Calibration {
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 
+/// The API over the core, and the server's connections (for GetStatus).
 #[derive(Clone)]
-pub struct Api(pub Arc<Core>);
+pub struct Api(pub Arc<Core>, Arc<super::connections::Connections>);
 
 /// A stream request's options, checked.
 fn policy(r: &pb::StreamPositionRequest) -> Result<super::subscriber::Policy, Status> {
@@ -572,7 +573,14 @@ impl pb::system_service_server::SystemService for Api {
         for r in records.iter().filter(|r| r.latched) {
             faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
         }
+        let cs = &self.1.stats;
         Ok(Response::new(pb::SystemStatus {
+            connections_open: cs.open.load(Ordering::Relaxed),
+            connections_max: self.1.max,
+            connections_handshake_timeouts: cs.handshake_timeouts.load(Ordering::Relaxed),
+            connections_evicted: cs.evicted.load(Ordering::Relaxed),
+            connections_refused: cs.refused.load(Ordering::Relaxed),
+            connections_accept_errors: cs.accept_errors.load(Ordering::Relaxed),
             das_profile: info.profile,
             rate_hz: info.rate_hz,
             uptime_s: c.uptime_s(),
@@ -689,23 +697,16 @@ impl pb::lab_service_server::LabService for Api {
 /// bandwidth-delay product, so a subscriber that keeps up is not slowed.
 pub const SEND_BUFFER_BYTES: usize = 64 * 1024;
 
-/// Accepted sockets with TCP_NODELAY (the builder's option only applies to listeners
-/// tonic binds itself, and Nagle's algorithm held samples ≈ 2 ms) and
+/// Each accepted socket's options: TCP_NODELAY (the builder's option only applies to
+/// listeners tonic binds itself, and Nagle's algorithm held samples ≈ 2 ms) and
 /// `SEND_BUFFER_BYTES`.
-fn incoming(
-    listener: tokio::net::TcpListener,
-) -> impl Stream<Item = std::io::Result<tokio::net::TcpStream>> {
-    use tokio_stream::StreamExt;
-    tokio_stream::wrappers::TcpListenerStream::new(listener).map(|r| {
-        r.inspect(|s| {
-            if let Err(e) = s.set_nodelay(true) {
-                tracing::warn!("TCP_NODELAY on an accepted socket: {e}");
-            }
-            if let Err(e) = socket2::SockRef::from(s).set_send_buffer_size(SEND_BUFFER_BYTES) {
-                tracing::warn!("SO_SNDBUF on an accepted socket: {e}");
-            }
-        })
-    })
+fn socket_setup(s: &tokio::net::TcpStream) {
+    if let Err(e) = s.set_nodelay(true) {
+        tracing::warn!("TCP_NODELAY on an accepted socket: {e}");
+    }
+    if let Err(e) = socket2::SockRef::from(s).set_send_buffer_size(SEND_BUFFER_BYTES) {
+        tracing::warn!("SO_SNDBUF on an accepted socket: {e}");
+    }
 }
 
 /// Serves the API, health and reflection on `listener` until `shutdown`.
@@ -774,7 +775,17 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
-    let api = Api(core.clone());
+    // Connections bounded (`connections`): counted, a handshake deadline, a cap that
+    // fits the descriptor limit (raised to its hard limit first).
+    let (conns, warning) = super::connections::Connections::new(
+        core.cfg.connections_max,
+        core.cfg.handshake_s,
+        super::connections::raise_nofile(),
+    );
+    if let Some(w) = warning {
+        tracing::warn!("{w}");
+    }
+    let api = Api(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
     let mut builder = tonic::transport::Server::builder();
     if let Some(tls) = &core.cfg.tls {
@@ -809,7 +820,10 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
             (core.cfg.fault_injection && core.simulated())
                 .then(|| pb::lab_service_server::LabServiceServer::new(api)),
         )
-        .serve_with_incoming_shutdown(incoming(listener), shutdown.cancelled_owned())
+        .serve_with_incoming_shutdown(
+            conns.incoming(listener, socket_setup),
+            shutdown.cancelled_owned(),
+        )
         .await?;
     Ok(())
 }
