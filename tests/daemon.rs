@@ -1681,6 +1681,97 @@ fn tls_and_mutual_tls_admit_only_clients_that_trust_and_are_trusted() {
     assert_eq!(terminate(d), Some(0));
 }
 
+/// A verified client certificate makes its holder an operator (before, it granted
+/// nothing: with tokens configured, an mTLS client without one was UNAUTHENTICATED),
+/// unless `auth.certificate_operators = false`. (ClearFaults: an operator RPC;
+/// EmergencyStop is open to every client.)
+#[test]
+fn a_verified_client_certificate_grants_operator_rights() {
+    let dir = tempfile::tempdir().unwrap();
+    let certs = dir.path().join("certs");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args(["cert", "--out", certs.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let f = |n: &str| certs.join(n).to_str().unwrap().to_string();
+    // Tokens configured: loopback alone is not an operator.
+    let mtls = format!(
+        "tokens = [\"op-token\"]\n[tls]\ncert = {:?}\nkey = {:?}\nclient_ca = {:?}\n",
+        f("server.pem"),
+        f("server.key"),
+        f("ca.pem")
+    );
+    let clear_faults = |addr: &str| {
+        let t = Instant::now();
+        loop {
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+                .args(["--addr", addr, "--ca", &f("ca.pem")])
+                .args(["--cert", &f("client.pem"), "--key", &f("client.key")])
+                .arg("clear-faults")
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&out.stderr).to_string();
+            // Until the daemon answers at all.
+            if out.status.success() || err.contains("token") || err.contains("Unauthenticated") {
+                return (out.status.code(), err);
+            }
+            assert!(t.elapsed() < Duration::from_secs(60), "{err}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    };
+    let port = free_port();
+    let d = spawn_iard(&mtls, &dir.path().join("s1"), port);
+    let (code, err) = clear_faults(&format!("https://127.0.0.1:{port}"));
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(terminate(d), Some(0));
+    let port = free_port();
+    let d = spawn_iard(
+        &format!("{mtls}[auth]\ncertificate_operators = false\n"),
+        &dir.path().join("s2"),
+        port,
+    );
+    let (code, err) = clear_faults(&format!("https://127.0.0.1:{port}"));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("token"), "{err}");
+    assert_eq!(terminate(d), Some(0));
+}
+
+/// A daemon on the dual-stack `[::]` sees a 127.0.0.1 client as `::ffff:127.0.0.1`:
+/// loopback, so an operator when no tokens are configured (ClearFaults was refused:
+/// "operator RPCs are served to loopback peers only").
+#[test]
+fn a_v4_mapped_loopback_peer_is_loopback() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let d = spawn_iard_on(
+        "insecure = true",
+        &dir.path().join("s"),
+        &format!("[::]:{port}"),
+        port,
+    );
+    let addr = format!("http://127.0.0.1:{port}");
+    let t = Instant::now();
+    let (code, err) = loop {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+            .args(["--addr", &addr, "clear-faults"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        if out.status.success() || err.contains("loopback") {
+            break (out.status.code(), err);
+        }
+        assert!(t.elapsed() < Duration::from_secs(60), "{err}");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(terminate(d), Some(0));
+}
+
 // deploy/: the documented configuration is what the daemon accepts and defaults to.
 
 #[test]

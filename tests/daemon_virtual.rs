@@ -872,3 +872,46 @@ fn the_sampling_loop_is_not_stopped_under_a_moving_table() {
         );
     });
 }
+
+/// `[auth] local_operators = false`: with no tokens, a loopback peer reads but is no
+/// longer an operator (before, any local process was, and the key did not exist);
+/// with tokens, the token is what counts, from loopback too. (ClearFaults and a
+/// move: operator RPCs; EmergencyStop is open to every client.)
+#[test]
+fn local_operators_false_needs_a_token_even_from_loopback() {
+    let clear = |ch: Channel, token: Option<&'static str>| async move {
+        let mut req = tonic::Request::new(pb::ClearFaultsRequest {});
+        if let Some(t) = token {
+            req.metadata_mut()
+                .insert("authorization", format!("Bearer {t}").parse().unwrap());
+        }
+        SystemServiceClient::new(ch).clear_faults(req).await
+    };
+    with_daemon("[auth]\nlocal_operators = false\n", |ch| async move {
+        let e = clear(ch.clone(), None).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{e:?}");
+        assert!(e.message().contains("auth.local_operators"), "{e:?}");
+        let e = TableServiceClient::new(ch.clone())
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 5.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{e:?}");
+        // Reads stay open.
+        assert!(system(&ch).await.faults.is_empty());
+    });
+    with_daemon(
+        "tokens = [\"op-token\"]\n[auth]\nlocal_operators = false\n",
+        |ch| async move {
+            let e = clear(ch.clone(), None).await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::Unauthenticated, "{e:?}");
+            clear(ch.clone(), Some("op-token")).await.unwrap();
+        },
+    );
+    // The default: a loopback peer is an operator.
+    with_daemon("", |ch| async move {
+        clear(ch.clone(), None).await.unwrap();
+    });
+}

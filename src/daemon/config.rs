@@ -59,12 +59,16 @@ pub struct RawAuth {
     /// not — an operator RPC needs a token or a verified client certificate even from
     /// loopback.
     pub local_operators: bool,
+    /// A client certificate verified against `[tls] client_ca` makes its holder an
+    /// operator. `false`: certificates only admit (reads), operators need a token.
+    pub certificate_operators: bool,
 }
 
 impl Default for RawAuth {
     fn default() -> Self {
         Self {
             local_operators: true,
+            certificate_operators: true,
         }
     }
 }
@@ -429,8 +433,9 @@ pub struct Config {
     /// descriptor limit).
     pub connections_max: u64,
     pub handshake_s: f64,
-    /// `auth.local_operators`.
+    /// `auth.local_operators`, `auth.certificate_operators`.
     pub local_operators: bool,
+    pub certificate_operators: bool,
 }
 
 impl RawConfig {
@@ -780,6 +785,7 @@ impl RawConfig {
             connections_max: self.connections.max,
             handshake_s: self.connections.handshake_s,
             local_operators: self.auth.local_operators,
+            certificate_operators: self.auth.certificate_operators,
         })
     }
 }
@@ -822,6 +828,45 @@ mod tests {
             .validate()
             .unwrap();
         assert_eq!(k.estimator, Estimator::Kalman);
+    }
+
+    /// `::ffff:127.0.0.1` is loopback (it was refused as a network address without
+    /// TLS); `::ffff:192.0.2.1` is not.
+    #[test]
+    fn a_v4_mapped_loopback_listen_address_is_loopback() {
+        let c = RawConfig::from_toml("listen = \"[::ffff:127.0.0.1]:50051\"")
+            .unwrap()
+            .validate()
+            .unwrap();
+        assert_eq!(c.listen.to_string(), "[::ffff:127.0.0.1]:50051");
+        assert_eq!(bad("listen = \"[::ffff:192.0.2.1]:50051\"").key, "listen");
+    }
+
+    #[test]
+    fn connections_and_auth_keys_are_ranged_and_named() {
+        let c = RawConfig::from_toml("").unwrap().validate().unwrap();
+        assert_eq!((c.connections_max, c.handshake_s), (1024, 5.0));
+        assert!(c.local_operators && c.certificate_operators);
+        for (text, key) in [
+            ("[connections]\nmax = 0", "connections.max"),
+            (
+                "[connections]\nhandshake_s = 0.0",
+                "connections.handshake_s",
+            ),
+            (
+                "[connections]\nhandshake_s = nan",
+                "connections.handshake_s",
+            ),
+            (
+                "[connections]\nhandshake_s = 1e9",
+                "connections.handshake_s",
+            ),
+            ("[auth]\nlocal_operators = \"no\"", "auth.local_operators"),
+            ("[auth]\noperators = false", "auth.operators"),
+        ] {
+            let e = bad(text);
+            assert_eq!(e.key, key, "{text}: {e}");
+        }
     }
 
     #[test]

@@ -26,12 +26,27 @@ impl From<CoreError> for Status {
     }
 }
 
-/// Motion and calibration RPCs: a configured operator token, or — with none
-/// configured — a loopback peer.
+/// Who is an operator (motion, calibration, faults), in this order:
+/// - a client whose certificate the TLS handshake verified against `[tls] client_ca`,
+///   unless `auth.certificate_operators = false`;
+/// - with tokens configured, a request carrying one (`authorization: Bearer …`), from
+///   anywhere, loopback included;
+/// - with none, a loopback peer (127.0.0.0/8, ::1, `::ffff:127.0.0.1`) — unless
+///   `auth.local_operators = false`, when a token or a certificate is needed even
+///   there.
+/// Everyone else reads (position, status, health) only.
 fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
+    if core.cfg.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
+        return Ok(());
+    }
     if core.cfg.tokens.is_empty() {
+        if !core.cfg.local_operators {
+            return Err(Status::permission_denied(
+                "auth.local_operators = false: operator RPCs need an operator token (tokens) or a client certificate ([tls] client_ca), even from loopback",
+            ));
+        }
         return match req.remote_addr() {
-            Some(a) if a.ip().is_loopback() => Ok(()),
+            Some(a) if a.ip().to_canonical().is_loopback() => Ok(()),
             Some(a) => Err(Status::permission_denied(format!(
                 "{a}: operator RPCs are served to loopback peers only"
             ))),
