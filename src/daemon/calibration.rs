@@ -64,7 +64,10 @@ impl Core {
         say("settling", 0.2, 0.0, 0.0, None);
         tokio::time::sleep(Duration::from_secs(1)).await;
         say("zero-velocity update", 0.35, 0.0, 0.0, None);
-        let (bias_g, _, _) = self.zupt(zupt_samples).await?;
+        // The bias is used from here on but persisted only with the scale factor, as
+        // one record at the end: a calibration cut short leaves the file as it was
+        // (it saved the new bias beside the old scale factor).
+        let (bias_g, _, _) = self.zupt_unsaved(zupt_samples).await?;
         let p0 = self.table_report().await?.encoder_in;
         let e0 = self.latest().map_or(0.0, |e| e.position_in);
         let lost0 = self.shared.lost_samples.load(Ordering::Relaxed);
@@ -137,6 +140,37 @@ impl Core {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 19, item 7: a calibration dropped after its ZUPT (its client gone during
+    /// the standard move) persisted the new bias with the old scale factor. Bias and
+    /// scale factor are one record, written at the end or not at all.
+    #[tokio::test(start_paused = true)]
+    async fn a_calibration_cut_short_after_its_zupt_persists_nothing() {
+        let (core, state) = virtual_core("").await;
+        let file = state.path().join("calibration.json");
+        let read = || -> PersistedState {
+            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap()
+        };
+        let before = read();
+        let (tx, mut rx) = tokio::sync::mpsc::channel(16);
+        let mut cal = Box::pin(core.calibrate_accelerometer(150, &tx));
+        loop {
+            tokio::select! {
+                r = &mut cal => panic!("the calibration ended: {r:?}"),
+                s = rx.recv() => if s.unwrap().step == "standard move" { break },
+            }
+        }
+        drop(cal);
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        // The ZUPT ran and the engine uses its bias (what used to be saved)…
+        let used = core.latest().unwrap().compensation.bias_g;
+        assert_ne!(used, before.compensation.bias_g);
+        // …but the file holds the calibration it held before, bias and factor.
+        assert_eq!(read(), before);
+        assert_eq!(core.calibration(), before);
+        core.shutdown.cancel();
+        core.stop().await;
+    }
 
     #[tokio::test(start_paused = true)]
     async fn calibration_reports_its_steps_in_order_and_persists_what_it_returns() {

@@ -81,9 +81,13 @@ impl PersistedState {
 }
 
 /// The exclusive lock on a state directory, held for the life of the value (the
-/// kernel releases it when the process ends, however it ends).
+/// kernel releases it when the process ends, however it ends). It is taken on the
+/// directory itself, which a user does not delete by accident while it holds the
+/// state (deleting `iard.lock` under a running daemon let a second one start on the
+/// same directory), and on `iard.lock`, which holds the PID for the message.
 #[derive(Debug)]
 pub struct DirLock {
+    _dir: std::fs::File,
     _file: std::fs::File,
     path: PathBuf,
 }
@@ -99,6 +103,27 @@ impl DirLock {
             message,
         };
         std::fs::create_dir_all(dir).map_err(|e| fail(format!("cannot create: {e}")))?;
+        let d = std::fs::File::open(dir).map_err(|e| fail(format!("cannot open: {e}")))?;
+        let holder = |path: &Path| {
+            std::fs::read_to_string(path)
+                .ok()
+                .and_then(|t| t.trim().parse::<u32>().ok())
+                .map_or_else(
+                    || "an unknown process".to_string(),
+                    |pid| format!("PID {pid}"),
+                )
+        };
+        // SAFETY: flock on a descriptor this function owns.
+        if unsafe { libc::flock(d.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let e = std::io::Error::last_os_error();
+            if e.raw_os_error() != Some(libc::EWOULDBLOCK) {
+                return Err(fail(format!("locking the directory: {e}")));
+            }
+            return Err(fail(format!(
+                "in use by another iard ({} holds the directory's lock)",
+                holder(&path)
+            )));
+        }
         let mut f = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -129,7 +154,11 @@ impl DirLock {
             .and_then(|_| writeln!(f, "{pid}"))
             .and_then(|_| f.sync_all())
             .map_err(|e| fail(format!("{}: {e}", path.display())))?;
-        Ok(Self { _file: f, path })
+        Ok(Self {
+            _dir: d,
+            _file: f,
+            path,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -146,10 +175,29 @@ pub struct StateStore {
 impl StateStore {
     /// Locks `dir` for this process (see `DirLock`); the calibration is
     /// `dir/calibration.json`, validated for `profile`'s rates.
+    /// A temporary file a save left (killed between write and rename) is removed:
+    /// only this process writes here now.
     pub fn open(dir: &Path, profile: DasProfile) -> Result<Self, StateError> {
+        let lock = DirLock::acquire(dir)?;
+        let path = dir.join("calibration.json");
+        let tmp = path.with_extension("json.tmp");
+        match std::fs::remove_file(&tmp) {
+            Ok(()) => tracing::warn!(
+                file = %tmp.display(),
+                "removed a calibration write left unfinished by an earlier daemon"
+            ),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                return Err(StateError {
+                    path: tmp,
+                    key: "state_dir".into(),
+                    message: format!("cannot remove an unfinished write: {e}"),
+                });
+            }
+        }
         Ok(Self {
-            _lock: DirLock::acquire(dir)?,
-            path: dir.join("calibration.json"),
+            _lock: lock,
+            path,
             profile,
         })
     }
@@ -235,6 +283,38 @@ mod tests {
         assert!(e.to_string().contains(&dir.path().display().to_string()));
         drop(held);
         DirLock::acquire(dir.path()).unwrap();
+    }
+
+    /// Issue 19, item 7: with `iard.lock` deleted under a running daemon, a second
+    /// one took a fresh lock file and started on the same directory. The directory's
+    /// own lock still refuses it, naming the directory.
+    #[test]
+    fn a_deleted_lock_file_does_not_let_a_second_daemon_in() {
+        let dir = tempfile::tempdir().unwrap();
+        let held = DirLock::acquire(dir.path()).unwrap();
+        std::fs::remove_file(dir.path().join("iard.lock")).unwrap();
+        let e = DirLock::acquire(dir.path()).unwrap_err();
+        assert_eq!(e.key, "state_dir");
+        assert!(e.message.contains("in use by another iard"), "{e}");
+        assert!(e.to_string().contains(&dir.path().display().to_string()));
+        drop(held);
+        DirLock::acquire(dir.path()).unwrap();
+    }
+
+    /// A save killed between its write and its rename left `calibration.json.tmp`
+    /// behind (3 of 5 in the probe): removed when the next daemon opens the store;
+    /// the calibration itself is the last one renamed into place.
+    #[test]
+    fn an_unfinished_write_is_removed_at_open() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = StateStore::open(dir.path(), DasProfile::Ad1170).unwrap();
+        store.save(&good()).unwrap();
+        drop(store);
+        let tmp = dir.path().join("calibration.json.tmp");
+        std::fs::write(&tmp, "{\"compensation\": {\"scale").unwrap();
+        let store = StateStore::open(dir.path(), DasProfile::Ad1170).unwrap();
+        assert!(!tmp.exists());
+        assert_eq!(store.load().unwrap(), Some(good()));
     }
 
     #[test]
