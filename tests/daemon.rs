@@ -1772,6 +1772,26 @@ fn a_v4_mapped_loopback_peer_is_loopback() {
     assert_eq!(terminate(d), Some(0));
 }
 
+/// A port in use is the operator's to fix, like a bad value: exit 2 naming `listen`
+/// (it was exit 1).
+#[test]
+fn a_port_in_use_exits_2_naming_listen() {
+    let dir = tempfile::tempdir().unwrap();
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let code = spawn_iard("", &dir.path().join("s"), port)
+        .wait()
+        .unwrap()
+        .code();
+    let err = std::fs::read_to_string(stderr_log(&dir.path().join("s"), port)).unwrap();
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains(&format!("listen: 127.0.0.1:{port}")) && err.contains("in use"),
+        "{err}"
+    );
+    drop(taken);
+}
+
 // deploy/: the documented configuration is what the daemon accepts and defaults to.
 
 #[test]

@@ -915,3 +915,49 @@ fn local_operators_false_needs_a_token_even_from_loopback() {
         clear(ch.clone(), None).await.unwrap();
     });
 }
+
+/// Issue 19, item 8's smaller defects, each through its RPC: SetPosition accepted
+/// ±1e308; SetSamplingRate said "invalid rate_hz = 30.5: invalid rate_hz = 30.5: …";
+/// CalibrateAdc with `input_v = -1` answered the chip's "CMD ERR" naming nothing.
+#[test]
+fn small_bad_arguments_are_refused_naming_the_field_once() {
+    with_daemon("", |ch| async move {
+        let mut pos = PositionServiceClient::new(ch.clone());
+        for v in [1e308, -1e308, 11.6, -0.1] {
+            let e = pos
+                .set_position(pb::SetPositionRequest { position_in: v })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{v}: {e:?}");
+            assert!(
+                e.message().contains("position_in") && e.message().contains("travel"),
+                "{v}: {e:?}"
+            );
+        }
+        // Inside the travel (0 to 11.5 in by default) it is a position.
+        pos.set_position(pb::SetPositionRequest { position_in: 5.0 })
+            .await
+            .unwrap();
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let e = cal
+            .set_sampling_rate(pb::SetSamplingRateRequest { rate_hz: 30.5 })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert_eq!(e.message().matches("rate_hz = 30.5").count(), 1, "{e:?}");
+        assert!(e.message().contains("counter"), "{e:?}");
+        let e = cal
+            .calibrate_adc(pb::CalibrateAdcRequest {
+                phase: pb::AdcPhase::ReferenceApplied as i32,
+                input_v: -1.0,
+                save: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(
+            e.message().contains("input_v") && e.message().contains("4.5 to 5.5 V"),
+            "{e:?}"
+        );
+    });
+}

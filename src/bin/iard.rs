@@ -86,9 +86,14 @@ fn main() -> ExitCode {
         }
     };
     let result = rt.block_on(async move {
+        // A port in use (or an address not this host's) is the operator's to fix:
+        // exit 2 naming `listen`, as a bad value would.
         let listener = tokio::net::TcpListener::bind(cfg.listen)
             .await
-            .map_err(|e| anyhow::anyhow!("listen {}: {e}", cfg.listen))?;
+            .map_err(|e| ConfigError {
+                key: "listen".into(),
+                message: format!("{}: {e}", cfg.listen),
+            })?;
         let shutdown = CancellationToken::new();
         let s = shutdown.clone();
         tokio::spawn(async move {

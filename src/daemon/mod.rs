@@ -92,6 +92,17 @@ fn clip_to(value: &str, max_chars: usize) -> String {
     }
 }
 
+/// A reason without the "invalid rate_hz = 30.5: " its source already put in front:
+/// `invalid` names the field and value itself ("invalid rate_hz = 30.5: invalid
+/// rate_hz = 30.5: …" said it twice).
+fn without_value_prefix(reason: &str, field: &str, value: f64) -> String {
+    let r = reason.strip_prefix("invalid ").unwrap_or(reason);
+    match r.strip_prefix(&format!("{field} = {value}: ")) {
+        Some(rest) => rest.to_string(),
+        None => reason.to_string(),
+    }
+}
+
 pub fn invalid(field: &'static str, value: impl ToString, reason: impl Into<String>) -> CoreError {
     CoreError::InvalidArgument {
         field,
@@ -608,7 +619,11 @@ impl Core {
                 Err(e) => {
                     // Back to the rate that worked.
                     let _ = p.das.configure(old);
-                    Err(invalid("rate_hz", rate_hz, e.message))
+                    Err(invalid(
+                        "rate_hz",
+                        rate_hz,
+                        without_value_prefix(&e.message, "rate_hz", rate_hz),
+                    ))
                 }
             })
             .await?;
@@ -622,7 +637,8 @@ impl Core {
             crate::lab::DasProfile::Modern => crate::das::modern::check_rate(rate_hz),
             crate::lab::DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(rate_hz),
         };
-        r.err().map(|e| e.message)
+        r.err()
+            .map(|e| without_value_prefix(&e.message, "rate_hz", rate_hz))
     }
 
     /// Times the simulated accelerometer held a stale table acceleration (0 on hardware).

@@ -69,6 +69,10 @@ fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
     }
 }
 
+/// The reference `CalibrateAdc`'s REFERENCE_APPLIED phase may apply (V): the
+/// AD1170's ECAL accepts 4.5–5.5 V.
+pub const ECAL_REFERENCE_V: (f64, f64) = (4.5, 5.5);
+
 /// The motion lease a request names (`iar-lease` metadata).
 fn lease_of<T>(req: &Request<T>) -> Option<String> {
     req.metadata()
@@ -103,6 +107,23 @@ fn motion_state(s: MotionState) -> i32 {
         MotionState::Fault => pb::MotionState::Fault,
         MotionState::Degraded => pb::MotionState::Degraded,
     }) as i32
+}
+
+/// A gap as the proto lists it: DEGRADED when the estimate was degraded by it, else
+/// AT_REST — bridged at rest. The estimate's own state just after (MOVING, a ZUPT
+/// in progress) is the stream's to tell; the record said MOVING, which it does not
+/// list.
+fn gap_record(g: &crate::pipeline::GapRecord) -> pb::GapRecord {
+    pb::GapRecord {
+        sample_time_s: g.sample_time_s,
+        wall_time_unix_ns: g.wall_time_unix_ns,
+        samples: g.samples,
+        state: if g.state == MotionState::Degraded {
+            pb::MotionState::Degraded
+        } else {
+            pb::MotionState::AtRest
+        } as i32,
+    }
 }
 
 fn table_status(r: TableReport) -> pb::TableStatus {
@@ -282,7 +303,22 @@ impl pb::position_service_server::PositionService for Api {
         req: Request<pb::SetPositionRequest>,
     ) -> Result<Response<pb::SetPositionResponse>, Status> {
         authorize(&self.0, &req)?;
-        self.0.set_position(req.into_inner().position_in).await?;
+        let position_in = req.into_inner().position_in;
+        // Where the table can be: within its travel (±1e308 was accepted).
+        let l = &self.0.cfg.limits;
+        if !(position_in.is_finite() && (l.travel_min_in..=l.travel_max_in).contains(&position_in))
+        {
+            return Err(invalid(
+                "position_in",
+                position_in,
+                format!(
+                    "must be within the travel, {} to {} in (table.travel_min_in, table.travel_max_in)",
+                    l.travel_min_in, l.travel_max_in
+                ),
+            )
+            .into());
+        }
+        self.0.set_position(position_in).await?;
         Ok(Response::new(pb::SetPositionResponse {}))
     }
 }
@@ -338,6 +374,21 @@ impl pb::calibration_service_server::CalibrationService for Api {
             _ => return Err(invalid("phase", r.phase, "REFERENCE_APPLIED or READBACK").into()),
         };
         let input = (r.input_v != 0.0).then_some(r.input_v);
+        // ECAL takes a full-scale reference: the AD1170 refuses (CMD ERR, which named
+        // nothing) an input outside 4.5–5.5 V.
+        if let (AdcPhase::ReferenceApplied, Some(v)) = (phase, input) {
+            if !(v.is_finite() && (ECAL_REFERENCE_V.0..=ECAL_REFERENCE_V.1).contains(&v)) {
+                return Err(invalid(
+                    "input_v",
+                    v,
+                    format!(
+                        "the ECAL reference must be {} to {} V",
+                        ECAL_REFERENCE_V.0, ECAL_REFERENCE_V.1
+                    ),
+                )
+                .into());
+            }
+        }
         let rb = self.0.calibrate_adc(phase, input, r.save).await?;
         Ok(Response::new(pb::CalibrateAdcResponse {
             reading_a_v: rb.reading_a_v,
@@ -628,17 +679,7 @@ impl pb::system_service_server::SystemService for Api {
             table_link_resyncs: c.link_resyncs(),
             gaps_total: c.pipeline.counters.gaps.load(Ordering::Relaxed),
             gap_samples_total: c.pipeline.counters.gap_samples.load(Ordering::Relaxed),
-            gaps: c
-                .pipeline
-                .gaps()
-                .iter()
-                .map(|g| pb::GapRecord {
-                    sample_time_s: g.sample_time_s,
-                    wall_time_unix_ns: g.wall_time_unix_ns,
-                    samples: g.samples,
-                    state: motion_state(g.state),
-                })
-                .collect(),
+            gaps: c.pipeline.gaps().iter().map(gap_record).collect(),
             das_failure: c
                 .pipeline
                 .failure()
@@ -973,5 +1014,36 @@ impl pb::experiment_service_server::ExperimentService for Api {
         authorize(&self.0, &req)?;
         let set = self.0.cancel_experiment(req.into_inner().id).await?;
         Ok(Response::new(super::experiment::set_to_pb(&set)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A GapRecord carries only the states the proto lists for it (it carried
+    /// MOVING and ZUPT_IN_PROGRESS, the estimate's state after a bridged gap).
+    #[test]
+    fn a_gap_record_is_at_rest_or_degraded() {
+        for (state, want) in [
+            (MotionState::AtRest, pb::MotionState::AtRest),
+            (MotionState::Moving, pb::MotionState::AtRest),
+            (MotionState::ZuptInProgress, pb::MotionState::AtRest),
+            (MotionState::Fault, pb::MotionState::AtRest),
+            (MotionState::Degraded, pb::MotionState::Degraded),
+        ] {
+            let g = crate::pipeline::GapRecord {
+                sample_time_s: 1.5,
+                wall_time_unix_ns: 7,
+                samples: 3,
+                state,
+            };
+            let r = gap_record(&g);
+            assert_eq!(r.state, want as i32, "{state:?}");
+            assert_eq!(
+                (r.sample_time_s, r.wall_time_unix_ns, r.samples),
+                (1.5, 7, 3)
+            );
+        }
     }
 }
