@@ -961,3 +961,23 @@ fn small_bad_arguments_are_refused_naming_the_field_once() {
         );
     });
 }
+
+/// A 16 KB `iar-lease` header was refused by HTTP/2 before any handler (UNKNOWN):
+/// now it reaches the check and is INVALID_ARGUMENT naming the header.
+#[test]
+fn an_oversized_lease_header_is_invalid_argument() {
+    with_daemon("", |ch| async move {
+        let mut req = tonic::Request::new(pb::MoveAbsoluteRequest {
+            position_in: 5.0,
+            no_wait: false,
+        });
+        req.metadata_mut()
+            .insert("iar-lease", "x".repeat(16 * 1024).parse().unwrap());
+        let e = TableServiceClient::new(ch.clone())
+            .move_absolute(req)
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(e.message().contains("iar-lease: 16384 bytes"), "{e:?}");
+    });
+}

@@ -73,12 +73,27 @@ fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
 /// AD1170's ECAL accepts 4.5–5.5 V.
 pub const ECAL_REFERENCE_V: (f64, f64) = (4.5, 5.5);
 
-/// The motion lease a request names (`iar-lease` metadata).
-fn lease_of<T>(req: &Request<T>) -> Option<String> {
-    req.metadata()
-        .get("iar-lease")
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_string)
+/// The longest `iar-lease` a request may name: the daemon's ids (`L<n>-<16 hex>`)
+/// are under 40 characters.
+pub const LEASE_ID_MAX_CHARS: usize = 64;
+
+/// The request headers' total the server accepts (HTTP/2's 16 KiB default refused a
+/// 16 KB `iar-lease` before any handler saw it: the client read UNKNOWN).
+pub const MAX_HEADER_LIST_BYTES: u32 = 64 * 1024;
+
+/// The motion lease a request names (`iar-lease` metadata): none, or an id of at
+/// most `LEASE_ID_MAX_CHARS` visible ASCII characters (INVALID_ARGUMENT otherwise).
+fn lease_of<T>(req: &Request<T>) -> Result<Option<String>, Status> {
+    let Some(v) = req.metadata().get("iar-lease") else {
+        return Ok(None);
+    };
+    match v.to_str() {
+        Ok(s) if s.len() <= LEASE_ID_MAX_CHARS => Ok(Some(s.to_string())),
+        _ => Err(Status::invalid_argument(format!(
+            "iar-lease: {} bytes; a lease id (LeaseResponse.lease_id) is at most {LEASE_ID_MAX_CHARS} visible ASCII characters",
+            v.as_bytes().len()
+        ))),
+    }
 }
 
 pub(crate) fn sample(e: &Estimate) -> pb::PositionSample {
@@ -332,7 +347,7 @@ impl pb::calibration_service_server::CalibrationService for Api {
         req: Request<pb::CalibrateAccelerometerRequest>,
     ) -> Result<Response<Self::CalibrateAccelerometerStream>, Status> {
         authorize(&self.0, &req)?;
-        self.0.motion_permitted(lease_of(&req).as_deref(), false)?;
+        self.0.motion_permitted(lease_of(&req)?.as_deref(), false)?;
         let n = req.into_inner().zupt_samples;
         let core = self.0.clone();
         let (ptx, mut prx) = tokio::sync::mpsc::channel::<CalibrationStep>(16);
@@ -467,7 +482,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::HomeRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         Ok(Response::new(table_status(
             self.0
                 .home(!req.into_inner().no_wait, lease.as_deref())
@@ -480,7 +495,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::MoveAbsoluteRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         let r = req.into_inner();
         Ok(Response::new(table_status(
             self.0
@@ -494,7 +509,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::MoveIncrementalRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         let r = req.into_inner();
         Ok(Response::new(table_status(
             self.0
@@ -508,7 +523,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::ContourRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         let r = req.into_inner();
         Ok(Response::new(table_status(
             self.0
@@ -856,6 +871,7 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
         // Samples are small and latency matters: no Nagle coalescing.
         .tcp_nodelay(true)
+        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES)
         .add_service(health_svc)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -896,7 +912,7 @@ impl pb::experiment_service_server::ExperimentService for Api {
         use crate::daemon::experiments::{ExperimentRequest, SetEvent};
         use crate::experiment::record::Mode;
         authorize(&self.0, &req)?;
-        self.0.motion_permitted(lease_of(&req).as_deref(), false)?;
+        self.0.motion_permitted(lease_of(&req)?.as_deref(), false)?;
         let r = req.into_inner();
         let mode = match pb::ExperimentMode::try_from(r.mode) {
             Ok(pb::ExperimentMode::Unspecified | pb::ExperimentMode::Correct) => Mode::Correct,
