@@ -125,7 +125,7 @@ pub fn raise_nofile() -> Option<u64> {
             }
         }
     }
-    Some(r.rlim_cur as u64)
+    Some(r.rlim_cur)
 }
 
 impl Connections {

@@ -34,6 +34,7 @@ impl From<CoreError> for Status {
 /// - with none, a loopback peer (127.0.0.0/8, ::1, `::ffff:127.0.0.1`) — unless
 ///   `auth.local_operators = false`, when a token or a certificate is needed even
 ///   there.
+///
 /// Everyone else reads (position, status, health) only.
 fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
     if core.cfg.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
