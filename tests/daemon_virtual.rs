@@ -1249,3 +1249,112 @@ fn a_stray_byte_mid_move_stops_the_table_in_doubt() {
         move_to(&ch, 2.0).await;
     });
 }
+
+/// `[auth] local_operators = false`: with no tokens, a loopback peer reads but is no
+/// longer an operator (before, any local process was, and the key did not exist);
+/// with tokens, the token is what counts, from loopback too. (ClearFaults and a
+/// move: operator RPCs; EmergencyStop is open to every client.)
+#[test]
+fn local_operators_false_needs_a_token_even_from_loopback() {
+    let clear = |ch: Channel, token: Option<&'static str>| async move {
+        let mut req = tonic::Request::new(pb::ClearFaultsRequest {});
+        if let Some(t) = token {
+            req.metadata_mut()
+                .insert("authorization", format!("Bearer {t}").parse().unwrap());
+        }
+        SystemServiceClient::new(ch).clear_faults(req).await
+    };
+    with_daemon("[auth]\nlocal_operators = false\n", |ch| async move {
+        let e = clear(ch.clone(), None).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{e:?}");
+        assert!(e.message().contains("auth.local_operators"), "{e:?}");
+        let e = TableServiceClient::new(ch.clone())
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 5.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{e:?}");
+        // Reads stay open.
+        assert!(system(&ch).await.faults.is_empty());
+    });
+    with_daemon(
+        "tokens = [\"op-token\"]\n[auth]\nlocal_operators = false\n",
+        |ch| async move {
+            let e = clear(ch.clone(), None).await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::Unauthenticated, "{e:?}");
+            clear(ch.clone(), Some("op-token")).await.unwrap();
+        },
+    );
+    // The default: a loopback peer is an operator.
+    with_daemon("", |ch| async move {
+        clear(ch.clone(), None).await.unwrap();
+    });
+}
+
+/// Issue 19, item 8's smaller defects, each through its RPC: SetPosition accepted
+/// ±1e308; SetSamplingRate said "invalid rate_hz = 30.5: invalid rate_hz = 30.5: …";
+/// CalibrateAdc with `input_v = -1` answered the chip's "CMD ERR" naming nothing.
+#[test]
+fn small_bad_arguments_are_refused_naming_the_field_once() {
+    with_daemon("", |ch| async move {
+        let mut pos = PositionServiceClient::new(ch.clone());
+        for v in [1e308, -1e308, 11.6, -0.1] {
+            let e = pos
+                .set_position(pb::SetPositionRequest { position_in: v })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{v}: {e:?}");
+            assert!(
+                e.message().contains("position_in") && e.message().contains("travel"),
+                "{v}: {e:?}"
+            );
+        }
+        // Inside the travel (0 to 11.5 in by default) it is a position.
+        pos.set_position(pb::SetPositionRequest { position_in: 5.0 })
+            .await
+            .unwrap();
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let e = cal
+            .set_sampling_rate(pb::SetSamplingRateRequest { rate_hz: 30.5 })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert_eq!(e.message().matches("rate_hz = 30.5").count(), 1, "{e:?}");
+        assert!(e.message().contains("counter"), "{e:?}");
+        let e = cal
+            .calibrate_adc(pb::CalibrateAdcRequest {
+                phase: pb::AdcPhase::ReferenceApplied as i32,
+                input_v: -1.0,
+                save: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(
+            e.message().contains("input_v") && e.message().contains("4.5 to 5.5 V"),
+            "{e:?}"
+        );
+    });
+}
+
+/// A 16 KB `iar-lease` header was refused by HTTP/2 before any handler (UNKNOWN):
+/// now it reaches the check and is INVALID_ARGUMENT naming the header.
+#[test]
+fn an_oversized_lease_header_is_invalid_argument() {
+    with_daemon("", |ch| async move {
+        let mut req = tonic::Request::new(pb::MoveAbsoluteRequest {
+            position_in: 5.0,
+            no_wait: false,
+        });
+        req.metadata_mut()
+            .insert("iar-lease", "x".repeat(16 * 1024).parse().unwrap());
+        let e = TableServiceClient::new(ch.clone())
+            .move_absolute(req)
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(e.message().contains("iar-lease: 16384 bytes"), "{e:?}");
+    });
+}

@@ -93,6 +93,17 @@ fn clip_to(value: &str, max_chars: usize) -> String {
     }
 }
 
+/// A reason without the "invalid rate_hz = 30.5: " its source already put in front:
+/// `invalid` names the field and value itself ("invalid rate_hz = 30.5: invalid
+/// rate_hz = 30.5: …" said it twice).
+fn without_value_prefix(reason: &str, field: &str, value: f64) -> String {
+    let r = reason.strip_prefix("invalid ").unwrap_or(reason);
+    match r.strip_prefix(&format!("{field} = {value}: ")) {
+        Some(rest) => rest.to_string(),
+        None => reason.to_string(),
+    }
+}
+
 pub fn invalid(field: &'static str, value: impl ToString, reason: impl Into<String>) -> CoreError {
     CoreError::InvalidArgument {
         field,
@@ -741,7 +752,11 @@ impl Core {
                 Err(e) => {
                     // Back to the rate that worked.
                     let _ = p.das.configure(old);
-                    Err(invalid("rate_hz", rate_hz, e.message))
+                    Err(invalid(
+                        "rate_hz",
+                        rate_hz,
+                        without_value_prefix(&e.message, "rate_hz", rate_hz),
+                    ))
                 }
             })
             .await?;
@@ -755,7 +770,8 @@ impl Core {
             crate::lab::DasProfile::Modern => crate::das::modern::check_rate(rate_hz),
             crate::lab::DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(rate_hz),
         };
-        r.err().map(|e| e.message)
+        r.err()
+            .map(|e| without_value_prefix(&e.message, "rate_hz", rate_hz))
     }
 
     /// Times the simulated accelerometer held a stale table acceleration (0 on hardware).
@@ -829,6 +845,19 @@ pub fn engine_config(
 
 /// The set-up and a running core.
 pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
+    start_until(cfg, CancellationToken::new()).await
+}
+
+/// `start` cut short by `stop` (SIGTERM during start-up): [`StartCancelled`].
+#[derive(Debug, thiserror::Error)]
+#[error("shut down during start-up")]
+pub struct StartCancelled;
+
+/// The set-up and a running core, unless `stop` is cancelled first: then the table is
+/// stopped (its set-up homing aborted), the sampling loop ended, and the answer is
+/// [`StartCancelled`]. Only the waits that are not bounded by a timeout of their own
+/// (the set-up's homing) watch `stop`; the set-up's other steps are checked between.
+pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result<Arc<Core>> {
     // The state directory is this daemon's first (a `StateError` is exit 2 in iard).
     let store = StateStore::open(&cfg.state_dir, cfg.das)?;
     let experiments = {
@@ -1000,9 +1029,16 @@ pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
 
     // Wait for the set-up's homing before taking requests.
     if core.cfg.table_setup {
-        core.wait_table()
-            .await
-            .map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
+        tokio::select! {
+            r = core.wait_table() => {
+                r.map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;
+            }
+            _ = stop.cancelled() => {}
+        }
+    }
+    if stop.is_cancelled() {
+        core.stop().await;
+        return Err(StartCancelled.into());
     }
     // The monitor: encoder and status polling (every sample carries the truth beside
     // the estimate, absent while the link is down), and the watchdogs.

@@ -26,12 +26,28 @@ impl From<CoreError> for Status {
     }
 }
 
-/// Motion and calibration RPCs: a configured operator token, or — with none
-/// configured — a loopback peer.
+/// Who is an operator (motion, calibration, faults), in this order:
+/// - a client whose certificate the TLS handshake verified against `[tls] client_ca`,
+///   unless `auth.certificate_operators = false`;
+/// - with tokens configured, a request carrying one (`authorization: Bearer …`), from
+///   anywhere, loopback included;
+/// - with none, a loopback peer (127.0.0.0/8, ::1, `::ffff:127.0.0.1`) — unless
+///   `auth.local_operators = false`, when a token or a certificate is needed even
+///   there.
+///
+/// Everyone else reads (position, status, health) only.
 fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
+    if core.cfg.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
+        return Ok(());
+    }
     if core.cfg.tokens.is_empty() {
+        if !core.cfg.local_operators {
+            return Err(Status::permission_denied(
+                "auth.local_operators = false: operator RPCs need an operator token (tokens) or a client certificate ([tls] client_ca), even from loopback",
+            ));
+        }
         return match req.remote_addr() {
-            Some(a) if a.ip().is_loopback() => Ok(()),
+            Some(a) if a.ip().to_canonical().is_loopback() => Ok(()),
             Some(a) => Err(Status::permission_denied(format!(
                 "{a}: operator RPCs are served to loopback peers only"
             ))),
@@ -54,12 +70,31 @@ fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
     }
 }
 
-/// The motion lease a request names (`iar-lease` metadata).
-fn lease_of<T>(req: &Request<T>) -> Option<String> {
-    req.metadata()
-        .get("iar-lease")
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_string)
+/// The reference `CalibrateAdc`'s REFERENCE_APPLIED phase may apply (V): the
+/// AD1170's ECAL accepts 4.5–5.5 V.
+pub const ECAL_REFERENCE_V: (f64, f64) = (4.5, 5.5);
+
+/// The longest `iar-lease` a request may name: the daemon's ids (`L<n>-<16 hex>`)
+/// are under 40 characters.
+pub const LEASE_ID_MAX_CHARS: usize = 64;
+
+/// The request headers' total the server accepts (HTTP/2's 16 KiB default refused a
+/// 16 KB `iar-lease` before any handler saw it: the client read UNKNOWN).
+pub const MAX_HEADER_LIST_BYTES: u32 = 64 * 1024;
+
+/// The motion lease a request names (`iar-lease` metadata): none, or an id of at
+/// most `LEASE_ID_MAX_CHARS` visible ASCII characters (INVALID_ARGUMENT otherwise).
+fn lease_of<T>(req: &Request<T>) -> Result<Option<String>, Status> {
+    let Some(v) = req.metadata().get("iar-lease") else {
+        return Ok(None);
+    };
+    match v.to_str() {
+        Ok(s) if s.len() <= LEASE_ID_MAX_CHARS => Ok(Some(s.to_string())),
+        _ => Err(Status::invalid_argument(format!(
+            "iar-lease: {} bytes; a lease id (LeaseResponse.lease_id) is at most {LEASE_ID_MAX_CHARS} visible ASCII characters",
+            v.as_bytes().len()
+        ))),
+    }
 }
 
 pub(crate) fn sample(e: &Estimate) -> pb::PositionSample {
@@ -88,6 +123,26 @@ fn motion_state(s: MotionState) -> i32 {
         MotionState::Fault => pb::MotionState::Fault,
         MotionState::Degraded => pb::MotionState::Degraded,
     }) as i32
+}
+
+/// A gap as the proto lists it: DEGRADED when the estimate was degraded by it, else
+/// AT_REST — bridged at rest. The estimate's own state just after (MOVING, a ZUPT
+/// in progress) is the stream's to tell; the record said MOVING, which it does not
+/// list.
+fn gap_record(g: &crate::pipeline::GapRecord) -> pb::GapRecord {
+    pb::GapRecord {
+        sample_time_s: g.sample_time_s,
+        wall_time_unix_ns: g.wall_time_unix_ns,
+        samples: g.samples,
+        // What the gap did: degraded the estimate, or was bridged — while moving
+        // (σ widened by the bridge's bound), or at rest (inside a ZUPT, or a
+        // saturated sample's FAULT, the estimate's own state, is the stream's).
+        state: match g.state {
+            MotionState::Degraded => pb::MotionState::Degraded,
+            MotionState::Moving => pb::MotionState::Moving,
+            _ => pb::MotionState::AtRest,
+        } as i32,
+    }
 }
 
 fn table_status(r: TableReport) -> pb::TableStatus {
@@ -130,8 +185,9 @@ fn calibration(p: &crate::daemon::state::PersistedState) -> pb::Calibration {
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 
+/// The API over the core, and the server's connections (for GetStatus).
 #[derive(Clone)]
-pub struct Api(pub Arc<Core>);
+pub struct Api(pub Arc<Core>, Arc<super::connections::Connections>);
 
 /// Which position stream a request's options are for: their lag policy means
 /// different things on the two.
@@ -291,7 +347,22 @@ impl pb::position_service_server::PositionService for Api {
         req: Request<pb::SetPositionRequest>,
     ) -> Result<Response<pb::SetPositionResponse>, Status> {
         authorize(&self.0, &req)?;
-        self.0.set_position(req.into_inner().position_in).await?;
+        let position_in = req.into_inner().position_in;
+        // Where the table can be: within its travel (±1e308 was accepted).
+        let l = &self.0.cfg.limits;
+        if !(position_in.is_finite() && (l.travel_min_in..=l.travel_max_in).contains(&position_in))
+        {
+            return Err(invalid(
+                "position_in",
+                position_in,
+                format!(
+                    "must be within the travel, {} to {} in (table.travel_min_in, table.travel_max_in)",
+                    l.travel_min_in, l.travel_max_in
+                ),
+            )
+            .into());
+        }
+        self.0.set_position(position_in).await?;
         Ok(Response::new(pb::SetPositionResponse {}))
     }
 }
@@ -305,7 +376,7 @@ impl pb::calibration_service_server::CalibrationService for Api {
         req: Request<pb::CalibrateAccelerometerRequest>,
     ) -> Result<Response<Self::CalibrateAccelerometerStream>, Status> {
         authorize(&self.0, &req)?;
-        self.0.motion_permitted(lease_of(&req).as_deref(), false)?;
+        self.0.motion_permitted(lease_of(&req)?.as_deref(), false)?;
         let n = req.into_inner().zupt_samples;
         let core = self.0.clone();
         let (ptx, mut prx) = tokio::sync::mpsc::channel::<CalibrationStep>(16);
@@ -347,6 +418,21 @@ impl pb::calibration_service_server::CalibrationService for Api {
             _ => return Err(invalid("phase", r.phase, "REFERENCE_APPLIED or READBACK").into()),
         };
         let input = (r.input_v != 0.0).then_some(r.input_v);
+        // ECAL takes a full-scale reference: the AD1170 refuses (CMD ERR, which named
+        // nothing) an input outside 4.5–5.5 V.
+        if let (AdcPhase::ReferenceApplied, Some(v)) = (phase, input) {
+            if !(v.is_finite() && (ECAL_REFERENCE_V.0..=ECAL_REFERENCE_V.1).contains(&v)) {
+                return Err(invalid(
+                    "input_v",
+                    v,
+                    format!(
+                        "the ECAL reference must be {} to {} V",
+                        ECAL_REFERENCE_V.0, ECAL_REFERENCE_V.1
+                    ),
+                )
+                .into());
+            }
+        }
         let rb = self.0.calibrate_adc(phase, input, r.save).await?;
         Ok(Response::new(pb::CalibrateAdcResponse {
             reading_a_v: rb.reading_a_v,
@@ -428,7 +514,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::HomeRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         Ok(Response::new(table_status(
             self.0
                 .home(!req.into_inner().no_wait, lease.as_deref())
@@ -441,7 +527,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::MoveAbsoluteRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         let r = req.into_inner();
         Ok(Response::new(table_status(
             self.0
@@ -455,7 +541,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::MoveIncrementalRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         let r = req.into_inner();
         Ok(Response::new(table_status(
             self.0
@@ -469,7 +555,7 @@ impl pb::table_service_server::TableService for Api {
         req: Request<pb::ContourRequest>,
     ) -> Result<Response<pb::TableStatus>, Status> {
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         let r = req.into_inner();
         Ok(Response::new(table_status(
             self.0
@@ -601,7 +687,14 @@ impl pb::system_service_server::SystemService for Api {
         for r in records.iter().filter(|r| r.latched) {
             faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
         }
+        let cs = &self.1.stats;
         Ok(Response::new(pb::SystemStatus {
+            connections_open: cs.open.load(Ordering::Relaxed),
+            connections_max: self.1.max,
+            connections_handshake_timeouts: cs.handshake_timeouts.load(Ordering::Relaxed),
+            connections_evicted: cs.evicted.load(Ordering::Relaxed),
+            connections_refused: cs.refused.load(Ordering::Relaxed),
+            connections_accept_errors: cs.accept_errors.load(Ordering::Relaxed),
             das_profile: info.profile,
             rate_hz: info.rate_hz,
             uptime_s: c.uptime_s(),
@@ -635,17 +728,7 @@ impl pb::system_service_server::SystemService for Api {
             gaps_total: c.pipeline.counters.gaps.load(Ordering::Relaxed),
             gap_samples_total: c.pipeline.counters.gap_samples.load(Ordering::Relaxed),
             bridged_samples: c.pipeline.counters.bridged_samples.load(Ordering::Relaxed),
-            gaps: c
-                .pipeline
-                .gaps()
-                .iter()
-                .map(|g| pb::GapRecord {
-                    sample_time_s: g.sample_time_s,
-                    wall_time_unix_ns: g.wall_time_unix_ns,
-                    samples: g.samples,
-                    state: motion_state(g.state),
-                })
-                .collect(),
+            gaps: c.pipeline.gaps().iter().map(gap_record).collect(),
             das_failure: c
                 .pipeline
                 .failure()
@@ -732,23 +815,16 @@ impl pb::lab_service_server::LabService for Api {
 /// bandwidth-delay product, so a subscriber that keeps up is not slowed.
 pub const SEND_BUFFER_BYTES: usize = 64 * 1024;
 
-/// Accepted sockets with TCP_NODELAY (the builder's option only applies to listeners
-/// tonic binds itself, and Nagle's algorithm held samples ≈ 2 ms) and
+/// Each accepted socket's options: TCP_NODELAY (the builder's option only applies to
+/// listeners tonic binds itself, and Nagle's algorithm held samples ≈ 2 ms) and
 /// `SEND_BUFFER_BYTES`.
-fn incoming(
-    listener: tokio::net::TcpListener,
-) -> impl Stream<Item = std::io::Result<tokio::net::TcpStream>> {
-    use tokio_stream::StreamExt;
-    tokio_stream::wrappers::TcpListenerStream::new(listener).map(|r| {
-        r.inspect(|s| {
-            if let Err(e) = s.set_nodelay(true) {
-                tracing::warn!("TCP_NODELAY on an accepted socket: {e}");
-            }
-            if let Err(e) = socket2::SockRef::from(s).set_send_buffer_size(SEND_BUFFER_BYTES) {
-                tracing::warn!("SO_SNDBUF on an accepted socket: {e}");
-            }
-        })
-    })
+fn socket_setup(s: &tokio::net::TcpStream) {
+    if let Err(e) = s.set_nodelay(true) {
+        tracing::warn!("TCP_NODELAY on an accepted socket: {e}");
+    }
+    if let Err(e) = socket2::SockRef::from(s).set_send_buffer_size(SEND_BUFFER_BYTES) {
+        tracing::warn!("SO_SNDBUF on an accepted socket: {e}");
+    }
 }
 
 /// Serves the API, health and reflection on `listener` until `shutdown`.
@@ -817,7 +893,17 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
-    let api = Api(core.clone());
+    // Connections bounded (`connections`): counted, a handshake deadline, a cap that
+    // fits the descriptor limit (raised to its hard limit first).
+    let (conns, warning) = super::connections::Connections::new(
+        core.cfg.connections_max,
+        core.cfg.handshake_s,
+        super::connections::raise_nofile(),
+    );
+    if let Some(w) = warning {
+        tracing::warn!("{w}");
+    }
+    let api = Api(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
     let mut builder = tonic::transport::Server::builder();
     if let Some(tls) = &core.cfg.tls {
@@ -832,6 +918,7 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
         // Samples are small and latency matters: no Nagle coalescing.
         .tcp_nodelay(true)
+        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES)
         .add_service(health_svc)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -852,7 +939,10 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
             (core.cfg.fault_injection && core.simulated())
                 .then(|| pb::lab_service_server::LabServiceServer::new(api)),
         )
-        .serve_with_incoming_shutdown(incoming(listener), shutdown.cancelled_owned())
+        .serve_with_incoming_shutdown(
+            conns.incoming(listener, socket_setup),
+            shutdown.cancelled_owned(),
+        )
         .await?;
     Ok(())
 }
@@ -869,7 +959,7 @@ impl pb::experiment_service_server::ExperimentService for Api {
         use crate::daemon::experiments::{ExperimentRequest, SetEvent};
         use crate::experiment::record::Mode;
         authorize(&self.0, &req)?;
-        let lease = lease_of(&req);
+        let lease = lease_of(&req)?;
         let detach = req.get_ref().detach;
         self.0.motion_permitted(lease.as_deref(), detach)?;
         let r = req.into_inner();
@@ -991,5 +1081,39 @@ impl pb::experiment_service_server::ExperimentService for Api {
         authorize(&self.0, &req)?;
         let set = self.0.cancel_experiment(req.into_inner().id).await?;
         Ok(Response::new(super::experiment::set_to_pb(&set)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A GapRecord carries only the states the proto lists for it (it carried
+    /// MOVING and ZUPT_IN_PROGRESS, the estimate's state after a bridged gap).
+    #[test]
+    fn a_gap_record_is_bridged_at_rest_or_moving_or_degraded() {
+        for (state, want) in [
+            (MotionState::AtRest, pb::MotionState::AtRest),
+            (MotionState::Moving, pb::MotionState::Moving),
+            (MotionState::ZuptInProgress, pb::MotionState::AtRest),
+            (MotionState::Fault, pb::MotionState::AtRest),
+            (MotionState::Degraded, pb::MotionState::Degraded),
+        ] {
+            let g = crate::pipeline::GapRecord {
+                sample_time_s: 1.5,
+                wall_time_unix_ns: 7,
+                samples: 3,
+                bridged: 0,
+                duration_s: 0.01,
+                table_moving: false,
+                state,
+            };
+            let r = gap_record(&g);
+            assert_eq!(r.state, want as i32, "{state:?}");
+            assert_eq!(
+                (r.sample_time_s, r.wall_time_unix_ns, r.samples),
+                (1.5, 7, 3)
+            );
+        }
     }
 }
