@@ -289,14 +289,36 @@ fn out_of_range(field: &'static str, value: f64, reason: String) -> CoreError {
 impl SoftLimits {
     /// A point-to-point target.
     pub fn check_target(&self, field: &'static str, target_in: f64) -> Result<(), CoreError> {
+        self.check_target_of(field, target_in, None)
+    }
+
+    /// A relative move of `distance_in` from `from_in`: the error names the distance
+    /// given (the field's value) and the target it leads to.
+    pub fn check_distance(
+        &self,
+        field: &'static str,
+        distance_in: f64,
+        from_in: f64,
+    ) -> Result<(), CoreError> {
+        self.check_target_of(field, distance_in, Some(from_in))
+    }
+
+    fn check_target_of(
+        &self,
+        field: &'static str,
+        value: f64,
+        from_in: Option<f64>,
+    ) -> Result<(), CoreError> {
+        let target_in = from_in.map_or(value, |f| f + value);
         if (self.travel_min_in..=self.travel_max_in).contains(&target_in) {
             Ok(())
         } else {
+            let from = from_in.map_or(String::new(), |f| format!("from {f} in, the "));
             Err(out_of_range(
                 field,
-                target_in,
+                value,
                 format!(
-                    "target {target_in} in is outside the soft travel limits {}..={} in",
+                    "{from}target {target_in} in is outside the soft travel limits {}..={} in",
                     self.travel_min_in, self.travel_max_in
                 ),
             ))
@@ -483,5 +505,22 @@ mod tests {
         assert!(lim.check_target("position_in", 11.5).is_ok());
         assert!(lim.check_target("position_in", 11.9).is_err());
         assert!(lim.check_target("position_in", -0.1).is_err());
+        // A relative move names the distance it was given, not the target (issue 19
+        // item 8: `distance_in = 11.9` for a 2 in move from 9.9).
+        let e = lim.check_distance("distance_in", 2.0, 9.9).unwrap_err();
+        let CoreError::OutOfRange {
+            field,
+            value,
+            reason,
+        } = e
+        else {
+            panic!("{e:?}")
+        };
+        assert_eq!((field, value.as_str()), ("distance_in", "2"));
+        assert!(
+            reason.contains("from 9.9 in") && reason.contains("target 11.9"),
+            "{reason}"
+        );
+        assert!(lim.check_distance("distance_in", -2.0, 9.9).is_ok());
     }
 }

@@ -160,7 +160,7 @@ impl Core {
         let here = self.here_in().await?;
         self.cfg
             .limits
-            .check_target("distance_in", here + distance_in)?;
+            .check_distance("distance_in", distance_in, here)?;
         self.table_move(vec![Command::Incremental(c)], wait, lease)
             .await
     }
