@@ -507,7 +507,7 @@ impl Kalman {
     /// over `j = 0..N−1` is `H·x` with `H = e_v + (N−1)·dt/2·(e_b + e_g)` plus a known
     /// part; the measurement is `z = H·x̂ − mean(v̂)`. Its noise is what that leaves
     /// out: the white input's walk within the window, `v_k − mean` of variance
-    /// `q_a·dt·Σ_{i<N}(1 − i/N)² ≈ q_a·T/3` (T = N·dt), and `line_sigma_in_s`, what
+    /// `q_a·dt·Σ_{i<N}(1 − i/N)² = q_a·dt·(N − 1)(2N − 1)/(6N) ≈ q_a·T/3` (T = N·dt), and `line_sigma_in_s`, what
     /// the caller's window does not cancel of a periodic input (the 27 Hz line).
     /// The bias ramp is in H, so a fix does not mistake half a window's ramp for
     /// velocity.
@@ -525,11 +525,8 @@ impl Kalman {
         h[(0, B)] = (n - 1.0) * dt / 2.0;
         h[(0, GM)] = (n - 1.0) * dt / 2.0;
         let z = (h * self.x)[(0, 0)] - mean_estimate_in_s;
-        let walk: f64 = (1..samples.max(1))
-            .map(|i| (1.0 - f64::from(i) / n).powi(2))
-            .sum::<f64>()
-            * self.params.q_accel()
-            * dt;
+        // Σ_{i=1}^{N−1} (1 − i/N)² = (N − 1)(2N − 1)/(6N).
+        let walk = (n - 1.0) * (2.0 * n - 1.0) / (6.0 * n) * self.params.q_accel() * dt;
         let r = walk + line_sigma_in_s * line_sigma_in_s;
         self.update_consider(&h, z, r, false, hold_position)
     }
