@@ -1121,7 +1121,9 @@ impl Engine {
             // sensitivity is the true velocity, zero, so all a ZUPT could teach it is
             // the motion a ZUPT taken too early still saw — the modern profile's
             // start-up alignment after homing put it at −0.93 that way (the Kalman's
-            // scale factor is learnt from distances: fixes and references).
+            // scale factor is learnt from distances: fixes and references; the
+            // auto-ZUPT's mean-velocity fixes keep the optimal gain, tiny at rest,
+            // as measured for the README's figures).
             self.kf.update_zero_velocity_consider_scale(degraded(self));
             if self.is_kalman() {
                 self.take_filter_state();

@@ -60,7 +60,8 @@ impl Core {
             });
         };
         say("back to the start (A5.)", 0.0, 0.0, 0.0, None);
-        self.run_move(vec![Command::Absolute(5)], true).await?;
+        self.run_move(vec![Command::Absolute(5)], true, None)
+            .await?;
         say("settling", 0.2, 0.0, 0.0, None);
         tokio::time::sleep(Duration::from_secs(1)).await;
         say("zero-velocity update", 0.35, 0.0, 0.0, None);

@@ -311,9 +311,18 @@ impl Core {
     /// SystemService/EmergencyStop: abort now, latch, wait for the stop's
     /// confirmation, then report the table.
     pub async fn emergency_stop(&self) -> Result<TableReport, CoreError> {
+        let unconfirmed = self.stop_stats().1;
         self.abort_detached(FaultKind::EmergencyStop, "emergency stop requested");
-        // An unconfirmed stop is latched as such; the table is reported either way.
-        let _ = self.await_stops().await;
+        // A stop the controller did not confirm is no stop to report as done: it is
+        // latched as `stop-unconfirmed`, and the caller is told to use the table's own
+        // emergency input.
+        let waited = self.await_stops().await;
+        if waited.is_err() || self.stop_stats().1 != unconfirmed {
+            return Err(CoreError::Unavailable(format!(
+                "emergency stop not confirmed by the controller{}: use the table's own emergency stop",
+                waited.err().map_or(String::new(), |e| format!(" ({e})"))
+            )));
+        }
         self.table_report().await
     }
 

@@ -9,11 +9,10 @@ impl Core {
     pub(crate) fn observe_status(&self, s: Status) {
         self.shared.zv.set_table_moving(s.moving());
         let prev = lock(&self.last_status).replace(s);
-        if prev.is_none_or(|p| p.moving() != s.moving()) {
-            // The engine cross-checks rest with it where its own latch cannot be
-            // trusted (a degraded estimate).
-            let _ = self.engine_send(EngineCommand::TableMoving(s.moving()));
-        }
+        // The engine cross-checks rest with it where its own latch cannot be trusted
+        // (a degraded estimate). Sent on every poll, not on changes only: a command
+        // ring found full once must not leave the engine with a stale bit.
+        let _ = self.engine_send(EngineCommand::TableMoving(s.moving()));
         let was = |bit: u16| prev.is_some_and(|p| p.has(bit));
         let limit = Status::POS_LIMIT | Status::NEG_LIMIT;
         if s.0 & limit != 0 && !(was(Status::POS_LIMIT) || was(Status::NEG_LIMIT)) {

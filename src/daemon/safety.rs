@@ -218,7 +218,10 @@ impl Lease {
     /// A heartbeat; false if `id` no longer holds the lease.
     pub fn beat(&mut self, id: &str, now: Instant) -> bool {
         match &mut self.held {
-            Some(h) if h.id == id => {
+            // A lapsed lease stays lapsed: a late heartbeat while its holder's stop
+            // is being confirmed must not revive it (its holder could queue motion
+            // that outlives the handover).
+            Some(h) if h.id == id && now.saturating_duration_since(h.last_beat) <= h.ttl => {
                 h.last_beat = now;
                 true
             }
@@ -452,6 +455,11 @@ mod tests {
         let late = t0 + Duration::from_millis(2000);
         assert_eq!(l.lapsed(t0 + Duration::from_millis(1900)), None);
         assert_eq!(l.lapsed(late), Some(a.clone()));
+        // A heartbeat arriving after the lapse (while the holder's stop is being
+        // confirmed) does not revive it: still lapsed, its deadline unchanged.
+        assert!(!l.beat(&a, late));
+        assert_eq!(l.lapsed(late), Some(a.clone()));
+        assert_eq!(l.deadline(&a), Some(t0 + Duration::from_millis(1900)));
         let e = l.grant(ttl, late, 9).unwrap_err();
         assert!(
             matches!(&e, CoreError::FailedPrecondition(m) if m.contains("lapsed")),

@@ -100,6 +100,40 @@ impl StopState {
     }
 }
 
+/// One stop being confirmed, already counted in `StopState::active`: uncounted when
+/// it ends — also when its future is dropped mid-way (a cancelled Abort, a client's
+/// deadline), which before left `active` up for good and every later motion refused
+/// as "a stop in progress". A stop dropped unconfirmed is handed to the stopper task
+/// (`request_stop`), so it is still confirmed.
+struct Active<'a> {
+    core: &'a Core,
+    cause: &'a str,
+    done: bool,
+}
+
+impl<'a> Active<'a> {
+    fn counted(core: &'a Core, cause: &'a str) -> Self {
+        Self {
+            core,
+            cause,
+            done: false,
+        }
+    }
+
+    fn done(mut self) {
+        self.done = true;
+    }
+}
+
+impl Drop for Active<'_> {
+    fn drop(&mut self) {
+        lock(&self.core.stops).active -= 1;
+        if !self.done && !self.core.shutdown.is_cancelled() {
+            self.core.request_stop(self.cause);
+        }
+    }
+}
+
 impl Core {
     /// The stop path's counters and its last record.
     pub fn stop_stats(&self) -> (u64, u64, Option<StopRecord>) {
@@ -152,9 +186,10 @@ impl Core {
             // Counted active before the pending request is taken, so `await_stops`
             // never sees neither.
             lock(&self.stops).active += 1;
+            let active = Active::counted(self, &cause);
             lock(&self.stops).pending = None;
             let _ = self.confirm(&cause, since).await;
-            lock(&self.stops).active -= 1;
+            active.done();
         }
     }
 
@@ -168,8 +203,9 @@ impl Core {
             s.requested_cause = cause.to_string();
             s.active += 1;
         }
+        let active = Active::counted(self, cause);
         let r = self.confirm(cause, since).await;
-        lock(&self.stops).active -= 1;
+        active.done();
         r
     }
 
@@ -393,19 +429,6 @@ mod tests {
         core.stop().await;
     }
 
-    /// 64 bytes of line noise from `seed` (xorshift64*).
-    fn noise(seed: u64) -> Vec<u8> {
-        let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        (0..64)
-            .map(|_| {
-                x ^= x >> 12;
-                x ^= x << 25;
-                x ^= x >> 27;
-                (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 56) as u8
-            })
-            .collect()
-    }
-
     #[tokio::test(start_paused = true)]
     async fn random_line_noise_mid_move_ends_in_a_confirmed_standstill() {
         // Issue 19, defect 2 with the probe's random bytes: whatever 64 bytes do to
@@ -428,7 +451,7 @@ mod tests {
             core.inject(
                 crate::lab::faults::FaultInjection::GarbageBytes,
                 1.0,
-                &noise(seed),
+                &crate::lab::faults::line_noise(seed, 64),
             )
             .unwrap();
             let r = mover.await.unwrap();

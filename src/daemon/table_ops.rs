@@ -71,7 +71,7 @@ impl Core {
         };
         let before = lock(&self.faults).latch_count();
         let stops = self.stops_requested();
-        let r = self.run_move(cmds, wait).await;
+        let r = self.run_move(cmds, wait, Some((lease, !wait))).await;
         owner.armed = false;
         // A freeze of the whole daemon shows only as the gap it left (monitor.rs).
         if wait {
@@ -108,14 +108,24 @@ impl Core {
 
     /// Sends a motion and (`wait`) waits for it: after any stop in progress is
     /// confirmed, and — unless it is only homing — with the encoder's reference.
+    /// `permit`: the request's lease and whether its motion outlives the call,
+    /// checked again once any stop is confirmed — the stop waited for may be an
+    /// EmergencyStop, a latched fault or the lease's end, and then nothing is sent.
+    /// (None: the caller owns the table outright, as a calibration does; latched
+    /// faults are checked still.)
     pub(crate) async fn run_move(
         &self,
         cmds: Vec<Command>,
         wait: bool,
+        permit: Option<(Option<&str>, bool)>,
     ) -> Result<TableReport, CoreError> {
         self.await_stops().await?;
         if !cmds.iter().all(|c| matches!(c, Command::Home)) {
             self.require_homed().await?;
+        }
+        match permit {
+            Some((lease, outlives_call)) => self.motion_permitted(lease, outlives_call)?,
+            None => lock(&self.faults).check_motion()?,
         }
         self.table.send(cmds).await?;
         if wait {

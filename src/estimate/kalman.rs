@@ -507,7 +507,7 @@ impl Kalman {
     /// over `j = 0..N−1` is `H·x` with `H = e_v + (N−1)·dt/2·(e_b + e_g)` plus a known
     /// part; the measurement is `z = H·x̂ − mean(v̂)`. Its noise is what that leaves
     /// out: the white input's walk within the window, `v_k − mean` of variance
-    /// `q_a·dt·Σ_{i<N}(1 − i/N)² = q_a·dt·(N − 1)(2N − 1)/(6N) ≈ q_a·T/3` (T = N·dt), and `line_sigma_in_s`, what
+    /// `q_a·dt·Σ_{0<i<N}(1 − i/N)² = q_a·dt·(N − 1)(2N − 1)/(6N) ≈ q_a·T/3` (T = N·dt), and `line_sigma_in_s`, what
     /// the caller's window does not cancel of a periodic input (the 27 Hz line).
     /// The bias ramp is in H, so a fix does not mistake half a window's ramp for
     /// velocity.
@@ -533,9 +533,11 @@ impl Kalman {
 
     /// Zero velocity with the scale factor as a *consider* state (Schmidt): the
     /// other states take their optimal gains, the scale factor's is 0, and Joseph's
-    /// form gives the covariance of that estimate. Under Formula, whose scale factor
-    /// changes only by its own updates (calibration, M1, M2), a ZUPT must not shrink
-    /// the scale factor's variance as the optimal filter's would.
+    /// form gives the covariance of that estimate. Every commanded ZUPT and Reset,
+    /// under both estimators: at rest nothing informs the scale factor (under
+    /// Formula it changes only by its own updates — calibration, M1, M2; under Kalman
+    /// a ZUPT taken too early taught it the motion it still saw). `hold_position`:
+    /// the position is a consider state too ([`Kalman::update_consider`]).
     #[inline]
     pub fn update_zero_velocity_consider_scale(&mut self, hold_position: bool) -> f64 {
         let r = self.params.zero_velocity_sigma_in_s.powi(2);

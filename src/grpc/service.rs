@@ -125,10 +125,9 @@ fn motion_state(s: MotionState) -> i32 {
     }) as i32
 }
 
-/// A gap as the proto lists it: DEGRADED when the estimate was degraded by it, else
-/// AT_REST — bridged at rest. The estimate's own state just after (MOVING, a ZUPT
-/// in progress) is the stream's to tell; the record said MOVING, which it does not
-/// list.
+/// A gap as the proto lists it: DEGRADED when the estimate was degraded by it,
+/// MOVING when bridged while moving, else AT_REST (bridged at rest; a ZUPT in
+/// progress or a saturated sample's FAULT is the stream's to tell).
 fn gap_record(g: &crate::pipeline::GapRecord) -> pb::GapRecord {
     pb::GapRecord {
         sample_time_s: g.sample_time_s,

@@ -80,6 +80,20 @@ pub const MAX_DURATION_S: f64 = 60.0;
 /// Most garbage bytes in one injection.
 pub const MAX_BYTES: usize = 4096;
 
+/// `len` bytes of line noise from `seed` (xorshift64*): the garbage-bytes drills of
+/// `iarctl bench safety` and the stop path's tests, reproducible per seed.
+pub fn line_noise(seed: u64, len: usize) -> Vec<u8> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..len)
+        .map(|_| {
+            x ^= x >> 12;
+            x ^= x << 25;
+            x ^= x >> 27;
+            (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 56) as u8
+        })
+        .collect()
+}
+
 /// Checks an injection's arguments; the message names the field.
 pub fn check(duration_s: f64, bytes: &[u8]) -> Result<(), String> {
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= MAX_DURATION_S) {

@@ -161,19 +161,6 @@ async fn lease(
     Ok((grant.lease_id, beat, stream))
 }
 
-/// 64 bytes of line noise from `seed` (xorshift64*).
-fn noise(seed: u64) -> Vec<u8> {
-    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    (0..64)
-        .map(|_| {
-            x ^= x >> 12;
-            x ^= x << 25;
-            x ^= x >> 27;
-            (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 56) as u8
-        })
-        .collect()
-}
-
 /// Seconds from `from` (which may be just ahead) until the table reports still —
 /// with `seen_moving`, once it has been seen moving (for a no_wait move polled from
 /// before the lapse: a poll before the move began is not a stop; a trigger 0.4 s
@@ -357,7 +344,13 @@ async fn trial(ch: &Channel, how: Trigger, k: u32) -> Result<Trial, Failure> {
             tokio::time::sleep(INTO_MOVE).await;
             let t0 = Instant::now();
             if matches!(how, Trigger::GarbageBurst) {
-                inject(ch, "garbage-bytes", 1.0, noise(u64::from(k) + 1)).await?;
+                inject(
+                    ch,
+                    "garbage-bytes",
+                    1.0,
+                    iar::lab::faults::line_noise(u64::from(k) + 1, 64),
+                )
+                .await?;
             } else {
                 inject(ch, "sampler-freeze", 1.0, Vec::new()).await?;
             }
