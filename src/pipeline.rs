@@ -535,7 +535,7 @@ async fn run_virtual(
     // Read when each sample is due (no wake-up latency to allow for); only an
     // injected freeze makes a wake-up late, and it is caught up as the real-time
     // loop catches up.
-    let pacing = Pacing::for_das(parts.das.as_ref(), false);
+    let pacing = Pacing::for_das(parts.das.as_ref(), false, false);
     shared.running.store(true, Ordering::Relaxed);
     let mut origin: Option<(tokio::time::Instant, f64)> = None;
     let mut next_time = pacing.period_s;

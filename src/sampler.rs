@@ -15,6 +15,7 @@
 //! those samples are gone: they are skipped, counted as lost, and show as a jump in
 //! the sequence numbers.
 
+use crate::das::trigger_clock::TriggerClock;
 use crate::das::{Das, DasError, DasErrorKind};
 use crate::engine::{Engine, EngineCommand, Estimate};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
@@ -41,6 +42,10 @@ pub struct RtConfig {
     pub runtime_cpus: Vec<usize>,
     /// mlockall, only where CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK allow it.
     pub lock_memory: bool,
+    /// Schedule the reads on the DAS's own counter where it has one (the AD1170
+    /// pair: `das::trigger_clock`); `false` paces them by the host's clock from the
+    /// first sample, as before (it drifts with the card's crystal).
+    pub follow_das_clock: bool,
 }
 
 impl Default for RtConfig {
@@ -50,6 +55,7 @@ impl Default for RtConfig {
             cpu: None,
             runtime_cpus: Vec::new(),
             lock_memory: false,
+            follow_das_clock: true,
         }
     }
 }
@@ -84,6 +90,12 @@ pub struct SamplerShared {
     /// wake-up comes this many ns late, as a descheduled thread's would, and it then
     /// catches up as from any late wake-up (`catch_up`). 0: none.
     pub freeze_ns: AtomicU64,
+    /// Whether the loop follows the DAS's own counter (`TriggerClock`), the card's
+    /// crystal against the host's as measured there (milli-ppm), and the latches it
+    /// refused (preempted around, or inconsistent with the prediction).
+    pub clock_locked: AtomicBool,
+    pub card_clock_milli_ppm: std::sync::atomic::AtomicI64,
+    pub latches_refused: AtomicU64,
 }
 
 impl SamplerShared {
@@ -147,6 +159,21 @@ impl SamplerShared {
         self.publish_histogram[bucket(age)].fetch_add(1, Ordering::Relaxed);
         self.max_publish_age_ns
             .fetch_max(age.as_nanos() as u64, Ordering::Relaxed);
+    }
+
+    pub(crate) fn publish_clock(&self, clock: &TriggerClock) {
+        self.clock_locked.store(true, Ordering::Relaxed);
+        self.card_clock_milli_ppm
+            .store((clock.card_ppm() * 1e3).round() as i64, Ordering::Relaxed);
+        self.latches_refused
+            .store(clock.refused(), Ordering::Relaxed);
+    }
+
+    /// The card's counter clock against the host's (ppm), where the loop follows it.
+    pub fn card_clock_ppm(&self) -> Option<f64> {
+        self.clock_locked
+            .load(Ordering::Relaxed)
+            .then(|| self.card_clock_milli_ppm.load(Ordering::Relaxed) as f64 / 1e3)
     }
 
     pub(crate) fn record_read(&self, took: Duration) {
@@ -437,9 +464,16 @@ impl Sampler {
                     shared.failed.store(1, Ordering::Relaxed);
                     return (parts, Some(e));
                 }
-                let pacing = Pacing::for_das(parts.das.as_ref(), true);
+                // A DAS with a counter to lock to answers a latch.
+                let lockable =
+                    rt.follow_das_clock && matches!(parts.das.trigger_phase(), Ok(Some(_)));
+                let pacing = Pacing::for_das(parts.das.as_ref(), true, lockable);
                 shared.running.store(true, Ordering::Relaxed);
-                let err = run_loop(&mut parts, &shared, &s, pacing);
+                let err = if lockable {
+                    run_locked(&mut parts, &shared, &s, pacing)
+                } else {
+                    run_loop(&mut parts, &shared, &s, pacing)
+                };
                 shared.running.store(false, Ordering::Relaxed);
                 let _ = parts.das.stop();
                 if err.is_some() {
@@ -533,14 +567,17 @@ pub(crate) struct Pacing {
 
 impl Pacing {
     /// The real-time loop's: a little after each sample is due, well inside the
-    /// converters' read window.
-    pub fn for_das(das: &dyn crate::das::Das, offset: bool) -> Self {
+    /// converters' read window. Locked to the DAS's counter (`locked`), the ready
+    /// time is known to the latch's bracket (≤ 20 µs, half of it as error), so
+    /// 50 µs after it is enough; paced by the host's clock, 200 µs.
+    pub fn for_das(das: &dyn crate::das::Das, offset: bool, locked: bool) -> Self {
         let period_s = 1.0 / das.info().rate_hz;
         let window_s = das.read_window_s();
+        let margin_s = if locked { 50e-6 } else { 200e-6 };
         Self {
             period_s,
             offset_s: if offset {
-                (0.25 * period_s).min(200e-6).min(window_s / 4.0)
+                (0.25 * period_s).min(margin_s).min(window_s / 4.0)
             } else {
                 0.0
             },
@@ -558,7 +595,7 @@ pub(crate) fn catch_up(
     shared: &SamplerShared,
     pacing: &Pacing,
     late: Duration,
-) -> Result<(), DasError> {
+) -> Result<u64, DasError> {
     shared.record(late);
     let late_s = late.as_secs_f64();
     if (late_s / pacing.period_s) as u64 >= 1 {
@@ -575,7 +612,105 @@ pub(crate) fn catch_up(
         parts.das.skip(lost)?;
         shared.lost_samples.fetch_add(lost, Ordering::Relaxed);
     }
-    Ok(())
+    Ok(lost)
+}
+
+/// Host seconds since `epoch`.
+fn host_s(epoch: Instant) -> f64 {
+    epoch.elapsed().as_secs_f64()
+}
+
+/// The counter latched, with the host's time before and after it.
+fn latch(
+    parts: &mut SamplerParts,
+    epoch: Instant,
+) -> Result<Option<((f64, f64), crate::das::TriggerPhase)>, DasError> {
+    let a = host_s(epoch);
+    let phase = parts.das.trigger_phase()?;
+    let b = host_s(epoch);
+    Ok(phase.map(|p| ((a, b), p)))
+}
+
+/// The loop for a DAS paced by its own counter: each wake-up is set on the
+/// converters' timing — `offset_s` after the next result is ready, by a
+/// [`TriggerClock`] locked to the counter after every read — so a read finds its
+/// result (it does not wait), and a late wake-up costs exactly the results whose
+/// read windows it missed (`lost_after_late`, measured from the true ready time).
+///
+/// The lock is acquired on the first result: read as soon as it is ready (that
+/// read waits for the converters' first conversion, so its time is not recorded as
+/// a read's), then the counter latched. A latch that came too late to be sure of is
+/// retried on the next result.
+fn run_locked(
+    parts: &mut SamplerParts,
+    shared: &SamplerShared,
+    stop: &AtomicBool,
+    pacing: Pacing,
+) -> Option<DasError> {
+    let epoch = Instant::now();
+    let mut clock = loop {
+        if stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        apply_commands(parts);
+        let sample = match parts.das.read() {
+            Ok(s) => s,
+            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => {
+                return None;
+            }
+            Err(e) => return Some(e),
+        };
+        let done = host_s(epoch);
+        let latched = match latch(parts, epoch) {
+            Ok(l) => l,
+            Err(e) => return Some(e),
+        };
+        process_sample(parts, shared, &sample, unix_ns());
+        let Some((bracket, phase)) = latched else {
+            return Some(DasError::new(
+                DasErrorKind::InvalidConfiguration,
+                "the DAS stopped answering its counter latch",
+            ));
+        };
+        if let Some(c) = TriggerClock::after_first_read(done, bracket, &phase, pacing.window_s) {
+            break c;
+        }
+    };
+    while !stop.load(Ordering::Relaxed) {
+        apply_commands(parts);
+        let deadline =
+            epoch + Duration::from_secs_f64((clock.next_ready_s() + pacing.offset_s).max(0.0));
+        let wake = deadline + Duration::from_nanos(shared.freeze_ns.swap(0, Ordering::Relaxed));
+        let now = Instant::now();
+        if now < wake {
+            std::thread::sleep(wake - now);
+        }
+        let late = Instant::now().saturating_duration_since(deadline);
+        match catch_up(parts, shared, &pacing, late) {
+            Ok(lost) => clock.advance(lost),
+            Err(e) => return Some(e),
+        }
+        let read_start = Instant::now();
+        let sample = match parts.das.read() {
+            Ok(s) => s,
+            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => {
+                return None;
+            }
+            Err(e) => return Some(e),
+        };
+        shared.record_read(read_start.elapsed());
+        clock.advance(1);
+        match latch(parts, epoch) {
+            Ok(Some((bracket, phase))) => {
+                clock.observe(bracket, &phase);
+            }
+            Ok(None) => {}
+            Err(e) => return Some(e),
+        }
+        shared.publish_clock(&clock);
+        process_sample(parts, shared, &sample, unix_ns());
+    }
+    None
 }
 
 fn run_loop(

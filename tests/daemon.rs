@@ -2916,3 +2916,28 @@ fn a_live_set_keeps_a_run_whose_loss_was_bridged() {
         assert_eq!(got.runs, vec![run]);
     });
 }
+
+/// The emulated card's crystal runs 300 ppm fast against the host's clock (a real
+/// 2 MHz crystal is tens of ppm off): a loop paced by the host's clock from the first
+/// sample would drift 1 ms — the AD1170 pair's whole read window — in 3.3 s, then
+/// wait in every read or read a result under the previous one's number. The loop
+/// locks to the card's counter instead, and what it measures of the crystal is the
+/// crystal set in the lab (the expectation is the configuration, not the code).
+#[test]
+fn the_sampler_follows_the_cards_crystal_not_the_hosts_clock() {
+    let d = start("[lab]\ndas_clock_ppm = 300.0\n", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        // A few seconds of sampling after the start-up's alignment: ≥ 1000 periods,
+        // over which a µs of latch error is under 1 ppm.
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        let st = system(&ch).await;
+        assert!(st.das_clock_locked, "{st:?}");
+        assert!(
+            (st.das_clock_ppm - 300.0).abs() < 2.0,
+            "measured {} ppm, set 300",
+            st.das_clock_ppm
+        );
+    });
+    d.stop();
+}

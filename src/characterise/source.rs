@@ -111,6 +111,7 @@ pub fn at_rest(cfg: &AtRest) -> Result<Series, String> {
         cfg.gain_v_per_a,
         Box::new(Motion::Rest),
         None,
+        0.0,
     )?;
     let rate = das.configure(cfg.rate_hz).map_err(|e| e.to_string())?;
     das.start().map_err(|e| e.to_string())?;

@@ -157,6 +157,10 @@ pub struct RawLab {
     /// thread on the wall clock; `virtual`: the virtual lab stepped by the runtime's
     /// clock (see `pipeline`), for tests and benches under a paused tokio clock.
     pub clock: LabClock,
+    /// The emulated AD1170 card's crystal against the host's clock, in ppm (a real
+    /// 2 MHz crystal is tens of ppm off; the sampling loop locks to the card's
+    /// counter either way). Real-time lab only; 0 by default.
+    pub das_clock_ppm: f64,
 }
 
 /// How the simulated lab keeps time (`lab.clock`).
@@ -177,6 +181,7 @@ impl Default for RawLab {
             inject: Vec::new(),
             sensor_model: None,
             clock: LabClock::RealTime,
+            das_clock_ppm: 0.0,
         }
     }
 }
@@ -449,6 +454,8 @@ pub struct Config {
     pub tls: Option<super::tls::TlsFiles>,
     pub seed: u64,
     pub char_timing: bool,
+    /// `lab.das_clock_ppm`.
+    pub das_clock_ppm: f64,
     pub hardware: Option<RawHardware>,
     pub das: DasProfile,
     pub rate_hz: f64,
@@ -818,6 +825,21 @@ impl RawConfig {
             f.validate()
                 .map_err(|m| err(&format!("lab.inject[{i}]"), m))?;
         }
+        let ppm = self.lab.das_clock_ppm;
+        if !(ppm.is_finite() && ppm.abs() <= 1000.0) {
+            return Err(err(
+                "lab.das_clock_ppm",
+                format!("{ppm}: must be within ±1000 ppm"),
+            ));
+        }
+        if ppm != 0.0 && (self.hardware.is_some() || self.lab.clock == LabClock::Virtual) {
+            return Err(err(
+                "lab.das_clock_ppm",
+                format!(
+                    "{ppm}: the emulated card's crystal exists in the real-time simulated lab only"
+                ),
+            ));
+        }
         let mut sensor = crate::sensor::Qa2000Params::default();
         if let Some(path) = &self.lab.sensor_model {
             crate::characterise::model::SensorNoiseModel::load(path)
@@ -836,6 +858,7 @@ impl RawConfig {
             tls,
             seed: self.lab.seed,
             char_timing: self.lab.char_timing,
+            das_clock_ppm: ppm,
             hardware: self.hardware,
             das: d.profile,
             rate_hz: d.rate_hz,
@@ -966,6 +989,24 @@ mod tests {
         ] {
             let e = bad(text);
             assert_eq!(e.key, key, "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_cards_crystal_is_ranged_and_real_time_lab_only() {
+        let c = RawConfig::from_toml("[lab]\ndas_clock_ppm = -50.0")
+            .unwrap()
+            .validate()
+            .unwrap();
+        assert_eq!(c.das_clock_ppm, -50.0);
+        for text in [
+            "[lab]\ndas_clock_ppm = 1500.0",
+            "[lab]\ndas_clock_ppm = nan",
+            "[lab]\ndas_clock_ppm = 20.0\nclock = \"virtual\"",
+            "[lab]\ndas_clock_ppm = 20.0\n[hardware]\ntable_port = \"/dev/ttyS0\"",
+        ] {
+            let e = bad(text);
+            assert_eq!(e.key, "lab.das_clock_ppm", "{text}: {e}");
         }
     }
 

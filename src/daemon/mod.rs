@@ -930,6 +930,7 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
                         filter_hz: cfg.filter_hz,
                         gain_v_per_a: cfg.gain_v_per_a,
                         sensor: cfg.sensor.clone(),
+                        das_clock_ppm: cfg.das_clock_ppm,
                         ..LabConfig::default()
                     })
                     .map_err(|e| anyhow::anyhow!("simulated lab: {e}"))?;

@@ -11,6 +11,7 @@ pub mod modern;
 pub mod port;
 pub mod record;
 pub mod replay;
+pub mod trigger_clock;
 
 use std::fmt;
 
@@ -156,6 +157,16 @@ pub trait Das: Send {
         Ok(())
     }
 
+    /// For a DAS whose results come on its own clock (the AD1170 pair's 2 MHz
+    /// counter): the counter latched now. A reader that schedules its wake-ups from
+    /// this follows the card's crystal rather than the host's clock, so it neither
+    /// wakes before a result (and waits in the read) nor drifts out of the read
+    /// window. `None`: nothing to lock to (a FIFO, a recording). The reader takes the
+    /// host's time around the call: the latch happens between.
+    fn trigger_phase(&mut self) -> Result<Option<TriggerPhase>, DasError> {
+        Ok(None)
+    }
+
     /// ADC calibration (two phases, §6.1), where the DAS has one.
     fn calibrate_adc(
         &mut self,
@@ -169,6 +180,18 @@ pub trait Das: Send {
             format!("the {} DAS has no ADC calibration", self.info().profile),
         ))
     }
+}
+
+/// Where the converters' counter stands (`Das::trigger_phase`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriggerPhase {
+    /// Time since the last trigger (either converter's), by the latched count.
+    pub since_trigger_s: f64,
+    /// The triggers' period by the nominal counter clock (1/fs); the card's own
+    /// clock may differ by its crystal's error, which the latch reveals.
+    pub period_s: f64,
+    /// How long after its trigger a result is ready (T(int) + the computation).
+    pub ready_after_trigger_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -216,6 +239,9 @@ impl<D: Das + ?Sized> Das for Box<D> {
     }
     fn read_window_s(&self) -> f64 {
         (**self).read_window_s()
+    }
+    fn trigger_phase(&mut self) -> Result<Option<TriggerPhase>, DasError> {
+        (**self).trigger_phase()
     }
     fn calibrate_adc(
         &mut self,

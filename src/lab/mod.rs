@@ -134,6 +134,9 @@ pub struct LabConfig {
     /// waited on a starved table thread from the sampling thread; the estimate then
     /// trailed the encoder by ≈0.4 in at 10 in/s.)
     pub delay: Duration,
+    /// The emulated AD1170 card's crystal against the host's clock (ppm): its
+    /// triggers run on it (`CardConfig::counter_ppm`).
+    pub das_clock_ppm: f64,
 }
 
 impl Default for LabConfig {
@@ -147,6 +150,7 @@ impl Default for LabConfig {
             sensor: Qa2000Params::default(),
             table: SimConfig::default(),
             delay: Duration::from_millis(5),
+            das_clock_ppm: 0.0,
         }
     }
 }
@@ -200,6 +204,7 @@ pub fn build(cfg: &LabConfig) -> Result<SimLab, String> {
         cfg.gain_v_per_a,
         motion,
         Some((epoch, cfg.delay)),
+        cfg.das_clock_ppm,
     )?;
     Ok(SimLab {
         table_path,
@@ -224,6 +229,7 @@ pub(crate) fn simulated_das(
     gain_v_per_a: f64,
     motion: Box<dyn MotionSource>,
     real_time: Option<(Instant, Duration)>,
+    counter_ppm: f64,
 ) -> Result<(Box<dyn Das>, AnalogParams), String> {
     Ok(match profile {
         DasProfile::Ad1170 => {
@@ -242,6 +248,7 @@ pub(crate) fn simulated_das(
                     sensor: sensor.clone(),
                     analog: analog.clone(),
                     clock,
+                    counter_ppm,
                     ..CardConfig::default()
                 },
                 motion,

@@ -261,9 +261,17 @@ impl VirtualParts {
             out: VecDeque::new(),
         }));
         let motion = Box::new(ControllerMotion::new(world.clone()));
-        let (das, analog) =
-            crate::lab::simulated_das(das, seed, sensor, filter_hz, gain_v_per_a, motion, None)
-                .map_err(LabError::Setup)?;
+        let (das, analog) = crate::lab::simulated_das(
+            das,
+            seed,
+            sensor,
+            filter_hz,
+            gain_v_per_a,
+            motion,
+            None,
+            0.0,
+        )
+        .map_err(LabError::Setup)?;
         Ok(Self {
             das,
             analog,

@@ -124,18 +124,28 @@ pub(crate) fn cyclictest(period: Duration, seconds: f64, rt: &RtConfig) -> Vec<f
     .unwrap_or_default()
 }
 
-pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(), Failure> {
+pub fn rt(
+    seconds: f64,
+    das: DasProfile,
+    rate: f64,
+    priority: i32,
+    card_ppm: f64,
+    follow_das_clock: bool,
+) -> Result<(), Failure> {
     let rt = RtConfig {
         priority,
+        follow_das_clock,
         ..RtConfig::default()
     };
     let mut lab = iar::lab::build(&LabConfig {
         das,
+        das_clock_ppm: card_ppm,
         ..LabConfig::default()
     })
     .map_err(other)?;
     let mut d = lab.das.take().ok_or_else(|| other("no DAS"))?;
     let actual = d.configure(rate).map_err(|e| other(e.message))?;
+    let read_window_us = d.read_window_s() * 1e6;
     let engine = Engine::new(EngineConfig {
         rate_hz: actual,
         ..EngineConfig::default()
@@ -165,13 +175,27 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
     let base = baseline.join().unwrap_or_default();
     // A wake-up later than the AD1170 pair's read window (the conversion result is
     // overwritten ≈1 ms after DATA RDY) loses a sample whatever the software does.
-    // Woken L late, the loop misses ⌊(L − window)/period⌋ + 1 samples.
+    // The loop wakes `offset` after a result is ready, so a wake-up more than
+    // window − offset late misses ⌊(L − (window − offset))/period⌋ + 1 samples.
     let period_us = 1e6 / actual;
-    let past_window = base.iter().filter(|l| **l > 1000.0).count();
+    let locked = shared.card_clock_ppm().is_some();
+    let offset_us = if read_window_us.is_finite() {
+        (0.25 * period_us)
+            .min(if locked { 50.0 } else { 200.0 })
+            .min(read_window_us / 4.0)
+    } else {
+        0.0
+    };
+    let slack_us = if read_window_us.is_finite() {
+        read_window_us - offset_us
+    } else {
+        f64::INFINITY
+    };
+    let past_window = base.iter().filter(|l| **l > slack_us).count();
     let unavoidable: u64 = base
         .iter()
-        .filter(|l| **l > 1000.0)
-        .map(|l| ((l - 1000.0) / period_us).floor() as u64 + 1)
+        .filter(|l| **l > slack_us)
+        .map(|l| ((l - slack_us) / period_us).floor() as u64 + 1)
         .sum();
     let (b50, b99, b999, bmax) = percentiles(base);
     let name = match das {
@@ -199,13 +223,22 @@ pub fn rt(seconds: f64, das: DasProfile, rate: f64, priority: i32) -> Result<(),
         shared.read_percentile_us(0.999),
         shared.max_read_ns.load(Ordering::Relaxed) as f64 / 1e3,
     );
+    match shared.card_clock_ppm() {
+        Some(ppm) => println!(
+            "  reads scheduled on the card's counter: its crystal measured {ppm:+.2} ppm against the host's (set: {card_ppm:+.1}); latches refused {}",
+            shared.latches_refused.load(Ordering::Relaxed)
+        ),
+        None => println!(
+            "  reads scheduled on the host's clock from the first sample (card's crystal set {card_ppm:+.1} ppm)"
+        ),
+    }
     println!(
         "  simulated table trajectory not yet published when read: {} times",
         lab.underruns.load(Ordering::Relaxed)
     );
     println!("cyclictest-style baseline, same period and priority, running beside it:");
     println!(
-        "  wake-up lateness p50 {b50:.0} µs, p99 {b99:.0} µs, p99.9 {b999:.0} µs, max {bmax:.0} µs; later than 1 ms: {past_window} (at this period a reader woken that late loses {unavoidable} samples: the AD1170's floor)"
+        "  wake-up lateness p50 {b50:.0} µs, p99 {b99:.0} µs, p99.9 {b999:.0} µs, max {bmax:.0} µs; later than the {slack_us:.0} µs the loop has past its wake-up: {past_window} (a reader woken that late loses {unavoidable} samples: the floor at this period)"
     );
     drop(lab);
     Ok(())

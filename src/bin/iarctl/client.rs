@@ -264,6 +264,20 @@ pub fn status(c: Conn) -> Result<(), Failure> {
             s.realtime_priority
         );
         println!(
+            "DAS read p99 ≤ {:.0}, p99.9 ≤ {:.0}, max {:.0} µs  {}",
+            s.das_read_p99_us,
+            s.das_read_p999_us,
+            s.das_read_max_us,
+            if s.das_clock_locked {
+                format!(
+                    "reads on the card's counter (crystal {:+.2} ppm against the host's, {} latches refused)",
+                    s.das_clock_ppm, s.das_latches_refused
+                )
+            } else {
+                "reads on the host's clock".to_string()
+            }
+        );
+        println!(
             "sample age at publish (sampling thread → subscribers) p50 ≤ {:.0}, p99 ≤ {:.0}, max {:.0} µs",
             s.publish_age_p50_us, s.publish_age_p99_us, s.publish_age_max_us
         );

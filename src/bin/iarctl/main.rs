@@ -298,6 +298,12 @@ impl From<DasArg> for iar::lab::DasProfile {
     }
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum PacingArg {
+    Counter,
+    Host,
+}
+
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum SweepArg {
     Bandwidth,
@@ -351,6 +357,13 @@ enum BenchCommand {
         /// SCHED_FIFO priority (0: none).
         #[arg(long, default_value = "80", value_parser = clap::value_parser!(i32).range(0..=99))]
         priority: i32,
+        /// The emulated AD1170 card's crystal against the host's clock, ppm.
+        #[arg(long, default_value = "0", allow_hyphen_values = true, value_parser = card_ppm)]
+        card_ppm: f64,
+        /// What the reads are scheduled by: the card's counter (the default) or the
+        /// host's clock from the first sample (the earlier loop, a baseline).
+        #[arg(long, value_enum, default_value = "counter")]
+        pacing: PacingArg,
     },
     /// Sample-to-client latency and loss with N subscribers on an in-process daemon,
     /// and the idle RSS of a separate iard.
@@ -411,6 +424,14 @@ pub(crate) fn positive(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
         Ok(_) => Err("must be a positive finite number".into()),
+        Err(_) => Err("not a number".into()),
+    }
+}
+
+fn card_ppm(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v.abs() <= 1000.0 => Ok(v),
+        Ok(_) => Err("must be within ±1000 ppm".into()),
         Err(_) => Err("not a number".into()),
     }
 }
@@ -600,7 +621,16 @@ fn run(cli: Cli) -> Result<(), Failure> {
             das,
             rate,
             priority,
-        }) => bench_cmd::rt(seconds, das.into(), rate, priority)?,
+            card_ppm,
+            pacing,
+        }) => bench_cmd::rt(
+            seconds,
+            das.into(),
+            rate,
+            priority,
+            card_ppm,
+            pacing == PacingArg::Counter,
+        )?,
         Command::Bench(BenchCommand::Stream {
             subscribers,
             rate,

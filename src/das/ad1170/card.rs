@@ -40,6 +40,10 @@ pub struct CardConfig {
     pub clock: Clock,
     /// What the two converters' non-volatile memories held at power-up.
     pub nv: Option<[NvMemory; 2]>,
+    /// The counter's crystal against its nominal 2 MHz, in parts per million (a
+    /// real crystal is off by tens of ppm): the triggers, and so the results, come
+    /// on the card's clock, which the host's clock does not share.
+    pub counter_ppm: f64,
 }
 
 impl Default for CardConfig {
@@ -51,6 +55,7 @@ impl Default for CardConfig {
             analog: AnalogParams::default(),
             clock: Clock::Virtual,
             nv: None,
+            counter_ppm: 0.0,
         }
     }
 }
@@ -78,6 +83,8 @@ pub struct EmulatedCard {
     clock: Clock,
     now: f64,
     load: u16,
+    /// The counter's true clock (nominal × (1 + ppm·10⁻⁶)).
+    counter_hz: f64,
     running: bool,
     counter_start: f64,
     triggers: u64,
@@ -90,6 +97,13 @@ pub struct EmulatedCard {
 impl EmulatedCard {
     pub fn new(cfg: CardConfig, motion: Box<dyn MotionSource>) -> Result<Self, ParamError> {
         crate::dsp::positive_finite("analog_rate_hz", cfg.analog_rate_hz)?;
+        if !(cfg.counter_ppm.is_finite() && cfg.counter_ppm.abs() <= 1000.0) {
+            return Err(ParamError::new(
+                "counter_ppm",
+                cfg.counter_ppm,
+                "must be within ±1000 ppm",
+            ));
+        }
         let h = 1.0 / cfg.analog_rate_hz;
         let t0 = match cfg.clock {
             Clock::Virtual => 0.0,
@@ -116,6 +130,7 @@ impl EmulatedCard {
             clock: cfg.clock,
             now: t0,
             load: 0,
+            counter_hz: COUNTER_CLOCK_HZ * (1.0 + cfg.counter_ppm * 1e-6),
             running: false,
             counter_start: 0.0,
             triggers: 0,
@@ -163,7 +178,7 @@ impl EmulatedCard {
     }
 
     fn period_s(&self) -> f64 {
-        self.load.max(1) as f64 / COUNTER_CLOCK_HZ
+        self.load.max(1) as f64 / self.counter_hz
     }
 
     fn next_trigger_s(&self) -> f64 {
@@ -355,7 +370,7 @@ impl PortIo for EmulatedCard {
             }
             reg::COUNTER_STOP => self.running = false,
             reg::COUNTER_LATCH => {
-                let elapsed = ((self.now - self.counter_start) * COUNTER_CLOCK_HZ) as u64;
+                let elapsed = ((self.now - self.counter_start) * self.counter_hz) as u64;
                 self.latched = if self.running {
                     (elapsed % self.load.max(1) as u64) as u16
                 } else {

@@ -17,7 +17,9 @@
 
 use super::*;
 use crate::das::port::{PortError, PortIo};
-use crate::das::{AdcPhase, AdcReadback, Das, DasError, DasErrorKind, DasInfo, Sample};
+use crate::das::{
+    AdcPhase, AdcReadback, Das, DasError, DasErrorKind, DasInfo, Sample, TriggerPhase,
+};
 use crate::dsp::CounterRate;
 
 /// Time a conversion slot keeps free beyond T(int) + 3 ms, at the least.
@@ -392,6 +394,23 @@ impl<P: PortIo> Das for Ad1170Das<P> {
         self.rate.map_or(f64::INFINITY, |r| {
             2.0 / r.actual_hz - self.tint_s - COMPUTE_S
         })
+    }
+
+    /// COUNTER LATCH, then the count (low, high): this card's counter counts up from
+    /// each trigger, as the emulator's does. (A down-counting timer would give
+    /// `load − count`; check the sense on the real card before trusting the phase.)
+    fn trigger_phase(&mut self) -> Result<Option<TriggerPhase>, DasError> {
+        let Some(r) = self.rate else {
+            return Ok(None);
+        };
+        self.port.outb(reg::COUNTER_LATCH, 0).map_err(port_err)?;
+        let low = self.port.inb(reg::COUNTER_LOW).map_err(port_err)? as u32;
+        let high = self.port.inb(reg::COUNTER_HIGH).map_err(port_err)? as u32;
+        Ok(Some(TriggerPhase {
+            since_trigger_s: (high << 8 | low) as f64 / crate::dsp::COUNTER_CLOCK_HZ,
+            period_s: 1.0 / r.actual_hz,
+            ready_after_trigger_s: self.tint_s + COMPUTE_S,
+        }))
     }
 
     fn skip(&mut self, n: u64) -> Result<(), DasError> {
