@@ -852,6 +852,15 @@ impl Engine {
         self.rebase = true;
     }
 
+    /// The sampling loop stopped and starts again (a rate change, an ADC
+    /// calibration): the DAS may count its samples and time from 0 again, but its
+    /// sample clock stood still meanwhile, so nothing was lost — the next sample
+    /// follows the last by one period (sequence + 1, time + one period), as after
+    /// [`Engine::set_rate`]. A restarted DAS that goes on counting gets zero offsets.
+    pub fn sample_clock_restarted(&mut self) {
+        self.rebase = true;
+    }
+
     /// A new interval from here on; no longer degraded when `position_fixed` (a
     /// Reset, SetPosition or PositionFix — not a ZUPT, which says nothing of where
     /// the table is).

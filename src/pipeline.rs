@@ -454,6 +454,9 @@ impl Pipeline {
             return Err(PipelineError::NotRunning);
         };
         let (mut parts, bridge, _) = Self::take_apart(r).await?;
+        // Whatever `f` does to the DAS (a restart counts from index 0, time 0 on the
+        // AD1170), the stream goes on from its last sample: never a repeat.
+        parts.engine.sample_clock_restarted();
         let (result, runner) = match &self.clock {
             Clock::RealTime(rt) => {
                 let (shared, rt) = (self.shared.clone(), rt.clone());

@@ -1358,3 +1358,63 @@ fn an_oversized_lease_header_is_invalid_argument() {
         assert!(e.message().contains("iar-lease: 16384 bytes"), "{e:?}");
     });
 }
+
+/// Issue 19 item 8: CalibrateAdc stops the sampling loop; the restarted AD1170 pair
+/// counts its samples (index and time) from 0 again, and the stream went back with
+/// it — sequence numbers repeated and sample time ran backwards, once per phase.
+/// The sample clock stands still while the converters calibrate, so nothing is
+/// lost: the stream must go on from its last sample, each sequence the previous one
+/// plus one (no gap counted, none lost) and the sample time strictly increasing.
+#[test]
+fn calibrate_adc_does_not_rewind_the_stream() {
+    with_daemon("", |ch| async move {
+        let mut stream = lossless_stream(&ch).await;
+        let cal = {
+            let ch = ch.clone();
+            tokio::spawn(async move {
+                // Let the stream run a second first.
+                tokio::time::sleep(Duration::from_secs(1)).await;
+                let mut cal = CalibrationServiceClient::new(ch);
+                for phase in [pb::AdcPhase::ReferenceApplied, pb::AdcPhase::Readback] {
+                    cal.calibrate_adc(pb::CalibrateAdcRequest {
+                        phase: phase as i32,
+                        input_v: 0.0,
+                        save: false,
+                    })
+                    .await
+                    .unwrap();
+                }
+            })
+        };
+        let (mut last, mut n, mut after_cal): (Option<(u64, f64)>, u64, u64) = (None, 0, 0);
+        while let Some(b) = stream.message().await.unwrap() {
+            assert_eq!(b.gap_count, 0, "the subscriber lost samples");
+            for s in b.samples {
+                if let Some((seq, t)) = last {
+                    assert_eq!(
+                        s.sequence,
+                        seq + 1,
+                        "sequence {} after {seq} (sample {n})",
+                        s.sequence
+                    );
+                    assert!(
+                        s.sample_time_s > t,
+                        "sample time {} after {t} (sequence {})",
+                        s.sample_time_s,
+                        s.sequence
+                    );
+                }
+                last = Some((s.sequence, s.sample_time_s));
+                n += 1;
+                after_cal += u64::from(cal.is_finished());
+            }
+            // A second of samples (300 Hz) after both phases.
+            if after_cal > 300 {
+                break;
+            }
+        }
+        cal.await.unwrap();
+        let st = system(&ch).await;
+        assert_eq!((st.lost_samples, st.gaps_total), (0, 0));
+    });
+}
