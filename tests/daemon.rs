@@ -1465,30 +1465,66 @@ fn a_bad_recording_exits_2_naming_das_replay_and_the_line() {
 /// iard as a process with its descriptor limit set to `nofile` (soft and hard, so it
 /// cannot raise it), once it answers: the child, its state directory and its URL.
 fn iard_with_nofile(config: &str, nofile: u64) -> (std::process::Child, tempfile::TempDir, String) {
-    use std::os::unix::process::CommandExt;
     let state = tempfile::tempdir().unwrap();
-    let cfg = state.path().join("iard.toml");
+    let (child, url, _) = iard_limited(config, state.path(), &[(libc::RLIMIT_NOFILE, nofile)]);
+    (child, state, url)
+}
+
+/// iard as a process on `state` under resource `limits` (soft and hard, so it cannot
+/// raise them; SIGXFSZ ignored, which survives exec, so a write past RLIMIT_FSIZE
+/// fails with EFBIG as a write to a full disk fails with ENOSPC), once it answers
+/// GetPosition: the child, its URL and its stderr so far and to come (a pipe read on
+/// a thread — under RLIMIT_FSIZE a log file could not be written either).
+fn iard_limited(
+    config: &str,
+    state: &std::path::Path,
+    limits: &[(libc::__rlimit_resource_t, u64)],
+) -> (
+    std::process::Child,
+    String,
+    std::sync::Arc<std::sync::Mutex<String>>,
+) {
+    use std::os::unix::process::CommandExt;
+    let cfg = state.join("iard.toml");
     std::fs::write(&cfg, format!("{config}\n[rt]\npriority = 0\n")).unwrap();
     let port = free_port();
     let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_iard"));
     cmd.args(["--config", cfg.to_str().unwrap()])
         .args(["--listen", &format!("127.0.0.1:{port}")])
-        .args(["--state-dir", state.path().to_str().unwrap()])
-        .stderr(std::fs::File::create(state.path().join("stderr.log")).unwrap());
-    // SAFETY: setrlimit is async-signal-safe; nothing else runs between fork and exec.
+        .args(["--state-dir", state.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    let limits = limits.to_vec();
+    // SAFETY: signal and setrlimit are async-signal-safe; nothing else runs between
+    // fork and exec.
     unsafe {
         cmd.pre_exec(move || {
-            let r = libc::rlimit {
-                rlim_cur: nofile as libc::rlim_t,
-                rlim_max: nofile as libc::rlim_t,
-            };
-            if libc::setrlimit(libc::RLIMIT_NOFILE, &r) != 0 {
-                return Err(std::io::Error::last_os_error());
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            for &(resource, value) in &limits {
+                let r = libc::rlimit {
+                    rlim_cur: value as libc::rlim_t,
+                    rlim_max: value as libc::rlim_t,
+                };
+                if libc::setrlimit(resource, &r) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
             }
             Ok(())
         });
     }
-    let child = cmd.spawn().unwrap();
+    let mut child = cmd.spawn().unwrap();
+    let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    {
+        use std::io::BufRead;
+        let (err, log) = (child.stderr.take().unwrap(), log.clone());
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+                let mut l = log.lock().unwrap();
+                l.push_str(&line);
+                l.push('\n');
+            }
+        });
+    }
     let url = format!("http://127.0.0.1:{port}");
     rt().block_on(async {
         let deadline = Instant::now() + Duration::from_secs(60);
@@ -1498,11 +1534,133 @@ fn iard_with_nofile(config: &str, nofile: u64) -> (std::process::Child, tempfile
                     break;
                 }
             }
+            if let Ok(Some(status)) = child.try_wait() {
+                panic!("iard exited ({status}): {}", log.lock().unwrap());
+            }
             assert!(Instant::now() < deadline, "iard did not come up");
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
     });
-    (child, state, url)
+    (child, url, log)
+}
+
+/// Issue 19 item 7: a daemon whose disk filled during a set could not start again
+/// ("marking running sets interrupted: database or disk is full", exit 1). Here the
+/// state directory holds a set an earlier daemon left `running` and one it
+/// cancelled, and iard runs under RLIMIT_FSIZE = 0, so that no write to any file
+/// succeeds (EFBIG, as ENOSPC on a full disk): it must start and serve position, say
+/// why in GetStatus and once in its log, list both sets (the dead one as
+/// interrupted), and refuse what would write — StartExperiment and a calibration
+/// change — with FAILED_PRECONDITION naming the store; with room again, the next
+/// start marks the dead set in the file.
+#[test]
+fn a_daemon_that_cannot_write_its_stores_starts_and_serves_position() {
+    use iar::experiment::record::{Conditions, Mode, NewSet, SetStatus, Source};
+    use iar::experiment::store::Store;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    let state = tempfile::tempdir().unwrap();
+    let db = state.path().join("experiments.sqlite");
+    let (dead, cancelled) = {
+        let s = Store::open(&db).unwrap();
+        let set = NewSet {
+            scheme: 2,
+            mode: Mode::Correct,
+            runs_asked: 5,
+            conditions: Conditions {
+                rate_hz: 300.0,
+                filter_hz: 40.0,
+                range_g: 2.0,
+                method: "trapezoidal".into(),
+                das_profile: "ad1170".into(),
+                seed: Some(1),
+                source: Source::Live,
+            },
+            software_version: "test".into(),
+        };
+        let cancelled = s.begin_set(&set, 100.0).unwrap();
+        s.finish_set(cancelled, SetStatus::Cancelled, 101.0, Some("cancelled"))
+            .unwrap();
+        // Left running, as by a daemon that died mid-set.
+        (s.begin_set(&set, 102.0).unwrap(), cancelled)
+    };
+    let (child, url, log) = iard_limited("", state.path(), &[(libc::RLIMIT_FSIZE, 0)]);
+    let (status, sets, start, method) = rt().block_on(async {
+        let ch = Channel::from_shared(url).unwrap().connect().await.unwrap();
+        let p = latest(&ch).await;
+        assert!(p.position_in.is_finite() && p.sequence > 0, "{p:?}");
+        let status = system(&ch).await;
+        let mut ex = ExperimentServiceClient::new(ch.clone());
+        let sets = ex
+            .list_experiments(pb::ListExperimentsRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+            .sets;
+        let start = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                ..Default::default()
+            })
+            .await;
+        let start = match start {
+            Err(e) => e,
+            Ok(mut events) => events.get_mut().message().await.unwrap_err(),
+        };
+        let method = CalibrationServiceClient::new(ch.clone())
+            .set_integration_method(pb::SetIntegrationMethodRequest {
+                method: "simpson-1-3".into(),
+            })
+            .await
+            .unwrap_err();
+        // Position is still served after the refusals.
+        latest(&ch).await;
+        (status, sets, start, method)
+    });
+    assert_eq!(terminate(child), Some(0), "{}", log.lock().unwrap());
+    let log = log.lock().unwrap().clone();
+
+    assert!(!status.store_writable, "{status:?}");
+    assert!(status.experiment_store_read_only, "{status:?}");
+    assert_eq!(status.experiment_sets_interrupted_at_start, 1, "{status:?}");
+    for named in ["experiments.sqlite", "read-only", "calibration.json"] {
+        assert!(
+            status.store_reason.contains(named),
+            "{named}: {}",
+            status.store_reason
+        );
+    }
+    let by_id = |id: i64| sets.iter().find(|s| s.id == id).unwrap();
+    assert_eq!(sets.len(), 2, "{sets:?}");
+    assert_eq!(by_id(dead).status, "interrupted", "{sets:?}");
+    assert!(by_id(dead).error.contains("read-only"), "{sets:?}");
+    assert_eq!(by_id(cancelled).status, "cancelled", "{sets:?}");
+    assert_eq!(start.code(), tonic::Code::FailedPrecondition, "{start:?}");
+    assert!(
+        start.message().contains("experiments.sqlite") && start.message().contains("read-only"),
+        "{start:?}"
+    );
+    assert_eq!(method.code(), tonic::Code::FailedPrecondition, "{method:?}");
+    assert!(
+        method.message().contains("calibration.json") && method.message().contains("not saved"),
+        "{method:?}"
+    );
+    // Said once, at start.
+    assert_eq!(
+        log.matches("experiment store cannot be written").count(),
+        1,
+        "{log}"
+    );
+    assert_eq!(
+        log.matches("state file cannot be written").count(),
+        1,
+        "{log}"
+    );
+
+    // With room again, the dead set is marked in the file.
+    let s = Store::open(&db).unwrap();
+    assert_eq!(s.interrupted_on_open(), 1);
+    assert_eq!(s.get_set(dead).unwrap().0.status, SetStatus::Interrupted);
 }
 
 /// Issue 19, item 4: under RLIMIT_NOFILE 256, 320 TCP connections that send nothing

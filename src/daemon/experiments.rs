@@ -58,10 +58,16 @@ pub struct ExperimentRequest {
     pub lease: Option<String>,
 }
 
+/// A store that cannot write (disk full, read-only) is FAILED_PRECONDITION: nothing
+/// the caller retries fixes it, the operator must make room (and restart iard, for a
+/// store opened read-only).
 fn store_error(e: StoreError) -> CoreError {
     match e {
         StoreError::NotFound { id } => CoreError::NotFound(format!("no experiment set {id}")),
-        other => CoreError::Unavailable(format!("run store: {other}")),
+        e if e.is_write_failure() => {
+            CoreError::FailedPrecondition(format!("experiment store cannot be written: {e}"))
+        }
+        other => CoreError::Unavailable(format!("experiment store: {other}")),
     }
 }
 
@@ -82,6 +88,14 @@ impl Core {
         }
         if !(1..=MAX_RUNS).contains(&req.runs) {
             return Err(invalid("runs", req.runs, format!("must be 1..={MAX_RUNS}")));
+        }
+        let store = self.run_store()?.clone();
+        if let Some(reason) = store.read_only() {
+            return Err(CoreError::FailedPrecondition(format!(
+                "experiment store {} is read-only ({reason}): no set can be stored until \
+                 iard is restarted with room to write it",
+                store.path().display()
+            )));
         }
         let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
             CoreError::FailedPrecondition(
@@ -165,6 +179,7 @@ impl Core {
             let tx = events.clone();
             // The daemon's own estimator (a live set is never smoothed: the filter's
             // log would allocate on the sampling thread).
+            let set_id = std::cell::Cell::new(None);
             let estimator = match core.cfg.estimator {
                 crate::engine::Estimator::Formula => SetEstimator::Formula,
                 crate::engine::Estimator::Kalman => SetEstimator::Kalman,
@@ -172,11 +187,12 @@ impl Core {
             let outcome = run_stored_with(
                 &mut rig,
                 &plan,
-                &core.experiments,
+                &store,
                 &set,
                 Some(estimator),
                 &system_unix_s,
                 |id| {
+                    set_id.set(Some(id));
                     if let Some(r) = lock(&core.running_set).as_mut() {
                         r.id = Some(id);
                     }
@@ -212,7 +228,23 @@ impl Core {
                     summary: Summary::of(set.scheme, set.mode, set.conditions.rate_hz, &o.runs),
                     error: o.error,
                 },
-                Err(e) => SetEvent::Failed(store_error(e)),
+                Err(e) => {
+                    // The set's end as the store reports it (in the file, or kept in
+                    // memory when that write failed too).
+                    let id = set_id.get();
+                    let end = id.and_then(|id| store.get_set(id).ok()).map(|(s, _)| s);
+                    tracing::warn!(set = ?id, "experiment set failed on the store: {e}");
+                    SetEvent::Failed(match (store_error(e), end) {
+                        (CoreError::FailedPrecondition(m), Some(s)) => {
+                            CoreError::FailedPrecondition(format!(
+                                "experiment set {} {}: {m}",
+                                s.id,
+                                s.status.name()
+                            ))
+                        }
+                        (other, _) => other,
+                    })
+                }
             };
             let _ = events.blocking_send(ev);
         });
@@ -225,7 +257,7 @@ impl Core {
             Some(r) if r.id == Some(id) => r.cancel.clone(),
             _ => {
                 // Known but not running, or unknown.
-                let (set, _) = self.experiments.get_set(id).map_err(store_error)?;
+                let (set, _) = self.run_store()?.get_set(id).map_err(store_error)?;
                 return Err(CoreError::FailedPrecondition(format!(
                     "experiment set {id} is not running (it is {})",
                     set.status.name()
@@ -236,7 +268,7 @@ impl Core {
         let _ = self.abort().await;
         // The set is marked once its thread has seen the cancellation.
         for _ in 0..500 {
-            let (set, _) = self.experiments.get_set(id).map_err(store_error)?;
+            let (set, _) = self.run_store()?.get_set(id).map_err(store_error)?;
             if set.status != SetStatus::Running {
                 return Ok(set);
             }
@@ -247,11 +279,20 @@ impl Core {
         )))
     }
 
+    /// The experiment store, or FAILED_PRECONDITION naming why there is none.
+    fn run_store(&self) -> Result<&Arc<crate::experiment::store::Store>, CoreError> {
+        self.experiments.as_ref().map_err(|why| {
+            CoreError::FailedPrecondition(format!(
+                "experiment store unavailable (it could not be opened at start): {why}"
+            ))
+        })
+    }
+
     pub fn list_experiments(&self) -> Result<Vec<SetRecord>, CoreError> {
-        self.experiments.list_sets().map_err(store_error)
+        self.run_store()?.list_sets().map_err(store_error)
     }
 
     pub fn get_experiment(&self, id: i64) -> Result<(SetRecord, Vec<RunRecord>), CoreError> {
-        self.experiments.get_set(id).map_err(store_error)
+        self.run_store()?.get_set(id).map_err(store_error)
     }
 }

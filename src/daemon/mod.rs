@@ -166,8 +166,9 @@ pub struct Core {
     table: AsyncTable,
     /// Held while a calibration drives the table; motion RPCs then fail fast.
     table_busy: Arc<tokio::sync::Mutex<()>>,
-    /// The experiment run store (state_dir/experiments.sqlite).
-    experiments: Arc<crate::experiment::store::Store>,
+    /// The experiment run store (state_dir/experiments.sqlite): read-only when it
+    /// could not be written at start, Err (why) when it could not even be read.
+    experiments: Result<Arc<crate::experiment::store::Store>, String>,
     running_set: Mutex<Option<experiments::RunningSet>>,
     /// DAS → sampling → engine → bridge → subscribers.
     pub pipeline: Pipeline,
@@ -602,8 +603,40 @@ impl Core {
         tokio::task::spawn_blocking(move || store.save(&newest))
             .await
             .map_err(|e| CoreError::Unavailable(format!("state: {e}")))?
-            .map_err(CoreError::Unavailable)?;
+            .map_err(|e| {
+                tracing::warn!("state file not written: {e}");
+                CoreError::FailedPrecondition(format!(
+                    "state file cannot be written ({e}): the change is in use but not \
+                     saved, so a restart goes back to the file's calibration"
+                ))
+            })?;
         Ok(changed)
+    }
+
+    /// The stores' writability for GetStatus.
+    pub fn store_health(&self) -> StoreHealth {
+        let mut why = Vec::new();
+        let (read_only, interrupted) = match &self.experiments {
+            Ok(s) => {
+                if let Some(p) = s.write_problem() {
+                    why.push(format!("experiment store {p}"));
+                }
+                (s.read_only().is_some(), s.interrupted_on_open())
+            }
+            Err(e) => {
+                why.push(format!("experiment store unavailable: {e}"));
+                (true, 0)
+            }
+        };
+        if let Some(p) = self.store.write_problem() {
+            why.push(format!("state file {p}"));
+        }
+        StoreHealth {
+            writable: why.is_empty(),
+            reason: why.join("; "),
+            experiments_read_only: read_only,
+            sets_interrupted_at_start: interrupted,
+        }
     }
 
     /// Sends a command to the sampling thread and waits for its event.
@@ -852,6 +885,59 @@ pub fn engine_config(
     .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz))
 }
 
+/// The experiment store at start: writable (sets a dead daemon left `running`
+/// marked interrupted); read-only when it cannot be written (issue 19 item 7: a full
+/// disk used to end iard with exit 1), its dead `running` sets read as interrupted;
+/// Err (why) when it cannot even be read that way — each case said once. A file it
+/// must not use (garbage, a newer schema) is still an error that ends start-up.
+fn open_experiments(
+    path: &std::path::Path,
+) -> anyhow::Result<Result<Arc<crate::experiment::store::Store>, String>> {
+    use crate::experiment::store::Store;
+    let reason = match Store::open(path) {
+        Ok(s) => {
+            if s.interrupted_on_open() > 0 {
+                tracing::warn!(
+                    sets = s.interrupted_on_open(),
+                    "experiment sets left running by an earlier daemon are marked interrupted"
+                );
+            }
+            return Ok(Ok(Arc::new(s)));
+        }
+        Err(e) if e.is_write_failure() => e.to_string(),
+        Err(e) => return Err(anyhow::anyhow!("experiment store: {e}")),
+    };
+    Ok(match Store::open_read_only(path, &reason) {
+        Ok(s) => {
+            tracing::warn!(
+                sets_read_interrupted = s.interrupted_on_open(),
+                "experiment store cannot be written ({reason}): opened read-only — its \
+                 sets can be listed, no set can start"
+            );
+            Ok(Arc::new(s))
+        }
+        Err(e) => {
+            let why = format!("{reason}; nor can it be read: {e}");
+            tracing::warn!("experiment store unavailable: {why}");
+            Err(why)
+        }
+    })
+}
+
+/// What GetStatus says of the stores.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StoreHealth {
+    /// Both the experiment store and the state file can be written (as of their
+    /// last write).
+    pub writable: bool,
+    /// Each one that cannot, with its path and why.
+    pub reason: String,
+    /// The experiment store was opened read-only at start (or could not be opened).
+    pub experiments_read_only: bool,
+    /// Sets found `running` at start: a dead daemon's, marked (or read) interrupted.
+    pub sets_interrupted_at_start: u32,
+}
+
 /// The set-up and a running core.
 pub async fn start(cfg: Config) -> anyhow::Result<Arc<Core>> {
     start_until(cfg, CancellationToken::new()).await
@@ -869,18 +955,7 @@ pub struct StartCancelled;
 pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result<Arc<Core>> {
     // The state directory is this daemon's first (a `StateError` is exit 2 in iard).
     let store = StateStore::open(&cfg.state_dir, cfg.das)?;
-    let experiments = {
-        let path = cfg.state_dir.join("experiments.sqlite");
-        let s = crate::experiment::store::Store::open(&path)
-            .map_err(|e| anyhow::anyhow!("experiment store: {e}"))?;
-        if s.interrupted_on_open() > 0 {
-            tracing::warn!(
-                sets = s.interrupted_on_open(),
-                "experiment sets left running by an earlier daemon are marked interrupted"
-            );
-        }
-        Arc::new(s)
-    };
+    let experiments = open_experiments(&cfg.state_dir.join("experiments.sqlite"))?;
     let saved = store.load()?;
     let mut persisted = saved.unwrap_or(PersistedState {
         compensation: Compensation::default(),
@@ -998,10 +1073,19 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
         PipelineClock::RealTime(cfg.rt.clone())
     };
     let pipeline = Pipeline::start(das, engine, clock, cfg.stream_buffer_samples)?;
+    // A state file that cannot be written (disk full) does not keep position from
+    // being served: said once here, in GetStatus, and by each RPC that would save.
     let store_copy = persisted.clone();
-    let store = tokio::task::spawn_blocking(move || store.save(&store_copy).map(|_| store))
-        .await?
-        .map_err(|e| anyhow::anyhow!("state: {e}"))?;
+    let store = tokio::task::spawn_blocking(move || {
+        if let Err(e) = store.save(&store_copy) {
+            tracing::warn!(
+                "state file cannot be written ({e}): iard serves position, and calibration \
+                 changes are used but not saved until it can"
+            );
+        }
+        store
+    })
+    .await?;
 
     let core = Arc::new(Core {
         table,

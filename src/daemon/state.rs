@@ -148,12 +148,20 @@ impl DirLock {
                 path.display()
             )));
         }
+        // The PID is for the message only: the locks are what exclude. A disk too
+        // full to take it (issue 19 item 7) is said once, not a reason to stop.
         let pid = std::process::id();
-        f.set_len(0)
+        if let Err(e) = f
+            .set_len(0)
             .and_then(|_| f.rewind())
             .and_then(|_| writeln!(f, "{pid}"))
             .and_then(|_| f.sync_all())
-            .map_err(|e| fail(format!("{}: {e}", path.display())))?;
+        {
+            tracing::warn!(
+                file = %path.display(),
+                "the state directory is locked, but its PID could not be written: {e}"
+            );
+        }
         Ok(Self {
             _dir: d,
             _file: f,
@@ -169,6 +177,8 @@ impl DirLock {
 pub struct StateStore {
     path: PathBuf,
     profile: DasProfile,
+    /// The last save's I/O failure, cleared by the next save that succeeds.
+    write_failure: std::sync::Mutex<Option<String>>,
     _lock: DirLock,
 }
 
@@ -199,6 +209,7 @@ impl StateStore {
             _lock: lock,
             path,
             profile,
+            write_failure: std::sync::Mutex::new(None),
         })
     }
 
@@ -232,10 +243,30 @@ impl StateStore {
         Ok(Some(s))
     }
 
-    /// Refuses what `load` would refuse, so a restart never finds a bad file.
+    /// Why the file cannot be written now (its last save failed, naming the file
+    /// and the error); None once a save succeeded (or none was tried).
+    pub fn write_problem(&self) -> Option<String> {
+        self.write_failure
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    /// Refuses what `load` would refuse, so a restart never finds a bad file. An
+    /// I/O failure (disk full) is kept for [`StateStore::write_problem`]; whatever
+    /// a failed save left in the temporary file is removed.
     pub fn save(&self, s: &PersistedState) -> Result<(), String> {
         s.validate(self.profile)
             .map_err(|(key, message)| format!("not saved: {key} = {message}"))?;
+        let r = self.write(s);
+        if r.is_err() {
+            let _ = std::fs::remove_file(self.path.with_extension("json.tmp"));
+        }
+        *self.write_failure.lock().unwrap_or_else(|e| e.into_inner()) = r.clone().err();
+        r
+    }
+
+    fn write(&self, s: &PersistedState) -> Result<(), String> {
         let dir = self.path.parent().unwrap_or(Path::new("."));
         let e = |e: std::io::Error| format!("{}: {e}", self.path.display());
         std::fs::create_dir_all(dir).map_err(e)?;

@@ -77,10 +77,14 @@ pub fn run_stored_with(
             (SetStatus::Failed, completed, Some(error.to_string()))
         }
     };
-    store.finish_set(set_id, status, now_unix_s(), error.as_deref())?;
+    // A store that failed a run may fail the set's end too (a full disk): the store
+    // then keeps that end in memory (see `Store::finish_set`), and the run's failure,
+    // the first, is the one reported.
+    let finished = store.finish_set(set_id, status, now_unix_s(), error.as_deref());
     if let Some(e) = store_error {
         return Err(e);
     }
+    finished?;
     Ok(SetOutcome {
         set_id,
         status,

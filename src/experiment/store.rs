@@ -20,6 +20,16 @@
 //!   marking happens only under a momentary exclusive lock, so `iarctl experiment
 //!   list` beside a daemon that is running a set does not mark the live set.
 //! - **No clock.** Every time is passed in (Unix seconds).
+//! - **Degrades, not dies** (issue 19 item 7). A store that cannot be written (disk
+//!   full, `EFBIG`, a read-only filesystem: SQLite's FULL, IOERR, READONLY or
+//!   CANTOPEN, or the lock file's I/O: [`StoreError::is_write_failure`]) can be
+//!   opened read-only instead ([`Store::open_read_only`]): its sets can be listed and read, every write is
+//!   refused ([`StoreError::ReadOnly`], naming the file and why). Sets found
+//!   `running` there cannot be marked: when no other live store holds the lock they
+//!   are a dead process's, and they *read* as `interrupted` (the file is marked on
+//!   the next writable open). A set whose end cannot be written (its
+//!   [`Store::finish_set`] failed) is reported as it ended — `failed` with why — from
+//!   memory for this store's life, and marked `interrupted` on the next open.
 //!
 //! Schema (version 4; version 1 had no `runs.sigma_in`, version 2 no
 //! `runs.smoothed_calc_in`/`smoothed_err_in`/`smoothed_sigma_in` and no
@@ -165,12 +175,48 @@ pub enum StoreError {
         value: String,
         why: String,
     },
+    #[error("{path}: read-only ({reason}): {what} is not written")]
+    ReadOnly {
+        path: String,
+        reason: String,
+        what: String,
+    },
     #[error("{what} = {value}: {why}")]
     Invalid {
         what: &'static str,
         value: String,
         why: &'static str,
     },
+}
+
+impl StoreError {
+    /// The store could not write (disk full, `EFBIG`, I/O, a read-only file or
+    /// filesystem), as opposed to a file it must not use (garbage, a newer schema)
+    /// or a caller's mistake.
+    pub fn is_write_failure(&self) -> bool {
+        use rusqlite::ErrorCode as C;
+        match self {
+            StoreError::Sqlite { source, .. } => matches!(
+                source.sqlite_error_code(),
+                Some(C::DiskFull | C::SystemIoFailure | C::ReadOnly | C::CannotOpen)
+            ),
+            StoreError::Io { source, .. } => matches!(
+                source.raw_os_error(),
+                Some(libc::ENOSPC | libc::EFBIG | libc::EROFS | libc::EDQUOT | libc::EIO)
+                    | Some(libc::EACCES | libc::EPERM)
+            ),
+            StoreError::ReadOnly { .. } => true,
+            _ => false,
+        }
+    }
+}
+
+/// A set's end kept in memory because it could not be written.
+#[derive(Debug, Clone)]
+struct Unwritten {
+    status: SetStatus,
+    ended_unix_s: f64,
+    error: String,
 }
 
 /// The run store. `Send + Sync`: one connection behind a mutex (the store is never on
@@ -180,8 +226,17 @@ pub struct Store {
     path: PathBuf,
     interrupted: u32,
     migrated: u32,
+    /// Opened read-only: why it could not be opened for writing.
+    read_only: Option<String>,
+    /// Read-only and the sole owner: `running` sets are a dead process's and read
+    /// as `interrupted`.
+    running_reads_interrupted: bool,
+    /// Ends that could not be written, by set id (see the module docs).
+    unwritten: Mutex<std::collections::HashMap<i64, Unwritten>>,
+    /// The last write's failure, cleared by the next write that succeeds.
+    write_failure: Mutex<Option<String>>,
     // Held (shared) for the store's life; see the module docs.
-    _owner_lock: File,
+    _owner_lock: Option<File>,
 }
 
 impl std::fmt::Debug for Store {
@@ -281,8 +336,151 @@ impl Store {
             path: path.to_path_buf(),
             interrupted,
             migrated,
+            read_only: None,
+            running_reads_interrupted: false,
+            unwritten: Mutex::default(),
+            write_failure: Mutex::new(None),
+            _owner_lock: Some(lock),
+        })
+    }
+
+    /// Opens an existing store for reading only (`reason`: why not for writing).
+    /// Nothing is created, migrated or marked; a file of an older schema is read as
+    /// it is (the columns it lacks read as not recorded), a newer one is refused.
+    /// `running` sets read as `interrupted` when no other live store holds the
+    /// lock file (they are a dead process's; see the module docs).
+    pub fn open_read_only(path: &Path, reason: &str) -> Result<Store, StoreError> {
+        use rusqlite::OpenFlags;
+        let shown = path.display().to_string();
+        let sq = |what: &str| {
+            let shown = shown.clone();
+            let what = what.to_string();
+            move |source| StoreError::Sqlite {
+                path: shown,
+                what,
+                source,
+            }
+        };
+        // The lock file only if it is there (nothing is created): a read-only
+        // descriptor takes a flock as well.
+        let lock = File::open(lock_path(path)).ok();
+        let sole_owner = lock.as_ref().is_some_and(|l| {
+            let sole = flock(l, libc::LOCK_EX | libc::LOCK_NB).is_ok();
+            let _ = flock(l, libc::LOCK_SH);
+            sole
+        });
+        // `readonly_shm`: the WAL index (`-shm`) is opened read-only too. A store
+        // that cannot write cannot size its `-shm` either (the plain read-only open
+        // fails "disk I/O error"); with no writer holding it, SQLite then reads the
+        // WAL into memory instead (SQLITE_READONLY_CANTINIT), so committed runs
+        // still in the WAL are read. That needs the file to exist: an empty one is
+        // created if it does not (no data written).
+        let mut shm = path.as_os_str().to_owned();
+        shm.push("-shm");
+        let _ = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&shm);
+        let uri = format!("file:{}?mode=ro&readonly_shm=1", uri_path(path));
+        let conn = Connection::open_with_flags(
+            &uri,
+            OpenFlags::SQLITE_OPEN_READ_ONLY
+                | OpenFlags::SQLITE_OPEN_NO_MUTEX
+                | OpenFlags::SQLITE_OPEN_URI,
+        )
+        .map_err(sq("opening read-only"))?;
+        conn.busy_timeout(Duration::from_secs(10))
+            .map_err(sq("setting busy_timeout"))?;
+        let version: i64 = conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(sq("reading the schema version (PRAGMA user_version)"))?;
+        check_version(version, &shown)?;
+        if version < SCHEMA_VERSION {
+            return Err(StoreError::Corrupt {
+                path: shown,
+                field: "user_version".into(),
+                value: version.to_string(),
+                why: format!(
+                    "schema version {version} needs migrating to {SCHEMA_VERSION},                      which a read-only store cannot do"
+                ),
+            });
+        }
+        let running: u32 = conn
+            .query_row(
+                "SELECT COUNT(*) FROM sets WHERE status = 'running'",
+                [],
+                |r| r.get(0),
+            )
+            .map_err(sq("counting running sets"))?;
+        Ok(Store {
+            conn: Mutex::new(conn),
+            path: path.to_path_buf(),
+            interrupted: if sole_owner { running } else { 0 },
+            migrated: 0,
+            read_only: Some(reason.to_string()),
+            running_reads_interrupted: sole_owner,
+            unwritten: Mutex::default(),
+            write_failure: Mutex::new(None),
             _owner_lock: lock,
         })
+    }
+
+    /// Why the store was opened read-only (None: writable).
+    pub fn read_only(&self) -> Option<&str> {
+        self.read_only.as_deref()
+    }
+
+    /// Why the store cannot be written now: read-only, or its last write failed
+    /// (cleared by the next write that succeeds). None: writable.
+    pub fn write_problem(&self) -> Option<String> {
+        if let Some(r) = &self.read_only {
+            return Some(format!("{}: read-only: {r}", self.shown()));
+        }
+        lock_ok(&self.write_failure).clone()
+    }
+
+    fn refuse_read_only(&self, what: impl Into<String>) -> Result<(), StoreError> {
+        match &self.read_only {
+            Some(reason) => Err(StoreError::ReadOnly {
+                path: self.shown(),
+                reason: reason.clone(),
+                what: what.into(),
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Notes how a write went (see [`Store::write_problem`]).
+    fn wrote<T>(&self, r: Result<T, StoreError>) -> Result<T, StoreError> {
+        match &r {
+            Ok(_) => *lock_ok(&self.write_failure) = None,
+            Err(e) if e.is_write_failure() => *lock_ok(&self.write_failure) = Some(e.to_string()),
+            Err(_) => {}
+        }
+        r
+    }
+
+    /// What a reader is told of a set: its end kept in memory when that could not
+    /// be written, or `interrupted` for a dead process's `running` set in a store
+    /// opened read-only.
+    fn as_read(&self, mut set: SetRecord) -> SetRecord {
+        if set.status != SetStatus::Running {
+            return set;
+        }
+        if let Some(u) = lock_ok(&self.unwritten).get(&set.id) {
+            set.status = u.status;
+            set.ended_unix_s = Some(u.ended_unix_s);
+            set.error = Some(u.error.clone());
+        } else if self.running_reads_interrupted {
+            set.status = SetStatus::Interrupted;
+            set.error = Some(format!(
+                "interrupted: the process running it ended; not marked in the store \
+                 (read-only: {})",
+                self.read_only.as_deref().unwrap_or("")
+            ));
+        }
+        set
     }
 
     /// How many sets [`Store::open`] found `running` and marked `interrupted`.
@@ -329,37 +527,51 @@ impl Store {
         started_unix_s: f64,
     ) -> Result<i64, StoreError> {
         finite_time("started_unix_s", started_unix_s)?;
+        self.refuse_read_only("a new set")?;
         let c = &set.conditions;
         let conn = self.conn();
-        conn.execute(
-            "INSERT INTO sets (scheme, mode, runs_asked, rate_hz, filter_hz, range_g, method,
+        let r = conn
+            .execute(
+                "INSERT INTO sets (scheme, mode, runs_asked, rate_hz, filter_hz, range_g, method,
                                das_profile, seed, source, software_version, started_unix_s,
                                ended_unix_s, status, error, estimator)
              VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, NULL, 'running', NULL,
                      ?13)",
-            params![
-                set.scheme,
-                set.mode.name(),
-                set.runs_asked,
-                c.rate_hz,
-                c.filter_hz,
-                c.range_g,
-                c.method,
-                c.das_profile,
-                c.seed.map(|s| s as i64),
-                c.source.name(),
-                set.software_version,
-                started_unix_s,
-                estimator.map(|e| e.name()),
-            ],
-        )
-        .map_err(self.sq("beginning a set"))?;
+                params![
+                    set.scheme,
+                    set.mode.name(),
+                    set.runs_asked,
+                    c.rate_hz,
+                    c.filter_hz,
+                    c.range_g,
+                    c.method,
+                    c.das_profile,
+                    c.seed.map(|s| s as i64),
+                    c.source.name(),
+                    set.software_version,
+                    started_unix_s,
+                    estimator.map(|e| e.name()),
+                ],
+            )
+            .map_err(self.sq("beginning a set"));
+        self.wrote(r)?;
         Ok(conn.last_insert_rowid())
     }
 
     /// Commits one completed run and its trace, in one transaction. The set must be
     /// running and `run.run` must be the next number (1, 2, …).
     pub fn add_run(
+        &self,
+        set_id: i64,
+        run: &RunRecord,
+        trace: Option<&[TracePoint]>,
+    ) -> Result<(), StoreError> {
+        self.refuse_read_only(format!("set {set_id} run {}", run.run))?;
+        let r = self.add_run_written(set_id, run, trace);
+        self.wrote(r)
+    }
+
+    fn add_run_written(
         &self,
         set_id: i64,
         run: &RunRecord,
@@ -430,8 +642,43 @@ impl Store {
             .map_err(self.sq(format!("set {set_id} run {}: committing", run.run)))
     }
 
-    /// Ends a running set as `completed`, `cancelled` or `failed` (with why).
+    /// Ends a running set as `completed`, `cancelled` or `failed` (with why). When
+    /// the end cannot be written (the store read-only or its write failing), it is
+    /// kept in memory — reads report it, with why it is not in the file — and the
+    /// error is returned; the file's `running` set is marked `interrupted` on the
+    /// next open.
     pub fn finish_set(
+        &self,
+        set_id: i64,
+        status: SetStatus,
+        ended_unix_s: f64,
+        error: Option<&str>,
+    ) -> Result<(), StoreError> {
+        let r = match self.refuse_read_only(format!("the end of set {set_id}")) {
+            Ok(()) => self.finish_set_written(set_id, status, ended_unix_s, error),
+            Err(e) => Err(e),
+        };
+        match self.wrote(r) {
+            Err(e) if e.is_write_failure() => {
+                let why = error.map_or(String::new(), |w| format!("{w}; "));
+                lock_ok(&self.unwritten).insert(
+                    set_id,
+                    Unwritten {
+                        status,
+                        ended_unix_s,
+                        error: format!(
+                            "{why}its end is not in the store ({e}): the file still \
+                             says running, marked interrupted when next opened"
+                        ),
+                    },
+                );
+                Err(e)
+            }
+            other => other,
+        }
+    }
+
+    fn finish_set_written(
         &self,
         set_id: i64,
         status: SetStatus,
@@ -477,7 +724,8 @@ impl Store {
             .map_err(self.sq("listing sets"))?;
         let mut out = Vec::new();
         for r in rows {
-            out.push(r.map_err(self.sq("reading a set"))?.decode(&self.shown())?);
+            let set = r.map_err(self.sq("reading a set"))?.decode(&self.shown())?;
+            out.push(self.as_read(set));
         }
         Ok(out)
     }
@@ -495,6 +743,7 @@ impl Store {
             .map_err(self.sq(format!("reading set {id}")))?
             .ok_or(StoreError::NotFound { id })?
             .decode(&self.shown())?;
+        let set = self.as_read(set);
         let mut st = conn
             .prepare(
                 "SELECT run, calc_in, actual_in, err_in, velocity_error_in_s, position_error_in,
@@ -597,6 +846,25 @@ impl Store {
         }
         Ok(out.join("\n"))
     }
+}
+
+/// `path` for a `file:` URI: every byte but the unreserved ones and `/`
+/// percent-encoded (a `?` or `#` in a directory name would end the path).
+fn uri_path(path: &Path) -> String {
+    use std::os::unix::ffi::OsStrExt;
+    let mut out = String::new();
+    for &b in path.as_os_str().as_bytes() {
+        if b.is_ascii_alphanumeric() || b"/-._~".contains(&b) {
+            out.push(b as char);
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out
+}
+
+fn lock_ok<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// `<db>-lock`, beside SQLite's own `<db>-wal` and `<db>-shm`.

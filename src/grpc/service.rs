@@ -687,7 +687,12 @@ impl pb::system_service_server::SystemService for Api {
             faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
         }
         let cs = &self.1.stats;
+        let stores = c.store_health();
         Ok(Response::new(pb::SystemStatus {
+            store_writable: stores.writable,
+            store_reason: stores.reason,
+            experiment_store_read_only: stores.experiments_read_only,
+            experiment_sets_interrupted_at_start: stores.sets_interrupted_at_start,
             connections_open: cs.open.load(Ordering::Relaxed),
             connections_max: self.1.max,
             connections_handshake_timeouts: cs.handshake_timeouts.load(Ordering::Relaxed),
