@@ -1663,6 +1663,137 @@ fn a_daemon_that_cannot_write_its_stores_starts_and_serves_position() {
     assert_eq!(s.get_set(dead).unwrap().0.status, SetStatus::Interrupted);
 }
 
+/// Issue 19 item 7: while the daemon ran, a set whose store filled (disk full
+/// mid-set) stayed `running`. iard runs a traced set (the modern profile at 2 kHz,
+/// which delays rather than loses samples on a busy machine); once the set has
+/// begun, `prlimit` lets no file of iard's grow past the WAL's size plus `room`
+/// bytes (SIGXFSZ ignored: the write fails with EFBIG, as with ENOSPC on a full
+/// disk). With two WAL frames of room (24 + 4096 bytes each) the first run — its row
+/// and a trace of thousands of 24-byte samples, many pages — cannot be committed,
+/// but the set's end (its row and its status index entry, two pages) can: the file
+/// says `failed`, naming the store's error. With none, the end cannot be written
+/// either: the daemon reports the set `failed` from memory, GetStatus says the store
+/// cannot be written, and the next open marks it `interrupted`. Either way the
+/// client's call ends FAILED_PRECONDITION naming the store and the set, position is
+/// served on, and the set never reads `running`.
+#[test]
+fn a_set_whose_store_fills_mid_way_ends_failed_naming_the_store() {
+    use iar::experiment::record::SetStatus;
+    use iar::experiment::store::Store;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    const WAL_FRAME_BYTES: u64 = 24 + 4096;
+    let _t = table_lock();
+    for (room, end_written) in [(2 * WAL_FRAME_BYTES, true), (0, false)] {
+        let state = tempfile::tempdir().unwrap();
+        let wal = state.path().join("experiments.sqlite-wal");
+        let (child, url, log) = iard_limited(
+            "[das]\nprofile = \"modern\"\nrate_hz = 2000",
+            state.path(),
+            &[],
+        );
+        let pid = child.id() as libc::pid_t;
+        let limit = move |bytes: u64| {
+            let r = libc::rlimit {
+                rlim_cur: bytes as libc::rlim_t,
+                rlim_max: libc::RLIM_INFINITY,
+            };
+            // SAFETY: prlimit on our own child, with a struct we own.
+            let rc = unsafe { libc::prlimit(pid, libc::RLIMIT_FSIZE, &r, std::ptr::null_mut()) };
+            assert_eq!(rc, 0, "prlimit: {}", std::io::Error::last_os_error());
+        };
+        let (e, set, status) = rt().block_on(async {
+            let ch = Channel::from_shared(url).unwrap().connect().await.unwrap();
+            let mut ex = ExperimentServiceClient::new(ch.clone());
+            let mut events = ex
+                .start_experiment(pb::StartExperimentRequest {
+                    scheme: 1,
+                    runs: 3,
+                    trace: true,
+                    ..Default::default()
+                })
+                .await
+                .unwrap()
+                .into_inner();
+            let first = events.message().await.unwrap().unwrap();
+            assert!(
+                matches!(first.event, Some(pb::experiment_event::Event::Started(_))),
+                "{first:?}"
+            );
+            // The set's row is committed (the WAL holds it); from here on nothing
+            // grows past `room` more bytes.
+            limit(std::fs::metadata(&wal).unwrap().len() + room);
+            let e = loop {
+                match events.message().await {
+                    Ok(Some(ev)) => assert!(
+                        !matches!(
+                            ev.event,
+                            Some(pb::experiment_event::Event::Run(_))
+                                | Some(pb::experiment_event::Event::Summary(_))
+                        ),
+                        "room {room}: a run or a summary though no run can be stored: {ev:?}"
+                    ),
+                    Ok(None) => panic!("room {room}: the set's call ended without an error"),
+                    Err(e) => break e,
+                }
+            };
+            let set = ex
+                .get_experiment(pb::GetExperimentRequest { id: first.set_id })
+                .await
+                .unwrap()
+                .into_inner()
+                .set
+                .unwrap();
+            let status = system(&ch).await;
+            latest(&ch).await;
+            (e, set, status)
+        });
+        // Room again before iard closes its store (its last checkpoint).
+        limit(libc::RLIM_INFINITY as u64);
+        assert_eq!(terminate(child), Some(0), "{}", log.lock().unwrap());
+        assert_eq!(
+            e.code(),
+            tonic::Code::FailedPrecondition,
+            "room {room}: {e:?}"
+        );
+        assert!(
+            e.message().contains("experiments.sqlite")
+                && e.message()
+                    .contains(&format!("experiment set {} failed", set.id)),
+            "room {room}: {e:?}"
+        );
+        // What the daemon reported of the set: failed, with why.
+        assert_eq!(set.status, "failed", "room {room}: {set:?}");
+        assert!(
+            set.error.contains("storing the run"),
+            "room {room}: {set:?}"
+        );
+        if !end_written {
+            assert!(set.error.contains("not in the store"), "{set:?}");
+            assert!(!status.store_writable, "{status:?}");
+            assert!(
+                status.store_reason.contains("experiments.sqlite"),
+                "{status:?}"
+            );
+        }
+        // The next open, with room: failed in the file, or — its end never
+        // written — found running and marked interrupted.
+        let s = Store::open(&state.path().join("experiments.sqlite")).unwrap();
+        let (stored, runs) = s.get_set(set.id).unwrap();
+        assert!(runs.is_empty(), "room {room}: {runs:?}");
+        if end_written {
+            assert_eq!(s.interrupted_on_open(), 0);
+            assert_eq!(stored.status, SetStatus::Failed, "{stored:?}");
+            assert!(
+                stored.error.as_deref().unwrap().contains("storing the run"),
+                "{stored:?}"
+            );
+        } else {
+            assert_eq!(s.interrupted_on_open(), 1);
+            assert_eq!(stored.status, SetStatus::Interrupted, "{stored:?}");
+        }
+    }
+}
+
 /// Issue 19, item 4: under RLIMIT_NOFILE 256, 320 TCP connections that send nothing
 /// used to take every descriptor — accept failing with EMFILE, EmergencyStop never
 /// answered. The cap (256 − 64 descriptors kept = 192) and eviction of the
