@@ -1503,6 +1503,69 @@ mod tests {
         assert_eq!(Store::open(&path).unwrap().interrupted_on_open(), 0);
     }
 
+    /// Issue 19 item 7: a store that cannot be written is read as it is. Opened
+    /// read-only (here beside nothing, in a directory whose name needs escaping in
+    /// a `file:` URI), a dead process's `running` set reads as interrupted, saying
+    /// why, its committed run and trace (still in the WAL while the writer is open)
+    /// read back, and every write is refused naming the file and the reason; beside
+    /// a live writer the set is that writer's and stays running.
+    #[test]
+    fn a_store_opened_read_only_reads_dead_sets_interrupted_and_refuses_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("full disk?#%").join("runs.db");
+        let a = Store::open(&path).unwrap();
+        let id = a
+            .begin_set(&new_set(3, Mode::Correct, None, Source::Live), 5.0)
+            .unwrap();
+        a.add_run(id, &run_rec(1), Some(&trace_of(1, 7))).unwrap();
+        // Beside the live writer: its set is running, its commit (in the WAL) read.
+        let b = Store::open_read_only(&path, "disk full").unwrap();
+        assert_eq!(b.interrupted_on_open(), 0);
+        let (set, runs) = b.get_set(id).unwrap();
+        assert_eq!((set.status, runs.len()), (SetStatus::Running, 1));
+        drop(b);
+        // The writer gone without finishing the set: a dead process's set.
+        drop(a);
+        let r = Store::open_read_only(&path, "disk full").unwrap();
+        assert_eq!(r.interrupted_on_open(), 1);
+        assert_eq!(r.read_only(), Some("disk full"));
+        let sets = r.list_sets().unwrap();
+        assert_eq!(sets[0].status, SetStatus::Interrupted);
+        assert!(
+            sets[0]
+                .error
+                .as_deref()
+                .unwrap()
+                .contains("read-only: disk full")
+        );
+        let (set, runs) = r.get_set(id).unwrap();
+        assert_eq!((set.status, set.runs_done), (SetStatus::Interrupted, 1));
+        assert_eq!(run_bits(&runs[0]), run_bits(&run_rec(1)));
+        assert_eq!(
+            trace_bits(&r.trace(id, 1).unwrap()),
+            trace_bits(&trace_of(1, 7))
+        );
+        let shown = path.display().to_string();
+        for e in [
+            r.begin_set(&new_set(1, Mode::Correct, None, Source::Live), 6.0)
+                .unwrap_err(),
+            r.add_run(id, &run_rec(2), None).unwrap_err(),
+        ] {
+            assert!(e.is_write_failure(), "{e}");
+            let m = e.to_string();
+            assert!(
+                m.contains(&shown) && m.contains("read-only (disk full)"),
+                "{m}"
+            );
+        }
+        assert!(r.write_problem().unwrap().contains("disk full"));
+        drop(r);
+        // Writable again: the file is marked.
+        let w = Store::open(&path).unwrap();
+        assert_eq!(w.interrupted_on_open(), 1);
+        assert!(w.write_problem().is_none());
+    }
+
     #[test]
     fn a_second_store_does_not_interrupt_a_live_set() {
         let dir = tempfile::tempdir().unwrap();
