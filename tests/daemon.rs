@@ -1584,6 +1584,7 @@ fn a_daemon_that_cannot_write_its_stores_starts_and_serves_position() {
         (s.begin_set(&set, 102.0).unwrap(), cancelled)
     };
     let (child, url, log) = iard_limited("", state.path(), &[(libc::RLIMIT_FSIZE, 0)]);
+    let printed = iarctl_at(&url, &[]);
     let (status, sets, start, method) = rt().block_on(async {
         let ch = Channel::from_shared(url).unwrap().connect().await.unwrap();
         let p = latest(&ch).await;
@@ -1630,6 +1631,12 @@ fn a_daemon_that_cannot_write_its_stores_starts_and_serves_position() {
             status.store_reason
         );
     }
+    let printed = String::from_utf8_lossy(&printed.stdout);
+    assert!(
+        printed.contains("stores: NOT WRITABLE, experiment store read-only (")
+            && printed.contains("(left running by an earlier daemon): 1"),
+        "{printed}"
+    );
     let by_id = |id: i64| sets.iter().find(|s| s.id == id).unwrap();
     assert_eq!(sets.len(), 2, "{sets:?}");
     assert_eq!(by_id(dead).status, "interrupted", "{sets:?}");

@@ -313,6 +313,23 @@ pub fn status(c: Conn) -> Result<(), Failure> {
         if !s.faults.is_empty() {
             println!("faults: {}", s.faults.join(", "));
         }
+        if !s.store_writable {
+            println!(
+                "stores: NOT WRITABLE{} ({})",
+                if s.experiment_store_read_only {
+                    ", experiment store read-only"
+                } else {
+                    ""
+                },
+                s.store_reason
+            );
+        }
+        if s.experiment_sets_interrupted_at_start > 0 {
+            println!(
+                "experiment sets interrupted (left running by an earlier daemon): {}",
+                s.experiment_sets_interrupted_at_start
+            );
+        }
         Ok(())
     })
 }
