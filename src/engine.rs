@@ -2261,6 +2261,25 @@ mod tests {
         assert!((b.sample_time_s - a.sample_time_s - 1.0 / 250.0).abs() < 1e-12);
     }
 
+    #[test]
+    fn a_restarted_sample_clock_continues_the_sequence_and_time() {
+        // The AD1170 pair restarted (CalibrateAdc, a SCAL) counts from index 0, time
+        // 1/rate again; its clock stood still, so the next sample is the last + 1,
+        // one period later, with no gap. A DAS that went on counting is unchanged.
+        let mut e = engine(300.0);
+        for k in 0..90 {
+            e.step(&sample(k, 300.0, 0.0), 0);
+        }
+        e.sample_clock_restarted();
+        let a = e.step(&sample(0, 300.0, 0.0), 0);
+        assert_eq!((a.sequence, a.gap_samples), (90, 0));
+        assert!((a.sample_time_s - 91.0 / 300.0).abs() < 1e-12);
+        e.sample_clock_restarted();
+        let b = e.step(&sample(1, 300.0, 0.0), 0);
+        assert_eq!((b.sequence, b.gap_samples), (91, 0));
+        assert!((b.sample_time_s - 92.0 / 300.0).abs() < 1e-12);
+    }
+
     fn zv_engine(rate: f64, auto_zupt: bool) -> Engine {
         Engine::new(EngineConfig {
             rate_hz: rate,
