@@ -1755,7 +1755,7 @@ fn a_set_whose_store_fills_mid_way_ends_failed_naming_the_store() {
             (e, set, status)
         });
         // Room again before iard closes its store (its last checkpoint).
-        limit(libc::RLIM_INFINITY as u64);
+        limit(libc::RLIM_INFINITY);
         assert_eq!(terminate(child), Some(0), "{}", log.lock().unwrap());
         assert_eq!(
             e.code(),
