@@ -1358,3 +1358,240 @@ fn an_oversized_lease_header_is_invalid_argument() {
         assert!(e.message().contains("iar-lease: 16384 bytes"), "{e:?}");
     });
 }
+
+/// A request body of raw bytes, sent whole.
+struct RawBody(Option<tonic::codegen::Bytes>);
+
+impl http_body::Body for RawBody {
+    type Data = tonic::codegen::Bytes;
+    type Error = std::convert::Infallible;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
+        std::task::Poll::Ready(self.0.take().map(|b| Ok(http_body::Frame::data(b))))
+    }
+}
+
+/// One gRPC message's framing: no compression, the length, the bytes.
+fn grpc_frame(msg: &[u8]) -> Vec<u8> {
+    let mut f = vec![0u8];
+    f.extend_from_slice(&(msg.len() as u32).to_be_bytes());
+    f.extend_from_slice(msg);
+    f
+}
+
+/// POSTs `body` as it is to `path` (gRPC headers, no codec), and returns the call's
+/// status (from the headers or the trailers) and how many response bytes came first.
+async fn raw_grpc(ch: &Channel, path: &str, body: Vec<u8>) -> (tonic::Status, usize) {
+    use tonic::codegen::Body as _;
+    use tower::ServiceExt;
+    let req = tonic::codegen::http::Request::builder()
+        .method("POST")
+        .uri(path)
+        .header("content-type", "application/grpc")
+        .header("te", "trailers")
+        .body(tonic::body::Body::new(RawBody(Some(body.into()))))
+        .unwrap();
+    let resp = ch.clone().oneshot(req).await.unwrap();
+    if let Some(s) = tonic::Status::from_header_map(resp.headers()) {
+        return (s, 0);
+    }
+    let mut body = resp.into_body();
+    let mut data = 0;
+    loop {
+        let frame = std::future::poll_fn(|cx| std::pin::Pin::new(&mut body).poll_frame(cx)).await;
+        match frame {
+            Some(Ok(f)) => match f.into_data() {
+                Ok(d) => data += d.len(),
+                Err(f) => {
+                    let t = f.into_trailers().unwrap();
+                    return (tonic::Status::from_header_map(&t).unwrap(), data);
+                }
+            },
+            Some(Err(e)) => panic!("{path}: the response failed: {e:?}"),
+            None => panic!("{path}: the response ended without a status"),
+        }
+    }
+}
+
+/// Issue 19, item 8: a request that is not a valid message answered INTERNAL (prost's
+/// decode error as tonic maps it; "Unexpected EOF decoding stream." for a frame cut
+/// short; "Missing request message." for none). Each case below is malformed by the
+/// protobuf encoding or gRPC's framing, over unary, server-streaming and
+/// bidirectional RPCs; each must be INVALID_ARGUMENT naming the message type (the
+/// codec) or the RPC (the framing), and the daemon goes on serving — nothing moved.
+#[test]
+fn malformed_requests_are_invalid_argument_and_the_daemon_serves_on() {
+    with_daemon("", |ch| async move {
+        move_to(&ch, 1.0).await;
+        let before_in = table_still(&ch).await.encoder_in;
+        const MOVE: &str = "/iar.v1.TableService/MoveAbsolute";
+        const CONTOUR: &str = "/iar.v1.TableService/Contour";
+        const SET: &str = "/iar.v1.PositionService/SetPosition";
+        const STATUS: &str = "/iar.v1.SystemService/GetStatus";
+        const ESTOP: &str = "/iar.v1.SystemService/EmergencyStop";
+        const STREAM: &str = "/iar.v1.PositionService/StreamPosition";
+        const PULL: &str = "/iar.v1.PositionService/SubscribePosition";
+        const LEASE: &str = "/iar.v1.TableService/Lease";
+        let mut long_varint = vec![0x38];
+        long_varint.extend([0xFF; 10]);
+        long_varint.push(0x01);
+        // (what is wrong, RPC, message type, the message's bytes)
+        let messages: Vec<(&str, &str, &str, Vec<u8>)> = vec![
+            (
+                "truncated varint",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x10, 0x80],
+            ),
+            (
+                "varint for a double",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x08, 0x01],
+            ),
+            (
+                "double cut short",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x09, 1, 2, 3],
+            ),
+            (
+                "bool as bytes",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x12, 0x01, 0x01],
+            ),
+            (
+                "length past the end",
+                CONTOUR,
+                "ContourRequest",
+                vec![0x0A, 0x0A, b'D', b'0'],
+            ),
+            (
+                "invalid UTF-8",
+                CONTOUR,
+                "ContourRequest",
+                vec![0x0A, 0x02, 0xC3, 0x28],
+            ),
+            ("tag 0", CONTOUR, "ContourRequest", vec![0x00]),
+            ("varint of 11 bytes", SET, "SetPositionRequest", long_varint),
+            ("wire type 6", SET, "SetPositionRequest", vec![0x0E]),
+            ("end group unopened", SET, "SetPositionRequest", vec![0x0C]),
+            ("group never ended", SET, "SetPositionRequest", vec![0x7B]),
+            (
+                "unknown field past the end",
+                STATUS,
+                "GetStatusRequest",
+                vec![0x4A, 0x7F],
+            ),
+            ("truncated tag", ESTOP, "EmergencyStopRequest", vec![0xFF]),
+            (
+                "truncated varint",
+                STREAM,
+                "StreamPositionRequest",
+                vec![0x10, 0xFF],
+            ),
+            (
+                "fixed32 for an enum",
+                STREAM,
+                "StreamPositionRequest",
+                vec![0x1D, 0, 0, 0, 0],
+            ),
+            (
+                "nested length past the end",
+                PULL,
+                "PositionDemand",
+                vec![0x0A, 0x05, 0x10, 0x01],
+            ),
+            (
+                "nested truncated varint",
+                PULL,
+                "PositionDemand",
+                vec![0x0A, 0x02, 0x10, 0x80],
+            ),
+            (
+                "double cut short",
+                LEASE,
+                "LeaseRequest",
+                vec![0x09, 0x00, 0x00],
+            ),
+        ];
+        for (what, path, ty, msg) in &messages {
+            let (s, _) = raw_grpc(&ch, path, grpc_frame(msg)).await;
+            assert_eq!(
+                s.code(),
+                tonic::Code::InvalidArgument,
+                "{what} to {path}: {s:?}"
+            );
+            assert!(
+                s.message()
+                    .contains(&format!("could not be decoded as iar.v1.{ty}")),
+                "{what} to {path}: {s:?}"
+            );
+        }
+        // gRPC framing: a header announcing more than the body holds, a body ending
+        // inside a header, a compression flag that is neither 0 nor 1, no message.
+        let mut long_frame = grpc_frame(&[0x09, 0, 0, 0, 0, 0, 0, 0, 0]);
+        long_frame[4] = 100;
+        let mut long_stream = grpc_frame(&[0x10, 0x01]);
+        long_stream[3] = 0x03;
+        let frames: Vec<(&str, &str, Vec<u8>, &str)> = vec![
+            (
+                "length past the body",
+                MOVE,
+                long_frame,
+                "announces 100 bytes",
+            ),
+            (
+                "length past the body",
+                STREAM,
+                long_stream,
+                "announces 770 bytes",
+            ),
+            (
+                "header cut short",
+                STATUS,
+                vec![0, 0, 0],
+                "inside a gRPC message header",
+            ),
+            (
+                "compression flag 7",
+                STATUS,
+                vec![7, 0, 0, 0, 0],
+                "compression flag 7",
+            ),
+            ("no message", ESTOP, vec![], "carries no message"),
+        ];
+        for (what, path, body, says) in frames {
+            let (s, _) = raw_grpc(&ch, path, body).await;
+            assert_eq!(
+                s.code(),
+                tonic::Code::InvalidArgument,
+                "{what} to {path}: {s:?}"
+            );
+            assert!(
+                s.message().contains(path) && s.message().contains(says),
+                "{what} to {path}: {s:?}"
+            );
+        }
+        // Mid-stream: a lease granted on a good first message, then a bad one; the
+        // lease's stream ends INVALID_ARGUMENT after the grant (it ended OK before).
+        let mut body = grpc_frame(&[0x09, 0, 0, 0, 0, 0, 0, 0xF0, 0x3F]); // ttl_s = 1.0
+        body.extend(grpc_frame(&[0x10, 0x80]));
+        let (s, granted) = raw_grpc(&ch, LEASE, body).await;
+        assert_eq!(s.code(), tonic::Code::InvalidArgument, "{s:?}");
+        assert!(s.message().contains("LeaseRequest") && granted > 0, "{s:?}");
+        // Still serving: nothing moved, reads answer, and a move goes.
+        assert!(system(&ch).await.faults.is_empty());
+        let here = table_still(&ch).await.encoder_in;
+        assert!(
+            (here - before_in).abs() < 1e-3,
+            "moved to {here} from {before_in}"
+        );
+        move_to(&ch, 2.0).await;
+        assert!((table_still(&ch).await.encoder_in - 2.0).abs() < 1e-3);
+    });
+}

@@ -1,3 +1,4 @@
+pub mod codec;
 pub mod connections;
 pub mod experiment;
 pub mod pb;

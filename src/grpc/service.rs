@@ -613,8 +613,15 @@ impl pb::table_service_server::TableService for Api {
                         Ok(Some(_)) => {
                             core.lease_beat(&id);
                         }
-                        Ok(None) | Err(_) => {
+                        Ok(None) => {
                             core.lease_end(&id, Some("the lease's stream ended without a release: the table was stopped"));
+                            break;
+                        }
+                        // A message that did not decode (INVALID_ARGUMENT) or the
+                        // stream broken: the holder is told why, the table stopped.
+                        Err(e) => {
+                            core.lease_end(&id, Some("the lease's stream failed: the table was stopped"));
+                            let _ = tx.send(Err(e)).await;
                             break;
                         }
                     },
@@ -918,6 +925,10 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         // Samples are small and latency matters: no Nagle coalescing.
         .tcp_nodelay(true)
         .http2_max_header_list_size(MAX_HEADER_LIST_BYTES)
+        // Each request's gRPC framing checked as it arrives (INVALID_ARGUMENT).
+        .layer(tower::util::MapRequestLayer::new(
+            super::codec::checked_request,
+        ))
         .add_service(health_svc)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)

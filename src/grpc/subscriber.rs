@@ -317,7 +317,12 @@ pub fn pull<G: Send + 'static>(
                         }
                     }
                     // The client closed its side (or the call): nothing more to send.
-                    Ok(None) | Err(_) => return None,
+                    Ok(None) => return None,
+                    // A demand that did not decode (INVALID_ARGUMENT): said, and ended.
+                    Err(e) => {
+                        st.ended = true;
+                        return Some((Err(e), st));
+                    }
                 },
                 _ = tokio::time::sleep_until(idle_since + st.stall) => {
                     st.ended = true;
