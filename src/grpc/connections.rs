@@ -12,8 +12,9 @@
 //!   below the process's `RLIMIT_NOFILE` (lowered, with a warning, when the limit is
 //!   smaller), so `accept` itself, the state files, SQLite and the serial line always
 //!   have descriptors: accepting never fails with EMFILE because of clients.
-//! - At the cap, a new connection is accepted and the connection silent longest is
-//!   closed to make room: one still without its handshake first (oldest first), else
+//! - At the cap, a new connection is accepted and only then — for that connection,
+//!   never ahead of one — the connection silent longest is closed to make room: one
+//!   still without its handshake first (oldest first), else
 //!   an established one silent for at least [`EVICT_SILENT_S`]. So a flood of idle
 //!   connections, with or without a handshake, cannot keep a new client — an
 //!   EmergencyStop, a health check — out: each new connection displaces an idle one,
@@ -163,7 +164,8 @@ impl Connections {
         self.epoch.elapsed().as_millis() as u64
     }
 
-    /// At the cap, closes the connection silent longest (handshake-less first, oldest
+    /// Called once a new connection has been accepted (never ahead of one): at the
+    /// cap, closes the connection silent longest (handshake-less first, oldest
     /// first; else an established one silent for `EVICT_SILENT_S`) and waits — at most
     /// `CLOSE_WAIT_S` — until its descriptor is gone, so accepting the next one does
     /// not outrun the closing (the first version counted 2 EMFILEs in 129 evictions).
@@ -286,10 +288,13 @@ impl Connections {
     ) -> impl Stream<Item = io::Result<Limited<tokio::net::TcpStream>>> {
         futures_util::stream::unfold((self, listener), move |(table, listener)| async move {
             loop {
-                table.make_room().await;
+                // Room is made only for a connection that is here: evicting before
+                // the accept closed the longest-silent connection at the cap while
+                // no new client was waiting.
                 match listener.accept().await {
                     Ok((s, _)) => {
                         setup(&s);
+                        table.make_room().await;
                         if let Some(l) = table.admit(s) {
                             return Some((Ok(l), (table, listener)));
                         }
