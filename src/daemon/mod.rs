@@ -352,12 +352,56 @@ impl Core {
         } else {
             Ok(())
         };
-        let motion = match (&position, lock(&self.faults).check_motion()) {
+        let motion = match (&position, self.motion_refusals()) {
             (Err(why), _) => Err(why.clone()),
-            (Ok(()), Err(e)) => Err(e.to_string()),
-            (Ok(()), Ok(())) => Ok(()),
+            (Ok(()), causes) if causes.is_empty() => Ok(()),
+            (Ok(()), causes) => Err(causes
+                .iter()
+                .map(|c| format!("refused: {c}"))
+                .collect::<Vec<_>>()
+                .join("; ")),
         };
         Health { position, motion }
+    }
+
+    /// Every cause that refuses any move now, whoever asks — each the very check the
+    /// motion path makes (`run_move`): latched faults (`Faults::check_motion`), a stop
+    /// not yet confirmed (`Core::stop_unconfirmed`, which `await_stops` waits out), the
+    /// encoder without its reference (`Core::reference_missing`, which
+    /// `require_homed` refuses; here from the monitor's last status word). Motion
+    /// health says each one (it used to say only the faults). A lease refuses a move
+    /// only to the other clients, so it is no cause here.
+    pub fn motion_refusals(&self) -> Vec<String> {
+        let mut causes = Vec::new();
+        if let Err(e) = lock(&self.faults).check_motion() {
+            causes.push(e.to_string());
+        }
+        if let Some(why) = self.stop_unconfirmed() {
+            causes.push(format!(
+                "a stop is not yet confirmed ({}): motion waits for it",
+                clip(&why)
+            ));
+        }
+        let last = *lock(&self.last_status);
+        if let Some(why) = last.and_then(|s| self.reference_missing(s)) {
+            causes.push(format!(
+                "the table's encoder has no reference ({why}): home it (TableService/Home)"
+            ));
+        }
+        causes
+    }
+
+    /// Why the encoder has no reference by status word `s`: the controller not homed
+    /// (after a controller reset, or never homed); None when it is.
+    fn reference_missing(&self, s: Status) -> Option<String> {
+        if s.has(Status::HOMED) {
+            return None;
+        }
+        Some(
+            lock(&self.reference_lost)
+                .clone()
+                .unwrap_or_else(|| "the controller reports it is not homed".into()),
+        )
     }
 
     pub fn link_up(&self) -> bool {
@@ -441,12 +485,9 @@ impl Core {
     pub(crate) async fn require_homed(&self) -> Result<(), CoreError> {
         let s = self.table.status().await?;
         self.observe_status(s);
-        if s.has(Status::HOMED) {
+        let Some(why) = self.reference_missing(s) else {
             return Ok(());
-        }
-        let why = lock(&self.reference_lost)
-            .clone()
-            .unwrap_or_else(|| "the controller reports it is not homed".into());
+        };
         Err(CoreError::FailedPrecondition(format!(
             "motion refused: the table's encoder has no reference ({why}); home it first (TableService/Home)"
         )))

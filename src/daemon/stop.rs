@@ -209,12 +209,18 @@ impl Core {
         r
     }
 
+    /// A stop pending or being confirmed: its cause ("a stop in progress" while
+    /// confirmed). What `await_stops` waits out, and motion health reports.
+    pub(crate) fn stop_unconfirmed(&self) -> Option<String> {
+        lock(&self.stops).busy()
+    }
+
     /// Waits (bounded) until no stop is pending or being confirmed; a motion request
     /// calls it before anything is sent.
     pub(crate) async fn await_stops(&self) -> Result<(), CoreError> {
         let deadline = Instant::now() + Duration::from_secs_f64(AWAIT_STOPS_S);
         loop {
-            let Some(why) = lock(&self.stops).busy() else {
+            let Some(why) = self.stop_unconfirmed() else {
                 return Ok(());
             };
             if Instant::now() >= deadline {
