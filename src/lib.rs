@@ -36,3 +36,18 @@ pub mod sensor;
 pub mod service;
 pub mod study;
 pub mod table;
+
+/// A path as an error shows it: whole up to 160 characters, else its last 64 (the
+/// file's name) and its length — a path given on a command line or in the
+/// configuration can be of any length (`das.replay`, `tls.cert` quoted it whole).
+pub fn shown_path(path: &std::path::Path) -> String {
+    const WHOLE_CHARS: usize = 160;
+    const TAIL_CHARS: usize = 64;
+    let s = path.display().to_string();
+    let n = s.chars().count();
+    if n <= WHOLE_CHARS {
+        return s;
+    }
+    let tail: String = s.chars().skip(n - TAIL_CHARS).collect();
+    format!("…{tail} ({} bytes)", s.len())
+}

@@ -342,18 +342,22 @@ pub struct ConfigError {
     pub message: String,
 }
 
+/// A configuration error; its message bounded (`MESSAGE_CHARS`): a message may quote
+/// a path or a parser's text of any length (`das.replay` quoted a path whole).
 fn err(key: &str, message: impl Into<String>) -> ConfigError {
     ConfigError {
         key: key.into(),
-        message: message.into(),
+        message: cut(&message.into(), MESSAGE_CHARS),
     }
 }
 
-/// Error messages quote at most this much of a bad value.
+/// Error messages quote at most this much of a bad key.
 const QUOTE_CHARS: usize = 80;
 
+/// A value as its error quotes it: as every error of the daemon's does
+/// (`daemon::clip`, 64 characters and the length).
 fn short(text: &str) -> String {
-    cut(text, QUOTE_CHARS)
+    super::clip(text)
 }
 
 /// A parser's message (which may quote the value) keeps its list of expected keys.
@@ -366,6 +370,41 @@ fn cut(text: &str, n: usize) -> String {
     }
 }
 
+/// A parser's message with each quoted string in it (`"…"`, or serde's `` `…` ``)
+/// clipped as a value is (`short`): serde quotes the value it refused whole
+/// ("invalid type: string \"…\", expected f64", "unknown variant `…`").
+fn clip_quoted(msg: &str) -> String {
+    let mut out = String::new();
+    let mut rest = msg;
+    while let Some(i) = rest.find(['"', '`']) {
+        let quote = rest[i..].chars().next().unwrap_or('"');
+        out.push_str(&rest[..=i]);
+        rest = &rest[i + 1..];
+        let mut escaped = false;
+        let end = rest.char_indices().find_map(|(j, c)| {
+            if escaped {
+                escaped = false;
+            } else if c == '\\' && quote == '"' {
+                escaped = true;
+            } else if c == quote {
+                return Some(j);
+            }
+            None
+        });
+        let inner = &rest[..end.unwrap_or(rest.len())];
+        out.push_str(&short(inner));
+        match end {
+            Some(j) => {
+                out.push(quote);
+                rest = &rest[j + 1..];
+            }
+            None => rest = "",
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
 /// A key as the document would write it: bare if it can be, else quoted and escaped
 /// (the empty key `""`, one with a newline), and at most `QUOTE_CHARS` long.
 fn key_name(k: &str) -> String {
@@ -373,9 +412,9 @@ fn key_name(k: &str) -> String {
         .bytes()
         .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
     if bare && !k.is_empty() {
-        short(k)
+        cut(k, QUOTE_CHARS)
     } else {
-        format!("{:?}", short(k))
+        format!("{:?}", cut(k, QUOTE_CHARS))
     }
 }
 
@@ -505,7 +544,7 @@ impl RawConfig {
             )
         };
         let de = toml::Deserializer::parse(text)
-            .map_err(|e| err(&line_of(&e), cut(e.message().trim(), MESSAGE_CHARS)))?;
+            .map_err(|e| err(&line_of(&e), clip_quoted(e.message().trim())))?;
         serde_path_to_error::deserialize(de).map_err(|e| {
             // The path ends at the offending key (an unknown one included), each
             // segment written as the document would write it.
@@ -527,7 +566,7 @@ impl RawConfig {
             if key.is_empty() {
                 key = line_of(&inner);
             }
-            err(&key, cut(inner.message().trim(), MESSAGE_CHARS))
+            err(&key, clip_quoted(inner.message().trim()))
         })
     }
 

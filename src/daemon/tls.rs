@@ -38,7 +38,7 @@ impl std::fmt::Debug for TlsFiles {
 fn bad(key: &str, path: &Path, what: impl std::fmt::Display) -> ConfigError {
     ConfigError {
         key: key.into(),
-        message: format!("{}: {what}", path.display()),
+        message: format!("{}: {what}", crate::shown_path(path)),
     }
 }
 

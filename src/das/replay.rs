@@ -52,7 +52,7 @@ pub struct ReplayDas {
 fn corrupt(path: &Path, line: u64, why: impl std::fmt::Display) -> DasError {
     DasError::new(
         DasErrorKind::Corrupt,
-        format!("{}:{line}: {why}", path.display()),
+        format!("{}:{line}: {why}", crate::shown_path(path)),
     )
 }
 
@@ -67,7 +67,7 @@ impl ReplayDas {
         let f = std::fs::File::open(path).map_err(|e| {
             DasError::new(
                 DasErrorKind::Disconnected,
-                format!("{}: {e}", path.display()),
+                format!("{}: {e}", crate::shown_path(path)),
             )
         })?;
         Self::from_reader(path, BufReader::new(f), legacy_rate_hz, volts_per_g)
@@ -194,7 +194,7 @@ impl ReplayDas {
                         DasErrorKind::InvalidConfiguration,
                         format!(
                             "{}: a legacy recording has no rate; give it (--rate)",
-                            path.display()
+                            crate::shown_path(path)
                         ),
                     )
                 })?;
@@ -262,7 +262,7 @@ impl ReplayDas {
             Ok(m) if !m.is_file() => {
                 return Err(DasError::new(
                     DasErrorKind::InvalidConfiguration,
-                    format!("{}: not a regular file", path.display()),
+                    format!("{}: not a regular file", crate::shown_path(path)),
                 ));
             }
             _ => {}
@@ -301,8 +301,9 @@ impl ReplayDas {
             _ => Err(DasError::new(
                 DasErrorKind::Corrupt,
                 format!(
-                    "{}: header {key} {v:?} is not a finite number",
-                    self.path.display()
+                    "{}: header {key} {:?} is not a finite number",
+                    crate::shown_path(&self.path),
+                    truncated(v)
                 ),
             )),
         }
@@ -410,7 +411,7 @@ impl ReplayDas {
         match n {
             Some(n) if n == self.delivered => DasError::new(
                 DasErrorKind::EndOfRecording,
-                format!("{}: end of recording", self.path.display()),
+                format!("{}: end of recording", crate::shown_path(&self.path)),
             ),
             _ => corrupt(
                 &self.path,
@@ -451,7 +452,7 @@ impl Das for ReplayDas {
                 DasErrorKind::InvalidConfiguration,
                 format!(
                     "rate_hz = {rate_hz}: {} was recorded at {} Hz",
-                    self.path.display(),
+                    crate::shown_path(&self.path),
                     self.rate_hz
                 ),
             ));
@@ -467,7 +468,7 @@ impl Das for ReplayDas {
         if self.done {
             return Err(DasError::new(
                 DasErrorKind::EndOfRecording,
-                format!("{}: end of recording", self.path.display()),
+                format!("{}: end of recording", crate::shown_path(&self.path)),
             ));
         }
         loop {
@@ -498,7 +499,7 @@ impl Das for ReplayDas {
                 } else {
                     DasError::new(
                         DasErrorKind::EndOfRecording,
-                        format!("{}: end of recording", self.path.display()),
+                        format!("{}: end of recording", crate::shown_path(&self.path)),
                     )
                 });
             }

@@ -2,6 +2,7 @@
 
 use super::{Failure, finite, positive, process_cmd};
 use clap::{Args, Subcommand};
+use iar::daemon::clip;
 use iar::das::ad1170::card::{CardConfig, Clock, EmulatedCard};
 use iar::das::ad1170::chip::NvMemory;
 use iar::das::ad1170::driver::{Ad1170Config, Ad1170Das, Converter};
@@ -286,13 +287,17 @@ fn record_with_table(args: &RecordArgs) -> Result<(), Failure> {
     let commands = match &args.r#move {
         Some(text) if text.chars().any(char::is_control) => {
             return Err(Failure::Usage(format!(
-                "invalid value {text:?} for '--move': control characters"
+                "invalid value {:?} for '--move': control characters",
+                clip(text)
             )));
         }
-        Some(text) => Some(
-            parse_commands(text)
-                .map_err(|e| Failure::Usage(format!("invalid value '{text}' for '--move': {e}")))?,
-        ),
+        Some(text) => Some(parse_commands(text).map_err(|e| {
+            Failure::Usage(format!(
+                "invalid value '{}' for '--move': {}",
+                clip(text),
+                e
+            ))
+        })?),
         None => None,
     };
     let (filter_hz, gain_v_per_a) = match profile {

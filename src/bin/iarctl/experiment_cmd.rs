@@ -24,7 +24,10 @@ pub(crate) fn parse_format(s: &str) -> anyhow::Result<Format> {
         "json" => Format::Json,
         "csv" => Format::Csv,
         "log" => Format::Log,
-        other => bail!("--format {other:?}: unknown format (use table, json, csv or log)"),
+        other => bail!(
+            "--format {:?}: unknown format (use table, json, csv or log)",
+            iar::daemon::clip(other)
+        ),
     })
 }
 

@@ -469,8 +469,18 @@ fn main() -> ExitCode {
                 let _ = e.print();
                 return ExitCode::SUCCESS;
             }
-            // One line: clap's first line names the flag and the value.
-            let text = e.render().to_string();
+            // One line: clap's first line names the flag and the value — the value
+            // clipped as the daemon's errors clip it (clap quotes it whole, and a
+            // parser's reason may quote it again).
+            let mut text = e.render().to_string();
+            if let Some(clap::error::ContextValue::String(v)) =
+                e.get(clap::error::ContextKind::InvalidValue)
+            {
+                let short = iar::daemon::clip(v);
+                if short.len() < v.len() {
+                    text = text.replace(v.as_str(), &short);
+                }
+            }
             eprintln!("{}", text.lines().next().unwrap_or("error: bad arguments"));
             return ExitCode::from(2);
         }

@@ -169,9 +169,9 @@ struct EngineFile {
 
 fn de_method<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Method>, D::Error> {
     let s: String = serde::Deserialize::deserialize(d)?;
-    parse_method(&s)
-        .map(Some)
-        .map_err(|why| serde::de::Error::custom(format!("method {s:?}: {why}")))
+    parse_method(&s).map(Some).map_err(|why| {
+        serde::de::Error::custom(format!("method {:?}: {why}", iar::daemon::clip(&s)))
+    })
 }
 
 fn de_finite<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {

@@ -1,6 +1,7 @@
 //! `iarctl table`, `iarctl table-sim` and `iarctl bench table`.
 
 use super::{Failure, TableArgs, TableCommand};
+use iar::daemon::clip;
 use iar::table::connect::{Link, connect};
 use iar::table::driver::{
     DriverConfig, STANDARD_MOVE, Table, TableError, contour_extent, parse_contour,
@@ -36,22 +37,28 @@ fn print_position(t: &mut Table<Link>) -> Result<(), Failure> {
 pub fn run(args: TableArgs) -> Result<(), Failure> {
     // Validate what will be sent before opening anything.
     let raw = match &args.command {
-        TableCommand::Raw { command } => Some(
-            parse_commands(command)
-                .map_err(|e| Failure::Usage(format!("invalid value {command:?} for 'raw': {e}")))?,
-        ),
+        TableCommand::Raw { command } => Some(parse_commands(command).map_err(|e| {
+            Failure::Usage(format!(
+                "invalid value {:?} for 'raw': {}",
+                clip(command),
+                e
+            ))
+        })?),
         _ => None,
     };
-    let frames =
-        match &args.command {
-            TableCommand::Contour { frames } => Some(parse_contour(frames).map_err(|e| {
-                Failure::Usage(format!("invalid value {frames:?} for 'contour': {e}"))
-            })?),
-            TableCommand::StandardMove => {
-                Some(parse_contour(STANDARD_MOVE).map_err(|e| Failure::Other(e.into()))?)
-            }
-            _ => None,
-        };
+    let frames = match &args.command {
+        TableCommand::Contour { frames } => Some(parse_contour(frames).map_err(|e| {
+            Failure::Usage(format!(
+                "invalid value {:?} for 'contour': {}",
+                clip(frames),
+                e
+            ))
+        })?),
+        TableCommand::StandardMove => {
+            Some(parse_contour(STANDARD_MOVE).map_err(|e| Failure::Other(e.into()))?)
+        }
+        _ => None,
+    };
     let settings = SerialSettings {
         baud: args.baud,
         data_bits: args.data_bits,
