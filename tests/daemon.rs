@@ -2916,3 +2916,102 @@ fn a_live_set_keeps_a_run_whose_loss_was_bridged() {
         assert_eq!(got.runs, vec![run]);
     });
 }
+
+/// Issue 19, the stop path's last word, driven: a controller that hears and says
+/// nothing (`serial-silence`) cannot confirm an EmergencyStop — no X is heard, no
+/// status read — so the call answers UNAVAILABLE telling the caller to use the
+/// table's own emergency stop (it must not report the table stopped), and
+/// `stop-unconfirmed` is latched.
+#[test]
+fn an_emergency_stop_a_deaf_controller_cannot_confirm_is_unavailable() {
+    let _t = table_lock();
+    let daemon = start("[lab]\nfault_injection = true", None);
+    rt().block_on(async {
+        let ch = channel(&daemon).await;
+        table_still(&ch).await;
+        // Longer than every step of the escalation with each request timing out
+        // (≈1 s apiece) and EmergencyStop's own 5 s wait.
+        inject(&ch, "serial-silence", 10.0, &[]).await;
+        let e = SystemServiceClient::new(ch.clone())
+            .emergency_stop(pb::EmergencyStopRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unavailable, "{e:?}");
+        assert!(
+            e.message()
+                .contains("emergency stop not confirmed by the controller")
+                && e.message().contains("use the table's own emergency stop"),
+            "{e:?}"
+        );
+        // Once the line is back the stop is confirmed and faults clear.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            let s = system(&ch).await;
+            if s.table_link_up && record(&s, "stop-unconfirmed").is_some() {
+                break;
+            }
+            assert!(Instant::now() < deadline, "{s:?}");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        table_still(&ch).await;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while SystemServiceClient::new(ch.clone())
+            .clear_faults(pb::ClearFaultsRequest {})
+            .await
+            .is_err()
+        {
+            assert!(Instant::now() < deadline, "faults never cleared");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    });
+    daemon.stop();
+}
+
+/// Issue 19, item 8's long values in the configuration and a recording's header: a
+/// 1000-character value is named by its key and quoted bounded (`das.replay` quoted
+/// the path whole, the parser's messages the value up to 300 characters, the
+/// fields 80; a header value was quoted whole).
+#[test]
+fn long_values_in_the_configuration_and_a_recording_are_quoted_bounded() {
+    let long: String = "0123456789".repeat(100);
+    let run = "0123456789".repeat(7);
+    for (toml, key) in [
+        (format!("listen = \"{long}\""), "listen"),
+        (format!("[engine]\nmethod = \"{long}\""), "engine.method"),
+        (format!("[engine]\nprofile = \"{long}\""), "engine.profile"),
+        (format!("[das]\nreplay = \"/{long}.csv\""), "das.replay"),
+        // A parser's own message ("invalid type: string \"…\", expected f64").
+        (format!("[das]\nrate_hz = \"{long}\""), "das.rate_hz"),
+        (
+            format!("[tls]\ncert = \"/{long}\"\nkey = \"/k\""),
+            "tls.cert",
+        ),
+        (
+            format!("[lab]\nclock = \"virtual\"\n[[lab.inject]]\nat_s = 1\nkind = \"{long}\""),
+            "lab.inject[0].kind",
+        ),
+    ] {
+        let e = match RawConfig::from_toml(&toml) {
+            Ok(r) => r.validate().unwrap_err(),
+            Err(e) => e,
+        };
+        let msg = e.to_string();
+        assert_eq!(e.key, key, "{msg}");
+        assert!(!msg.contains(&run) && msg.len() < 600, "{key}: {msg}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("r.csv");
+    let text = recording_text("300.03000300030004", &rows(10, None), true).replacen(
+        "index,",
+        &format!("# table_start_in: {long}\nindex,"),
+        1,
+    );
+    std::fs::write(&path, text).unwrap();
+    let das = iar::das::replay::ReplayDas::open(&path, None, 5.0).unwrap();
+    let e = das.header_f64("table_start_in").unwrap_err();
+    assert!(
+        e.message.contains("table_start_in") && !e.message.contains(&run),
+        "{}",
+        e.message
+    );
+}

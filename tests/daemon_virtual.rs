@@ -28,6 +28,15 @@ where
     F: FnOnce(Channel) -> Fut,
     Fut: Future<Output = T>,
 {
+    with_daemon_at(extra_toml, |ch, _| test(ch))
+}
+
+/// `with_daemon`, `test` also given the daemon's URL (for clients of its own).
+fn with_daemon_at<T, F, Fut>(extra_toml: &str, test: F) -> T
+where
+    F: FnOnce(Channel, String) -> Fut,
+    Fut: Future<Output = T>,
+{
     let state = tempfile::tempdir().unwrap();
     let text = format!(
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n",
@@ -71,7 +80,7 @@ where
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        let out = test(ch).await;
+        let out = test(ch, url).await;
         shutdown.cancel();
         daemon.await.unwrap().expect("the daemon ran cleanly");
         out
@@ -1594,4 +1603,223 @@ fn malformed_requests_are_invalid_argument_and_the_daemon_serves_on() {
         move_to(&ch, 2.0).await;
         assert!((table_still(&ch).await.encoder_in - 2.0).abs() < 1e-3);
     });
+}
+
+/// Issue 19, the stop path's guard: an Abort whose call is dropped mid-confirmation
+/// (its client's deadline) left `active` counted for good — every later motion
+/// refused as "a stop in progress" after 5 s. The dropped confirmation uncounts
+/// itself and hands the stop to the stopper task, which confirms it; the next move
+/// goes.
+#[test]
+fn an_abort_cancelled_mid_confirmation_leaves_motion_possible() {
+    with_daemon("", |ch| async move {
+        let before = system(&ch).await.stops_confirmed;
+        let call = far_move(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let mut t = TableServiceClient::new(ch.clone());
+        // Stopping from 10 in/s at MA7 takes 0.1035 s before the first still poll:
+        // 30 ms in, the confirmation is mid-way when the call goes.
+        let cut =
+            tokio::time::timeout(Duration::from_millis(30), t.abort(pb::AbortRequest {})).await;
+        assert!(cut.is_err(), "the Abort answered within 30 ms: {cut:?}");
+        let e = call.await.unwrap().unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        // The next move waits for the handed-over stop and goes.
+        move_to(&ch, 2.0).await;
+        assert!((table_still(&ch).await.encoder_in - 2.0).abs() < 1e-3);
+        let st = system(&ch).await;
+        assert!(st.stops_confirmed > before, "{st:?}");
+        assert_eq!(st.stops_unconfirmed, 0, "{st:?}");
+        assert!(st.last_stop_cause.contains("Abort requested"), "{st:?}");
+    });
+}
+
+/// Issue 19: motion health (GetStatus, grpc.health.v1 for the motion services) said
+/// nothing of a stop not yet confirmed nor of a lost homing, though each refuses a
+/// move; it now says "refused: <cause>" for each, from the checks the move makes.
+#[test]
+fn motion_health_says_a_pending_stop_and_a_lost_homing_refuse_motion() {
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        let call = far_move(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let abort = {
+            let mut t = TableServiceClient::new(ch.clone());
+            tokio::spawn(async move { t.abort(pb::AbortRequest {}).await })
+        };
+        // 20 ms into a stop that takes at least 0.1035 s to confirm.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let st = system(&ch).await;
+        assert!(
+            st.not_serving.is_empty()
+                && st
+                    .motion_not_serving
+                    .contains("refused: a stop is not yet confirmed"),
+            "{st:?}"
+        );
+        abort.await.unwrap().unwrap();
+        let _ = call.await.unwrap();
+        assert!(system(&ch).await.motion_not_serving.is_empty());
+        // The reference lost: a controller reset at rest, its fault cleared.
+        inject(&ch, "controller-reset", &[]).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        clear_faults(&ch).await.unwrap();
+        let st = system(&ch).await;
+        assert!(
+            st.motion_not_serving
+                .contains("refused: the table's encoder has no reference")
+                && st.motion_not_serving.contains("lost its homing"),
+            "{st:?}"
+        );
+        assert_eq!(health(&ch, "iar.v1.TableService").await, NOT_SERVING);
+        // What it says is what a move meets.
+        let mut t = TableServiceClient::new(ch.clone());
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        assert!(e.message().contains("no reference"), "{e:?}");
+        t.home(pb::HomeRequest { no_wait: false }).await.unwrap();
+        assert!(system(&ch).await.motion_not_serving.is_empty());
+        assert_eq!(health(&ch, "iar.v1.TableService").await, SERVING);
+    });
+}
+
+/// Issue 19, connections: at the cap the accept loop closed the connection silent
+/// longest before any new client was waiting (right after admitting the one that
+/// reached the cap). Now it evicts only for an accept it would otherwise refuse.
+#[test]
+fn at_the_connection_cap_nothing_is_evicted_until_a_new_client_comes() {
+    with_daemon_at("[connections]\nmax = 2\n", |ch, url| async move {
+        let connect = || async {
+            Channel::from_shared(url.clone())
+                .unwrap()
+                .connect()
+                .await
+                .unwrap()
+        };
+        let base = system(&ch).await.connections_evicted;
+        // Two connections, the cap; the first silent past EVICT_SILENT_S (1 s) when
+        // the second arrives, and both for seconds after.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let second = connect().await;
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        let st = system(&second).await;
+        assert_eq!(st.connections_max, 2, "{st:?}");
+        assert_eq!(st.connections_open, 2, "{st:?}");
+        assert_eq!(
+            st.connections_evicted, base,
+            "evicted with nobody waiting: {st:?}"
+        );
+        // A third client is served, the connection silent longest (the first, 7 s)
+        // displaced for it.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let third = connect().await;
+        let st = system(&third).await;
+        assert_eq!(st.connections_evicted, base + 1, "{st:?}");
+        assert!(st.connections_open <= 2, "{st:?}");
+    });
+}
+
+/// Issue 19, item 8: "four errors quote values of up to 366 characters". A value of
+/// 1000 characters given to each RPC string argument, the lease header and the CLI
+/// arguments that quote theirs (the table commands, `record --move`, a flag clap
+/// refuses): each error names its field and quotes at most `QUOTE_MAX_CHARS` (64)
+/// of the value, with its length.
+#[test]
+fn long_values_are_quoted_bounded_naming_their_field() {
+    // 1000 characters no message would hold by itself for 65 in a row.
+    let long: String = "0123456789".repeat(100);
+    let run = "0123456789".repeat(7);
+    let bounded = |what: &str, msg: &str, field: &str| {
+        assert!(msg.contains(field), "{what}: no {field}: {msg}");
+        assert!(
+            !msg.contains(&run),
+            "{what}: quotes more than 64 characters: {msg}"
+        );
+        assert!(msg.len() < 600, "{what}: {} bytes: {msg}", msg.len());
+    };
+    with_daemon("[lab]\nfault_injection = true\n", |ch| {
+        let long = long.clone();
+        async move {
+            let mut t = TableServiceClient::new(ch.clone());
+            let e = t
+                .contour(pb::ContourRequest {
+                    frames: long.clone(),
+                    no_wait: false,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("Contour", e.message(), "frames");
+            let e = pb::lab_service_client::LabServiceClient::new(ch.clone())
+                .inject_fault(pb::InjectFaultRequest {
+                    kind: long.clone(),
+                    duration_s: 1.0,
+                    bytes: vec![],
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("InjectFault", e.message(), "kind");
+            let e = CalibrationServiceClient::new(ch.clone())
+                .set_integration_method(pb::SetIntegrationMethodRequest {
+                    method: long.clone(),
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("SetIntegrationMethod", e.message(), "method");
+            let mut req = tonic::Request::new(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            });
+            req.metadata_mut()
+                .insert("iar-lease", long.parse().unwrap());
+            let e = t.move_absolute(req).await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("iar-lease", e.message(), "iar-lease");
+        }
+    });
+    // The CLI's own checks (before any connection) and clap's.
+    let cli = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("r.csv");
+    let rec = rec.to_str().unwrap();
+    for (args, field) in [
+        (vec!["table", "--port", "sim", "contour", &long], "contour"),
+        (vec!["table", "--port", "sim", "raw", &long], "raw"),
+        (
+            vec![
+                "record",
+                "--rate",
+                "300",
+                "--samples",
+                "10",
+                "--out",
+                rec,
+                "--move",
+                &long,
+            ],
+            "--move",
+        ),
+        (
+            vec!["record", "--rate", &long, "--samples", "10", "--out", rec],
+            "--rate",
+        ),
+    ] {
+        let msg = cli(&args);
+        bounded(&format!("iarctl {}", args[..2].join(" ")), &msg, field);
+        assert!(msg.contains("(1000 bytes)"), "{args:?}: {msg}");
+    }
 }
