@@ -2999,6 +2999,19 @@ fn long_values_in_the_configuration_and_a_recording_are_quoted_bounded() {
         assert_eq!(e.key, key, "{msg}");
         assert!(!msg.contains(&run) && msg.len() < 600, "{key}: {msg}");
     }
+    // iard's state directory, a path it cannot create (under /proc), 1000 characters
+    // long: exit 2 naming it bounded (the path was shown whole, in two places).
+    let state = format!("/proc/{}", vec!["a".repeat(199); 5].join("/"));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--listen", "127.0.0.1:0", "--state-dir", &state])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("state_dir") && !err.contains(&"a".repeat(100)) && err.len() < 1000,
+        "{err}"
+    );
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("r.csv");
     let text = recording_text("300.03000300030004", &rows(10, None), true).replacen(

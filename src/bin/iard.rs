@@ -42,7 +42,7 @@ fn main() -> ExitCode {
         Some(p) => match std::fs::read_to_string(p) {
             Ok(t) => t,
             Err(e) => {
-                eprintln!("error: --config {}: {e}", p.display());
+                eprintln!("error: --config {}: {e}", iar::shown_path(p));
                 return ExitCode::from(2);
             }
         },

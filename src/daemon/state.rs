@@ -33,7 +33,7 @@ pub const BIAS_RATE_G_PER_S: f64 = 0.01;
 
 /// A state-directory or state-file problem: iard exits 2 (the operator's to fix).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{}: {key}: {message}", path.display())]
+#[error("{}: {key}: {message}", crate::shown_path(path))]
 pub struct StateError {
     pub path: PathBuf,
     /// The key in the file (`compensation.scale_factor`), or `state_dir`.
@@ -130,12 +130,12 @@ impl DirLock {
             .create(true)
             .truncate(false)
             .open(&path)
-            .map_err(|e| fail(format!("{}: {e}", path.display())))?;
+            .map_err(|e| fail(format!("{}: {e}", crate::shown_path(&path))))?;
         // SAFETY: flock on a descriptor this function owns.
         if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
             let e = std::io::Error::last_os_error();
             if e.raw_os_error() != Some(libc::EWOULDBLOCK) {
-                return Err(fail(format!("locking {}: {e}", path.display())));
+                return Err(fail(format!("locking {}: {e}", crate::shown_path(&path))));
             }
             let mut text = String::new();
             let _ = f.read_to_string(&mut text);
@@ -145,7 +145,7 @@ impl DirLock {
             );
             return Err(fail(format!(
                 "in use by another iard ({holder} holds {})",
-                path.display()
+                crate::shown_path(&path)
             )));
         }
         let pid = std::process::id();
@@ -153,7 +153,7 @@ impl DirLock {
             .and_then(|_| f.rewind())
             .and_then(|_| writeln!(f, "{pid}"))
             .and_then(|_| f.sync_all())
-            .map_err(|e| fail(format!("{}: {e}", path.display())))?;
+            .map_err(|e| fail(format!("{}: {e}", crate::shown_path(&path))))?;
         Ok(Self {
             _dir: d,
             _file: f,
@@ -237,7 +237,7 @@ impl StateStore {
         s.validate(self.profile)
             .map_err(|(key, message)| format!("not saved: {key} = {message}"))?;
         let dir = self.path.parent().unwrap_or(Path::new("."));
-        let e = |e: std::io::Error| format!("{}: {e}", self.path.display());
+        let e = |e: std::io::Error| format!("{}: {e}", crate::shown_path(&self.path));
         std::fs::create_dir_all(dir).map_err(e)?;
         let tmp = self.path.with_extension("json.tmp");
         let mut f = std::fs::File::create(&tmp).map_err(e)?;
