@@ -28,6 +28,15 @@ where
     F: FnOnce(Channel) -> Fut,
     Fut: Future<Output = T>,
 {
+    with_daemon_at(extra_toml, |ch, _| test(ch))
+}
+
+/// `with_daemon`, `test` also given the daemon's URL (for clients of its own).
+fn with_daemon_at<T, F, Fut>(extra_toml: &str, test: F) -> T
+where
+    F: FnOnce(Channel, String) -> Fut,
+    Fut: Future<Output = T>,
+{
     let state = tempfile::tempdir().unwrap();
     let text = format!(
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n",
@@ -71,7 +80,7 @@ where
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        let out = test(ch).await;
+        let out = test(ch, url).await;
         shutdown.cancel();
         daemon.await.unwrap().expect("the daemon ran cleanly");
         out
@@ -1417,4 +1426,460 @@ fn calibrate_adc_does_not_rewind_the_stream() {
         let st = system(&ch).await;
         assert_eq!((st.lost_samples, st.gaps_total), (0, 0));
     });
+}
+
+/// A request body of raw bytes, sent whole.
+struct RawBody(Option<tonic::codegen::Bytes>);
+
+impl http_body::Body for RawBody {
+    type Data = tonic::codegen::Bytes;
+    type Error = std::convert::Infallible;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
+        std::task::Poll::Ready(self.0.take().map(|b| Ok(http_body::Frame::data(b))))
+    }
+}
+
+/// One gRPC message's framing: no compression, the length, the bytes.
+fn grpc_frame(msg: &[u8]) -> Vec<u8> {
+    let mut f = vec![0u8];
+    f.extend_from_slice(&(msg.len() as u32).to_be_bytes());
+    f.extend_from_slice(msg);
+    f
+}
+
+/// POSTs `body` as it is to `path` (gRPC headers, no codec), and returns the call's
+/// status (from the headers or the trailers) and how many response bytes came first.
+async fn raw_grpc(ch: &Channel, path: &str, body: Vec<u8>) -> (tonic::Status, usize) {
+    use tonic::codegen::Body as _;
+    use tower::ServiceExt;
+    let req = tonic::codegen::http::Request::builder()
+        .method("POST")
+        .uri(path)
+        .header("content-type", "application/grpc")
+        .header("te", "trailers")
+        .body(tonic::body::Body::new(RawBody(Some(body.into()))))
+        .unwrap();
+    let resp = ch.clone().oneshot(req).await.unwrap();
+    if let Some(s) = tonic::Status::from_header_map(resp.headers()) {
+        return (s, 0);
+    }
+    let mut body = resp.into_body();
+    let mut data = 0;
+    loop {
+        let frame = std::future::poll_fn(|cx| std::pin::Pin::new(&mut body).poll_frame(cx)).await;
+        match frame {
+            Some(Ok(f)) => match f.into_data() {
+                Ok(d) => data += d.len(),
+                Err(f) => {
+                    let t = f.into_trailers().unwrap();
+                    return (tonic::Status::from_header_map(&t).unwrap(), data);
+                }
+            },
+            Some(Err(e)) => panic!("{path}: the response failed: {e:?}"),
+            None => panic!("{path}: the response ended without a status"),
+        }
+    }
+}
+
+/// Issue 19, item 8: a request that is not a valid message answered INTERNAL (prost's
+/// decode error as tonic maps it; "Unexpected EOF decoding stream." for a frame cut
+/// short; "Missing request message." for none). Each case below is malformed by the
+/// protobuf encoding or gRPC's framing, over unary, server-streaming and
+/// bidirectional RPCs; each must be INVALID_ARGUMENT naming the message type (the
+/// codec) or the RPC (the framing), and the daemon goes on serving — nothing moved.
+#[test]
+fn malformed_requests_are_invalid_argument_and_the_daemon_serves_on() {
+    with_daemon("", |ch| async move {
+        move_to(&ch, 1.0).await;
+        let before_in = table_still(&ch).await.encoder_in;
+        const MOVE: &str = "/iar.v1.TableService/MoveAbsolute";
+        const CONTOUR: &str = "/iar.v1.TableService/Contour";
+        const SET: &str = "/iar.v1.PositionService/SetPosition";
+        const STATUS: &str = "/iar.v1.SystemService/GetStatus";
+        const ESTOP: &str = "/iar.v1.SystemService/EmergencyStop";
+        const STREAM: &str = "/iar.v1.PositionService/StreamPosition";
+        const PULL: &str = "/iar.v1.PositionService/SubscribePosition";
+        const LEASE: &str = "/iar.v1.TableService/Lease";
+        let mut long_varint = vec![0x38];
+        long_varint.extend([0xFF; 10]);
+        long_varint.push(0x01);
+        // (what is wrong, RPC, message type, the message's bytes)
+        let messages: Vec<(&str, &str, &str, Vec<u8>)> = vec![
+            (
+                "truncated varint",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x10, 0x80],
+            ),
+            (
+                "varint for a double",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x08, 0x01],
+            ),
+            (
+                "double cut short",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x09, 1, 2, 3],
+            ),
+            (
+                "bool as bytes",
+                MOVE,
+                "MoveAbsoluteRequest",
+                vec![0x12, 0x01, 0x01],
+            ),
+            (
+                "length past the end",
+                CONTOUR,
+                "ContourRequest",
+                vec![0x0A, 0x0A, b'D', b'0'],
+            ),
+            (
+                "invalid UTF-8",
+                CONTOUR,
+                "ContourRequest",
+                vec![0x0A, 0x02, 0xC3, 0x28],
+            ),
+            ("tag 0", CONTOUR, "ContourRequest", vec![0x00]),
+            ("varint of 11 bytes", SET, "SetPositionRequest", long_varint),
+            ("wire type 6", SET, "SetPositionRequest", vec![0x0E]),
+            ("end group unopened", SET, "SetPositionRequest", vec![0x0C]),
+            ("group never ended", SET, "SetPositionRequest", vec![0x7B]),
+            (
+                "unknown field past the end",
+                STATUS,
+                "GetStatusRequest",
+                vec![0x4A, 0x7F],
+            ),
+            ("truncated tag", ESTOP, "EmergencyStopRequest", vec![0xFF]),
+            (
+                "truncated varint",
+                STREAM,
+                "StreamPositionRequest",
+                vec![0x10, 0xFF],
+            ),
+            (
+                "fixed32 for an enum",
+                STREAM,
+                "StreamPositionRequest",
+                vec![0x1D, 0, 0, 0, 0],
+            ),
+            (
+                "nested length past the end",
+                PULL,
+                "PositionDemand",
+                vec![0x0A, 0x05, 0x10, 0x01],
+            ),
+            (
+                "nested truncated varint",
+                PULL,
+                "PositionDemand",
+                vec![0x0A, 0x02, 0x10, 0x80],
+            ),
+            (
+                "double cut short",
+                LEASE,
+                "LeaseRequest",
+                vec![0x09, 0x00, 0x00],
+            ),
+        ];
+        for (what, path, ty, msg) in &messages {
+            let (s, _) = raw_grpc(&ch, path, grpc_frame(msg)).await;
+            assert_eq!(
+                s.code(),
+                tonic::Code::InvalidArgument,
+                "{what} to {path}: {s:?}"
+            );
+            assert!(
+                s.message()
+                    .contains(&format!("could not be decoded as iar.v1.{ty}")),
+                "{what} to {path}: {s:?}"
+            );
+        }
+        // gRPC framing: a header announcing more than the body holds, a body ending
+        // inside a header, a compression flag that is neither 0 nor 1, no message.
+        let mut long_frame = grpc_frame(&[0x09, 0, 0, 0, 0, 0, 0, 0, 0]);
+        long_frame[4] = 100;
+        let mut long_stream = grpc_frame(&[0x10, 0x01]);
+        long_stream[3] = 0x03;
+        let frames: Vec<(&str, &str, Vec<u8>, &str)> = vec![
+            (
+                "length past the body",
+                MOVE,
+                long_frame,
+                "announces 100 bytes",
+            ),
+            (
+                "length past the body",
+                STREAM,
+                long_stream,
+                "announces 770 bytes",
+            ),
+            (
+                "header cut short",
+                STATUS,
+                vec![0, 0, 0],
+                "inside a gRPC message header",
+            ),
+            (
+                "compression flag 7",
+                STATUS,
+                vec![7, 0, 0, 0, 0],
+                "compression flag 7",
+            ),
+            ("no message", ESTOP, vec![], "carries no message"),
+        ];
+        for (what, path, body, says) in frames {
+            let (s, _) = raw_grpc(&ch, path, body).await;
+            assert_eq!(
+                s.code(),
+                tonic::Code::InvalidArgument,
+                "{what} to {path}: {s:?}"
+            );
+            assert!(
+                s.message().contains(path) && s.message().contains(says),
+                "{what} to {path}: {s:?}"
+            );
+        }
+        // Mid-stream: a lease granted on a good first message, then a bad one; the
+        // lease's stream ends INVALID_ARGUMENT after the grant (it ended OK before).
+        let mut body = grpc_frame(&[0x09, 0, 0, 0, 0, 0, 0, 0xF0, 0x3F]); // ttl_s = 1.0
+        body.extend(grpc_frame(&[0x10, 0x80]));
+        let (s, granted) = raw_grpc(&ch, LEASE, body).await;
+        assert_eq!(s.code(), tonic::Code::InvalidArgument, "{s:?}");
+        assert!(s.message().contains("LeaseRequest") && granted > 0, "{s:?}");
+        // Still serving: nothing moved, reads answer, and a move goes.
+        assert!(system(&ch).await.faults.is_empty());
+        let here = table_still(&ch).await.encoder_in;
+        assert!(
+            (here - before_in).abs() < 1e-3,
+            "moved to {here} from {before_in}"
+        );
+        move_to(&ch, 2.0).await;
+        assert!((table_still(&ch).await.encoder_in - 2.0).abs() < 1e-3);
+    });
+}
+
+/// Issue 19, the stop path's guard: an Abort whose call is dropped mid-confirmation
+/// (its client's deadline) left `active` counted for good — every later motion
+/// refused as "a stop in progress" after 5 s. The dropped confirmation uncounts
+/// itself and hands the stop to the stopper task, which confirms it; the next move
+/// goes.
+#[test]
+fn an_abort_cancelled_mid_confirmation_leaves_motion_possible() {
+    with_daemon("", |ch| async move {
+        let before = system(&ch).await.stops_confirmed;
+        let call = far_move(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let mut t = TableServiceClient::new(ch.clone());
+        // Stopping from 10 in/s at MA7 takes 0.1035 s before the first still poll:
+        // 30 ms in, the confirmation is mid-way when the call goes.
+        let cut =
+            tokio::time::timeout(Duration::from_millis(30), t.abort(pb::AbortRequest {})).await;
+        assert!(cut.is_err(), "the Abort answered within 30 ms: {cut:?}");
+        let e = call.await.unwrap().unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Aborted, "{e:?}");
+        // The next move waits for the handed-over stop and goes.
+        move_to(&ch, 2.0).await;
+        assert!((table_still(&ch).await.encoder_in - 2.0).abs() < 1e-3);
+        let st = system(&ch).await;
+        assert!(st.stops_confirmed > before, "{st:?}");
+        assert_eq!(st.stops_unconfirmed, 0, "{st:?}");
+        assert!(st.last_stop_cause.contains("Abort requested"), "{st:?}");
+    });
+}
+
+/// Issue 19: motion health (GetStatus, grpc.health.v1 for the motion services) said
+/// nothing of a stop not yet confirmed nor of a lost homing, though each refuses a
+/// move; it now says "refused: <cause>" for each, from the checks the move makes.
+#[test]
+fn motion_health_says_a_pending_stop_and_a_lost_homing_refuse_motion() {
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        let call = far_move(&ch).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let abort = {
+            let mut t = TableServiceClient::new(ch.clone());
+            tokio::spawn(async move { t.abort(pb::AbortRequest {}).await })
+        };
+        // 20 ms into a stop that takes at least 0.1035 s to confirm.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let st = system(&ch).await;
+        assert!(
+            st.not_serving.is_empty()
+                && st
+                    .motion_not_serving
+                    .contains("refused: a stop is not yet confirmed"),
+            "{st:?}"
+        );
+        abort.await.unwrap().unwrap();
+        let _ = call.await.unwrap();
+        assert!(system(&ch).await.motion_not_serving.is_empty());
+        // The reference lost: a controller reset at rest, its fault cleared.
+        inject(&ch, "controller-reset", &[]).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        clear_faults(&ch).await.unwrap();
+        let st = system(&ch).await;
+        assert!(
+            st.motion_not_serving
+                .contains("refused: the table's encoder has no reference")
+                && st.motion_not_serving.contains("lost its homing"),
+            "{st:?}"
+        );
+        assert_eq!(health(&ch, "iar.v1.TableService").await, NOT_SERVING);
+        // What it says is what a move meets.
+        let mut t = TableServiceClient::new(ch.clone());
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        assert!(e.message().contains("no reference"), "{e:?}");
+        t.home(pb::HomeRequest { no_wait: false }).await.unwrap();
+        assert!(system(&ch).await.motion_not_serving.is_empty());
+        assert_eq!(health(&ch, "iar.v1.TableService").await, SERVING);
+    });
+}
+
+/// Issue 19, connections: at the cap the accept loop closed the connection silent
+/// longest before any new client was waiting (right after admitting the one that
+/// reached the cap). Now it evicts only for an accept it would otherwise refuse.
+#[test]
+fn at_the_connection_cap_nothing_is_evicted_until_a_new_client_comes() {
+    with_daemon_at("[connections]\nmax = 2\n", |ch, url| async move {
+        let connect = || async {
+            Channel::from_shared(url.clone())
+                .unwrap()
+                .connect()
+                .await
+                .unwrap()
+        };
+        let base = system(&ch).await.connections_evicted;
+        // Two connections, the cap; the first silent past EVICT_SILENT_S (1 s) when
+        // the second arrives, and both for seconds after.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let second = connect().await;
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        let st = system(&second).await;
+        assert_eq!(st.connections_max, 2, "{st:?}");
+        assert_eq!(st.connections_open, 2, "{st:?}");
+        assert_eq!(
+            st.connections_evicted, base,
+            "evicted with nobody waiting: {st:?}"
+        );
+        // A third client is served, the connection silent longest (the first, 7 s)
+        // displaced for it.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let third = connect().await;
+        let st = system(&third).await;
+        assert_eq!(st.connections_evicted, base + 1, "{st:?}");
+        assert!(st.connections_open <= 2, "{st:?}");
+    });
+}
+
+/// Issue 19, item 8: "four errors quote values of up to 366 characters". A value of
+/// 1000 characters given to each RPC string argument, the lease header and the CLI
+/// arguments that quote theirs (the table commands, `record --move`, a flag clap
+/// refuses): each error names its field and quotes at most `QUOTE_MAX_CHARS` (64)
+/// of the value, with its length.
+#[test]
+fn long_values_are_quoted_bounded_naming_their_field() {
+    // 1000 characters no message would hold by itself for 65 in a row.
+    let long: String = "0123456789".repeat(100);
+    let run = "0123456789".repeat(7);
+    let bounded = |what: &str, msg: &str, field: &str| {
+        assert!(msg.contains(field), "{what}: no {field}: {msg}");
+        assert!(
+            !msg.contains(&run),
+            "{what}: quotes more than 64 characters: {msg}"
+        );
+        assert!(msg.len() < 600, "{what}: {} bytes: {msg}", msg.len());
+    };
+    with_daemon("[lab]\nfault_injection = true\n", |ch| {
+        let long = long.clone();
+        async move {
+            let mut t = TableServiceClient::new(ch.clone());
+            let e = t
+                .contour(pb::ContourRequest {
+                    frames: long.clone(),
+                    no_wait: false,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("Contour", e.message(), "frames");
+            let e = pb::lab_service_client::LabServiceClient::new(ch.clone())
+                .inject_fault(pb::InjectFaultRequest {
+                    kind: long.clone(),
+                    duration_s: 1.0,
+                    bytes: vec![],
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("InjectFault", e.message(), "kind");
+            let e = CalibrationServiceClient::new(ch.clone())
+                .set_integration_method(pb::SetIntegrationMethodRequest {
+                    method: long.clone(),
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("SetIntegrationMethod", e.message(), "method");
+            let mut req = tonic::Request::new(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            });
+            req.metadata_mut()
+                .insert("iar-lease", long.parse().unwrap());
+            let e = t.move_absolute(req).await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+            bounded("iar-lease", e.message(), "iar-lease");
+        }
+    });
+    // The CLI's own checks (before any connection) and clap's.
+    let cli = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("r.csv");
+    let rec = rec.to_str().unwrap();
+    for (args, field) in [
+        (vec!["table", "--port", "sim", "contour", &long], "contour"),
+        (vec!["table", "--port", "sim", "raw", &long], "raw"),
+        (
+            vec![
+                "record",
+                "--rate",
+                "300",
+                "--samples",
+                "10",
+                "--out",
+                rec,
+                "--move",
+                &long,
+            ],
+            "--move",
+        ),
+        (
+            vec!["record", "--rate", &long, "--samples", "10", "--out", rec],
+            "--rate",
+        ),
+    ] {
+        let msg = cli(&args);
+        bounded(&format!("iarctl {}", args[..2].join(" ")), &msg, field);
+        assert!(msg.contains("(1000 bytes)"), "{args:?}: {msg}");
+    }
 }
