@@ -306,16 +306,20 @@ pub fn summary_table(set: &SetRecord, runs: &[RunRecord]) -> String {
         s.runs
     );
     if s.within_2sigma.is_finite() {
-        let _ = writeln!(out, "within 2σ: {} of runs", fmt_g(s.within_2sigma, 0, 4));
+        let _ = writeln!(
+            out,
+            "within 2σ (each run's own σ): {:.0} % of runs",
+            100.0 * s.within_2sigma
+        );
     }
     if s.smoothed_mean_in.is_finite() {
         let _ = writeln!(
             out,
-            "smoothed: mean {} in, std {} in, max {} in, within 2σ: {} of runs",
+            "smoothed: mean {} in, std {} in, max {} in, within 2σ: {:.0} % of runs",
             fmt_g(s.smoothed_mean_in, 0, 4),
             fmt_g(s.smoothed_std_in, 0, 4),
             fmt_g(s.smoothed_max_err_in, 0, 4),
-            fmt_g(s.smoothed_within_2sigma, 0, 4)
+            100.0 * s.smoothed_within_2sigma
         );
     }
     if s.zv.total() > 0 {
