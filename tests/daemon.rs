@@ -2916,3 +2916,194 @@ fn a_live_set_keeps_a_run_whose_loss_was_bridged() {
         assert_eq!(got.runs, vec![run]);
     });
 }
+
+/// Issue 18, item 6: one calibration procedure. CalibrateAccelerometer runs the
+/// experiments' calibrate_QA2000 over the live rig (A5., 6 s settle, ZUPT, a 4 s
+/// window restarted at the encoder under a scale factor of 1, SF = encoder distance
+/// / computed distance), as a set's set-up does. Derived here from the position
+/// stream itself: the window is samples_for(4 s) = 8000 samples at 2 kHz, and over
+/// the samples the daemon names, (encoder at the end − encoder at the start) /
+/// (position at the end − the encoder at the start, where the window restarted) is
+/// the scale factor it saved. (The old procedure integrated the move plus 300 ms
+/// from wherever the estimate stood, under the old factor: no such window.) A set
+/// with `recalibrate` makes the same measurement of the same chain (two draws of
+/// its noise, ≈0.1 % each). Cut short, nothing is saved and the engine is back on
+/// the saved calibration; what was saved is what a restarted daemon reads.
+#[test]
+fn calibration_is_the_sets_procedure_its_scale_factor_the_windows_ratio() {
+    use pb::experiment_event::Event;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    // The modern profile at 2 kHz: its converter holds what a late reader has not
+    // read yet, so the loaded machine delays samples instead of losing them.
+    let _t = table_lock();
+    let toml = "[das]\nprofile = \"modern\"\nrate_hz = 2000";
+    let d = start(toml, None);
+    let saved = rt().block_on(async {
+        let ch = channel(&d).await;
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let before = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        // Cut short inside the window: nothing saved, the engine back on the saved
+        // calibration (the window ran under a scale factor of 1).
+        let mut progress = cal
+            .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 0 })
+            .await
+            .unwrap()
+            .into_inner();
+        while let Some(m) = progress.message().await.unwrap() {
+            if m.step == "standard move" {
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        assert_eq!(latest(&ch).await.scale_factor, 1.0);
+        drop(progress);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while latest(&ch).await.scale_factor != before.scale_factor {
+            assert!(
+                Instant::now() < deadline,
+                "the engine kept the window's factor"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let after = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(after, before);
+        table_still(&ch).await;
+
+        // The whole procedure, with every sample streamed beside it.
+        let mut stream = common::lossless_stream(&ch).await;
+        let (stop_tx, mut stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let collect = tokio::spawn(async move {
+            let mut all = std::collections::BTreeMap::new();
+            loop {
+                tokio::select! {
+                    _ = &mut stop_rx => break,
+                    m = stream.message() => match m {
+                        Ok(Some(b)) => {
+                            for s in b.samples {
+                                all.insert(s.sequence, s);
+                            }
+                        }
+                        _ => break,
+                    },
+                }
+            }
+            all
+        });
+        // The table may still be taken by the cut-short calibration's thread.
+        let mut progress = loop {
+            match cal
+                .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 0 })
+                .await
+            {
+                Ok(p) => break p.into_inner(),
+                Err(e) if e.code() == tonic::Code::FailedPrecondition => {
+                    assert!(Instant::now() < deadline, "{e:?}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(e) => panic!("{e:?}"),
+            }
+        };
+        let mut steps = Vec::new();
+        while let Some(m) = progress.message().await.unwrap() {
+            steps.push(m);
+        }
+        let names: Vec<&str> = steps.iter().map(|s| s.step.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "back to the start (A5.)",
+                "settling",
+                "zero-velocity update",
+                "standard move",
+                "done"
+            ]
+        );
+        assert!(steps.windows(2).all(|w| w[0].fraction < w[1].fraction));
+        let done = steps.last().unwrap();
+        let result = done
+            .result
+            .clone()
+            .expect("the last step carries the result");
+        let (first, last) = (
+            done.window_first_sequence.expect("window"),
+            done.window_last_sequence.expect("window"),
+        );
+        // Lossless at 2 kHz: the window is 4 s of samples, counted as the scheme does.
+        assert_eq!(last - first + 1, 8000, "{done:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        stop_tx.send(()).unwrap();
+        let all = collect.await.unwrap();
+        let (a, b) = (
+            all.get(&first).expect("the window's first sample streamed"),
+            all.get(&last).expect("the window's last sample streamed"),
+        );
+        let (enc0, enc1) = (a.encoder_in.unwrap(), b.encoder_in.unwrap());
+        // The standard move's frames: 229 067.68 counts, read in whole counts.
+        assert!((enc1 - enc0 - 3.579172).abs() < 5e-5, "{enc0} → {enc1}");
+        let expected_sf = (enc1 - enc0) / (b.position_in - enc0);
+        assert!(
+            (result.scale_factor - expected_sf).abs() < 1e-9 * expected_sf,
+            "saved {} against the window's ratio {expected_sf}",
+            result.scale_factor
+        );
+        // The window ran under a factor of 1 (as the scheme's calibrate does).
+        assert_eq!(b.scale_factor, 1.0);
+        let got = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(got.scale_factor, result.scale_factor);
+        assert_eq!(got.bias_g, result.bias_g);
+
+        // A set's own calibration: the same procedure over the same chain.
+        let mut s = ExperimentServiceClient::new(ch.clone())
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                mode: pb::ExperimentMode::Correct as i32,
+                recalibrate: true,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut run = None;
+        while let Some(ev) = s.message().await.unwrap() {
+            if let Some(Event::Run(r)) = ev.event {
+                run = Some(r);
+            }
+        }
+        // Scheme 1 updates nothing: the run carries the set's calibration.
+        let run = run.expect("one run");
+        assert!(
+            (run.scale_factor - result.scale_factor).abs() < 0.003 * result.scale_factor,
+            "set {} against the daemon's {}",
+            run.scale_factor,
+            result.scale_factor
+        );
+        got
+    });
+    let state = d.stop();
+    let d = start(toml, Some(state));
+    rt().block_on(async {
+        let c = CalibrationServiceClient::new(channel(&d).await)
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (c.scale_factor, c.bias_g),
+            (saved.scale_factor, saved.bias_g)
+        );
+    });
+    d.stop();
+}

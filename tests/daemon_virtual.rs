@@ -507,57 +507,6 @@ fn soft_limits_and_the_emergency_stop() {
 }
 
 #[test]
-fn calibration_runs_the_listing_procedure_and_agrees_with_the_virtual_lab() {
-    with_daemon("", |ch| async move {
-        let mut cal = CalibrationServiceClient::new(ch.clone());
-        let mut progress = cal
-            .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
-            .await
-            .unwrap()
-            .into_inner();
-        let first = progress.message().await.unwrap().unwrap();
-        assert!(first.step.contains("A5"), "{first:?}");
-        // While it drives the table, motion requests are refused.
-        let e = TableServiceClient::new(ch.clone())
-            .move_absolute(pb::MoveAbsoluteRequest {
-                position_in: 1.0,
-                no_wait: true,
-            })
-            .await
-            .unwrap_err();
-        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
-        let mut last = first;
-        while let Some(m) = progress.message().await.unwrap() {
-            last = m;
-        }
-        let r = last
-            .result
-            .clone()
-            .expect("the last message carries the result");
-        assert!((last.encoder_distance_in - 3.5792).abs() < 1e-3, "{last:?}");
-        // Independently: the listing's calibrate_QA2000 on a virtual lab built by
-        // the library from the same seed (its own rig, its own procedure and
-        // timing) gives the same chain gain; one calibration's own noise is ≈0.1 %.
-        let lab = iar::lab::virtual_lab::VirtualLab::new(&Default::default()).unwrap();
-        let mut rig = iar::experiment::virtual_rig::VirtualRig::new(lab, 150);
-        let virtual_sf = iar::experiment::scheme::calibrate(&mut rig)
-            .unwrap()
-            .scale_factor;
-        assert!(
-            (r.scale_factor - virtual_sf).abs() < 0.003 * virtual_sf,
-            "daemon {} vs virtual lab {virtual_sf}",
-            r.scale_factor
-        );
-        let got = cal
-            .get_calibration(pb::GetCalibrationRequest {})
-            .await
-            .unwrap()
-            .into_inner();
-        assert_eq!(got.scale_factor, r.scale_factor);
-    });
-}
-
-#[test]
 fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position() {
     // A standard move recorded in the virtual lab by iarctl (1 s at rest first).
     let dir = tempfile::tempdir().unwrap();

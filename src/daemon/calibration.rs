@@ -27,84 +27,105 @@ impl Core {
         .await
     }
 
-    /// The listing's calibrate_QA2000, reporting each step.
+    /// The listing's calibrate_QA2000, reporting each step: the experiments' own
+    /// procedure ([`crate::experiment::scheme::calibrate_with`]) over a
+    /// [`LiveRig`](super::rig::LiveRig), so the daemon's calibration and every
+    /// set's are one procedure with one formula (SF = encoder distance / distance
+    /// integrated from a scale factor of 1 over the 4 s window). It runs on a
+    /// blocking thread holding the table; bias and scale factor are persisted as
+    /// one record at the end, or not at all.
     pub async fn calibrate_accelerometer(
-        &self,
+        self: &Arc<Self>,
         zupt_samples: u32,
         progress: &tokio::sync::mpsc::Sender<CalibrationStep>,
     ) -> Result<PersistedState, CoreError> {
-        let _g = self.table_guard()?;
+        if zupt_samples > 1_000_000 {
+            return Err(invalid("zupt_samples", zupt_samples, "at most 1000000"));
+        }
+        let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
+            CoreError::FailedPrecondition(
+                "the table is busy (a move, a calibration or an experiment)".into(),
+            )
+        })?;
         // The calibration owns its motion: dropped mid-way (its client gone), it stops
-        // the table.
+        // the table, and its thread sees the cancellation at its next sample.
         let mut owner = OwnerGuard {
             core: self,
             armed: true,
         };
-        let r = self.calibration_procedure(zupt_samples, progress).await;
+        let cancel = tokio_util::sync::CancellationToken::new();
+        let _cancel_on_drop = cancel.clone().drop_guard();
+        let (core, rt, tx) = (
+            self.clone(),
+            tokio::runtime::Handle::current(),
+            progress.clone(),
+        );
+        let r = tokio::task::spawn_blocking(move || {
+            let _guard = guard;
+            core.calibration_procedure(rt, cancel, zupt_samples, tx)
+        })
+        .await
+        .map_err(|e| CoreError::Unavailable(format!("the calibration's thread: {e}")))?;
         owner.armed = false;
         r
     }
 
-    pub(crate) async fn calibration_procedure(
-        &self,
+    /// The procedure itself, on the blocking thread that holds the table.
+    fn calibration_procedure(
+        self: Arc<Self>,
+        rt: tokio::runtime::Handle,
+        cancel: tokio_util::sync::CancellationToken,
         zupt_samples: u32,
-        progress: &tokio::sync::mpsc::Sender<CalibrationStep>,
+        progress: tokio::sync::mpsc::Sender<CalibrationStep>,
     ) -> Result<PersistedState, CoreError> {
-        let say = |step, fraction, e, c, result| {
+        use crate::experiment::scheme::{self, RigError};
+        let say = |step, fraction, e, c, result, window_sequences| {
             let _ = progress.try_send(CalibrationStep {
                 step,
                 fraction,
                 encoder_distance_in: e,
                 computed_distance_in: c,
                 result,
+                window_sequences,
             });
         };
-        say("back to the start (A5.)", 0.0, 0.0, 0.0, None);
-        self.run_move(vec![Command::Absolute(5)], true, None)
-            .await?;
-        say("settling", 0.2, 0.0, 0.0, None);
-        tokio::time::sleep(Duration::from_secs(1)).await;
-        say("zero-velocity update", 0.35, 0.0, 0.0, None);
-        // The bias is used from here on but persisted only with the scale factor, as
-        // one record at the end: a calibration cut short leaves the file as it was
-        // (it saved the new bias beside the old scale factor).
-        let (bias_g, _, _) = self.zupt_unsaved(zupt_samples).await?;
-        let p0 = self.table_report().await?.encoder_in;
-        let e0 = self.latest().map_or(0.0, |e| e.position_in);
-        let lost0 = self.shared.lost_samples.load(Ordering::Relaxed);
-        say("standard move", 0.5, 0.0, 0.0, None);
-        let frames: Vec<Frame> =
-            parse_contour(STANDARD_MOVE).map_err(|e| CoreError::Unavailable(e.to_string()))?;
-        self.table
-            .send(vec![Command::Contour(frames), Command::Interpolate])
-            .await?;
-        self.wait_table().await?;
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        let p1 = self.table_report().await?.encoder_in;
-        let e1 = self.latest().map_or(0.0, |e| e.position_in);
-        let (encoder, computed) = (p1 - p0, e1 - e0);
-        // A sample lost during the move leaves the estimate wrong by the acceleration
-        // it missed: nothing is saved from a move the daemon did not fully see.
-        let lost = self.shared.lost_samples.load(Ordering::Relaxed) - lost0;
-        if lost > 0 {
-            return Err(CoreError::Unavailable(format!(
-                "calibration not saved: {lost} samples were lost during the calibration move (the sampling loop was late); run it again"
-            )));
-        }
-        if computed.abs() < 0.1 * encoder.abs().max(0.1) {
-            return Err(CoreError::Unavailable(format!(
-                "calibration failed: computed {computed:.4} in for an encoder distance of {encoder:.4} in"
-            )));
-        }
-        let old = self.calibration().compensation;
-        let comp = Compensation {
-            scale_factor: old.scale_factor * encoder / computed,
-            bias_g,
-            ..old
+        let mut rig = super::rig::LiveRig::new(self.clone(), rt.clone(), cancel)
+            .with_zupt_samples(zupt_samples);
+        let measured = scheme::calibrate_with(&mut rig, &mut |s| {
+            say(s.step, s.fraction, 0.0, 0.0, None, None)
+        });
+        // The window ran under a scale factor of 1 and the listing's time base off:
+        // what the engine uses from here is the new calibration, or (nothing saved)
+        // the daemon's own again.
+        let _ = self.engine_send(EngineCommand::SetBiasTime(Default::default()));
+        let cal = match measured {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = self.engine_send(EngineCommand::SetCompensation(
+                    self.calibration().compensation,
+                ));
+                return Err(match e {
+                    RigError::Cancelled => CoreError::Unavailable(
+                        "calibration cancelled: nothing saved, the table stopped".into(),
+                    ),
+                    RigError::SamplesLost(n) => CoreError::Unavailable(format!(
+                        "calibration not saved: {n} samples were lost during the calibration window, too many to bridge (the sampling loop was late); run it again"
+                    )),
+                    RigError::Failed(m) => CoreError::Unavailable(format!("calibration: {m}")),
+                });
+            }
         };
+        let comp = cal.compensation;
         self.engine_send(EngineCommand::SetCompensation(comp))?;
-        let result = self.persist(|p| p.compensation = comp).await?;
-        say("done", 1.0, encoder, computed, Some(result.clone()));
+        let result = rt.block_on(self.persist(|p| p.compensation = comp))?;
+        say(
+            "done",
+            1.0,
+            cal.encoder_distance_in,
+            cal.computed_distance_in,
+            Some(result.clone()),
+            cal.window_sequences,
+        );
         Ok(result)
     }
 
@@ -154,79 +175,7 @@ impl Core {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Issue 19, item 7: a calibration dropped after its ZUPT (its client gone during
-    /// the standard move) persisted the new bias with the old scale factor. Bias and
-    /// scale factor are one record, written at the end or not at all.
-    #[tokio::test(start_paused = true)]
-    async fn a_calibration_cut_short_after_its_zupt_persists_nothing() {
-        let (core, state) = virtual_core("").await;
-        let file = state.path().join("calibration.json");
-        let read = || -> PersistedState {
-            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap()
-        };
-        let before = read();
-        let (tx, mut rx) = tokio::sync::mpsc::channel(16);
-        let mut cal = Box::pin(core.calibrate_accelerometer(150, &tx));
-        loop {
-            tokio::select! {
-                r = &mut cal => panic!("the calibration ended: {r:?}"),
-                s = rx.recv() => if s.unwrap().step == "standard move" { break },
-            }
-        }
-        drop(cal);
-        tokio::time::sleep(Duration::from_millis(500)).await;
-        // The ZUPT ran and the engine uses its bias (what used to be saved)…
-        let used = core.latest().unwrap().compensation.bias_g;
-        assert_ne!(used, before.compensation.bias_g);
-        // …but the file holds the calibration it held before, bias and factor.
-        assert_eq!(read(), before);
-        assert_eq!(core.calibration(), before);
-        core.shutdown.cancel();
-        core.stop().await;
-    }
-
-    #[tokio::test(start_paused = true)]
-    async fn calibration_reports_its_steps_in_order_and_persists_what_it_returns() {
-        let (core, state) = virtual_core("").await;
-        let (tx, mut rx) = tokio::sync::mpsc::channel(16);
-        let result = core.calibrate_accelerometer(150, &tx).await.unwrap();
-        drop(tx);
-        let mut steps = Vec::new();
-        while let Some(s) = rx.recv().await {
-            steps.push(s);
-        }
-        let names: Vec<&str> = steps.iter().map(|s| s.step).collect();
-        assert_eq!(
-            names,
-            [
-                "back to the start (A5.)",
-                "settling",
-                "zero-velocity update",
-                "standard move",
-                "done"
-            ]
-        );
-        assert!(steps.windows(2).all(|w| w[0].fraction < w[1].fraction));
-        let done = steps.last().unwrap();
-        // SF = encoder distance / computed distance, from the engine's SF of 1.
-        assert!(
-            (result.compensation.scale_factor
-                - done.encoder_distance_in / done.computed_distance_in)
-                .abs()
-                < 1e-12
-        );
-        assert_eq!(done.result.as_ref(), Some(&result));
-        core.shutdown.cancel();
-        core.stop().await;
-        // The monitor task lets go of the core (and the state directory's lock).
-        tokio::time::sleep(Duration::from_millis(100)).await;
-        drop(core);
-        // What was returned is what a restarted daemon reads back.
-        let store = StateStore::open(state.path(), crate::lab::DasProfile::Ad1170).unwrap();
-        assert_eq!(store.load().unwrap(), Some(result));
-    }
-}
+// Tested end to end in tests/daemon.rs
+// (`calibration_is_the_sets_procedure_its_scale_factor_the_windows_ratio`): the
+// procedure runs on a blocking thread, which a paused test clock does not advance
+// for, so it needs the real-time lab.

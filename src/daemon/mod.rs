@@ -25,10 +25,8 @@ use crate::engine::{Compensation, Engine, EngineCommand, EngineConfig, Estimate,
 use crate::lab::{self, LabConfig, SimLab};
 use crate::pipeline::{Clock as PipelineClock, Pipeline, PipelineError};
 use crate::sampler::{SamplerParts, SamplerShared};
-use crate::table::driver::{
-    AsyncTable, DriverConfig, STANDARD_MOVE, Table, TableError, parse_contour,
-};
-use crate::table::protocol::{AXIS_ADDRESS, Command, Frame, Status};
+use crate::table::driver::{AsyncTable, DriverConfig, Table, TableError, parse_contour};
+use crate::table::protocol::{AXIS_ADDRESS, Command, Status};
 use crate::table::transport::{SerialSettings, open_serial};
 use config::Config;
 use safety::{FaultKind, FaultRecord, Faults, Lease};
@@ -150,6 +148,9 @@ pub struct CalibrationStep {
     pub encoder_distance_in: f64,
     pub computed_distance_in: f64,
     pub result: Option<PersistedState>,
+    /// The calibration window's first and last sample sequence numbers (on the
+    /// last step).
+    pub window_sequences: Option<(u64, u64)>,
 }
 
 /// Health in two parts. `position`: the position services work (sampling, the table

@@ -32,6 +32,10 @@ pub struct LiveRig {
     window_origin_in: f64,
     /// The pipeline's (lost, bridged) counters when the run began.
     gaps_at_run: (u64, u64),
+    /// The window's last sample so far.
+    window_last: Option<u64>,
+    /// Samples a ZUPT averages, when not the daemon's `zupt_samples`.
+    zupt_samples: Option<u32>,
 }
 
 fn failed(e: CoreError) -> RigError {
@@ -49,7 +53,15 @@ impl LiveRig {
             window_samples: 0,
             window_origin_in: 0.0,
             gaps_at_run: (0, 0),
+            window_last: None,
+            zupt_samples: None,
         }
+    }
+
+    /// ZUPTs average `n` samples (0: the daemon's `zupt_samples`).
+    pub fn with_zupt_samples(mut self, n: u32) -> Self {
+        self.zupt_samples = (n > 0).then_some(n);
+        self
     }
 
     /// The pipeline's lost and bridged sample counters.
@@ -92,7 +104,7 @@ impl Rig for LiveRig {
     }
 
     fn zupt_samples(&self) -> u32 {
-        self.core.cfg.zupt_samples
+        self.zupt_samples.unwrap_or(self.core.cfg.zupt_samples)
     }
 
     fn command_table(&mut self, text: &str) -> Result<(), RigError> {
@@ -184,6 +196,7 @@ impl Rig for LiveRig {
             .map_err(failed)?;
         self.rx = Some(rx);
         self.window_first = None;
+        self.window_last = None;
         self.window_samples = 0;
         self.window_origin_in = origin;
         Ok(())
@@ -230,6 +243,7 @@ impl Rig for LiveRig {
                         break Err(RigError::SamplesLost(jump));
                     }
                     self.window_samples = samples;
+                    self.window_last = Some(e.sequence);
                     on_sample(
                         self.window_samples as f64 / rate,
                         e.position_in - self.window_origin_in,
@@ -286,6 +300,10 @@ impl Rig for LiveRig {
         let now = self.gap_counters();
         let (l0, b0) = std::mem::replace(&mut self.gaps_at_run, now);
         (now.0.saturating_sub(l0), now.1.saturating_sub(b0))
+    }
+
+    fn window_sequences(&self) -> Option<(u64, u64)> {
+        self.window_first.zip(self.window_last)
     }
 
     fn cancelled(&self) -> bool {

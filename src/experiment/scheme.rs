@@ -32,7 +32,8 @@
 //!   The listing updates B0/B1 from (V, P) *and* K from the same P (compat).
 //! - *The set-up.* A set starts from the listing's calibrate_QA2000 (A5., 6 s, ZUPT,
 //!   SF = 1, integrate 4 s over the standard move, SF = encoder / computed) unless
-//!   the caller supplies a calibration (the live daemon's persisted one).
+//!   the caller supplies a calibration (the live daemon's persisted one). The daemon's
+//!   own CalibrateAccelerometer runs this same procedure ([`calibrate_with`]).
 
 use super::record::{Mode, RunRecord, TracePoint};
 use crate::compensation::{self, BiasTerms};
@@ -153,6 +154,11 @@ pub trait Rig {
     fn take_gap_counts(&mut self) -> (u64, u64) {
         (0, 0)
     }
+    /// The sequence numbers of the current window's first and last samples; None
+    /// from a rig that does not number them.
+    fn window_sequences(&self) -> Option<(u64, u64)> {
+        None
+    }
 }
 
 /// The encoder's σ as a fix: its whole counts, 1/64 000 in, over √12.
@@ -194,14 +200,53 @@ fn integrate_and_move(
     rig.integrate(n - lead, Some(command), on_sample)
 }
 
+/// A step of [`calibrate_with`], as it begins.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationStep {
+    pub step: &'static str,
+    /// How far through the procedure, 0..1.
+    pub fraction: f64,
+}
+
+/// What [`calibrate_with`] measured: the compensation, and the two distances its
+/// scale factor is the ratio of.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Calibration {
+    pub compensation: Compensation,
+    /// The encoder's distance over the window (end − start, whole counts).
+    pub encoder_distance_in: f64,
+    /// The window's integrated distance under a scale factor of 1 (smoothed where
+    /// the rig smooths).
+    pub computed_distance_in: f64,
+    /// The samples of the window's first and last estimates, where the rig knows
+    /// them ([`Rig::window_sequences`]).
+    pub window_sequences: Option<(u64, u64)>,
+}
+
 /// calibrate_QA2000: the scale factor and bias the set starts from.
+pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
+    calibrate_with(rig, &mut |_| {}).map(|c| c.compensation)
+}
+
+/// calibrate_QA2000, telling `progress` each step as it begins: back to the start
+/// (`A5.`), settle 6 s (counted in samples), ZUPT, a 4 s window over the standard
+/// move from a scale factor of 1, SF = encoder distance / computed distance. The one
+/// calibration procedure: every set's set-up and the daemon's CalibrateAccelerometer
+/// (over [`crate::daemon::rig::LiveRig`]).
 ///
 /// A rig that smooths computes the scale factor from the smoothed distance (the
 /// offline estimate of the same window), before the encoder's fix reaches it.
-pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
+pub fn calibrate_with(
+    rig: &mut dyn Rig,
+    progress: &mut dyn FnMut(CalibrationStep),
+) -> Result<Calibration, RigError> {
+    let mut say = |step, fraction| progress(CalibrationStep { step, fraction });
     rig.begin_run();
+    say("back to the start (A5.)", 0.0);
     rig.command_table(RETURN_MOVE)?;
+    say("settling", 0.2);
     rig.wait_samples(samples_for(rig, CAL_SETTLE_S))?;
+    say("zero-velocity update", 0.35);
     let start_p = rig.read_position_in()?;
     let bias_g = rig.zupt(rig.zupt_samples())?;
     let comp = Compensation {
@@ -209,9 +254,11 @@ pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
         bias_g,
         bias_rate_g_per_s: 0.0,
     };
+    say("standard move", 0.5);
     rig.start_window(comp, false)?;
     let n = samples_for(rig, CAL_WINDOW_S);
     let mut w = integrate_and_move(rig, n, STANDARD_MOVE, &mut |_, _, _| {})?;
+    let window_sequences = rig.window_sequences();
     if let Some((smoothed_in, _)) = rig.smoothed_distance()? {
         w.position_in = smoothed_in;
     }
@@ -226,9 +273,14 @@ pub fn calibrate(rig: &mut dyn Rig) -> Result<Compensation, RigError> {
             w.position_in
         )));
     }
-    Ok(Compensation {
-        scale_factor: dist / w.position_in,
-        ..comp
+    Ok(Calibration {
+        compensation: Compensation {
+            scale_factor: dist / w.position_in,
+            ..comp
+        },
+        encoder_distance_in: dist,
+        computed_distance_in: w.position_in,
+        window_sequences,
     })
 }
 

@@ -503,6 +503,8 @@ fn progress(p: CalibrationStep) -> pb::CalibrationProgress {
         encoder_distance_in: p.encoder_distance_in,
         computed_distance_in: p.computed_distance_in,
         result: p.result.as_ref().map(calibration),
+        window_first_sequence: p.window_sequences.map(|w| w.0),
+        window_last_sequence: p.window_sequences.map(|w| w.1),
     }
 }
 
