@@ -832,6 +832,17 @@ impl Engine {
         self.kf.take_log()
     }
 
+    /// The sampling thread's log ([`LoggedKalman::swap_log`]): logs from here on
+    /// into `fresh` (made and touched off the thread, never grown: full, it takes no
+    /// more steps), or stops (`None`); returns the log so far. Allocates and frees
+    /// nothing.
+    pub fn swap_filter_log(
+        &mut self,
+        fresh: Option<crate::estimate::log::FilterLogBuffer>,
+    ) -> Option<Vec<FilterOp>> {
+        self.kf.swap_log(fresh)
+    }
+
     fn is_kalman(&self) -> bool {
         self.cfg.estimator == Estimator::Kalman
     }
@@ -1309,7 +1320,7 @@ impl Engine {
                 MotionState::Moving
             };
         }
-        self.kf.end_sample(index);
+        self.kf.end_sample(index, state == MotionState::AtRest);
         Estimate {
             sequence: index,
             sample_time_s: t,

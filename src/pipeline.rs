@@ -24,9 +24,10 @@
 
 use crate::das::{DasError, DasErrorKind, Sample};
 use crate::engine::{Engine, EngineCommand, Estimate, Event, MotionState};
+use crate::estimate::log::{FilterLogBuffer, FilterOp};
 use crate::sampler::{
-    Pacing, RtConfig, Sampler, SamplerParts, SamplerShared, Wakeup, WakeupListener, apply_commands,
-    catch_up, process_sample,
+    Pacing, RtConfig, Sampler, SamplerCommand, SamplerParts, SamplerShared, Wakeup, WakeupListener,
+    apply_commands, catch_up, process_sample,
 };
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -207,7 +208,9 @@ enum Runner {
 /// The running pipeline.
 pub struct Pipeline {
     clock: Clock,
-    commands: Mutex<rtrb::Producer<EngineCommand>>,
+    commands: Mutex<rtrb::Producer<SamplerCommand>>,
+    /// The filter logs the sampling loop swapped out ([`Pipeline::swap_filter_log`]).
+    filter_logs: tokio::sync::Mutex<rtrb::Consumer<Option<Vec<FilterOp>>>>,
     next_id: AtomicU64,
     pending: Pending,
     latest: watch::Receiver<Option<Estimate>>,
@@ -244,6 +247,7 @@ impl Pipeline {
         stream_buffer_samples: usize,
     ) -> std::io::Result<Self> {
         let (cmd_tx, cmd_rx) = rtrb::RingBuffer::new(256);
+        let (log_tx, log_rx) = rtrb::RingBuffer::new(crate::sampler::FILTER_LOG_RING);
         let (est_tx, est_rx) = rtrb::RingBuffer::<Estimate>::new(65_536);
         let (stream, _) = broadcast::channel(stream_buffer_samples.max(1));
         let (latest_tx, latest) = watch::channel(None);
@@ -271,6 +275,7 @@ impl Pipeline {
             engine,
             commands: cmd_rx,
             estimates: est_tx,
+            filter_logs: log_tx,
             notify: None,
         };
         let epoch = (tokio::time::Instant::now(), unix_ns_now());
@@ -291,6 +296,7 @@ impl Pipeline {
         Ok(Self {
             clock,
             commands: Mutex::new(cmd_tx),
+            filter_logs: tokio::sync::Mutex::new(log_rx),
             next_id: AtomicU64::new(1),
             pending,
             latest,
@@ -371,7 +377,7 @@ impl Pipeline {
         let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         let (tx, rx) = oneshot::channel();
         lock(&self.pending).insert(id, tx);
-        if lock(&self.commands).push(make(id)).is_err() {
+        if lock(&self.commands).push(make(id).into()).is_err() {
             lock(&self.pending).remove(&id);
             return Err(PipelineError::QueueFull);
         }
@@ -387,8 +393,40 @@ impl Pipeline {
     /// Sends a command without waiting (applied before the next sample).
     pub fn send(&self, c: EngineCommand) -> Result<(), PipelineError> {
         lock(&self.commands)
-            .push(c)
+            .push(c.into())
             .map_err(|_| PipelineError::QueueFull)
+    }
+
+    /// Hands the engine's filter a fresh log buffer (or stops its log: `None`) and
+    /// waits (≤ `timeout`) for the log so far to come back from the sampling loop
+    /// (`None` when it had none). The buffer is made and touched by the caller, off
+    /// the sampling thread, which only moves it in and the old log out
+    /// ([`SamplerCommand::FilterLog`]). One swap at a time (the return ring is held).
+    pub async fn swap_filter_log(
+        &self,
+        fresh: Option<FilterLogBuffer>,
+        timeout: Duration,
+    ) -> Result<Option<Vec<FilterOp>>, PipelineError> {
+        let mut back = self.filter_logs.lock().await;
+        if !self.running() {
+            return Err(PipelineError::NotRunning);
+        }
+        if lock(&self.commands)
+            .push(SamplerCommand::FilterLog(fresh))
+            .is_err()
+        {
+            return Err(PipelineError::QueueFull);
+        }
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            if let Ok(log) = back.pop() {
+                return Ok(log);
+            }
+            if tokio::time::Instant::now() >= deadline {
+                return Err(PipelineError::NoAnswer);
+            }
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
     }
 
     /// Whether the loop ended by itself (a DAS error) and was not reaped yet.

@@ -17,6 +17,7 @@
 
 use crate::das::{Das, DasError, DasErrorKind};
 use crate::engine::{Engine, EngineCommand, Estimate};
+use crate::estimate::log::{FilterLogBuffer, FilterOp};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -167,12 +168,36 @@ fn bucket(d: Duration) -> usize {
     b.min(HISTOGRAM_BUCKETS - 1)
 }
 
+/// What the command ring carries to the sampling thread.
+#[derive(Debug)]
+pub enum SamplerCommand {
+    Engine(EngineCommand),
+    /// Log the engine's filter from here on into this buffer (made, sized and
+    /// touched off the thread), or stop logging (`None`); the log so far goes back
+    /// on [`SamplerParts::filter_logs`] (`None` when there was none). Neither
+    /// allocates nor frees on the thread: the buffer moves in, the old log moves out.
+    FilterLog(Option<FilterLogBuffer>),
+}
+
+impl From<EngineCommand> for SamplerCommand {
+    fn from(c: EngineCommand) -> Self {
+        SamplerCommand::Engine(c)
+    }
+}
+
+/// How many filter logs may wait to be collected (one is: the collector sends the
+/// next buffer only after taking the last log).
+pub const FILTER_LOG_RING: usize = 4;
+
 /// Everything the thread owns, handed back when it stops.
 pub struct SamplerParts {
     pub das: Box<dyn Das>,
     pub engine: Engine,
-    pub commands: rtrb::Consumer<EngineCommand>,
+    pub commands: rtrb::Consumer<SamplerCommand>,
     pub estimates: rtrb::Producer<Estimate>,
+    /// The filter logs swapped out ([`SamplerCommand::FilterLog`]), back to their
+    /// collector.
+    pub filter_logs: rtrb::Producer<Option<Vec<FilterOp>>>,
     /// Woken after each estimate (the bridge task; none when the bridge runs on
     /// the same task, as in virtual time).
     pub notify: Option<Arc<Wakeup>>,
@@ -499,7 +524,18 @@ pub fn lost_after_late(
 /// Drains the command ring into the engine (before each sample).
 pub(crate) fn apply_commands(parts: &mut SamplerParts) {
     while let Ok(c) = parts.commands.pop() {
-        parts.engine.apply(c);
+        match c {
+            SamplerCommand::Engine(c) => parts.engine.apply(c),
+            SamplerCommand::FilterLog(fresh) => {
+                let old = parts.engine.swap_filter_log(fresh);
+                if let Err(rtrb::PushError::Full(old)) = parts.filter_logs.push(old) {
+                    // Nobody collected FILTER_LOG_RING logs: keep the memory rather
+                    // than free it here (never reached: the collector takes each log
+                    // before it sends the next buffer).
+                    std::mem::forget(old);
+                }
+            }
+        }
     }
 }
 

@@ -2060,6 +2060,7 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
                 trace: false,
                 recalibrate: false,
                 detach: false,
+                estimator: None,
             })
             .await
             .unwrap()
@@ -2868,6 +2869,7 @@ fn a_live_set_keeps_a_run_whose_loss_was_bridged() {
                 trace: false,
                 recalibrate: false,
                 detach: false,
+                estimator: None,
             })
             .await
             .unwrap()
@@ -3104,6 +3106,112 @@ fn calibration_is_the_sets_procedure_its_scale_factor_the_windows_ratio() {
             (c.scale_factor, c.bias_g),
             (saved.scale_factor, saved.bias_g)
         );
+    });
+    d.stop();
+}
+
+/// Issue 18, item 5: a live set smoothed as a virtual one. `estimator = "smoother"`
+/// over the daemon's Kalman filter: the engine logs its filter into buffers made off
+/// the sampling thread, and each run (and the set-up calibration) is RTS-smoothed.
+/// Derived, not copied: an RTS smoother has the filter's information and the rest
+/// after the window besides, so its σ at the window's end is at most the filter's
+/// there, and its error (against the encoder, the truth here) is within 3 of the
+/// filter's σ; the summary's smoothed figures are the runs' own statistics, computed
+/// here. (On the old code a live run carried no smoothed value.) A daemon whose
+/// estimator is the formulas refuses the smoother, naming it.
+#[test]
+fn a_live_set_with_the_smoother_reports_smoothed_errors_within_the_filters_sigma() {
+    use pb::experiment_event::Event;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    let _t = table_lock();
+    let d = start("[das]\nprofile = \"modern\"\nrate_hz = 2000", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        let mut ex = ExperimentServiceClient::new(ch.clone());
+        let bad = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                estimator: Some("rts".into()),
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(bad.code(), tonic::Code::InvalidArgument);
+        assert!(bad.message().contains("estimator") && bad.message().contains("rts"));
+        let other = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                estimator: Some("formula".into()),
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(other.code(), tonic::Code::FailedPrecondition, "{other:?}");
+        assert!(other.message().contains("kalman"), "{other:?}");
+
+        let mut s = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 2,
+                mode: pb::ExperimentMode::Correct as i32,
+                recalibrate: true,
+                estimator: Some("smoother".into()),
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut runs = Vec::new();
+        let mut summary = None;
+        let mut set_id = None;
+        while let Some(ev) = s.message().await.unwrap() {
+            set_id = Some(ev.set_id);
+            match ev.event {
+                Some(Event::Run(r)) => runs.push(r),
+                Some(Event::Summary(x)) => summary = Some(x),
+                _ => {}
+            }
+        }
+        assert_eq!(runs.len(), 2, "{summary:?}");
+        for r in &runs {
+            let (calc, err, sigma) = (
+                r.smoothed_calc_in.expect("smoothed"),
+                r.smoothed_err_in.expect("smoothed"),
+                r.smoothed_sigma_in.expect("smoothed"),
+            );
+            assert!((calc - r.actual_in - err).abs() < 1e-12, "{r:?}");
+            assert!(sigma > 0.0 && sigma <= r.sigma_in * (1.0 + 1e-9), "{r:?}");
+            assert!(err.abs() <= 3.0 * r.sigma_in, "{r:?}");
+            // The filter's own figures are still there, beside.
+            assert!((r.calc_in - r.actual_in - r.err_in).abs() < 1e-12, "{r:?}");
+        }
+        let summary = summary.expect("a summary");
+        let errs: Vec<f64> = runs.iter().map(|r| r.smoothed_err_in.unwrap()).collect();
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        let max = if errs[0].abs() >= errs[1].abs() {
+            errs[0]
+        } else {
+            errs[1]
+        };
+        assert!((summary.smoothed_mean_in.unwrap() - mean).abs() < 1e-12);
+        assert_eq!(summary.smoothed_max_err_in, Some(max));
+        let filt: Vec<f64> = runs.iter().map(|r| r.err_in).collect();
+        assert!((summary.mean_in - (filt[0] + filt[1]) / 2.0).abs() < 1e-12);
+        let got = ex
+            .get_experiment(pb::GetExperimentRequest {
+                id: set_id.unwrap(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let set = got.set.unwrap();
+        assert_eq!(
+            (set.status.as_str(), set.estimator.as_deref()),
+            ("completed", Some("smoother"))
+        );
+        assert_eq!(got.runs, runs);
     });
     d.stop();
 }

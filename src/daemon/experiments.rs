@@ -56,6 +56,11 @@ pub struct ExperimentRequest {
     pub detach: bool,
     /// The lease the request named (`iar-lease`).
     pub lease: Option<String>,
+    /// The estimator the runs are made with: the daemon's own (`None`, or its name),
+    /// or `Smoother` (the daemon's Kalman filter, each run then RTS-smoothed as a
+    /// virtual set's: the filter's log handed to the sampling thread in buffers made
+    /// off it).
+    pub estimator: Option<SetEstimator>,
 }
 
 fn store_error(e: StoreError) -> CoreError {
@@ -83,6 +88,27 @@ impl Core {
         if !(1..=MAX_RUNS).contains(&req.runs) {
             return Err(invalid("runs", req.runs, format!("must be 1..={MAX_RUNS}")));
         }
+        let own = match self.cfg.estimator {
+            crate::engine::Estimator::Formula => SetEstimator::Formula,
+            crate::engine::Estimator::Kalman => SetEstimator::Kalman,
+        };
+        let estimator = match req.estimator {
+            None => own,
+            Some(e) if e == own => e,
+            Some(SetEstimator::Smoother) if own == SetEstimator::Kalman => SetEstimator::Smoother,
+            Some(e) => {
+                return Err(CoreError::FailedPrecondition(format!(
+                    "estimator = {:?}: a live set runs on the daemon's engine, whose [engine] estimator is {}{}",
+                    e.name(),
+                    own.name(),
+                    if e == SetEstimator::Smoother {
+                        " (the smoother smooths the Kalman filter)"
+                    } else {
+                        ""
+                    }
+                )));
+            }
+        };
         let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
             CoreError::FailedPrecondition(
                 "the table is busy (a move, a calibration or an experiment)".into(),
@@ -163,12 +189,8 @@ impl Core {
             let _guard = guard;
             let mut rig = LiveRig::new(core.clone(), rt, cancel.clone());
             let tx = events.clone();
-            // The daemon's own estimator (a live set is never smoothed: the filter's
-            // log would allocate on the sampling thread).
-            let estimator = match core.cfg.estimator {
-                crate::engine::Estimator::Formula => SetEstimator::Formula,
-                crate::engine::Estimator::Kalman => SetEstimator::Kalman,
-            };
+            // Checked against the daemon's estimator above.
+            let _ = rig.set_smoothing(estimator == SetEstimator::Smoother);
             let outcome = run_stored_with(
                 &mut rig,
                 &plan,
@@ -186,6 +208,8 @@ impl Core {
                     let _ = tx.blocking_send(SetEvent::Run { set_id, run: *run });
                 },
             );
+            // The engine stops logging its filter (the buffer is freed here).
+            rig.finish();
             if cancel.is_cancelled() {
                 // Whoever cancelled, the table stops.
                 let _ = rt_abort.block_on(core.abort());

@@ -36,7 +36,32 @@ pub struct LiveRig {
     window_last: Option<u64>,
     /// Samples a ZUPT averages, when not the daemon's `zupt_samples`.
     zupt_samples: Option<u32>,
+    /// The smoother's side of a smoothed set ([`LiveRig::set_smoothing`]).
+    smoothing: Option<LiveSmoothing>,
 }
+
+/// What a smoothed live set keeps: the engine's filter logs into buffers this thread
+/// makes (the sampling thread only swaps them, [`crate::sampler::SamplerCommand`]).
+struct LiveSmoothing {
+    /// Whether the engine is logging into a buffer of ours.
+    logging: bool,
+    /// Why the log could not be started (reported by the next smoothing).
+    failed: Option<String>,
+    /// Per window started since the run began: its last sample's sequence (None
+    /// before its first) and its origin (the encoder it restarted at).
+    windows: Vec<(Option<u64>, f64)>,
+    /// Where the last smoothing's forward pass ended.
+    forward: Option<crate::estimate::kalman::Kalman>,
+}
+
+/// The longest stretch one filter log covers, from one smoothing to the next (a
+/// run of scheme 2 or 5 is ≈ 25 s, the set-up's calibration ≈ 11 s): its buffer holds
+/// this many seconds of samples at [`LOG_OPS_PER_SAMPLE`].
+pub const LOG_SPAN_S: f64 = 90.0;
+/// Filter steps per sample the buffer is sized for: a prediction and the sample's
+/// end each sample, a zero-velocity fix at rest every 27 Hz period, the commands'.
+pub const LOG_OPS_PER_SAMPLE: f64 = 3.0;
+const LOG_SWAP_TIMEOUT: Duration = Duration::from_secs(5);
 
 fn failed(e: CoreError) -> RigError {
     RigError::Failed(e.to_string())
@@ -55,7 +80,64 @@ impl LiveRig {
             gaps_at_run: (0, 0),
             window_last: None,
             zupt_samples: None,
+            smoothing: None,
         }
+    }
+
+    /// Smooths each run ([`Rig::smoothed_distance`]) as the virtual rig does; needs the
+    /// daemon's engine under Kalman (the smoother runs the same filter again).
+    pub fn set_smoothing(&mut self, on: bool) -> Result<(), RigError> {
+        if on && self.core.cfg.estimator != crate::engine::Estimator::Kalman {
+            return Err(RigError::Failed(
+                "estimator = \"smoother\": the smoother smooths the Kalman filter, and this daemon's [engine] estimator is formula".into(),
+            ));
+        }
+        if !on {
+            self.finish();
+        }
+        self.smoothing = on.then(|| LiveSmoothing {
+            logging: false,
+            failed: None,
+            windows: Vec::new(),
+            forward: None,
+        });
+        Ok(())
+    }
+
+    /// Stops the engine's filter log (a smoothed set's end); its last buffer is
+    /// freed here, off the sampling thread.
+    pub fn finish(&mut self) {
+        if let Some(s) = self.smoothing.as_mut() {
+            if s.logging {
+                s.logging = false;
+                let _ = self
+                    .rt
+                    .block_on(self.core.pipeline.swap_filter_log(None, LOG_SWAP_TIMEOUT));
+            }
+        }
+    }
+
+    /// A fresh log buffer for the engine: [`LOG_SPAN_S`] of samples, made here.
+    fn fresh_log(&self) -> crate::estimate::log::FilterLogBuffer {
+        let rate = self.rate_hz().max(1.0);
+        let ops = (LOG_SPAN_S * rate * LOG_OPS_PER_SAMPLE).ceil() as usize + 1024;
+        let template = crate::estimate::kalman::Kalman::new(
+            crate::engine::EngineConfig::default().kalman,
+            1.0 / rate,
+        );
+        crate::estimate::log::FilterLogBuffer::with_capacity(ops, &template)
+    }
+
+    /// Swaps a fresh buffer in; the log so far comes back.
+    fn swap_log(&mut self) -> Result<Option<Vec<crate::estimate::log::FilterOp>>, String> {
+        let fresh = self.fresh_log();
+        self.rt
+            .block_on(
+                self.core
+                    .pipeline
+                    .swap_filter_log(Some(fresh), LOG_SWAP_TIMEOUT),
+            )
+            .map_err(|e| format!("the filter log: {e}"))
     }
 
     /// ZUPTs average `n` samples (0: the daemon's `zupt_samples`).
@@ -195,6 +277,9 @@ impl Rig for LiveRig {
             ))
             .map_err(failed)?;
         self.rx = Some(rx);
+        if let Some(s) = self.smoothing.as_mut() {
+            s.windows.push((None, origin));
+        }
         self.window_first = None;
         self.window_last = None;
         self.window_samples = 0;
@@ -244,6 +329,11 @@ impl Rig for LiveRig {
                     }
                     self.window_samples = samples;
                     self.window_last = Some(e.sequence);
+                    if let Some((end, _)) =
+                        self.smoothing.as_mut().and_then(|s| s.windows.last_mut())
+                    {
+                        *end = Some(e.sequence);
+                    }
                     on_sample(
                         self.window_samples as f64 / rate,
                         e.position_in - self.window_origin_in,
@@ -294,6 +384,92 @@ impl Rig for LiveRig {
 
     fn begin_run(&mut self) {
         self.gaps_at_run = self.gap_counters();
+        let start = match self.smoothing.as_mut() {
+            Some(s) => {
+                s.windows.clear();
+                !s.logging
+            }
+            None => false,
+        };
+        if start {
+            // The first run: the engine logs from here (what it had is no log of ours).
+            let r = self.swap_log();
+            if let Some(s) = self.smoothing.as_mut() {
+                match r {
+                    Ok(_) => s.logging = true,
+                    Err(e) => s.failed = Some(e),
+                }
+            }
+        }
+    }
+
+    /// The log since the last smoothing, smoothed as the virtual rig smooths
+    /// ([`crate::experiment::virtual_rig::smooth_windows`]): the rest detector's
+    /// flags and the samples are the log's own, each window's end found by its
+    /// sequence number.
+    fn smoothed_distance(&mut self) -> Result<Option<(f64, f64)>, RigError> {
+        use crate::estimate::log::{FilterOp, log_filled};
+        let Some(s) = self.smoothing.as_mut() else {
+            return Ok(None);
+        };
+        if let Some(e) = s.failed.take() {
+            return Err(RigError::Failed(format!("smoothing the run: {e}")));
+        }
+        let log = self
+            .swap_log()
+            .map_err(|e| RigError::Failed(format!("smoothing the run: {e}")))?
+            .ok_or_else(|| {
+                RigError::Failed("smoothing the run: the engine was not logging its filter".into())
+            })?;
+        let rate_hz = self.rate_hz();
+        // The rest window depends on the rate and the configuration only (not on the
+        // integration method or the compensation).
+        let guard = crate::daemon::engine_config(
+            &self.core.cfg,
+            &self.core.das_info(),
+            crate::dsp::Method::Trapezoidal,
+            Compensation::default(),
+        )
+        .rest_window();
+        let s = self.smoothing.as_mut().expect("checked above");
+        if log_filled(&log) {
+            return Err(RigError::Failed(format!(
+                "smoothing the run: the filter log filled ({} steps, {LOG_SPAN_S} s of samples) before the run's end",
+                log.len()
+            )));
+        }
+        let mut at_rest = Vec::new();
+        let mut sequences = Vec::new();
+        for op in &log {
+            if let FilterOp::Sample {
+                sequence,
+                at_rest: r,
+            } = *op
+            {
+                at_rest.push(r);
+                sequences.push(sequence);
+            }
+        }
+        let mut ends = Vec::new();
+        for &(end, origin) in &s.windows {
+            let Some(seq) = end else { continue };
+            let i = sequences.iter().rposition(|&q| q == seq).ok_or_else(|| {
+                RigError::Failed(format!(
+                    "smoothing the run: the window's last sample {seq} is not in the filter log"
+                ))
+            })?;
+            ends.push((i, origin));
+        }
+        s.windows.clear();
+        crate::experiment::virtual_rig::smooth_windows(
+            log,
+            &mut s.forward,
+            &at_rest,
+            &ends,
+            guard,
+            rate_hz,
+        )
+        .map(Some)
     }
 
     fn take_gap_counts(&mut self) -> (u64, u64) {

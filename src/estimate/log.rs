@@ -10,7 +10,10 @@
 //! Invariant: with the log off (the default, and always on the sampling thread)
 //! [`LoggedKalman`] is the filter and nothing else: every method builds its step on
 //! the stack and applies it, no allocation. With it on, each call pushes one
-//! [`FilterOp`] (offline only).
+//! [`FilterOp`]: offline into a growing log ([`LoggedKalman::record`]), on the
+//! sampling thread only into a [`FilterLogBuffer`] sized and touched beforehand
+//! ([`LoggedKalman::swap_log`]), which never grows: a full buffer takes no more
+//! steps (its length is then its capacity, [`log_filled`]) and so allocates nothing.
 
 use super::kalman::{Kalman, N, State};
 
@@ -72,9 +75,12 @@ pub enum FilterOp {
         sigma_a_in_s2: f64,
         duration_s: f64,
     },
-    /// The end of one sample's step: the estimate reported for it.
+    /// The end of one sample's step: the estimate reported for it, and whether the
+    /// engine's rest detector read it at rest (`MotionState::AtRest`: where a
+    /// smoother adds zero velocity, [`super::smoother::rest_fixes`]).
     Sample {
         sequence: u64,
+        at_rest: bool,
     },
 }
 
@@ -141,11 +147,47 @@ impl FilterOp {
 pub struct LoggedKalman {
     kf: Kalman,
     log: Option<Vec<FilterOp>>,
+    /// The log is a [`FilterLogBuffer`]: it never grows past its capacity.
+    bounded: bool,
+}
+
+/// A filter log made off the sampling thread for the sampling thread: room for
+/// `ops` steps, its pages touched, and its first step an [`FilterOp::Init`] whose box
+/// the filter fills in place when the buffer is swapped in ([`LoggedKalman::swap_log`]).
+#[derive(Debug)]
+pub struct FilterLogBuffer(Vec<FilterOp>);
+
+impl FilterLogBuffer {
+    /// Room for `ops` steps after the start (allocates: never on the sampling thread).
+    pub fn with_capacity(ops: usize, template: &Kalman) -> Self {
+        let mut v = Vec::with_capacity(ops + 1);
+        // Touch every page here, so the sampling thread's writes fault none in.
+        v.resize(ops + 1, FilterOp::SetDt(0.0));
+        // SetDt has nothing to drop: truncating frees nothing.
+        v.truncate(0);
+        v.push(FilterOp::Init(Box::new(*template)));
+        Self(v)
+    }
+
+    /// The steps it has room for.
+    pub fn capacity(&self) -> usize {
+        self.0.capacity()
+    }
+}
+
+/// Whether a log taken from a [`FilterLogBuffer`] filled before it was taken (its
+/// later steps were not logged: it cannot be replayed).
+pub fn log_filled(log: &Vec<FilterOp>) -> bool {
+    log.len() == log.capacity()
 }
 
 impl LoggedKalman {
     pub fn new(kf: Kalman) -> Self {
-        Self { kf, log: None }
+        Self {
+            kf,
+            log: None,
+            bounded: false,
+        }
     }
 
     pub fn filter(&self) -> &Kalman {
@@ -155,6 +197,22 @@ impl LoggedKalman {
     /// Starts (or stops) the log; a new log begins with the filter as it is now.
     pub fn record(&mut self, on: bool) {
         self.log = on.then(|| vec![FilterOp::Init(Box::new(self.kf))]);
+        self.bounded = false;
+    }
+
+    /// Logs from here on into `fresh` (its start set to the filter as it is now, in
+    /// the box it already holds), or stops logging (`None`); returns the log so far.
+    /// Allocates and frees nothing: the sampling thread's way to log
+    /// ([`crate::sampler::SamplerCommand::FilterLog`]).
+    pub fn swap_log(&mut self, fresh: Option<FilterLogBuffer>) -> Option<Vec<FilterOp>> {
+        let next = fresh.map(|FilterLogBuffer(mut v)| {
+            if let Some(FilterOp::Init(b)) = v.first_mut() {
+                **b = self.kf;
+            }
+            v
+        });
+        self.bounded = next.is_some();
+        std::mem::replace(&mut self.log, next)
     }
 
     pub fn recording(&self) -> bool {
@@ -173,7 +231,9 @@ impl LoggedKalman {
     #[inline]
     fn push(&mut self, op: FilterOp) {
         if let Some(l) = self.log.as_mut() {
-            l.push(op);
+            if !(self.bounded && l.len() == l.capacity()) {
+                l.push(op);
+            }
         }
     }
 
@@ -312,10 +372,10 @@ impl LoggedKalman {
         });
     }
 
-    /// Marks the end of a sample's step.
+    /// Marks the end of a sample's step (`at_rest`: the rest detector's reading).
     #[inline]
-    pub fn end_sample(&mut self, sequence: u64) {
-        self.run(FilterOp::Sample { sequence });
+    pub fn end_sample(&mut self, sequence: u64, at_rest: bool) {
+        self.run(FilterOp::Sample { sequence, at_rest });
     }
 
     pub fn state(&self) -> &State {
@@ -377,7 +437,7 @@ mod tests {
         plain.set_dt(1.0 / 200.0);
         lk.predict(0.0);
         plain.predict(0.0);
-        lk.end_sample(7);
+        lk.end_sample(7, false);
         assert_eq!(*lk.filter(), plain);
         let log = lk.take_log();
         // Init, 40 predictions, 3 fixes, and one of each other step.
@@ -397,5 +457,60 @@ mod tests {
         }
         .apply_to(&mut replay);
         assert_eq!(replay, plain);
+    }
+
+    /// Issue 18, item 5: the sampling thread's log. A buffer swapped in starts from
+    /// the filter as it is then (its Init box filled in place), takes steps up to its
+    /// capacity and no more — its memory is the one it was made with (same address,
+    /// same capacity: nothing reallocated on the thread) — and a full one says so;
+    /// the swap hands back the log so far, and `None` stops logging.
+    #[test]
+    fn a_swapped_in_buffer_starts_from_the_filter_and_never_grows() {
+        let prm = KalmanParams::default();
+        let mut plain = Kalman::new(prm, 1.0 / 300.0);
+        let mut lk = LoggedKalman::new(plain);
+        for _ in 0..5 {
+            plain.predict(0.2);
+            lk.predict(0.2);
+        }
+        assert_eq!(lk.swap_log(None), None, "not logging yet");
+        let template = Kalman::new(prm, 1.0);
+        let buf = FilterLogBuffer::with_capacity(10, &template);
+        let cap = buf.capacity();
+        assert!(cap >= 11);
+        assert_eq!(lk.swap_log(Some(buf)), None);
+        let addr = lk.log.as_ref().unwrap().as_ptr();
+        // Room for cap − 1 steps after Init; 3 more than that are offered.
+        for k in 0..(cap + 2) {
+            lk.predict(0.1);
+            plain.predict(0.1);
+            lk.end_sample(k as u64, k % 2 == 0);
+        }
+        // The filter itself took every step.
+        assert_eq!(*lk.filter(), plain);
+        let next = FilterLogBuffer::with_capacity(10, &template);
+        let log = lk.swap_log(Some(next)).expect("the log so far");
+        assert_eq!((log.as_ptr(), log.capacity(), log.len()), (addr, cap, cap));
+        assert!(log_filled(&log));
+        // It started where the filter stood at the swap: after the 5 predictions.
+        let mut at_swap = Kalman::new(prm, 1.0 / 300.0);
+        for _ in 0..5 {
+            at_swap.predict(0.2);
+        }
+        assert_eq!(log[0], FilterOp::Init(Box::new(at_swap)));
+        assert_eq!(
+            log[2],
+            FilterOp::Sample {
+                sequence: 0,
+                at_rest: true
+            }
+        );
+        // The next buffer starts from the filter now; a short log is not full.
+        lk.predict(0.0);
+        let log = lk.swap_log(None).expect("the second log");
+        assert_eq!(log[0], FilterOp::Init(Box::new(plain)));
+        assert_eq!(log.len(), 2);
+        assert!(!log_filled(&log));
+        assert_eq!(lk.swap_log(None), None, "stopped");
     }
 }

@@ -216,7 +216,7 @@ impl ForwardPass {
             FilterOp::BiasStep { .. }
             | FilterOp::UnknownInput { .. }
             | FilterOp::RebaseBias { .. } => self.push(Cov::identity()),
-            FilterOp::Sample { sequence } => self.end_sample(sequence),
+            FilterOp::Sample { sequence, .. } => self.end_sample(sequence),
         }
     }
 

@@ -286,37 +286,61 @@ impl Rig for VirtualRig {
         };
         let at_rest = std::mem::take(&mut r.at_rest);
         let window_ends = std::mem::take(&mut r.window_ends);
-        let mut log = self.lab.engine_mut().take_filter_log();
-        if let (Some(k), Some(first)) = (r.forward, log.first_mut()) {
-            *first = crate::estimate::log::FilterOp::Init(Box::new(k));
-        }
+        let log = self.lab.engine_mut().take_filter_log();
         let guard = self.lab.engine().config().rest_window();
-        let extra = Extra {
-            zero_velocity: rest_fixes(&at_rest, guard, rate_hz),
-            position_fixes: Vec::new(),
-        };
-        let s = smooth_log(&log, &extra)
-            .map_err(|e| RigError::Failed(format!("smoothing the run: {e}")))?;
-        r.forward = Some(*s.forward_filter());
-        if s.len() != at_rest.len() {
-            return Err(RigError::Failed(format!(
-                "smoothing the run: the filter log has {} samples, the rig saw {}",
-                s.len(),
-                at_rest.len()
-            )));
-        }
-        let ends: Vec<usize> = window_ends.iter().flatten().copied().collect();
-        if ends.is_empty() {
-            return Err(RigError::Failed(
-                "smoothing the run: no integration window since the run began".into(),
-            ));
-        }
-        let sum: f64 = ends.iter().map(|&i| s.position_in(i)).sum();
-        let var: f64 = ends
-            .iter()
-            .flat_map(|&a| ends.iter().map(move |&b| (a, b)))
-            .map(|(a, b)| s.position_covariance(a, b))
-            .sum();
-        Ok(Some((sum, var.max(0.0).sqrt())))
+        let ends: Vec<(usize, f64)> = window_ends.iter().flatten().map(|&i| (i, 0.0)).collect();
+        smooth_windows(log, &mut r.forward, &at_rest, &ends, guard, rate_hz).map(Some)
     }
+}
+
+/// One run's smoothing, for the virtual and the live rig alike: `log` (the engine's
+/// filter steps since the last smoothing) replayed from where that one's forward pass
+/// ended (`forward`, then updated), with zero velocity over the samples the rest
+/// detector read at rest (`at_rest`, one per sample, shrunk by `guard` at both ends,
+/// [`rest_fixes`]); returns the smoothed sum of the windows' end positions, each
+/// `(sample index in the log, the window's origin)` taken relative to its origin, and
+/// its 1-σ (their covariances included).
+pub(crate) fn smooth_windows(
+    mut log: Vec<crate::estimate::log::FilterOp>,
+    forward: &mut Option<crate::estimate::kalman::Kalman>,
+    at_rest: &[bool],
+    ends: &[(usize, f64)],
+    guard: usize,
+    rate_hz: f64,
+) -> Result<(f64, f64), RigError> {
+    if let (Some(k), Some(first)) = (*forward, log.first_mut()) {
+        *first = crate::estimate::log::FilterOp::Init(Box::new(k));
+    }
+    let extra = Extra {
+        zero_velocity: rest_fixes(at_rest, guard, rate_hz),
+        position_fixes: Vec::new(),
+    };
+    let s = smooth_log(&log, &extra)
+        .map_err(|e| RigError::Failed(format!("smoothing the run: {e}")))?;
+    *forward = Some(*s.forward_filter());
+    if s.len() != at_rest.len() {
+        return Err(RigError::Failed(format!(
+            "smoothing the run: the filter log has {} samples, the rig saw {}",
+            s.len(),
+            at_rest.len()
+        )));
+    }
+    if ends.is_empty() {
+        return Err(RigError::Failed(
+            "smoothing the run: no integration window since the run began".into(),
+        ));
+    }
+    if let Some(&(i, _)) = ends.iter().find(|(i, _)| *i >= s.len()) {
+        return Err(RigError::Failed(format!(
+            "smoothing the run: a window ends at sample {i} of {}",
+            s.len()
+        )));
+    }
+    let sum: f64 = ends.iter().map(|&(i, o)| s.position_in(i) - o).sum();
+    let var: f64 = ends
+        .iter()
+        .flat_map(|&(a, _)| ends.iter().map(move |&(b, _)| (a, b)))
+        .map(|(a, b)| s.position_covariance(a, b))
+        .sum();
+    Ok((sum, var.max(0.0).sqrt()))
 }

@@ -971,6 +971,14 @@ impl pb::experiment_service_server::ExperimentService for Api {
                 return Err(invalid("mode", r.mode, "CORRECT or COMPAT_1989").into());
             }
         };
+        let estimator = match r.estimator.as_deref() {
+            None | Some("") => None,
+            Some(e) => Some(
+                crate::experiment::record::SetEstimator::from_name(e).ok_or_else(|| {
+                    invalid("estimator", format!("{e:?}"), "formula, kalman or smoother")
+                })?,
+            ),
+        };
         let (etx, mut erx) = tokio::sync::mpsc::channel::<SetEvent>(64);
         self.0.start_experiment(
             ExperimentRequest {
@@ -981,6 +989,7 @@ impl pb::experiment_service_server::ExperimentService for Api {
                 recalibrate: r.recalibrate,
                 detach,
                 lease,
+                estimator,
             },
             etx,
         )?;

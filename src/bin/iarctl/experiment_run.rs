@@ -56,11 +56,12 @@ pub struct RunArgs {
     /// Draw the set's error histogram to FILE (.svg or .png).
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
-    /// The virtual lab's estimator: formula (the report's compensation), kalman, or
-    /// smoother (kalman, each run then RTS-smoothed: its smoothed error and σ beside
-    /// the causal ones). The daemon uses its `[engine] estimator`.
-    #[arg(long, default_value = "formula", value_parser = ["formula", "kalman", "smoother"], requires = "virtual_lab")]
-    estimator: String,
+    /// The estimator: formula (the report's compensation), kalman, or smoother
+    /// (kalman, each run then RTS-smoothed: its smoothed error and σ beside the causal
+    /// ones). Virtual: formula when not given. Live: the daemon's `[engine] estimator`
+    /// when not given; smoother smooths a Kalman daemon's runs as a virtual set's.
+    #[arg(long, value_parser = ["formula", "kalman", "smoother"])]
+    estimator: Option<String>,
     /// The run store for --virtual (default: the user's state directory).
     #[arg(long, value_name = "FILE")]
     db: Option<PathBuf>,
@@ -133,7 +134,8 @@ fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
     })?;
     let db = a.db.clone().unwrap_or_else(default_db);
     let store = Store::open(&db).with_context(|| format!("opening {}", db.display()))?;
-    let set_estimator = SetEstimator::from_name(&a.estimator).expect("clap checked the estimator");
+    let set_estimator = SetEstimator::from_name(a.estimator.as_deref().unwrap_or("formula"))
+        .expect("clap checked the estimator");
     let estimator = set_estimator.engine();
     let d = VirtualLabConfig::default();
     let cfg = VirtualLabConfig {
@@ -232,6 +234,7 @@ fn run_live(conn: Conn, a: RunArgs, mode: Mode) -> Result<(), Failure> {
             recalibrate: a.recalibrate,
             // iarctl holds no lease beyond its own call: the call owns the set.
             detach: false,
+            estimator: a.estimator.clone(),
         };
         let mut stream = c
             .start_experiment(client::req(&conn, req)?)

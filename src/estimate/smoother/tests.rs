@@ -396,7 +396,7 @@ fn a_replayed_log_is_the_causal_filter_bit_for_bit() {
     // added: the forward pass's filtered states are the causal filter's exactly.
     let mut lk = LoggedKalman::new(Kalman::new(KalmanParams::default(), DT));
     lk.predict(0.2);
-    lk.end_sample(0);
+    lk.end_sample(0, false);
     lk.record(true);
     let mut causal = Vec::new();
     for k in 1..400u64 {
@@ -412,7 +412,7 @@ fn a_replayed_log_is_the_causal_filter_bit_for_bit() {
             lk.rebase_scale_factor(1.0, 1.0002);
             lk.assign(P, 0.0);
         }
-        lk.end_sample(k);
+        lk.end_sample(k, false);
         causal.push((*lk.state(), *lk.filter().covariance()));
     }
     let log = lk.take_log();
@@ -438,7 +438,7 @@ fn extra_zero_velocity_informs_the_pass_and_bad_logs_are_refused() {
     lk.record(true);
     for k in 0..600 {
         lk.predict(b);
-        lk.end_sample(k);
+        lk.end_sample(k, false);
     }
     let log = lk.take_log();
     let plain = smooth_log(&log, &Extra::default()).unwrap();
