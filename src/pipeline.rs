@@ -411,6 +411,8 @@ impl Pipeline {
         if !self.running() {
             return Err(PipelineError::NotRunning);
         }
+        // A log that came back after an earlier swap timed out is not this one's.
+        while back.pop().is_ok() {}
         if lock(&self.commands)
             .push(SamplerCommand::FilterLog(fresh))
             .is_err()

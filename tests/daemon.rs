@@ -3176,6 +3176,14 @@ fn a_live_set_with_the_smoother_reports_smoothed_errors_within_the_filters_sigma
         }
         assert_eq!(runs.len(), 2, "{summary:?}");
         for r in &runs {
+            eprintln!(
+                "run {}: filter err {:+.5} σ {:.5}; smoother err {:+.5} σ {:.5}",
+                r.run,
+                r.err_in,
+                r.sigma_in,
+                r.smoothed_err_in.unwrap_or(f64::NAN),
+                r.smoothed_sigma_in.unwrap_or(f64::NAN)
+            );
             let (calc, err, sigma) = (
                 r.smoothed_calc_in.expect("smoothed"),
                 r.smoothed_err_in.expect("smoothed"),

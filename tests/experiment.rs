@@ -614,17 +614,8 @@ fn kalman_and_formula_sets_report_sigma_and_the_share_within_2_sigma() {
         let share = v["summary"]["within_2sigma"].as_f64().unwrap();
         assert_eq!(share, f64::from(inside) / 50.0, "{est}");
     }
-    // Refused without --virtual (the daemon uses its own [engine] estimator), and an
-    // estimator that does not exist is named.
-    let out = iarctl(&[
-        "experiment",
-        "run",
-        "--scheme",
-        "1",
-        "--estimator",
-        "kalman",
-    ]);
-    assert_eq!(out.status.code(), Some(2));
+    // An estimator that does not exist is named. (Without --virtual the estimator
+    // goes to the daemon, which runs its own or smooths it: tests/daemon.rs.)
     let out = iarctl(&[
         "experiment",
         "run",
