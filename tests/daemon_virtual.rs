@@ -1307,3 +1307,50 @@ fn an_oversized_lease_header_is_invalid_argument() {
         assert!(e.message().contains("iar-lease: 16384 bytes"), "{e:?}");
     });
 }
+
+/// Issue 18, item 6: one table status source. The driver counts every status query
+/// it writes (`GetStatus.table_status_queries`). At rest only the monitor reads it,
+/// every other tick of `table.poll_hz` = 20 Hz: 10 a second. A waiting move and a
+/// ZUPT waiting for rest during it share the monitor's reads, every 10 ms while
+/// anyone waits: ≈100 a second plus the idle 10 and the move's own few (permission,
+/// final report). Each waiter polling for itself, as before, made 100 (the move's
+/// wait, every 10 ms) + 50 (the ZUPT's, every 20 ms) + 10 = 160 a second.
+#[test]
+fn one_status_source_serves_the_monitor_and_every_wait() {
+    with_daemon("", |ch| async move {
+        move_to(&ch, 0.5).await;
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let queries = |s: pb::SystemStatus| s.table_status_queries;
+        let q0 = queries(system(&ch).await);
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let idle = queries(system(&ch).await) - q0;
+        assert!((18..=22).contains(&idle), "{idle} queries in 2 s at rest");
+
+        let q1 = queries(system(&ch).await);
+        let t0 = Instant::now();
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move { move_to(&ch, 11.0).await })
+        };
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let zupt = {
+            let ch = ch.clone();
+            tokio::spawn(async move {
+                PositionServiceClient::new(ch)
+                    .zupt(pb::ZuptRequest { samples: 200 })
+                    .await
+                    .unwrap()
+            })
+        };
+        mover.await.unwrap();
+        let moving_s = t0.elapsed().as_secs_f64();
+        let during = queries(system(&ch).await) - q1;
+        zupt.await.unwrap();
+        let rate = during as f64 / moving_s;
+        assert!(moving_s > 1.0, "the move took {moving_s} s");
+        assert!(
+            rate > 50.0 && rate < 125.0,
+            "{during} queries in {moving_s:.3} s of waiting: {rate:.0}/s"
+        );
+    });
+}

@@ -142,7 +142,7 @@ impl Core {
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
-        let s = self.table.status().await?;
+        let s = self.read_status().await?;
         if !s.ready() || s.moving() {
             return Err(CoreError::FailedPrecondition(format!(
                 "the table is not at rest ({s:?}): no alignment"

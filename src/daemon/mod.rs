@@ -194,6 +194,12 @@ pub struct Core {
     link_stats: Arc<crate::table::driver::LinkStats>,
     /// The last status word seen, for fault edges.
     last_status: Mutex<Option<Status>>,
+    /// The one table status source (monitor.rs, `read_status`): the newest read.
+    status_tx: tokio::sync::watch::Sender<Option<monitor::StatusRead>>,
+    /// Tickets handed out before each status query is issued.
+    status_tickets: AtomicU64,
+    /// Tasks waiting on the status (the monitor polls fast while any do).
+    status_waiters: std::sync::atomic::AtomicUsize,
     /// Why the encoder's reference was lost (the controller lost its homing), until
     /// the table is homed again.
     reference_lost: Mutex<Option<String>>,
@@ -253,7 +259,7 @@ impl Core {
     /// off is FAILED_PRECONDITION, naming why, and nothing is cleared.
     pub async fn clear_faults(&self) -> Result<usize, CoreError> {
         self.await_stops().await?;
-        let s = self.table.status().await.map_err(|e| {
+        let s = self.read_status().await.map_err(|e| {
             CoreError::Unavailable(format!(
                 "faults not cleared: the table does not answer ({e})"
             ))
@@ -281,8 +287,7 @@ impl Core {
             let deadline = Instant::now() + Duration::from_millis(200);
             loop {
                 tokio::time::sleep(Duration::from_millis(10)).await;
-                let now = self.table.status().await?;
-                self.observe_status(now);
+                let now = self.read_status().await?;
                 if now.has(Status::SERVO_ON) {
                     tracing::info!("the controller's servo was off ({s:?}); turned on again (P)");
                     break;
@@ -369,6 +374,11 @@ impl Core {
         self.link_stats.resyncs.load(Ordering::Relaxed)
     }
 
+    /// Status queries (`W`) the driver wrote to the line, every attempt counted.
+    pub fn status_queries(&self) -> u64 {
+        self.link_stats.status_queries.load(Ordering::Relaxed)
+    }
+
     /// Injects one lab fault now (LabService/InjectFault, `[[lab.inject]]`). The
     /// sampler freeze is the sampling loop's own, so both clocks take it; the rest
     /// are the real-time lab's serial line and card.
@@ -440,8 +450,7 @@ impl Core {
     /// Motion other than homing needs the encoder's reference: refused while the
     /// controller reports itself not homed (after a controller reset, or never homed).
     pub(crate) async fn require_homed(&self) -> Result<(), CoreError> {
-        let s = self.table.status().await?;
-        self.observe_status(s);
+        let s = self.read_status().await?;
         if s.has(Status::HOMED) {
             return Ok(());
         }
@@ -665,13 +674,21 @@ impl Core {
     /// word covers the one motion the signal cannot show, a cruise at constant speed.
     async fn wait_for_rest(&self) -> Result<(), CoreError> {
         let deadline = Instant::now() + Duration::from_secs_f64(ZUPT_REST_WAIT_S);
+        let _waiting = self.status_waiter();
+        let mut after = self.status_ticket_now();
         loop {
-            let moving = self
-                .table
-                .status()
-                .await
-                .map(|s| s.moving())
-                .unwrap_or(true);
+            let moving = match self.status_after(after).await {
+                Ok((s, ticket)) => {
+                    after = ticket + 1;
+                    s.moving()
+                }
+                Err(_) => {
+                    // Not answering counts as moving; the next read is a new query.
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                    after = self.status_ticket_now();
+                    true
+                }
+            };
             let quiet = self.latest().is_some_and(|e| e.signal_quiet);
             if !moving && quiet {
                 return Ok(());
@@ -686,7 +703,6 @@ impl Core {
                     "not at rest after {ZUPT_REST_WAIT_S} s: {why}; a ZUPT now would take the motion for bias (stop the table first)"
                 )));
             }
-            tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
 
@@ -1026,6 +1042,9 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
         gaps_checked: AtomicU64::new(0),
         link_stats,
         last_status: Mutex::new(None),
+        status_tx: tokio::sync::watch::channel(None).0,
+        status_tickets: AtomicU64::new(0),
+        status_waiters: std::sync::atomic::AtomicUsize::new(0),
         reference_lost: Mutex::new(None),
         stops: Mutex::new(Default::default()),
         stop_wake: tokio::sync::Notify::new(),

@@ -4,7 +4,94 @@
 
 use super::*;
 
+/// How often the status is read while a task waits on it.
+pub(crate) const STATUS_FAST_PERIOD: Duration = Duration::from_millis(10);
+/// How long a waiter waits for the monitor's read before it reads itself (the
+/// monitor busy elsewhere, or not running).
+const STATUS_WAIT_FALLBACK: Duration = Duration::from_millis(25);
+
+/// One read of the status word: what it said (or why it failed), and the ticket
+/// taken before its query was issued.
+#[derive(Debug, Clone)]
+pub(crate) struct StatusRead {
+    pub status: Result<Status, String>,
+    pub ticket: u64,
+}
+
+/// A task waiting on the status, counted while it lives.
+pub(crate) struct StatusWaiter<'a>(&'a std::sync::atomic::AtomicUsize);
+
+impl Drop for StatusWaiter<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 impl Core {
+    /// The one status read: a ticket, the query, its edges observed, and the read
+    /// published to every waiter. Every status query of the daemon goes through here.
+    pub(crate) async fn read_status(&self) -> Result<Status, CoreError> {
+        let ticket = self.status_tickets.fetch_add(1, Ordering::Relaxed);
+        let r = self.table.status().await;
+        if let Ok(s) = r {
+            self.observe_status(s);
+        }
+        let status = r.as_ref().map(|s| *s).map_err(|e| e.to_string());
+        self.status_tx.send_if_modified(|cur| {
+            // Published out of order, an older read never replaces a newer one.
+            if cur.as_ref().is_some_and(|c| c.ticket > ticket) {
+                return false;
+            }
+            *cur = Some(StatusRead { status, ticket });
+            true
+        });
+        Ok(r?)
+    }
+
+    /// Counts the caller as waiting on the status until the guard drops.
+    pub(crate) fn status_waiter(&self) -> StatusWaiter<'_> {
+        self.status_waiters.fetch_add(1, Ordering::Relaxed);
+        StatusWaiter(&self.status_waiters)
+    }
+
+    /// The ticket the next status query will take: a read with at least this ticket
+    /// had its query issued after now.
+    pub(crate) fn status_ticket_now(&self) -> u64 {
+        self.status_tickets.load(Ordering::Relaxed)
+    }
+
+    /// The first status read whose query was issued at or after ticket `after` (so
+    /// after whatever the caller did before taking it: never a stale read), and its
+    /// ticket. The monitor's fast reads serve it; if none comes within
+    /// [`STATUS_WAIT_FALLBACK`], the caller reads itself.
+    pub(crate) async fn status_after(&self, after: u64) -> Result<(Status, u64), CoreError> {
+        let mut rx = self.status_tx.subscribe();
+        let got = tokio::time::timeout(STATUS_WAIT_FALLBACK, async {
+            loop {
+                if let Some(r) = rx.borrow_and_update().as_ref() {
+                    if r.ticket >= after {
+                        return Some(r.clone());
+                    }
+                }
+                if rx.changed().await.is_err() {
+                    return None;
+                }
+            }
+        })
+        .await;
+        match got {
+            Ok(Some(r)) => r
+                .status
+                .map(|s| (s, r.ticket))
+                .map_err(|e| CoreError::Unavailable(format!("table: {e}"))),
+            _ => {
+                let ticket = self.status_ticket_now();
+                let s = self.read_status().await?;
+                Ok((s, ticket))
+            }
+        }
+    }
+
     /// Rising edges of the table's fault bits become fault records.
     pub(crate) fn observe_status(&self, s: Status) {
         self.shared.zv.set_table_moving(s.moving());
@@ -118,9 +205,19 @@ impl Core {
         let (mut saturated, mut degraded) = (0u64, 0u64);
         let mut progress = (self.shared.samples.load(Ordering::Relaxed), Instant::now());
         let (mut stalled, mut das_failed, mut saturating) = (false, false, false);
+        // While someone waits on the status (a move's end, rest for a ZUPT), it is
+        // read every STATUS_FAST_PERIOD instead of every other tick.
+        let mut fast = tokio::time::interval(STATUS_FAST_PERIOD);
+        fast.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
             tokio::select! {
                 _ = self.shutdown.cancelled() => break,
+                _ = fast.tick(), if self.status_waiters.load(Ordering::Relaxed) > 0 => {
+                    if self.link_up() {
+                        let _ = self.read_status().await;
+                    }
+                    continue;
+                }
                 _ = tick.tick() => {}
             }
             n += 1;
@@ -170,9 +267,7 @@ impl Core {
                 }
             }
             if n % 2 == 0 && self.link_up() {
-                if let Ok(s) = self.table.status().await {
-                    self.observe_status(s);
-                }
+                let _ = self.read_status().await;
             }
             // The sampling loop: a stall (no sample for watchdog_s while it runs) and
             // a DAS failure stop the table.

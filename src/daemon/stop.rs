@@ -335,11 +335,10 @@ impl Core {
         let deadline = Instant::now() + budget;
         let mut last: Option<f64> = None;
         loop {
-            let still = match self.table.status().await {
-                Ok(s) => {
-                    self.observe_status(s);
-                    !s.moving()
-                }
+            // Issued here, after the stop command (program order): never a read
+            // from before it (the status source's newest is not consulted).
+            let still = match self.read_status().await {
+                Ok(s) => !s.moving(),
                 Err(_) => false,
             };
             let here = if still {

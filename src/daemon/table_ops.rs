@@ -19,9 +19,11 @@ impl Core {
     /// Polls the table until the move ends; aborts it on a timeout.
     pub(crate) async fn wait_table(&self) -> Result<Status, CoreError> {
         let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.move_timeout_s);
+        let _waiting = self.status_waiter();
+        let mut after = self.status_ticket_now();
         loop {
-            let s = self.table.status().await?;
-            self.observe_status(s);
+            let (s, ticket) = self.status_after(after).await?;
+            after = ticket + 1;
             if s.fault() {
                 let why = format!("table fault: {s:?}");
                 let _ = self.stop_confirmed(&why).await;
@@ -40,13 +42,11 @@ impl Core {
                     Err(e) => e,
                 });
             }
-            tokio::time::sleep(Duration::from_millis(10)).await;
         }
     }
 
     pub async fn table_report(&self) -> Result<TableReport, CoreError> {
-        let status = self.table.status().await?;
-        self.observe_status(status);
+        let status = self.read_status().await?;
         let encoder_in = self.table.position_in().await?;
         self.pipeline
             .encoder_bits

@@ -726,6 +726,7 @@ impl pb::system_service_server::SystemService for Api {
                 .collect(),
             table_link_up: c.link_up(),
             table_link_resyncs: c.link_resyncs(),
+            table_status_queries: c.status_queries(),
             gaps_total: c.pipeline.counters.gaps.load(Ordering::Relaxed),
             gap_samples_total: c.pipeline.counters.gap_samples.load(Ordering::Relaxed),
             bridged_samples: c.pipeline.counters.bridged_samples.load(Ordering::Relaxed),

@@ -104,6 +104,8 @@ pub struct LinkStats {
     pub resyncs: std::sync::atomic::AtomicU64,
     /// Requests that failed after every retry.
     pub failures: std::sync::atomic::AtomicU64,
+    /// Status queries (`W`) written to the line, each attempt counted.
+    pub status_queries: std::sync::atomic::AtomicU64,
 }
 
 /// The blocking driver.
@@ -283,12 +285,15 @@ impl<T: Transport> Table<T> {
     }
 
     pub fn status(&mut self) -> Result<Status, TableError> {
-        self.with_retries(
-            |t| match t.request(Command::OutputStatus, ReplyKind::Status, "W")? {
+        self.with_retries(|t| {
+            t.stats
+                .status_queries
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            match t.request(Command::OutputStatus, ReplyKind::Status, "W")? {
                 Reply::Status(s) => Ok(s),
                 Reply::Position(_) => unreachable_reply(),
-            },
-        )
+            }
+        })
     }
 
     /// Polls status until the axis is ready and still, or faults, or `timeout`.
