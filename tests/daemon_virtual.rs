@@ -1347,6 +1347,7 @@ fn one_status_source_serves_the_monitor_and_every_wait() {
         let during = queries(system(&ch).await) - q1;
         zupt.await.unwrap();
         let rate = during as f64 / moving_s;
+        eprintln!("status queries: {idle} in 2 s idle; {during} in {moving_s:.3} s of waiting");
         assert!(moving_s > 1.0, "the move took {moving_s} s");
         assert!(
             rate > 50.0 && rate < 125.0,
