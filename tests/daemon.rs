@@ -2356,6 +2356,7 @@ fn experiments_run_live_store_their_runs_and_stop_when_cancelled() {
                 trace: false,
                 recalibrate: false,
                 detach: false,
+                estimator: None,
             })
             .await
             .unwrap()
@@ -3164,6 +3165,7 @@ fn a_live_set_keeps_a_run_whose_loss_was_bridged() {
                 trace: false,
                 recalibrate: false,
                 detach: false,
+                estimator: None,
             })
             .await
             .unwrap()
@@ -3233,6 +3235,197 @@ fn the_sampler_follows_the_cards_crystal_not_the_hosts_clock() {
             (st.das_clock_ppm - 300.0).abs() < 2.0,
             "measured {} ppm, set 300",
             st.das_clock_ppm
+        );
+    });
+    d.stop();
+}
+
+/// Issue 18, item 6: one calibration procedure. CalibrateAccelerometer runs the
+/// experiments' calibrate_QA2000 over the live rig (A5., 6 s settle, ZUPT, a 4 s
+/// window restarted at the encoder under a scale factor of 1, SF = encoder distance
+/// / computed distance), as a set's set-up does. Derived here from the position
+/// stream itself: the window is samples_for(4 s) = 8000 samples at 2 kHz, and over
+/// the samples the daemon names, (encoder at the end − encoder at the start) /
+/// (position at the end − the encoder at the start, where the window restarted) is
+/// the scale factor it saved. (The old procedure integrated the move plus 300 ms
+/// from wherever the estimate stood, under the old factor: no such window.) A set
+/// with `recalibrate` makes the same measurement of the same chain (two draws of
+/// its noise, ≈0.1 % each). Cut short, nothing is saved and the engine is back on
+/// the saved calibration; what was saved is what a restarted daemon reads.
+#[test]
+fn calibration_is_the_sets_procedure_its_scale_factor_the_windows_ratio() {
+    use pb::experiment_event::Event;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    // The modern profile at 2 kHz: its converter holds what a late reader has not
+    // read yet, so the loaded machine delays samples instead of losing them.
+    let _t = table_lock();
+    let toml = "[das]\nprofile = \"modern\"\nrate_hz = 2000";
+    let d = start(toml, None);
+    let saved = rt().block_on(async {
+        let ch = channel(&d).await;
+        let mut cal = CalibrationServiceClient::new(ch.clone());
+        let before = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        // Cut short inside the window: nothing saved, the engine back on the saved
+        // calibration (the window ran under a scale factor of 1).
+        let mut progress = cal
+            .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 0 })
+            .await
+            .unwrap()
+            .into_inner();
+        while let Some(m) = progress.message().await.unwrap() {
+            if m.step == "standard move" {
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        assert_eq!(latest(&ch).await.scale_factor, 1.0);
+        drop(progress);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while latest(&ch).await.scale_factor != before.scale_factor {
+            assert!(
+                Instant::now() < deadline,
+                "the engine kept the window's factor"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let after = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(after, before);
+        table_still(&ch).await;
+
+        // The whole procedure, with every sample streamed beside it.
+        let mut stream = common::lossless_stream(&ch).await;
+        let (stop_tx, mut stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let collect = tokio::spawn(async move {
+            let mut all = std::collections::BTreeMap::new();
+            loop {
+                tokio::select! {
+                    _ = &mut stop_rx => break,
+                    m = stream.message() => match m {
+                        Ok(Some(b)) => {
+                            for s in b.samples {
+                                all.insert(s.sequence, s);
+                            }
+                        }
+                        _ => break,
+                    },
+                }
+            }
+            all
+        });
+        // The table may still be taken by the cut-short calibration's thread.
+        let mut progress = loop {
+            match cal
+                .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 0 })
+                .await
+            {
+                Ok(p) => break p.into_inner(),
+                Err(e) if e.code() == tonic::Code::FailedPrecondition => {
+                    assert!(Instant::now() < deadline, "{e:?}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(e) => panic!("{e:?}"),
+            }
+        };
+        let mut steps = Vec::new();
+        while let Some(m) = progress.message().await.unwrap() {
+            steps.push(m);
+        }
+        let names: Vec<&str> = steps.iter().map(|s| s.step.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "back to the start (A5.)",
+                "settling",
+                "zero-velocity update",
+                "standard move",
+                "done"
+            ]
+        );
+        assert!(steps.windows(2).all(|w| w[0].fraction < w[1].fraction));
+        let done = steps.last().unwrap();
+        let result = done
+            .result
+            .clone()
+            .expect("the last step carries the result");
+        let (first, last) = (
+            done.window_first_sequence.expect("window"),
+            done.window_last_sequence.expect("window"),
+        );
+        // Lossless at 2 kHz: the window is 4 s of samples, counted as the scheme does.
+        assert_eq!(last - first + 1, 8000, "{done:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        stop_tx.send(()).unwrap();
+        let all = collect.await.unwrap();
+        let (a, b) = (
+            all.get(&first).expect("the window's first sample streamed"),
+            all.get(&last).expect("the window's last sample streamed"),
+        );
+        let (enc0, enc1) = (a.encoder_in.unwrap(), b.encoder_in.unwrap());
+        // The standard move's frames: 229 067.68 counts, read in whole counts.
+        assert!((enc1 - enc0 - 3.579172).abs() < 5e-5, "{enc0} → {enc1}");
+        let expected_sf = (enc1 - enc0) / (b.position_in - enc0);
+        assert!(
+            (result.scale_factor - expected_sf).abs() < 1e-9 * expected_sf,
+            "saved {} against the window's ratio {expected_sf}",
+            result.scale_factor
+        );
+        // The window ran under a factor of 1 (as the scheme's calibrate does).
+        assert_eq!(b.scale_factor, 1.0);
+        let got = cal
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(got.scale_factor, result.scale_factor);
+        assert_eq!(got.bias_g, result.bias_g);
+
+        // A set's own calibration: the same procedure over the same chain.
+        let mut s = ExperimentServiceClient::new(ch.clone())
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                mode: pb::ExperimentMode::Correct as i32,
+                recalibrate: true,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut run = None;
+        while let Some(ev) = s.message().await.unwrap() {
+            if let Some(Event::Run(r)) = ev.event {
+                run = Some(r);
+            }
+        }
+        // Scheme 1 updates nothing: the run carries the set's calibration.
+        let run = run.expect("one run");
+        assert!(
+            (run.scale_factor - result.scale_factor).abs() < 0.003 * result.scale_factor,
+            "set {} against the daemon's {}",
+            run.scale_factor,
+            result.scale_factor
+        );
+        got
+    });
+    let state = d.stop();
+    let d = start(toml, Some(state));
+    rt().block_on(async {
+        let c = CalibrationServiceClient::new(channel(&d).await)
+            .get_calibration(pb::GetCalibrationRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (c.scale_factor, c.bias_g),
+            (saved.scale_factor, saved.bias_g)
         );
     });
     d.stop();
@@ -3348,4 +3541,118 @@ fn long_values_in_the_configuration_and_a_recording_are_quoted_bounded() {
         "{}",
         e.message
     );
+}
+
+/// Issue 18, item 5: a live set smoothed as a virtual one. `estimator = "smoother"`
+/// over the daemon's Kalman filter: the engine logs its filter into buffers made off
+/// the sampling thread, and each run (and the set-up calibration) is RTS-smoothed.
+/// Derived, not copied: an RTS smoother has the filter's information and the rest
+/// after the window besides, so its σ at the window's end is at most the filter's
+/// there, and its error (against the encoder, the truth here) is within 3 of the
+/// filter's σ; the summary's smoothed figures are the runs' own statistics, computed
+/// here. (On the old code a live run carried no smoothed value.) A daemon whose
+/// estimator is the formulas refuses the smoother, naming it.
+#[test]
+fn a_live_set_with_the_smoother_reports_smoothed_errors_within_the_filters_sigma() {
+    use pb::experiment_event::Event;
+    use pb::experiment_service_client::ExperimentServiceClient;
+    let _t = table_lock();
+    let d = start("[das]\nprofile = \"modern\"\nrate_hz = 2000", None);
+    rt().block_on(async {
+        let ch = channel(&d).await;
+        let mut ex = ExperimentServiceClient::new(ch.clone());
+        let bad = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                estimator: Some("rts".into()),
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(bad.code(), tonic::Code::InvalidArgument);
+        assert!(bad.message().contains("estimator") && bad.message().contains("rts"));
+        let other = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                estimator: Some("formula".into()),
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(other.code(), tonic::Code::FailedPrecondition, "{other:?}");
+        assert!(other.message().contains("kalman"), "{other:?}");
+
+        let mut s = ex
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 2,
+                mode: pb::ExperimentMode::Correct as i32,
+                recalibrate: true,
+                estimator: Some("smoother".into()),
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut runs = Vec::new();
+        let mut summary = None;
+        let mut set_id = None;
+        while let Some(ev) = s.message().await.unwrap() {
+            set_id = Some(ev.set_id);
+            match ev.event {
+                Some(Event::Run(r)) => runs.push(r),
+                Some(Event::Summary(x)) => summary = Some(x),
+                _ => {}
+            }
+        }
+        assert_eq!(runs.len(), 2, "{summary:?}");
+        for r in &runs {
+            eprintln!(
+                "run {}: filter err {:+.5} σ {:.5}; smoother err {:+.5} σ {:.5}",
+                r.run,
+                r.err_in,
+                r.sigma_in,
+                r.smoothed_err_in.unwrap_or(f64::NAN),
+                r.smoothed_sigma_in.unwrap_or(f64::NAN)
+            );
+            let (calc, err, sigma) = (
+                r.smoothed_calc_in.expect("smoothed"),
+                r.smoothed_err_in.expect("smoothed"),
+                r.smoothed_sigma_in.expect("smoothed"),
+            );
+            assert!((calc - r.actual_in - err).abs() < 1e-12, "{r:?}");
+            assert!(sigma > 0.0 && sigma <= r.sigma_in * (1.0 + 1e-9), "{r:?}");
+            assert!(err.abs() <= 3.0 * r.sigma_in, "{r:?}");
+            // The filter's own figures are still there, beside.
+            assert!((r.calc_in - r.actual_in - r.err_in).abs() < 1e-12, "{r:?}");
+        }
+        let summary = summary.expect("a summary");
+        let errs: Vec<f64> = runs.iter().map(|r| r.smoothed_err_in.unwrap()).collect();
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        let max = if errs[0].abs() >= errs[1].abs() {
+            errs[0]
+        } else {
+            errs[1]
+        };
+        assert!((summary.smoothed_mean_in.unwrap() - mean).abs() < 1e-12);
+        assert_eq!(summary.smoothed_max_err_in, Some(max));
+        let filt: Vec<f64> = runs.iter().map(|r| r.err_in).collect();
+        assert!((summary.mean_in - (filt[0] + filt[1]) / 2.0).abs() < 1e-12);
+        let got = ex
+            .get_experiment(pb::GetExperimentRequest {
+                id: set_id.unwrap(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let set = got.set.unwrap();
+        assert_eq!(
+            (set.status.as_str(), set.estimator.as_deref()),
+            ("completed", Some("smoother"))
+        );
+        assert_eq!(got.runs, runs);
+    });
+    d.stop();
 }

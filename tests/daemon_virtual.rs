@@ -516,57 +516,6 @@ fn soft_limits_and_the_emergency_stop() {
 }
 
 #[test]
-fn calibration_runs_the_listing_procedure_and_agrees_with_the_virtual_lab() {
-    with_daemon("", |ch| async move {
-        let mut cal = CalibrationServiceClient::new(ch.clone());
-        let mut progress = cal
-            .calibrate_accelerometer(pb::CalibrateAccelerometerRequest { zupt_samples: 150 })
-            .await
-            .unwrap()
-            .into_inner();
-        let first = progress.message().await.unwrap().unwrap();
-        assert!(first.step.contains("A5"), "{first:?}");
-        // While it drives the table, motion requests are refused.
-        let e = TableServiceClient::new(ch.clone())
-            .move_absolute(pb::MoveAbsoluteRequest {
-                position_in: 1.0,
-                no_wait: true,
-            })
-            .await
-            .unwrap_err();
-        assert_eq!(e.code(), tonic::Code::FailedPrecondition);
-        let mut last = first;
-        while let Some(m) = progress.message().await.unwrap() {
-            last = m;
-        }
-        let r = last
-            .result
-            .clone()
-            .expect("the last message carries the result");
-        assert!((last.encoder_distance_in - 3.5792).abs() < 1e-3, "{last:?}");
-        // Independently: the listing's calibrate_QA2000 on a virtual lab built by
-        // the library from the same seed (its own rig, its own procedure and
-        // timing) gives the same chain gain; one calibration's own noise is ≈0.1 %.
-        let lab = iar::lab::virtual_lab::VirtualLab::new(&Default::default()).unwrap();
-        let mut rig = iar::experiment::virtual_rig::VirtualRig::new(lab, 150);
-        let virtual_sf = iar::experiment::scheme::calibrate(&mut rig)
-            .unwrap()
-            .scale_factor;
-        assert!(
-            (r.scale_factor - virtual_sf).abs() < 0.003 * virtual_sf,
-            "daemon {} vs virtual lab {virtual_sf}",
-            r.scale_factor
-        );
-        let got = cal
-            .get_calibration(pb::GetCalibrationRequest {})
-            .await
-            .unwrap()
-            .into_inner();
-        assert_eq!(got.scale_factor, r.scale_factor);
-    });
-}
-
-#[test]
 fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position() {
     // A standard move recorded in the virtual lab by iarctl (1 s at rest first).
     let dir = tempfile::tempdir().unwrap();
@@ -1882,4 +1831,52 @@ fn long_values_are_quoted_bounded_naming_their_field() {
         bounded(&format!("iarctl {}", args[..2].join(" ")), &msg, field);
         assert!(msg.contains("(1000 bytes)"), "{args:?}: {msg}");
     }
+}
+
+/// Issue 18, item 6: one table status source. The driver counts every status query
+/// it writes (`GetStatus.table_status_queries`). At rest only the monitor reads it,
+/// every other tick of `table.poll_hz` = 20 Hz: 10 a second. A waiting move and a
+/// ZUPT waiting for rest during it share the monitor's reads, every 10 ms while
+/// anyone waits: ≈100 a second plus the idle 10 and the move's own few (permission,
+/// final report). Each waiter polling for itself, as before, made 100 (the move's
+/// wait, every 10 ms) + 50 (the ZUPT's, every 20 ms) + 10 = 160 a second.
+#[test]
+fn one_status_source_serves_the_monitor_and_every_wait() {
+    with_daemon("", |ch| async move {
+        move_to(&ch, 0.5).await;
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let queries = |s: pb::SystemStatus| s.table_status_queries;
+        let q0 = queries(system(&ch).await);
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let idle = queries(system(&ch).await) - q0;
+        assert!((18..=22).contains(&idle), "{idle} queries in 2 s at rest");
+
+        let q1 = queries(system(&ch).await);
+        let t0 = Instant::now();
+        let mover = {
+            let ch = ch.clone();
+            tokio::spawn(async move { move_to(&ch, 11.0).await })
+        };
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let zupt = {
+            let ch = ch.clone();
+            tokio::spawn(async move {
+                PositionServiceClient::new(ch)
+                    .zupt(pb::ZuptRequest { samples: 200 })
+                    .await
+                    .unwrap()
+            })
+        };
+        mover.await.unwrap();
+        let moving_s = t0.elapsed().as_secs_f64();
+        let during = queries(system(&ch).await) - q1;
+        zupt.await.unwrap();
+        let rate = during as f64 / moving_s;
+        eprintln!("status queries: {idle} in 2 s idle; {during} in {moving_s:.3} s of waiting");
+        assert!(moving_s > 1.0, "the move took {moving_s} s");
+        assert!(
+            rate > 50.0 && rate < 125.0,
+            "{during} queries in {moving_s:.3} s of waiting: {rate:.0}/s"
+        );
+    });
 }

@@ -503,6 +503,8 @@ fn progress(p: CalibrationStep) -> pb::CalibrationProgress {
         encoder_distance_in: p.encoder_distance_in,
         computed_distance_in: p.computed_distance_in,
         result: p.result.as_ref().map(calibration),
+        window_first_sequence: p.window_sequences.map(|w| w.0),
+        window_last_sequence: p.window_sequences.map(|w| w.1),
     }
 }
 
@@ -742,6 +744,7 @@ impl pb::system_service_server::SystemService for Api {
                 .collect(),
             table_link_up: c.link_up(),
             table_link_resyncs: c.link_resyncs(),
+            table_status_queries: c.status_queries(),
             gaps_total: c.pipeline.counters.gaps.load(Ordering::Relaxed),
             gap_samples_total: c.pipeline.counters.gap_samples.load(Ordering::Relaxed),
             bridged_samples: c.pipeline.counters.bridged_samples.load(Ordering::Relaxed),
@@ -991,6 +994,14 @@ impl pb::experiment_service_server::ExperimentService for Api {
                 return Err(invalid("mode", r.mode, "CORRECT or COMPAT_1989").into());
             }
         };
+        let estimator = match r.estimator.as_deref() {
+            None | Some("") => None,
+            Some(e) => Some(
+                crate::experiment::record::SetEstimator::from_name(e).ok_or_else(|| {
+                    invalid("estimator", format!("{e:?}"), "formula, kalman or smoother")
+                })?,
+            ),
+        };
         let (etx, mut erx) = tokio::sync::mpsc::channel::<SetEvent>(64);
         self.0.start_experiment(
             ExperimentRequest {
@@ -1001,6 +1012,7 @@ impl pb::experiment_service_server::ExperimentService for Api {
                 recalibrate: r.recalibrate,
                 detach,
                 lease,
+                estimator,
             },
             etx,
         )?;
