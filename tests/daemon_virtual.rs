@@ -1126,6 +1126,45 @@ fn a_servo_turned_off_by_noise_is_turned_on_by_clear_faults() {
 }
 
 #[test]
+fn a_zero_shifted_by_line_noise_at_rest_is_a_lost_reference() {
+    // Noticed at the last stop (issue 19's "homing that cannot be fooled"): noise
+    // holding the controller's `Z` (define the current position as zero) moves its
+    // zero by the whole position without clearing the homed bit, and every later
+    // target is measured from the wrong zero. The premise is checked first: at 5 in
+    // the controller reads ≈0 after the noise. A still table's encoder cannot move
+    // with nothing sent, so the daemon must take the reference as lost: a fault
+    // latched, and after ClearFaults only a Home moves the table.
+    with_daemon("[lab]\nfault_injection = true\n", |ch| async move {
+        move_to(&ch, 5.0).await;
+        assert!((table_still(&ch).await.encoder_in - 5.0).abs() < 1e-3);
+        inject(&ch, "garbage-bytes", &[0x01, b'Z']).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let s = table_still(&ch).await;
+        assert!(s.encoder_in.abs() < 1e-3, "the noise re-zeroed it: {s:?}");
+        let st = system(&ch).await;
+        assert!(
+            record(&st, "table-fault")
+                .is_some_and(|r| r.latched && r.cause.contains("zero or offset changed")),
+            "{st:?}"
+        );
+        assert!(clear_faults(&ch).await.unwrap() >= 1);
+        let mut t = TableServiceClient::new(ch.clone());
+        let e = t
+            .move_absolute(pb::MoveAbsoluteRequest {
+                position_in: 2.0,
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+        assert!(e.message().contains("home it first"), "{e:?}");
+        t.home(pb::HomeRequest { no_wait: false }).await.unwrap();
+        move_to(&ch, 2.0).await;
+        assert!((table_still(&ch).await.encoder_in - 2.0).abs() < 1e-3);
+    });
+}
+
+#[test]
 fn after_a_controller_reset_only_homing_moves_the_table() {
     // Issue 19, defect 3: a controller reset mid-move; the encoder restarts at 0
     // where the table stops, homed = false. After ClearFaults a MoveAbsolute(11.5) —

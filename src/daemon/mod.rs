@@ -204,6 +204,14 @@ pub struct Core {
     /// Why the encoder's reference was lost (the controller lost its homing), until
     /// the table is homed again.
     reference_lost: Mutex<Option<String>>,
+    /// The encoder moved while the table stood still and nothing of the daemon's had
+    /// been sent since a status said so (monitor.rs): its zero or offset changed
+    /// under the daemon (line noise holding a Z or an O). Cleared only by a Home the
+    /// daemon completes; the controller's homed bit does not say it.
+    reference_shifted: Mutex<Option<String>>,
+    /// `LinkStats::commands_sent` when the newest status that said "not moving" was
+    /// queried (u64::MAX after one that said moving).
+    rest_mark: AtomicU64,
     /// The one stop path's state (`stop`), and the stopper task's doorbell.
     stops: Mutex<stop::StopState>,
     stop_wake: tokio::sync::Notify,
@@ -401,6 +409,9 @@ impl Core {
     /// Why the encoder has no reference by status word `s`: the controller not homed
     /// (after a controller reset, or never homed); None when it is.
     fn reference_missing(&self, s: Status) -> Option<String> {
+        if let Some(why) = lock(&self.reference_shifted).clone() {
+            return Some(why);
+        }
         if s.has(Status::HOMED) {
             return None;
         }
@@ -413,6 +424,11 @@ impl Core {
 
     pub fn link_up(&self) -> bool {
         self.link_up.load(Ordering::Relaxed)
+    }
+
+    /// Commands the driver wrote that can move the table or change its reference.
+    pub(crate) fn commands_sent(&self) -> u64 {
+        self.link_stats.commands_sent.load(Ordering::Relaxed)
     }
 
     pub fn link_resyncs(&self) -> u64 {
@@ -1172,6 +1188,8 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
         status_tickets: AtomicU64::new(0),
         status_waiters: std::sync::atomic::AtomicUsize::new(0),
         reference_lost: Mutex::new(None),
+        reference_shifted: Mutex::new(None),
+        rest_mark: AtomicU64::new(u64::MAX),
         stops: Mutex::new(Default::default()),
         stop_wake: tokio::sync::Notify::new(),
         cfg,

@@ -9,6 +9,9 @@ pub(crate) const STATUS_FAST_PERIOD: Duration = Duration::from_millis(10);
 /// How long a waiter waits for the monitor's read before it reads itself (the
 /// monitor busy elsewhere, or not running).
 const STATUS_WAIT_FALLBACK: Duration = Duration::from_millis(25);
+/// How far a still table's encoder may wander between two reads (64 counts; the
+/// servo holds within a few).
+pub(crate) const ENCODER_STILL_IN: f64 = 0.001;
 
 /// One read of the status word: what it said (or why it failed), and the ticket
 /// taken before its query was issued.
@@ -32,8 +35,13 @@ impl Core {
     /// published to every waiter. Every status query of the daemon goes through here.
     pub(crate) async fn read_status(&self) -> Result<Status, CoreError> {
         let ticket = self.status_tickets.fetch_add(1, Ordering::Relaxed);
+        // Taken before the query: a command sent while it is in flight changes the
+        // count, so a status that said "still" vouches only for before it.
+        let sent = self.commands_sent();
         let r = self.table.status().await;
         if let Ok(s) = r {
+            self.rest_mark
+                .store(if s.moving() { u64::MAX } else { sent }, Ordering::Relaxed);
             self.observe_status(s);
         }
         let status = r.as_ref().map(|s| *s).map_err(|e| e.to_string());
@@ -132,6 +140,35 @@ impl Core {
         }
     }
 
+    /// The encoder against the table standing still: read at `p` now, and before at
+    /// `before` (its value and the commands count, when the table was known still).
+    /// With the table known still then and nothing sent since, the encoder may not
+    /// move: if it moved more than [`ENCODER_STILL_IN`], the controller's zero or
+    /// offset changed under the daemon (line noise holding a `Z` or an `O`; the
+    /// controller's homed bit stays set). In doubt, the reference is lost: a fault
+    /// latches (the table is stopped) and only a Home moves the table again.
+    /// Returns what to compare the next read with.
+    fn check_reference(&self, p: f64, before: Option<(f64, u64)>) -> Option<(f64, u64)> {
+        let sent = self.commands_sent();
+        let still = self.rest_mark.load(Ordering::Relaxed) == sent;
+        if let Some((q, at)) = before {
+            if still && at == sent && (p - q).abs() > ENCODER_STILL_IN {
+                let why = format!(
+                    "the encoder moved from {q:.4} to {p:.4} in with the table still and no command sent: its zero or offset changed (line noise?); home the table again"
+                );
+                *lock(&self.reference_shifted) = Some(why.clone());
+                self.abort_detached(FaultKind::TableFault, &why);
+            }
+        }
+        still.then_some((p, sent))
+    }
+
+    /// A Home the daemon commanded has completed: the reference is the controller's
+    /// again.
+    pub(crate) fn reference_restored(&self) {
+        *lock(&self.reference_shifted) = None;
+    }
+
     /// A freeze of the whole daemon (SIGSTOP, a paused VM) mid-move, seen from the
     /// gap it leaves: while everything stood still the monitor could not see the
     /// stall, and on resume the sampler catches up at once, so the only trace is a
@@ -207,6 +244,9 @@ impl Core {
         let (mut stalled, mut das_failed, mut saturating) = (false, false, false);
         // While someone waits on the status (a move's end, rest for a ZUPT), it is
         // read every STATUS_FAST_PERIOD instead of every other tick.
+        // The previous encoder read, and whether the table was known still then (a
+        // status had said so with nothing sent since): the commands count at it.
+        let mut still_at: Option<(f64, u64)> = None;
         let mut fast = tokio::time::interval(STATUS_FAST_PERIOD);
         fast.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
@@ -227,6 +267,7 @@ impl Core {
                     self.pipeline
                         .encoder_bits
                         .store(p.to_bits(), Ordering::Relaxed);
+                    still_at = self.check_reference(p, still_at);
                     if !self.link_up.swap(true, Ordering::Relaxed) {
                         // What the table did meanwhile is unknown: stop it.
                         self.request_stop(

@@ -127,9 +127,15 @@ impl Core {
             Some((lease, outlives_call)) => self.motion_permitted(lease, outlives_call)?,
             None => lock(&self.faults).check_motion()?,
         }
+        let homing = cmds.iter().all(|c| matches!(c, Command::Home));
         self.table.send(cmds).await?;
         if wait {
-            self.wait_table().await?;
+            let s = self.wait_table().await?;
+            // A Home seen to its end re-establishes the reference a shifted zero took
+            // (a Home without waiting does not: its end is not seen here).
+            if homing && s.has(Status::HOMED) {
+                self.reference_restored();
+            }
         }
         self.table_report().await
     }

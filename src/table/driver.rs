@@ -106,6 +106,9 @@ pub struct LinkStats {
     pub failures: std::sync::atomic::AtomicU64,
     /// Status queries (`W`) written to the line, each attempt counted.
     pub status_queries: std::sync::atomic::AtomicU64,
+    /// Writes holding a command other than the axis address (anything that can
+    /// move the table or change its reference): the daemon's own, counted.
+    pub commands_sent: std::sync::atomic::AtomicU64,
 }
 
 /// The blocking driver.
@@ -150,8 +153,19 @@ impl<T: Transport> Table<T> {
         self.send(&[Command::Address(AXIS_ADDRESS)])
     }
 
-    /// Sends commands (validated before anything is written).
+    /// Sends commands (validated before anything is written); counted in
+    /// `LinkStats::commands_sent` unless only the axis address.
     pub fn send(&mut self, commands: &[Command]) -> Result<(), TableError> {
+        if commands.iter().any(|c| !matches!(c, Command::Address(_))) {
+            self.stats
+                .commands_sent
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        self.write(commands)
+    }
+
+    /// Writes commands; a query's (`request`) are not counted as sent commands.
+    fn write(&mut self, commands: &[Command]) -> Result<(), TableError> {
         let mut bytes = Vec::new();
         for c in commands {
             c.encode(&mut bytes)?;
@@ -175,7 +189,7 @@ impl<T: Transport> Table<T> {
         // Stale bytes (a late reply to an earlier, timed-out request) must not be
         // taken for this answer.
         self.drain_input()?;
-        self.send(&[cmd])?;
+        self.write(&[cmd])?;
         let deadline = Instant::now() + self.cfg.reply_timeout;
         let mut buf = [0u8; 64];
         // Once past the deadline, what has arrived is still read (without waiting)
