@@ -651,6 +651,19 @@ pub(crate) fn catch_up(
     Ok(lost)
 }
 
+/// The next sample; `None` when the DAS went away because the loop is stopping
+/// (a recording's reader closed by `stop`), which is no error.
+fn read_or_stop(
+    parts: &mut SamplerParts,
+    stop: &AtomicBool,
+) -> Result<Option<crate::das::Sample>, DasError> {
+    match parts.das.read() {
+        Ok(s) => Ok(Some(s)),
+        Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => Ok(None),
+        Err(e) => Err(e),
+    }
+}
+
 /// Host seconds since `epoch`.
 fn host_s(epoch: Instant) -> f64 {
     epoch.elapsed().as_secs_f64()
@@ -689,11 +702,9 @@ fn run_locked(
             return None;
         }
         apply_commands(parts);
-        let sample = match parts.das.read() {
-            Ok(s) => s,
-            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => {
-                return None;
-            }
+        let sample = match read_or_stop(parts, stop) {
+            Ok(Some(s)) => s,
+            Ok(None) => return None,
             Err(e) => return Some(e),
         };
         let done = host_s(epoch);
@@ -727,11 +738,9 @@ fn run_locked(
             Err(e) => return Some(e),
         }
         let read_start = Instant::now();
-        let sample = match parts.das.read() {
-            Ok(s) => s,
-            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => {
-                return None;
-            }
+        let sample = match read_or_stop(parts, stop) {
+            Ok(Some(s)) => s,
+            Ok(None) => return None,
             Err(e) => return Some(e),
         };
         shared.record_read(read_start.elapsed());
@@ -773,11 +782,9 @@ fn run_loop(
             }
         }
         let read_start = Instant::now();
-        let sample = match parts.das.read() {
-            Ok(s) => s,
-            Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => {
-                return None;
-            }
+        let sample = match read_or_stop(parts, stop) {
+            Ok(Some(s)) => s,
+            Ok(None) => return None,
             Err(e) => return Some(e),
         };
         shared.record_read(read_start.elapsed());
