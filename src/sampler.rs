@@ -594,7 +594,7 @@ pub(crate) fn process_sample(
 /// How a loop paces its reads of one DAS: its period, how long after each sample is
 /// due it wakes, and what the DAS holds for a late reader.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Pacing {
+pub struct Pacing {
     pub period_s: f64,
     pub offset_s: f64,
     pub window_s: f64,
@@ -606,14 +606,19 @@ impl Pacing {
     /// converters' read window. Locked to the DAS's counter (`locked`), the ready
     /// time is known to the latch's bracket (≤ 20 µs, half of it as error), so
     /// 50 µs after it is enough; paced by the host's clock, 200 µs.
+    /// How long after a result is due the real-time loop wakes for it.
+    pub fn wake_offset_s(period_s: f64, window_s: f64, locked: bool) -> f64 {
+        let margin_s = if locked { 50e-6 } else { 200e-6 };
+        (0.25 * period_s).min(margin_s).min(window_s / 4.0)
+    }
+
     pub fn for_das(das: &dyn crate::das::Das, offset: bool, locked: bool) -> Self {
         let period_s = 1.0 / das.info().rate_hz;
         let window_s = das.read_window_s();
-        let margin_s = if locked { 50e-6 } else { 200e-6 };
         Self {
             period_s,
             offset_s: if offset {
-                (0.25 * period_s).min(margin_s).min(window_s / 4.0)
+                Self::wake_offset_s(period_s, window_s, locked)
             } else {
                 0.0
             },

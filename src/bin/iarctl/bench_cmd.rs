@@ -180,9 +180,7 @@ pub fn rt(
     let period_us = 1e6 / actual;
     let locked = shared.card_clock_ppm().is_some();
     let offset_us = if read_window_us.is_finite() {
-        (0.25 * period_us)
-            .min(if locked { 50.0 } else { 200.0 })
-            .min(read_window_us / 4.0)
+        1e6 * iar::sampler::Pacing::wake_offset_s(1.0 / actual, read_window_us / 1e6, locked)
     } else {
         0.0
     };
