@@ -683,6 +683,21 @@ fn a_virtual_session_from_one_seed_is_bit_identical_every_time() {
         "the sessions part at sample {first_diff:?}"
     );
     assert_ne!(a, c, "another seed gave the same samples");
+    // And the same bits as before the restructuring of issue 20.
+    let bytes: Vec<u8> = a
+        .iter()
+        .flat_map(|(seq, p, v, sd, st, enc)| {
+            let mut b = Vec::with_capacity(44);
+            b.extend_from_slice(&seq.to_le_bytes());
+            b.extend_from_slice(&p.to_le_bytes());
+            b.extend_from_slice(&v.to_le_bytes());
+            b.extend_from_slice(&sd.to_le_bytes());
+            b.extend_from_slice(&st.to_le_bytes());
+            b.extend_from_slice(&enc.unwrap_or(u64::MAX).to_le_bytes());
+            b
+        })
+        .collect();
+    common::check_golden("daemon_virtual_session_seed7", &bytes);
 }
 
 #[test]

@@ -8,6 +8,8 @@
 //! defects grow. Expected values are worked out here from the physics, not taken
 //! from the code.
 
+mod common;
+
 use iar::engine::Compensation;
 use iar::experiment::record::{Mode, RunRecord};
 use iar::experiment::scheme::{SetPlan, run_set};
@@ -1212,4 +1214,171 @@ fn fifty_runs_with_random_losses_are_all_kept_and_their_sigma_stays_honest() {
         "{inside}/50 within 2σ, rms err/σ {rms}"
     );
     assert!(moving_losses > 0, "no loss fell in the move");
+}
+
+// ---- bit-identical virtual sessions (issue 20) ----
+
+/// Every virtual session the CLI runs — the six schemes, the three estimators, the
+/// 1989 mode, both DAS profiles, a recording with a move, its replay and offline
+/// processing, Table 10 and an Allan deviation — must give the same bytes as on the
+/// commit the digests were recorded on (`tests/golden/virtual_sessions.txt`), before
+/// the restructuring of issue 20. A change to any computed number, any sample of a
+/// recording or any column fails here, and names the session.
+#[test]
+fn virtual_sessions_stay_bit_identical_for_a_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| -> Vec<u8> {
+        let out = Command::new(env!("CARGO_BIN_EXE_iarctl"))
+            .args(args)
+            .current_dir(dir.path())
+            .output()
+            .expect("running iarctl");
+        assert!(
+            out.status.success(),
+            "iarctl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out.stdout
+    };
+    // A recording's header carries its wall-clock start time: everything else counts.
+    let recording = |file: &str| -> Vec<u8> {
+        let text = std::fs::read_to_string(dir.path().join(file)).unwrap();
+        let kept: Vec<&str> = text
+            .lines()
+            .filter(|l| !l.starts_with("# start_time:"))
+            .collect();
+        assert!(
+            kept.len() + 1 == text.lines().count(),
+            "{file} has one start time"
+        );
+        kept.join("\n").into_bytes()
+    };
+    let mut db = 0;
+    let mut set = |name: &str, extra: &[&str]| {
+        db += 1;
+        let db_path = format!("s{db}.sqlite");
+        let mut args = vec!["experiment", "run", "--virtual", "--format", "csv", "--db"];
+        args.push(&db_path);
+        args.extend_from_slice(extra);
+        let out = run(&args);
+        common::check_golden(name, &out);
+    };
+    for s in ["1", "2", "3", "4", "5", "6"] {
+        set(
+            &format!("experiment_scheme{s}_formula"),
+            &["--scheme", s, "--runs", "2", "--seed", "11"],
+        );
+    }
+    for s in ["1", "2", "6"] {
+        set(
+            &format!("experiment_scheme{s}_smoother"),
+            &[
+                "--scheme",
+                s,
+                "--runs",
+                "2",
+                "--seed",
+                "12",
+                "--estimator",
+                "smoother",
+            ],
+        );
+    }
+    set(
+        "experiment_scheme2_compat1989",
+        &[
+            "--scheme",
+            "2",
+            "--runs",
+            "2",
+            "--seed",
+            "13",
+            "--mode",
+            "compat-1989",
+        ],
+    );
+    set(
+        "experiment_scheme1_modern_kalman",
+        &[
+            "--scheme",
+            "1",
+            "--runs",
+            "1",
+            "--seed",
+            "14",
+            "--das",
+            "modern",
+            "--estimator",
+            "kalman",
+            "--rate",
+            "5000",
+        ],
+    );
+    let std_move = common::STANDARD_MOVE;
+    run(&[
+        "record",
+        "--das",
+        "sim",
+        "--rate",
+        "300",
+        "--samples",
+        "1200",
+        "--move",
+        std_move,
+        "--seed",
+        "3",
+        "--out",
+        "move.csv",
+    ]);
+    common::check_golden("record_ad1170_move", &recording("move.csv"));
+    common::check_golden(
+        "replay_ad1170_move_positions",
+        &run(&["replay", "move.csv", "--positions", "--dump"]),
+    );
+    common::check_golden(
+        "process_ad1170_move_smoothed",
+        &run(&["process", "move.csv", "--format", "json", "--smooth"]),
+    );
+    run(&[
+        "record",
+        "--das",
+        "modern",
+        "--rate",
+        "5000",
+        "--samples",
+        "5000",
+        "--motion",
+        "sine:0.1:2",
+        "--seed",
+        "4",
+        "--out",
+        "sine.csv",
+    ]);
+    common::check_golden("record_modern_sine", &recording("sine.csv"));
+    common::check_golden(
+        "study_table10_estimators",
+        &run(&[
+            "study",
+            "table10",
+            "--runs",
+            "2",
+            "--seed",
+            "1",
+            "--estimators",
+            "--format",
+            "csv",
+        ]),
+    );
+    common::check_golden(
+        "allan_virtual_rest",
+        &run(&[
+            "allan",
+            "--virtual",
+            "--duration",
+            "30",
+            "--seed",
+            "1",
+            "--json",
+        ]),
+    );
 }

@@ -90,3 +90,71 @@ pub fn standard_move_tolerance_in(
     let b_drift = 5.0 * 20e-6 * (2.0 * window_s / 60.0).sqrt();
     0.5 * (b_noise + b_drift) * 386.4 * window_s * window_s + 5.0 * 500e-6 * distance_in + 0.002
 }
+
+/// Runs the `iarctl` binary built for this test run with `args`.
+pub fn iarctl(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
+        .args(args)
+        .output()
+        .expect("iarctl runs")
+}
+
+/// FNV-1a, 64 bits: a digest of a session's output for the golden file (a regression
+/// pin, not a security hash).
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// The golden digests of the virtual sessions (`tests/golden/virtual_sessions.txt`):
+/// one line `NAME DIGEST BYTES` per session. They were recorded before the
+/// restructuring of issue 20 so that it could be shown to change no bit of what a
+/// seed produces; the sessions' correctness is established by the other tests, not
+/// by these digests.
+const GOLDEN: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/golden/virtual_sessions.txt"
+);
+
+/// Checks `output` of session `name` against its golden digest. With
+/// `IAR_BLESS_GOLDEN=1` it records the digest instead (only on a tree whose
+/// behaviour is the reference). A mismatch keeps the output under
+/// `target/golden-actual/NAME` for a diff against the same command on the reference
+/// commit.
+pub fn check_golden(name: &str, output: &[u8]) {
+    let digest = format!("{:016x}", fnv1a64(output));
+    let line = format!("{name} {digest} {}", output.len());
+    let text = std::fs::read_to_string(GOLDEN).unwrap_or_default();
+    if std::env::var_os("IAR_BLESS_GOLDEN").is_some() {
+        let _guard = GOLDEN_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let text = std::fs::read_to_string(GOLDEN).unwrap_or_default();
+        let mut lines: Vec<String> = text
+            .lines()
+            .filter(|l| l.split_whitespace().next() != Some(name))
+            .map(str::to_string)
+            .collect();
+        lines.push(line);
+        lines.sort();
+        std::fs::write(GOLDEN, lines.join("\n") + "\n").expect("write the golden file");
+        return;
+    }
+    let recorded = text
+        .lines()
+        .find(|l| !l.starts_with('#') && l.split_whitespace().next() == Some(name))
+        .unwrap_or_else(|| panic!("no golden digest for `{name}` in {GOLDEN}"));
+    if recorded != line {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/target/golden-actual");
+        let _ = std::fs::create_dir_all(dir);
+        let _ = std::fs::write(format!("{dir}/{name}"), output);
+        panic!(
+            "virtual session `{name}` is no longer bit-identical: recorded `{recorded}`, \
+             now `{line}` (output kept in {dir}/{name})"
+        );
+    }
+}
+
+static GOLDEN_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
