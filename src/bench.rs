@@ -208,7 +208,7 @@ pub struct LabSpeed {
 }
 
 pub fn virtual_lab(
-    profile: crate::lab::DasProfile,
+    profile: crate::das::DasProfile,
     rate_hz: f64,
     virtual_s: f64,
 ) -> Result<LabSpeed, String> {
@@ -242,8 +242,8 @@ pub fn virtual_lab(
     let virt = lab.time_total_s() - v0;
     Ok(LabSpeed {
         das: match profile {
-            crate::lab::DasProfile::Ad1170 => "ad1170",
-            crate::lab::DasProfile::Modern => "modern",
+            crate::das::DasProfile::Ad1170 => "ad1170",
+            crate::das::DasProfile::Modern => "modern",
         },
         rate_hz: rate,
         virtual_s: virt,

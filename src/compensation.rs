@@ -63,7 +63,7 @@
 //! the computed distance `K_old/K_true` times the true one, so `M1: K_new = β·K_old`
 //! recovers `K_true`; `M2: K_new = (β·K_old + K_old)/2` moves halfway.
 
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 
 /// How a ZUPT turns the velocity error it sees into a position correction.
 #[derive(

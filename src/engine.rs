@@ -161,7 +161,7 @@ pub use crate::estimate::kalman::KalmanParams;
 use crate::estimate::kalman::{self, Kalman};
 use crate::estimate::log::{FilterOp, LoggedKalman};
 use crate::estimate::zv::ZvDetector;
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 
 /// Which estimator produces the position.
 #[derive(

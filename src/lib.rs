@@ -29,13 +29,17 @@ pub mod estimate;
 pub mod experiment;
 pub mod grpc;
 pub mod lab;
+#[cfg(test)]
+mod layering;
 pub mod pipeline;
+pub mod plot;
 pub mod process;
 pub mod sampler;
 pub mod sensor;
 pub mod service;
 pub mod study;
 pub mod table;
+pub mod units;
 
 /// A path as an error shows it: whole up to 160 characters, else its last 64 (the
 /// file's name) and its length — a path given on a command line or in the

@@ -793,7 +793,7 @@ mod tests {
 
     /// A recording of `n` samples at `rate_hz` of constant acceleration `a` (in/s²).
     fn recording(n: usize, rate_hz: f64, a_in_s2: f64) -> ReplayDas {
-        let g = a_in_s2 / crate::table::units::G_IN_S2;
+        let g = a_in_s2 / crate::units::G_IN_S2;
         let mut text = format!(
             "{}\n# rate_hz: {rate_hz}\n{}\n",
             crate::das::record::CSV_MAGIC,

@@ -121,7 +121,7 @@ mod tests {
     use super::*;
     use crate::das::{DasErrorKind, DasInfo};
     use crate::engine::EngineConfig;
-    use crate::table::units::G_IN_S2;
+    use crate::units::G_IN_S2;
 
     /// A scripted DAS: the given (index, accel_g) pairs at `rate`, then the end.
     struct Script {

@@ -10,11 +10,11 @@
 
 mod common;
 
+use iar::das::DasProfile;
 use iar::engine::Compensation;
 use iar::experiment::record::{Mode, RunRecord};
 use iar::experiment::scheme::{SetPlan, run_set};
 use iar::experiment::virtual_rig::VirtualRig;
-use iar::lab::DasProfile;
 use iar::lab::virtual_lab::{VirtualLab, VirtualLabConfig};
 use iar::sensor::Qa2000Params;
 use std::path::Path;

@@ -3,7 +3,7 @@
 
 use super::Characterisation;
 use super::fit::{gauss_markov_basis, model_avar};
-use crate::study::plot::{DrawResult, PlotError, render_with};
+use crate::plot::{DrawResult, PlotError, render_with};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;

@@ -4,9 +4,9 @@
 //! emulated AD1170 card behind its driver, or the modern profile), with no table
 //! motion to step.
 
+use crate::das::DasProfile;
 use crate::das::replay::ReplayDas;
 use crate::das::{Das, DasErrorKind};
-use crate::lab::DasProfile;
 use crate::sensor::Qa2000Params;
 use crate::sensor::motion::Motion;
 use std::path::Path;

@@ -2,9 +2,9 @@
 //! `validate()` into the typed values each subsystem is handed. Every key and its
 //! default is documented in `deploy/iard.toml`.
 
+use crate::das::DasProfile;
 use crate::dsp::Method;
 use crate::engine::Estimator;
-use crate::lab::DasProfile;
 use crate::sampler::RtConfig;
 use std::net::SocketAddr;
 use std::path::PathBuf;

@@ -883,8 +883,8 @@ impl Core {
 
     fn rate_problem(&self, rate_hz: f64) -> Option<String> {
         let r = match self.cfg.das {
-            crate::lab::DasProfile::Modern => crate::das::modern::check_rate(rate_hz),
-            crate::lab::DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(rate_hz),
+            crate::das::DasProfile::Modern => crate::das::modern::check_rate(rate_hz),
+            crate::das::DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(rate_hz),
         };
         r.err()
             .map(|e| without_value_prefix(&e.message, "rate_hz", rate_hz))
@@ -941,7 +941,7 @@ pub fn engine_config(
         zv_alpha: cfg.zv_alpha,
         // The filter knows the converter: its white floor, offset walk and
         // self-calibration steps at the rate and gain in use.
-        kalman: match crate::characterise::model::das_floor(
+        kalman: match crate::das::floor::das_floor(
             &info.profile,
             info.rate_hz,
             cfg.gain_v_per_a * QA2000_A_PER_G,

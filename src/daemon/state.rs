@@ -7,8 +7,8 @@
 //! daemon never runs with, nor writes, a calibration that `PersistedState::validate`
 //! refuses.
 
+use crate::das::DasProfile;
 use crate::engine::Compensation;
-use crate::lab::DasProfile;
 use std::io::{Read, Seek, Write};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};

@@ -7,11 +7,20 @@
 //! allocates; errors on the read path are small `Copy` values.
 
 pub mod ad1170;
+pub mod floor;
 pub mod modern;
 pub mod port;
 pub mod record;
 pub mod replay;
 pub mod trigger_clock;
+
+/// Which DAS a lab simulates: the report's AD1170 pair or the modern 16-bit profile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DasProfile {
+    Ad1170,
+    Modern,
+}
 
 use std::fmt;
 

@@ -56,7 +56,7 @@
 //! errors of the n samples taken as fully correlated, the worst case. A bound used
 //! as a 1-σ is conservative, never optimistic.
 
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 use std::f64::consts::PI;
 
 /// The normalised 4-pole Butterworth's steepest impulse-response slope:

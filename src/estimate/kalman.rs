@@ -20,7 +20,7 @@
 //! - `q_a = (n₀·G)²/2 + (N_das·G)²`: `n₀` is the sensor's one-sided white floor
 //!   (µG/√Hz; the QA2000 model's 4.321, [`crate::sensor::NoiseSpec`]; a one-sided
 //!   density is twice the two-sided one) and `N_das` the converter's two-sided white
-//!   floor ([`crate::characterise::model::das_floor`]: the AD1170's conversion noise at
+//!   floor ([`crate::das::floor::das_floor`]: the AD1170's conversion noise at
 //!   the integration time the rate leaves, 2.6 µG/√Hz at 300 Hz — as large as the
 //!   sensor's; 0 unless [`KalmanParams::with_das`] is applied). This is the floor the
 //!   double integral sees: the 27 Hz and 120 Hz lines and the rising component above
@@ -72,7 +72,8 @@
 //!   quantisation, one count (1/64 000 in) over √12.
 
 use crate::dsp::ParamError;
-use crate::table::units::{COUNTS_PER_INCH, G_IN_S2};
+use crate::table::units::COUNTS_PER_INCH;
+use crate::units::G_IN_S2;
 use nalgebra::{SMatrix, SVector};
 
 /// Number of states.
@@ -151,9 +152,9 @@ impl KalmanParams {
         }
     }
 
-    /// The converter's floor added ([`crate::characterise::model::das_floor`]): its
+    /// The converter's floor added ([`crate::das::floor::das_floor`]): its
     /// white noise to `q_a`, its offset walk to the bias random walk (quadrature).
-    pub fn with_das(mut self, floor: &crate::characterise::model::DasFloor) -> Self {
+    pub fn with_das(mut self, floor: &crate::das::floor::DasFloor) -> Self {
         self.das_noise_ug_rt_hz = floor.white_g_rt_hz * 1e6;
         self.das_recalibration_ug = floor.calibration_offset_g * 1e6 * 2f64.sqrt();
         self.bias_random_walk_ug_per_rt_s = self
@@ -1044,7 +1045,7 @@ mod tests {
         // The AD1170 at T(cal) = 300 ms: 3.5 ppm of 10 V for 95 % of conversions, σ =
         // 35 µV/1.96 = 17.86 µV; a SCAL leaves σ/√2 per converter, their mean σ/2 =
         // 8.93 µV = 1.786 µG at 5 V/G; old gone and new drawn: √2 × that = 2.526 µG.
-        let f = crate::characterise::model::das_floor("ad1170", 300.0, 5.0).unwrap();
+        let f = crate::das::floor::das_floor("ad1170", 300.0, 5.0).unwrap();
         let k = KalmanParams::default().with_das(&f);
         assert!(
             (k.das_recalibration_ug - 2.526).abs() < 1e-3,

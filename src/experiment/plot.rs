@@ -3,7 +3,7 @@
 
 use super::record::{RunRecord, SetRecord, Summary, TracePoint, scheme_title};
 use super::report::fmt_g;
-use crate::study::plot::{DrawResult, PlotError, render_with};
+use crate::plot::{DrawResult, PlotError, render_with};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::ops::Range;

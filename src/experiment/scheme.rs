@@ -39,7 +39,7 @@ use super::record::{Mode, RunRecord, TracePoint};
 use crate::compensation::{self, BiasTerms};
 use crate::engine::Compensation;
 use crate::table::driver::STANDARD_MOVE;
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 
 /// The listing's return to the start: absolute 5 counts.
 pub const RETURN_MOVE: &str = "A5.";

@@ -9,7 +9,7 @@
 //! through [`LineFaults`], acted on by the table simulator's serving loop.
 
 use crate::table::server::LineFaults;
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};

@@ -10,6 +10,7 @@
 //! motion published without waiting on the serving thread.
 
 use crate::das::Das;
+use crate::das::DasProfile;
 use crate::das::ad1170::card::{CardConfig, Clock, EmulatedCard};
 use crate::das::ad1170::driver::{Ad1170Config, Ad1170Das};
 use crate::das::modern::{self, ModernDas};
@@ -109,13 +110,6 @@ impl MotionSource for TableMotion {
             None => a,
         }
     }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum DasProfile {
-    Ad1170,
-    Modern,
 }
 
 #[derive(Debug, Clone, PartialEq)]

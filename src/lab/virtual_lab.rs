@@ -19,9 +19,9 @@
 //! Invariant: a session from one seed and one sequence of calls is bit-identical
 //! every time (tested).
 
+use crate::das::DasProfile;
 use crate::das::{Das, DasError, DasInfo};
 use crate::engine::{Engine, EngineCommand, EngineConfig, Estimate};
-use crate::lab::DasProfile;
 use crate::sensor::Qa2000Params;
 use crate::sensor::analog::AnalogParams;
 use crate::sensor::motion::MotionSource;
@@ -303,10 +303,10 @@ impl VirtualLab {
         // The filter is told the lab's converter: its white floor and offset walk
         // at the rate and gain in use (the sensor's own terms are the config's).
         let mut kalman = cfg.engine.kalman;
-        if let Some(floor) = crate::characterise::model::das_floor(
+        if let Some(floor) = crate::das::floor::das_floor(
             match cfg.das {
-                crate::lab::DasProfile::Ad1170 => "ad1170",
-                crate::lab::DasProfile::Modern => "modern",
+                crate::das::DasProfile::Ad1170 => "ad1170",
+                crate::das::DasProfile::Modern => "modern",
             },
             actual,
             analog.volts_per_g(),

@@ -5,7 +5,7 @@ use super::analog::{AnalogChain, AnalogParams, AnalogSample, Input};
 use super::motion::MotionSource;
 use super::{Qa2000, Qa2000Params};
 use crate::dsp::ParamError;
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 
 pub struct FrontEnd {
     motion: Box<dyn MotionSource>,

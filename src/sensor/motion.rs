@@ -1,7 +1,7 @@
 //! Sources of true acceleration along the sensitive axis: scripted profiles for tests
 //! and tools; the simulated table provides another.
 
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 
 /// The true acceleration at a time. Called with non-decreasing times.
 pub trait MotionSource: Send {

@@ -357,11 +357,11 @@ pub fn dominant(b: &Budget) -> Option<&BudgetRow> {
 
 /// The budget as a horizontal bar chart: each row's σ, with its mean as a marker
 /// (through `study::plot`'s renderer: .svg or .png).
-pub fn bar_chart(b: &Budget, path: &std::path::Path) -> Result<(), super::plot::PlotError> {
+pub fn bar_chart(b: &Budget, path: &std::path::Path) -> Result<(), crate::plot::PlotError> {
     use plotters::coord::Shift;
     use plotters::prelude::*;
     if b.rows.is_empty() {
-        return Err(super::plot::PlotError::Empty);
+        return Err(crate::plot::PlotError::Empty);
     }
     let n = b.rows.len();
     let xmax = b
@@ -373,7 +373,7 @@ pub fn bar_chart(b: &Budget, path: &std::path::Path) -> Result<(), super::plot::
         * 1.15;
     struct D<'a>(&'a Budget, usize, f64);
     impl D<'_> {
-        fn go<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> super::plot::DrawResult
+        fn go<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> crate::plot::DrawResult
         where
             DB::ErrorType: 'static,
         {
@@ -419,5 +419,5 @@ pub fn bar_chart(b: &Budget, path: &std::path::Path) -> Result<(), super::plot::
         }
     }
     let d = D(b, n, xmax);
-    super::plot::render_with(path, (1000, 700), |r| d.go(r), |r| d.go(r))
+    crate::plot::render_with(path, (1000, 700), |r| d.go(r), |r| d.go(r))
 }

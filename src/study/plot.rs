@@ -6,22 +6,10 @@ use super::das::DasRow;
 use super::integrators::IntegratorRow;
 use super::response::ResponseRow;
 use crate::dsp::Method;
+use crate::plot::{DrawResult, PlotError, render_with};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
-
-/// A plot that could not be drawn or written.
-#[derive(Debug, thiserror::Error)]
-pub enum PlotError {
-    #[error("--plot {path}: unsupported extension (use .svg or .png)")]
-    Extension { path: String },
-    #[error("--plot {path}: {message}")]
-    Draw { path: String, message: String },
-    #[error("nothing to plot")]
-    Empty,
-}
-
-pub(crate) type DrawResult = Result<(), Box<dyn std::error::Error>>;
 
 const COLOURS: [RGBColor; 5] = [BLACK, RED, BLUE, GREEN, MAGENTA];
 
@@ -33,19 +21,6 @@ fn colour_of(method: &str) -> RGBColor {
             .position(|x| x.name() == m)
             .map_or(COLOURS[0], |i| COLOURS[i + 1]),
     }
-}
-
-/// Registers the compiled-in DejaVu Sans as `sans-serif` (once).
-pub(crate) fn register_font() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        // The font is compiled in and known-good; a failure only loses PNG text.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
 }
 
 fn sci(v: &f64) -> String {
@@ -316,34 +291,4 @@ pub fn das(rows: &[DasRow], path: &Path) -> Result<(), PlotError> {
         ],
     };
     render_with(path, (900, 800), |r| d.go(r), |r| d.go(r))
-}
-
-/// Draws with `svg` or `png` by `path`'s extension (`.svg`, `.png`), fonts registered.
-pub(crate) fn render_with(
-    path: &Path,
-    size: (u32, u32),
-    svg: impl Fn(DrawingArea<SVGBackend, Shift>) -> DrawResult,
-    png: impl Fn(DrawingArea<BitMapBackend, Shift>) -> DrawResult,
-) -> Result<(), PlotError> {
-    let shown = path.display().to_string();
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    let result = match ext.as_deref() {
-        Some("svg") => {
-            // Text is laid out with the same font in both backends.
-            register_font();
-            svg(SVGBackend::new(path, size).into_drawing_area())
-        }
-        Some("png") => {
-            register_font();
-            png(BitMapBackend::new(path, size).into_drawing_area())
-        }
-        _ => return Err(PlotError::Extension { path: shown }),
-    };
-    result.map_err(|e| PlotError::Draw {
-        path: shown,
-        message: e.to_string(),
-    })
 }

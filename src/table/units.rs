@@ -1,14 +1,14 @@
 //! Anorad table units (Appendix D): encoder counts, servo interrupts, and the F and
 //! MA tables.
 
+use crate::units::G_IN_S2;
+
 /// EE1 encoder: 15.625 µin per count.
 pub const COUNTS_PER_INCH: f64 = 64_000.0;
 /// One servo interrupt.
 pub const SERVO_INTERRUPT_S: f64 = 0.498e-3;
 /// Maximum table velocity (F1000).
 pub const MAX_VELOCITY_IN_S: f64 = 10.0;
-/// 1 G in in/s², as the report uses it.
-pub const G_IN_S2: f64 = 386.4;
 /// Characters per second at 9600 baud, 7 data bits, even parity, 2 stop bits:
 /// 1 start + 7 data + 1 parity + 2 stop = 11 bits per character.
 pub const CHAR_TIME_S: f64 = 11.0 / 9600.0;

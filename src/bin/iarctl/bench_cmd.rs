@@ -3,9 +3,10 @@
 
 use super::Failure;
 use iar::daemon::config::RawConfig;
+use iar::das::DasProfile;
 use iar::engine::{Engine, EngineConfig};
 use iar::grpc::pb;
-use iar::lab::{DasProfile, LabConfig};
+use iar::lab::LabConfig;
 use iar::pipeline::{Clock, Pipeline};
 use iar::sampler::RtConfig;
 use std::sync::atomic::Ordering;

@@ -10,8 +10,8 @@
 
 use super::Failure;
 use super::bench_cmd::{in_process_daemon, other, percentiles, wait_ready};
+use iar::das::DasProfile;
 use iar::grpc::pb;
-use iar::lab::DasProfile;
 use pb::position_service_client::PositionServiceClient;
 use std::pin::Pin;
 use std::sync::Arc;

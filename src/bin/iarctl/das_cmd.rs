@@ -3,6 +3,7 @@
 use super::{Failure, finite, positive, process_cmd};
 use clap::{Args, Subcommand};
 use iar::daemon::clip;
+use iar::das::DasProfile;
 use iar::das::ad1170::card::{CardConfig, Clock, EmulatedCard};
 use iar::das::ad1170::chip::NvMemory;
 use iar::das::ad1170::driver::{Ad1170Config, Ad1170Das, Converter};
@@ -13,7 +14,6 @@ use iar::das::replay::ReplayDas;
 use iar::das::{Das, DasError, DasErrorKind};
 use iar::dsp::Method;
 use iar::engine::Compensation;
-use iar::lab::DasProfile;
 use iar::lab::virtual_lab::{LabError, VirtualLab, VirtualLabConfig};
 use iar::sensor::Qa2000Params;
 use iar::sensor::analog::{AnalogParams, Input};

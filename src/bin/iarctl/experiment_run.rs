@@ -121,10 +121,10 @@ pub fn run(conn: Conn, a: RunArgs) -> Result<(), Failure> {
 
 fn run_virtual(a: RunArgs, mode: Mode) -> Result<(), Failure> {
     let rate = a.rate.unwrap_or(300.0);
-    let profile: iar::lab::DasProfile = a.das.into();
+    let profile: iar::das::DasProfile = a.das.into();
     let check = match profile {
-        iar::lab::DasProfile::Ad1170 => iar::das::ad1170::driver::check_rate(rate),
-        iar::lab::DasProfile::Modern => iar::das::modern::check_rate(rate),
+        iar::das::DasProfile::Ad1170 => iar::das::ad1170::driver::check_rate(rate),
+        iar::das::DasProfile::Modern => iar::das::modern::check_rate(rate),
     };
     check.map_err(|e| {
         Failure::Usage(format!(

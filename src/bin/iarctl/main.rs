@@ -289,11 +289,11 @@ pub(crate) enum DasArg {
     Modern,
 }
 
-impl From<DasArg> for iar::lab::DasProfile {
+impl From<DasArg> for iar::das::DasProfile {
     fn from(d: DasArg) -> Self {
         match d {
-            DasArg::Ad1170 => iar::lab::DasProfile::Ad1170,
-            DasArg::Modern => iar::lab::DasProfile::Modern,
+            DasArg::Ad1170 => iar::das::DasProfile::Ad1170,
+            DasArg::Modern => iar::das::DasProfile::Modern,
         }
     }
 }
@@ -454,8 +454,8 @@ impl From<std::io::Error> for Failure {
     }
 }
 
-impl From<study::plot::PlotError> for Failure {
-    fn from(e: study::plot::PlotError) -> Self {
+impl From<iar::plot::PlotError> for Failure {
+    fn from(e: iar::plot::PlotError) -> Self {
         Failure::Other(e.into())
     }
 }
@@ -614,9 +614,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench(BenchCommand::Safety { trials }) => bench_safety::run(trials)?,
         Command::Bench(BenchCommand::Lab { seconds }) => {
             for (profile, rate) in [
-                (iar::lab::DasProfile::Ad1170, 300.0),
-                (iar::lab::DasProfile::Ad1170, 490.0),
-                (iar::lab::DasProfile::Modern, 5000.0),
+                (iar::das::DasProfile::Ad1170, 300.0),
+                (iar::das::DasProfile::Ad1170, 490.0),
+                (iar::das::DasProfile::Modern, 5000.0),
             ] {
                 let f =
                     bench::virtual_lab(profile, rate, seconds).map_err(|e| anyhow::anyhow!(e))?;

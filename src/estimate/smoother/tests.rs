@@ -1,7 +1,7 @@
 use super::*;
 use crate::estimate::kalman::{B, KalmanParams};
 use crate::estimate::log::LoggedKalman;
-use crate::table::units::G_IN_S2;
+use crate::units::G_IN_S2;
 
 const DT: f64 = 1.0 / 300.0;
 
