@@ -141,6 +141,40 @@ fn violations(order: &[String], modules: &[String], files: &[(String, String)]) 
     out
 }
 
+/// The external crates a module must not name (its invariant in ARCHITECTURE.md):
+/// `daemon` knows no tonic or prost — only `grpc` does.
+const FORBIDDEN_CRATES: &[(&str, &[&str])] = &[("daemon", &["tonic", "prost"])];
+
+/// Each use of a forbidden crate, as `file:line: module names crate`.
+fn forbidden_uses(files: &[(String, String)]) -> Vec<String> {
+    let mut out = Vec::new();
+    for (path, text) in files {
+        let own = path
+            .split('/')
+            .next()
+            .unwrap_or_default()
+            .trim_end_matches(".rs");
+        let Some((_, crates)) = FORBIDDEN_CRATES.iter().find(|(m, _)| *m == own) else {
+            continue;
+        };
+        for (n, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or_default();
+            for c in *crates {
+                let hit = code.match_indices(&format!("{c}::")).any(|(i, _)| {
+                    !code[..i]
+                        .chars()
+                        .next_back()
+                        .is_some_and(|p| p.is_alphanumeric() || p == '_' || p == ':')
+                });
+                if hit {
+                    out.push(format!("src/{path}:{}: `{own}` names `{c}`", n + 1));
+                }
+            }
+        }
+    }
+    out
+}
+
 fn rust_files(dir: &Path, rel: &str, out: &mut Vec<(String, String)>) {
     let mut entries: Vec<_> = std::fs::read_dir(dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
@@ -194,7 +228,8 @@ mod tests {
             "read {} modules from lib.rs",
             modules.len()
         );
-        let v = violations(&order, &modules, &files);
+        let mut v = violations(&order, &modules, &files);
+        v.extend(forbidden_uses(&files));
         assert!(v.is_empty(), "the layering is broken:\n{}", v.join("\n"));
     }
 
@@ -225,6 +260,28 @@ mod tests {
         // A module outside the order, and an order naming a missing module.
         let v = violations(&s(&["units", "ghost"]), &s(&["units", "das"]), &[]);
         assert_eq!(v.len(), 2, "{v:?}");
+    }
+
+    #[test]
+    fn the_daemon_naming_tonic_is_caught_but_not_in_a_comment() {
+        let files = vec![
+            (
+                "daemon/tls.rs".to_string(),
+                "// tonic::x\nuse tonic::transport;\n".to_string(),
+            ),
+            (
+                "grpc/server.rs".to_string(),
+                "use tonic::transport;\n".to_string(),
+            ),
+            (
+                "daemon/a.rs".to_string(),
+                "let p = my_prost::x; iar_tonic::y;\n".to_string(),
+            ),
+        ];
+        assert_eq!(
+            forbidden_uses(&files),
+            vec!["src/daemon/tls.rs:2: `daemon` names `tonic`".to_string()]
+        );
     }
 
     #[test]

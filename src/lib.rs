@@ -1,22 +1,36 @@
 //! iar — inertially aided robotics: an accelerometer on a robot's end-effector,
 //! filtered, digitised and integrated twice in real time to measure its position.
 //!
-//! Modules:
+//! Modules, bottom layer first (ARCHITECTURE.md's layer order, which
+//! `layering`'s test keeps true: a module imports only those listed before it):
+//! - [`units`]: physical units every layer shares (G in in/s²).
+//! - [`plot`]: the one SVG/PNG renderer every figure goes through.
 //! - [`dsp`]: the pure signal core (integrators, filters, quantiser, decimator,
 //!   counter/timer quantisation).
-//! - [`das`]: data acquisition: the AD1170 pair (real and emulated), the modern
-//!   profile, replay and recording.
 //! - [`sensor`]: the QA2000 accelerometer and the DAS analog chain, simulated.
-//! - [`study`]: the report's numerical studies (Table 9, Fig. 40, §5.1 sweeps).
-//! - [`characterise`]: the sensor from its own data: Allan deviation, noise fits,
-//!   the sensor-model file and Kalibr's YAML (IEEE Std 1293).
+//! - [`das`]: data acquisition: the AD1170 pair (real and emulated), the modern
+//!   profile, replay and recording, the DAS's noise floor.
 //! - [`table`]: the Anorad table: protocol, simulated controller, serial driver.
 //! - [`compensation`]: the compensation mathematics of §6 (ZUPT models, round trip,
 //!   two known bases) as pure functions with their derivations.
+//! - [`estimate`]: the Kalman filter, the RTS smoother, the zero-velocity detector,
+//!   the gap bridge.
+//! - [`engine`]: the position engine: samples in, compensated estimates out.
+//! - [`sampler`]: the real-time sampling thread.
 //! - [`process`]: any DAS (a replayed recording, a simulated lab) through the
 //!   position engine: the one DAS → engine step.
-//! - [`estimate`]: the Kalman filter and the RTS smoother (issue 11).
-//! - [`bench`]: throughput figures for the signal core, printed by `iarctl bench`.
+//! - [`pipeline`]: DAS → sampling → engine → bridge → subscribers.
+//! - [`lab`]: the simulated lab (table controller on a pty, sensor, DAS; real or
+//!   virtual time).
+//! - [`characterise`]: the sensor from its own data: Allan deviation, noise fits,
+//!   the sensor-model file and Kalibr's YAML (IEEE Std 1293).
+//! - [`experiment`]: the six schemes' sets of runs, stored and reported.
+//! - [`study`]: the report's numerical studies (Table 9, Fig. 40, §5.1 sweeps,
+//!   Table 10, the error budget).
+//! - [`daemon`]: iard's domain core and life cycle.
+//! - [`grpc`]: the API layer over the core.
+//! - [`service`]: the core served over gRPC, with systemd.
+//! - [`bench`]: throughput figures, printed by `iarctl bench`.
 
 pub mod bench;
 pub mod characterise;

@@ -83,7 +83,7 @@ pub async fn run(
         });
     }
     tracing::info!(addr = %listener.local_addr()?, table = %core.table_path(), das = %core.das_info().profile, "serving");
-    let server = tokio::spawn(crate::grpc::service::serve(core.clone(), listener));
+    let server = tokio::spawn(crate::grpc::server::serve(core.clone(), listener));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
     for f in core.cfg.inject.clone() {

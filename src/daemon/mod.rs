@@ -15,6 +15,7 @@ mod monitor;
 pub mod rig;
 pub mod safety;
 pub mod state;
+pub mod status;
 pub mod stop;
 mod table_ops;
 pub mod tls;
@@ -344,39 +345,6 @@ impl Core {
     /// Whether health may say SERVING: sampling and the table answering.
     pub fn serving(&self) -> bool {
         self.health().position.is_ok()
-    }
-
-    /// What health says, and why not: the one answer behind both `grpc.health.v1` and
-    /// GetStatus, so they never disagree.
-    pub fn health(&self) -> Health {
-        let position = if !self.shared.running.load(Ordering::Relaxed) {
-            Err(match self.pipeline.failure() {
-                Some(e) if e.kind == crate::das::DasErrorKind::EndOfRecording => {
-                    format!("the recording was replayed to its end ({})", e.message)
-                }
-                Some(e) => format!(
-                    "the sampling loop stopped: the DAS failed ({:?}): {}",
-                    e.kind, e.message
-                ),
-                None => {
-                    "the sampling loop is stopped (a rate change or an ADC calibration)".to_string()
-                }
-            })
-        } else if !self.link_up.load(Ordering::Relaxed) {
-            Err("the table does not answer: samples carry no encoder".to_string())
-        } else {
-            Ok(())
-        };
-        let motion = match (&position, self.motion_refusals()) {
-            (Err(why), _) => Err(why.clone()),
-            (Ok(()), causes) if causes.is_empty() => Ok(()),
-            (Ok(()), causes) => Err(causes
-                .iter()
-                .map(|c| format!("refused: {c}"))
-                .collect::<Vec<_>>()
-                .join("; ")),
-        };
-        Health { position, motion }
     }
 
     /// Every cause that refuses any move now, whoever asks — each the very check the

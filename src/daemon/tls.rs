@@ -1,17 +1,14 @@
 //! iard's TLS: the `[tls]` PEM files, read and checked at configuration time (each
-//! problem names its key and file), and the tonic/rustls (ring) server config built
-//! from them. **Invariant:** a `TlsFiles` that exists builds a server config — cert
-//! and key parse and match, `client_ca` holds at least one certificate.
+//! problem names its key and file) and checked by rustls (ring) as the server will
+//! use them; the gRPC layer builds its server config from them (`grpc::server`), so
+//! the daemon knows no tonic. **Invariant:** a `TlsFiles` that exists builds a server
+//! config — cert and key parse and match, `client_ca` holds at least one certificate.
 
 use super::config::{ConfigError, RawTls};
 use rustls_pki_types::pem::PemObject;
 use rustls_pki_types::{CertificateDer, PrivateKeyDer};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
-use tonic::transport::{Certificate, Identity, ServerTlsConfig};
-
-/// A client that connects and does not finish its handshake is dropped after this.
-pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
+use std::sync::Arc;
 
 /// The `[tls]` files' contents, checked.
 #[derive(Clone, PartialEq)]
@@ -104,38 +101,52 @@ impl TlsFiles {
         };
         // What is left for rustls to refuse: a key that is not the certificate's, an
         // unsupported algorithm, a CA that is not one.
-        tonic::transport::Server::builder()
-            .tls_config(files.server_config())
-            .map_err(|e| {
-                let key = if files.client_ca.is_some() {
-                    "tls.key (or tls.client_ca)"
-                } else {
-                    "tls.key"
-                };
-                let mut why = e.to_string();
-                let mut src = std::error::Error::source(&e);
-                while let Some(s) = src {
-                    why = format!("{why}: {s}");
-                    src = s.source();
-                }
-                bad(
-                    key,
-                    &files.key,
-                    format!("{why} (with tls.cert {})", files.cert.display()),
-                )
-            })?;
+        files.server_config_check().map_err(|why| {
+            let key = if files.client_ca.is_some() {
+                "tls.key (or tls.client_ca)"
+            } else {
+                "tls.key"
+            };
+            bad(
+                key,
+                &files.key,
+                format!("{why} (with tls.cert {})", files.cert.display()),
+            )
+        })?;
         Ok(files)
     }
 
-    /// rustls through tonic; with `client_ca`, a client certificate it signed is required.
-    pub fn server_config(&self) -> ServerTlsConfig {
-        let c = ServerTlsConfig::new()
-            .identity(Identity::from_pem(&self.cert_pem, &self.key_pem))
-            .timeout(HANDSHAKE_TIMEOUT);
-        match &self.client_ca_pem {
-            Some(ca) => c.client_ca_root(Certificate::from_pem(ca)),
-            None => c,
-        }
+    /// Builds the rustls server config the gRPC server will build from these files
+    /// (as tonic does: the client CA's parsable certificates as roots, a verified
+    /// client certificate required with one), and says why not.
+    fn server_config_check(&self) -> Result<(), String> {
+        let certs = |pem: &[u8]| {
+            CertificateDer::pem_slice_iter(pem)
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| format!("certificate: {e}"))
+        };
+        let builder = rustls::ServerConfig::builder();
+        let builder = match &self.client_ca_pem {
+            None => builder.with_no_client_auth(),
+            Some(ca) => {
+                let mut roots = rustls::RootCertStore::empty();
+                roots.add_parsable_certificates(certs(ca)?);
+                let verifier = rustls::server::WebPkiClientVerifier::builder(Arc::new(roots))
+                    .build()
+                    .map_err(|e| e.to_string())?;
+                builder.with_client_cert_verifier(verifier)
+            }
+        };
+        let key = PrivateKeyDer::from_pem_slice(&self.key_pem).map_err(|e| e.to_string())?;
+        builder
+            .with_single_cert(certs(&self.cert_pem)?, key)
+            .map(drop)
+            .map_err(|e| e.to_string())
+    }
+
+    /// The certificate chain, the key and the client CA, as PEM.
+    pub fn pem(&self) -> (&[u8], &[u8], Option<&[u8]>) {
+        (&self.cert_pem, &self.key_pem, self.client_ca_pem.as_deref())
     }
 
     pub fn mutual(&self) -> bool {

@@ -1,6 +1,9 @@
+pub mod auth;
 pub mod codec;
 pub mod connections;
+pub mod convert;
 pub mod experiment;
 pub mod pb;
+pub mod server;
 pub mod service;
 pub mod subscriber;

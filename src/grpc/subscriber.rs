@@ -271,7 +271,7 @@ impl<G> Subscription<G> {
             }
         }
         Some(pb::PositionBatch {
-            samples: out.iter().map(super::service::sample).collect(),
+            samples: out.iter().map(super::convert::sample).collect(),
             gap_count: self.batcher.take_gap(),
         })
     }

@@ -510,8 +510,8 @@ async fn frozen(
     println!(
         "{k} frozen push subscribers: after {hold_s} s the daemon's socket send queues +{} ({:.0} KiB each at most: 2 × SO_SNDBUF {} B), process RSS +{}; {}",
         kib(q0, q1),
-        2.0 * iar::grpc::service::SEND_BUFFER_BYTES as f64 / 1024.0,
-        iar::grpc::service::SEND_BUFFER_BYTES,
+        2.0 * iar::grpc::server::SEND_BUFFER_BYTES as f64 / 1024.0,
+        iar::grpc::server::SEND_BUFFER_BYTES,
         kib(rss0, rss1),
         match gone {
             Some(s) => format!(

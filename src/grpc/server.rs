@@ -1,0 +1,172 @@
+//! The server: the services, health and reflection on one listener, with bounded
+//! connections, keepalive, socket options and TLS.
+
+use crate::daemon::Core;
+use crate::grpc::pb;
+use crate::grpc::service::Api;
+use std::sync::Arc;
+use tonic::transport::{Certificate, Identity, ServerTlsConfig};
+
+/// A client that connects and does not finish its handshake is dropped after this.
+pub const HANDSHAKE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// rustls through tonic from the checked `[tls]` files; with `client_ca`, a client
+/// certificate it signed is required.
+fn tls_config(files: &crate::daemon::tls::TlsFiles) -> ServerTlsConfig {
+    let (cert, key, client_ca) = files.pem();
+    let c = ServerTlsConfig::new()
+        .identity(Identity::from_pem(cert, key))
+        .timeout(HANDSHAKE_TIMEOUT);
+    match client_ca {
+        Some(ca) => c.client_ca_root(Certificate::from_pem(ca)),
+        None => c,
+    }
+}
+
+/// The request headers' total the server accepts (HTTP/2's 16 KiB default refused a
+/// 16 KB `iar-lease` before any handler saw it: the client read UNKNOWN).
+pub const MAX_HEADER_LIST_BYTES: u32 = 64 * 1024;
+
+/// The send buffer each accepted socket gets (Linux doubles it for its bookkeeping:
+/// `SO_SNDBUF` reads back 131 072). Left alone, Linux grows a socket's send buffer up
+/// to `net.ipv4.tcp_wmem`'s maximum (4 MiB by default): ten frozen clients held
+/// 24 MB of the server's memory in their send queues. Samples are small: 128 KiB is
+/// ≈ 0.2 s of the modern profile's 5 kHz stream, far beyond a LAN's
+/// bandwidth-delay product, so a subscriber that keeps up is not slowed.
+pub const SEND_BUFFER_BYTES: usize = 64 * 1024;
+
+/// Each accepted socket's options: TCP_NODELAY (the builder's option only applies to
+/// listeners tonic binds itself, and Nagle's algorithm held samples ≈ 2 ms) and
+/// `SEND_BUFFER_BYTES`.
+fn socket_setup(s: &tokio::net::TcpStream) {
+    if let Err(e) = s.set_nodelay(true) {
+        tracing::warn!("TCP_NODELAY on an accepted socket: {e}");
+    }
+    if let Err(e) = socket2::SockRef::from(s).set_send_buffer_size(SEND_BUFFER_BYTES) {
+        tracing::warn!("SO_SNDBUF on an accepted socket: {e}");
+    }
+}
+
+/// Serves the API, health and reflection on `listener` until `shutdown`.
+pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
+    let (health, health_svc) = tonic_health::server::health_reporter();
+    // The position path's services (and the server as a whole, ""), and the services
+    // whose RPCs move the table, which also need no fault latched.
+    const POSITION: [&str; 3] = ["iar.v1.PositionService", "iar.v1.SystemService", ""];
+    const MOTION: [&str; 3] = [
+        "iar.v1.TableService",
+        "iar.v1.CalibrationService",
+        "iar.v1.ExperimentService",
+    ];
+    // Serving is only called once the core is up, aligned and sampling; from then on
+    // health follows `Core::health` (GetStatus gives the same answer's reasons): the
+    // sampling loop stopped (a rate change, an ADC calibration, a DAS failure, a
+    // replay's end) or the table silent turns everything NOT_SERVING; a latched fault
+    // turns the motion services NOT_SERVING.
+    let status = |ok: bool| {
+        if ok {
+            tonic_health::ServingStatus::Serving
+        } else {
+            tonic_health::ServingStatus::NotServing
+        }
+    };
+    let set = {
+        let health = health.clone();
+        move |names: &'static [&'static str], ok: bool| {
+            let health = health.clone();
+            async move {
+                for name in names {
+                    health.set_service_status(*name, status(ok)).await;
+                }
+            }
+        }
+    };
+    let h = core.health();
+    let mut last = (h.position.is_ok(), h.motion.is_ok());
+    set(&POSITION, last.0).await;
+    set(&MOTION, last.1).await;
+    {
+        let core = core.clone();
+        tokio::spawn(async move {
+            loop {
+                tokio::select! {
+                    _ = core.shutdown.cancelled() => break,
+                    _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
+                }
+                let h = core.health();
+                let now = (h.position.is_ok(), h.motion.is_ok());
+                if now.0 != last.0 {
+                    set(&POSITION, now.0).await;
+                }
+                if now.1 != last.1 {
+                    set(&MOTION, now.1).await;
+                }
+                last = now;
+            }
+        });
+    }
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
+    // Connections bounded (`connections`): counted, a handshake deadline, a cap that
+    // fits the descriptor limit (raised to its hard limit first).
+    let (conns, warning) = crate::grpc::connections::Connections::new(
+        core.cfg.connections_max,
+        core.cfg.handshake_s,
+        crate::grpc::connections::raise_nofile(),
+    );
+    if let Some(w) = warning {
+        tracing::warn!("{w}");
+    }
+    let api = Api(core.clone(), conns.clone());
+    let shutdown = core.shutdown.clone();
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = &core.cfg.tls {
+        builder = builder.tls_config(tls_config(tls))?;
+    }
+    // A client that reads nothing at all (a frozen process) answers no PING: after
+    // stall_s without a frame from it, a PING, and stall_s (at least 1 s) later without
+    // its answer the connection is closed and its streams freed.
+    let stall = std::time::Duration::from_secs_f64(core.cfg.stream_stall_s);
+    builder
+        .http2_keepalive_interval(Some(stall))
+        .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
+        // Samples are small and latency matters: no Nagle coalescing.
+        .tcp_nodelay(true)
+        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES)
+        // Each request's gRPC framing checked as it arrives (INVALID_ARGUMENT).
+        .layer(tower::util::MapRequestLayer::new(
+            crate::grpc::codec::checked_request,
+        ))
+        .add_service(health_svc)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(pb::position_service_server::PositionServiceServer::new(
+            api.clone(),
+        ))
+        .add_service(pb::calibration_service_server::CalibrationServiceServer::new(api.clone()))
+        .add_service(pb::table_service_server::TableServiceServer::new(
+            api.clone(),
+        ))
+        .add_service(pb::experiment_service_server::ExperimentServiceServer::new(
+            api.clone(),
+        ))
+        .add_service(pb::system_service_server::SystemServiceServer::new(
+            api.clone(),
+        ))
+        .add_optional_service(
+            (core.cfg.fault_injection && core.simulated())
+                .then(|| pb::lab_service_server::LabServiceServer::new(api)),
+        )
+        .serve_with_incoming_shutdown(
+            conns.incoming(listener, socket_setup),
+            shutdown.cancelled_owned(),
+        )
+        .await?;
+    Ok(())
+}
