@@ -3,7 +3,7 @@
 //!
 //! Invariant: `t_reset_s` is valid once the interval is open (the first sample
 //! integrated after the reset opens it); `T` is from then to the last integrated sample,
-//! `V` the velocity accrued since the reset; every reset goes through
+//! `V` the velocity accrued since the reset; every reset after the start goes through
 //! [`Engine::new_interval`].
 //!
 //! # The interval since the last reset

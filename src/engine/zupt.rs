@@ -154,15 +154,7 @@ impl Engine {
         }
         let done = z.count >= z.target;
         if done {
-            let finished = if self.is_kalman() {
-                self.finish_zupt_kalman(&z, t)
-            } else {
-                self.finish_zupt(&z, t)
-            };
-            match event {
-                None => *event = Some(finished),
-                Some(_) => self.events.push(finished),
-            }
+            self.end_zupt(&z, t, event);
         } else {
             self.zupt.run = Some(z);
         }
@@ -171,6 +163,20 @@ impl Engine {
             zv_at_rest,
             bridged_samples: gap,
             state: MotionState::in_zupt(self.gaps.degraded(), done),
+        }
+    }
+
+    /// The window's last sample, at `t`: the estimator's end of the ZUPT; its
+    /// `ZuptDone` is carried by this sample if it carries nothing yet, else queued.
+    fn end_zupt(&mut self, z: &ZuptRun, t: f64, event: &mut Option<Event>) {
+        let finished = if self.is_kalman() {
+            self.finish_zupt_kalman(z, t)
+        } else {
+            self.finish_zupt(z, t)
+        };
+        match event {
+            None => *event = Some(finished),
+            Some(_) => self.events.push(finished),
         }
     }
 
