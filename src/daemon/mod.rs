@@ -1054,16 +1054,16 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
             .map_err(|e| anyhow::anyhow!("virtual lab: {e}"))?;
             virtual_world = Some(parts.world);
             // The virtual line answers within the write or never (a deselected
-            // controller): a reply is waited for no longer than the wall clock's
-            // millisecond, and a resynchronisation does not sleep — which request
-            // times out is the same either way, so sessions stay deterministic.
-            let mut driver = Table::new(
+            // controller); the driver waits on the virtual clock, which never reads
+            // the wall clock (1 ms and no backoff: what the driver reports).
+            let mut driver = Table::with_clock(
                 parts.line,
                 DriverConfig {
                     reply_timeout: Duration::from_millis(1),
                     resync_backoff: Duration::ZERO,
                     ..DriverConfig::default()
                 },
+                crate::table::clock::VirtualClock::default(),
             );
             let stats = driver.stats();
             driver.send(&[Command::Address(AXIS_ADDRESS)])?;

@@ -11,8 +11,10 @@
 //!   acceleration at each analog step, and the controller is stepped, one servo
 //!   interrupt at a time, up to that instant ([`ControllerMotion`]).
 //! - The serial line ([`VirtualLine`]) hands written bytes to the controller at the
-//!   current instant and gives its replies back at once (no character time): a
-//!   request never waits, so nothing in the lab reads the wall clock.
+//!   current instant and gives its replies back at once (no character time); the
+//!   driver over it runs on a [`VirtualClock`] (a reply never comes late, and a wait
+//!   for one that never comes advances the driver's clock at once), so nothing in
+//!   the lab reads the wall clock.
 //! - Waiting is stepping: "wait 2 s" is 2·fs samples through the pipeline; "until the
 //!   move ends" polls `W` between samples.
 //!
@@ -25,6 +27,7 @@ use crate::engine::{Engine, EngineCommand, EngineConfig, Estimate};
 use crate::sensor::Qa2000Params;
 use crate::sensor::analog::AnalogParams;
 use crate::sensor::motion::MotionSource;
+use crate::table::clock::VirtualClock;
 use crate::table::driver::{DriverConfig, Table, TableError};
 use crate::table::protocol::Status;
 use crate::table::sim::{Controller, SimConfig, TrueState};
@@ -177,7 +180,7 @@ pub enum LabError {
 /// The whole simulated lab on one thread.
 pub struct VirtualLab {
     world: Shared,
-    table: Table<VirtualLine>,
+    table: Table<VirtualLine, VirtualClock>,
     das: Box<dyn Das>,
     engine: Engine,
     last: Estimate,
@@ -331,7 +334,7 @@ impl VirtualLab {
             bridge_curvature_in_s4,
             ..cfg.engine
         });
-        let table = Table::new(line, DriverConfig::default());
+        let table = Table::with_clock(line, DriverConfig::default(), VirtualClock::default());
         let mut lab = Self {
             world,
             table,
@@ -444,7 +447,7 @@ impl VirtualLab {
     }
 
     /// The table's serial driver (replies come at once in virtual time).
-    pub fn table(&mut self) -> &mut Table<VirtualLine> {
+    pub fn table(&mut self) -> &mut Table<VirtualLine, VirtualClock> {
         &mut self.table
     }
 

@@ -1,7 +1,10 @@
 //! The table driver: commands the controller over a [`Transport`], reads position
 //! and status with timeouts and bounded retries, and waits for moves. Blocking, for
-//! a thread of its own; [`AsyncTable`] wraps it for the daemon.
+//! a thread of its own; [`AsyncTable`] wraps it for the daemon. It tells time and
+//! waits only through its [`DriverClock`] (the wall clock by default, the virtual
+//! lab's [`VirtualClock`](super::clock::VirtualClock) there).
 
+use super::clock::{DriverClock, WallClock};
 use super::protocol::{
     AXIS_ADDRESS, Command, CommandError, Frame, Param, Reply, ReplyDecoder, ReplyError, ReplyKind,
     Status,
@@ -9,7 +12,7 @@ use super::protocol::{
 use super::transport::{Transport, no_data_yet};
 use super::units::counts_to_inches;
 use std::io;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// What an abort sends: the axis address, then X (immediate).
 pub const ABORT: [Command; 2] = [Command::Address(AXIS_ADDRESS), Command::AbortX];
@@ -111,22 +114,37 @@ pub struct LinkStats {
     pub commands_sent: std::sync::atomic::AtomicU64,
 }
 
-/// The blocking driver.
-pub struct Table<T: Transport> {
+/// The blocking driver, its time from `C` (the wall clock unless injected).
+pub struct Table<T: Transport, C: DriverClock = WallClock> {
     io: T,
     decoder: ReplyDecoder,
     cfg: DriverConfig,
     stats: std::sync::Arc<LinkStats>,
+    clock: C,
 }
 
 impl<T: Transport> Table<T> {
+    /// The driver on the wall clock (a real line, a pty, the pipe).
     pub fn new(io: T, cfg: DriverConfig) -> Self {
+        Self::with_clock(io, cfg, WallClock::default())
+    }
+}
+
+impl<T: Transport, C: DriverClock> Table<T, C> {
+    /// The driver telling time and waiting by `clock`.
+    pub fn with_clock(io: T, cfg: DriverConfig, clock: C) -> Self {
         Self {
             io,
             decoder: ReplyDecoder::new(),
             cfg,
             stats: Default::default(),
+            clock,
         }
+    }
+
+    /// The driver's clock.
+    pub fn clock(&self) -> &C {
+        &self.clock
     }
 
     pub fn config(&self) -> &DriverConfig {
@@ -148,7 +166,7 @@ impl<T: Transport> Table<T> {
     fn resync(&mut self, backoff: Duration) -> Result<(), TableError> {
         use std::sync::atomic::Ordering;
         self.stats.resyncs.fetch_add(1, Ordering::Relaxed);
-        std::thread::sleep(backoff);
+        self.clock.sleep(backoff);
         self.drain_input()?;
         self.send(&[Command::Address(AXIS_ADDRESS)])
     }
@@ -190,7 +208,7 @@ impl<T: Transport> Table<T> {
         // taken for this answer.
         self.drain_input()?;
         self.write(&[cmd])?;
-        let deadline = Instant::now() + self.cfg.reply_timeout;
+        let deadline = self.clock.now() + self.cfg.reply_timeout;
         let mut buf = [0u8; 64];
         // Once past the deadline, what has arrived is still read (without waiting)
         // before the request times out: a thread descheduled past its deadline does
@@ -200,7 +218,7 @@ impl<T: Transport> Table<T> {
             if let Some(r) = self.decoder.next_reply(kind)? {
                 return Ok(r);
             }
-            let now = Instant::now();
+            let now = self.clock.now();
             if now >= deadline && last_look {
                 return Err(TableError::Timeout {
                     what,
@@ -208,13 +226,12 @@ impl<T: Transport> Table<T> {
                 });
             }
             last_look = now >= deadline;
-            self.io
-                .set_read_timeout(deadline.saturating_duration_since(now))
-                .map_err(disconnected)?;
+            let wait = deadline.saturating_sub(now);
+            self.io.set_read_timeout(wait).map_err(disconnected)?;
             match self.io.read(&mut buf) {
                 Ok(0) => return Err(TableError::Disconnected("end of stream".into())),
                 Ok(n) => self.decoder.push(&buf[..n]),
-                Err(e) if no_data_yet(&e) => {}
+                Err(e) if no_data_yet(&e) => self.clock.read_found_nothing(wait),
                 Err(e) => return Err(disconnected(e)),
             }
         }
@@ -312,7 +329,7 @@ impl<T: Transport> Table<T> {
 
     /// Polls status until the axis is ready and still, or faults, or `timeout`.
     pub fn wait_until_ready(&mut self, timeout: Duration) -> Result<Status, TableError> {
-        let deadline = Instant::now() + timeout;
+        let deadline = self.clock.now() + timeout;
         loop {
             let s = self.status()?;
             if s.fault() {
@@ -321,13 +338,13 @@ impl<T: Transport> Table<T> {
             if s.ready() && !s.moving() {
                 return Ok(s);
             }
-            if Instant::now() >= deadline {
+            if self.clock.now() >= deadline {
                 return Err(TableError::Timeout {
                     what: "move completion",
                     after: timeout,
                 });
             }
-            std::thread::sleep(self.cfg.poll_interval);
+            self.clock.sleep(self.cfg.poll_interval);
         }
     }
 
@@ -430,7 +447,7 @@ pub trait TableOps {
     fn resync_now(&mut self) -> Result<(), TableError>;
 }
 
-impl<T: Transport> TableOps for Table<T> {
+impl<T: Transport, C: DriverClock> TableOps for Table<T, C> {
     fn position_in(&mut self) -> Result<f64, TableError> {
         Table::position_in(self)
     }
@@ -450,7 +467,7 @@ impl<T: Transport> TableOps for Table<T> {
 
 impl AsyncTable {
     /// Moves `table` onto a worker thread.
-    pub fn spawn<T: Transport + 'static>(mut table: Table<T>) -> Self {
+    pub fn spawn<T: Transport + 'static, C: DriverClock + 'static>(mut table: Table<T, C>) -> Self {
         let (tx, rx) = std::sync::mpsc::channel::<Job>();
         std::thread::Builder::new()
             .name("table-driver".into())
@@ -467,7 +484,7 @@ impl AsyncTable {
 
     /// Calls `table` in place (see [`Worker`]): only for a transport that never
     /// blocks.
-    pub fn inline<T: Transport + 'static>(table: Table<T>) -> Self {
+    pub fn inline<T: Transport + 'static, C: DriverClock + 'static>(table: Table<T, C>) -> Self {
         Self {
             worker: Worker::Inline(std::sync::Arc::new(std::sync::Mutex::new(Box::new(table)))),
         }
@@ -539,6 +556,53 @@ impl AsyncTable {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A line that takes every byte and never answers (a deselected controller),
+    /// never blocking, as the virtual lab's.
+    struct Silent;
+
+    impl io::Read for Silent {
+        fn read(&mut self, _: &mut [u8]) -> io::Result<usize> {
+            Err(io::ErrorKind::WouldBlock.into())
+        }
+    }
+
+    impl io::Write for Silent {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Transport for Silent {
+        fn set_read_timeout(&mut self, _: Duration) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn on_the_virtual_clock_a_silent_line_times_out_by_the_configured_waits() {
+        // Four attempts (3 retries) of a 250 ms reply timeout, and before retry n the
+        // resync's backoff 5 ms · 2ⁿ⁻¹: 4 · 250 + 5 + 10 + 20 = 1035 ms of the
+        // driver's time, none of it waited on the wall clock.
+        let cfg = DriverConfig::default();
+        let mut t = Table::with_clock(Silent, cfg, super::super::clock::VirtualClock::default());
+        let e = t.status().unwrap_err();
+        assert!(matches!(e, TableError::Timeout { what: "W", .. }), "{e}");
+        assert_eq!(t.clock().now(), Duration::from_millis(1035));
+        let stats = t.stats();
+        let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+        assert_eq!(
+            (
+                n(&stats.resyncs),
+                n(&stats.failures),
+                n(&stats.status_queries)
+            ),
+            (3, 1, 4)
+        );
+    }
 
     #[test]
     fn standard_move_extent_by_hand() {

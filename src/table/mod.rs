@@ -1,5 +1,6 @@
 //! The Anorad linear table: protocol, simulated controller, serial driver.
 
+pub mod clock;
 pub mod connect;
 pub mod driver;
 pub mod link;
