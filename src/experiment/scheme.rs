@@ -315,14 +315,84 @@ impl Tracer {
     }
 }
 
-/// What a run ends with, before it becomes a [`RunRecord`].
+/// The six procedures, numbered and named as the report's Appendix E (the listing's
+/// exper_1 … exper_6). Parsed once from the number a set is asked for
+/// ([`Scheme::from_number`]); each has its own function, which [`run_once`] calls.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scheme {
+    /// 1, SINGLE: one window over the standard move, no compensation update.
+    Single = 1,
+    /// 2, ZUPT ONLY: ZUPT, move, wait 2 s, three times; no update.
+    ZuptOnly = 2,
+    /// 3, ZUPT W/ONE UNKNOWN BASE: out and back, the round trip's bias (eq. 14–15)
+    /// with all displacement taken as error.
+    UnknownBase = 3,
+    /// 4, ZUPT W/ONE BASE: out and back, the round trip's bias against the encoder.
+    KnownBase = 4,
+    /// 5, ZUPT W/2 BASES (M1): two forward moves between known bases, bias and M1.
+    TwoBasesM1 = 5,
+    /// 6, ZUPT W/2 BASES (M2): ZUPT, move, wait, ZUPT, move, the M2 update.
+    TwoBasesM2 = 6,
+}
+
+impl Scheme {
+    pub const ALL: [Scheme; 6] = [
+        Scheme::Single,
+        Scheme::ZuptOnly,
+        Scheme::UnknownBase,
+        Scheme::KnownBase,
+        Scheme::TwoBasesM1,
+        Scheme::TwoBasesM2,
+    ];
+
+    /// The scheme numbered `n` (the CLI's `--scheme`, the RPC's and a record's
+    /// `scheme`); any other number is an error naming it.
+    pub fn from_number(n: u32) -> Result<Self, RigError> {
+        Self::ALL
+            .into_iter()
+            .find(|s| s.number() as u32 == n)
+            .ok_or_else(|| RigError::Failed(format!("scheme = {n}: must be 1..=6")))
+    }
+
+    /// The report's number, 1..=6.
+    pub fn number(self) -> u8 {
+        self as u8
+    }
+
+    /// The report's title (Appendix E's log heading).
+    pub fn title(self) -> &'static str {
+        super::record::scheme_title(self.number())
+    }
+}
+
+/// What a run's windows end with, before it becomes a [`RunRecord`].
 struct Outcome {
     calc_in: f64,
     v: f64,
-    p: f64,
     t: f64,
     /// The engine's σ of `calc_in`: the windows' end σ combined by [`sum_sigma`].
     sigma_in: f64,
+}
+
+/// A run under way: its mode and window lengths, where it started, its trace.
+struct Run {
+    compat: bool,
+    win: u64,
+    between: u64,
+    start_p: f64,
+    tracer: Tracer,
+}
+
+/// A run measured: its windows' outcome against the encoder at the measurement
+/// instant, and the position error P the compensation update uses (the run's error
+/// unless the scheme says otherwise).
+struct Measured {
+    out: Outcome,
+    smoothed: Option<(f64, f64)>,
+    end_p: f64,
+    actual: f64,
+    err: f64,
+    p: f64,
 }
 
 /// The σ of a sum of window end positions. Each window starts from a Reset
@@ -343,231 +413,335 @@ pub fn sum_sigma(windows: &[Window]) -> f64 {
     var.max(0.0).sqrt()
 }
 
-/// One run of `scheme` (1..=6); `comp` carries the compensation from run to run.
-/// Returns the run's record and, when `trace`, its trace.
+/// One run of `scheme`; `comp` carries the compensation from run to run. Returns
+/// the run's record and, when `trace`, its trace.
 pub fn run_once(
     rig: &mut dyn Rig,
-    scheme: u8,
+    scheme: Scheme,
     mode: Mode,
     run: u32,
     comp: &mut Compensation,
     trace: bool,
 ) -> Result<(RunRecord, Vec<TracePoint>), RigError> {
-    if !(1..=6).contains(&scheme) {
-        return Err(RigError::Failed(format!(
-            "scheme = {scheme}: must be 1..=6"
-        )));
-    }
     check(rig)?;
-    let compat = mode == Mode::Compat1989;
-    let win = samples_for(rig, WINDOW_S);
-    let between = samples_for(rig, BETWEEN_S);
-    rig.begin_run();
-    // Every run: back to the start, settle, SCAL, read the start.
-    rig.command_table(RETURN_MOVE)?;
-    rig.wait_samples(samples_for(rig, SETTLE_S))?;
-    check(rig)?;
-    rig.self_calibrate()?;
-    let start_p = rig.read_position_in()?;
-    let mut tr = Tracer {
-        on: trace,
-        points: Vec::new(),
-        t0_s: 0.0,
-        p0_in: 0.0,
-        start_p_in: start_p,
-        period_s: 1.0 / rig.rate_hz(),
+    let mut r = Run::start(rig, mode == Mode::Compat1989, trace)?;
+    let m = match scheme {
+        Scheme::Single => single(rig, &mut r, comp)?,
+        Scheme::ZuptOnly => zupt_only(rig, &mut r, comp)?,
+        Scheme::UnknownBase => unknown_base(rig, &mut r, comp)?,
+        Scheme::KnownBase => known_base(rig, &mut r, comp)?,
+        Scheme::TwoBasesM1 => two_bases_m1(rig, &mut r, comp)?,
+        Scheme::TwoBasesM2 => two_bases_m2(rig, &mut r, comp)?,
     };
-    let sf_g = |c: &Compensation| c.scale_factor * G_IN_S2;
-    // Where the last window started (scheme 6 reads its second base).
-    let mut window_start_p = start_p;
+    Ok(r.record(rig, run, &m, comp))
+}
 
-    let out = match scheme {
-        1 => {
-            // exper_1: one window over the standard move, no compensation update.
-            rig.start_window(*comp, compat)?;
-            let w = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
-            Outcome {
-                calc_in: w.position_in,
-                v: w.velocity_in_s,
-                p: f64::NAN,
-                t: w.elapsed_s,
-                sigma_in: w.position_sigma_in,
-            }
-        }
-        2 | 6 => {
-            // exper_2: ZUPT, move, wait 2 s, ZUPT, move, wait 2 s, ZUPT, move.
-            // exper_6: ZUPT, move, wait 2 s, ZUPT, move (then the M2 update).
-            let moves = if scheme == 2 { 3 } else { 2 };
-            let mut calc = 0.0;
-            let mut last = Window::default();
-            let mut windows = Vec::new();
-            for m in 0..moves {
-                if m > 0 {
-                    rig.wait_samples(between)?;
-                    check(rig)?;
-                }
-                comp.bias_g = rig.zupt(rig.zupt_samples())?;
-                if m > 0 {
-                    let gap = between + rig.zupt_samples() as u64;
-                    tr.next_window(&last, gap, calc);
-                    if scheme == 6 {
-                        // The base the last window starts from (for its fix below).
-                        window_start_p = rig.read_position_in()?;
-                    }
-                }
-                rig.start_window(*comp, compat)?;
-                last = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
-                calc += last.position_in;
-                windows.push(last);
-            }
-            Outcome {
-                calc_in: calc,
-                v: last.velocity_in_s,
-                p: f64::NAN,
-                t: last.elapsed_s,
-                sigma_in: sum_sigma(&windows),
-            }
-        }
-        3..=5 => {
-            let back = if scheme == 5 {
-                STANDARD_MOVE
-            } else {
-                RETURN_MOVE
-            };
-            if compat {
-                // The listing: two restarted windows, vel_sum = v₁ + v₂.
-                rig.start_window(*comp, true)?;
-                let w1 = integrate_and_move(rig, win, STANDARD_MOVE, &mut tr.sink())?;
-                rig.wait_samples(between)?;
-                check(rig)?;
-                tr.next_window(&w1, between, w1.position_in);
-                rig.start_window(*comp, true)?;
-                let w2 = integrate_and_move(rig, win, back, &mut tr.sink())?;
-                Outcome {
-                    calc_in: w1.position_in + w2.position_in,
-                    v: w1.velocity_in_s + w2.velocity_in_s,
-                    p: f64::NAN,
-                    // Defect (compat): the 3 s window stands for T.
-                    t: WINDOW_S,
-                    sigma_in: sum_sigma(&[w1, w2]),
-                }
-            } else {
-                // One interval from base to base: move, wait (still integrating), move.
-                rig.start_window(*comp, false)?;
-                let mut sink = tr.sink();
-                integrate_and_move(rig, win, STANDARD_MOVE, &mut sink)?;
-                rig.integrate(between, None, &mut sink)?;
-                let w = integrate_and_move(rig, win, back, &mut sink)?;
-                Outcome {
-                    calc_in: w.position_in,
-                    v: w.velocity_in_s,
-                    p: f64::NAN,
-                    t: w.elapsed_s,
-                    sigma_in: w.position_sigma_in,
-                }
-            }
-        }
-        _ => unreachable!("checked above"),
-    };
-    // Smoothed at the measurement instant, before scheme 6's fix of this distance.
-    let smoothed = rig.smoothed_distance()?;
-    let end_p = rig.read_position_in()?;
-    if scheme == 6 {
-        // M2's second base: the last window's distance is a fix (the σ recorded
-        // below is the one reported before it).
-        rig.fix_position(end_p - window_start_p, 0.5)?;
+impl Run {
+    /// Every run's start: back to the start, settle, SCAL, read the start.
+    fn start(rig: &mut dyn Rig, compat: bool, trace: bool) -> Result<Self, RigError> {
+        let win = samples_for(rig, WINDOW_S);
+        let between = samples_for(rig, BETWEEN_S);
+        rig.begin_run();
+        rig.command_table(RETURN_MOVE)?;
+        rig.wait_samples(samples_for(rig, SETTLE_S))?;
+        check(rig)?;
+        rig.self_calibrate()?;
+        let start_p = rig.read_position_in()?;
+        let tracer = Tracer {
+            on: trace,
+            points: Vec::new(),
+            t0_s: 0.0,
+            p0_in: 0.0,
+            start_p_in: start_p,
+            period_s: 1.0 / rig.rate_hz(),
+        };
+        Ok(Self {
+            compat,
+            win,
+            between,
+            start_p,
+            tracer,
+        })
     }
-    let actual = end_p - start_p;
-    let err = out.calc_in - actual;
-    let (v, t) = (out.v, out.t);
-    let mut p = if out.p.is_nan() { err } else { out.p };
 
-    // The compensation update each scheme makes.
-    match (scheme, compat) {
-        (1 | 2, _) => {}
-        (3 | 4, false) => {
-            if scheme == 3 {
-                // Unknown base: back where it started, so all displacement is error.
-                p = out.calc_in;
-            }
-            let BiasTerms { b0_in_s2, b1_in_s3 } = compensation::round_trip_bias(v, p, t)
-                .ok_or_else(|| {
-                    RigError::Failed(format!("round trip: V = {v}, P = {p}, T = {t}"))
-                })?;
-            let k = sf_g(comp);
-            // The bias at the interval's end, and its drift.
-            comp.bias_g += (b0_in_s2 + b1_in_s3 * t) / k;
-            comp.bias_rate_g_per_s += b1_in_s3 / k;
+    /// The measurement instant: the smoothed distance (before any fix of it), the
+    /// encoder, and — `fix_from` a base — the last window's distance from that base
+    /// as a fix (M2's second base; the σ recorded is the one reported before it).
+    fn measure(
+        &self,
+        rig: &mut dyn Rig,
+        out: Outcome,
+        fix_from: Option<f64>,
+    ) -> Result<Measured, RigError> {
+        let smoothed = rig.smoothed_distance()?;
+        let end_p = rig.read_position_in()?;
+        if let Some(base_p) = fix_from {
+            rig.fix_position(end_p - base_p, 0.5)?;
         }
-        (3..=5, true) => {
-            // Defects (compat): +2V/T (eq. 14 has −2V/T), the 3 s window as T, P as
-            // the run's error; the drift applies over dt·i (start_window's listing
-            // time base).
-            let b = compensation::round_trip_bias_listing_1989(v, err, WINDOW_S)
-                .ok_or_else(|| RigError::Failed(format!("round trip: V = {v}, P = {err}")))?;
-            let (db, dr) = b.in_g(comp.scale_factor);
-            comp.bias_g += db;
-            comp.bias_rate_g_per_s += dr;
-            if scheme == 5 {
-                // Defect (compat): M1 on the end position, not the distance moved.
-                if let Some(sf) =
-                    compensation::scale_factor_m1(comp.scale_factor, end_p, out.calc_in)
-                {
-                    comp.scale_factor = sf;
-                }
-            }
-        }
-        (5, false) => {
-            // Constant bias + scale factor (see the module doc).
-            let k = sf_g(comp);
-            let b = v / t;
-            let bias_free = out.calc_in - v * t / 2.0;
-            if let Some(sf) = compensation::scale_factor_m1(comp.scale_factor, actual, bias_free) {
-                comp.scale_factor = sf;
-            }
-            comp.bias_g += b / k;
-            p = err;
-        }
-        (6, _) => {
-            // M2. Defect (compat): the listing's β uses the end position.
-            let truth = if compat { end_p } else { actual };
-            if let Some(sf) = compensation::scale_factor_m2(comp.scale_factor, truth, out.calc_in) {
-                comp.scale_factor = sf;
-            }
-        }
-        _ => unreachable!("checked above"),
+        let actual = end_p - self.start_p;
+        let err = out.calc_in - actual;
+        Ok(Measured {
+            out,
+            smoothed,
+            end_p,
+            actual,
+            err,
+            p: err,
+        })
     }
-    let record = RunRecord {
-        run,
-        calc_in: out.calc_in,
-        actual_in: actual,
-        err_in: err,
-        velocity_error_in_s: v,
-        position_error_in: p,
-        elapsed_s: t,
-        b0_g: comp.bias_g,
-        b1_g_per_s: comp.bias_rate_g_per_s,
-        scale_factor: comp.scale_factor,
-        sigma_in: out.sigma_in,
-        smoothed_calc_in: smoothed.map_or(f64::NAN, |s| s.0),
-        smoothed_err_in: smoothed.map_or(f64::NAN, |s| s.0 - actual),
-        smoothed_sigma_in: smoothed.map_or(f64::NAN, |s| s.1),
-        zv: rig.take_zv_counts(),
-        lost_samples: 0,
-        bridged_samples: 0,
+
+    /// The run's record, after its compensation update.
+    fn record(
+        self,
+        rig: &mut dyn Rig,
+        run: u32,
+        m: &Measured,
+        comp: &Compensation,
+    ) -> (RunRecord, Vec<TracePoint>) {
+        let (actual, smoothed) = (m.actual, m.smoothed);
+        let record = RunRecord {
+            run,
+            calc_in: m.out.calc_in,
+            actual_in: actual,
+            err_in: m.err,
+            velocity_error_in_s: m.out.v,
+            position_error_in: m.p,
+            elapsed_s: m.out.t,
+            b0_g: comp.bias_g,
+            b1_g_per_s: comp.bias_rate_g_per_s,
+            scale_factor: comp.scale_factor,
+            sigma_in: m.out.sigma_in,
+            smoothed_calc_in: smoothed.map_or(f64::NAN, |s| s.0),
+            smoothed_err_in: smoothed.map_or(f64::NAN, |s| s.0 - actual),
+            smoothed_sigma_in: smoothed.map_or(f64::NAN, |s| s.1),
+            zv: rig.take_zv_counts(),
+            lost_samples: 0,
+            bridged_samples: 0,
+        };
+        let (lost, bridged) = rig.take_gap_counts();
+        let record = RunRecord {
+            lost_samples: lost,
+            bridged_samples: bridged,
+            ..record
+        };
+        (record, self.tracer.points)
+    }
+}
+
+/// exper_1: one window over the standard move, no compensation update.
+fn single(rig: &mut dyn Rig, r: &mut Run, comp: &mut Compensation) -> Result<Measured, RigError> {
+    rig.start_window(*comp, r.compat)?;
+    let w = integrate_and_move(rig, r.win, STANDARD_MOVE, &mut r.tracer.sink())?;
+    let out = Outcome {
+        calc_in: w.position_in,
+        v: w.velocity_in_s,
+        t: w.elapsed_s,
+        sigma_in: w.position_sigma_in,
     };
-    let (lost, bridged) = rig.take_gap_counts();
-    let record = RunRecord {
-        lost_samples: lost,
-        bridged_samples: bridged,
-        ..record
+    r.measure(rig, out, None)
+}
+
+/// exper_2: ZUPT, move, wait 2 s, ZUPT, move, wait 2 s, ZUPT, move; no update.
+fn zupt_only(
+    rig: &mut dyn Rig,
+    r: &mut Run,
+    comp: &mut Compensation,
+) -> Result<Measured, RigError> {
+    let (out, _) = zupt_moves(rig, r, comp, 3, false)?;
+    r.measure(rig, out, None)
+}
+
+/// exper_6: ZUPT, move, wait 2 s, ZUPT, move, then M2 with the second base's fix.
+/// Defect (compat): the listing's β uses the end position.
+fn two_bases_m2(
+    rig: &mut dyn Rig,
+    r: &mut Run,
+    comp: &mut Compensation,
+) -> Result<Measured, RigError> {
+    let (out, base_p) = zupt_moves(rig, r, comp, 2, true)?;
+    let m = r.measure(rig, out, Some(base_p))?;
+    let truth = if r.compat { m.end_p } else { m.actual };
+    if let Some(sf) = compensation::scale_factor_m2(comp.scale_factor, truth, m.out.calc_in) {
+        comp.scale_factor = sf;
+    }
+    Ok(m)
+}
+
+/// Schemes 2 and 6's windows: `moves` times ZUPT and move, 2 s between; with
+/// `read_base`, the encoder where the last window starts (its base). Returns the
+/// windows' outcome and that base (the run's start without `read_base`).
+fn zupt_moves(
+    rig: &mut dyn Rig,
+    r: &mut Run,
+    comp: &mut Compensation,
+    moves: u32,
+    read_base: bool,
+) -> Result<(Outcome, f64), RigError> {
+    let mut base_p = r.start_p;
+    let mut calc = 0.0;
+    let mut last = Window::default();
+    let mut windows = Vec::new();
+    for m in 0..moves {
+        if m > 0 {
+            rig.wait_samples(r.between)?;
+            check(rig)?;
+        }
+        comp.bias_g = rig.zupt(rig.zupt_samples())?;
+        if m > 0 {
+            let gap = r.between + rig.zupt_samples() as u64;
+            r.tracer.next_window(&last, gap, calc);
+            if read_base {
+                base_p = rig.read_position_in()?;
+            }
+        }
+        rig.start_window(*comp, r.compat)?;
+        last = integrate_and_move(rig, r.win, STANDARD_MOVE, &mut r.tracer.sink())?;
+        calc += last.position_in;
+        windows.push(last);
+    }
+    let out = Outcome {
+        calc_in: calc,
+        v: last.velocity_in_s,
+        t: last.elapsed_s,
+        sigma_in: sum_sigma(&windows),
     };
-    Ok((record, tr.points))
+    Ok((out, base_p))
+}
+
+/// exper_3: out and back to an unknown base — the round trip ends where it began,
+/// so all computed displacement is the position error P.
+fn unknown_base(
+    rig: &mut dyn Rig,
+    r: &mut Run,
+    comp: &mut Compensation,
+) -> Result<Measured, RigError> {
+    let out = base_to_base(rig, r, comp, RETURN_MOVE)?;
+    let mut m = r.measure(rig, out, None)?;
+    if r.compat {
+        listing_round_trip_update(comp, &m)?;
+    } else {
+        m.p = m.out.calc_in;
+        round_trip_update(comp, &m)?;
+    }
+    Ok(m)
+}
+
+/// exper_4: out and back to a known base (the encoder at both ends): P = computed −
+/// true.
+fn known_base(
+    rig: &mut dyn Rig,
+    r: &mut Run,
+    comp: &mut Compensation,
+) -> Result<Measured, RigError> {
+    let out = base_to_base(rig, r, comp, RETURN_MOVE)?;
+    let m = r.measure(rig, out, None)?;
+    if r.compat {
+        listing_round_trip_update(comp, &m)?;
+    } else {
+        round_trip_update(comp, &m)?;
+    }
+    Ok(m)
+}
+
+/// exper_5: two forward moves between known bases. Correct: a constant bias and a
+/// scale-factor error (see the module doc). Defect (compat): the listing's round
+/// trip, then M1 on the end position, not the distance moved.
+fn two_bases_m1(
+    rig: &mut dyn Rig,
+    r: &mut Run,
+    comp: &mut Compensation,
+) -> Result<Measured, RigError> {
+    let out = base_to_base(rig, r, comp, STANDARD_MOVE)?;
+    let mut m = r.measure(rig, out, None)?;
+    if r.compat {
+        listing_round_trip_update(comp, &m)?;
+        if let Some(sf) = compensation::scale_factor_m1(comp.scale_factor, m.end_p, m.out.calc_in) {
+            comp.scale_factor = sf;
+        }
+    } else {
+        let (v, t) = (m.out.v, m.out.t);
+        let k = comp.scale_factor * G_IN_S2;
+        let b = v / t;
+        let bias_free = m.out.calc_in - v * t / 2.0;
+        if let Some(sf) = compensation::scale_factor_m1(comp.scale_factor, m.actual, bias_free) {
+            comp.scale_factor = sf;
+        }
+        comp.bias_g += b / k;
+        m.p = m.err;
+    }
+    Ok(m)
+}
+
+/// Schemes 3–5's windows: the standard move, 2 s, then `back`. Correct: one
+/// interval from base to base (move, wait still integrating, move). Compat: the
+/// listing's two restarted windows, vel_sum = v₁ + v₂, and (defect) the 3 s window
+/// standing for T.
+fn base_to_base(
+    rig: &mut dyn Rig,
+    r: &mut Run,
+    comp: &Compensation,
+    back: &str,
+) -> Result<Outcome, RigError> {
+    let (win, between) = (r.win, r.between);
+    if r.compat {
+        rig.start_window(*comp, true)?;
+        let w1 = integrate_and_move(rig, win, STANDARD_MOVE, &mut r.tracer.sink())?;
+        rig.wait_samples(between)?;
+        check(rig)?;
+        r.tracer.next_window(&w1, between, w1.position_in);
+        rig.start_window(*comp, true)?;
+        let w2 = integrate_and_move(rig, win, back, &mut r.tracer.sink())?;
+        Ok(Outcome {
+            calc_in: w1.position_in + w2.position_in,
+            v: w1.velocity_in_s + w2.velocity_in_s,
+            t: WINDOW_S,
+            sigma_in: sum_sigma(&[w1, w2]),
+        })
+    } else {
+        rig.start_window(*comp, false)?;
+        let mut sink = r.tracer.sink();
+        integrate_and_move(rig, win, STANDARD_MOVE, &mut sink)?;
+        rig.integrate(between, None, &mut sink)?;
+        let w = integrate_and_move(rig, win, back, &mut sink)?;
+        Ok(Outcome {
+            calc_in: w.position_in,
+            v: w.velocity_in_s,
+            t: w.elapsed_s,
+            sigma_in: w.position_sigma_in,
+        })
+    }
+}
+
+/// Schemes 3 and 4, correct: B0, B1 of the interval (eq. 14–15 from V, P, T); the
+/// next run starts with the bias at the interval's end, and its drift.
+fn round_trip_update(comp: &mut Compensation, m: &Measured) -> Result<(), RigError> {
+    let (v, p, t) = (m.out.v, m.p, m.out.t);
+    let BiasTerms { b0_in_s2, b1_in_s3 } = compensation::round_trip_bias(v, p, t)
+        .ok_or_else(|| RigError::Failed(format!("round trip: V = {v}, P = {p}, T = {t}")))?;
+    let k = comp.scale_factor * G_IN_S2;
+    comp.bias_g += (b0_in_s2 + b1_in_s3 * t) / k;
+    comp.bias_rate_g_per_s += b1_in_s3 / k;
+    Ok(())
+}
+
+/// Schemes 3–5, compat. Defects: +2V/T (eq. 14 has −2V/T), the 3 s window as T, P
+/// as the run's error; the drift applies over dt·i (start_window's listing time
+/// base).
+fn listing_round_trip_update(comp: &mut Compensation, m: &Measured) -> Result<(), RigError> {
+    let (v, err) = (m.out.v, m.err);
+    let b = compensation::round_trip_bias_listing_1989(v, err, WINDOW_S)
+        .ok_or_else(|| RigError::Failed(format!("round trip: V = {v}, P = {err}")))?;
+    let (db, dr) = b.in_g(comp.scale_factor);
+    comp.bias_g += db;
+    comp.bias_rate_g_per_s += dr;
+    Ok(())
 }
 
 /// A set to run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SetPlan {
+    /// The scheme's number as asked (1..=6: [`Scheme::from_number`], checked by
+    /// [`run_set`] before anything runs).
     pub scheme: u8,
     pub mode: Mode,
     pub runs: u32,
@@ -591,6 +765,10 @@ pub fn run_set(
     plan: &SetPlan,
     mut on_run: impl FnMut(&RunRecord, &[TracePoint]) -> Result<(), RigError>,
 ) -> Result<(Compensation, Vec<RunRecord>), SetAborted> {
+    let scheme = Scheme::from_number(plan.scheme.into()).map_err(|error| SetAborted {
+        error,
+        completed: Vec::new(),
+    })?;
     let mut done = Vec::new();
     let mut comp = match plan.calibration {
         Some(c) => c,
@@ -604,7 +782,7 @@ pub fn run_set(
         let r = loop {
             // The compensation is only updated by a run that completes.
             let mut trial = comp;
-            match run_once(rig, plan.scheme, plan.mode, run, &mut trial, plan.trace) {
+            match run_once(rig, scheme, plan.mode, run, &mut trial, plan.trace) {
                 Err(RigError::SamplesLost(_)) if attempt < RUN_ATTEMPTS => attempt += 1,
                 r => {
                     if r.is_ok() {
