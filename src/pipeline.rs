@@ -13,7 +13,7 @@
 //!   the same order every time. The DAS must then be a virtual-time one (the
 //!   virtual lab's), which never waits on the wall clock.
 //!
-//! Both clocks run the same per-sample body (`sampler::process_sample`), the same
+//! Both clocks take the same step (`sampler::step`, over `process::step_with`), the same
 //! engine and the same bridge ([`Bridge::publish`]): only the pacing differs.
 //!
 //! Invariants: estimates reach subscribers in sequence order; the event of a command
@@ -22,12 +22,12 @@
 //! [`GAP_RECORDS_KEPT`] are kept; the error that stopped the sampling loop is kept
 //! (and logged, with its kind) once the loop is reaped.
 
-use crate::das::{DasError, DasErrorKind, Sample};
+use crate::das::DasError;
 use crate::engine::{Engine, EngineCommand, Estimate, Event, MotionState};
 use crate::estimate::log::{FilterLogBuffer, FilterOp};
 use crate::sampler::{
     Pacing, RtConfig, Sampler, SamplerCommand, SamplerParts, SamplerShared, Wakeup, WakeupListener,
-    apply_commands, catch_up, process_sample,
+    apply_commands, catch_up, step,
 };
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -222,10 +222,13 @@ pub struct Pipeline {
     pub counters: Arc<Counters>,
     gaps: Arc<Mutex<VecDeque<GapRecord>>>,
     runner: tokio::sync::Mutex<Option<Runner>>,
-    /// The real-time clock's bridge task (it outlives sampler restarts).
-    bridge: Mutex<Option<tokio::task::JoinHandle<()>>>,
+    /// The real-time clock's bridge task (it outlives sampler restarts; under the
+    /// virtual clock the bridge runs in the sampling task, handed back and forth with
+    /// it, and this is `None`).
+    bridge_task: Mutex<Option<tokio::task::JoinHandle<()>>>,
     bridge_stop: CancellationToken,
-    /// The bridge while the virtual task is stopped (handed back and forth with it).
+    /// The error that stopped the sampling loop, kept once it was reaped
+    /// ([`Pipeline::failure`]); cleared by a restart.
     failure: Mutex<Option<DasError>>,
     /// The virtual clock's origin: (runtime instant, Unix ns) at start.
     epoch: (tokio::time::Instant, i64),
@@ -279,7 +282,7 @@ impl Pipeline {
             notify: None,
         };
         let epoch = (tokio::time::Instant::now(), unix_ns_now());
-        let (runner, bridge_thread) = match &clock {
+        let (runner, bridge_task) = match &clock {
             Clock::RealTime(rt) => {
                 let wake = Arc::new(Wakeup::new()?);
                 let rung = WakeupListener::new(wake.clone())?;
@@ -306,7 +309,7 @@ impl Pipeline {
             counters,
             gaps,
             runner: tokio::sync::Mutex::new(Some(runner)),
-            bridge: Mutex::new(bridge_thread),
+            bridge_task: Mutex::new(bridge_task),
             bridge_stop,
             failure: Mutex::new(None),
             epoch,
@@ -536,7 +539,7 @@ impl Pipeline {
             None => None,
         };
         self.bridge_stop.cancel();
-        let b = lock(&self.bridge).take();
+        let b = lock(&self.bridge_task).take();
         if let Some(b) = b {
             let _ = b.await;
         }
@@ -572,7 +575,7 @@ async fn run_virtual(
     epoch: (tokio::time::Instant, i64),
 ) -> VirtualDone {
     if let Err(e) = parts.das.start() {
-        shared.failed.store(1, Ordering::Relaxed);
+        shared.fail(e.kind);
         return (parts, bridge, Some(e));
     }
     // Read when each sample is due (no wake-up latency to allow for); only an
@@ -601,27 +604,32 @@ async fn run_virtual(
             break;
         }
         apply_commands(&mut parts);
-        let sample: Sample = match parts.das.read() {
-            Ok(s) => s,
-            Err(e) if e.kind == DasErrorKind::Disconnected && stop.is_cancelled() => break,
+        let stepped = step(
+            &mut parts,
+            &shared,
+            || stop.is_cancelled(),
+            |_, sample| {
+                let now = tokio::time::Instant::now();
+                if origin.is_none() {
+                    origin = Some((now, sample.time_s));
+                }
+                next_time = sample.time_s + pacing.period_s;
+                Ok(epoch.1 + now.duration_since(epoch.0).as_nanos() as i64)
+            },
+        );
+        match stepped {
+            Ok(Some(_)) => bridge.drain(None),
+            Ok(None) => break,
             Err(e) => {
                 err = Some(e);
                 break;
             }
-        };
-        let now = tokio::time::Instant::now();
-        if origin.is_none() {
-            origin = Some((now, sample.time_s));
         }
-        next_time = sample.time_s + pacing.period_s;
-        let unix_ns = epoch.1 + now.duration_since(epoch.0).as_nanos() as i64;
-        process_sample(&mut parts, &shared, &sample, unix_ns);
-        bridge.drain(None);
     }
     shared.running.store(false, Ordering::Relaxed);
     let _ = parts.das.stop();
-    if err.is_some() {
-        shared.failed.store(1, Ordering::Relaxed);
+    if let Some(e) = &err {
+        shared.fail(e.kind);
     }
     (parts, bridge, err)
 }

@@ -1,29 +1,47 @@
-//! Offline processing: any [`Das`] — a [`ReplayDas`](crate::das::replay::ReplayDas)
-//! over a recording, a simulated DAS, hardware — through the position [`Engine`].
+//! Any [`Das`] — a [`ReplayDas`](crate::das::replay::ReplayDas) over a recording, a
+//! simulated DAS, hardware — through the position [`Engine`].
 //!
-//! [`step`] is the one DAS → engine step: read a sample, hand it to the engine. The
-//! virtual lab steps through it; the live sampler does the same two calls with its
-//! lost-sample accounting between them. [`run`] repeats it until the DAS ends and
-//! counts what it saw, so a recording replayed here gives the estimates the live
-//! pipeline gave.
+//! [`step_with`] is the one DAS → engine step, the same for every loop that reads a
+//! DAS: read a sample, let the caller act between the read and the engine (the
+//! sampler times the read and latches the DAS's counter; the virtual clock's loop
+//! notes the runtime's time) and take the sample's wall stamp from it, step the
+//! engine. The sampler's loops and the pipeline's virtual task take it through
+//! `sampler::step` (which publishes the estimate, with the lost-sample accounting and
+//! the pacing around it); the virtual lab and [`run`] through [`step`]. [`run`]
+//! repeats it until the DAS ends and counts what it saw, so a recording replayed
+//! here gives the estimates the live pipeline gave.
 //!
 //! Invariant: pure apart from the DAS's own reads — no clock (the wall time is
-//! passed in; offline it is 0), no output, no allocation.
+//! passed in; offline it is 0), no output, no allocation; [`step_with`] neither
+//! locks nor logs, so it runs on the sampling thread.
 
 use crate::das::{Das, DasError, Sample};
 use crate::engine::{Engine, Estimate, Estimator, MotionState};
 use crate::estimate::smoother::{Extra, SmoothError, Smoothed, rest_fixes, smooth_log};
 
-/// One sample through the pipeline: DAS → engine.
+/// The one DAS → engine step: reads a sample, calls `between` with the DAS and it
+/// (an error there ends the step before the engine sees the sample), and steps the
+/// engine with the wall time `between` returns (Unix ns).
+#[inline]
+pub fn step_with<D: Das + ?Sized>(
+    das: &mut D,
+    engine: &mut Engine,
+    between: impl FnOnce(&mut D, &Sample) -> Result<i64, DasError>,
+) -> Result<(Sample, Estimate), DasError> {
+    let s = das.read()?;
+    let wall_time_unix_ns = between(das, &s)?;
+    let e = engine.step(&s, wall_time_unix_ns);
+    Ok((s, e))
+}
+
+/// [`step_with`] with nothing between the read and the engine: DAS → engine.
 #[inline]
 pub fn step<D: Das + ?Sized>(
     das: &mut D,
     engine: &mut Engine,
     wall_time_unix_ns: i64,
 ) -> Result<(Sample, Estimate), DasError> {
-    let s = das.read()?;
-    let e = engine.step(&s, wall_time_unix_ns);
-    Ok((s, e))
+    step_with(das, engine, |_, _| Ok(wall_time_unix_ns))
 }
 
 /// What a run through the engine saw.
@@ -195,6 +213,28 @@ mod tests {
             last.position_in
         );
         assert!((last.velocity_in_s - want_v).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_step_acts_between_the_read_and_the_engine() {
+        // `between` sees the sample just read (and the DAS after it), and its wall
+        // stamp is the estimate's; an error there ends the step before the engine:
+        // sample 1 is read but never integrated, so the engine's next sample (2) comes
+        // after a gap of one.
+        let mut das = Script {
+            rate: 100.0,
+            samples: vec![(0, 0.0), (1, 0.0), (2, 0.0)].into_iter(),
+        };
+        let mut engine = Engine::new(EngineConfig::default());
+        let (s, e) = step_with(&mut das, &mut engine, |_, s| Ok(1_000 + s.index as i64)).unwrap();
+        assert_eq!((s.index, e.sequence, e.wall_time_unix_ns), (0, 0, 1_000));
+        let refused = step_with(&mut das, &mut engine, |_, _| {
+            Err(DasError::new(DasErrorKind::Timeout, "latch"))
+        });
+        assert_eq!(refused.unwrap_err().kind, DasErrorKind::Timeout);
+        let (s, e) = step(&mut das, &mut engine, 7).unwrap();
+        assert_eq!((s.index, e.sequence, e.wall_time_unix_ns), (2, 2, 7));
+        assert_eq!(e.gap_samples, 1);
     }
 
     #[test]

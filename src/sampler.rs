@@ -16,7 +16,7 @@
 //! the sequence numbers.
 
 use crate::das::trigger_clock::TriggerClock;
-use crate::das::{Das, DasError, DasErrorKind};
+use crate::das::{Das, DasError, DasErrorKind, Sample};
 use crate::engine::{Engine, EngineCommand, Estimate};
 use crate::estimate::log::{FilterLogBuffer, FilterOp};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
@@ -72,7 +72,9 @@ pub struct SamplerShared {
     pub max_error_ns: AtomicU64,
     pub realtime_priority: AtomicBool,
     pub running: AtomicBool,
-    /// The kind of the error that stopped the loop, if one did (as `DasErrorKind` index + 1).
+    /// The kind of the error that stopped the loop, if one did: 0 while none did,
+    /// else its index in [`FAILURE_KINDS`] + 1 ([`SamplerShared::fail`],
+    /// [`SamplerShared::failed_kind`]).
     pub failed: AtomicU64,
     /// How long each `Das::read` took (log2 µs buckets, as `histogram`): a read that
     /// waits is a second exposure to scheduling latency after the deadline sleep.
@@ -99,7 +101,34 @@ pub struct SamplerShared {
     pub latches_refused: AtomicU64,
 }
 
+/// The kinds [`SamplerShared::failed`] encodes, in order (index + 1).
+pub const FAILURE_KINDS: [DasErrorKind; 7] = [
+    DasErrorKind::Overrun,
+    DasErrorKind::Saturated,
+    DasErrorKind::Timeout,
+    DasErrorKind::Disconnected,
+    DasErrorKind::EndOfRecording,
+    DasErrorKind::InvalidConfiguration,
+    DasErrorKind::Corrupt,
+];
+
 impl SamplerShared {
+    /// Records that an error of `kind` stopped the loop.
+    pub(crate) fn fail(&self, kind: DasErrorKind) {
+        let code = FAILURE_KINDS
+            .iter()
+            .position(|&k| k == kind)
+            .map_or(FAILURE_KINDS.len() as u64 + 1, |i| i as u64 + 1);
+        self.failed.store(code, Ordering::Relaxed);
+    }
+
+    /// The kind of the error that stopped the loop, if one did.
+    pub fn failed_kind(&self) -> Option<DasErrorKind> {
+        let code = self.failed.load(Ordering::Relaxed) as usize;
+        code.checked_sub(1)
+            .and_then(|i| FAILURE_KINDS.get(i).copied())
+    }
+
     /// Period-error percentile in µs: a bound, not a figure — the percentile is at
     /// most this (the upper edge of the log2 bucket holding it, or the maximum seen
     /// when that is smaller; never above the maximum). Print it as "≤".
@@ -486,7 +515,7 @@ impl Sampler {
                     tracing::warn!("{w}");
                 }
                 if let Err(e) = parts.das.start() {
-                    shared.failed.store(1, Ordering::Relaxed);
+                    shared.fail(e.kind);
                     return (parts, Some(e));
                 }
                 // A DAS with a counter to lock to answers a latch.
@@ -501,8 +530,8 @@ impl Sampler {
                 };
                 shared.running.store(false, Ordering::Relaxed);
                 let _ = parts.das.stop();
-                if err.is_some() {
-                    shared.failed.store(1, Ordering::Relaxed);
+                if let Some(e) = &err {
+                    shared.fail(e.kind);
                 }
                 (parts, err)
             })?;
@@ -573,15 +602,25 @@ pub(crate) fn apply_commands(parts: &mut SamplerParts) {
     }
 }
 
-/// One sample through the engine and out on the ring, counted: the body every clock
-/// shares (the real-time loop here, the virtual one in `pipeline`).
-pub(crate) fn process_sample(
+/// The step every sampling loop takes (the real-time ones here, the virtual clock's
+/// in `pipeline`): the one DAS → engine step, [`crate::process::step_with`] — read,
+/// `between` (the loop's own bookkeeping on the sample just read; it returns the
+/// wall stamp), engine — then the estimate out on the ring (a full ring is an
+/// overrun, counted), the bridge woken and the sample counted. `Ok(None)` when the
+/// DAS went away because the loop is stopping (`stopping()`: a recording's reader
+/// closed by `stop`), which is no error. The pacing and the lost-sample accounting
+/// (`catch_up`) stay around it, in the loops.
+pub(crate) fn step(
     parts: &mut SamplerParts,
     shared: &SamplerShared,
-    sample: &crate::das::Sample,
-    unix_ns: i64,
-) {
-    let est = parts.engine.step(sample, unix_ns);
+    stopping: impl FnOnce() -> bool,
+    between: impl FnOnce(&mut (dyn Das + 'static), &Sample) -> Result<i64, DasError>,
+) -> Result<Option<Estimate>, DasError> {
+    let est = match crate::process::step_with(parts.das.as_mut(), &mut parts.engine, between) {
+        Ok((_, est)) => est,
+        Err(e) if e.kind == DasErrorKind::Disconnected && stopping() => return Ok(None),
+        Err(e) => return Err(e),
+    };
     if parts.estimates.push(est).is_err() {
         shared.overruns.fetch_add(1, Ordering::Relaxed);
     }
@@ -589,6 +628,7 @@ pub(crate) fn process_sample(
         w.wake();
     }
     shared.samples.fetch_add(1, Ordering::Relaxed);
+    Ok(Some(est))
 }
 
 /// How a loop paces its reads of one DAS: its period, how long after each sample is
@@ -656,19 +696,6 @@ pub(crate) fn catch_up(
     Ok(lost)
 }
 
-/// The next sample; `None` when the DAS went away because the loop is stopping
-/// (a recording's reader closed by `stop`), which is no error.
-fn read_or_stop(
-    parts: &mut SamplerParts,
-    stop: &AtomicBool,
-) -> Result<Option<crate::das::Sample>, DasError> {
-    match parts.das.read() {
-        Ok(s) => Ok(Some(s)),
-        Err(e) if e.kind == DasErrorKind::Disconnected && stop.load(Ordering::Relaxed) => Ok(None),
-        Err(e) => Err(e),
-    }
-}
-
 /// Host seconds since `epoch`.
 fn host_s(epoch: Instant) -> f64 {
     epoch.elapsed().as_secs_f64()
@@ -676,11 +703,11 @@ fn host_s(epoch: Instant) -> f64 {
 
 /// The counter latched, with the host's time before and after it.
 fn latch(
-    parts: &mut SamplerParts,
+    das: &mut dyn Das,
     epoch: Instant,
 ) -> Result<Option<((f64, f64), crate::das::TriggerPhase)>, DasError> {
     let a = host_s(epoch);
-    let phase = parts.das.trigger_phase()?;
+    let phase = das.trigger_phase()?;
     let b = host_s(epoch);
     Ok(phase.map(|p| ((a, b), p)))
 }
@@ -707,17 +734,17 @@ fn run_locked(
             return None;
         }
         apply_commands(parts);
-        let sample = match read_or_stop(parts, stop) {
-            Ok(Some(s)) => s,
+        let (mut done, mut latched) = (0.0, None);
+        let stepped = step(parts, shared, stopping(stop), |das, _| {
+            done = host_s(epoch);
+            latched = latch(das, epoch)?;
+            Ok(unix_ns())
+        });
+        match stepped {
+            Ok(Some(_)) => {}
             Ok(None) => return None,
             Err(e) => return Some(e),
-        };
-        let done = host_s(epoch);
-        let latched = match latch(parts, epoch) {
-            Ok(l) => l,
-            Err(e) => return Some(e),
-        };
-        process_sample(parts, shared, &sample, unix_ns());
+        }
         let Some((bracket, phase)) = latched else {
             return Some(DasError::new(
                 DasErrorKind::InvalidConfiguration,
@@ -743,22 +770,20 @@ fn run_locked(
             Err(e) => return Some(e),
         }
         let read_start = Instant::now();
-        let sample = match read_or_stop(parts, stop) {
-            Ok(Some(s)) => s,
-            Ok(None) => return None,
-            Err(e) => return Some(e),
-        };
-        shared.record_read(read_start.elapsed());
-        clock.advance(1);
-        match latch(parts, epoch) {
-            Ok(Some((bracket, phase))) => {
+        let stepped = step(parts, shared, stopping(stop), |das, _| {
+            shared.record_read(read_start.elapsed());
+            clock.advance(1);
+            if let Some((bracket, phase)) = latch(das, epoch)? {
                 clock.observe(bracket, &phase);
             }
-            Ok(None) => {}
+            shared.publish_clock(&clock);
+            Ok(unix_ns())
+        });
+        match stepped {
+            Ok(Some(_)) => {}
+            Ok(None) => return None,
             Err(e) => return Some(e),
         }
-        shared.publish_clock(&clock);
-        process_sample(parts, shared, &sample, unix_ns());
     }
     None
 }
@@ -787,19 +812,26 @@ fn run_loop(
             }
         }
         let read_start = Instant::now();
-        let sample = match read_or_stop(parts, stop) {
-            Ok(Some(s)) => s,
+        let stepped = step(parts, shared, stopping(stop), |_, sample| {
+            shared.record_read(read_start.elapsed());
+            if origin.is_none() {
+                origin = Some((Instant::now(), sample.time_s));
+            }
+            next_time = sample.time_s + pacing.period_s;
+            Ok(unix_ns())
+        });
+        match stepped {
+            Ok(Some(_)) => {}
             Ok(None) => return None,
             Err(e) => return Some(e),
-        };
-        shared.record_read(read_start.elapsed());
-        if origin.is_none() {
-            origin = Some((Instant::now(), sample.time_s));
         }
-        next_time = sample.time_s + pacing.period_s;
-        process_sample(parts, shared, &sample, unix_ns());
     }
     None
+}
+
+/// Whether the loop is stopping, asked when the DAS went away.
+fn stopping(stop: &AtomicBool) -> impl FnOnce() -> bool + '_ {
+    || stop.load(Ordering::Relaxed)
 }
 
 #[cfg(test)]
@@ -811,6 +843,22 @@ mod tests {
     const P: f64 = 1.0 / 300.0;
     const W: f64 = 1e-3;
     const O: f64 = 200e-6;
+
+    #[test]
+    fn the_failure_is_kept_as_its_kind() {
+        let shared = SamplerShared::default();
+        assert_eq!(shared.failed_kind(), None);
+        assert_eq!(shared.failed.load(Ordering::Relaxed), 0);
+        // Each kind reads back as itself, and every code is nonzero (the monitor's
+        // "failed" test).
+        for kind in FAILURE_KINDS {
+            shared.fail(kind);
+            assert_ne!(shared.failed.load(Ordering::Relaxed), 0);
+            assert_eq!(shared.failed_kind(), Some(kind));
+        }
+        shared.fail(DasErrorKind::Overrun);
+        assert_eq!(shared.failed.load(Ordering::Relaxed), 1);
+    }
 
     #[test]
     fn the_pair_loses_nothing_inside_its_read_window() {

@@ -60,6 +60,14 @@ pub enum DasErrorKind {
     Corrupt,
 }
 
+/// A [`Das::read_batch`] that an error ended early: the samples read before it (the
+/// batch's first `read`) and the error.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchEnded {
+    pub read: usize,
+    pub error: DasError,
+}
+
 /// A DAS error: its kind and what to tell the operator.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DasError {
@@ -125,14 +133,14 @@ pub trait Das: Send {
     /// The next sample, waiting for it if need be.
     fn read(&mut self) -> Result<Sample, DasError>;
 
-    /// Fills `out` with the next samples; returns how many (all of them unless an
-    /// error ends the batch early, in which case the error comes on the next call).
-    fn read_batch(&mut self, out: &mut [Sample]) -> Result<usize, DasError> {
-        for (n, slot) in out.iter_mut().enumerate() {
+    /// Fills `out` with the next samples: all of them, or — an error ending the batch
+    /// early — the samples read before it (`out[..read]`) with that error, never
+    /// dropped ([`BatchEnded`]).
+    fn read_batch(&mut self, out: &mut [Sample]) -> Result<usize, BatchEnded> {
+        for (read, slot) in out.iter_mut().enumerate() {
             match self.read() {
                 Ok(s) => *slot = s,
-                Err(e) if n == 0 => return Err(e),
-                Err(_) => return Ok(n),
+                Err(error) => return Err(BatchEnded { read, error }),
             }
         }
         Ok(out.len())
@@ -231,7 +239,7 @@ impl<D: Das + ?Sized> Das for Box<D> {
     fn read(&mut self) -> Result<Sample, DasError> {
         (**self).read()
     }
-    fn read_batch(&mut self, out: &mut [Sample]) -> Result<usize, DasError> {
+    fn read_batch(&mut self, out: &mut [Sample]) -> Result<usize, BatchEnded> {
         (**self).read_batch(out)
     }
     fn stop(&mut self) -> Result<(), DasError> {
@@ -259,5 +267,74 @@ impl<D: Das + ?Sized> Das for Box<D> {
         save: bool,
     ) -> Result<AdcReadback, DasError> {
         (**self).calibrate_adc(phase, input_v, save)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Samples 0, 1, 2, then a timeout, then samples again (a DAS whose next read
+    /// after an error succeeds: a dropped error would not come back by itself).
+    struct FailsOnce {
+        reads: u64,
+    }
+
+    impl Das for FailsOnce {
+        fn configure(&mut self, rate_hz: f64) -> Result<f64, DasError> {
+            Ok(rate_hz)
+        }
+        fn start(&mut self) -> Result<(), DasError> {
+            Ok(())
+        }
+        fn read(&mut self) -> Result<Sample, DasError> {
+            let k = self.reads;
+            self.reads += 1;
+            if k == 3 {
+                return Err(DasError::new(DasErrorKind::Timeout, "no DATA RDY"));
+            }
+            Ok(Sample {
+                index: k,
+                time_s: k as f64,
+                volts: 0.0,
+                accel_g: 0.0,
+                saturated: false,
+            })
+        }
+        fn stop(&mut self) -> Result<(), DasError> {
+            Ok(())
+        }
+        fn info(&self) -> DasInfo {
+            DasInfo {
+                profile: "fails-once".into(),
+                rate_hz: 1.0,
+                requested_rate_hz: 1.0,
+                range_g: 1.0,
+                filter_hz: 0.0,
+                gain_v_per_a: 0.0,
+                seed: None,
+            }
+        }
+    }
+
+    #[test]
+    fn an_error_that_ends_a_batch_early_comes_with_the_samples_before_it() {
+        let mut das = FailsOnce { reads: 0 };
+        let mut out = [Sample::default(); 5];
+        // Reads 0, 1, 2 fill the batch, read 3 fails: three samples and the timeout.
+        let e = das.read_batch(&mut out).unwrap_err();
+        assert_eq!(e.read, 3);
+        assert_eq!(e.error.kind, DasErrorKind::Timeout);
+        assert_eq!(
+            out[..3].iter().map(|s| s.index).collect::<Vec<_>>(),
+            [0, 1, 2]
+        );
+        // The next batch goes on after the failed read: 4, 5 (through the Box too).
+        let mut boxed: Box<dyn Das> = Box::new(das);
+        assert_eq!(boxed.read_batch(&mut out[..2]), Ok(2));
+        assert_eq!((out[0].index, out[1].index), (4, 5));
+        // An error on the first read is a batch of none.
+        let mut first = FailsOnce { reads: 3 };
+        assert_eq!(first.read_batch(&mut out).unwrap_err().read, 0);
     }
 }
