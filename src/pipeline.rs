@@ -66,7 +66,8 @@ pub struct GapRecord {
 /// How many gap records are kept (the counters count all of them).
 pub const GAP_RECORDS_KEPT: usize = 64;
 
-/// What the bridge counts.
+/// What the bridge counts and records (its own state, beside the sampling loop's
+/// `SamplerShared`), lock-free.
 #[derive(Debug, Default)]
 pub struct Counters {
     pub saturated_samples: AtomicU64,
@@ -77,6 +78,31 @@ pub struct Counters {
     /// Of the lost samples, those the engine bridged (at rest, or moving within the
     /// bound of `estimate::bridge`) instead of degrading the estimate.
     pub bridged_samples: AtomicU64,
+    /// How old each sample was when the bridge published it to the subscribers: the
+    /// sampling thread's wall stamp to the bridge task's drain (the hop to the
+    /// runtime plus any queueing), log2 µs buckets as `SamplerShared::histogram`.
+    /// Real-time clock only (under the virtual clock the bridge runs in the sampling
+    /// task itself).
+    pub publish_histogram: [AtomicU64; crate::sampler::HISTOGRAM_BUCKETS],
+    pub max_publish_age_ns: AtomicU64,
+    /// The zero-velocity detector against the table's moving bit: the daemon's
+    /// monitor stores the bit from each status poll, the bridge counts (and marks a
+    /// gap across which the table moved); GetStatus reads.
+    pub zv: crate::estimate::zv::ZvAgreement,
+}
+
+impl Counters {
+    /// Publish-age percentile in µs, a bound as `SamplerShared::percentile_us`; 0
+    /// before any.
+    pub fn publish_age_percentile_us(&self, p: f64) -> f64 {
+        SamplerShared::percentile_of(&self.publish_histogram, p, &self.max_publish_age_ns)
+    }
+
+    fn record_publish_age(&self, age: Duration) {
+        self.publish_histogram[crate::sampler::bucket(age)].fetch_add(1, Ordering::Relaxed);
+        self.max_publish_age_ns
+            .fetch_max(age.as_nanos() as u64, Ordering::Relaxed);
+    }
 }
 
 type Pending = Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>>;
@@ -99,15 +125,13 @@ pub struct Bridge {
     /// The previous estimate's state and sample time (what a gap interrupted).
     prev_state: MotionState,
     prev_time_s: f64,
-    /// The zero-velocity detector's verdicts against the table's moving bit.
-    shared: Arc<SamplerShared>,
 }
 
 impl Bridge {
     /// One estimate to the subscribers; returns it as they got it.
     fn publish(&mut self, mut e: Estimate) -> Estimate {
         e.encoder_in = f64::from_bits(self.encoder_bits.load(Ordering::Relaxed));
-        self.shared.zv.record(e.zv_at_rest);
+        self.counters.zv.record(e.zv_at_rest);
         if e.saturated {
             self.counters
                 .saturated_samples
@@ -139,7 +163,7 @@ impl Bridge {
                 bridged: e.bridged_samples,
                 duration_s: e.sample_time_s - self.prev_time_s,
                 table_moving: self.prev_state == MotionState::Moving
-                    || self.shared.zv.table_moving(),
+                    || self.counters.zv.table_moving(),
                 state: e.state,
             });
         }
@@ -167,7 +191,7 @@ impl Bridge {
         while let Ok(e) = self.rx.pop() {
             if let Some(now) = now_unix_ns {
                 let age_ns = now.saturating_sub(e.wall_time_unix_ns).max(0);
-                self.shared
+                self.counters
                     .record_publish_age(Duration::from_nanos(age_ns as u64));
             }
             last = Some(self.publish(e));
@@ -215,10 +239,11 @@ pub struct Pipeline {
     pending: Pending,
     latest: watch::Receiver<Option<Estimate>>,
     stream: broadcast::Sender<Estimate>,
-    /// The sampling loop's counters.
+    /// The sampling loop's own state (its counters and timing).
     pub shared: Arc<SamplerShared>,
     /// The encoder (inches, as f64 bits; NaN when unknown) stamped on each sample.
     pub encoder_bits: Arc<AtomicU64>,
+    /// The bridge's counts, publish ages and zero-velocity agreement.
     pub counters: Arc<Counters>,
     gaps: Arc<Mutex<VecDeque<GapRecord>>>,
     runner: tokio::sync::Mutex<Option<Runner>>,
@@ -270,7 +295,6 @@ impl Pipeline {
             was_degraded: false,
             prev_state: MotionState::AtRest,
             prev_time_s: 0.0,
-            shared: shared.clone(),
         };
         let bridge_stop = CancellationToken::new();
         let mut parts = SamplerParts {
@@ -660,7 +684,6 @@ mod tests {
                 was_degraded: false,
                 prev_state: MotionState::AtRest,
                 prev_time_s: 0.0,
-                shared: Arc::default(),
             },
             tx,
             sub,
@@ -770,7 +793,7 @@ mod tests {
             .unwrap();
         }
         b.drain(Some(now_ns));
-        let sh = &b.shared;
+        let sh = &b.counters;
         assert_eq!(sh.publish_age_percentile_us(0.5), 8.0);
         assert_eq!(sh.publish_age_percentile_us(0.75), 128.0);
         assert_eq!(sh.publish_age_percentile_us(1.0), 3000.0);

@@ -61,7 +61,8 @@ impl Default for RtConfig {
     }
 }
 
-/// What the sampling thread reports, lock-free.
+/// What the sampling thread reports, lock-free: its own state only (the bridge's
+/// counts, publish ages and zero-velocity agreement are `pipeline::Counters`).
 #[derive(Debug, Default)]
 pub struct SamplerShared {
     pub samples: AtomicU64,
@@ -80,15 +81,6 @@ pub struct SamplerShared {
     /// waits is a second exposure to scheduling latency after the deadline sleep.
     pub read_histogram: [AtomicU64; HISTOGRAM_BUCKETS],
     pub max_read_ns: AtomicU64,
-    /// How old each sample was when the bridge published it to the subscribers: the
-    /// sampling thread's wall stamp to the bridge task's drain (the hop to the
-    /// runtime plus any queueing), log2 µs buckets as `histogram`. Real-time clock
-    /// only (under the virtual clock the bridge runs in the sampling task itself).
-    pub publish_histogram: [AtomicU64; HISTOGRAM_BUCKETS],
-    pub max_publish_age_ns: AtomicU64,
-    /// The zero-velocity detector against the table's moving bit (the monitor sets
-    /// the bit, the bridge counts; GetStatus reads).
-    pub zv: crate::estimate::zv::ZvAgreement,
     /// An injected freeze (the simulated lab's `sampler-freeze`): the loop's next
     /// wake-up comes this many ns late, as a descheduled thread's would, and it then
     /// catches up as from any late wake-up (`catch_up`). 0: none.
@@ -141,12 +133,9 @@ impl SamplerShared {
         Self::percentile_of(&self.read_histogram, p, &self.max_read_ns)
     }
 
-    /// Publish-age percentile in µs, a bound as `percentile_us`; 0 before any.
-    pub fn publish_age_percentile_us(&self, p: f64) -> f64 {
-        Self::percentile_of(&self.publish_histogram, p, &self.max_publish_age_ns)
-    }
-
-    fn percentile_of(
+    /// A log2-µs histogram's p-quantile in µs, a bound as `percentile_us` (the
+    /// bridge's publish ages use it too).
+    pub(crate) fn percentile_of(
         histogram: &[AtomicU64; HISTOGRAM_BUCKETS],
         p: f64,
         max_ns: &AtomicU64,
@@ -185,12 +174,6 @@ impl SamplerShared {
             .fetch_max(error.as_nanos() as u64, Ordering::Relaxed);
     }
 
-    pub(crate) fn record_publish_age(&self, age: Duration) {
-        self.publish_histogram[bucket(age)].fetch_add(1, Ordering::Relaxed);
-        self.max_publish_age_ns
-            .fetch_max(age.as_nanos() as u64, Ordering::Relaxed);
-    }
-
     pub(crate) fn publish_clock(&self, clock: &TriggerClock) {
         self.clock_locked.store(true, Ordering::Relaxed);
         self.card_clock_milli_ppm
@@ -214,7 +197,7 @@ impl SamplerShared {
 }
 
 /// The log2-µs bucket of `d`.
-fn bucket(d: Duration) -> usize {
+pub(crate) fn bucket(d: Duration) -> usize {
     let us = d.as_micros() as u64;
     let b = if us == 0 {
         0

@@ -102,7 +102,7 @@ impl Core {
 
     /// Rising edges of the table's fault bits become fault records.
     pub(crate) fn observe_status(&self, s: Status) {
-        self.shared.zv.set_table_moving(s.moving());
+        self.pipeline.counters.zv.set_table_moving(s.moving());
         let prev = lock(&self.last_status).replace(s);
         // The engine cross-checks rest with it where its own latch cannot be trusted
         // (a degraded estimate). Sent on every poll, not on changes only: a command

@@ -688,7 +688,7 @@ impl pb::system_service_server::SystemService for Api {
         if !c.link_up() {
             faults.push("the table does not answer".into());
         }
-        let zv = sh.zv.snapshot();
+        let zv = c.pipeline.counters.zv.snapshot();
         let stops = c.stop_stats();
         let health = c.health();
         let records = c.fault_records();
@@ -724,9 +724,14 @@ impl pb::system_service_server::SystemService for Api {
             das_clock_locked: sh.card_clock_ppm().is_some(),
             das_clock_ppm: sh.card_clock_ppm().unwrap_or(0.0),
             das_latches_refused: sh.latches_refused.load(Ordering::Relaxed),
-            publish_age_p50_us: sh.publish_age_percentile_us(0.5),
-            publish_age_p99_us: sh.publish_age_percentile_us(0.99),
-            publish_age_max_us: sh.max_publish_age_ns.load(Ordering::Relaxed) as f64 / 1e3,
+            publish_age_p50_us: c.pipeline.counters.publish_age_percentile_us(0.5),
+            publish_age_p99_us: c.pipeline.counters.publish_age_percentile_us(0.99),
+            publish_age_max_us: c
+                .pipeline
+                .counters
+                .max_publish_age_ns
+                .load(Ordering::Relaxed) as f64
+                / 1e3,
             subscribers: c.subscribers.load(Ordering::Relaxed),
             faults,
             realtime_priority: sh.realtime_priority.load(Ordering::Relaxed),
