@@ -13,7 +13,7 @@
 //!   the same order every time. The DAS must then be a virtual-time one (the
 //!   virtual lab's), which never waits on the wall clock.
 //!
-//! Both clocks run the same per-sample body (`sampler::process_sample`), the same
+//! Both clocks take the same step (`sampler::step`, over `process::step_with`), the same
 //! engine and the same bridge ([`Bridge::publish`]): only the pacing differs.
 //!
 //! Invariants: estimates reach subscribers in sequence order; the event of a command
@@ -22,12 +22,12 @@
 //! [`GAP_RECORDS_KEPT`] are kept; the error that stopped the sampling loop is kept
 //! (and logged, with its kind) once the loop is reaped.
 
-use crate::das::{DasError, DasErrorKind, Sample};
+use crate::das::DasError;
 use crate::engine::{Engine, EngineCommand, Estimate, Event, MotionState};
 use crate::estimate::log::{FilterLogBuffer, FilterOp};
 use crate::sampler::{
     Pacing, RtConfig, Sampler, SamplerCommand, SamplerParts, SamplerShared, Wakeup, WakeupListener,
-    apply_commands, catch_up, process_sample,
+    apply_commands, catch_up, step,
 };
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -66,7 +66,8 @@ pub struct GapRecord {
 /// How many gap records are kept (the counters count all of them).
 pub const GAP_RECORDS_KEPT: usize = 64;
 
-/// What the bridge counts.
+/// What the bridge counts and records (its own state, beside the sampling loop's
+/// `SamplerShared`), lock-free.
 #[derive(Debug, Default)]
 pub struct Counters {
     pub saturated_samples: AtomicU64,
@@ -77,6 +78,31 @@ pub struct Counters {
     /// Of the lost samples, those the engine bridged (at rest, or moving within the
     /// bound of `estimate::bridge`) instead of degrading the estimate.
     pub bridged_samples: AtomicU64,
+    /// How old each sample was when the bridge published it to the subscribers: the
+    /// sampling thread's wall stamp to the bridge task's drain (the hop to the
+    /// runtime plus any queueing), log2 µs buckets as `SamplerShared::histogram`.
+    /// Real-time clock only (under the virtual clock the bridge runs in the sampling
+    /// task itself).
+    pub publish_histogram: [AtomicU64; crate::sampler::HISTOGRAM_BUCKETS],
+    pub max_publish_age_ns: AtomicU64,
+    /// The zero-velocity detector against the table's moving bit: the daemon's
+    /// monitor stores the bit from each status poll, the bridge counts (and marks a
+    /// gap across which the table moved); GetStatus reads.
+    pub zv: crate::estimate::zv::ZvAgreement,
+}
+
+impl Counters {
+    /// Publish-age percentile in µs, a bound as `SamplerShared::percentile_us`; 0
+    /// before any.
+    pub fn publish_age_percentile_us(&self, p: f64) -> f64 {
+        SamplerShared::percentile_of(&self.publish_histogram, p, &self.max_publish_age_ns)
+    }
+
+    fn record_publish_age(&self, age: Duration) {
+        self.publish_histogram[crate::sampler::bucket(age)].fetch_add(1, Ordering::Relaxed);
+        self.max_publish_age_ns
+            .fetch_max(age.as_nanos() as u64, Ordering::Relaxed);
+    }
 }
 
 type Pending = Arc<Mutex<HashMap<u64, oneshot::Sender<Event>>>>;
@@ -99,15 +125,13 @@ pub struct Bridge {
     /// The previous estimate's state and sample time (what a gap interrupted).
     prev_state: MotionState,
     prev_time_s: f64,
-    /// The zero-velocity detector's verdicts against the table's moving bit.
-    shared: Arc<SamplerShared>,
 }
 
 impl Bridge {
     /// One estimate to the subscribers; returns it as they got it.
     fn publish(&mut self, mut e: Estimate) -> Estimate {
         e.encoder_in = f64::from_bits(self.encoder_bits.load(Ordering::Relaxed));
-        self.shared.zv.record(e.zv_at_rest);
+        self.counters.zv.record(e.zv_at_rest);
         if e.saturated {
             self.counters
                 .saturated_samples
@@ -139,7 +163,7 @@ impl Bridge {
                 bridged: e.bridged_samples,
                 duration_s: e.sample_time_s - self.prev_time_s,
                 table_moving: self.prev_state == MotionState::Moving
-                    || self.shared.zv.table_moving(),
+                    || self.counters.zv.table_moving(),
                 state: e.state,
             });
         }
@@ -167,7 +191,7 @@ impl Bridge {
         while let Ok(e) = self.rx.pop() {
             if let Some(now) = now_unix_ns {
                 let age_ns = now.saturating_sub(e.wall_time_unix_ns).max(0);
-                self.shared
+                self.counters
                     .record_publish_age(Duration::from_nanos(age_ns as u64));
             }
             last = Some(self.publish(e));
@@ -215,17 +239,21 @@ pub struct Pipeline {
     pending: Pending,
     latest: watch::Receiver<Option<Estimate>>,
     stream: broadcast::Sender<Estimate>,
-    /// The sampling loop's counters.
+    /// The sampling loop's own state (its counters and timing).
     pub shared: Arc<SamplerShared>,
     /// The encoder (inches, as f64 bits; NaN when unknown) stamped on each sample.
     pub encoder_bits: Arc<AtomicU64>,
+    /// The bridge's counts, publish ages and zero-velocity agreement.
     pub counters: Arc<Counters>,
     gaps: Arc<Mutex<VecDeque<GapRecord>>>,
     runner: tokio::sync::Mutex<Option<Runner>>,
-    /// The real-time clock's bridge task (it outlives sampler restarts).
-    bridge: Mutex<Option<tokio::task::JoinHandle<()>>>,
+    /// The real-time clock's bridge task (it outlives sampler restarts; under the
+    /// virtual clock the bridge runs in the sampling task, handed back and forth with
+    /// it, and this is `None`).
+    bridge_task: Mutex<Option<tokio::task::JoinHandle<()>>>,
     bridge_stop: CancellationToken,
-    /// The bridge while the virtual task is stopped (handed back and forth with it).
+    /// The error that stopped the sampling loop, kept once it was reaped
+    /// ([`Pipeline::failure`]); cleared by a restart.
     failure: Mutex<Option<DasError>>,
     /// The virtual clock's origin: (runtime instant, Unix ns) at start.
     epoch: (tokio::time::Instant, i64),
@@ -267,7 +295,6 @@ impl Pipeline {
             was_degraded: false,
             prev_state: MotionState::AtRest,
             prev_time_s: 0.0,
-            shared: shared.clone(),
         };
         let bridge_stop = CancellationToken::new();
         let mut parts = SamplerParts {
@@ -279,7 +306,7 @@ impl Pipeline {
             notify: None,
         };
         let epoch = (tokio::time::Instant::now(), unix_ns_now());
-        let (runner, bridge_thread) = match &clock {
+        let (runner, bridge_task) = match &clock {
             Clock::RealTime(rt) => {
                 let wake = Arc::new(Wakeup::new()?);
                 let rung = WakeupListener::new(wake.clone())?;
@@ -306,7 +333,7 @@ impl Pipeline {
             counters,
             gaps,
             runner: tokio::sync::Mutex::new(Some(runner)),
-            bridge: Mutex::new(bridge_thread),
+            bridge_task: Mutex::new(bridge_task),
             bridge_stop,
             failure: Mutex::new(None),
             epoch,
@@ -536,7 +563,7 @@ impl Pipeline {
             None => None,
         };
         self.bridge_stop.cancel();
-        let b = lock(&self.bridge).take();
+        let b = lock(&self.bridge_task).take();
         if let Some(b) = b {
             let _ = b.await;
         }
@@ -572,7 +599,7 @@ async fn run_virtual(
     epoch: (tokio::time::Instant, i64),
 ) -> VirtualDone {
     if let Err(e) = parts.das.start() {
-        shared.failed.store(1, Ordering::Relaxed);
+        shared.fail(e.kind);
         return (parts, bridge, Some(e));
     }
     // Read when each sample is due (no wake-up latency to allow for); only an
@@ -601,27 +628,32 @@ async fn run_virtual(
             break;
         }
         apply_commands(&mut parts);
-        let sample: Sample = match parts.das.read() {
-            Ok(s) => s,
-            Err(e) if e.kind == DasErrorKind::Disconnected && stop.is_cancelled() => break,
+        let stepped = step(
+            &mut parts,
+            &shared,
+            || stop.is_cancelled(),
+            |_, sample| {
+                let now = tokio::time::Instant::now();
+                if origin.is_none() {
+                    origin = Some((now, sample.time_s));
+                }
+                next_time = sample.time_s + pacing.period_s;
+                Ok(epoch.1 + now.duration_since(epoch.0).as_nanos() as i64)
+            },
+        );
+        match stepped {
+            Ok(Some(_)) => bridge.drain(None),
+            Ok(None) => break,
             Err(e) => {
                 err = Some(e);
                 break;
             }
-        };
-        let now = tokio::time::Instant::now();
-        if origin.is_none() {
-            origin = Some((now, sample.time_s));
         }
-        next_time = sample.time_s + pacing.period_s;
-        let unix_ns = epoch.1 + now.duration_since(epoch.0).as_nanos() as i64;
-        process_sample(&mut parts, &shared, &sample, unix_ns);
-        bridge.drain(None);
     }
     shared.running.store(false, Ordering::Relaxed);
     let _ = parts.das.stop();
-    if err.is_some() {
-        shared.failed.store(1, Ordering::Relaxed);
+    if let Some(e) = &err {
+        shared.fail(e.kind);
     }
     (parts, bridge, err)
 }
@@ -652,7 +684,6 @@ mod tests {
                 was_degraded: false,
                 prev_state: MotionState::AtRest,
                 prev_time_s: 0.0,
-                shared: Arc::default(),
             },
             tx,
             sub,
@@ -762,7 +793,7 @@ mod tests {
             .unwrap();
         }
         b.drain(Some(now_ns));
-        let sh = &b.shared;
+        let sh = &b.counters;
         assert_eq!(sh.publish_age_percentile_us(0.5), 8.0);
         assert_eq!(sh.publish_age_percentile_us(0.75), 128.0);
         assert_eq!(sh.publish_age_percentile_us(1.0), 3000.0);

@@ -188,6 +188,7 @@ impl Core {
     /// The whole status, built once.
     pub fn status(&self) -> Status {
         let sh = &self.shared;
+        let counters = &self.pipeline.counters;
         let underruns = self.trajectory_underruns();
         let link_up = self.link_up();
         let records = self.fault_records();
@@ -207,7 +208,6 @@ impl Core {
             faults.push(format!("{} (latched): {}", r.kind.name(), r.cause));
         }
         let (confirmed, unconfirmed, last) = self.stop_stats();
-        let counters = &self.pipeline.counters;
         Status {
             health: self.health(),
             faults,
@@ -233,9 +233,9 @@ impl Core {
                     sh.max_read_ns.load(Ordering::Relaxed) as f64 / 1e3,
                 ],
                 publish_age_us: [
-                    sh.publish_age_percentile_us(0.5),
-                    sh.publish_age_percentile_us(0.99),
-                    sh.max_publish_age_ns.load(Ordering::Relaxed) as f64 / 1e3,
+                    counters.publish_age_percentile_us(0.5),
+                    counters.publish_age_percentile_us(0.99),
+                    counters.max_publish_age_ns.load(Ordering::Relaxed) as f64 / 1e3,
                 ],
                 das_clock_ppm: sh.card_clock_ppm(),
                 das_latches_refused: sh.latches_refused.load(Ordering::Relaxed),
@@ -254,7 +254,7 @@ impl Core {
                 recent: self.pipeline.gaps(),
             },
             trajectory_underruns: underruns,
-            zv: sh.zv.snapshot(),
+            zv: counters.zv.snapshot(),
             stops: StopFigures {
                 confirmed,
                 unconfirmed,
