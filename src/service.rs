@@ -47,7 +47,7 @@ pub async fn run(
         }
         Err(e) => return Err(e),
     };
-    if core.cfg.align_at_start {
+    if core.cfg.engine.align_at_start {
         let aligned = tokio::select! {
             r = core.align() => Some(r),
             _ = shutdown.cancelled() => None,
@@ -86,7 +86,7 @@ pub async fn run(
     let server = tokio::spawn(crate::grpc::service::serve(core.clone(), listener));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
-    for f in core.cfg.inject.clone() {
+    for f in core.cfg.lab.inject.clone() {
         let c = core.clone();
         tokio::spawn(async move {
             tokio::select! {

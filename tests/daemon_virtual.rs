@@ -554,13 +554,13 @@ fn a_recording_replayed_through_the_daemon_gives_the_offline_engine_s_position()
     let mut das = iar::das::replay::ReplayDas::open(
         &file,
         None,
-        daemon_cfg.gain_v_per_a * iar::daemon::QA2000_A_PER_G,
+        daemon_cfg.das.gain_v_per_a * iar::daemon::QA2000_A_PER_G,
     )
     .unwrap();
     let mut engine = iar::engine::Engine::new(iar::daemon::engine_config(
         &daemon_cfg,
         &iar::das::Das::info(&das),
-        daemon_cfg.method,
+        daemon_cfg.engine.method,
         Default::default(),
     ));
     let offline = iar::process::run(&mut das, &mut engine, |_, _| {});

@@ -88,11 +88,11 @@ fn main() -> ExitCode {
     let result = rt.block_on(async move {
         // A port in use (or an address not this host's) is the operator's to fix:
         // exit 2 naming `listen`, as a bad value would.
-        let listener = tokio::net::TcpListener::bind(cfg.listen)
+        let listener = tokio::net::TcpListener::bind(cfg.server.listen)
             .await
             .map_err(|e| ConfigError {
                 key: "listen".into(),
-                message: format!("{}: {e}", cfg.listen),
+                message: format!("{}: {e}", cfg.server.listen),
             })?;
         let shutdown = CancellationToken::new();
         let s = shutdown.clone();

@@ -483,55 +483,573 @@ fn cpus_configured() -> usize {
     (n.max(1) as usize).min(libc::CPU_SETSIZE as usize)
 }
 
-/// The validated configuration.
+/// The validated configuration: one typed section per TOML section, each validated
+/// by itself (`validate` checks them in the document's order of concern and hands a
+/// section what it needs of another: `[hardware]`'s presence).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
+    /// The top-level keys: `listen`, `insecure`, `tokens`, and `[tls]`.
+    pub server: ServerSection,
+    pub state_dir: PathBuf,
+    pub lab: LabSection,
+    /// `[hardware]`: absent, the simulated (or virtual) lab.
+    pub hardware: Option<HardwareSection>,
+    pub das: DasSection,
+    pub engine: EngineSection,
+    pub table: TableSection,
+    pub rt: RtConfig,
+    pub stream: StreamSection,
+    pub safety: SafetySection,
+    pub connections: ConnectionsSection,
+    pub auth: AuthSection,
+}
+
+/// Where and how iard serves: `listen`, `insecure`, `tokens`, `[tls]`.
+/// **Invariant:** a non-loopback `listen` has TLS or `insecure`; every token is
+/// sendable as a bearer header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServerSection {
     pub listen: SocketAddr,
     pub insecure: bool,
     pub tokens: Vec<String>,
-    pub state_dir: PathBuf,
     pub tls: Option<super::tls::TlsFiles>,
-    pub seed: u64,
-    pub char_timing: bool,
-    /// `lab.das_clock_ppm`.
-    pub das_clock_ppm: f64,
-    pub hardware: Option<RawHardware>,
-    pub das: DasProfile,
+}
+
+impl ServerSection {
+    pub fn validate(
+        listen: &str,
+        insecure: bool,
+        tokens: Vec<String>,
+        tls: Option<&RawTls>,
+    ) -> Result<Self, ConfigError> {
+        let listen: SocketAddr = listen.parse().map_err(|_| {
+            err(
+                "listen",
+                format!("{:?} is not an address:port", short(listen)),
+            )
+        })?;
+        let tls = match tls {
+            Some(t) => Some(super::tls::TlsFiles::load(t)?),
+            None => None,
+        };
+        // Tokens and positions in clear text on a network: only when asked for.
+        if !listen.ip().to_canonical().is_loopback() && tls.is_none() && !insecure {
+            return Err(err(
+                "listen",
+                format!(
+                    "{listen} is not loopback: configure [tls] (cert, key), or set insecure = true (--insecure) to serve it in clear text"
+                ),
+            ));
+        }
+        // A token travels as `authorization: Bearer <token>`: visible ASCII only.
+        for (i, t) in tokens.iter().enumerate() {
+            let n = t.chars().count();
+            if !(1..=256).contains(&n) || !t.bytes().all(|b| b.is_ascii_graphic()) {
+                return Err(err(
+                    &format!("tokens[{i}]"),
+                    "a token is 1 to 256 visible ASCII characters (no spaces)",
+                ));
+            }
+        }
+        Ok(Self {
+            listen,
+            insecure,
+            tokens,
+            tls,
+        })
+    }
+}
+
+/// `[hardware]`: the real table's serial port and the AD1170 card's I/O base.
+/// **Invariant:** a port named, a base the card can decode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HardwareSection {
+    pub table_port: String,
+    pub card_base: u16,
+}
+
+impl TryFrom<RawHardware> for HardwareSection {
+    type Error = ConfigError;
+
+    fn try_from(h: RawHardware) -> Result<Self, ConfigError> {
+        if h.table_port.trim().is_empty() {
+            return Err(err("hardware.table_port", "may not be empty"));
+        }
+        int_in("hardware.card_base", h.card_base, CARD_BASE)?;
+        if h.card_base % 16 != 0 {
+            return Err(err(
+                "hardware.card_base",
+                format!("{:#x}: must be a multiple of 0x10", h.card_base),
+            ));
+        }
+        Ok(Self {
+            table_port: h.table_port,
+            card_base: h.card_base,
+        })
+    }
+}
+
+/// `[das]`: the converter. **Invariant:** the rate is the profile's to give, the
+/// range and filter are the board's jumpers, a replay is read whole and checked
+/// (`ReplayDas::check`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DasSection {
+    pub profile: DasProfile,
     pub rate_hz: f64,
     /// `das.replay`, read whole and checked (`ReplayDas::check`).
     pub replay: Option<PathBuf>,
+    /// The anti-alias filter (the modern profile's own 2000 Hz).
     pub filter_hz: f64,
+    /// The preamp's gain, from `das.range_g` (the modern profile's own 2000 V/A).
     pub gain_v_per_a: f64,
+}
+
+impl DasSection {
+    /// `hardware`: whether `[hardware]` is configured (the card is an AD1170, and a
+    /// replay needs the simulated lab).
+    pub fn validate(d: RawDas, hardware: bool) -> Result<Self, ConfigError> {
+        // The lab's hardware is the AD1170 card; the modern profile is simulated
+        // only, and running it over the card's driver would be a lie.
+        if hardware && d.profile == DasProfile::Modern {
+            return Err(err(
+                "das.profile",
+                "\"modern\" exists only in the simulated lab; with [hardware] the DAS is the AD1170 card (profile = \"ad1170\")",
+            ));
+        }
+        if let Some(path) = &d.replay {
+            if hardware {
+                return Err(err(
+                    "das.replay",
+                    "a recording is replayed in the simulated lab; remove [hardware]",
+                ));
+            }
+            // The whole file, as the replay will read it: a bad line anywhere is
+            // refused here, naming it, not served up to it.
+            crate::das::replay::ReplayDas::check(path, Some(d.rate_hz), 1.25)
+                .map_err(|e| err("das.replay", e.message))?;
+        }
+        // The profile's own limits, before anything starts.
+        let rate = match d.profile {
+            DasProfile::Modern => crate::das::modern::check_rate(d.rate_hz),
+            DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(d.rate_hz),
+        };
+        rate.map_err(|e| {
+            err(
+                "das.rate_hz",
+                format!("{} (profile {:?})", e.message, d.profile),
+            )
+        })?;
+        let gain_v_per_a = match (d.profile, d.range_g) {
+            (DasProfile::Modern, _) => 2000.0,
+            (_, r) if r == 1.0 => 4000.0,
+            (_, r) if r == 0.5 => 8000.0,
+            (_, r) => {
+                return Err(err(
+                    "das.range_g",
+                    format!("{r}: the AD1170 board's jumpers give 1 or 0.5 G"),
+                ));
+            }
+        };
+        if d.profile == DasProfile::Ad1170 && d.filter_hz != 40.0 && d.filter_hz != 80.0 {
+            return Err(err(
+                "das.filter_hz",
+                format!(
+                    "{}: the AD1170 board's jumpers give 40 or 80 Hz",
+                    d.filter_hz
+                ),
+            ));
+        }
+        Ok(Self {
+            profile: d.profile,
+            rate_hz: d.rate_hz,
+            replay: d.replay,
+            filter_hz: if d.profile == DasProfile::Modern {
+                2000.0
+            } else {
+                d.filter_hz
+            },
+            gain_v_per_a,
+        })
+    }
+}
+
+/// `[engine]`: the estimator and its fixes. **Invariant:** `estimator` and
+/// `auto_zupt` are the profile's where the keys were absent, and automatic fixes only
+/// under the Kalman filter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EngineSection {
     pub method: Method,
     pub zupt_samples: u32,
     pub align_at_start: bool,
     /// `engine.profile`: what `estimator` and `auto_zupt` defaulted to.
-    pub engine_profile: EngineProfile,
+    pub profile: EngineProfile,
     pub estimator: Estimator,
     pub auto_zupt: bool,
     pub zv_window_samples: Option<u32>,
     pub zv_alpha: f64,
+}
+
+impl TryFrom<RawEngine> for EngineSection {
+    type Error = ConfigError;
+
+    fn try_from(e: RawEngine) -> Result<Self, ConfigError> {
+        let method = Method::from_name(&e.method).ok_or_else(|| {
+            err(
+                "engine.method",
+                format!("{:?} is not an integrator", short(&e.method)),
+            )
+        })?;
+        let profile = EngineProfile::from_name(&e.profile).ok_or_else(|| {
+            err(
+                "engine.profile",
+                format!(
+                    "{:?}: must be \"iar\" or \"report-1989\"",
+                    short(&e.profile)
+                ),
+            )
+        })?;
+        let estimator = match &e.estimator {
+            None => profile.estimator(),
+            Some(name) => Estimator::from_name(name).ok_or_else(|| {
+                err(
+                    "engine.estimator",
+                    format!("{:?}: must be \"formula\" or \"kalman\"", short(name)),
+                )
+            })?,
+        };
+        // An explicit formula estimator under the default profile turns the automatic
+        // fixes off with it (the formulas have no zero-velocity measurement); asked
+        // for explicitly, the combination is refused.
+        let auto_zupt = match e.auto_zupt {
+            Some(true) if estimator != Estimator::Kalman => {
+                return Err(err(
+                    "engine.auto_zupt",
+                    "true needs estimator = \"kalman\" (the formulas have no zero-velocity measurement)",
+                ));
+            }
+            Some(on) => on,
+            None => profile.auto_zupt() && estimator == Estimator::Kalman,
+        };
+        if let Some(n) = e.zv_window_samples {
+            int_in("engine.zv_window_samples", n, ZV_WINDOW_SAMPLES)?;
+        }
+        if !(e.zv_alpha > 0.0 && e.zv_alpha <= ZV_ALPHA_MAX) {
+            return Err(err(
+                "engine.zv_alpha",
+                format!("{}: must be in (0, {ZV_ALPHA_MAX}]", e.zv_alpha),
+            ));
+        }
+        int_in("engine.zupt_samples", e.zupt_samples, ZUPT_SAMPLES)?;
+        Ok(Self {
+            method,
+            zupt_samples: e.zupt_samples,
+            align_at_start: e.align_at_start,
+            profile,
+            estimator,
+            auto_zupt,
+            zv_window_samples: e.zv_window_samples,
+            zv_alpha: e.zv_alpha,
+        })
+    }
+}
+
+/// `[table]`: polling, the set-up, move timeouts and the soft limits.
+/// **Invariant:** the limits lie inside the table's switches and admit the set-up's
+/// own speed and acceleration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableSection {
     pub poll_hz: f64,
-    pub table_setup: bool,
+    /// Send the set-up sequence at start (`table.setup`).
+    pub setup: bool,
     pub move_timeout_s: f64,
-    pub rt: RtConfig,
-    pub stream_buffer_samples: usize,
-    pub stream_stall_s: f64,
     pub limits: super::safety::SoftLimits,
+}
+
+impl TryFrom<RawTable> for TableSection {
+    type Error = ConfigError;
+
+    fn try_from(t: RawTable) -> Result<Self, ConfigError> {
+        float_in("table.poll_hz", t.poll_hz, POLL_HZ, " Hz")?;
+        float_in(
+            "table.move_timeout_s",
+            t.move_timeout_s,
+            MOVE_TIMEOUT_S,
+            " s",
+        )?;
+        for (key, v, lo, hi) in [
+            ("table.travel_min_in", t.travel_min_in, -156.0, 156.0),
+            ("table.travel_max_in", t.travel_max_in, -156.0, 156.0),
+            ("table.max_speed_in_s", t.max_speed_in_s, 1e-3, 10.0),
+            ("table.max_accel_in_s2", t.max_accel_in_s2, 1e-3, 1545.6),
+        ] {
+            in_interval(key, v, lo, hi)?;
+        }
+        if t.travel_min_in >= t.travel_max_in {
+            return Err(err(
+                "table.travel_max_in",
+                format!(
+                    "{}: must be above table.travel_min_in = {}",
+                    t.travel_max_in, t.travel_min_in
+                ),
+            ));
+        }
+        check_inside_switches(&t)?;
+        if t.setup {
+            check_setup_fits(&t)?;
+        }
+        Ok(Self {
+            poll_hz: t.poll_hz,
+            setup: t.setup,
+            move_timeout_s: t.move_timeout_s,
+            limits: super::safety::SoftLimits {
+                travel_min_in: t.travel_min_in,
+                travel_max_in: t.travel_max_in,
+                max_speed_in_s: t.max_speed_in_s,
+                max_accel_in_s2: t.max_accel_in_s2,
+            },
+        })
+    }
+}
+
+fn in_interval(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(err(key, format!("{v}: must be in [{lo}, {hi}]")))
+    }
+}
+
+/// Soft limits inside the switches: a target at or past one runs the table into it.
+/// The switches are the table's (the simulated table models the report's Anorad axis:
+/// 12 in of travel, homed 0.25 in from its − end).
+fn check_inside_switches(t: &RawTable) -> Result<(), ConfigError> {
+    let (switch_min_in, switch_max_in) =
+        crate::table::sim::SimConfig::default().switches_reported_in();
+    if t.travel_min_in <= switch_min_in {
+        return Err(err(
+            "table.travel_min_in",
+            format!(
+                "{}: at or past the table's −limit switch at {switch_min_in} in (homed); soft limits must lie inside the switches",
+                t.travel_min_in
+            ),
+        ));
+    }
+    if t.travel_max_in >= switch_max_in {
+        return Err(err(
+            "table.travel_max_in",
+            format!(
+                "{}: at or past the table's +limit switch at {switch_max_in} in (homed); soft limits must lie inside the switches",
+                t.travel_max_in
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The point-to-point speed and acceleration the set-up sequence gives the controller
+/// must fit the limits too.
+fn check_setup_fits(t: &RawTable) -> Result<(), ConfigError> {
+    use crate::table::protocol::{Command, Param};
+    use crate::table::units::{f_to_velocity_in_s, ma_to_decel_in_s2};
+    for c in crate::table::driver::DriverConfig::default().setup {
+        match c {
+            Command::MaxVelocity(f) if f_to_velocity_in_s(f) > t.max_speed_in_s => {
+                return Err(err(
+                    "table.max_speed_in_s",
+                    format!(
+                        "{}: below the set-up's point-to-point speed F{f} = {} in/s",
+                        t.max_speed_in_s,
+                        f_to_velocity_in_s(f)
+                    ),
+                ));
+            }
+            Command::Param(Param::Ma, n)
+                if ma_to_decel_in_s2(n.clamp(0, 11) as u32) > t.max_accel_in_s2 =>
+            {
+                return Err(err(
+                    "table.max_accel_in_s2",
+                    format!(
+                        "{}: below the set-up's acceleration MA{n} = {:.1} in/s²",
+                        t.max_accel_in_s2,
+                        ma_to_decel_in_s2(n.clamp(0, 11) as u32)
+                    ),
+                ));
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// `[rt]`: a priority SCHED_FIFO has, CPUs the kernel was configured with.
+fn validate_rt(rt: &RtConfig) -> Result<(), ConfigError> {
+    int_in("rt.priority", rt.priority, RT_PRIORITY)?;
+    if let Some(cpu) = rt.cpu {
+        int_in("rt.cpu", cpu, (0, cpus_configured() - 1))?;
+    }
+    for (i, &cpu) in rt.runtime_cpus.iter().enumerate() {
+        int_in(
+            &format!("rt.runtime_cpus[{i}]"),
+            cpu,
+            (0, cpus_configured() - 1),
+        )?;
+    }
+    Ok(())
+}
+
+/// `[stream]`: what subscribers are buffered and how long a pull may stay silent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamSection {
+    pub buffer_samples: usize,
+    pub stall_s: f64,
+}
+
+impl TryFrom<RawStream> for StreamSection {
+    type Error = ConfigError;
+
+    fn try_from(s: RawStream) -> Result<Self, ConfigError> {
+        int_in("stream.buffer_samples", s.buffer_samples, BUFFER_SAMPLES)?;
+        float_in("stream.stall_s", s.stall_s, STALL_S, " s")?;
+        Ok(Self {
+            buffer_samples: s.buffer_samples,
+            stall_s: s.stall_s,
+        })
+    }
+}
+
+/// `[connections]`, as configured (`grpc::connections` fits `max` to the descriptor
+/// limit).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConnectionsSection {
+    pub max: u64,
+    pub handshake_s: f64,
+}
+
+impl TryFrom<RawConnections> for ConnectionsSection {
+    type Error = ConfigError;
+
+    fn try_from(c: RawConnections) -> Result<Self, ConfigError> {
+        int_in("connections.max", c.max, CONNECTIONS_MAX)?;
+        float_in("connections.handshake_s", c.handshake_s, HANDSHAKE_S, " s")?;
+        Ok(Self {
+            max: c.max,
+            handshake_s: c.handshake_s,
+        })
+    }
+}
+
+/// `[safety]`: the lease's TTL and the sampling loop's watchdog.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetySection {
     pub lease_ttl_s: f64,
     pub watchdog_s: f64,
+}
+
+impl TryFrom<RawSafety> for SafetySection {
+    type Error = ConfigError;
+
+    fn try_from(s: RawSafety) -> Result<Self, ConfigError> {
+        in_interval("safety.lease_ttl_s", s.lease_ttl_s, 0.05, 60.0)?;
+        in_interval("safety.watchdog_s", s.watchdog_s, 0.05, 60.0)?;
+        Ok(Self {
+            lease_ttl_s: s.lease_ttl_s,
+            watchdog_s: s.watchdog_s,
+        })
+    }
+}
+
+/// `[auth]`: `local_operators`, `certificate_operators` (no check of their own).
+pub type AuthSection = RawAuth;
+
+/// `[lab]`: the simulated lab. **Invariant:** its clock, injected faults and card
+/// crystal are ones the configured lab has (none with `[hardware]`); `sensor` is the
+/// datasheet's, or a noise model file applied.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabSection {
+    pub seed: u64,
+    pub char_timing: bool,
+    /// `lab.das_clock_ppm`.
+    pub das_clock_ppm: f64,
     pub fault_injection: bool,
     pub inject: Vec<crate::lab::faults::ScheduledFault>,
-    pub lab_clock: LabClock,
+    pub clock: LabClock,
     /// The simulated sensor (datasheet defaults, or a noise model file applied).
     pub sensor: crate::sensor::Qa2000Params,
-    /// `connections.max`, as configured (`grpc::connections` fits it to the
-    /// descriptor limit).
-    pub connections_max: u64,
-    pub handshake_s: f64,
-    /// `auth.local_operators`, `auth.certificate_operators`.
-    pub local_operators: bool,
-    pub certificate_operators: bool,
+}
+
+impl LabSection {
+    /// `hardware`: whether `[hardware]` is configured (then there is no lab).
+    pub fn validate(l: RawLab, hardware: bool) -> Result<Self, ConfigError> {
+        if l.clock == LabClock::Virtual && hardware {
+            return Err(err(
+                "lab.clock",
+                "\"virtual\" is the simulated lab's; remove [hardware] or use \"real-time\"",
+            ));
+        }
+        check_injections(&l, hardware)?;
+        let ppm = l.das_clock_ppm;
+        if !(ppm.is_finite() && ppm.abs() <= 1000.0) {
+            return Err(err(
+                "lab.das_clock_ppm",
+                format!("{ppm}: must be within ±1000 ppm"),
+            ));
+        }
+        if ppm != 0.0 && (hardware || l.clock == LabClock::Virtual) {
+            return Err(err(
+                "lab.das_clock_ppm",
+                format!(
+                    "{ppm}: the emulated card's crystal exists in the real-time simulated lab only"
+                ),
+            ));
+        }
+        let mut sensor = crate::sensor::Qa2000Params::default();
+        if let Some(path) = &l.sensor_model {
+            crate::characterise::model::SensorNoiseModel::load(path)
+                .map_err(|e| err("lab.sensor_model", e.to_string()))?
+                .apply(&mut sensor);
+        }
+        Ok(Self {
+            seed: l.seed,
+            char_timing: l.char_timing,
+            das_clock_ppm: ppm,
+            fault_injection: l.fault_injection,
+            inject: l.inject,
+            clock: l.clock,
+            sensor,
+        })
+    }
+}
+
+/// `lab.inject`: faults the configured lab can take, each valid.
+fn check_injections(l: &RawLab, hardware: bool) -> Result<(), ConfigError> {
+    if l.clock == LabClock::Virtual {
+        if let Some((i, f)) = l.inject.iter().enumerate().find(|(_, f)| {
+            use crate::lab::faults::FaultInjection as F;
+            !matches!(
+                f.kind,
+                F::SamplerFreeze | F::GarbageBytes | F::ControllerReset | F::LimitHit
+            )
+        }) {
+            return Err(err(
+                &format!("lab.inject[{i}].kind"),
+                format!(
+                    "{:?} is injected into the real-time lab only (its serial line's timing and card); the virtual lab takes sampler-freeze, garbage-bytes, controller-reset and limit-hit",
+                    f.kind
+                ),
+            ));
+        }
+    }
+    if !l.inject.is_empty() && hardware {
+        return Err(err(
+            "lab.inject",
+            "faults are injected into the simulated lab only",
+        ));
+    }
+    for (i, f) in l.inject.iter().enumerate() {
+        f.validate()
+            .map_err(|m| err(&format!("lab.inject[{i}]"), m))?;
+    }
+    Ok(())
 }
 
 impl RawConfig {
@@ -577,367 +1095,37 @@ impl RawConfig {
         })
     }
 
+    /// Each section validated by itself, in this order (the first error found is the
+    /// one reported).
     pub fn validate(self) -> Result<Config, ConfigError> {
-        let listen: SocketAddr = self.listen.parse().map_err(|_| {
-            err(
-                "listen",
-                format!("{:?} is not an address:port", short(&self.listen)),
-            )
-        })?;
-        let tls = match &self.tls {
-            Some(t) => Some(super::tls::TlsFiles::load(t)?),
-            None => None,
-        };
-        // Tokens and positions in clear text on a network: only when asked for.
-        if !listen.ip().to_canonical().is_loopback() && tls.is_none() && !self.insecure {
-            return Err(err(
-                "listen",
-                format!(
-                    "{listen} is not loopback: configure [tls] (cert, key), or set insecure = true (--insecure) to serve it in clear text"
-                ),
-            ));
-        }
-        // A token travels as `authorization: Bearer <token>`: visible ASCII only.
-        for (i, t) in self.tokens.iter().enumerate() {
-            let n = t.chars().count();
-            if !(1..=256).contains(&n) || !t.bytes().all(|b| b.is_ascii_graphic()) {
-                return Err(err(
-                    &format!("tokens[{i}]"),
-                    "a token is 1 to 256 visible ASCII characters (no spaces)",
-                ));
-            }
-        }
-        if let Some(h) = &self.hardware {
-            if h.table_port.trim().is_empty() {
-                return Err(err("hardware.table_port", "may not be empty"));
-            }
-            int_in("hardware.card_base", h.card_base, CARD_BASE)?;
-            if h.card_base % 16 != 0 {
-                return Err(err(
-                    "hardware.card_base",
-                    format!("{:#x}: must be a multiple of 0x10", h.card_base),
-                ));
-            }
-            // The lab's hardware is the AD1170 card; the modern profile is simulated
-            // only, and running it over the card's driver would be a lie.
-            if self.das.profile == DasProfile::Modern {
-                return Err(err(
-                    "das.profile",
-                    "\"modern\" exists only in the simulated lab; with [hardware] the DAS is the AD1170 card (profile = \"ad1170\")",
-                ));
-            }
-        }
-        if let Some(path) = &self.das.replay {
-            if self.hardware.is_some() {
-                return Err(err(
-                    "das.replay",
-                    "a recording is replayed in the simulated lab; remove [hardware]",
-                ));
-            }
-            // The whole file, as the replay will read it: a bad line anywhere is
-            // refused here, naming it, not served up to it.
-            crate::das::replay::ReplayDas::check(path, Some(self.das.rate_hz), 1.25)
-                .map_err(|e| err("das.replay", e.message))?;
-        }
-        let d = &self.das;
-        // The profile's own limits, before anything starts.
-        let rate = match d.profile {
-            DasProfile::Modern => crate::das::modern::check_rate(d.rate_hz),
-            DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(d.rate_hz),
-        };
-        rate.map_err(|e| {
-            err(
-                "das.rate_hz",
-                format!("{} (profile {:?})", e.message, d.profile),
-            )
-        })?;
-        let gain = match (d.profile, d.range_g) {
-            (DasProfile::Modern, _) => 2000.0,
-            (_, r) if r == 1.0 => 4000.0,
-            (_, r) if r == 0.5 => 8000.0,
-            (_, r) => {
-                return Err(err(
-                    "das.range_g",
-                    format!("{r}: the AD1170 board's jumpers give 1 or 0.5 G"),
-                ));
-            }
-        };
-        if d.profile == DasProfile::Ad1170 && d.filter_hz != 40.0 && d.filter_hz != 80.0 {
-            return Err(err(
-                "das.filter_hz",
-                format!(
-                    "{}: the AD1170 board's jumpers give 40 or 80 Hz",
-                    d.filter_hz
-                ),
-            ));
-        }
-        let method = Method::from_name(&self.engine.method).ok_or_else(|| {
-            err(
-                "engine.method",
-                format!("{:?} is not an integrator", short(&self.engine.method)),
-            )
-        })?;
-        let profile = EngineProfile::from_name(&self.engine.profile).ok_or_else(|| {
-            err(
-                "engine.profile",
-                format!(
-                    "{:?}: must be \"iar\" or \"report-1989\"",
-                    short(&self.engine.profile)
-                ),
-            )
-        })?;
-        let estimator = match &self.engine.estimator {
-            None => profile.estimator(),
-            Some(name) => Estimator::from_name(name).ok_or_else(|| {
-                err(
-                    "engine.estimator",
-                    format!("{:?}: must be \"formula\" or \"kalman\"", short(name)),
-                )
-            })?,
-        };
-        // An explicit formula estimator under the default profile turns the automatic
-        // fixes off with it (the formulas have no zero-velocity measurement); asked
-        // for explicitly, the combination is refused.
-        let auto_zupt = match self.engine.auto_zupt {
-            Some(true) if estimator != Estimator::Kalman => {
-                return Err(err(
-                    "engine.auto_zupt",
-                    "true needs estimator = \"kalman\" (the formulas have no zero-velocity measurement)",
-                ));
-            }
-            Some(on) => on,
-            None => profile.auto_zupt() && estimator == Estimator::Kalman,
-        };
-        if let Some(n) = self.engine.zv_window_samples {
-            int_in("engine.zv_window_samples", n, ZV_WINDOW_SAMPLES)?;
-        }
-        if !(self.engine.zv_alpha > 0.0 && self.engine.zv_alpha <= ZV_ALPHA_MAX) {
-            return Err(err(
-                "engine.zv_alpha",
-                format!("{}: must be in (0, {ZV_ALPHA_MAX}]", self.engine.zv_alpha),
-            ));
-        }
-        int_in(
-            "engine.zupt_samples",
-            self.engine.zupt_samples,
-            ZUPT_SAMPLES,
-        )?;
-        float_in("table.poll_hz", self.table.poll_hz, POLL_HZ, " Hz")?;
-        float_in(
-            "table.move_timeout_s",
-            self.table.move_timeout_s,
-            MOVE_TIMEOUT_S,
-            " s",
-        )?;
-        int_in("rt.priority", self.rt.priority, RT_PRIORITY)?;
-        if let Some(cpu) = self.rt.cpu {
-            int_in("rt.cpu", cpu, (0, cpus_configured() - 1))?;
-        }
-        for (i, &cpu) in self.rt.runtime_cpus.iter().enumerate() {
-            int_in(
-                &format!("rt.runtime_cpus[{i}]"),
-                cpu,
-                (0, cpus_configured() - 1),
-            )?;
-        }
-        int_in(
-            "stream.buffer_samples",
-            self.stream.buffer_samples,
-            BUFFER_SAMPLES,
-        )?;
-        float_in("stream.stall_s", self.stream.stall_s, STALL_S, " s")?;
-        int_in("connections.max", self.connections.max, CONNECTIONS_MAX)?;
-        float_in(
-            "connections.handshake_s",
-            self.connections.handshake_s,
-            HANDSHAKE_S,
-            " s",
-        )?;
-        let t = &self.table;
-        for (key, v, lo, hi) in [
-            ("table.travel_min_in", t.travel_min_in, -156.0, 156.0),
-            ("table.travel_max_in", t.travel_max_in, -156.0, 156.0),
-            ("table.max_speed_in_s", t.max_speed_in_s, 1e-3, 10.0),
-            ("table.max_accel_in_s2", t.max_accel_in_s2, 1e-3, 1545.6),
-            ("safety.lease_ttl_s", self.safety.lease_ttl_s, 0.05, 60.0),
-            ("safety.watchdog_s", self.safety.watchdog_s, 0.05, 60.0),
-        ] {
-            if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                return Err(err(key, format!("{v}: must be in [{lo}, {hi}]")));
-            }
-        }
-        if t.travel_min_in >= t.travel_max_in {
-            return Err(err(
-                "table.travel_max_in",
-                format!(
-                    "{}: must be above table.travel_min_in = {}",
-                    t.travel_max_in, t.travel_min_in
-                ),
-            ));
-        }
-        // Soft limits inside the switches: a target at or past one runs the table
-        // into it. The switches are the table's (the simulated table models the
-        // report's Anorad axis: 12 in of travel, homed 0.25 in from its − end).
-        let (switch_min_in, switch_max_in) =
-            crate::table::sim::SimConfig::default().switches_reported_in();
-        if t.travel_min_in <= switch_min_in {
-            return Err(err(
-                "table.travel_min_in",
-                format!(
-                    "{}: at or past the table's −limit switch at {switch_min_in} in (homed); soft limits must lie inside the switches",
-                    t.travel_min_in
-                ),
-            ));
-        }
-        if t.travel_max_in >= switch_max_in {
-            return Err(err(
-                "table.travel_max_in",
-                format!(
-                    "{}: at or past the table's +limit switch at {switch_max_in} in (homed); soft limits must lie inside the switches",
-                    t.travel_max_in
-                ),
-            ));
-        }
-        // The point-to-point speed and acceleration the set-up sequence gives the
-        // controller must fit the limits too.
-        if t.setup {
-            use crate::table::protocol::{Command, Param};
-            use crate::table::units::{f_to_velocity_in_s, ma_to_decel_in_s2};
-            for c in crate::table::driver::DriverConfig::default().setup {
-                match c {
-                    Command::MaxVelocity(f) if f_to_velocity_in_s(f) > t.max_speed_in_s => {
-                        return Err(err(
-                            "table.max_speed_in_s",
-                            format!(
-                                "{}: below the set-up's point-to-point speed F{f} = {} in/s",
-                                t.max_speed_in_s,
-                                f_to_velocity_in_s(f)
-                            ),
-                        ));
-                    }
-                    Command::Param(Param::Ma, n)
-                        if ma_to_decel_in_s2(n.clamp(0, 11) as u32) > t.max_accel_in_s2 =>
-                    {
-                        return Err(err(
-                            "table.max_accel_in_s2",
-                            format!(
-                                "{}: below the set-up's acceleration MA{n} = {:.1} in/s²",
-                                t.max_accel_in_s2,
-                                ma_to_decel_in_s2(n.clamp(0, 11) as u32)
-                            ),
-                        ));
-                    }
-                    _ => {}
-                }
-            }
-        }
-        if self.lab.clock == LabClock::Virtual && self.hardware.is_some() {
-            return Err(err(
-                "lab.clock",
-                "\"virtual\" is the simulated lab's; remove [hardware] or use \"real-time\"",
-            ));
-        }
-        if self.lab.clock == LabClock::Virtual {
-            if let Some((i, f)) = self.lab.inject.iter().enumerate().find(|(_, f)| {
-                use crate::lab::faults::FaultInjection as F;
-                !matches!(
-                    f.kind,
-                    F::SamplerFreeze | F::GarbageBytes | F::ControllerReset | F::LimitHit
-                )
-            }) {
-                return Err(err(
-                    &format!("lab.inject[{i}].kind"),
-                    format!(
-                        "{:?} is injected into the real-time lab only (its serial line's timing and card); the virtual lab takes sampler-freeze, garbage-bytes, controller-reset and limit-hit",
-                        f.kind
-                    ),
-                ));
-            }
-        }
-        if !self.lab.inject.is_empty() && self.hardware.is_some() {
-            return Err(err(
-                "lab.inject",
-                "faults are injected into the simulated lab only",
-            ));
-        }
-        for (i, f) in self.lab.inject.iter().enumerate() {
-            f.validate()
-                .map_err(|m| err(&format!("lab.inject[{i}]"), m))?;
-        }
-        let ppm = self.lab.das_clock_ppm;
-        if !(ppm.is_finite() && ppm.abs() <= 1000.0) {
-            return Err(err(
-                "lab.das_clock_ppm",
-                format!("{ppm}: must be within ±1000 ppm"),
-            ));
-        }
-        if ppm != 0.0 && (self.hardware.is_some() || self.lab.clock == LabClock::Virtual) {
-            return Err(err(
-                "lab.das_clock_ppm",
-                format!(
-                    "{ppm}: the emulated card's crystal exists in the real-time simulated lab only"
-                ),
-            ));
-        }
-        let mut sensor = crate::sensor::Qa2000Params::default();
-        if let Some(path) = &self.lab.sensor_model {
-            crate::characterise::model::SensorNoiseModel::load(path)
-                .map_err(|e| err("lab.sensor_model", e.to_string()))?
-                .apply(&mut sensor);
-        }
-        let state_dir = self.state_dir.clone().unwrap_or_else(default_state_dir);
+        let server =
+            ServerSection::validate(&self.listen, self.insecure, self.tokens, self.tls.as_ref())?;
+        let hardware = self.hardware.map(HardwareSection::try_from).transpose()?;
+        let das = DasSection::validate(self.das, hardware.is_some())?;
+        let engine = EngineSection::try_from(self.engine)?;
+        let table = TableSection::try_from(self.table)?;
+        validate_rt(&self.rt)?;
+        let stream = StreamSection::try_from(self.stream)?;
+        let connections = ConnectionsSection::try_from(self.connections)?;
+        let safety = SafetySection::try_from(self.safety)?;
+        let lab = LabSection::validate(self.lab, hardware.is_some())?;
+        let state_dir = self.state_dir.unwrap_or_else(default_state_dir);
         if state_dir.as_os_str().is_empty() {
             return Err(err("state_dir", "may not be empty"));
         }
         Ok(Config {
-            listen,
-            insecure: self.insecure,
-            tokens: self.tokens,
+            server,
             state_dir,
-            tls,
-            seed: self.lab.seed,
-            char_timing: self.lab.char_timing,
-            das_clock_ppm: ppm,
-            hardware: self.hardware,
-            das: d.profile,
-            rate_hz: d.rate_hz,
-            replay: d.replay.clone(),
-            filter_hz: if d.profile == DasProfile::Modern {
-                2000.0
-            } else {
-                d.filter_hz
-            },
-            gain_v_per_a: gain,
-            method,
-            zupt_samples: self.engine.zupt_samples,
-            engine_profile: profile,
-            estimator,
-            auto_zupt,
-            zv_window_samples: self.engine.zv_window_samples,
-            zv_alpha: self.engine.zv_alpha,
-            align_at_start: self.engine.align_at_start,
-            poll_hz: self.table.poll_hz,
-            table_setup: self.table.setup,
-            move_timeout_s: self.table.move_timeout_s,
+            lab,
+            hardware,
+            das,
+            engine,
+            table,
             rt: self.rt,
-            stream_buffer_samples: self.stream.buffer_samples,
-            stream_stall_s: self.stream.stall_s,
-            limits: super::safety::SoftLimits {
-                travel_min_in: self.table.travel_min_in,
-                travel_max_in: self.table.travel_max_in,
-                max_speed_in_s: self.table.max_speed_in_s,
-                max_accel_in_s2: self.table.max_accel_in_s2,
-            },
-            lease_ttl_s: self.safety.lease_ttl_s,
-            watchdog_s: self.safety.watchdog_s,
-            fault_injection: self.lab.fault_injection,
-            inject: self.lab.inject,
-            lab_clock: self.lab.clock,
-            sensor,
-            connections_max: self.connections.max,
-            handshake_s: self.connections.handshake_s,
-            local_operators: self.auth.local_operators,
-            certificate_operators: self.auth.certificate_operators,
+            stream,
+            safety,
+            connections,
+            auth: self.auth,
         })
     }
 }
@@ -968,28 +1156,40 @@ mod tests {
     #[test]
     fn empty_config_is_the_simulated_lab_on_loopback() {
         let c = RawConfig::from_toml("").unwrap().validate().unwrap();
-        assert_eq!(c.listen.to_string(), "127.0.0.1:50051");
-        assert!(c.hardware.is_none() && c.tls.is_none());
+        assert_eq!(c.server.listen.to_string(), "127.0.0.1:50051");
+        assert!(c.hardware.is_none() && c.server.tls.is_none());
         assert_eq!(
-            (c.das, c.rate_hz, c.gain_v_per_a),
+            (c.das.profile, c.das.rate_hz, c.das.gain_v_per_a),
             (DasProfile::Ad1170, 300.0, 4000.0)
         );
         // The best by default: the Kalman filter with fixes at detected rest.
         assert_eq!(
-            (c.engine_profile, c.estimator, c.auto_zupt),
+            (c.engine.profile, c.engine.estimator, c.engine.auto_zupt),
             (EngineProfile::Iar, Estimator::Kalman, true)
         );
         let parse = |t: &str| RawConfig::from_toml(t).unwrap().validate().unwrap();
         // The report's behaviour is one switch away.
         let r = parse("[engine]\nprofile = \"report-1989\"");
-        assert_eq!((r.estimator, r.auto_zupt), (Estimator::Formula, false));
+        assert_eq!(
+            (r.engine.estimator, r.engine.auto_zupt),
+            (Estimator::Formula, false)
+        );
         // An explicit key wins over its profile's default.
         let f = parse("[engine]\nestimator = \"formula\"");
-        assert_eq!((f.estimator, f.auto_zupt), (Estimator::Formula, false));
+        assert_eq!(
+            (f.engine.estimator, f.engine.auto_zupt),
+            (Estimator::Formula, false)
+        );
         let k = parse("[engine]\nprofile = \"report-1989\"\nestimator = \"kalman\"");
-        assert_eq!((k.estimator, k.auto_zupt), (Estimator::Kalman, false));
+        assert_eq!(
+            (k.engine.estimator, k.engine.auto_zupt),
+            (Estimator::Kalman, false)
+        );
         let m = parse("[engine]\nauto_zupt = false");
-        assert_eq!((m.estimator, m.auto_zupt), (Estimator::Kalman, false));
+        assert_eq!(
+            (m.engine.estimator, m.engine.auto_zupt),
+            (Estimator::Kalman, false)
+        );
     }
 
     /// `::ffff:127.0.0.1` is loopback (it was refused as a network address without
@@ -1000,15 +1200,15 @@ mod tests {
             .unwrap()
             .validate()
             .unwrap();
-        assert_eq!(c.listen.to_string(), "[::ffff:127.0.0.1]:50051");
+        assert_eq!(c.server.listen.to_string(), "[::ffff:127.0.0.1]:50051");
         assert_eq!(bad("listen = \"[::ffff:192.0.2.1]:50051\"").key, "listen");
     }
 
     #[test]
     fn connections_and_auth_keys_are_ranged_and_named() {
         let c = RawConfig::from_toml("").unwrap().validate().unwrap();
-        assert_eq!((c.connections_max, c.handshake_s), (1024, 5.0));
-        assert!(c.local_operators && c.certificate_operators);
+        assert_eq!((c.connections.max, c.connections.handshake_s), (1024, 5.0));
+        assert!(c.auth.local_operators && c.auth.certificate_operators);
         for (text, key) in [
             ("[connections]\nmax = 0", "connections.max"),
             (
@@ -1037,7 +1237,7 @@ mod tests {
             .unwrap()
             .validate()
             .unwrap();
-        assert_eq!(c.das_clock_ppm, -50.0);
+        assert_eq!(c.lab.das_clock_ppm, -50.0);
         for text in [
             "[lab]\ndas_clock_ppm = 1500.0",
             "[lab]\ndas_clock_ppm = nan",
@@ -1359,6 +1559,6 @@ mod tests {
             .unwrap()
             .validate()
             .unwrap();
-        assert_eq!(ok.limits.travel_max_in, 11.5);
+        assert_eq!(ok.table.limits.travel_max_in, 11.5);
     }
 }

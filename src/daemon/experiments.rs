@@ -102,7 +102,7 @@ impl Core {
                 store.path().display()
             )));
         }
-        let own = match self.cfg.estimator {
+        let own = match self.cfg.engine.estimator {
             crate::engine::Estimator::Formula => SetEstimator::Formula,
             crate::engine::Estimator::Kalman => SetEstimator::Kalman,
         };
@@ -145,7 +145,7 @@ impl Core {
                 range_g: info.range_g,
                 method: persisted.method.clone(),
                 das_profile: info.profile.clone(),
-                seed: self.simulated().then_some(self.cfg.seed),
+                seed: self.simulated().then_some(self.cfg.lab.seed),
                 source: Source::Live,
             },
             software_version: env!("CARGO_PKG_VERSION").to_string(),

@@ -282,7 +282,7 @@ impl Core {
         if !s.has(Status::SERVO_ON) {
             cmds.push(Command::PointToPoint);
         }
-        if self.cfg.table_setup {
+        if self.cfg.table.setup {
             cmds.extend(
                 DriverConfig::default()
                     .setup
@@ -525,7 +525,7 @@ impl Core {
     /// (before, `Lease::grant` replaced it and its motion ran on unowned).
     pub async fn lease_grant(&self, ttl_s: f64) -> Result<(String, Duration), CoreError> {
         let ttl_s = if ttl_s == 0.0 {
-            self.cfg.lease_ttl_s
+            self.cfg.safety.lease_ttl_s
         } else {
             ttl_s
         };
@@ -611,11 +611,11 @@ impl Core {
             .ok_or_else(|| CoreError::Unavailable("no sample yet".into()))?;
         // Running but stalled (the watchdog's case): as stale.
         let age_s = (self.pipeline.unix_ns() - e.wall_time_unix_ns) as f64 / 1e9;
-        if age_s > self.cfg.watchdog_s {
+        if age_s > self.cfg.safety.watchdog_s {
             return Err(CoreError::Unavailable(format!(
                 "no current position: no sample for {:.0} ms (safety.watchdog_s {} s)",
                 age_s * 1e3,
-                self.cfg.watchdog_s
+                self.cfg.safety.watchdog_s
             )));
         }
         Ok(e)
@@ -734,7 +734,7 @@ impl Core {
             return Err(invalid("samples", samples, "at most 1000000"));
         }
         let n = if samples == 0 {
-            self.cfg.zupt_samples
+            self.cfg.engine.zupt_samples
         } else {
             samples
         };
@@ -882,7 +882,7 @@ impl Core {
     }
 
     fn rate_problem(&self, rate_hz: f64) -> Option<String> {
-        let r = match self.cfg.das {
+        let r = match self.cfg.das.profile {
             crate::das::DasProfile::Modern => crate::das::modern::check_rate(rate_hz),
             crate::das::DasProfile::Ad1170 => crate::das::ad1170::driver::check_rate(rate_hz),
         };
@@ -934,17 +934,17 @@ pub fn engine_config(
         method,
         rate_hz: info.rate_hz,
         compensation,
-        zupt_samples: cfg.zupt_samples,
-        estimator: cfg.estimator,
-        auto_zupt: cfg.auto_zupt,
-        zv_window_samples: cfg.zv_window_samples,
-        zv_alpha: cfg.zv_alpha,
+        zupt_samples: cfg.engine.zupt_samples,
+        estimator: cfg.engine.estimator,
+        auto_zupt: cfg.engine.auto_zupt,
+        zv_window_samples: cfg.engine.zv_window_samples,
+        zv_alpha: cfg.engine.zv_alpha,
         // The filter knows the converter: its white floor, offset walk and
         // self-calibration steps at the rate and gain in use.
         kalman: match crate::das::floor::das_floor(
             &info.profile,
             info.rate_hz,
-            cfg.gain_v_per_a * QA2000_A_PER_G,
+            cfg.das.gain_v_per_a * QA2000_A_PER_G,
         ) {
             Some(floor) => EngineConfig::default().kalman.with_das(&floor),
             None => EngineConfig::default().kalman,
@@ -1028,27 +1028,27 @@ pub struct StartCancelled;
 /// (the set-up's homing) watch `stop`; the set-up's other steps are checked between.
 pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result<Arc<Core>> {
     // The state directory is this daemon's first (a `StateError` is exit 2 in iard).
-    let store = StateStore::open(&cfg.state_dir, cfg.das)?;
+    let store = StateStore::open(&cfg.state_dir, cfg.das.profile)?;
     let experiments = open_experiments(&cfg.state_dir.join("experiments.sqlite"))?;
     let saved = store.load()?;
     let mut persisted = saved.unwrap_or(PersistedState {
         compensation: Compensation::default(),
-        method: cfg.method.name().to_string(),
-        rate_hz: cfg.rate_hz,
+        method: cfg.engine.method.name().to_string(),
+        rate_hz: cfg.das.rate_hz,
     });
-    let method = Method::from_name(&persisted.method).unwrap_or(cfg.method);
+    let method = Method::from_name(&persisted.method).unwrap_or(cfg.engine.method);
 
     // The lab or the hardware, and the table's driver over its line.
-    let virtual_clock = cfg.lab_clock == config::LabClock::Virtual;
+    let virtual_clock = cfg.lab.clock == config::LabClock::Virtual;
     let mut virtual_world = None;
     let (mut das, lab, table, link_stats): (Box<dyn Das>, Option<SimLab>, AsyncTable, _) =
         if virtual_clock {
             let parts = lab::virtual_lab::VirtualParts::new(
-                cfg.das,
-                cfg.seed,
-                &cfg.sensor,
-                cfg.filter_hz,
-                cfg.gain_v_per_a,
+                cfg.das.profile,
+                cfg.lab.seed,
+                &cfg.lab.sensor,
+                cfg.das.filter_hz,
+                cfg.das.gain_v_per_a,
                 crate::table::sim::SimConfig::default(),
             )
             .map_err(|e| anyhow::anyhow!("virtual lab: {e}"))?;
@@ -1073,13 +1073,13 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
             {
                 None => {
                     let mut l = lab::build(&LabConfig {
-                        das: cfg.das,
-                        seed: cfg.seed,
-                        char_timing: cfg.char_timing,
-                        filter_hz: cfg.filter_hz,
-                        gain_v_per_a: cfg.gain_v_per_a,
-                        sensor: cfg.sensor.clone(),
-                        das_clock_ppm: cfg.das_clock_ppm,
+                        das: cfg.das.profile,
+                        seed: cfg.lab.seed,
+                        char_timing: cfg.lab.char_timing,
+                        filter_hz: cfg.das.filter_hz,
+                        gain_v_per_a: cfg.das.gain_v_per_a,
+                        sensor: cfg.lab.sensor.clone(),
+                        das_clock_ppm: cfg.lab.das_clock_ppm,
                         ..LabConfig::default()
                     })
                     .map_err(|e| anyhow::anyhow!("simulated lab: {e}"))?;
@@ -1089,9 +1089,9 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
                 Some(h) => {
                     let port = crate::das::port::DevPort::open(h.card_base)?;
                     let dcfg = crate::das::ad1170::driver::Ad1170Config {
-                        volts_per_g: cfg.gain_v_per_a * QA2000_A_PER_G,
-                        filter_hz: cfg.filter_hz,
-                        gain_v_per_a: cfg.gain_v_per_a,
+                        volts_per_g: cfg.das.gain_v_per_a * QA2000_A_PER_G,
+                        filter_hz: cfg.das.filter_hz,
+                        gain_v_per_a: cfg.das.gain_v_per_a,
                         ..Default::default()
                     };
                     (
@@ -1108,15 +1108,15 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
             driver.send(&[Command::Address(AXIS_ADDRESS)])?;
             (das, lab, AsyncTable::spawn(driver), stats)
         };
-    if cfg.table_setup {
+    if cfg.table.setup {
         table.send(DriverConfig::default().setup).await?;
     }
     // A recording instead of the simulated DAS: the same pipeline at its own rate.
-    if let Some(path) = &cfg.replay {
+    if let Some(path) = &cfg.das.replay {
         let r = crate::das::replay::ReplayDas::open(
             path,
-            Some(cfg.rate_hz),
-            cfg.gain_v_per_a * QA2000_A_PER_G,
+            Some(cfg.das.rate_hz),
+            cfg.das.gain_v_per_a * QA2000_A_PER_G,
         )
         .map_err(|e| anyhow::anyhow!("das.replay: {}", e.message))?;
         persisted.rate_hz = r.rate_hz();
@@ -1147,7 +1147,7 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
     } else {
         PipelineClock::RealTime(cfg.rt.clone())
     };
-    let pipeline = Pipeline::start(das, engine, clock, cfg.stream_buffer_samples)?;
+    let pipeline = Pipeline::start(das, engine, clock, cfg.stream.buffer_samples)?;
     // A state file that cannot be written (disk full) does not keep position from
     // being served: said once here, in GetStatus, and by each RPC that would save.
     let store_copy = persisted.clone();
@@ -1201,7 +1201,7 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
     }
 
     // Wait for the set-up's homing before taking requests.
-    if core.cfg.table_setup {
+    if core.cfg.table.setup {
         tokio::select! {
             r = core.wait_table() => {
                 r.map_err(|e| anyhow::anyhow!("table set-up: {e}"))?;

@@ -189,7 +189,7 @@ impl Core {
             .iter()
             .rev()
             .take(new)
-            .find(|g| g.table_moving && g.duration_s > self.cfg.watchdog_s)
+            .find(|g| g.table_moving && g.duration_s > self.cfg.safety.watchdog_s)
         else {
             return;
         };
@@ -206,7 +206,7 @@ impl Core {
                  daemon was frozen past the watchdog's {:.0} ms",
                 g.samples,
                 g.duration_s,
-                self.cfg.watchdog_s * 1e3
+                self.cfg.safety.watchdog_s * 1e3
             ),
         );
     }
@@ -219,7 +219,8 @@ impl Core {
     /// monitor latches itself.
     pub(crate) async fn check_frozen_gaps_now(&self) {
         const FRESH_S: f64 = 0.1;
-        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(self.cfg.watchdog_s);
+        let deadline =
+            tokio::time::Instant::now() + Duration::from_secs_f64(self.cfg.safety.watchdog_s);
         while self.shared.running.load(Ordering::Relaxed) {
             let fresh = self.latest().is_some_and(|e| {
                 ((self.pipeline.unix_ns() - e.wall_time_unix_ns) as f64 / 1e9) < FRESH_S
@@ -235,7 +236,7 @@ impl Core {
     /// Polls the table and watches the sampling loop until shutdown: each fault
     /// becomes a record on its rising edge, and every latching one stops the table.
     pub(crate) async fn monitor(&self) {
-        let period = Duration::from_secs_f64(1.0 / self.cfg.poll_hz);
+        let period = Duration::from_secs_f64(1.0 / self.cfg.table.poll_hz);
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let (mut n, mut resyncs) = (0u64, self.link_resyncs());
@@ -317,13 +318,13 @@ impl Core {
             if samples != progress.0 || !running {
                 progress = (samples, Instant::now());
                 stalled = false;
-            } else if !stalled && progress.1.elapsed().as_secs_f64() > self.cfg.watchdog_s {
+            } else if !stalled && progress.1.elapsed().as_secs_f64() > self.cfg.safety.watchdog_s {
                 stalled = true;
                 self.abort_detached(
                     FaultKind::Watchdog,
                     &format!(
                         "no sample for {:.0} ms: the sampling loop stalled",
-                        self.cfg.watchdog_s * 1e3
+                        self.cfg.safety.watchdog_s * 1e3
                     ),
                 );
             }

@@ -87,7 +87,7 @@ impl LiveRig {
     /// Smooths each run ([`Rig::smoothed_distance`]) as the virtual rig does; needs the
     /// daemon's engine under Kalman (the smoother runs the same filter again).
     pub fn set_smoothing(&mut self, on: bool) -> Result<(), RigError> {
-        if on && self.core.cfg.estimator != crate::engine::Estimator::Kalman {
+        if on && self.core.cfg.engine.estimator != crate::engine::Estimator::Kalman {
             return Err(RigError::Failed(
                 "estimator = \"smoother\": the smoother smooths the Kalman filter, and this daemon's [engine] estimator is formula".into(),
             ));
@@ -186,7 +186,8 @@ impl Rig for LiveRig {
     }
 
     fn zupt_samples(&self) -> u32 {
-        self.zupt_samples.unwrap_or(self.core.cfg.zupt_samples)
+        self.zupt_samples
+            .unwrap_or(self.core.cfg.engine.zupt_samples)
     }
 
     fn command_table(&mut self, text: &str) -> Result<(), RigError> {

@@ -250,7 +250,7 @@ impl Core {
     /// (MA7, 10 in/s: 2 × 0.1035 + 0.05 = 0.257 s).
     pub fn stop_step_budget_s(&self) -> f64 {
         let decel = ma_to_decel_in_s2(Self::setup_ma().clamp(0, 11) as u32);
-        2.0 * self.cfg.limits.max_speed_in_s / decel + 0.05
+        2.0 * self.cfg.table.limits.max_speed_in_s / decel + 0.05
     }
 
     async fn confirm(&self, cause: &str, since: Instant) -> Result<StopRecord, CoreError> {

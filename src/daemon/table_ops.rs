@@ -18,7 +18,7 @@ impl Core {
 
     /// Polls the table until the move ends; aborts it on a timeout.
     pub(crate) async fn wait_table(&self) -> Result<Status, CoreError> {
-        let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.move_timeout_s);
+        let deadline = Instant::now() + Duration::from_secs_f64(self.cfg.table.move_timeout_s);
         let _waiting = self.status_waiter();
         let mut after = self.status_ticket_now();
         loop {
@@ -35,7 +35,7 @@ impl Core {
             if Instant::now() > deadline || self.shutdown.is_cancelled() {
                 let why = format!(
                     "the move did not finish within table.move_timeout_s = {} s",
-                    self.cfg.move_timeout_s
+                    self.cfg.table.move_timeout_s
                 );
                 return Err(match self.stop_confirmed(&why).await {
                     Ok(_) => CoreError::DeadlineExceeded(format!("{why}; the table was stopped")),
@@ -161,7 +161,10 @@ impl Core {
         lease: Option<&str>,
     ) -> Result<TableReport, CoreError> {
         let c = Self::counts("position_in", position_in)?;
-        self.cfg.limits.check_target("position_in", position_in)?;
+        self.cfg
+            .table
+            .limits
+            .check_target("position_in", position_in)?;
         self.table_move(vec![Command::Absolute(c)], wait, lease)
             .await
     }
@@ -175,6 +178,7 @@ impl Core {
         let c = Self::counts("distance_in", distance_in)?;
         let here = self.here_in().await?;
         self.cfg
+            .table
             .limits
             .check_distance("distance_in", distance_in, here)?;
         self.table_move(vec![Command::Incremental(c)], wait, lease)
@@ -200,7 +204,7 @@ impl Core {
             return Err(invalid("frames", format!("{frames:?}"), "no frames"));
         }
         let here = self.here_in().await?;
-        self.cfg.limits.check_contour(here, &f)?;
+        self.cfg.table.limits.check_contour(here, &f)?;
         self.table_move(vec![Command::Contour(f), Command::Interpolate], wait, lease)
             .await
     }

@@ -37,11 +37,11 @@ impl From<CoreError> for Status {
 ///
 /// Everyone else reads (position, status, health) only.
 fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
-    if core.cfg.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
+    if core.cfg.auth.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
         return Ok(());
     }
-    if core.cfg.tokens.is_empty() {
-        if !core.cfg.local_operators {
+    if core.cfg.server.tokens.is_empty() {
+        if !core.cfg.auth.local_operators {
             return Err(Status::permission_denied(
                 "auth.local_operators = false: operator RPCs need an operator token (tokens) or a client certificate ([tls] client_ca), even from loopback",
             ));
@@ -62,7 +62,7 @@ fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "));
     match given {
-        Some(t) if core.cfg.tokens.iter().any(|k| k == t) => Ok(()),
+        Some(t) if core.cfg.server.tokens.iter().any(|k| k == t) => Ok(()),
         Some(_) => Err(Status::unauthenticated("operator token not recognised")),
         None => Err(Status::unauthenticated(
             "operator RPC: send 'authorization: Bearer <token>'",
@@ -286,7 +286,7 @@ impl pb::position_service_server::PositionService for Api {
             Some((Ok(b), sub))
         }));
         // A client that holds the stream up for stall_s is told so and dropped.
-        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream_stall_s);
+        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream.stall_s);
         let stream = super::subscriber::StallLimit::new(stream, stall);
         // One shutdown registration per stream (not one per sample): the stream ends
         // when the daemon shuts down.
@@ -313,7 +313,7 @@ impl pb::position_service_server::PositionService for Api {
             .ask(first.batches)
             .map_err(Status::invalid_argument)?;
         let sub = self.subscription(policy);
-        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream_stall_s);
+        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream.stall_s);
         let stream = super::subscriber::pull(sub, inbound, demand, stall);
         Ok(Response::new(Box::pin(
             futures_util::StreamExt::take_until(stream, self.0.shutdown.clone().cancelled_owned()),
@@ -348,7 +348,7 @@ impl pb::position_service_server::PositionService for Api {
         authorize(&self.0, &req)?;
         let position_in = req.into_inner().position_in;
         // Where the table can be: within its travel (±1e308 was accepted).
-        let l = &self.0.cfg.limits;
+        let l = &self.0.cfg.table.limits;
         if !(position_in.is_finite() && (l.travel_min_in..=l.travel_max_in).contains(&position_in))
         {
             return Err(invalid(
@@ -478,20 +478,20 @@ impl pb::calibration_service_server::CalibrationService for Api {
             rate_hz: info.rate_hz,
             filter_hz: info.filter_hz,
             range_g: info.range_g,
-            listen: c.listen.to_string(),
+            listen: c.server.listen.to_string(),
             simulated: self.0.simulated(),
             table_port: self.0.table_path(),
-            zupt_samples: c.zupt_samples,
-            travel_min_in: c.limits.travel_min_in,
-            travel_max_in: c.limits.travel_max_in,
-            max_speed_in_s: c.limits.max_speed_in_s,
-            max_accel_in_s2: c.limits.max_accel_in_s2,
-            lease_ttl_s: c.lease_ttl_s,
-            watchdog_s: c.watchdog_s,
-            stall_s: c.stream_stall_s,
-            engine_profile: c.engine_profile.name().into(),
-            estimator: c.estimator.name().into(),
-            auto_zupt: c.auto_zupt,
+            zupt_samples: c.engine.zupt_samples,
+            travel_min_in: c.table.limits.travel_min_in,
+            travel_max_in: c.table.limits.travel_max_in,
+            max_speed_in_s: c.table.limits.max_speed_in_s,
+            max_accel_in_s2: c.table.limits.max_accel_in_s2,
+            lease_ttl_s: c.safety.lease_ttl_s,
+            watchdog_s: c.safety.watchdog_s,
+            stall_s: c.stream.stall_s,
+            engine_profile: c.engine.profile.name().into(),
+            estimator: c.engine.estimator.name().into(),
+            auto_zupt: c.engine.auto_zupt,
         }))
     }
 }
@@ -916,8 +916,8 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
     // Connections bounded (`connections`): counted, a handshake deadline, a cap that
     // fits the descriptor limit (raised to its hard limit first).
     let (conns, warning) = super::connections::Connections::new(
-        core.cfg.connections_max,
-        core.cfg.handshake_s,
+        core.cfg.connections.max,
+        core.cfg.connections.handshake_s,
         super::connections::raise_nofile(),
     );
     if let Some(w) = warning {
@@ -926,13 +926,13 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
     let api = Api(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
     let mut builder = tonic::transport::Server::builder();
-    if let Some(tls) = &core.cfg.tls {
+    if let Some(tls) = &core.cfg.server.tls {
         builder = builder.tls_config(tls.server_config())?;
     }
     // A client that reads nothing at all (a frozen process) answers no PING: after
     // stall_s without a frame from it, a PING, and stall_s (at least 1 s) later without
     // its answer the connection is closed and its streams freed.
-    let stall = std::time::Duration::from_secs_f64(core.cfg.stream_stall_s);
+    let stall = std::time::Duration::from_secs_f64(core.cfg.stream.stall_s);
     builder
         .http2_keepalive_interval(Some(stall))
         .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
@@ -960,7 +960,7 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
             api.clone(),
         ))
         .add_optional_service(
-            (core.cfg.fault_injection && core.simulated())
+            (core.cfg.lab.fault_injection && core.simulated())
                 .then(|| pb::lab_service_server::LabServiceServer::new(api)),
         )
         .serve_with_incoming_shutdown(
