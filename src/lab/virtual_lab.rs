@@ -297,40 +297,16 @@ impl VirtualLab {
             cfg.table.clone(),
         )?;
         let world = world.0;
-        let actual = das.configure(cfg.rate_hz)?;
+        das.configure(cfg.rate_hz)?;
         das.start()?;
         let info = das.info();
-        // The filter is told the lab's converter: its white floor and offset walk
-        // at the rate and gain in use (the sensor's own terms are the config's).
-        let mut kalman = cfg.engine.kalman;
-        if let Some(floor) = crate::das::floor::das_floor(
-            match cfg.das {
-                crate::das::DasProfile::Ad1170 => "ad1170",
-                crate::das::DasProfile::Modern => "modern",
-            },
-            actual,
+        // The filter is told the lab's converter at the rate and gain in use (the
+        // sensor's own terms are the config's), the bridge its anti-alias filter.
+        let engine = Engine::new(crate::lab::das_engine::engine_config_for_das(
+            cfg.engine,
+            &info,
             analog.volts_per_g(),
-        ) {
-            kalman = kalman.with_das(&floor);
-        }
-        // The moving bridge's bound behind the lab's anti-alias filter (unless the
-        // caller set one other than the default's).
-        let bridge_curvature_in_s4 = if cfg.engine.bridge_curvature_in_s4
-            == EngineConfig::default().bridge_curvature_in_s4
-        {
-            crate::estimate::bridge::curvature_bound_in_s4(
-                info.filter_hz,
-                crate::estimate::bridge::TABLE_ACCEL_STEP_IN_S2,
-            )
-        } else {
-            cfg.engine.bridge_curvature_in_s4
-        };
-        let engine = Engine::new(EngineConfig {
-            rate_hz: actual,
-            kalman,
-            bridge_curvature_in_s4,
-            ..cfg.engine
-        });
+        ));
         let table = Table::new(line, DriverConfig::default());
         let mut lab = Self {
             world,
