@@ -110,8 +110,8 @@ pub async fn run(
                     _ = c.shutdown.cancelled() => break,
                     _ = tokio::time::sleep(period) => {}
                 }
-                let n = c.shared.samples.load(Ordering::Relaxed);
-                if n > last && c.shared.running.load(Ordering::Relaxed) {
+                let n = c.pipeline.shared.samples.load(Ordering::Relaxed);
+                if n > last && c.pipeline.shared.running.load(Ordering::Relaxed) {
                     let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
                 }
                 last = n;
@@ -133,8 +133,8 @@ pub async fn run(
 /// end), polled as the monitor polls it.
 async fn sampling_stopped(core: &Core) {
     loop {
-        if !core.shared.running.load(Ordering::Relaxed)
-            && core.shared.failed.load(Ordering::Relaxed) != 0
+        if !core.pipeline.shared.running.load(Ordering::Relaxed)
+            && core.pipeline.shared.failed.load(Ordering::Relaxed) != 0
         {
             return;
         }

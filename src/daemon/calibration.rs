@@ -42,7 +42,7 @@ impl Core {
         if zupt_samples > 1_000_000 {
             return Err(invalid("zupt_samples", zupt_samples, "at most 1000000"));
         }
-        let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
+        let guard = self.table.busy.clone().try_lock_owned().map_err(|_| {
             CoreError::FailedPrecondition(
                 "the table is busy (a move, a calibration or an experiment)".into(),
             )
@@ -134,7 +134,7 @@ impl Core {
     /// position is set to the encoder. The daemon serves only after it.
     pub async fn align(&self) -> Result<(), CoreError> {
         let deadline = Instant::now() + Duration::from_secs(30);
-        while !(self.shared.running.load(Ordering::Relaxed) && self.latest().is_some()) {
+        while !(self.pipeline.shared.running.load(Ordering::Relaxed) && self.latest().is_some()) {
             if Instant::now() > deadline {
                 return Err(CoreError::Unavailable(
                     "the sampling loop produced no sample within 30 s".into(),

@@ -123,13 +123,13 @@ impl Core {
                 )));
             }
         };
-        let guard = self.table_busy.clone().try_lock_owned().map_err(|_| {
+        let guard = self.table.busy.clone().try_lock_owned().map_err(|_| {
             CoreError::FailedPrecondition(
                 "the table is busy (a move, a calibration or an experiment)".into(),
             )
         })?;
         let cancel = CancellationToken::new();
-        *lock(&self.running_set) = Some(RunningSet {
+        *lock(&self.experiments.running) = Some(RunningSet {
             id: None,
             cancel: cancel.clone(),
         });
@@ -180,7 +180,7 @@ impl Core {
                         _ = tick.tick() => {
                             let lease_gone = detach
                                 && lease.as_deref().is_some_and(|id| core.lease_deadline(id).is_none());
-                            let latched = lock(&core.faults).check_motion().is_err();
+                            let latched = lock(&core.table.faults).check_motion().is_err();
                             if lease_gone || latched {
                                 tracing::warn!(
                                     lease_gone,
@@ -215,7 +215,7 @@ impl Core {
                 &system_unix_s,
                 |id| {
                     set_id.set(Some(id));
-                    if let Some(r) = lock(&core.running_set).as_mut() {
+                    if let Some(r) = lock(&core.experiments.running).as_mut() {
                         r.id = Some(id);
                     }
                     let _ = tx.blocking_send(SetEvent::Started { set_id: id });
@@ -244,7 +244,7 @@ impl Core {
             }) {
                 tracing::warn!("after experiment set: not realigned: {e}");
             }
-            *lock(&core.running_set) = None;
+            *lock(&core.experiments.running) = None;
             let ev = match outcome {
                 Ok(o) => SetEvent::Done {
                     set_id: o.set_id,
@@ -277,7 +277,7 @@ impl Core {
 
     /// Cancels the running set `id`: the table is stopped, completed runs are kept.
     pub async fn cancel_experiment(&self, id: i64) -> Result<SetRecord, CoreError> {
-        let token = match lock(&self.running_set).as_ref() {
+        let token = match lock(&self.experiments.running).as_ref() {
             Some(r) if r.id == Some(id) => r.cancel.clone(),
             _ => {
                 // Known but not running, or unknown.
@@ -305,7 +305,7 @@ impl Core {
 
     /// The experiment store, or FAILED_PRECONDITION naming why there is none.
     fn run_store(&self) -> Result<&Arc<crate::experiment::store::Store>, CoreError> {
-        self.experiments.as_ref().map_err(|why| {
+        self.persistence.runs.as_ref().map_err(|why| {
             CoreError::FailedPrecondition(format!(
                 "experiment store unavailable (it could not be opened at start): {why}"
             ))

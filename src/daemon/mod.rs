@@ -10,28 +10,38 @@
 
 mod calibration;
 pub mod config;
+mod experiment_host;
 pub mod experiments;
+mod lab_handle;
 mod monitor;
+mod persistence;
 pub mod rig;
 pub mod safety;
+pub mod source;
 pub mod state;
 pub mod stop;
+mod table_control;
 mod table_ops;
 pub mod tls;
 
+use experiment_host::ExperimentHost;
+use lab_handle::LabHandle;
+use persistence::Persistence;
+pub use source::{QA2000_A_PER_G, engine_config};
+use table_control::TableControl;
+
 use crate::das::{AdcPhase, AdcReadback, Das, DasErrorKind, DasInfo};
 use crate::dsp::Method;
-use crate::engine::{Compensation, Engine, EngineCommand, EngineConfig, Estimate, Event};
-use crate::lab::{self, LabConfig, SimLab};
+use crate::engine::{Compensation, Engine, EngineCommand, Estimate, Event};
+use crate::lab;
 use crate::pipeline::{Clock as PipelineClock, Pipeline, PipelineError};
-use crate::sampler::{SamplerParts, SamplerShared};
-use crate::table::driver::{AsyncTable, DriverConfig, Table, TableError, parse_contour};
+use crate::sampler::SamplerParts;
+use crate::table::driver::{DriverConfig, TableError, parse_contour};
 use crate::table::protocol::{AXIS_ADDRESS, Command, Status};
-use crate::table::transport::{SerialSettings, open_serial};
 use config::Config;
-use safety::{FaultKind, FaultRecord, Faults, Lease};
+use safety::{FaultKind, FaultRecord};
 use state::{PersistedState, StateStore};
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::broadcast;
@@ -162,59 +172,22 @@ pub struct Health {
     pub motion: Result<(), String>,
 }
 
+/// iard's core, composed of parts with one job each: the table under control
+/// (`table_control`), what is kept on disk (`persistence`), the experiment host
+/// (`experiment_host`), the simulated lab (`lab_handle`), and the pipeline (DAS →
+/// sampling → engine → bridge → subscribers; its counters are `pipeline.shared`).
 pub struct Core {
     pub cfg: Config,
-    table: AsyncTable,
-    /// Held while a calibration drives the table; motion RPCs then fail fast.
-    table_busy: Arc<tokio::sync::Mutex<()>>,
-    /// The experiment run store (state_dir/experiments.sqlite): read-only when it
-    /// could not be written at start, Err (why) when it could not even be read.
-    experiments: Result<Arc<crate::experiment::store::Store>, String>,
-    running_set: Mutex<Option<experiments::RunningSet>>,
+    table: TableControl,
+    persistence: Persistence,
+    experiments: ExperimentHost,
+    lab: LabHandle,
     /// DAS → sampling → engine → bridge → subscribers.
     pub pipeline: Pipeline,
-    /// The sampling loop's counters (the pipeline's).
-    pub shared: Arc<SamplerShared>,
-    store: Arc<StateStore>,
-    /// Held while the state file is written, so writes land in order.
-    persist_order: tokio::sync::Mutex<()>,
-    persisted: Mutex<PersistedState>,
     das_info: Mutex<DasInfo>,
     pub subscribers: AtomicU32,
     started: Instant,
     pub shutdown: CancellationToken,
-    lab: Mutex<Option<SimLab>>,
-    /// The virtual lab's world (the simulated controller), under the virtual clock.
-    virtual_world: Option<lab::virtual_lab::VirtualWorld>,
-    faults: Mutex<Faults>,
-    lease: Mutex<Lease>,
-    /// The table answered the last poll (cleared while the driver cannot reach it).
-    link_up: AtomicBool,
-    /// Gap records already checked for a freeze (`Core::check_frozen_gaps`).
-    gaps_checked: AtomicU64,
-    link_stats: Arc<crate::table::driver::LinkStats>,
-    /// The last status word seen, for fault edges.
-    last_status: Mutex<Option<Status>>,
-    /// The one table status source (monitor.rs, `read_status`): the newest read.
-    status_tx: tokio::sync::watch::Sender<Option<monitor::StatusRead>>,
-    /// Tickets handed out before each status query is issued.
-    status_tickets: AtomicU64,
-    /// Tasks waiting on the status (the monitor polls fast while any do).
-    status_waiters: std::sync::atomic::AtomicUsize,
-    /// Why the encoder's reference was lost (the controller lost its homing), until
-    /// the table is homed again.
-    reference_lost: Mutex<Option<String>>,
-    /// The encoder moved while the table stood still and nothing of the daemon's had
-    /// been sent since a status said so (monitor.rs): its zero or offset changed
-    /// under the daemon (line noise holding a Z or an O). Cleared only by a Home the
-    /// daemon completes; the controller's homed bit does not say it.
-    reference_shifted: Mutex<Option<String>>,
-    /// `LinkStats::commands_sent` when the newest status that said "not moving" was
-    /// queried (u64::MAX after one that said moving).
-    rest_mark: AtomicU64,
-    /// The one stop path's state (`stop`), and the stopper task's doorbell.
-    stops: Mutex<stop::StopState>,
-    stop_wake: tokio::sync::Notify,
 }
 
 /// Aborts the table if dropped armed: a waiting motion RPC's future is dropped when
@@ -251,14 +224,14 @@ impl Core {
         tracing::warn!(fault = kind.name(), latched = kind.latches(), "{cause}");
         let stop = (kind.latches() && kind != FaultKind::StopUnconfirmed)
             .then(|| format!("{}: {cause}", kind.name()));
-        lock(&self.faults).raise(kind, cause, Self::now_unix_s());
+        lock(&self.table.faults).raise(kind, cause, Self::now_unix_s());
         if let Some(why) = stop {
             self.request_stop(&why);
         }
     }
 
     pub fn fault_records(&self) -> Vec<FaultRecord> {
-        lock(&self.faults).records().to_vec()
+        lock(&self.table.faults).records().to_vec()
     }
 
     /// SystemService/ClearFaults: unlatches every fault; returns how many were. Only
@@ -290,7 +263,7 @@ impl Core {
                     .filter(|c| !matches!(c, Command::Home | Command::Address(_))),
             );
         }
-        self.table.send(cmds).await?;
+        self.table.driver.send(cmds).await?;
         if !s.has(Status::SERVO_ON) {
             // P is buffered: it takes effect at the next servo interrupt.
             let deadline = Instant::now() + Duration::from_millis(200);
@@ -308,7 +281,7 @@ impl Core {
                 }
             }
         }
-        let n = lock(&self.faults).clear();
+        let n = lock(&self.table.faults).clear();
         tracing::info!("{n} latched faults cleared");
         Ok(n)
     }
@@ -349,7 +322,7 @@ impl Core {
     /// What health says, and why not: the one answer behind both `grpc.health.v1` and
     /// GetStatus, so they never disagree.
     pub fn health(&self) -> Health {
-        let position = if !self.shared.running.load(Ordering::Relaxed) {
+        let position = if !self.pipeline.shared.running.load(Ordering::Relaxed) {
             Err(match self.pipeline.failure() {
                 Some(e) if e.kind == crate::das::DasErrorKind::EndOfRecording => {
                     format!("the recording was replayed to its end ({})", e.message)
@@ -362,7 +335,7 @@ impl Core {
                     "the sampling loop is stopped (a rate change or an ADC calibration)".to_string()
                 }
             })
-        } else if !self.link_up.load(Ordering::Relaxed) {
+        } else if !self.table.link_up.load(Ordering::Relaxed) {
             Err("the table does not answer: samples carry no encoder".to_string())
         } else {
             Ok(())
@@ -388,7 +361,7 @@ impl Core {
     /// only to the other clients, so it is no cause here.
     pub fn motion_refusals(&self) -> Vec<String> {
         let mut causes = Vec::new();
-        if let Err(e) = lock(&self.faults).check_motion() {
+        if let Err(e) = lock(&self.table.faults).check_motion() {
             causes.push(e.to_string());
         }
         if let Some(why) = self.stop_unconfirmed() {
@@ -397,7 +370,7 @@ impl Core {
                 clip(&why)
             ));
         }
-        let last = *lock(&self.last_status);
+        let last = *lock(&self.table.last_status);
         if let Some(why) = last.and_then(|s| self.reference_missing(s)) {
             causes.push(format!(
                 "the table's encoder has no reference ({why}): home it (TableService/Home)"
@@ -409,35 +382,35 @@ impl Core {
     /// Why the encoder has no reference by status word `s`: the controller not homed
     /// (after a controller reset, or never homed); None when it is.
     fn reference_missing(&self, s: Status) -> Option<String> {
-        if let Some(why) = lock(&self.reference_shifted).clone() {
+        if let Some(why) = lock(&self.table.reference.shifted).clone() {
             return Some(why);
         }
         if s.has(Status::HOMED) {
             return None;
         }
         Some(
-            lock(&self.reference_lost)
+            lock(&self.table.reference.lost)
                 .clone()
                 .unwrap_or_else(|| "the controller reports it is not homed".into()),
         )
     }
 
     pub fn link_up(&self) -> bool {
-        self.link_up.load(Ordering::Relaxed)
+        self.table.link_up.load(Ordering::Relaxed)
     }
 
     /// Commands the driver wrote that can move the table or change its reference.
     pub(crate) fn commands_sent(&self) -> u64 {
-        self.link_stats.commands_sent.load(Ordering::Relaxed)
+        self.table.link_stats.commands_sent.load(Ordering::Relaxed)
     }
 
     pub fn link_resyncs(&self) -> u64 {
-        self.link_stats.resyncs.load(Ordering::Relaxed)
+        self.table.link_stats.resyncs.load(Ordering::Relaxed)
     }
 
     /// Status queries (`W`) the driver wrote to the line, every attempt counted.
     pub fn status_queries(&self) -> u64 {
-        self.link_stats.status_queries.load(Ordering::Relaxed)
+        self.table.link_stats.status_queries.load(Ordering::Relaxed)
     }
 
     /// Injects one lab fault now (LabService/InjectFault, `[[lab.inject]]`). The
@@ -451,13 +424,14 @@ impl Core {
     ) -> Result<(), CoreError> {
         use crate::lab::faults::FaultInjection;
         if kind == FaultInjection::SamplerFreeze {
-            self.shared
+            self.pipeline
+                .shared
                 .freeze_ns
                 .store((duration_s * 1e9) as u64, Ordering::Relaxed);
             return Ok(());
         }
         // The virtual lab's line takes the line's faults at the current instant.
-        if let Some(w) = &self.virtual_world {
+        if let Some(w) = self.lab.virtual_world() {
             match kind {
                 FaultInjection::GarbageBytes => {
                     w.garbage(if bytes.is_empty() { &[0x05] } else { bytes });
@@ -485,7 +459,7 @@ impl Core {
 
     /// The lab's fault switches (simulated lab only).
     pub fn lab_faults(&self) -> Option<Arc<crate::lab::faults::LabFaults>> {
-        lock(&self.lab).as_ref().map(|l| l.faults.clone())
+        self.lab.faults()
     }
 
     /// May a request naming `lease` move the table? Latched faults and another
@@ -495,8 +469,8 @@ impl Core {
         lease: Option<&str>,
         outlives_call: bool,
     ) -> Result<(), CoreError> {
-        lock(&self.faults).check_motion()?;
-        let l = lock(&self.lease);
+        lock(&self.table.faults).check_motion()?;
+        let l = lock(&self.table.lease);
         if let Some(g) = lease {
             if l.lapsed(Instant::now().into_std()).as_deref() == Some(g) {
                 return Err(CoreError::FailedPrecondition(format!(
@@ -543,43 +517,43 @@ impl Core {
             ^ LEASE_SALT.fetch_add(1, Ordering::Relaxed).rotate_left(32);
         // A stop in progress (a lease just ended by its watch) is confirmed first.
         self.await_stops().await?;
-        let lapsed = lock(&self.lease).lapsed(Instant::now().into_std());
+        let lapsed = lock(&self.table.lease).lapsed(Instant::now().into_std());
         if let Some(old) = lapsed {
             let cause = format!(
                 "lease {} lapsed (no heartbeat within its TTL) and another client asked for the lease",
                 clip(&old)
             );
             self.stop_confirmed(&cause).await?;
-            if lock(&self.lease).release(&old) {
+            if lock(&self.table.lease).release(&old) {
                 self.raise(
                     FaultKind::OwnerLost,
                     format!("{cause}: the table was stopped"),
                 );
             }
         }
-        let id = lock(&self.lease).grant(ttl, Instant::now().into_std(), salt)?;
+        let id = lock(&self.table.lease).grant(ttl, Instant::now().into_std(), salt)?;
         Ok((id, ttl))
     }
 
     pub fn lease_beat(&self, id: &str) -> bool {
-        lock(&self.lease).beat(id, Instant::now().into_std())
+        lock(&self.table.lease).beat(id, Instant::now().into_std())
     }
 
     pub fn lease_deadline(&self, id: &str) -> Option<Instant> {
-        lock(&self.lease).deadline(id).map(Instant::from_std)
+        lock(&self.table.lease).deadline(id).map(Instant::from_std)
     }
 
     /// Ends `id`'s lease and stops the table: motion that outlived its call has no
     /// owner any more. `lost`: why, when the holder did not release it.
     pub fn lease_end(&self, id: &str, lost: Option<&str>) {
-        if lock(&self.lease).holder() == Some(id) {
+        if lock(&self.table.lease).holder() == Some(id) {
             // The stop is requested before the lease is free, so a grant that finds
             // no holder finds the stop to wait for.
             match lost {
                 Some(cause) => self.abort_detached(FaultKind::OwnerLost, cause),
                 None => self.request_stop("the lease was released"),
             }
-            lock(&self.lease).release(id);
+            lock(&self.table.lease).release(id);
         }
     }
 
@@ -600,7 +574,7 @@ impl Core {
     /// newest sample is a stale one, and a robot controller must not take it for
     /// where the end-effector is. UNAVAILABLE then, with the reason health gives.
     pub fn current_position(&self) -> Result<Estimate, CoreError> {
-        if !self.shared.running.load(Ordering::Relaxed) {
+        if !self.pipeline.shared.running.load(Ordering::Relaxed) {
             let why = self.health().position.err().unwrap_or_default();
             return Err(CoreError::Unavailable(format!(
                 "no current position: {why}"
@@ -630,80 +604,34 @@ impl Core {
     }
 
     pub fn calibration(&self) -> PersistedState {
-        lock(&self.persisted).clone()
+        self.persistence.persisted()
     }
 
     /// The virtual lab's simulated controller (under the virtual clock only): the
     /// table's true motion, for tests that compare the estimate with the truth.
     pub fn virtual_world(&self) -> Option<&lab::virtual_lab::VirtualWorld> {
-        self.virtual_world.as_ref()
+        self.lab.virtual_world()
     }
 
     pub fn table_path(&self) -> String {
-        if self.virtual_world.is_some() {
-            return "virtual lab (in memory)".into();
-        }
-        match &self.cfg.hardware {
-            Some(h) => h.table_port.clone(),
-            None => lock(&self.lab)
-                .as_ref()
-                .map(|l| l.table_path.clone())
-                .unwrap_or_default(),
+        match (&self.cfg.hardware, self.lab.table_path()) {
+            (_, Some(simulated)) => simulated,
+            (Some(h), None) => h.table_port.clone(),
+            (None, None) => String::new(),
         }
     }
 
-    /// Changes the persisted state and writes it (atomically, fsynced) on a blocking
-    /// thread, off the async workers; writes are serialised and each one writes the
-    /// newest state, so the file never goes back to an older one.
+    /// Changes the persisted state and writes it (`Persistence::persist`).
     async fn persist(
         &self,
         f: impl FnOnce(&mut PersistedState),
     ) -> Result<PersistedState, CoreError> {
-        let changed = {
-            let mut p = lock(&self.persisted);
-            f(&mut p);
-            p.clone()
-        };
-        let _in_order = self.persist_order.lock().await;
-        let newest = lock(&self.persisted).clone();
-        let store = self.store.clone();
-        tokio::task::spawn_blocking(move || store.save(&newest))
-            .await
-            .map_err(|e| CoreError::Unavailable(format!("state: {e}")))?
-            .map_err(|e| {
-                tracing::warn!("state file not written: {e}");
-                CoreError::FailedPrecondition(format!(
-                    "state file cannot be written ({e}): the change is in use but not \
-                     saved, so a restart goes back to the file's calibration"
-                ))
-            })?;
-        Ok(changed)
+        self.persistence.persist(f).await
     }
 
     /// The stores' writability for GetStatus.
     pub fn store_health(&self) -> StoreHealth {
-        let mut why = Vec::new();
-        let (read_only, interrupted) = match &self.experiments {
-            Ok(s) => {
-                if let Some(p) = s.write_problem() {
-                    why.push(format!("experiment store {p}"));
-                }
-                (s.read_only().is_some(), s.interrupted_on_open())
-            }
-            Err(e) => {
-                why.push(format!("experiment store unavailable: {e}"));
-                (true, 0)
-            }
-        };
-        if let Some(p) = self.store.write_problem() {
-            why.push(format!("state file {p}"));
-        }
-        StoreHealth {
-            writable: why.is_empty(),
-            reason: why.join("; "),
-            experiments_read_only: read_only,
-            sets_interrupted_at_start: interrupted,
-        }
+        self.persistence.store_health()
     }
 
     /// Sends a command to the sampling thread and waits for its event.
@@ -892,9 +820,7 @@ impl Core {
 
     /// Times the simulated accelerometer held a stale table acceleration (0 on hardware).
     pub fn trajectory_underruns(&self) -> u64 {
-        lock(&self.lab)
-            .as_ref()
-            .map_or(0, |l| l.underruns.load(Ordering::Relaxed))
+        self.lab.underruns()
     }
 
     /// Stops the table (confirmed, at most 2 s) and the sampling thread, ends the
@@ -908,94 +834,8 @@ impl Core {
         if let Some(e) = self.pipeline.stop().await {
             tracing::warn!(kind = ?e.kind, error = %e.message, "the sampling loop had stopped on a DAS error");
         }
-        let lab = lock(&self.lab).take();
-        if let Some(lab) = lab {
-            let _ = tokio::task::spawn_blocking(move || lab.table.stop()).await;
-        }
+        self.lab.stop().await;
     }
-}
-
-/// The QA2000's nominal output, 1.25 mA/G: with the chain's gain in V/A, the volts
-/// per G the DAS sees.
-pub const QA2000_A_PER_G: f64 = 1.25e-3;
-
-/// The daemon's engine for a configuration and the DAS it runs on (configured: its
-/// `info` carries the actual rate), starting from `compensation` with `method`: the
-/// one place the daemon's estimator, its zero-velocity fixes and the filter's
-/// knowledge of the converter are put together (a replay of the daemon's input
-/// through this engine gives the daemon's estimates).
-pub fn engine_config(
-    cfg: &Config,
-    info: &crate::das::DasInfo,
-    method: Method,
-    compensation: Compensation,
-) -> EngineConfig {
-    EngineConfig {
-        method,
-        rate_hz: info.rate_hz,
-        compensation,
-        zupt_samples: cfg.engine.zupt_samples,
-        estimator: cfg.engine.estimator,
-        auto_zupt: cfg.engine.auto_zupt,
-        zv_window_samples: cfg.engine.zv_window_samples,
-        zv_alpha: cfg.engine.zv_alpha,
-        // The filter knows the converter: its white floor, offset walk and
-        // self-calibration steps at the rate and gain in use.
-        kalman: match crate::das::floor::das_floor(
-            &info.profile,
-            info.rate_hz,
-            cfg.das.gain_v_per_a * QA2000_A_PER_G,
-        ) {
-            Some(floor) => EngineConfig::default().kalman.with_das(&floor),
-            None => EngineConfig::default().kalman,
-        },
-        // The moving bridge's bound behind this DAS's anti-alias filter.
-        bridge_curvature_in_s4: crate::estimate::bridge::curvature_bound_in_s4(
-            info.filter_hz,
-            crate::estimate::bridge::TABLE_ACCEL_STEP_IN_S2,
-        ),
-        ..EngineConfig::default()
-    }
-    .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz))
-}
-
-/// The experiment store at start: writable (sets a dead daemon left `running`
-/// marked interrupted); read-only when it cannot be written (issue 19 item 7: a full
-/// disk used to end iard with exit 1), its dead `running` sets read as interrupted;
-/// Err (why) when it cannot even be read that way — each case said once. A file it
-/// must not use (garbage, a newer schema) is still an error that ends start-up.
-fn open_experiments(
-    path: &std::path::Path,
-) -> anyhow::Result<Result<Arc<crate::experiment::store::Store>, String>> {
-    use crate::experiment::store::Store;
-    let reason = match Store::open(path) {
-        Ok(s) => {
-            if s.interrupted_on_open() > 0 {
-                tracing::warn!(
-                    sets = s.interrupted_on_open(),
-                    "experiment sets left running by an earlier daemon are marked interrupted"
-                );
-            }
-            return Ok(Ok(Arc::new(s)));
-        }
-        Err(e) if e.is_write_failure() => e.to_string(),
-        Err(e) => return Err(anyhow::anyhow!("experiment store: {e}")),
-    };
-    Ok(match Store::open_read_only(path, &reason) {
-        Ok(s) => {
-            tracing::warn!(
-                sets_read_interrupted = s.interrupted_on_open(),
-                "experiment store cannot be written ({reason}): opened read-only — its \
-                 sets can be listed, no set can start"
-            );
-            Ok(Arc::new(s))
-        }
-        Err(e) => {
-            let why = format!("{reason}; nor can it be read: {e}");
-            tracing::warn!("experiment store unavailable: {why}");
-            Err(why)
-        }
-    })
 }
 
 /// What GetStatus says of the stores.
@@ -1029,115 +869,23 @@ pub struct StartCancelled;
 pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result<Arc<Core>> {
     // The state directory is this daemon's first (a `StateError` is exit 2 in iard).
     let store = StateStore::open(&cfg.state_dir, cfg.das.profile)?;
-    let experiments = open_experiments(&cfg.state_dir.join("experiments.sqlite"))?;
-    let saved = store.load()?;
-    let mut persisted = saved.unwrap_or(PersistedState {
+    let runs = persistence::open_runs(&cfg.state_dir.join("experiments.sqlite"))?;
+    let mut persisted = store.load()?.unwrap_or(PersistedState {
         compensation: Compensation::default(),
         method: cfg.engine.method.name().to_string(),
         rate_hz: cfg.das.rate_hz,
     });
     let method = Method::from_name(&persisted.method).unwrap_or(cfg.engine.method);
 
-    // The lab or the hardware, and the table's driver over its line.
-    let virtual_clock = cfg.lab.clock == config::LabClock::Virtual;
-    let mut virtual_world = None;
-    let (mut das, lab, table, link_stats): (Box<dyn Das>, Option<SimLab>, AsyncTable, _) =
-        if virtual_clock {
-            let parts = lab::virtual_lab::VirtualParts::new(
-                cfg.das.profile,
-                cfg.lab.seed,
-                &cfg.lab.sensor,
-                cfg.das.filter_hz,
-                cfg.das.gain_v_per_a,
-                crate::table::sim::SimConfig::default(),
-            )
-            .map_err(|e| anyhow::anyhow!("virtual lab: {e}"))?;
-            virtual_world = Some(parts.world);
-            // The virtual line answers within the write or never (a deselected
-            // controller): a reply is waited for no longer than the wall clock's
-            // millisecond, and a resynchronisation does not sleep — which request
-            // times out is the same either way, so sessions stay deterministic.
-            let mut driver = Table::new(
-                parts.line,
-                DriverConfig {
-                    reply_timeout: Duration::from_millis(1),
-                    resync_backoff: Duration::ZERO,
-                    ..DriverConfig::default()
-                },
-            );
-            let stats = driver.stats();
-            driver.send(&[Command::Address(AXIS_ADDRESS)])?;
-            (parts.das, None, AsyncTable::inline(driver), stats)
-        } else {
-            let (table_path, das, lab): (String, Box<dyn Das>, Option<SimLab>) = match &cfg.hardware
-            {
-                None => {
-                    let mut l = lab::build(&LabConfig {
-                        das: cfg.das.profile,
-                        seed: cfg.lab.seed,
-                        char_timing: cfg.lab.char_timing,
-                        filter_hz: cfg.das.filter_hz,
-                        gain_v_per_a: cfg.das.gain_v_per_a,
-                        sensor: cfg.lab.sensor.clone(),
-                        das_clock_ppm: cfg.lab.das_clock_ppm,
-                        ..LabConfig::default()
-                    })
-                    .map_err(|e| anyhow::anyhow!("simulated lab: {e}"))?;
-                    let das = l.das.take().expect("the lab has its DAS");
-                    (l.table_path.clone(), das, Some(l))
-                }
-                Some(h) => {
-                    let port = crate::das::port::DevPort::open(h.card_base)?;
-                    let dcfg = crate::das::ad1170::driver::Ad1170Config {
-                        volts_per_g: cfg.das.gain_v_per_a * QA2000_A_PER_G,
-                        filter_hz: cfg.das.filter_hz,
-                        gain_v_per_a: cfg.das.gain_v_per_a,
-                        ..Default::default()
-                    };
-                    (
-                        h.table_port.clone(),
-                        Box::new(crate::das::ad1170::driver::Ad1170Das::new(port, dcfg)),
-                        None,
-                    )
-                }
-            };
-            let serial = open_serial(&table_path, &SerialSettings::default())
-                .map_err(|e| anyhow::anyhow!("table: {e}"))?;
-            let mut driver = Table::new(serial, DriverConfig::default());
-            let stats = driver.stats();
-            driver.send(&[Command::Address(AXIS_ADDRESS)])?;
-            (das, lab, AsyncTable::spawn(driver), stats)
-        };
+    let source = source::open(&cfg)?;
+    let table = TableControl::new(source.table, source.link_stats);
     if cfg.table.setup {
-        table.send(DriverConfig::default().setup).await?;
+        table.driver.send(DriverConfig::default().setup).await?;
     }
-    // A recording instead of the simulated DAS: the same pipeline at its own rate.
-    if let Some(path) = &cfg.das.replay {
-        let r = crate::das::replay::ReplayDas::open(
-            path,
-            Some(cfg.das.rate_hz),
-            cfg.das.gain_v_per_a * QA2000_A_PER_G,
-        )
-        .map_err(|e| anyhow::anyhow!("das.replay: {}", e.message))?;
-        persisted.rate_hz = r.rate_hz();
-        das = Box::new(r);
-    }
-
-    // The DAS at the persisted rate (configure waits out the converters' own timing;
-    // the virtual lab's takes no time).
-    let rate = persisted.rate_hz;
-    let actual = if virtual_clock {
-        das.configure(rate)
-    } else {
-        let (d, r) = tokio::task::spawn_blocking(move || {
-            let r = das.configure(rate);
-            (das, r)
-        })
-        .await?;
-        das = d;
-        r
-    };
-    let actual = actual.map_err(|e| anyhow::anyhow!("das.rate_hz: {}", e.message))?;
+    // A recording runs at its own rate, else the DAS at the persisted one.
+    let rate_hz = source.replay_rate_hz.unwrap_or(persisted.rate_hz);
+    let virtual_clock = cfg.lab.clock == config::LabClock::Virtual;
+    let (das, actual) = source::configure(source.das, rate_hz, virtual_clock).await?;
     persisted.rate_hz = actual;
     let info = das.info();
 
@@ -1148,50 +896,18 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
         PipelineClock::RealTime(cfg.rt.clone())
     };
     let pipeline = Pipeline::start(das, engine, clock, cfg.stream.buffer_samples)?;
-    // A state file that cannot be written (disk full) does not keep position from
-    // being served: said once here, in GetStatus, and by each RPC that would save.
-    let store_copy = persisted.clone();
-    let store = tokio::task::spawn_blocking(move || {
-        if let Err(e) = store.save(&store_copy) {
-            tracing::warn!(
-                "state file cannot be written ({e}): iard serves position, and calibration \
-                 changes are used but not saved until it can"
-            );
-        }
-        store
-    })
-    .await?;
+    let store = save_first(store, persisted.clone()).await?;
 
     let core = Arc::new(Core {
         table,
-        table_busy: Arc::new(tokio::sync::Mutex::new(())),
-        experiments,
-        running_set: Mutex::new(None),
-        shared: pipeline.shared.clone(),
+        persistence: Persistence::new(store, persisted, runs),
+        experiments: ExperimentHost::default(),
+        lab: source.lab,
         pipeline,
-        store: Arc::new(store),
-        persist_order: tokio::sync::Mutex::new(()),
-        persisted: Mutex::new(persisted),
         das_info: Mutex::new(info),
         subscribers: AtomicU32::new(0),
         started: Instant::now(),
         shutdown: CancellationToken::new(),
-        lab: Mutex::new(lab),
-        virtual_world,
-        faults: Mutex::new(Faults::default()),
-        lease: Mutex::new(Lease::default()),
-        link_up: AtomicBool::new(true),
-        gaps_checked: AtomicU64::new(0),
-        link_stats,
-        last_status: Mutex::new(None),
-        status_tx: tokio::sync::watch::channel(None).0,
-        status_tickets: AtomicU64::new(0),
-        status_waiters: std::sync::atomic::AtomicUsize::new(0),
-        reference_lost: Mutex::new(None),
-        reference_shifted: Mutex::new(None),
-        rest_mark: AtomicU64::new(u64::MAX),
-        stops: Mutex::new(Default::default()),
-        stop_wake: tokio::sync::Notify::new(),
         cfg,
     });
     // The stopper: confirms the stops of callers that cannot await.
@@ -1220,6 +936,22 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
         tokio::spawn(async move { c.monitor().await });
     }
     Ok(core)
+}
+
+/// The state file's first save, on a blocking thread. A state file that cannot be
+/// written (disk full) does not keep position from being served: said once here, in
+/// GetStatus, and by each RPC that would save.
+async fn save_first(store: StateStore, persisted: PersistedState) -> anyhow::Result<StateStore> {
+    Ok(tokio::task::spawn_blocking(move || {
+        if let Err(e) = store.save(&persisted) {
+            tracing::warn!(
+                "state file cannot be written ({e}): iard serves position, and calibration \
+                 changes are used but not saved until it can"
+            );
+        }
+        store
+    })
+    .await?)
 }
 
 /// A core on the virtual lab under the runtime's (paused) clock, for the parts'

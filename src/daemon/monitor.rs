@@ -34,18 +34,20 @@ impl Core {
     /// The one status read: a ticket, the query, its edges observed, and the read
     /// published to every waiter. Every status query of the daemon goes through here.
     pub(crate) async fn read_status(&self) -> Result<Status, CoreError> {
-        let ticket = self.status_tickets.fetch_add(1, Ordering::Relaxed);
+        let ticket = self.table.status.tickets.fetch_add(1, Ordering::Relaxed);
         // Taken before the query: a command sent while it is in flight changes the
         // count, so a status that said "still" vouches only for before it.
         let sent = self.commands_sent();
-        let r = self.table.status().await;
+        let r = self.table.driver.status().await;
         if let Ok(s) = r {
-            self.rest_mark
+            self.table
+                .reference
+                .rest_mark
                 .store(if s.moving() { u64::MAX } else { sent }, Ordering::Relaxed);
             self.observe_status(s);
         }
         let status = r.as_ref().map(|s| *s).map_err(|e| e.to_string());
-        self.status_tx.send_if_modified(|cur| {
+        self.table.status.tx.send_if_modified(|cur| {
             // Published out of order, an older read never replaces a newer one.
             if cur.as_ref().is_some_and(|c| c.ticket > ticket) {
                 return false;
@@ -58,14 +60,14 @@ impl Core {
 
     /// Counts the caller as waiting on the status until the guard drops.
     pub(crate) fn status_waiter(&self) -> StatusWaiter<'_> {
-        self.status_waiters.fetch_add(1, Ordering::Relaxed);
-        StatusWaiter(&self.status_waiters)
+        self.table.status.waiters.fetch_add(1, Ordering::Relaxed);
+        StatusWaiter(&self.table.status.waiters)
     }
 
     /// The ticket the next status query will take: a read with at least this ticket
     /// had its query issued after now.
     pub(crate) fn status_ticket_now(&self) -> u64 {
-        self.status_tickets.load(Ordering::Relaxed)
+        self.table.status.tickets.load(Ordering::Relaxed)
     }
 
     /// The first status read whose query was issued at or after ticket `after` (so
@@ -73,7 +75,7 @@ impl Core {
     /// ticket. The monitor's fast reads serve it; if none comes within
     /// [`STATUS_WAIT_FALLBACK`], the caller reads itself.
     pub(crate) async fn status_after(&self, after: u64) -> Result<(Status, u64), CoreError> {
-        let mut rx = self.status_tx.subscribe();
+        let mut rx = self.table.status.tx.subscribe();
         let got = tokio::time::timeout(STATUS_WAIT_FALLBACK, async {
             loop {
                 if let Some(r) = rx.borrow_and_update().as_ref() {
@@ -102,8 +104,8 @@ impl Core {
 
     /// Rising edges of the table's fault bits become fault records.
     pub(crate) fn observe_status(&self, s: Status) {
-        self.shared.zv.set_table_moving(s.moving());
-        let prev = lock(&self.last_status).replace(s);
+        self.pipeline.shared.zv.set_table_moving(s.moving());
+        let prev = lock(&self.table.last_status).replace(s);
         // The engine cross-checks rest with it where its own latch cannot be trusted
         // (a degraded estimate). Sent on every poll, not on changes only: a command
         // ring found full once must not leave the engine with a stale bit.
@@ -133,10 +135,10 @@ impl Core {
         if prev.is_some_and(|p| p.has(Status::HOMED)) && !s.has(Status::HOMED) {
             let why = "the controller lost its homing (a controller reset?): home the table again";
             // Until it is homed again, only homing moves it (`Core::require_homed`).
-            *lock(&self.reference_lost) = Some(why.into());
+            *lock(&self.table.reference.lost) = Some(why.into());
             self.abort_detached(FaultKind::TableFault, why);
         } else if s.has(Status::HOMED) {
-            *lock(&self.reference_lost) = None;
+            *lock(&self.table.reference.lost) = None;
         }
     }
 
@@ -150,13 +152,13 @@ impl Core {
     /// Returns what to compare the next read with.
     fn check_reference(&self, p: f64, before: Option<(f64, u64)>) -> Option<(f64, u64)> {
         let sent = self.commands_sent();
-        let still = self.rest_mark.load(Ordering::Relaxed) == sent;
+        let still = self.table.reference.rest_mark.load(Ordering::Relaxed) == sent;
         if let Some((q, at)) = before {
             if still && at == sent && (p - q).abs() > ENCODER_STILL_IN {
                 let why = format!(
                     "the encoder moved from {q:.4} to {p:.4} in with the table still and no command sent: its zero or offset changed (line noise?); home the table again"
                 );
-                *lock(&self.reference_shifted) = Some(why.clone());
+                *lock(&self.table.reference.shifted) = Some(why.clone());
                 self.abort_detached(FaultKind::TableFault, &why);
             }
         }
@@ -166,7 +168,7 @@ impl Core {
     /// A Home the daemon commanded has completed: the reference is the controller's
     /// again.
     pub(crate) fn reference_restored(&self) {
-        *lock(&self.reference_shifted) = None;
+        *lock(&self.table.reference.shifted) = None;
     }
 
     /// A freeze of the whole daemon (SIGSTOP, a paused VM) mid-move, seen from the
@@ -179,7 +181,7 @@ impl Core {
     /// it reports success.
     pub(crate) fn check_frozen_gaps(&self) {
         let total = self.pipeline.counters.gaps.load(Ordering::Relaxed);
-        let seen = self.gaps_checked.swap(total, Ordering::Relaxed);
+        let seen = self.table.gaps_checked.swap(total, Ordering::Relaxed);
         if total <= seen {
             return;
         }
@@ -193,7 +195,7 @@ impl Core {
         else {
             return;
         };
-        if lock(&self.faults)
+        if lock(&self.table.faults)
             .latched()
             .any(|r| r.kind == FaultKind::Watchdog)
         {
@@ -221,7 +223,7 @@ impl Core {
         const FRESH_S: f64 = 0.1;
         let deadline =
             tokio::time::Instant::now() + Duration::from_secs_f64(self.cfg.safety.watchdog_s);
-        while self.shared.running.load(Ordering::Relaxed) {
+        while self.pipeline.shared.running.load(Ordering::Relaxed) {
             let fresh = self.latest().is_some_and(|e| {
                 ((self.pipeline.unix_ns() - e.wall_time_unix_ns) as f64 / 1e9) < FRESH_S
             });
@@ -241,7 +243,10 @@ impl Core {
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let (mut n, mut resyncs) = (0u64, self.link_resyncs());
         let (mut saturated, mut degraded) = (0u64, 0u64);
-        let mut progress = (self.shared.samples.load(Ordering::Relaxed), Instant::now());
+        let mut progress = (
+            self.pipeline.shared.samples.load(Ordering::Relaxed),
+            Instant::now(),
+        );
         let (mut stalled, mut das_failed, mut saturating) = (false, false, false);
         // While someone waits on the status (a move's end, rest for a ZUPT), it is
         // read every STATUS_FAST_PERIOD instead of every other tick.
@@ -253,7 +258,7 @@ impl Core {
         loop {
             tokio::select! {
                 _ = self.shutdown.cancelled() => break,
-                _ = fast.tick(), if self.status_waiters.load(Ordering::Relaxed) > 0 => {
+                _ = fast.tick(), if self.table.status.waiters.load(Ordering::Relaxed) > 0 => {
                     if self.link_up() {
                         let _ = self.read_status().await;
                     }
@@ -263,13 +268,13 @@ impl Core {
             }
             n += 1;
             self.check_frozen_gaps();
-            match self.table.position_in().await {
+            match self.table.driver.position_in().await {
                 Ok(p) => {
                     self.pipeline
                         .encoder_bits
                         .store(p.to_bits(), Ordering::Relaxed);
                     still_at = self.check_reference(p, still_at);
-                    if !self.link_up.swap(true, Ordering::Relaxed) {
+                    if !self.table.link_up.swap(true, Ordering::Relaxed) {
                         // What the table did meanwhile is unknown: stop it.
                         self.request_stop(
                             "the table link recovered: what it did meanwhile is unknown",
@@ -281,7 +286,7 @@ impl Core {
                     self.pipeline
                         .encoder_bits
                         .store(f64::NAN.to_bits(), Ordering::Relaxed);
-                    if self.link_up.swap(false, Ordering::Relaxed) {
+                    if self.table.link_up.swap(false, Ordering::Relaxed) {
                         self.abort_detached(
                             FaultKind::LinkLost,
                             format!("the table does not answer: {e}").as_str(),
@@ -302,7 +307,7 @@ impl Core {
                 // Noise that garbled a reply reached the controller too: mid-move it may
                 // have changed what the table does (a stray command, F or MA). In doubt,
                 // the table stops.
-                if lock(&self.last_status).is_some_and(|s| s.moving()) {
+                if lock(&self.table.last_status).is_some_and(|s| s.moving()) {
                     self.request_stop(
                         "line noise during a move (the driver resynchronised): the controller's commands may have been altered",
                     );
@@ -313,8 +318,8 @@ impl Core {
             }
             // The sampling loop: a stall (no sample for watchdog_s while it runs) and
             // a DAS failure stop the table.
-            let samples = self.shared.samples.load(Ordering::Relaxed);
-            let running = self.shared.running.load(Ordering::Relaxed);
+            let samples = self.pipeline.shared.samples.load(Ordering::Relaxed);
+            let running = self.pipeline.shared.running.load(Ordering::Relaxed);
             if samples != progress.0 || !running {
                 progress = (samples, Instant::now());
                 stalled = false;
@@ -328,7 +333,7 @@ impl Core {
                     ),
                 );
             }
-            let failed = !running && self.shared.failed.load(Ordering::Relaxed) != 0;
+            let failed = !running && self.pipeline.shared.failed.load(Ordering::Relaxed) != 0;
             if failed && !das_failed {
                 // Collect the loop (its thread joined off the async workers) and name
                 // the error that stopped it.

@@ -205,7 +205,7 @@ impl Rig for LiveRig {
                 .map_err(failed)?;
         }
         self.rt
-            .block_on(self.core.table.send(cmds))
+            .block_on(self.core.table.driver.send(cmds))
             .map_err(|e| failed(e.into()))
     }
 

@@ -127,7 +127,7 @@ impl<'a> Active<'a> {
 
 impl Drop for Active<'_> {
     fn drop(&mut self) {
-        lock(&self.core.stops).active -= 1;
+        lock(&self.core.table.stops).active -= 1;
         if !self.done && !self.core.shutdown.is_cancelled() {
             self.core.request_stop(self.cause);
         }
@@ -137,26 +137,26 @@ impl Drop for Active<'_> {
 impl Core {
     /// The stop path's counters and its last record.
     pub fn stop_stats(&self) -> (u64, u64, Option<StopRecord>) {
-        let s = lock(&self.stops);
+        let s = lock(&self.table.stops);
         (s.confirmed, s.unconfirmed, s.last.clone())
     }
 
     /// Stops requested so far.
     pub(crate) fn stops_requested(&self) -> u64 {
-        lock(&self.stops).requested
+        lock(&self.table.stops).requested
     }
 
     /// The newest stop request's cause, for a move that was stopped.
     pub(crate) fn last_stop_cause(&self) -> String {
-        lock(&self.stops).requested_cause.clone()
+        lock(&self.table.stops).requested_cause.clone()
     }
 
     /// For a caller that cannot await: sends the abort now and has the stopper task
     /// confirm it.
     pub fn request_stop(&self, cause: &str) {
-        self.table.abort_now();
+        self.table.driver.abort_now();
         {
-            let mut s = lock(&self.stops);
+            let mut s = lock(&self.table.stops);
             s.requested += 1;
             s.requested_cause = cause.to_string();
             match &mut s.pending {
@@ -170,7 +170,7 @@ impl Core {
                 None => s.pending = Some((cause.to_string(), Instant::now())),
             }
         }
-        self.stop_wake.notify_one();
+        self.table.stop_wake.notify_one();
     }
 
     /// The stopper task: confirms every requested stop, until shutdown.
@@ -178,16 +178,16 @@ impl Core {
         loop {
             tokio::select! {
                 _ = self.shutdown.cancelled() => break,
-                _ = self.stop_wake.notified() => {}
+                _ = self.table.stop_wake.notified() => {}
             }
-            let Some((cause, since)) = lock(&self.stops).pending.clone() else {
+            let Some((cause, since)) = lock(&self.table.stops).pending.clone() else {
                 continue;
             };
             // Counted active before the pending request is taken, so `await_stops`
             // never sees neither.
-            lock(&self.stops).active += 1;
+            lock(&self.table.stops).active += 1;
             let active = Active::counted(self, &cause);
-            lock(&self.stops).pending = None;
+            lock(&self.table.stops).pending = None;
             let _ = self.confirm(&cause, since).await;
             active.done();
         }
@@ -198,7 +198,7 @@ impl Core {
     pub async fn stop_confirmed(&self, cause: &str) -> Result<StopRecord, CoreError> {
         let since = Instant::now();
         {
-            let mut s = lock(&self.stops);
+            let mut s = lock(&self.table.stops);
             s.requested += 1;
             s.requested_cause = cause.to_string();
             s.active += 1;
@@ -212,7 +212,7 @@ impl Core {
     /// A stop pending or being confirmed: its cause ("a stop in progress" while
     /// confirmed). What `await_stops` waits out, and motion health reports.
     pub(crate) fn stop_unconfirmed(&self) -> Option<String> {
-        lock(&self.stops).busy()
+        lock(&self.table.stops).busy()
     }
 
     /// Waits (bounded) until no stop is pending or being confirmed; a motion request
@@ -266,27 +266,27 @@ impl Core {
             escalation = step;
             match step {
                 Escalation::Abort => {
-                    let _ = self.table.send(ABORT.to_vec()).await;
+                    let _ = self.table.driver.send(ABORT.to_vec()).await;
                 }
                 Escalation::AbortAfterResync => {
                     tracing::warn!(
                         "{cause}: the table did not confirm standstill after X; resynchronising and aborting again"
                     );
-                    let _ = self.table.resync_now().await;
+                    let _ = self.table.driver.resync_now().await;
                     let mut cmds = ABORT.to_vec();
                     cmds.push(Command::Param(Param::Ma, ma));
-                    let _ = self.table.send(cmds).await;
+                    let _ = self.table.driver.send(cmds).await;
                     tokio::time::sleep(CONFIRM_POLL).await;
-                    let _ = self.table.send(ABORT.to_vec()).await;
+                    let _ = self.table.driver.send(ABORT.to_vec()).await;
                 }
                 Escalation::ServoOff | Escalation::Unconfirmed => {
                     tracing::warn!(
                         "{cause}: the table did not confirm standstill after X twice; turning the servo off"
                     );
-                    let _ = self.table.resync_now().await;
+                    let _ = self.table.driver.resync_now().await;
                     let mut cmds = ABORT.to_vec();
                     cmds.push(Command::ServoOffJ);
-                    let _ = self.table.send(cmds).await;
+                    let _ = self.table.driver.send(cmds).await;
                 }
             }
             if let Some(p) = self.standstill_within(budget).await {
@@ -306,7 +306,7 @@ impl Core {
             standstill_in: standstill.unwrap_or(f64::NAN),
         };
         {
-            let mut s = lock(&self.stops);
+            let mut s = lock(&self.table.stops);
             if standstill.is_some() {
                 s.confirmed += 1;
             } else {
@@ -348,7 +348,7 @@ impl Core {
                 Err(_) => false,
             };
             let here = if still {
-                self.table.position_in().await.ok()
+                self.table.driver.position_in().await.ok()
             } else {
                 None
             };

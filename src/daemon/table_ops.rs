@@ -9,7 +9,7 @@ use super::*;
 
 impl Core {
     pub(crate) fn table_guard(&self) -> Result<tokio::sync::MutexGuard<'_, ()>, CoreError> {
-        self.table_busy.try_lock().map_err(|_| {
+        self.table.busy.try_lock().map_err(|_| {
             CoreError::FailedPrecondition(
                 "the table is busy (a move, a calibration or an experiment)".into(),
             )
@@ -47,7 +47,7 @@ impl Core {
 
     pub async fn table_report(&self) -> Result<TableReport, CoreError> {
         let status = self.read_status().await?;
-        let encoder_in = self.table.position_in().await?;
+        let encoder_in = self.table.driver.position_in().await?;
         self.pipeline
             .encoder_bits
             .store(encoder_in.to_bits(), Ordering::Relaxed);
@@ -69,7 +69,7 @@ impl Core {
             core: self,
             armed: wait,
         };
-        let before = lock(&self.faults).latch_count();
+        let before = lock(&self.table.faults).latch_count();
         let stops = self.stops_requested();
         let r = self.run_move(cmds, wait, Some((lease, !wait))).await;
         owner.armed = false;
@@ -79,7 +79,7 @@ impl Core {
         }
         // A fault that latched meanwhile stopped the table: the move did not complete.
         {
-            let faults = lock(&self.faults);
+            let faults = lock(&self.table.faults);
             if wait && faults.latch_count() != before {
                 let why: Vec<String> = faults
                     .latched()
@@ -103,7 +103,7 @@ impl Core {
 
     /// The encoder now, for limits relative to it.
     pub(crate) async fn here_in(&self) -> Result<f64, CoreError> {
-        Ok(self.table.position_in().await?)
+        Ok(self.table.driver.position_in().await?)
     }
 
     /// Sends a motion and (`wait`) waits for it: after any stop in progress is
@@ -125,10 +125,10 @@ impl Core {
         }
         match permit {
             Some((lease, outlives_call)) => self.motion_permitted(lease, outlives_call)?,
-            None => lock(&self.faults).check_motion()?,
+            None => lock(&self.table.faults).check_motion()?,
         }
         let homing = cmds.iter().all(|c| matches!(c, Command::Home));
-        self.table.send(cmds).await?;
+        self.table.driver.send(cmds).await?;
         if wait {
             let s = self.wait_table().await?;
             // A Home seen to its end re-establishes the reference a shifted zero took

@@ -657,7 +657,7 @@ impl pb::system_service_server::SystemService for Api {
         _: Request<pb::GetStatusRequest>,
     ) -> Result<Response<pb::SystemStatus>, Status> {
         let c = &self.0;
-        let sh = &c.shared;
+        let sh = &c.pipeline.shared;
         let info = c.das_info();
         let mut faults = Vec::new();
         if !sh.running.load(Ordering::Relaxed) {
