@@ -47,7 +47,7 @@ pub async fn run(
         }
         Err(e) => return Err(e),
     };
-    if core.cfg.align_at_start {
+    if core.cfg.engine.align_at_start {
         let aligned = tokio::select! {
             r = core.align() => Some(r),
             _ = shutdown.cancelled() => None,
@@ -86,7 +86,7 @@ pub async fn run(
     let server = tokio::spawn(crate::grpc::server::serve(core.clone(), listener));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
-    for f in core.cfg.inject.clone() {
+    for f in core.cfg.lab.inject.clone() {
         let c = core.clone();
         tokio::spawn(async move {
             tokio::select! {
@@ -110,8 +110,8 @@ pub async fn run(
                     _ = c.shutdown.cancelled() => break,
                     _ = tokio::time::sleep(period) => {}
                 }
-                let n = c.shared.samples.load(Ordering::Relaxed);
-                if n > last && c.shared.running.load(Ordering::Relaxed) {
+                let n = c.pipeline.shared.samples.load(Ordering::Relaxed);
+                if n > last && c.pipeline.shared.running.load(Ordering::Relaxed) {
                     let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
                 }
                 last = n;
@@ -133,8 +133,8 @@ pub async fn run(
 /// end), polled as the monitor polls it.
 async fn sampling_stopped(core: &Core) {
     loop {
-        if !core.shared.running.load(Ordering::Relaxed)
-            && core.shared.failed.load(Ordering::Relaxed) != 0
+        if !core.pipeline.shared.running.load(Ordering::Relaxed)
+            && core.pipeline.shared.failed.load(Ordering::Relaxed) != 0
         {
             return;
         }

@@ -154,7 +154,7 @@ pub struct Status {
 impl Core {
     /// Why the sampling loop is not running, or `None` while it runs.
     pub fn sampling_stopped(&self) -> Option<SamplingStopped> {
-        let sh = &self.shared;
+        let sh = &self.pipeline.shared;
         (!sh.running.load(Ordering::Relaxed)).then(|| {
             SamplingStopped::of(
                 sh.failed.load(Ordering::Relaxed) != 0,
@@ -187,7 +187,7 @@ impl Core {
 
     /// The whole status, built once.
     pub fn status(&self) -> Status {
-        let sh = &self.shared;
+        let sh = &self.pipeline.shared;
         let counters = &self.pipeline.counters;
         let underruns = self.trajectory_underruns();
         let link_up = self.link_up();

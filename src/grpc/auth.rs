@@ -15,11 +15,11 @@ use tonic::{Request, Status};
 ///
 /// Everyone else reads (position, status, health) only.
 pub(crate) fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
-    if core.cfg.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
+    if core.cfg.auth.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
         return Ok(());
     }
-    if core.cfg.tokens.is_empty() {
-        if !core.cfg.local_operators {
+    if core.cfg.server.tokens.is_empty() {
+        if !core.cfg.auth.local_operators {
             return Err(Status::permission_denied(
                 "auth.local_operators = false: operator RPCs need an operator token (tokens) or a client certificate ([tls] client_ca), even from loopback",
             ));
@@ -40,7 +40,7 @@ pub(crate) fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> 
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "));
     match given {
-        Some(t) if core.cfg.tokens.iter().any(|k| k == t) => Ok(()),
+        Some(t) if core.cfg.server.tokens.iter().any(|k| k == t) => Ok(()),
         Some(_) => Err(Status::unauthenticated("operator token not recognised")),
         None => Err(Status::unauthenticated(
             "operator RPC: send 'authorization: Bearer <token>'",

@@ -116,8 +116,8 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
     // Connections bounded (`connections`): counted, a handshake deadline, a cap that
     // fits the descriptor limit (raised to its hard limit first).
     let (conns, warning) = crate::grpc::connections::Connections::new(
-        core.cfg.connections_max,
-        core.cfg.handshake_s,
+        core.cfg.connections.max,
+        core.cfg.connections.handshake_s,
         crate::grpc::connections::raise_nofile(),
     );
     if let Some(w) = warning {
@@ -126,13 +126,13 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
     let api = Api(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
     let mut builder = tonic::transport::Server::builder();
-    if let Some(tls) = &core.cfg.tls {
+    if let Some(tls) = &core.cfg.server.tls {
         builder = builder.tls_config(tls_config(tls))?;
     }
     // A client that reads nothing at all (a frozen process) answers no PING: after
     // stall_s without a frame from it, a PING, and stall_s (at least 1 s) later without
     // its answer the connection is closed and its streams freed.
-    let stall = std::time::Duration::from_secs_f64(core.cfg.stream_stall_s);
+    let stall = std::time::Duration::from_secs_f64(core.cfg.stream.stall_s);
     builder
         .http2_keepalive_interval(Some(stall))
         .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
@@ -160,7 +160,7 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
             api.clone(),
         ))
         .add_optional_service(
-            (core.cfg.fault_injection && core.simulated())
+            (core.cfg.lab.fault_injection && core.simulated())
                 .then(|| pb::lab_service_server::LabServiceServer::new(api)),
         )
         .serve_with_incoming_shutdown(

@@ -108,7 +108,7 @@ impl pb::position_service_server::PositionService for Api {
             Some((Ok(b), sub))
         }));
         // A client that holds the stream up for stall_s is told so and dropped.
-        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream_stall_s);
+        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream.stall_s);
         let stream = crate::grpc::subscriber::StallLimit::new(stream, stall);
         // One shutdown registration per stream (not one per sample): the stream ends
         // when the daemon shuts down.
@@ -135,7 +135,7 @@ impl pb::position_service_server::PositionService for Api {
             .ask(first.batches)
             .map_err(Status::invalid_argument)?;
         let sub = self.subscription(policy);
-        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream_stall_s);
+        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream.stall_s);
         let stream = crate::grpc::subscriber::pull(sub, inbound, demand, stall);
         Ok(Response::new(Box::pin(
             futures_util::StreamExt::take_until(stream, self.0.shutdown.clone().cancelled_owned()),
@@ -170,7 +170,7 @@ impl pb::position_service_server::PositionService for Api {
         authorize(&self.0, &req)?;
         let position_in = req.into_inner().position_in;
         // Where the table can be: within its travel (±1e308 was accepted).
-        let l = &self.0.cfg.limits;
+        let l = &self.0.cfg.table.limits;
         if !(position_in.is_finite() && (l.travel_min_in..=l.travel_max_in).contains(&position_in))
         {
             return Err(invalid(
