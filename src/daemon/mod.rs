@@ -350,17 +350,16 @@ impl Core {
     /// Why the encoder has no reference by status word `s`: the controller not homed
     /// (after a controller reset, or never homed); None when it is.
     fn reference_missing(&self, s: Status) -> Option<String> {
-        if let Some(why) = lock(&self.table.reference.shifted).clone() {
-            return Some(why);
+        // The controller's own word first (a reset also moves the encoder to 0 with
+        // nothing sent, which the shift check sees too): the more specific cause.
+        if !s.has(Status::HOMED) {
+            return Some(
+                lock(&self.table.reference.lost)
+                    .clone()
+                    .unwrap_or_else(|| "the controller reports it is not homed".into()),
+            );
         }
-        if s.has(Status::HOMED) {
-            return None;
-        }
-        Some(
-            lock(&self.table.reference.lost)
-                .clone()
-                .unwrap_or_else(|| "the controller reports it is not homed".into()),
-        )
+        lock(&self.table.reference.shifted).clone()
     }
 
     pub fn link_up(&self) -> bool {

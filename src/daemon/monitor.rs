@@ -2,6 +2,7 @@
 //! sampling loop and the bridge's counters, turns every rising edge into a fault
 //! record, and stops the table on every latching fault.
 
+use super::table_control::COMMAND_SETTLE;
 use super::*;
 
 /// How often the status is read while a task waits on it.
@@ -38,12 +39,16 @@ impl Core {
         // Taken before the query: a command sent while it is in flight changes the
         // count, so a status that said "still" vouches only for before it.
         let sent = self.commands_sent();
+        let reference = &self.table.reference;
+        let settled = reference.first_seen(sent).elapsed() >= COMMAND_SETTLE;
         let r = self.table.driver.status().await;
         if let Ok(s) = r {
-            self.table
-                .reference
-                .rest_mark
-                .store(if s.moving() { u64::MAX } else { sent }, Ordering::Relaxed);
+            let mark = if s.moving() || !settled {
+                u64::MAX
+            } else {
+                sent
+            };
+            reference.rest_mark.store(mark, Ordering::Relaxed);
             self.observe_status(s);
         }
         let status = r.as_ref().map(|s| *s).map_err(|e| e.to_string());
@@ -149,20 +154,27 @@ impl Core {
     /// offset changed under the daemon (line noise holding a `Z` or an `O`; the
     /// controller's homed bit stays set). In doubt, the reference is lost: a fault
     /// latches (the table is stopped) and only a Home moves the table again.
-    /// Returns what to compare the next read with.
-    fn check_reference(&self, p: f64, before: Option<(f64, u64)>) -> Option<(f64, u64)> {
+    /// Every encoder read at rest goes through here (the monitor's poll and
+    /// `table_report`), each compared with the one before it.
+    pub(crate) fn check_reference(&self, p: f64) {
         let sent = self.commands_sent();
-        let still = self.table.reference.rest_mark.load(Ordering::Relaxed) == sent;
+        let reference = &self.table.reference;
+        reference.first_seen(sent);
+        let still = reference.rest_mark.load(Ordering::Relaxed) == sent;
+        let mut still_at = lock(&reference.still_at);
+        let before = still_at.take();
         if let Some((q, at)) = before {
             if still && at == sent && (p - q).abs() > ENCODER_STILL_IN {
                 let why = format!(
                     "the encoder moved from {q:.4} to {p:.4} in with the table still and no command sent: its zero or offset changed (line noise?); home the table again"
                 );
                 *lock(&self.table.reference.shifted) = Some(why.clone());
+                drop(still_at);
                 self.abort_detached(FaultKind::TableFault, &why);
+                return;
             }
         }
-        still.then_some((p, sent))
+        *still_at = still.then_some((p, sent));
     }
 
     /// A Home the daemon commanded has completed: the reference is the controller's
@@ -250,9 +262,6 @@ impl Core {
         let (mut stalled, mut das_failed, mut saturating) = (false, false, false);
         // While someone waits on the status (a move's end, rest for a ZUPT), it is
         // read every STATUS_FAST_PERIOD instead of every other tick.
-        // The previous encoder read, and whether the table was known still then (a
-        // status had said so with nothing sent since): the commands count at it.
-        let mut still_at: Option<(f64, u64)> = None;
         let mut fast = tokio::time::interval(STATUS_FAST_PERIOD);
         fast.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
@@ -273,7 +282,7 @@ impl Core {
                     self.pipeline
                         .encoder_bits
                         .store(p.to_bits(), Ordering::Relaxed);
-                    still_at = self.check_reference(p, still_at);
+                    self.check_reference(p);
                     if !self.table.link_up.swap(true, Ordering::Relaxed) {
                         // What the table did meanwhile is unknown: stop it.
                         self.request_stop(

@@ -92,9 +92,26 @@ pub struct Reference {
     /// (line noise holding a Z or an O). The controller's homed bit does not say it.
     pub(super) shifted: Mutex<Option<String>>,
     /// `LinkStats::commands_sent` when the newest status that said "not moving" was
-    /// queried (u64::MAX after one that said moving).
+    /// queried at least [`COMMAND_SETTLE`] after that count was first seen (u64::MAX
+    /// after one that said moving, or one too soon after a command to vouch for it).
     pub(super) rest_mark: AtomicU64,
+    /// The commands count and when the daemon first saw it (the runtime's clock):
+    /// a command was sent no later than that.
+    pub(super) count_seen: Mutex<Option<(u64, tokio::time::Instant)>>,
+    /// The newest encoder reading taken with the table known still, and the commands
+    /// count then: whichever read the encoder (the monitor's poll, a table report)
+    /// sets it, so a shift right after a stop is compared with the reading before it.
+    pub(super) still_at: Mutex<Option<(f64, u64)>>,
 }
+
+/// How long after a command a "not moving" status is taken to mean the table is
+/// still: a commanded move starts at the controller's next servo interrupt (0.5 ms)
+/// once its last character has arrived, and the longest command the daemon sends, a
+/// contour of the standard move's 41 characters, takes 41 × 1.146 ms = 47 ms at 9600
+/// baud (11 bits a character). A status read sooner may predate the motion (the
+/// trajectory's first interrupt not yet run: |v| = 0, MOVING clear) and would vouch
+/// for a table about to move. 100 ms is twice the longest transmission.
+pub(super) const COMMAND_SETTLE: std::time::Duration = std::time::Duration::from_millis(100);
 
 impl Default for Reference {
     fn default() -> Self {
@@ -102,6 +119,24 @@ impl Default for Reference {
             lost: Mutex::new(None),
             shifted: Mutex::new(None),
             rest_mark: AtomicU64::new(u64::MAX),
+            count_seen: Mutex::new(None),
+            still_at: Mutex::new(None),
+        }
+    }
+}
+
+impl Reference {
+    /// When the daemon first saw the commands count `sent` (now, if this is the
+    /// first time).
+    pub(super) fn first_seen(&self, sent: u64) -> tokio::time::Instant {
+        let mut seen = self.count_seen.lock().unwrap_or_else(|e| e.into_inner());
+        match *seen {
+            Some((n, at)) if n == sent => at,
+            _ => {
+                let now = tokio::time::Instant::now();
+                *seen = Some((sent, now));
+                now
+            }
         }
     }
 }

@@ -51,6 +51,7 @@ impl Core {
         self.pipeline
             .encoder_bits
             .store(encoder_in.to_bits(), Ordering::Relaxed);
+        self.check_reference(encoder_in);
         Ok(TableReport { encoder_in, status })
     }
 
