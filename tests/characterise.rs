@@ -1,13 +1,10 @@
 //! `iarctl allan` and `iarctl study budget`, end to end through the CLI.
 
-use std::process::{Command, Output};
+mod common;
 
-fn iarctl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args(args)
-        .output()
-        .expect("iarctl runs")
-}
+use common::iarctl;
+
+use std::process::Output;
 
 fn stdout_json(o: &Output) -> serde_json::Value {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -243,6 +240,25 @@ fn study_budget_rows_add_up_and_the_zeroed_model_is_near_zero() {
         );
     }
     let ideal = row("ideal sensor (DAS path)");
+    // The rows add up: each single source's share is its σ² less the ideal sensor's
+    // (the DAS path every row contains) over σ²_all, and the independence figure is
+    // Σ(σ²_i − σ²_ideal) + σ²_ideal, added here from the rows.
+    let var = |r: &serde_json::Value| r["std_in"].as_f64().unwrap().powi(2);
+    let (v_ideal, v_all) = (var(ideal), var(all));
+    let mut sum = v_ideal;
+    let sources = rows
+        .iter()
+        .filter(|r| r["source"] != "all together" && r["source"] != "ideal sensor (DAS path)");
+    assert!(sources.clone().count() >= singles.len());
+    for r in sources {
+        let excess = var(r) - v_ideal;
+        sum += excess;
+        let share = r["variance_share"].as_f64().unwrap();
+        assert!((share - excess / v_all).abs() < 1e-9, "{r}: share {share}");
+    }
+    let reported = j["sum_of_variances_in2"].as_f64().unwrap();
+    assert!((reported / sum - 1.0).abs() < 1e-9, "{reported} vs Σ {sum}");
+    assert!((j["all_variance_in2"].as_f64().unwrap() / v_all - 1.0).abs() < 1e-9);
     assert!(ideal["std_in"].as_f64().unwrap() < 0.037, "{ideal}");
     assert!(ideal["mean_in"].as_f64().unwrap().abs() < 0.037, "{ideal}");
     assert!(j["wall_s"].as_f64().unwrap() > 0.0);

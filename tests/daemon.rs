@@ -734,75 +734,141 @@ fn subscribers_that_stop_asking_or_reading_are_ended_after_stall_s_and_freed() {
     d.stop();
 }
 
-/// `iarctl bench stream` end to end: both servers measured, the slow readers and the
-/// frozen clients reported, and every frozen client dropped by the daemon (timings are
-/// printed, not asserted).
+/// `iarctl bench stream` end to end, read for what it means: the three baselines and
+/// the daemon each streamed to both subscribers what 2 × 300 Hz × 1 s make (about),
+/// the baselines losing nothing and the daemon reporting every sample it lost; the
+/// latest-only push refused; the lossless push growing older with a slow reader while
+/// the latest-only pull stays fresh and counts what it skipped; and every frozen
+/// client dropped, holding no more than the kernel's two send buffers each (timings
+/// are printed, not asserted).
 #[test]
 fn bench_stream_measures_both_servers_and_drops_every_frozen_client() {
     let _t = table_lock();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args([
-            "bench",
-            "stream",
-            "--subscribers",
-            "2",
-            "--seconds",
-            "1",
-            "--das",
-            "ad1170",
-            "--rate",
-            "300",
-            "--priority",
-            "50",
-            "--cpu",
-            "0",
-        ])
-        .output()
-        .unwrap();
+    let out = common::iarctl(&[
+        "bench",
+        "stream",
+        "--subscribers",
+        "2",
+        "--seconds",
+        "1",
+        "--das",
+        "ad1170",
+        "--rate",
+        "300",
+        "--priority",
+        "50",
+        "--cpu",
+        "0",
+    ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
         "{text}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    for line in [
-        "sampler and servers' runtimes on CPU 0",
-        "  bare (",
-        "  bare, one source fanned out (",
-        "  bare + the daemon's thread hop (",
-        "  daemon ",
-        "daemon / bare fanned out (one message per sample to every subscriber, as the daemon sends them): p50",
-        "daemon / bare per stream",
-        "the daemon's own share, each sample's age when the bridge published it",
-        "unreported",
-        "StreamPosition with LAG_POLICY_LATEST_ONLY: InvalidArgument",
-        "StreamPosition (push, lossless",
-        "SubscribePosition (pull, latest-only):",
-        "10 frozen push subscribers",
-        "connections closed by keep-alive",
-        "10 frozen pull subscribers",
-        "all ended",
+    let line = |start: &str| {
+        text.lines()
+            .find(|l| l.trim_start().starts_with(start))
+            .unwrap_or_else(|| panic!("no line {start:?}:\n{text}"))
+    };
+    // The numbers after `key` in `l`.
+    let num = |l: &str, key: &str| -> f64 {
+        let r = l
+            .split(key)
+            .nth(1)
+            .unwrap_or_else(|| panic!("{key:?} in {l}"));
+        let t: String = r
+            .trim_start()
+            .trim_start_matches(['≈', '+'])
+            .chars()
+            .take_while(|c| c.is_ascii_digit() || *c == '.' || *c == '-')
+            .collect();
+        t.parse().unwrap_or_else(|_| panic!("{key:?} in {l}"))
+    };
+    assert!(line("2 lossless push subscribers").contains("sampler and servers' runtimes on CPU 0"));
+    // 300 Hz on the AD1170 is 2 MHz / 6666 = 300.03 Hz; one second for each of two.
+    let made = 2 * 300;
+    for server in [
+        "bare (",
+        "bare, one source fanned out (",
+        "bare + the daemon's thread hop (",
+        "daemon (",
     ] {
-        assert!(text.contains(line), "{line:?} missing:\n{text}");
+        let l = line(server);
+        // `received N of ≈E (S subscribers), gap counts G, sequence jumps J`
+        let r = l.split("received ").nth(1).unwrap_or_default();
+        assert_eq!(num(r, " of ") as u64, made, "{l}");
+        let received: f64 = r.split_whitespace().next().unwrap().parse().unwrap();
+        assert!(2.0 * received >= made as f64, "{l}");
+        assert_eq!(num(r, "("), 2.0, "both subscribers finished: {l}");
+        if server.starts_with("bare") {
+            // Lossless baselines with a 64 Ki-sample broadcast lose nothing.
+            assert_eq!(
+                (num(r, "gap counts "), num(r, "sequence jumps ")),
+                (0.0, 0.0),
+                "{l}"
+            );
+        }
     }
+    // Every sequence jump the daemon's subscribers saw was reported (a gap count, or
+    // a sample the DAS lost, which every subscriber misses).
+    assert_eq!(num(line("daemon loss:"), "(reported): "), 0.0, "{text}");
+    assert!(
+        line("StreamPosition with LAG_POLICY_LATEST_ONLY:").contains(": InvalidArgument:"),
+        "{text}"
+    );
+    // Reads a second apart: the lossless push hands over its backlog, older at every
+    // read; the latest-only pull the newest samples (under a second old), and counts
+    // the samples between its batches as gaps: ≈ 299 at 300 Hz between reads a second
+    // apart, 250 allowed each for the bridge's jitter, over the four reads.
+    let ages = |l: &str| -> Vec<f64> {
+        l.split("): ")
+            .nth(1)
+            .unwrap_or_default()
+            .split("gap counts")
+            .next()
+            .unwrap_or_default()
+            .split_whitespace()
+            .filter_map(|a| a.parse().ok())
+            .collect()
+    };
+    let push = line("StreamPosition (push, lossless");
+    let pushed = ages(push);
+    assert!(
+        !pushed.is_empty() || push.contains("ended") || push.contains("failed"),
+        "{push}"
+    );
+    assert!(
+        pushed.windows(2).all(|w| w[1] >= w[0]),
+        "push ages grow: {push}"
+    );
+    let pull = line("SubscribePosition (pull, latest-only):");
+    let pulled = ages(pull);
+    assert_eq!(pulled.len(), 4, "four reads after the first: {pull}");
+    assert!(
+        pulled.iter().all(|&a| a < 1.0),
+        "pull ages stay fresh: {pull}"
+    );
+    assert!(num(pull, "gap counts ") >= 4.0 * 250.0, "{pull}");
+    // Ten frozen push clients: closed, each holding at most 2 × SO_SNDBUF.
+    let frozen_push = line("10 frozen push subscribers");
+    assert!(
+        frozen_push.contains("connections closed by keep-alive"),
+        "{frozen_push}"
+    );
+    let each_kib = num(frozen_push, "KiB (");
+    let sndbuf_b = num(frozen_push, "2 × SO_SNDBUF ");
+    assert_eq!(each_kib, (2.0 * sndbuf_b / 1024.0).round(), "{frozen_push}");
+    assert!(
+        num(frozen_push, "send queues ") <= 10.0 * each_kib,
+        "{frozen_push}"
+    );
+    // Ten frozen pull clients: counted while held, then all ended.
+    let frozen_pull = line("10 frozen pull subscribers");
+    let before = num(frozen_pull, "unread): subscribers ");
+    assert_eq!(num(frozen_pull, "→ "), before + 10.0, "{frozen_pull}");
+    assert!(frozen_pull.contains("all ended"), "{frozen_pull}");
     assert!(!text.contains("NOT "), "{text}");
-    // Every server, the three baselines and the daemon, streamed: at least half of
-    // what 2 subscribers × 300 Hz × 1 s make (a connection's start-up costs a little).
-    let received: Vec<(u64, u64)> = text
-        .lines()
-        .filter_map(|l| {
-            let r = l.split("received ").nth(1)?;
-            let mut w = r.split_whitespace();
-            let n = w.next()?.parse().ok()?;
-            let of = w.nth(1)?.trim_start_matches('≈').parse().ok()?;
-            Some((n, of))
-        })
-        .collect();
-    assert_eq!(received.len(), 4, "{text}");
-    for (n, of) in received {
-        assert_eq!(of, 600, "{text}");
-        assert!(2 * n >= of, "{n} of {of}:\n{text}");
-    }
 }
 
 #[test]
@@ -2207,12 +2273,10 @@ fn the_unit_is_type_notify_with_a_watchdog() {
     }
 }
 
+/// `common::iarctl` pointed at `d` (`--addr`, the flag behind `IAR_ADDR`).
 fn iarctl(d: &Daemon, args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .env("IAR_ADDR", d.url())
-        .args(args)
-        .output()
-        .unwrap()
+    let url = d.url();
+    common::iarctl(&[&["--addr", url.as_str()], args].concat())
 }
 
 #[test]

@@ -3,6 +3,10 @@
 //! ERR, Fig. 4 noise, ECAL, non-volatile memory), the sensor through the card, the
 //! modern profile, recording and replay, and the `iarctl` commands.
 
+mod common;
+
+use common::iarctl;
+
 use iar::das::ad1170::card::{CardConfig, EmulatedCard};
 use iar::das::ad1170::driver::{Ad1170Config, Ad1170Das, Converter};
 use iar::das::ad1170::{noise_ppm, op, status};
@@ -491,13 +495,6 @@ fn truncated_and_corrupt_recordings_name_file_and_line_after_the_good_samples() 
         "{}",
         e.message
     );
-}
-
-fn iarctl(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args(args)
-        .output()
-        .expect("run iarctl")
 }
 
 #[test]

@@ -10,6 +10,8 @@
 
 mod common;
 
+use common::iarctl;
+
 use iar::das::DasProfile;
 use iar::engine::Compensation;
 use iar::experiment::record::{Mode, RunRecord};
@@ -206,13 +208,6 @@ fn scheme_6_m2_halves_the_scale_factor_error_each_run() {
 
 // ---- the CLI ----
 
-fn iarctl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args(args)
-        .output()
-        .expect("running iarctl")
-}
-
 fn ok(out: &Output) -> String {
     assert!(
         out.status.success(),
@@ -256,19 +251,36 @@ fn a_virtual_set_prints_json_that_adds_up_and_repeats_bit_for_bit() {
     let b: serde_json::Value = serde_json::from_str(&ok(&iarctl(&args))).unwrap();
     let runs = a["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 3);
-    // The summary is the runs' mean, population σ and signed largest error,
-    // recomputed here from the rows.
+    // The summary is the runs' mean, population σ and signed largest error, checked
+    // through identities rather than the summary's own formulas: the population
+    // variance is the mean squared pairwise difference, Σ_{i<j}(e_i − e_j)²/n² (no
+    // mean in it; a sample σ would be n/(n − 1) = 1.5 times it), the second moment
+    // about zero is σ² + mean², the mean has the sign of the errors' sum, and the
+    // largest is one of the runs, at least as large as each in magnitude.
     let errs: Vec<f64> = runs.iter().map(|r| r["err_in"].as_f64().unwrap()).collect();
-    let mean = errs.iter().sum::<f64>() / 3.0;
-    let std = (errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / 3.0).sqrt();
     let s = &a["summary"];
-    assert!((s["mean_in"].as_f64().unwrap() - mean).abs() < 1e-12);
-    assert!((s["std_in"].as_f64().unwrap() - std).abs() < 1e-12);
-    let max = errs
-        .iter()
-        .copied()
-        .fold(0.0f64, |m, e| if e.abs() > m.abs() { e } else { m });
-    assert_eq!(s["max_err_in"].as_f64().unwrap(), max);
+    let (mean, std, max) = (
+        s["mean_in"].as_f64().unwrap(),
+        s["std_in"].as_f64().unwrap(),
+        s["max_err_in"].as_f64().unwrap(),
+    );
+    let mut pairs = 0.0;
+    for i in 0..3 {
+        for j in i + 1..3 {
+            pairs += (errs[i] - errs[j]).powi(2);
+        }
+    }
+    assert!(
+        (std * std - pairs / 9.0).abs() < 1e-12,
+        "σ² {} vs {}",
+        std * std,
+        pairs / 9.0
+    );
+    let second = errs.iter().map(|e| e * e).sum::<f64>() / 3.0;
+    assert!((std * std + mean * mean - second).abs() < 1e-12);
+    assert_eq!(mean.signum(), errs.iter().sum::<f64>().signum());
+    assert!(errs.contains(&max), "{max} is not a run's error: {errs:?}");
+    assert!(errs.iter().all(|e| e.abs() <= max.abs()));
     assert_eq!(s["scheme"], 2);
     assert_eq!(s["mode"], "correct");
     for r in runs {

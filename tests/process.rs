@@ -4,20 +4,16 @@
 //! MULTADAM). Expected values come from closed forms, from the table's frames and
 //! encoder, and from an integrator written here — never from the engine's output.
 
+mod common;
+
+use common::iarctl;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::Output;
 
 const G: f64 = 386.4;
 const STANDARD_MOVE: &str = "D00D001881D01FF00000000D0FE77E3000000000G";
 const COUNTS_PER_IN: f64 = 64000.0;
-
-fn iarctl(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args(args)
-        .output()
-        .expect("run iarctl")
-}
 
 fn ok(args: &[&str]) -> String {
     let r = iarctl(args);

@@ -1,15 +1,11 @@
 //! End to end through `iarctl study` and `iarctl bench dsp`: the report's numbers,
 //! its §5.1 findings, output formats and bad input.
 
-use serde_json::Value;
-use std::process::{Command, Output};
+mod common;
 
-fn iarctl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args(args)
-        .output()
-        .expect("run iarctl")
-}
+use common::iarctl;
+
+use serde_json::Value;
 
 fn json(args: &[&str]) -> Vec<Value> {
     let mut a = args.to_vec();
@@ -205,6 +201,21 @@ fn single_point_flags() {
     );
 }
 
+/// The SVG polylines with exactly `n` points (a series over `n` rows; the legend's
+/// samples and the mesh have 2).
+fn polylines_of(svg: &str, n: usize) -> usize {
+    svg.split("<polyline")
+        .skip(1)
+        .filter(|el| {
+            let points = el
+                .split("points=\"")
+                .nth(1)
+                .and_then(|r| r.split('"').next());
+            points.is_some_and(|p| p.split_whitespace().count() == n)
+        })
+        .count()
+}
+
 #[test]
 fn plots_are_written() {
     let dir = std::env::temp_dir().join(format!("iar-plots-{}", std::process::id()));
@@ -226,10 +237,62 @@ fn plots_are_written() {
             String::from_utf8_lossy(&out.stderr)
         );
         let bytes = std::fs::read(&p).unwrap();
-        if file.ends_with(".svg") {
-            assert!(String::from_utf8_lossy(&bytes).contains("<svg"));
-        } else {
-            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        match file {
+            // Table 9 at 100 Hz: one line per integrator over 5, 10, … 50 Hz (the
+            // folding frequency in 5 Hz steps: 10 points), each named in the legend.
+            "t9.svg" => {
+                let svg = String::from_utf8(bytes).unwrap();
+                assert!(svg.starts_with("<svg") || svg.contains("<svg"));
+                assert!(svg.contains("Table 9: RSS error"), "the caption");
+                for label in ["frequency (Hz)", "RSS error"] {
+                    assert!(svg.contains(label), "axis {label}");
+                }
+                for m in iar::dsp::Method::ALL {
+                    // plotters writes a text element's content on a line of its own.
+                    assert!(
+                        svg.contains(&format!("\n{}\n", m.name())),
+                        "legend {}",
+                        m.name()
+                    );
+                }
+                assert_eq!(polylines_of(&svg, 10), 4, "four series of 10 points");
+            }
+            // Figs. 34–39's rate sweep: both panels (maximum and final error) over the
+            // 13 rates of the sweep, a line and a marker at each.
+            "f38.svg" => {
+                let svg = String::from_utf8(bytes).unwrap();
+                assert_eq!(polylines_of(&svg, 13), 2, "two panels of 13 rates");
+                assert_eq!(svg.matches("<circle").count(), 2 * 13, "a marker per point");
+            }
+            // Fig. 40 (900×720) and the bits sweep (900×800), decoded: the size the
+            // plot asks for, and drawn on — Fig. 40 in the colour of each of the four
+            // integrators and 1/(jω) (black, red, blue, green, magenta).
+            _ => {
+                let img = image::load_from_memory(&bytes).unwrap().to_rgb8();
+                let want = if file == "f40.png" {
+                    (900, 720)
+                } else {
+                    (900, 800)
+                };
+                assert_eq!(img.dimensions(), want, "{file}");
+                let inked = img.pixels().filter(|p| p.0 != [255, 255, 255]).count();
+                let share = inked as f64 / (want.0 * want.1) as f64;
+                assert!(
+                    share > 0.01 && share < 0.5,
+                    "{file}: {share} of pixels drawn"
+                );
+                if file == "f40.png" {
+                    for c in [
+                        [0, 0, 0],
+                        [255, 0, 0],
+                        [0, 0, 255],
+                        [0, 255, 0],
+                        [255, 0, 255],
+                    ] {
+                        assert!(img.pixels().any(|p| p.0 == c), "{file}: no {c:?} series");
+                    }
+                }
+            }
         }
     }
     let out = iarctl(&[
@@ -346,19 +409,28 @@ fn table10_prints_every_report_row_in_both_modes_beside_the_reports_figures() {
             let row = &rows[2 * i + k];
             assert_eq!(row["scheme"], r.0);
             assert_eq!(row["mode"], *mode);
-            // The counter quantises the rate: floor(2 MHz / fs) counts.
-            let load = (2.0e6 / r.1).floor();
-            assert!((row["rate_hz"].as_f64().unwrap() - 2.0e6 / load).abs() < 1e-9);
+            // The counter quantises the rate (SPEC §3: 2 MHz over a whole load): by
+            // hand, 2e6/10000 = 200 Hz exactly, 2e6/6666 = 300.030003 Hz.
+            let actual_hz = if r.1 == 200.0 { 200.0 } else { 300.030_003 };
+            assert!((row["rate_hz"].as_f64().unwrap() - actual_hz).abs() < 1e-6);
             assert_eq!(row["report_max_err_in"].as_f64().unwrap(), r.2);
             assert_eq!(row["report_mean_in"].as_f64().unwrap(), r.3);
             assert_eq!(row["report_std_in"].as_f64().unwrap(), r.4);
             assert_eq!(row["runs"], 2);
-            // A mean of two errors lies between them, and within the largest.
-            let (mean, max) = (
+            // Two runs e₁, e₂ fix all three statistics: the mean (e₁ + e₂)/2, the
+            // signed largest (say e₁) and the population σ |e₁ − e₂|/2. So the other
+            // run is e₂ = 2·mean − max, no larger in magnitude than max, and σ must
+            // be |max − mean| (a sample σ would be √2 times that).
+            let (mean, max, std) = (
                 row["mean_in"].as_f64().unwrap(),
                 row["max_err_in"].as_f64().unwrap(),
+                row["std_in"].as_f64().unwrap(),
             );
-            assert!(mean.abs() <= max.abs() + 1e-12, "{row}");
+            let other = 2.0 * mean - max;
+            assert!(other.abs() <= max.abs() + 1e-12, "{row}");
+            assert!((std - (max - other).abs() / 2.0).abs() < 1e-12, "{row}");
+            // Each run is one standard move's error: far below the move (3.58 in).
+            assert!(max.abs() < 3.58 && std.is_finite(), "{row}");
             assert!(
                 row["virtual_s"].as_f64().unwrap() > 2.0 * 11.0,
                 "two runs of ≥ 11 s each: {row}"

@@ -3,6 +3,10 @@
 //! against scripted byte streams for garbled, partial and missing replies; and
 //! `iarctl table` / `iarctl table-sim` through their command lines.
 
+mod common;
+
+use common::iarctl;
+
 use iar::table::driver::{DriverConfig, STANDARD_MOVE, Table, TableError, parse_contour};
 use iar::table::protocol::{AXIS_ADDRESS, Command, Status};
 use iar::table::server::{self, SimHandle, SimOptions};
@@ -325,13 +329,6 @@ fn invalid_commands_are_never_sent() {
     }
     assert!(t.move_absolute_in(200.0).is_err());
     assert!(t.move_absolute_in(f64::NAN).is_err());
-}
-
-fn iarctl(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_iarctl"))
-        .args(args)
-        .output()
-        .expect("run iarctl")
 }
 
 #[test]

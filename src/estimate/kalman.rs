@@ -741,10 +741,41 @@ mod tests {
     #[test]
     fn defaults_come_from_the_sensor_model() {
         let k = KalmanParams::default();
-        // NoiseSpec's white floor 4.321 µG/√Hz (one-sided): q_a = (4.321e-6·386.4)²/2.
-        assert_eq!(k.accel_noise_ug_rt_hz, 4.321);
-        let n = 4.321e-6 * 386.4;
-        assert!((k.q_accel() / (n * n / 2.0) - 1.0).abs() < 1e-12);
+        // The white floor is the sensor model's (4.321 µG/√Hz, one-sided), and q_a is
+        // the two-sided density of what that model makes: measured on it, white term
+        // only, at 10 kHz. The mean of T seconds of white noise of two-sided density
+        // q_a has variance q_a/T (its integral, the velocity, walks as q_a·t), and the
+        // sensor's ≈1 kHz response, unit gain at DC, does not change that for T ≫ 1 ms.
+        // 2000 blocks of 0.05 s: the variance to √(2/2000) = 3.2 % (1σ); 15 % allowed.
+        let white = crate::sensor::NoiseSpec::default().white_ug_rt_hz;
+        assert_eq!(k.accel_noise_ug_rt_hz, white);
+        let p = crate::sensor::Qa2000Params {
+            noise: crate::sensor::NoiseSpec {
+                white_ug_rt_hz: white,
+                blue_ug_rt_hz_per_hz: 0.0,
+                lines: Vec::new(),
+                ..crate::sensor::NoiseSpec::default()
+            },
+            ..crate::sensor::Qa2000Params::ideal()
+        };
+        let (dt, block, blocks) = (1e-4, 500, 2000);
+        let mut sensor = crate::sensor::Qa2000::new(p, dt, 7).unwrap();
+        let mut sum_sq = 0.0;
+        for b in 0..blocks {
+            let mut sum_in_s2 = 0.0;
+            for j in 0..block {
+                let t = (b * block + j) as f64 * dt;
+                // 1.25 mA/G (Table 1's K1), then G in in/s².
+                sum_in_s2 += sensor.step(0.0, t) / 1.25e-3 * G_IN_S2;
+            }
+            sum_sq += (sum_in_s2 / block as f64).powi(2);
+        }
+        let measured_q = sum_sq / blocks as f64 * (block as f64 * dt);
+        let ratio = measured_q / k.q_accel();
+        assert!(
+            (ratio - 1.0).abs() < 0.15,
+            "q_a measured / q_accel() = {ratio}"
+        );
         // 20 µG, 60 s: q_b = 2·(20e-6·386.4)²/60.
         let s = 20e-6 * 386.4;
         assert!((k.q_gauss_markov() / (2.0 * s * s / 60.0) - 1.0).abs() < 1e-12);

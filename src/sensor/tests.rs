@@ -129,44 +129,76 @@ fn bias_instability_is_gauss_markov_with_the_configured_sigma_and_tau() {
     assert!((rho - (-1.0f64).exp()).abs() < 0.06, "ρ(τ) = {rho:.3}");
 }
 
-#[test]
-fn scale_factor_temperature_and_nonlinearity() {
-    // 0.5 G at 35 °C: SF = 1 + 120 ppm/°C × 10 °C; K2 = 15 µG/G² adds 3.75 µG; bias
-    // tempco adds 30 µG/°C × 10 °C.
-    let p = Qa2000Params {
-        sf_tempco_ppm_per_c: 120.0,
-        bias_tempco_ug_per_c: 30.0,
-        nonlinearity_ug_per_g2: 15.0,
-        temp_c: 35.0,
-        ..Qa2000Params::ideal()
-    };
+/// The settled output in G of a sensor with `p` under a constant input `a_g`.
+fn settled_g(p: Qa2000Params, a_g: f64) -> f64 {
     let mut s = Qa2000::new(p, STEP_S, 1).unwrap();
     let mut i = 0.0;
     for k in 0..2000 {
-        i = s.step(0.5, k as f64 * STEP_S);
+        i = s.step(a_g, k as f64 * STEP_S);
     }
-    let want_g = (1.0 + 120e-6 * 10.0) * (0.5 + 15e-6 * 0.25) + 30e-6 * 10.0;
+    i / 1.25e-3
+}
+
+#[test]
+fn scale_factor_temperature_and_nonlinearity() {
+    // Each coefficient measured as a lab would, from its own signature, not from the
+    // model's combined expression: the scale factor is the odd part's slope (the
+    // response to ±0.5 G; K2·a² and the bias cancel in the difference), the
+    // non-linearity the even part (the mean of ±0.5 G less the 0 G output: K2·0.25 G²
+    // at the reference temperature), the bias tempco the 0 G output's change. Table 1
+    // figures: 120 ppm/°C, 30 µG/°C, K2 = 15 µG/G²; 10 °C above the 25 °C reference.
+    let at = |temp_c: f64| Qa2000Params {
+        sf_tempco_ppm_per_c: 120.0,
+        bias_tempco_ug_per_c: 30.0,
+        nonlinearity_ug_per_g2: 15.0,
+        temp_c,
+        ..Qa2000Params::ideal()
+    };
+    let slope = |t: f64| settled_g(at(t), 0.5) - settled_g(at(t), -0.5);
+    let even =
+        |t: f64| (settled_g(at(t), 0.5) + settled_g(at(t), -0.5)) / 2.0 - settled_g(at(t), 0.0);
     assert!(
-        (i / 1.25e-3 - want_g).abs() < 1e-9,
-        "{} vs {want_g}",
-        i / 1.25e-3
+        (slope(25.0) - 1.0).abs() < 1e-12,
+        "unit SF at the reference: {}",
+        slope(25.0)
+    );
+    let sf_ppm = (slope(35.0) / slope(25.0) - 1.0) * 1e6;
+    assert!(
+        (sf_ppm - 1200.0).abs() < 1e-6,
+        "SF change {sf_ppm} ppm, not 120 × 10"
+    );
+    let k2_ug = even(25.0) / 0.25 * 1e6;
+    assert!((k2_ug - 15.0).abs() < 1e-6, "K2 {k2_ug} µG/G²");
+    let bias_ug = (settled_g(at(35.0), 0.0) - settled_g(at(25.0), 0.0)) * 1e6;
+    assert!(
+        (bias_ug - 300.0).abs() < 1e-6,
+        "bias change {bias_ug} µG, not 30 × 10"
     );
 }
 
 #[test]
 fn misalignment_and_tilt_leak_gravity() {
-    let p = Qa2000Params {
-        misalignment_rad: 2e-3,
-        tilt_rad: 0.01,
+    // Geometry, not the model's expansion: a sensitive axis tilted θ from the
+    // horizontal sees g·sin θ; the case misalignment δ tilts it further, so the two
+    // together leak g·sin(θ + δ) — first order in δ, so the model may differ by at
+    // most δ²/2·sin θ + δ³/6 (2e-8 G here). At rest the leak is the whole output.
+    let (tilt, mis) = (0.01f64, 2e-3f64);
+    let with = |tilt_rad, misalignment_rad| Qa2000Params {
+        misalignment_rad,
+        tilt_rad,
         ..Qa2000Params::ideal()
     };
-    let mut s = Qa2000::new(p, STEP_S, 1).unwrap();
-    let mut i = 0.0;
-    for k in 0..2000 {
-        i = s.step(0.0, k as f64 * STEP_S);
-    }
-    let want = 0.01f64.sin() + 2e-3 * 0.01f64.cos();
-    assert!((i / 1.25e-3 - want).abs() < 1e-12);
+    assert!((settled_g(with(tilt, 0.0), 0.0) - tilt.sin()).abs() < 1e-12);
+    assert!((settled_g(with(0.0, mis), 0.0) - mis.sin()).abs() < mis.powi(3) / 6.0 + 1e-12);
+    let both = settled_g(with(tilt, mis), 0.0);
+    let bound = mis * mis / 2.0 * tilt.sin() + mis.powi(3) / 6.0 + 1e-12;
+    assert!(
+        (both - (tilt + mis).sin()).abs() < bound,
+        "{both} vs sin(θ + δ)"
+    );
+    // The leak adds to the table's acceleration, which it does not scale.
+    let moved = settled_g(with(tilt, mis), 0.3) - both;
+    assert!((moved - 0.3).abs() < 1e-12, "{moved}");
 }
 
 #[test]

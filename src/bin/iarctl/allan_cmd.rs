@@ -1,7 +1,8 @@
 //! `iarctl allan`: the Allan deviation of a rest recording or of the simulated sensor
 //! at rest, its noise terms, a plot, Kalibr's IMU YAML and the sensor-model file.
 
-use crate::{DasArg, Failure, positive};
+use crate::Failure;
+use crate::cli::{DasArg, positive};
 use clap::Args;
 use iar::characterise::{self, fit::FitConfig, model::SensorNoiseModel, source};
 use std::io::Write;

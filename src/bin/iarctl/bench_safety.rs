@@ -23,7 +23,7 @@
 //! (`Trigger::decel_s`), the others' the 103.5 ms from cruise.
 
 use super::Failure;
-use super::bench_cmd::{in_process_daemon, other, percentiles, wait_ready};
+use super::bench_rt::{in_process_daemon, other, percentiles, wait_ready};
 use iar::grpc::pb;
 use pb::system_service_client::SystemServiceClient;
 use pb::table_service_client::TableServiceClient;

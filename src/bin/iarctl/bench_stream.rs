@@ -9,430 +9,18 @@
 //! clients hold in the daemon. Figures printed, nothing asserted.
 
 use super::Failure;
-use super::bench_cmd::{in_process_daemon, other, percentiles, wait_ready};
+use super::bench_rt::{in_process_daemon, other, percentiles, wait_ready};
+use iar::bench::stream::{
+    Seen, Source, bare_server, freezable_channel, push_subscribers, rss_kib,
+    server_send_queue_bytes, unix_now_ns,
+};
 use iar::das::DasProfile;
 use iar::grpc::pb;
 use pb::position_service_client::PositionServiceClient;
-use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 use tonic::transport::Channel;
-use tonic::{Request, Response, Status};
-
-fn unix_now_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64)
-}
-
-/// The baselines: a bare tonic server streaming the daemon's message type at the
-/// daemon's rate, each sample stamped when it is made (as the daemon stamps a sample
-/// when the sampling thread has it).
-struct Bare {
-    rate_hz: f64,
-    /// The fanned-out baselines' broadcast (None: a tokio interval per stream).
-    fanned: Option<tokio::sync::broadcast::Sender<pb::PositionSample>>,
-}
-
-/// Where a baseline's samples come from.
-#[derive(Clone, Copy)]
-enum Source {
-    /// A tokio interval in each stream, stamped as that stream makes its sample:
-    /// each subscriber gets its own messages, and no stream waits for another.
-    PerStream,
-    /// One paced task on the runtime (a timerfd, for the daemon's µs pacing) makes
-    /// each sample once, stamped, and broadcasts it to every stream: the same
-    /// messages to all, as the daemon sends them, with no thread in between.
-    FanOut,
-    /// The fan-out fed from a paced thread at this SCHED_FIFO priority through the
-    /// daemon's hop (rtrb, eventfd).
-    Hop(i32),
-}
-
-/// The fan-out baseline's source: a task on the server's runtime woken by a timerfd at
-/// the rate, one sample per period elapsed, each stamped as it is made and broadcast.
-fn fanned_source(
-    rate_hz: f64,
-    tx: tokio::sync::broadcast::Sender<pb::PositionSample>,
-    stop: tokio_util::sync::CancellationToken,
-) -> std::io::Result<()> {
-    let ticks = iar::sampler::WakeupListener::new(Arc::new(iar::sampler::Wakeup::periodic(
-        Duration::from_secs_f64(1.0 / rate_hz),
-    )?))?;
-    tokio::spawn(async move {
-        let mut k = 0u64;
-        loop {
-            let n = tokio::select! {
-                _ = stop.cancelled() => break,
-                r = ticks.rung() => match r { Ok(n) => n, Err(_) => break },
-            };
-            for _ in 0..n {
-                k += 1;
-                let _ = tx.send(bare_sample(k, rate_hz));
-            }
-        }
-    });
-    Ok(())
-}
-
-/// A sample of the daemon's magnitudes (so the messages encode alike), stamped now.
-fn bare_sample(k: u64, rate_hz: f64) -> pb::PositionSample {
-    pb::PositionSample {
-        sequence: k,
-        sample_time_s: k as f64 / rate_hz,
-        wall_time_unix_ns: unix_now_ns(),
-        position_in: 5.000_123,
-        velocity_in_s: 1e-5,
-        accel_in_s2: -2e-4,
-        bias_g: 1.2e-4,
-        bias_rate_g_per_s: 1e-7,
-        scale_factor: 1.000_3,
-        time_since_zupt_s: k as f64 / rate_hz,
-        state: pb::MotionState::AtRest as i32,
-        encoder_in: Some(5.0),
-        position_sigma_in: 3e-4,
-    }
-}
-
-/// The daemon's one thread hop and nothing else: a paced thread (the sampler's
-/// priority) stamps each sample, pushes it on an rtrb ring and rings an eventfd
-/// (`iar::sampler::Wakeup`); a task on the server's runtime awaits it and
-/// broadcasts to the streams — the daemon's architecture without a DAS, an engine
-/// or the lab. Runs until `stop`; call inside the server's runtime.
-fn hopped_source(
-    rate_hz: f64,
-    priority: i32,
-    tx: tokio::sync::broadcast::Sender<pb::PositionSample>,
-    stop: tokio_util::sync::CancellationToken,
-) -> std::io::Result<()> {
-    let (mut ring_tx, mut ring_rx) = rtrb::RingBuffer::<pb::PositionSample>::new(4096);
-    let wake = Arc::new(iar::sampler::Wakeup::new()?);
-    let rung = iar::sampler::WakeupListener::new(wake.clone())?;
-    let s = stop.clone();
-    tokio::spawn(async move {
-        loop {
-            tokio::select! {
-                _ = s.cancelled() => break,
-                r = rung.rung() => if r.is_err() { break },
-            }
-            while let Ok(x) = ring_rx.pop() {
-                let _ = tx.send(x);
-            }
-        }
-    });
-    std::thread::spawn(move || {
-        if priority > 0 {
-            // SAFETY: plain libc call on this thread.
-            unsafe {
-                let p = libc::sched_param {
-                    sched_priority: priority,
-                };
-                libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &p);
-            }
-        }
-        let period = Duration::from_secs_f64(1.0 / rate_hz);
-        let start = Instant::now();
-        let mut k = 0u64;
-        while !stop.is_cancelled() {
-            k += 1;
-            let deadline = start + period * k as u32;
-            let now = Instant::now();
-            if now < deadline {
-                std::thread::sleep(deadline - now);
-            }
-            let _ = ring_tx.push(bare_sample(k, rate_hz));
-            wake.wake();
-        }
-    });
-    Ok(())
-}
-
-type Batches = Pin<Box<dyn tokio_stream::Stream<Item = Result<pb::PositionBatch, Status>> + Send>>;
-
-#[tonic::async_trait]
-impl pb::position_service_server::PositionService for Bare {
-    type StreamPositionStream = Batches;
-    type SubscribePositionStream = Batches;
-
-    async fn stream_position(
-        &self,
-        _: Request<pb::StreamPositionRequest>,
-    ) -> Result<Response<Batches>, Status> {
-        use futures_util::StreamExt;
-        let rate_hz = self.rate_hz;
-        if let Some(tx) = &self.fanned {
-            let s = tokio_stream::wrappers::BroadcastStream::new(tx.subscribe()).filter_map(
-                |x| async move {
-                    x.ok().map(|x| {
-                        Ok(pb::PositionBatch {
-                            samples: vec![x],
-                            gap_count: 0,
-                        })
-                    })
-                },
-            );
-            return Ok(Response::new(Box::pin(s)));
-        }
-        let tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
-        let s = tokio_stream::wrappers::IntervalStream::new(tick)
-            .enumerate()
-            .map(move |(k, _)| {
-                Ok(pb::PositionBatch {
-                    samples: vec![bare_sample(k as u64, rate_hz)],
-                    gap_count: 0,
-                })
-            });
-        Ok(Response::new(Box::pin(s)))
-    }
-
-    async fn subscribe_position(
-        &self,
-        _: Request<tonic::Streaming<pb::PositionDemand>>,
-    ) -> Result<Response<Batches>, Status> {
-        Err(Status::unimplemented("the baseline pushes only"))
-    }
-    async fn get_position(
-        &self,
-        _: Request<pb::GetPositionRequest>,
-    ) -> Result<Response<pb::PositionSample>, Status> {
-        Err(Status::unimplemented("baseline"))
-    }
-    async fn zupt(
-        &self,
-        _: Request<pb::ZuptRequest>,
-    ) -> Result<Response<pb::ZuptResponse>, Status> {
-        Err(Status::unimplemented("baseline"))
-    }
-    async fn set_position(
-        &self,
-        _: Request<pb::SetPositionRequest>,
-    ) -> Result<Response<pb::SetPositionResponse>, Status> {
-        Err(Status::unimplemented("baseline"))
-    }
-}
-
-/// The bare server on a 2-worker runtime of its own, as the daemon has, pinned where
-/// the daemon's runtime is (`cpu`).
-fn bare_server(
-    rate_hz: f64,
-    source: Source,
-    cpu: Option<usize>,
-) -> Result<(std::net::SocketAddr, tokio_util::sync::CancellationToken), Failure> {
-    let stop = tokio_util::sync::CancellationToken::new();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let s = stop.clone();
-    std::thread::spawn(move || {
-        let Ok(rt) = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .on_thread_start(iar::sampler::runtime_pinning(cpu.into_iter().collect()))
-            .enable_all()
-            .build()
-        else {
-            return;
-        };
-        rt.block_on(async move {
-            let Ok(l) = tokio::net::TcpListener::bind("127.0.0.1:0").await else {
-                return;
-            };
-            let Ok(addr) = l.local_addr() else { return };
-            let fanned = match source {
-                Source::PerStream => None,
-                Source::FanOut | Source::Hop(_) => {
-                    let (btx, _) = tokio::sync::broadcast::channel(65_536);
-                    let started = match source {
-                        Source::Hop(priority) => {
-                            hopped_source(rate_hz, priority, btx.clone(), s.clone())
-                        }
-                        _ => fanned_source(rate_hz, btx.clone(), s.clone()),
-                    };
-                    if started.is_err() {
-                        return;
-                    }
-                    Some(btx)
-                }
-            };
-            let _ = tx.send(addr);
-            let _ = tonic::transport::Server::builder()
-                .add_service(pb::position_service_server::PositionServiceServer::new(
-                    Bare { rate_hz, fanned },
-                ))
-                .serve_with_incoming_shutdown(
-                    tonic::transport::server::TcpIncoming::from(l).with_nodelay(Some(true)),
-                    s.cancelled_owned(),
-                )
-                .await;
-        });
-    });
-    let addr = rx
-        .recv_timeout(Duration::from_secs(10))
-        .map_err(|_| other("the baseline server did not bind"))?;
-    Ok((addr, stop))
-}
-
-/// What N push subscribers saw.
-#[derive(Default)]
-struct Seen {
-    latency_us: Vec<f64>,
-    received: u64,
-    gaps: u64,
-    jumps: u64,
-    subscribers_done: u32,
-}
-
-impl Seen {
-    /// Another slice's, pooled; `subscribers_done` counts those that finished every
-    /// slice.
-    fn absorb(&mut self, other: Seen) {
-        let first = self.received == 0 && self.latency_us.is_empty();
-        self.latency_us.extend(other.latency_us);
-        self.received += other.received;
-        self.gaps += other.gaps;
-        self.jumps += other.jumps;
-        self.subscribers_done = if first {
-            other.subscribers_done
-        } else {
-            self.subscribers_done.min(other.subscribers_done)
-        };
-    }
-}
-
-/// N lossless push subscribers, each on its own connection, for `seconds`.
-async fn push_subscribers(url: &str, n: u32, seconds: f64) -> Seen {
-    let mut tasks = Vec::new();
-    for _ in 0..n {
-        let url = url.to_string();
-        tasks.push(tokio::spawn(async move {
-            let ch = Channel::from_shared(url)
-                .ok()?
-                .initial_stream_window_size(Some(1 << 20))
-                .initial_connection_window_size(Some(1 << 22))
-                .tcp_nodelay(true)
-                .connect()
-                .await
-                .ok()?;
-            let mut s = PositionServiceClient::new(ch)
-                .stream_position(pb::StreamPositionRequest {
-                    lag_policy: pb::LagPolicy::Lossless as i32,
-                    ..Default::default()
-                })
-                .await
-                .ok()?
-                .into_inner();
-            let end = Instant::now() + Duration::from_secs_f64(seconds);
-            let mut seen = Seen::default();
-            let mut prev = None::<u64>;
-            while Instant::now() < end {
-                let Ok(Some(b)) = s.message().await else {
-                    break;
-                };
-                let now = unix_now_ns();
-                seen.gaps += b.gap_count;
-                for x in b.samples {
-                    seen.latency_us
-                        .push((now - x.wall_time_unix_ns) as f64 / 1e3);
-                    seen.received += 1;
-                    if let Some(p) = prev {
-                        seen.jumps += x.sequence.saturating_sub(p + 1);
-                    }
-                    prev = Some(x.sequence);
-                }
-            }
-            Some(seen)
-        }));
-    }
-    let mut all = Seen::default();
-    for t in tasks {
-        if let Ok(Some(s)) = t.await {
-            all.latency_us.extend(s.latency_us);
-            all.received += s.received;
-            all.gaps += s.gaps;
-            all.jumps += s.jumps;
-            all.subscribers_done += 1;
-        }
-    }
-    all
-}
-
-/// A connection whose reads can be stopped for good: a client process frozen
-/// (SIGSTOP) or wedged, as the kernel sees it — nothing reads its socket.
-struct Freezable {
-    io: tokio::net::TcpStream,
-    frozen: Arc<AtomicBool>,
-}
-
-impl tokio::io::AsyncRead for Freezable {
-    fn poll_read(
-        mut self: Pin<&mut Self>,
-        cx: &mut Context<'_>,
-        buf: &mut tokio::io::ReadBuf<'_>,
-    ) -> Poll<std::io::Result<()>> {
-        if self.frozen.load(Ordering::Relaxed) {
-            return Poll::Pending; // never woken: frozen
-        }
-        Pin::new(&mut self.io).poll_read(cx, buf)
-    }
-}
-
-impl tokio::io::AsyncWrite for Freezable {
-    fn poll_write(
-        mut self: Pin<&mut Self>,
-        cx: &mut Context<'_>,
-        buf: &[u8],
-    ) -> Poll<std::io::Result<usize>> {
-        Pin::new(&mut self.io).poll_write(cx, buf)
-    }
-    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
-        Pin::new(&mut self.io).poll_flush(cx)
-    }
-    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
-        Pin::new(&mut self.io).poll_shutdown(cx)
-    }
-}
-
-async fn freezable_channel(
-    addr: std::net::SocketAddr,
-    frozen: Arc<AtomicBool>,
-) -> Result<Channel, Failure> {
-    let connector = tower::service_fn(move |_: tonic::transport::Uri| {
-        let frozen = frozen.clone();
-        async move {
-            let io = tokio::net::TcpStream::connect(addr).await?;
-            io.set_nodelay(true)?;
-            Ok::<_, std::io::Error>(hyper_util::rt::TokioIo::new(Freezable { io, frozen }))
-        }
-    });
-    tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-        .map_err(other)?
-        .connect_with_connector(connector)
-        .await
-        .map_err(other)
-}
-
-/// Bytes in the kernel send queues of the sockets serving `port` (`/proc/net/tcp`'s
-/// `tx_queue` of the connections whose local port it is).
-fn server_send_queue_bytes(port: u16) -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/net/tcp").ok()?;
-    let want = format!(":{port:04X}");
-    let mut total = 0;
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split_whitespace().collect();
-        // sl local rem st tx_queue:rx_queue …; st 01 = ESTABLISHED.
-        if f.len() > 4 && f[1].ends_with(&want) && f[3] == "01" {
-            let tx = f[4].split(':').next()?;
-            total += u64::from_str_radix(tx, 16).ok()?;
-        }
-    }
-    Some(total)
-}
-
-fn rss_kib(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next()?.parse().ok())
-}
 
 /// `b − a` in KiB, or why not.
 fn kib(a: Option<u64>, b: Option<u64>) -> String {
@@ -492,7 +80,9 @@ async fn frozen(
     let mut held = Vec::new();
     for _ in 0..k {
         let frozen = Arc::new(AtomicBool::new(false));
-        let ch = freezable_channel(addr, frozen.clone()).await?;
+        let ch = freezable_channel(addr, frozen.clone())
+            .await
+            .map_err(other)?;
         let mut s = PositionServiceClient::new(ch)
             .stream_position(pb::StreamPositionRequest::default())
             .await
@@ -528,7 +118,9 @@ async fn frozen(
     let mut held = Vec::new();
     for _ in 0..k {
         let frozen = Arc::new(AtomicBool::new(false));
-        let ch = freezable_channel(addr, frozen.clone()).await?;
+        let ch = freezable_channel(addr, frozen.clone())
+            .await
+            .map_err(other)?;
         let (tx, rx) = tokio::sync::mpsc::channel(4);
         let _ = tx
             .send(pb::PositionDemand {
@@ -748,7 +340,7 @@ pub fn stream(
                 cpu,
                 ..Default::default()
             };
-            std::thread::spawn(move || super::bench_cmd::cyclictest(period, s, &rt))
+            std::thread::spawn(move || super::bench_rt::cyclictest(period, s, &rt))
         };
         let p50 = |s: &Seen| percentiles(s.latency_us.clone()).0;
         // Per stream, fanned out, through the hop, the daemon.
@@ -763,7 +355,7 @@ pub fn stream(
                 .into_iter()
                 .enumerate()
             {
-                let (at, stop) = bare_server(rate_hz, source, cpu)?;
+                let (at, stop) = bare_server(rate_hz, source, cpu).map_err(other)?;
                 let cyc = beside(slice_bare);
                 let one = push_subscribers(&format!("http://{at}"), subscribers, slice_bare).await;
                 stop.cancel();

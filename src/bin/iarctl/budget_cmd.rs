@@ -1,6 +1,7 @@
 //! `iarctl study budget`: the Monte Carlo error budget over the virtual lab.
 
-use crate::{Failure, finite};
+use crate::Failure;
+use crate::cli::finite;
 use clap::Args;
 use iar::study::budget::{self, BudgetConfig};
 use std::io::Write;
@@ -16,7 +17,7 @@ pub(crate) struct BudgetArgs {
     set_runs: u32,
     #[arg(long, default_value = "1", value_parser = clap::value_parser!(u8).range(1..=6))]
     scheme: u8,
-    #[arg(long, value_name = "HZ", default_value = "300", allow_hyphen_values = true, value_parser = crate::positive)]
+    #[arg(long, value_name = "HZ", default_value = "300", allow_hyphen_values = true, value_parser = crate::cli::positive)]
     rate_hz: f64,
     #[arg(long, default_value = "1")]
     seed: u64,

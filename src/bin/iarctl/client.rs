@@ -100,7 +100,7 @@ pub enum CalibrateCommand {
         #[arg(long, value_parser = ["reference", "readback"])]
         phase: String,
         /// Simulated lab: the voltage the lab applies (default 5 V / 2 V).
-        #[arg(long, value_name = "V", allow_hyphen_values = true, value_parser = super::finite)]
+        #[arg(long, value_name = "V", allow_hyphen_values = true, value_parser = crate::cli::finite)]
         input: Option<f64>,
         /// With `readback`: save to the converters' non-volatile memory.
         #[arg(long)]
@@ -465,8 +465,8 @@ fn print_table(s: &pb::TableStatus) {
 }
 
 /// `iarctl table …` without `--port`: through the daemon.
-pub fn table(c: Conn, cmd: &super::TableCommand) -> Result<(), Failure> {
-    use super::TableCommand as T;
+pub fn table(c: Conn, cmd: &crate::cli::TableCommand) -> Result<(), Failure> {
+    use crate::cli::TableCommand as T;
     runtime()?.block_on(async {
         let mut t = TableServiceClient::new(connect(&c).await?);
         let s = match cmd {

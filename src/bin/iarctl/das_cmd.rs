@@ -1,6 +1,7 @@
 //! `iarctl record`, `replay`, `adc …` and `bench das`.
 
-use super::{Failure, finite, positive, process_cmd};
+use super::{Failure, process_cmd};
+use crate::cli::{finite, positive};
 use clap::{Args, Subcommand};
 use iar::daemon::clip;
 use iar::das::DasProfile;

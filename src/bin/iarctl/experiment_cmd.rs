@@ -1,6 +1,8 @@
 //! `iarctl experiment list | show ID | export ID`: a run store's sets as a table,
 //! JSON, CSV or the report's Appendix E log.
 
+use crate::cli::ExperimentCommand;
+use crate::experiment_run;
 use anyhow::{Context, bail};
 use iar::experiment::plot;
 use iar::experiment::record::{RunRecord, SetRecord, scheme_title};
@@ -222,6 +224,33 @@ pub fn export(db: &Path, id: i64, format: &str, out: Option<&Path>) -> anyhow::R
             eprintln!("wrote {}", p.display());
         }
         None => std::io::stdout().lock().write_all(text.as_bytes())?,
+    }
+    Ok(())
+}
+
+/// `iarctl experiment …`: `run` (`experiment_run`), `list`, `show` (a set, its
+/// histogram, or with `--run` that run's trace) and `export`.
+pub fn dispatch(conn: crate::client::Conn, c: ExperimentCommand) -> Result<(), crate::Failure> {
+    let db = |db: Option<std::path::PathBuf>| db.unwrap_or_else(experiment_run::default_db);
+    match c {
+        ExperimentCommand::Run(args) => experiment_run::run(conn, args)?,
+        ExperimentCommand::List { db: d, format } => list(&db(d), &format)?,
+        ExperimentCommand::Show {
+            id,
+            db: d,
+            format,
+            plot,
+            run,
+        } => match (run, plot) {
+            (Some(n), Some(p)) => experiment_run::plot_trace(&db(d), id, n, &p)?,
+            (_, plot) => show(&db(d), id, &format, plot.as_deref())?,
+        },
+        ExperimentCommand::Export {
+            id,
+            db: d,
+            format,
+            out,
+        } => export(&db(d), id, &format, out.as_deref())?,
     }
     Ok(())
 }

@@ -33,7 +33,7 @@ pub struct RunArgs {
     #[arg(long, default_value = "correct", value_parser = ["correct", "compat-1989"])]
     mode: String,
     /// Sampling rate of the virtual lab (the live daemon runs at its own rate).
-    #[arg(long, value_name = "HZ", allow_hyphen_values = true, value_parser = super::positive)]
+    #[arg(long, value_name = "HZ", allow_hyphen_values = true, value_parser = crate::cli::positive)]
     rate: Option<f64>,
     /// Run in-process on the simulated lab under the virtual clock (no daemon).
     #[arg(long = "virtual")]
@@ -43,7 +43,7 @@ pub struct RunArgs {
     seed: u64,
     /// The virtual lab's DAS.
     #[arg(long, value_enum, default_value = "ad1170", requires = "virtual_lab")]
-    das: super::DasArg,
+    das: crate::cli::DasArg,
     /// Start from the listing's calibrate_QA2000 (always, for the virtual lab).
     #[arg(long)]
     recalibrate: bool,

@@ -67,8 +67,8 @@ pub fn estop(c: Conn) -> Result<(), Failure> {
 /// third of its TTL while the table moves, prints the encoder as it goes, and releases
 /// the lease once the table is still. If iarctl dies or is stopped, the heartbeats
 /// stop and the daemon stops the table.
-pub fn table_leased(c: Conn, cmd: &super::TableCommand) -> Result<(), Failure> {
-    use super::TableCommand as T;
+pub fn table_leased(c: Conn, cmd: &crate::cli::TableCommand) -> Result<(), Failure> {
+    use crate::cli::TableCommand as T;
     runtime()?.block_on(async {
         let ch = connect(&c).await?;
         let mut t = TableServiceClient::new(ch);

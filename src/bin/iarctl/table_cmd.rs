@@ -1,6 +1,9 @@
 //! `iarctl table`, `iarctl table-sim` and `iarctl bench table`.
 
-use super::{Failure, TableArgs, TableCommand};
+use crate::Failure;
+use crate::cli::{TableArgs, TableCommand};
+use crate::client::{self, Conn};
+use crate::safety_cmd;
 use iar::daemon::clip;
 use iar::table::connect::{Link, connect};
 use iar::table::driver::{
@@ -16,6 +19,16 @@ use std::time::{Duration, Instant};
 impl From<TableError> for Failure {
     fn from(e: TableError) -> Self {
         Failure::Other(e.into())
+    }
+}
+
+/// `iarctl table …`: on a serial line with `--port`, else through the daemon
+/// (under a motion lease with `--no-wait`).
+pub fn dispatch(conn: Conn, args: TableArgs) -> Result<(), Failure> {
+    match args.port {
+        Some(_) => run(args),
+        None if args.no_wait => safety_cmd::table_leased(conn, &args.command),
+        None => client::table(conn, &args.command),
     }
 }
 

@@ -3,7 +3,9 @@
 //! same run when a Python with numpy and scipy is on the PATH.
 //!
 //! This module reads the clock on purpose: it is the measuring instrument, not part
-//! of the signal path.
+//! of the signal path. [`stream`] holds `iarctl bench stream`'s baseline servers and
+//! the subscribers that measure them and the daemon; [`virtual_lab`] times the
+//! virtual lab.
 
 use crate::dsp::{
     AveragingDecimator, DigitalButterworth4, DoubleIntegrator, Method, Quantiser, Rounding,
@@ -11,6 +13,8 @@ use crate::dsp::{
 use crate::study::das::{self, DasPoint, Sweep};
 use std::hint::black_box;
 use std::time::Instant;
+
+pub mod stream;
 
 /// One measured kernel.
 #[derive(Debug, Clone, serde::Serialize)]
