@@ -67,6 +67,14 @@ fn crate_refs(line: &str) -> Vec<String> {
     refs
 }
 
+/// The top-level module a file of `src/` belongs to (`engine/zupt.rs` → `engine`).
+fn top_module(path: &str) -> &str {
+    path.split('/')
+        .next()
+        .unwrap_or_default()
+        .trim_end_matches(".rs")
+}
+
 /// The declared order from ARCHITECTURE.md's `Layer order` line.
 fn declared_order(architecture: &str) -> Result<Vec<String>, String> {
     let line = architecture
@@ -110,11 +118,7 @@ fn violations(order: &[String], modules: &[String], files: &[(String, String)]) 
         }
     }
     for (path, text) in files {
-        let own = path
-            .split('/')
-            .next()
-            .unwrap_or_default()
-            .trim_end_matches(".rs");
+        let own = top_module(path);
         let Some(&own_rank) = rank.get(own) else {
             continue;
         };
@@ -149,11 +153,7 @@ const FORBIDDEN_CRATES: &[(&str, &[&str])] = &[("daemon", &["tonic", "prost"])];
 fn forbidden_uses(files: &[(String, String)]) -> Vec<String> {
     let mut out = Vec::new();
     for (path, text) in files {
-        let own = path
-            .split('/')
-            .next()
-            .unwrap_or_default()
-            .trim_end_matches(".rs");
+        let own = top_module(path);
         let Some((_, crates)) = FORBIDDEN_CRATES.iter().find(|(m, _)| *m == own) else {
             continue;
         };

@@ -16,9 +16,9 @@
 //! - [`estimate`]: the Kalman filter, the RTS smoother, the zero-velocity detector,
 //!   the gap bridge.
 //! - [`engine`]: the position engine: samples in, compensated estimates out.
-//! - [`sampler`]: the real-time sampling thread.
 //! - [`process`]: any DAS (a replayed recording, a simulated lab) through the
 //!   position engine: the one DAS → engine step.
+//! - [`sampler`]: the real-time sampling thread.
 //! - [`pipeline`]: DAS → sampling → engine → bridge → subscribers.
 //! - [`lab`]: the simulated lab (table controller on a pty, sensor, DAS; real or
 //!   virtual time).

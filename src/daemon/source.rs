@@ -5,7 +5,7 @@
 //!
 //! **Invariant:** the configuration alone decides the source (`[lab] clock`,
 //! `[hardware]`, `das.replay`), and the daemon's engine is built only here, through
-//! the one constructor for a DAS (`lab::das_engine`).
+//! the one constructor for a DAS (`EngineConfig::for_das`).
 
 use super::config::{Config, LabClock};
 use super::lab_handle::LabHandle;
@@ -169,7 +169,7 @@ pub async fn configure(
 /// The daemon's engine for a configuration and the DAS it runs on (configured: its
 /// `info` carries the actual rate), starting from `compensation` with `method`: the
 /// daemon's estimator and its zero-velocity fixes from `[engine]`, the DAS's part
-/// from the one constructor for a DAS (`lab::das_engine`: the rate, the converter's
+/// from the one constructor for a DAS (`EngineConfig::for_das`: the rate, the converter's
 /// floor at the nominal volts per G, the bridge's bound), and the rest detector's
 /// margins behind the DAS's filter. A replay of the daemon's input through this
 /// engine gives the daemon's estimates.
@@ -189,7 +189,7 @@ pub fn engine_config(
         zv_alpha: cfg.engine.zv_alpha,
         ..EngineConfig::default()
     };
-    lab::das_engine::engine_config_for_das(base, info, nominal_volts_per_g(cfg))
+    base.for_das(info, nominal_volts_per_g(cfg))
         .with_rest_noise(crate::engine::reported_accel_noise_in_s2(info.filter_hz))
 }
 

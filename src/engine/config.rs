@@ -191,3 +191,38 @@ impl EngineConfig {
         n.clamp(1, REST_WINDOW_MAX_SAMPLES)
     }
 }
+
+impl EngineConfig {
+    /// The one configuration of an engine for the DAS it runs on — the daemon's
+    /// (`daemon::engine_config`) and the virtual lab's (`VirtualLab::new`) — so the
+    /// filter knows the converter the same way in both. `self` on the DAS `info`
+    /// describes (configured: `info` carries the actual rate), whose converter sees
+    /// `volts_per_g`:
+    /// - the rate is the DAS's;
+    /// - the filter is told the converter's noise floor (`das::floor::das_floor`: its
+    ///   white noise, offset walk and self-calibration steps at that rate and gain),
+    ///   computed here once; a DAS it does not know (a replay) leaves the filter as
+    ///   it was;
+    /// - the moving bridge's curvature bound is the one behind this DAS's anti-alias
+    ///   filter, unless `self` set one other than the default's.
+    pub fn for_das(self, info: &crate::das::DasInfo, volts_per_g: f64) -> EngineConfig {
+        use crate::estimate::bridge::{TABLE_ACCEL_STEP_IN_S2, curvature_bound_in_s4};
+        let floor = crate::das::floor::das_floor(&info.profile, info.rate_hz, volts_per_g);
+        let kalman = match &floor {
+            Some(floor) => self.kalman.with_das(floor),
+            None => self.kalman,
+        };
+        let bridge_curvature_in_s4 =
+            if self.bridge_curvature_in_s4 == EngineConfig::default().bridge_curvature_in_s4 {
+                curvature_bound_in_s4(info.filter_hz, TABLE_ACCEL_STEP_IN_S2)
+            } else {
+                self.bridge_curvature_in_s4
+            };
+        EngineConfig {
+            rate_hz: info.rate_hz,
+            kalman,
+            bridge_curvature_in_s4,
+            ..self
+        }
+    }
+}

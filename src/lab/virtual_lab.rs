@@ -305,11 +305,7 @@ impl VirtualLab {
         let info = das.info();
         // The filter is told the lab's converter at the rate and gain in use (the
         // sensor's own terms are the config's), the bridge its anti-alias filter.
-        let engine = Engine::new(crate::lab::das_engine::engine_config_for_das(
-            cfg.engine,
-            &info,
-            analog.volts_per_g(),
-        ));
+        let engine = Engine::new(cfg.engine.for_das(&info, analog.volts_per_g()));
         let table = Table::with_clock(line, DriverConfig::default(), VirtualClock::default());
         let mut lab = Self {
             world,
