@@ -2,7 +2,6 @@
 //! sampling loop and the bridge's counters, turns every rising edge into a fault
 //! record, and stops the table on every latching fault.
 
-use super::table_control::COMMAND_SETTLE;
 use super::*;
 
 /// How often the status is read while a task waits on it.
@@ -40,9 +39,10 @@ impl Core {
         // count, so a status that said "still" vouches only for before it.
         let sent = self.commands_sent();
         let reference = &self.table.reference;
-        let settled = reference.first_seen(sent).elapsed() >= COMMAND_SETTLE;
+        let settled = reference.settled(sent);
         let r = self.table.driver.status().await;
         if let Ok(s) = r {
+            reference.written(sent);
             let mark = if s.moving() || !settled {
                 u64::MAX
             } else {
@@ -159,7 +159,6 @@ impl Core {
     pub(crate) fn check_reference(&self, p: f64) {
         let sent = self.commands_sent();
         let reference = &self.table.reference;
-        reference.first_seen(sent);
         let still = reference.rest_mark.load(Ordering::Relaxed) == sent;
         let mut still_at = lock(&reference.still_at);
         let before = still_at.take();

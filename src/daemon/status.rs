@@ -154,21 +154,28 @@ pub struct Status {
 impl Core {
     /// Why the sampling loop is not running, or `None` while it runs.
     pub fn sampling_stopped(&self) -> Option<SamplingStopped> {
+        self.stopped_with(self.pipeline.failure())
+    }
+
+    /// [`Core::sampling_stopped`] with the pipeline's last DAS error already read.
+    fn stopped_with(&self, failure: Option<DasError>) -> Option<SamplingStopped> {
         let sh = &self.pipeline.shared;
-        (!sh.running.load(Ordering::Relaxed)).then(|| {
-            SamplingStopped::of(
-                sh.failed.load(Ordering::Relaxed) != 0,
-                self.pipeline.failure(),
-            )
-        })
+        (!sh.running.load(Ordering::Relaxed))
+            .then(|| SamplingStopped::of(sh.failed.load(Ordering::Relaxed) != 0, failure))
     }
 
     /// What health says, and why not: the one answer behind both `grpc.health.v1` and
     /// GetStatus, so they never disagree.
     pub fn health(&self) -> Health {
-        let position = match self.sampling_stopped() {
+        self.health_of(self.sampling_stopped().as_ref(), self.link_up())
+    }
+
+    /// Health from the sampling loop's state and the link's as already read, so that
+    /// a status built from the same reads cannot say otherwise in its faults.
+    fn health_of(&self, stopped: Option<&SamplingStopped>, link_up: bool) -> Health {
+        let position = match stopped {
             Some(why) => Err(why.health_reason()),
-            None if !self.link_up() => {
+            None if !link_up => {
                 Err("the table does not answer: samples carry no encoder".to_string())
             }
             None => Ok(()),
@@ -192,8 +199,11 @@ impl Core {
         let underruns = self.trajectory_underruns();
         let link_up = self.link_up();
         let records = self.fault_records();
+        // Each read once: health, the faults and the DAS's failure say the same.
+        let failure = self.pipeline.failure();
+        let stopped = self.stopped_with(failure.clone());
         let mut faults = Vec::new();
-        if let Some(why) = self.sampling_stopped() {
+        if let Some(why) = &stopped {
             faults.push(why.fault());
         }
         if underruns > 0 {
@@ -209,11 +219,11 @@ impl Core {
         }
         let (confirmed, unconfirmed, last) = self.stop_stats();
         Status {
-            health: self.health(),
+            health: self.health_of(stopped.as_ref(), link_up),
             faults,
             fault_records: records,
             das: self.das_info(),
-            das_failure: self.pipeline.failure(),
+            das_failure: failure,
             simulated: self.simulated(),
             uptime_s: self.uptime_s(),
             subscribers: self.subscribers.load(Ordering::Relaxed),

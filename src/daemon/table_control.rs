@@ -92,25 +92,25 @@ pub struct Reference {
     /// (line noise holding a Z or an O). The controller's homed bit does not say it.
     pub(super) shifted: Mutex<Option<String>>,
     /// `LinkStats::commands_sent` when the newest status that said "not moving" was
-    /// queried at least [`COMMAND_SETTLE`] after that count was first seen (u64::MAX
-    /// after one that said moving, or one too soon after a command to vouch for it).
+    /// queried at least [`COMMAND_SETTLE`] after that count's command was on the line
+    /// (u64::MAX after one that said moving, or one too soon to vouch for it).
     pub(super) rest_mark: AtomicU64,
-    /// The commands count and when the daemon first saw it (the runtime's clock):
-    /// a command was sent no later than that.
-    pub(super) count_seen: Mutex<Option<(u64, tokio::time::Instant)>>,
+    /// The commands count and when a status query taken at it came back (the
+    /// runtime's clock): the driver serves one request at a time, so that count's
+    /// command had been written whole by then, however long it was.
+    pub(super) count_written: Mutex<Option<(u64, tokio::time::Instant)>>,
     /// The newest encoder reading taken with the table known still, and the commands
     /// count then: whichever read the encoder (the monitor's poll, a table report)
     /// sets it, so a shift right after a stop is compared with the reading before it.
     pub(super) still_at: Mutex<Option<(f64, u64)>>,
 }
 
-/// How long after a command a "not moving" status is taken to mean the table is
-/// still: a commanded move starts at the controller's next servo interrupt (0.5 ms)
-/// once its last character has arrived, and the longest command the daemon sends, a
-/// contour of the standard move's 41 characters, takes 41 × 1.146 ms = 47 ms at 9600
-/// baud (11 bits a character). A status read sooner may predate the motion (the
-/// trajectory's first interrupt not yet run: |v| = 0, MOVING clear) and would vouch
-/// for a table about to move. 100 ms is twice the longest transmission.
+/// How long after a command was written a "not moving" status is taken to mean the
+/// table is still: a commanded move starts at the controller's next servo interrupt
+/// (0.498 ms) and the simulated controller serves its line every 1 ms, so a status
+/// answered sooner may predate the motion (|v| = 0, MOVING clear) and vouch for a
+/// table about to move. 100 ms is far beyond both, and costs the check only that
+/// long after each command.
 pub(super) const COMMAND_SETTLE: std::time::Duration = std::time::Duration::from_millis(100);
 
 impl Default for Reference {
@@ -119,24 +119,26 @@ impl Default for Reference {
             lost: Mutex::new(None),
             shifted: Mutex::new(None),
             rest_mark: AtomicU64::new(u64::MAX),
-            count_seen: Mutex::new(None),
+            count_written: Mutex::new(None),
             still_at: Mutex::new(None),
         }
     }
 }
 
 impl Reference {
-    /// When the daemon first saw the commands count `sent` (now, if this is the
-    /// first time).
-    pub(super) fn first_seen(&self, sent: u64) -> tokio::time::Instant {
-        let mut seen = self.count_seen.lock().unwrap_or_else(|e| e.into_inner());
-        match *seen {
-            Some((n, at)) if n == sent => at,
-            _ => {
-                let now = tokio::time::Instant::now();
-                *seen = Some((sent, now));
-                now
-            }
+    /// Whether the command that made the count `sent` has been on the line for
+    /// [`COMMAND_SETTLE`].
+    pub(super) fn settled(&self, sent: u64) -> bool {
+        let written = self.count_written.lock().unwrap_or_else(|e| e.into_inner());
+        written.is_some_and(|(n, at)| n == sent && at.elapsed() >= COMMAND_SETTLE)
+    }
+
+    /// A status query taken at the count `sent` came back: that count's command was
+    /// written by now (kept from the first such answer).
+    pub(super) fn written(&self, sent: u64) {
+        let mut written = self.count_written.lock().unwrap_or_else(|e| e.into_inner());
+        if written.is_none_or(|(n, _)| n != sent) {
+            *written = Some((sent, tokio::time::Instant::now()));
         }
     }
 }

@@ -9,8 +9,6 @@ mod position;
 mod system;
 mod table;
 
-pub use calibration::ECAL_REFERENCE_V;
-
 use crate::daemon::Core;
 use std::pin::Pin;
 use std::sync::Arc;
