@@ -29,6 +29,11 @@
 //!   Table 10, the error budget).
 //! - [`daemon`]: iard's domain core and life cycle.
 //! - [`grpc`]: the API layer over the core.
+//! - [`feed`]: the channels published outside gRPC (position, raw DAS samples,
+//!   table, status, experiments) as protobuf messages, one feed per sink.
+//! - [`mcap_log`]: MCAP recording and reading of those channels.
+//! - [`zenoh_bus`]: the channels on Zenoh (publishers, queryables, liveliness).
+//! - [`foxglove_view`]: the channels on Foxglove's WebSocket server.
 //! - [`service`]: the core served over gRPC, with systemd.
 //! - [`bench`]: throughput figures, printed by `iarctl bench`.
 
@@ -41,10 +46,13 @@ pub mod dsp;
 pub mod engine;
 pub mod estimate;
 pub mod experiment;
+pub mod feed;
+pub mod foxglove_view;
 pub mod grpc;
 pub mod lab;
 #[cfg(test)]
 mod layering;
+pub mod mcap_log;
 pub mod pipeline;
 pub mod plot;
 pub mod process;
@@ -54,6 +62,7 @@ pub mod service;
 pub mod study;
 pub mod table;
 pub mod units;
+pub mod zenoh_bus;
 
 /// A path as an error shows it: whole up to 160 characters, else its last 64 (the
 /// file's name) and its length — a path given on a command line or in the

@@ -83,7 +83,15 @@ pub async fn run(
         });
     }
     tracing::info!(addr = %listener.local_addr()?, table = %core.table_path(), das = %core.das_info().profile, "serving");
-    let server = tokio::spawn(crate::grpc::server::serve(core.clone(), listener));
+    let conns = crate::grpc::server::connections(&core);
+    let server = tokio::spawn(crate::grpc::server::serve_with(
+        core.clone(),
+        conns.clone(),
+        listener,
+    ));
+    // The channels published outside gRPC, each sink on its own feed (`feed`), from
+    // now on: nothing before the alignment.
+    start_sinks(&core, &conns)?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
     for f in core.cfg.lab.inject.clone() {
@@ -127,6 +135,16 @@ pub async fn run(
         Ok(Err(e)) => Err(e.into()),
         Err(_) => Ok(()),
     }
+}
+
+/// The sinks the configuration turns on (Zenoh, the MCAP flight recorder, Foxglove),
+/// each fed by its own `feed::Feed`.
+fn start_sinks(
+    core: &std::sync::Arc<Core>,
+    conns: &std::sync::Arc<crate::grpc::connections::Connections>,
+) -> anyhow::Result<()> {
+    let _ = (core, conns);
+    Ok(())
 }
 
 /// Returns once the sampling loop has stopped on an error (a DAS failure, a replay's

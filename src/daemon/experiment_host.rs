@@ -5,10 +5,22 @@
 //! (its id once the store has one, and the token that cancels it), and is empty
 //! otherwise.
 
-use super::experiments::RunningSet;
+use super::experiments::{RunningSet, SetEvent};
 use std::sync::Mutex;
+use tokio::sync::broadcast;
 
-#[derive(Default)]
 pub struct ExperimentHost {
     pub(super) running: Mutex<Option<RunningSet>>,
+    /// Every set's events as its caller gets them, for the channels published outside
+    /// gRPC (`feed`); nobody listening costs nothing.
+    pub(super) tap: broadcast::Sender<SetEvent>,
+}
+
+impl Default for ExperimentHost {
+    fn default() -> Self {
+        Self {
+            running: Mutex::new(None),
+            tap: broadcast::channel(256).0,
+        }
+    }
 }

@@ -203,6 +203,11 @@ impl Core {
             let _guard = guard;
             let mut rig = LiveRig::new(core.clone(), rt, cancel.clone());
             let tx = events.clone();
+            let tap = core.experiments.tap.clone();
+            let send = move |ev: SetEvent| {
+                let _ = tap.send(ev.clone());
+                let _ = tx.blocking_send(ev);
+            };
             let set_id = std::cell::Cell::new(None);
             // Checked against the daemon's estimator above.
             let _ = rig.set_smoothing(estimator == SetEstimator::Smoother);
@@ -218,11 +223,9 @@ impl Core {
                     if let Some(r) = lock(&core.experiments.running).as_mut() {
                         r.id = Some(id);
                     }
-                    let _ = tx.blocking_send(SetEvent::Started { set_id: id });
+                    send(SetEvent::Started { set_id: id });
                 },
-                |set_id, run| {
-                    let _ = tx.blocking_send(SetEvent::Run { set_id, run: *run });
-                },
+                |set_id, run| send(SetEvent::Run { set_id, run: *run }),
             );
             // The engine stops logging its filter (the buffer is freed here).
             rig.finish();
@@ -270,9 +273,15 @@ impl Core {
                     })
                 }
             };
+            let _ = core.experiments.tap.send(ev.clone());
             let _ = events.blocking_send(ev);
         });
         Ok(token)
+    }
+
+    /// Every experiment set's events from now on, as each set's caller gets them.
+    pub fn experiment_events(&self) -> tokio::sync::broadcast::Receiver<SetEvent> {
+        self.experiments.tap.subscribe()
     }
 
     /// Cancels the running set `id`: the table is stopped, completed runs are kept.

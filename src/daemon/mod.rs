@@ -13,7 +13,7 @@ pub mod config;
 mod experiment_host;
 pub mod experiments;
 mod lab_handle;
-mod monitor;
+pub mod monitor;
 mod persistence;
 pub mod rig;
 pub mod safety;

@@ -21,6 +21,30 @@ pub(crate) struct StatusRead {
     pub ticket: u64,
 }
 
+/// The table's status reads as they are published ([`Core::table_updates`]).
+pub struct TableUpdates {
+    rx: tokio::sync::watch::Receiver<Option<StatusRead>>,
+    encoder_bits: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl TableUpdates {
+    /// The next status read after the last one returned: the table's report, or why
+    /// the read failed; `None` once the daemon has shut down.
+    pub async fn next(&mut self) -> Option<Result<super::TableReport, String>> {
+        loop {
+            self.rx.changed().await.ok()?;
+            let read = self.rx.borrow_and_update().clone();
+            if let Some(read) = read {
+                let encoder_in = f64::from_bits(self.encoder_bits.load(Ordering::Relaxed));
+                return Some(
+                    read.status
+                        .map(|status| super::TableReport { encoder_in, status }),
+                );
+            }
+        }
+    }
+}
+
 /// A task waiting on the status, counted while it lives.
 pub(crate) struct StatusWaiter<'a>(&'a std::sync::atomic::AtomicUsize);
 
@@ -31,6 +55,16 @@ impl Drop for StatusWaiter<'_> {
 }
 
 impl Core {
+    /// The table's status as each read publishes it, and the encoder then (the newest
+    /// reading the daemon holds, NaN before the first): for publishing the table's
+    /// state on change without another query on the line.
+    pub fn table_updates(&self) -> TableUpdates {
+        TableUpdates {
+            rx: self.table.status.tx.subscribe(),
+            encoder_bits: self.pipeline.encoder_bits.clone(),
+        }
+    }
+
     /// The one status read: a ticket, the query, its edges observed, and the read
     /// published to every waiter. Every status query of the daemon goes through here.
     pub(crate) async fn read_status(&self) -> Result<Status, CoreError> {

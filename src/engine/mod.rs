@@ -233,6 +233,7 @@ impl Engine {
             signal_quiet: self.rest.signal_quiet,
             position_scale_cov_in: self.kf.position_scale_cov_in(),
             zv_at_rest: out.zv_at_rest,
+            raw: *s,
         }
     }
 

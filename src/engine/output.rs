@@ -8,6 +8,7 @@
 
 use super::config::Compensation;
 use super::events::Event;
+use crate::das::Sample;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum MotionState {
@@ -91,6 +92,9 @@ pub struct Estimate {
     /// σ (in): positions whose errors share only the scale factor have covariance
     /// the product of theirs.
     pub position_scale_cov_in: f64,
+    /// The DAS sample this estimate was made from, as the converter gave it (its own
+    /// index and sample-clock time): what a recording of the daemon needs to replay it.
+    pub raw: Sample,
 }
 
 impl Default for Estimate {
@@ -115,6 +119,7 @@ impl Default for Estimate {
             signal_quiet: false,
             position_scale_cov_in: 0.0,
             zv_at_rest: false,
+            raw: Sample::default(),
         }
     }
 }

@@ -49,6 +49,31 @@ fn socket_setup(s: &tokio::net::TcpStream) {
 
 /// Serves the API, health and reflection on `listener` until `shutdown`.
 pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
+    let conns = connections(&core);
+    serve_with(core, conns, listener).await
+}
+
+/// The server's connection table (`connections`): counted, a handshake deadline, a cap
+/// that fits the descriptor limit (raised to its hard limit first). GetStatus and the
+/// published status (`feed`) read the same one.
+pub fn connections(core: &Core) -> Arc<crate::grpc::connections::Connections> {
+    let (conns, warning) = crate::grpc::connections::Connections::new(
+        core.cfg.connections.max,
+        core.cfg.connections.handshake_s,
+        crate::grpc::connections::raise_nofile(),
+    );
+    if let Some(w) = warning {
+        tracing::warn!("{w}");
+    }
+    conns
+}
+
+/// [`serve`] over a connection table made beforehand.
+pub async fn serve_with(
+    core: Arc<Core>,
+    conns: Arc<crate::grpc::connections::Connections>,
+    listener: tokio::net::TcpListener,
+) -> anyhow::Result<()> {
     let (health, health_svc) = tonic_health::server::health_reporter();
     // The position path's services (and the server as a whole, ""), and the services
     // whose RPCs move the table, which also need no fault latched.
@@ -113,16 +138,6 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
-    // Connections bounded (`connections`): counted, a handshake deadline, a cap that
-    // fits the descriptor limit (raised to its hard limit first).
-    let (conns, warning) = crate::grpc::connections::Connections::new(
-        core.cfg.connections.max,
-        core.cfg.connections.handshake_s,
-        crate::grpc::connections::raise_nofile(),
-    );
-    if let Some(w) = warning {
-        tracing::warn!("{w}");
-    }
     let api = Api(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
     let mut builder = tonic::transport::Server::builder();

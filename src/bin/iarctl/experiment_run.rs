@@ -259,7 +259,8 @@ fn run_live(conn: Conn, a: RunArgs, mode: Mode) -> Result<(), Failure> {
                             eprintln!("experiment set {} started on the daemon", s.id);
                         }
                         Some(pb::experiment_event::Event::Summary(_)) => break Ok(()),
-                        None => {}
+                        // Only the published channels carry a set's end this way.
+                        Some(pb::experiment_event::Event::Ended(_)) | None => {}
                     }
                 }
                 Ok(None) => break Ok(()),

@@ -9,6 +9,8 @@ mod position;
 mod system;
 mod table;
 
+pub(crate) use system::system_status;
+
 use crate::daemon::Core;
 use std::pin::Pin;
 use std::sync::Arc;

@@ -37,7 +37,7 @@ impl pb::system_service_server::SystemService for Api {
 
 /// The daemon's status (`daemon::status`) and the server's connections as the
 /// message: conversion only.
-fn system_status(
+pub(crate) fn system_status(
     s: crate::daemon::status::Status,
     conns: &crate::grpc::connections::Connections,
 ) -> pb::SystemStatus {
