@@ -1,0 +1,1 @@
+//! The foxglove_view part of the ecosystem tests (issue 21).

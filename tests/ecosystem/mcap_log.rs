@@ -1,0 +1,1 @@
+//! The mcap_log part of the ecosystem tests (issue 21).

@@ -1,0 +1,1 @@
+//! The zenoh_bus part of the ecosystem tests (issue 21).
