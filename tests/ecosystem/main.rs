@@ -6,6 +6,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod feed;
 mod foxglove_view;
 mod mcap_log;
 mod zenoh_bus;
