@@ -91,7 +91,12 @@ pub async fn run(
     ));
     // The channels published outside gRPC, each sink on its own feed (`feed`), from
     // now on: nothing before the alignment.
-    start_sinks(&core, &conns)?;
+    if let Err(e) = start_sinks(&core, &conns).await {
+        // A sink that cannot start (a port in use) stops the daemon, as a gRPC
+        // listen in use does: the table stopped first.
+        core.stop().await;
+        return Err(e);
+    }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
     for f in core.cfg.lab.inject.clone() {
@@ -139,11 +144,11 @@ pub async fn run(
 
 /// The sinks the configuration turns on (Zenoh, the MCAP flight recorder, Foxglove),
 /// each fed by its own `feed::Feed`.
-fn start_sinks(
+async fn start_sinks(
     core: &std::sync::Arc<Core>,
     conns: &std::sync::Arc<crate::grpc::connections::Connections>,
 ) -> anyhow::Result<()> {
-    let _ = (core, conns);
+    crate::foxglove_view::start(core, conns).await?;
     Ok(())
 }
 

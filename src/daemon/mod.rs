@@ -189,6 +189,9 @@ pub struct Core {
     pub subscribers: AtomicU32,
     started: Instant,
     pub shutdown: CancellationToken,
+    /// Foxglove's WebSocket server as bound ("ws://host:port"), once it serves
+    /// (`foxglove_view`); GetStatus reports it.
+    pub foxglove_url: std::sync::OnceLock<String>,
 }
 
 /// Aborts the table if dropped armed: a waiting motion RPC's future is dropped when
@@ -875,6 +878,7 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
         subscribers: AtomicU32::new(0),
         started: Instant::now(),
         shutdown: CancellationToken::new(),
+        foxglove_url: Default::default(),
         cfg,
     });
     // The stopper: confirms the stops of callers that cannot await.

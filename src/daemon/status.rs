@@ -149,6 +149,8 @@ pub struct Status {
     /// Zero-velocity detector against the table: agree, false rest, missed rest.
     pub zv: (u64, u64, u64),
     pub stops: StopFigures,
+    /// Foxglove's WebSocket server as bound; empty when it is off.
+    pub foxglove_url: String,
 }
 
 impl Core {
@@ -219,6 +221,7 @@ impl Core {
         }
         let (confirmed, unconfirmed, last) = self.stop_stats();
         Status {
+            foxglove_url: self.foxglove_url.get().cloned().unwrap_or_default(),
             health: self.health_of(stopped.as_ref(), link_up),
             faults,
             fault_records: records,

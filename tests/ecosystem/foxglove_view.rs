@@ -1,1 +1,591 @@
-//! The foxglove_view part of the ecosystem tests (issue 21).
+//! The foxglove_view part of the ecosystem tests (issue 21): the daemon in-process
+//! with the simulated lab and `[foxglove] listen = "127.0.0.1:0"`, read by a plain
+//! WebSocket client (tokio-tungstenite) that speaks the protocol as its specification
+//! (github.com/foxglove/ws-protocol, docs/spec.md) writes it — JSON text
+//! frames for serverInfo/advertise/subscribe/status, binary "Message Data" frames as
+//! opcode 0x01, u32 subscription id, u64 log time (ns), payload, little-endian — not
+//! with the SDK's own code; the values compared with gRPC's StreamPosition.
+
+use crate::common::{lossless_stream, system};
+use base64::Engine as _;
+use futures_util::{SinkExt, StreamExt};
+use iar::daemon::config::RawConfig;
+use iar::grpc::pb;
+use prost::Message as _;
+use serde_json::{Value, json};
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+use tokio_tungstenite::tungstenite::{self, client::IntoClientRequest};
+use tokio_util::sync::CancellationToken;
+use tonic::transport::Channel;
+
+/// The SDK's server (foxglove 0.30) negotiates `foxglove.sdk.v1` (and `.v1.1`), the
+/// spec's `foxglove.websocket.v1` under its new name (the same messages; Foxglove's
+/// app offers both).
+const SUBPROTOCOL: &str = "foxglove.sdk.v1";
+
+/// The channels and schemas the server must advertise: the feed's (the proto's
+/// message names) and the Foxglove-only plot.
+const EXPECTED: [(&str, &str); 6] = [
+    ("/iar/position", "iar.v1.PositionBatch"),
+    ("/iar/das", "iar.v1.DasSampleBatch"),
+    ("/iar/table", "iar.v1.TableStatus"),
+    ("/iar/status", "iar.v1.SystemStatus"),
+    ("/iar/experiment", "iar.v1.ExperimentEvent"),
+    ("/iar/plot", "iar.v1.PositionPlot"),
+];
+
+/// The spec's capabilities through which a client sends something the server acts
+/// on (publishing, parameters, services, assets, the connection graph, playback).
+const SENDING_CAPABILITIES: [&str; 7] = [
+    "clientPublish",
+    "parameters",
+    "parametersSubscribe",
+    "services",
+    "assets",
+    "connectionGraph",
+    "playbackControl",
+];
+
+struct Daemon {
+    grpc: SocketAddr,
+    shutdown: CancellationToken,
+    done: std::sync::Mutex<std::sync::mpsc::Receiver<Result<(), String>>>,
+    _state: tempfile::TempDir,
+}
+
+/// A runtime for the clients.
+fn rt() -> &'static tokio::runtime::Runtime {
+    static RT: OnceLock<tokio::runtime::Runtime> = OnceLock::new();
+    RT.get_or_init(|| {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap()
+    })
+}
+
+/// A daemon on its own runtime (as tests/daemon.rs starts one), gRPC on port 0.
+fn start(extra_toml: &str) -> Daemon {
+    let state = tempfile::tempdir().unwrap();
+    let text = format!(
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n[rt]\npriority = 50\n",
+        state.path()
+    );
+    let cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    let shutdown = CancellationToken::new();
+    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+    let (done_tx, done) = std::sync::mpsc::channel();
+    let s = shutdown.clone();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        let r = rt.block_on(async move {
+            let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+            addr_tx.send(listener.local_addr().unwrap()).unwrap();
+            iar::service::run(cfg, listener, s).await
+        });
+        drop(rt);
+        let _ = done_tx.send(r.map_err(|e| {
+            // A configuration error keeps its key for the test to check.
+            match e.downcast_ref::<iar::daemon::config::ConfigError>() {
+                Some(c) => format!("config error {}: {}", c.key, c.message),
+                None => format!("{e:#}"),
+            }
+        }));
+    });
+    let grpc = addr_rx.recv_timeout(Duration::from_secs(10)).unwrap();
+    Daemon {
+        grpc,
+        shutdown,
+        done: std::sync::Mutex::new(done),
+        _state: state,
+    }
+}
+
+impl Daemon {
+    async fn channel(&self) -> Channel {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(ch) = Channel::from_shared(format!("http://{}", self.grpc))
+                .unwrap()
+                .connect()
+                .await
+            {
+                return ch;
+            }
+            if let Ok(r) = self.done.lock().unwrap().try_recv() {
+                panic!("the daemon ended before serving: {r:?}");
+            }
+            assert!(Instant::now() < deadline, "the daemon did not come up");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    /// The Foxglove server's URL as GetStatus reports it, once it serves.
+    async fn foxglove_url(&self) -> String {
+        let ch = self.channel().await;
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(s) = pb::system_service_client::SystemServiceClient::new(ch.clone())
+                .get_status(pb::GetStatusRequest {})
+                .await
+            {
+                let url = s.into_inner().foxglove_url;
+                if !url.is_empty() {
+                    return url;
+                }
+            }
+            if let Ok(r) = self.done.lock().unwrap().try_recv() {
+                panic!("the daemon ended before serving: {r:?}");
+            }
+            assert!(Instant::now() < deadline, "no foxglove_url in 60 s");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    /// Waits for the daemon's end: its result.
+    fn ended(&self, timeout: Duration) -> Result<(), String> {
+        self.done
+            .lock()
+            .unwrap()
+            .recv_timeout(timeout)
+            .expect("the daemon ended")
+    }
+}
+
+/// The old name alone is refused at the handshake (400): a client from before the
+/// rename (an old `@foxglove/ws-protocol`, an old Lichtblick) cannot connect, which
+/// the docs say. (Fails if the server answered it: then the docs would be wrong.)
+#[test]
+fn a_client_offering_only_the_old_subprotocol_name_is_refused() {
+    let d = shared();
+    rt().block_on(async {
+        let url = d.foxglove_url().await;
+        let mut req = url.as_str().into_client_request().unwrap();
+        req.headers_mut().insert(
+            "sec-websocket-protocol",
+            "foxglove.websocket.v1".parse().unwrap(),
+        );
+        match tokio_tungstenite::connect_async(req).await {
+            Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 400),
+            other => panic!("expected a 400, got {other:?}"),
+        }
+    });
+}
+
+/// The daemon the tests share: Foxglove on a port of its own choosing.
+fn shared() -> &'static Daemon {
+    static D: OnceLock<Daemon> = OnceLock::new();
+    D.get_or_init(|| start("[foxglove]\nlisten = \"127.0.0.1:0\"\nplot_hz = 50.0\n"))
+}
+
+/// A message from the server.
+#[derive(Debug)]
+enum Frame {
+    Json(Value),
+    /// Message Data (opcode 0x01).
+    Data {
+        subscription: u32,
+        log_time_ns: u64,
+        payload: Vec<u8>,
+    },
+}
+
+/// The spec's Message Data frame: opcode 0x01, u32 LE subscription id, u64 LE log
+/// time, payload. Other binary opcodes: `None`.
+fn message_data(b: &[u8]) -> Option<Frame> {
+    if b.len() < 13 || b[0] != 0x01 {
+        return None;
+    }
+    Some(Frame::Data {
+        subscription: u32::from_le_bytes(b[1..5].try_into().unwrap()),
+        log_time_ns: u64::from_le_bytes(b[5..13].try_into().unwrap()),
+        payload: b[13..].to_vec(),
+    })
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A client past the handshake: the server's info and its channels by topic.
+struct Fox {
+    ws: Ws,
+    server_info: Value,
+    channels: HashMap<String, Value>,
+}
+
+impl Fox {
+    async fn connect(url: &str) -> Fox {
+        let mut req = url.into_client_request().unwrap();
+        req.headers_mut()
+            .insert("sec-websocket-protocol", SUBPROTOCOL.parse().unwrap());
+        let (ws, resp) = tokio_tungstenite::connect_async(req).await.unwrap();
+        assert_eq!(
+            resp.headers()
+                .get("sec-websocket-protocol")
+                .map(|v| v.to_str().unwrap()),
+            Some(SUBPROTOCOL)
+        );
+        let mut fox = Fox {
+            ws,
+            server_info: Value::Null,
+            channels: HashMap::new(),
+        };
+        // serverInfo first, then advertise (one or several) for every channel.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while fox.server_info.is_null() || fox.channels.len() < EXPECTED.len() {
+            assert!(Instant::now() < deadline, "no serverInfo/advertise in 10 s");
+            if let Frame::Json(v) = fox.next().await {
+                match v["op"].as_str() {
+                    Some("serverInfo") => fox.server_info = v,
+                    Some("advertise") => {
+                        for c in v["channels"].as_array().unwrap() {
+                            let topic = c["topic"].as_str().unwrap().to_string();
+                            fox.channels.insert(topic, c.clone());
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+        fox
+    }
+
+    /// The next text or Message Data frame (5 s at most).
+    async fn next(&mut self) -> Frame {
+        loop {
+            let m = tokio::time::timeout(Duration::from_secs(5), self.ws.next())
+                .await
+                .expect("a frame within 5 s")
+                .expect("the connection open")
+                .unwrap();
+            match m {
+                tungstenite::Message::Text(t) => {
+                    return Frame::Json(serde_json::from_str(t.as_str()).unwrap());
+                }
+                tungstenite::Message::Binary(b) => {
+                    if let Some(f) = message_data(&b) {
+                        return f;
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
+    async fn send_json(&mut self, v: Value) {
+        self.ws
+            .send(tungstenite::Message::Text(v.to_string().into()))
+            .await
+            .unwrap();
+    }
+
+    async fn subscribe(&mut self, id: u32, topic: &str) {
+        let channel_id = self.channels[topic]["id"].as_u64().unwrap();
+        self.send_json(json!({
+            "op": "subscribe",
+            "subscriptions": [{"id": id, "channelId": channel_id}],
+        }))
+        .await;
+    }
+
+    /// The next Message Data frame of subscription `id`: (log time, payload).
+    async fn data(&mut self, id: u32) -> (u64, Vec<u8>) {
+        loop {
+            if let Frame::Data {
+                subscription,
+                log_time_ns,
+                payload,
+            } = self.next().await
+                && subscription == id
+            {
+                return (log_time_ns, payload);
+            }
+        }
+    }
+}
+
+/// Every message name (package-qualified) in a FileDescriptorSet.
+fn message_names(fds: &prost_types::FileDescriptorSet) -> Vec<String> {
+    fds.file
+        .iter()
+        .flat_map(|f| {
+            let pkg = f.package().to_string();
+            f.message_type
+                .iter()
+                .map(move |m| format!("{pkg}.{}", m.name()))
+        })
+        .collect()
+}
+
+/// serverInfo offers nothing a client could send; advertise lists every channel
+/// with its schema name, the protobuf encodings, and schema data that is a
+/// FileDescriptorSet holding that message. (Fails if a channel is missing or
+/// misnamed, a capability such as clientPublish is granted, or the schema is not a
+/// base64 FileDescriptorSet with the message.)
+#[test]
+fn the_server_advertises_every_channel_read_only_with_its_protobuf_schema() {
+    let d = shared();
+    rt().block_on(async {
+        let url = d.foxglove_url().await;
+        assert!(url.starts_with("ws://127.0.0.1:"), "{url}");
+        let fox = Fox::connect(&url).await;
+        let caps: Vec<&str> = fox.server_info["capabilities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap())
+            .collect();
+        for c in SENDING_CAPABILITIES {
+            assert!(!caps.contains(&c), "serverInfo grants {c}: {caps:?}");
+        }
+        assert_eq!(
+            fox.channels.len(),
+            EXPECTED.len(),
+            "{:?}",
+            fox.channels.keys()
+        );
+        for (topic, schema) in EXPECTED {
+            let c = fox
+                .channels
+                .get(topic)
+                .unwrap_or_else(|| panic!("{topic} not advertised"));
+            assert_eq!(c["schemaName"], schema, "{topic}");
+            assert_eq!(c["encoding"], "protobuf", "{topic}");
+            assert_eq!(c["schemaEncoding"], "protobuf", "{topic}");
+            let data = base64::engine::general_purpose::STANDARD
+                .decode(c["schema"].as_str().unwrap())
+                .unwrap();
+            let fds = prost_types::FileDescriptorSet::decode(data.as_slice()).unwrap();
+            assert!(
+                message_names(&fds).contains(&schema.to_string()),
+                "{topic}: {schema} not in its schema"
+            );
+        }
+    });
+}
+
+/// The position channel's batches are consecutive (any gap counted in gap_count),
+/// each frame's log time is its last sample's wall time (the feed's definition), and
+/// every sample equals gRPC's StreamPosition sample of the same sequence, whole.
+/// (Fails on a batch dropped or reordered, a changed conversion, a wrong frame
+/// header.)
+#[test]
+fn position_batches_are_consecutive_and_equal_to_grpc_samples() {
+    let d = shared();
+    rt().block_on(async {
+        let url = d.foxglove_url().await;
+        let ch = d.channel().await;
+        let mut grpc = lossless_stream(&ch).await;
+        let mut fox = Fox::connect(&url).await;
+        fox.subscribe(7, "/iar/position").await;
+        let mut samples: Vec<pb::PositionSample> = Vec::new();
+        let mut batches = 0;
+        while samples.len() < 300 {
+            let (log_time_ns, payload) = fox.data(7).await;
+            let b = pb::PositionBatch::decode(payload.as_slice()).unwrap();
+            assert!(!b.samples.is_empty());
+            let last = b.samples.last().unwrap();
+            assert_eq!(log_time_ns, last.wall_time_unix_ns as u64);
+            if let Some(prev) = samples.last() {
+                assert_eq!(
+                    b.samples[0].sequence,
+                    prev.sequence + 1 + b.gap_count,
+                    "a batch's first sample follows the last one's (gap {})",
+                    b.gap_count
+                );
+            }
+            for w in b.samples.windows(2) {
+                assert_eq!(w[1].sequence, w[0].sequence + 1);
+            }
+            samples.extend(b.samples);
+            batches += 1;
+        }
+        // Batched at ≤ 50 a second: fewer frames than samples at 300 Hz.
+        assert!(batches < samples.len(), "{batches} batches");
+        let last_seq = samples.last().unwrap().sequence;
+        let mut by_seq = HashMap::new();
+        while by_seq.get(&last_seq).is_none() {
+            let b = tokio::time::timeout(Duration::from_secs(5), grpc.message())
+                .await
+                .unwrap()
+                .unwrap()
+                .unwrap();
+            for s in b.samples {
+                by_seq.insert(s.sequence, s);
+            }
+        }
+        let first_grpc = *by_seq.keys().min().unwrap();
+        let mut compared = 0;
+        for s in samples.iter().filter(|s| s.sequence >= first_grpc) {
+            assert_eq!(Some(s), by_seq.get(&s.sequence), "sequence {}", s.sequence);
+            compared += 1;
+        }
+        assert!(compared >= 200, "only {compared} samples overlapped");
+    });
+}
+
+/// `/iar/plot`: each message's error is position − encoder of the gRPC sample of the
+/// same sequence (computed here), its encoder and σ that sample's, ±2σ about 0; the
+/// sequences are the multiples of n = ⌈rate_hz / plot_hz⌉, none skipped. (Fails on
+/// error computed as encoder − position or from another sample, on the band
+/// misplaced, on a decimation other than the stated one.)
+#[test]
+fn the_plot_channel_is_position_minus_encoder_at_the_stated_rate() {
+    let d = shared();
+    rt().block_on(async {
+        let url = d.foxglove_url().await;
+        let ch = d.channel().await;
+        let rate_hz = system(&ch).await.rate_hz;
+        let n = (rate_hz / 50.0).ceil() as u64;
+        let mut grpc = lossless_stream(&ch).await;
+        let mut fox = Fox::connect(&url).await;
+        fox.subscribe(3, "/iar/plot").await;
+        let mut plots = Vec::new();
+        while plots.len() < 25 {
+            let (log_time_ns, payload) = fox.data(3).await;
+            let p = pb::PositionPlot::decode(payload.as_slice()).unwrap();
+            plots.push((log_time_ns, p));
+        }
+        for w in plots.windows(2) {
+            assert_eq!(w[1].1.sequence, w[0].1.sequence + n, "every {n}th sample");
+        }
+        let last_seq = plots.last().unwrap().1.sequence;
+        let mut by_seq = HashMap::new();
+        while by_seq.get(&last_seq).is_none() {
+            let b = tokio::time::timeout(Duration::from_secs(5), grpc.message())
+                .await
+                .unwrap()
+                .unwrap()
+                .unwrap();
+            for s in b.samples {
+                by_seq.insert(s.sequence, s);
+            }
+        }
+        let mut with_encoder = 0;
+        for (log_time_ns, p) in &plots {
+            assert_eq!(p.sequence % n, 0);
+            let Some(s) = by_seq.get(&p.sequence) else {
+                continue; // before the gRPC stream began
+            };
+            assert_eq!(*log_time_ns, s.wall_time_unix_ns as u64);
+            assert_eq!(p.sample_time_s, s.sample_time_s);
+            assert_eq!(p.position_in, s.position_in);
+            assert_eq!(p.encoder_in, s.encoder_in);
+            assert_eq!(p.error_in, s.encoder_in.map(|e| s.position_in - e));
+            assert_eq!(p.sigma_in, s.position_sigma_in);
+            assert_eq!(p.plus_2sigma_in, 2.0 * s.position_sigma_in);
+            assert_eq!(p.minus_2sigma_in, -2.0 * s.position_sigma_in);
+            assert_eq!(p.state, s.state);
+            with_encoder += s.encoder_in.is_some() as usize;
+        }
+        assert!(with_encoder >= 10, "only {with_encoder} with an encoder");
+    });
+}
+
+/// A client that advertises a channel is told the server does not take client
+/// publishing (a status of level error, as the SDK answers for a server without
+/// clientPublish), its Client Message Data is dropped, the channel appears nowhere,
+/// and its connection still serves. (Fails if the server granted clientPublish or
+/// advertised the client's topic.)
+#[test]
+fn a_client_publishing_is_refused_and_changes_nothing() {
+    let d = shared();
+    rt().block_on(async {
+        let url = d.foxglove_url().await;
+        let mut fox = Fox::connect(&url).await;
+        fox.send_json(json!({
+            "op": "advertise",
+            "channels": [{"id": 1, "topic": "/iar/evil", "encoding": "json", "schemaName": "Evil"}],
+        }))
+        .await;
+        // Client Message Data: opcode 0x01, u32 channel id, payload.
+        let mut frame = vec![0x01u8];
+        frame.extend_from_slice(&1u32.to_le_bytes());
+        frame.extend_from_slice(br#"{"position_in": 99}"#);
+        fox.ws
+            .send(tungstenite::Message::Binary(frame.into()))
+            .await
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let status = loop {
+            assert!(
+                Instant::now() < deadline,
+                "no status answered the advertise"
+            );
+            if let Frame::Json(v) = fox.next().await
+                && v["op"] == "status"
+            {
+                break v;
+            }
+        };
+        assert_eq!(status["level"], 2, "{status}");
+        assert!(
+            status["message"]
+                .as_str()
+                .unwrap()
+                .contains("clientPublish"),
+            "{status}"
+        );
+        // Still served: a status message arrives on subscription.
+        fox.subscribe(1, "/iar/status").await;
+        let (_, payload) = fox.data(1).await;
+        pb::SystemStatus::decode(payload.as_slice()).unwrap();
+        // A new client sees the daemon's channels only.
+        let other = Fox::connect(&url).await;
+        assert!(!other.channels.contains_key("/iar/evil"));
+        assert_eq!(other.channels.len(), EXPECTED.len());
+    });
+}
+
+/// A client subscribing to `/iar/status` while another keeps the feed running gets
+/// the latest status at once: a message logged before it subscribed (status is
+/// published on change and each 1 s heartbeat, so without the replay its first
+/// would be logged after). (Fails without the replay on subscribe.)
+#[test]
+fn a_new_status_subscriber_is_sent_the_latest_status_at_once() {
+    let d = shared();
+    rt().block_on(async {
+        let url = d.foxglove_url().await;
+        let mut first = Fox::connect(&url).await;
+        first.subscribe(1, "/iar/status").await;
+        first.data(1).await;
+        let mut second = Fox::connect(&url).await;
+        let before_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64;
+        second.subscribe(2, "/iar/status").await;
+        let (log_time_ns, payload) = second.data(2).await;
+        pb::SystemStatus::decode(payload.as_slice()).unwrap();
+        assert!(
+            log_time_ns < before_ns,
+            "the first status was logged {} ms after subscribing: not the latest one",
+            (log_time_ns - before_ns) as f64 / 1e6
+        );
+    });
+}
+
+/// A Foxglove port already in use stops the daemon with a configuration error
+/// naming `foxglove.listen` (iard's exit 2), as gRPC's listen in use does.
+#[test]
+fn a_foxglove_port_in_use_is_a_start_up_error_naming_foxglove_listen() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let d = start(&format!("[foxglove]\nlisten = \"127.0.0.1:{port}\"\n"));
+    let r = d.ended(Duration::from_secs(120));
+    let e = r.expect_err("the daemon ran with its Foxglove port taken");
+    assert!(
+        e.starts_with("config error foxglove.listen:") && e.contains(&port.to_string()),
+        "{e}"
+    );
+    drop(taken);
+    d.shutdown.cancel();
+}

@@ -46,6 +46,7 @@ pub(crate) fn system_status(
     let ended = |e: &&crate::das::DasError| e.kind == DasErrorKind::EndOfRecording;
     let last_stop = s.stops.last.as_ref();
     pb::SystemStatus {
+        foxglove_url: s.foxglove_url,
         store_writable: s.store.writable,
         store_reason: s.store.reason,
         experiment_store_read_only: s.store.experiments_read_only,
