@@ -394,17 +394,9 @@ fn position_batches_are_consecutive_and_equal_to_grpc_samples() {
             assert!(!b.samples.is_empty());
             let last = b.samples.last().unwrap();
             assert_eq!(log_time_ns, last.wall_time_unix_ns as u64);
-            if let Some(prev) = samples.last() {
-                assert_eq!(
-                    b.samples[0].sequence,
-                    prev.sequence + 1 + b.gap_count,
-                    "a batch's first sample follows the last one's (gap {})",
-                    b.gap_count
-                );
-            }
-            for w in b.samples.windows(2) {
-                assert_eq!(w[1].sequence, w[0].sequence + 1);
-            }
+            // The feed keeps up at this rate: nothing owed (its 8192-sample buffer is
+            // 27 s at 300 Hz).
+            assert_eq!(b.gap_count, 0);
             samples.extend(b.samples);
             batches += 1;
         }
@@ -422,19 +414,31 @@ fn position_batches_are_consecutive_and_equal_to_grpc_samples() {
                 by_seq.insert(s.sequence, s);
             }
         }
+        // The samples of both streams over the same range, in order: the same list
+        // (a sequence jump both share is the DAS's, not the sink's).
         let first_grpc = *by_seq.keys().min().unwrap();
-        let mut compared = 0;
-        for s in samples.iter().filter(|s| s.sequence >= first_grpc) {
-            assert_eq!(Some(s), by_seq.get(&s.sequence), "sequence {}", s.sequence);
-            compared += 1;
+        let fox: Vec<_> = samples
+            .iter()
+            .filter(|s| s.sequence >= first_grpc)
+            .collect();
+        let from = fox[0].sequence;
+        let mut grpc: Vec<_> = by_seq
+            .values()
+            .filter(|s| (from..=last_seq).contains(&s.sequence))
+            .collect();
+        grpc.sort_by_key(|s| s.sequence);
+        assert!(fox.len() >= 200, "only {} samples overlapped", fox.len());
+        assert_eq!(fox.len(), grpc.len(), "samples missing or extra");
+        for (f, g) in fox.iter().zip(&grpc) {
+            assert_eq!(f, g, "sequence {}", f.sequence);
         }
-        assert!(compared >= 200, "only {compared} samples overlapped");
     });
 }
 
 /// `/iar/plot`: each message's error is position − encoder of the gRPC sample of the
 /// same sequence (computed here), its encoder and σ that sample's, ±2σ about 0; the
-/// sequences are the multiples of n = ⌈rate_hz / plot_hz⌉, none skipped. (Fails on
+/// sequences are those of gRPC's samples that are multiples of n = ⌈rate_hz /
+/// plot_hz⌉, none skipped. (Fails on
 /// error computed as encoder − position or from another sample, on the band
 /// misplaced, on a decimation other than the stated one.)
 #[test]
@@ -454,9 +458,6 @@ fn the_plot_channel_is_position_minus_encoder_at_the_stated_rate() {
             let p = pb::PositionPlot::decode(payload.as_slice()).unwrap();
             plots.push((log_time_ns, p));
         }
-        for w in plots.windows(2) {
-            assert_eq!(w[1].1.sequence, w[0].1.sequence + n, "every {n}th sample");
-        }
         let last_seq = plots.last().unwrap().1.sequence;
         let mut by_seq = HashMap::new();
         while by_seq.get(&last_seq).is_none() {
@@ -469,6 +470,20 @@ fn the_plot_channel_is_position_minus_encoder_at_the_stated_rate() {
                 by_seq.insert(s.sequence, s);
             }
         }
+        let first_grpc = *by_seq.keys().min().unwrap();
+        let plotted: Vec<u64> = plots
+            .iter()
+            .map(|(_, p)| p.sequence)
+            .filter(|&q| q >= first_grpc)
+            .collect();
+        let mut expected: Vec<u64> = by_seq
+            .keys()
+            .copied()
+            .filter(|q| (plotted[0]..=last_seq).contains(q) && q % n == 0)
+            .collect();
+        expected.sort();
+        assert!(plotted.len() >= 15, "only {} overlapped", plotted.len());
+        assert_eq!(plotted, expected, "every {n}th sample");
         let mut with_encoder = 0;
         for (log_time_ns, p) in &plots {
             assert_eq!(p.sequence % n, 0);
