@@ -321,6 +321,74 @@ mod tests {
         }
     }
 
+    /// The shipped layout (deploy/foxglove-layout.json, Foxglove's layout format:
+    /// `configById` and a mosaic `layout` tree of panel ids): every panel in the tree
+    /// is configured, every plotted path is a `double` field of the plot message as the
+    /// descriptor set defines it, and the raw-message panel reads a published topic.
+    #[test]
+    fn the_shipped_layout_plots_fields_the_plot_message_has() {
+        let layout: serde_json::Value =
+            serde_json::from_str(include_str!("../deploy/foxglove-layout.json")).unwrap();
+        fn ids(v: &serde_json::Value, out: &mut Vec<String>) {
+            match v {
+                serde_json::Value::String(s) => out.push(s.clone()),
+                serde_json::Value::Object(o) => {
+                    ids(&o["first"], out);
+                    ids(&o["second"], out);
+                }
+                other => panic!("not a mosaic node: {other}"),
+            }
+        }
+        let mut panels = Vec::new();
+        ids(&layout["layout"], &mut panels);
+        let config = layout["configById"].as_object().unwrap();
+        assert_eq!(panels.len(), config.len());
+        let fds = prost_types::FileDescriptorSet::decode(feed::descriptor_set()).unwrap();
+        let plot = fds
+            .file
+            .iter()
+            .filter(|f| f.package() == "iar.v1")
+            .flat_map(|f| f.message_type.iter())
+            .find(|m| format!("iar.v1.{}", m.name()) == PLOT_SCHEMA)
+            .expect("PositionPlot in the descriptor set");
+        let topics: Vec<String> = Channel::ALL.iter().map(|&c| topic(c)).collect();
+        let mut plotted = Vec::new();
+        for id in &panels {
+            let c = &config[id.as_str()];
+            if id.starts_with("Plot!") {
+                for p in c["paths"].as_array().unwrap() {
+                    let path = p["value"].as_str().unwrap();
+                    let field = path
+                        .strip_prefix(&format!("{PLOT_TOPIC}."))
+                        .unwrap_or_else(|| panic!("{path} is not on {PLOT_TOPIC}"));
+                    let f = plot
+                        .field
+                        .iter()
+                        .find(|f| f.name() == field)
+                        .unwrap_or_else(|| panic!("{field} is not a PositionPlot field"));
+                    assert_eq!(
+                        f.r#type(),
+                        prost_types::field_descriptor_proto::Type::Double
+                    );
+                    plotted.push(field.to_string());
+                }
+            } else if id.starts_with("RawMessages!") {
+                assert!(topics.contains(&c["topicPath"].as_str().unwrap().to_string()));
+            } else {
+                panic!("unexpected panel {id}");
+            }
+        }
+        for want in [
+            "position_in",
+            "encoder_in",
+            "error_in",
+            "plus_2sigma_in",
+            "minus_2sigma_in",
+        ] {
+            assert!(plotted.contains(&want.to_string()), "{want} not plotted");
+        }
+    }
+
     /// n = ⌈rate / plot⌉: 5000 Hz at 50 Hz is every 100th; 300 Hz at 50 Hz every 6th;
     /// a plot faster than the stream is every sample.
     #[test]

@@ -604,3 +604,50 @@ fn a_foxglove_port_in_use_is_a_start_up_error_naming_foxglove_listen() {
     drop(taken);
     d.shutdown.cancel();
 }
+
+/// The iard binary with its Foxglove port taken exits 2 naming `foxglove.listen`
+/// (the operator's to fix, as a gRPC listen in use).
+#[test]
+fn iard_exits_2_naming_foxglove_listen_when_its_port_is_taken() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let grpc_port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("iard.toml");
+    std::fs::write(
+        &cfg,
+        format!("[foxglove]\nlisten = \"127.0.0.1:{port}\"\n[rt]\npriority = 0\n"),
+    )
+    .unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--config", cfg.to_str().unwrap()])
+        .args(["--listen", &format!("127.0.0.1:{grpc_port}")])
+        .args(["--state-dir", state.path().to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("iard still running with its Foxglove port taken");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&format!("foxglove.listen: 127.0.0.1:{port}")),
+        "{err}"
+    );
+    drop(taken);
+}
