@@ -20,7 +20,9 @@
 //!   on change).
 //! - Batches are built at most every [`PUBLISH_PERIOD`] (50 a second): what queued in
 //!   between is one batch, so a 5 kHz stream is ~50 messages/s a channel, not 5000,
-//!   and the SDK's per-client backlog (1024 messages) holds ~10 s.
+//!   and the SDK's per-client backlog (1024 messages) holds ~7 s of every channel
+//!   (~150 messages/s). A client further behind loses the oldest messages in the SDK:
+//!   those are not counted in `gap_count` (the feed's gaps are).
 //! - `/iar/plot` keeps the samples whose sequence is a multiple of n = ⌈rate_hz /
 //!   plot_hz⌉ (the same ones whatever the batching).
 

@@ -651,3 +651,115 @@ fn iard_exits_2_naming_foxglove_listen_when_its_port_is_taken() {
     );
     drop(taken);
 }
+
+/// iard's CPU (utime + stime from /proc/<pid>/stat) over windows of `FIGURE_WINDOW_S`
+/// with 0, 1, …, 5 Foxglove clients subscribed to every channel, then 0 again (the
+/// machine's drift), at the modern DAS's 5 kHz; beside each, the sampler's lost
+/// samples and overruns in the window and GetStatus's period-error p99 at its end. A figure,
+/// not a check: `cargo test --test ecosystem foxglove_cpu -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn foxglove_cpu_with_0_to_5_clients() {
+    const FIGURE_WINDOW_S: u64 = 10;
+    let fox_port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let grpc_port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("iard.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[das]\nprofile = \"modern\"\nrate_hz = 5000.0\n[foxglove]\nlisten = \"127.0.0.1:{fox_port}\"\n[rt]\npriority = 50\n"
+        ),
+    )
+    .unwrap();
+    let log = std::fs::File::create(state.path().join("iard.log")).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--config", cfg.to_str().unwrap()])
+        .args(["--listen", &format!("127.0.0.1:{grpc_port}")])
+        .args(["--state-dir", state.path().to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let cpu_ticks = || {
+        let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+        let after = &s[s.rfind(')').unwrap() + 2..];
+        let f: Vec<&str> = after.split(' ').collect();
+        // Fields 14 and 15 of stat(5), i.e. 12 and 13 after the state field.
+        f[11].parse::<u64>().unwrap() + f[12].parse::<u64>().unwrap()
+    };
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    rt().block_on(async {
+        let url = format!("http://127.0.0.1:{grpc_port}");
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let ch = loop {
+            if let Ok(ch) = Channel::from_shared(url.clone()).unwrap().connect().await
+                && pb::system_service_client::SystemServiceClient::new(ch.clone())
+                    .get_status(pb::GetStatusRequest {})
+                    .await
+                    .is_ok_and(|s| !s.into_inner().foxglove_url.is_empty())
+            {
+                break ch;
+            }
+            assert!(Instant::now() < deadline, "iard did not come up");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        let fox_url = system(&ch).await.foxglove_url;
+        let frames = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let mut clients = Vec::new();
+        println!("clients  cpu_%  frames/s  lost  overruns  period_err_p99_us  rate_hz");
+        for n in [0usize, 1, 2, 3, 4, 5, 0] {
+            while clients.len() > n {
+                let c: tokio::task::JoinHandle<()> = clients.pop().unwrap();
+                c.abort();
+            }
+            while clients.len() < n {
+                let mut fox = Fox::connect(&fox_url).await;
+                for (i, (topic, _)) in EXPECTED.iter().enumerate() {
+                    fox.subscribe(i as u32, topic).await;
+                }
+                let frames = frames.clone();
+                clients.push(tokio::spawn(async move {
+                    while let Some(Ok(_)) = fox.ws.next().await {
+                        frames.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }));
+            }
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            let s0 = system(&ch).await;
+            let (c0, f0, t0) = (
+                cpu_ticks(),
+                frames.load(std::sync::atomic::Ordering::Relaxed),
+                Instant::now(),
+            );
+            tokio::time::sleep(Duration::from_secs(FIGURE_WINDOW_S)).await;
+            let (c1, f1, dt) = (
+                cpu_ticks(),
+                frames.load(std::sync::atomic::Ordering::Relaxed),
+                t0.elapsed().as_secs_f64(),
+            );
+            let s1 = system(&ch).await;
+            println!(
+                "{n:7}  {:5.1}  {:8.0}  {:4}  {:8}  {:17.0}  {:.1}",
+                (c1 - c0) as f64 / hz / dt * 100.0,
+                (f1 - f0) as f64 / dt,
+                s1.lost_samples - s0.lost_samples,
+                s1.overruns - s0.overruns,
+                s1.period_error_p99_us,
+                s1.rate_hz
+            );
+        }
+    });
+    let _ = child.kill();
+    let _ = child.wait();
+}
