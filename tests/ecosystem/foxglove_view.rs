@@ -763,3 +763,53 @@ fn foxglove_cpu_with_0_to_5_clients() {
     let _ = child.kill();
     let _ = child.wait();
 }
+
+/// A second, independent client: Foxglove's own `@foxglove/ws-protocol` 0.8
+/// `FoxgloveClient` (Node, over `ws`, schemas decoded by protobufjs from the
+/// advertised descriptor set) subscribes to `/iar/position` and sees 200 samples in
+/// order, none missing but what the DAS itself lost meanwhile (GetStatus's
+/// gap_samples_total), no capability and the six channels; offering only the old subprotocol
+/// name it is refused (400). Needs node and
+/// `IAR_FOXGLOVE_NODE_MODULES` (see tests/ecosystem/foxglove_node_client.js).
+#[test]
+#[ignore]
+fn a_node_ws_protocol_client_reads_the_position_batches() {
+    let modules = std::env::var("IAR_FOXGLOVE_NODE_MODULES").expect(
+        "IAR_FOXGLOVE_NODE_MODULES: a node_modules with @foxglove/ws-protocol, ws, protobufjs",
+    );
+    let d = shared();
+    let url = rt().block_on(d.foxglove_url());
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/ecosystem/foxglove_node_client.js"
+    );
+    let run = |protocol: &str| -> Value {
+        let out = std::process::Command::new("node")
+            .arg(script)
+            .args([url.as_str(), protocol])
+            .env("NODE_PATH", &modules)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        serde_json::from_str(text.trim())
+            .unwrap_or_else(|e| panic!("{e}: {text} {}", String::from_utf8_lossy(&out.stderr)))
+    };
+    let das_gaps = || rt().block_on(async { system(&d.channel().await).await.gap_samples_total });
+    let before = das_gaps();
+    let v = run(SUBPROTOCOL);
+    let das_lost = das_gaps() - before;
+    let n = v["samples"].as_u64().unwrap();
+    let span = v["last"].as_u64().unwrap() - v["first"].as_u64().unwrap() + 1;
+    assert!(n >= 200, "{v}");
+    assert_eq!(v["increasing"], true, "{v}");
+    assert_eq!(v["gap_count"], 0, "{v}");
+    assert!(
+        span - n <= das_lost,
+        "{} missing, the DAS lost {das_lost}: {v}",
+        span - n
+    );
+    assert_eq!(v["capabilities"], json!([]), "{v}");
+    assert_eq!(v["topics"].as_array().unwrap().len(), EXPECTED.len(), "{v}");
+    let v = run("foxglove.websocket.v1");
+    assert_eq!(v["refused"], 400, "{v}");
+}
