@@ -404,7 +404,7 @@ fn position_batches_are_consecutive_and_equal_to_grpc_samples() {
         assert!(batches < samples.len(), "{batches} batches");
         let last_seq = samples.last().unwrap().sequence;
         let mut by_seq = HashMap::new();
-        while by_seq.get(&last_seq).is_none() {
+        while !by_seq.contains_key(&last_seq) {
             let b = tokio::time::timeout(Duration::from_secs(5), grpc.message())
                 .await
                 .unwrap()
@@ -460,7 +460,7 @@ fn the_plot_channel_is_position_minus_encoder_at_the_stated_rate() {
         }
         let last_seq = plots.last().unwrap().1.sequence;
         let mut by_seq = HashMap::new();
-        while by_seq.get(&last_seq).is_none() {
+        while !by_seq.contains_key(&last_seq) {
             let b = tokio::time::timeout(Duration::from_secs(5), grpc.message())
                 .await
                 .unwrap()
