@@ -143,7 +143,9 @@ fn start_sinks(
     core: &std::sync::Arc<Core>,
     conns: &std::sync::Arc<crate::grpc::connections::Connections>,
 ) -> anyhow::Result<()> {
-    let _ = (core, conns);
+    if core.cfg.zenoh.enabled {
+        crate::zenoh_bus::start(core, conns, &core.cfg.zenoh)?;
+    }
     Ok(())
 }
 

@@ -15,6 +15,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 pub mod stream;
+pub mod zenoh;
 
 /// One measured kernel.
 #[derive(Debug, Clone, serde::Serialize)]

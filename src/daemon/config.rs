@@ -9,6 +9,9 @@ use crate::sampler::RtConfig;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
+mod zenoh;
+pub use self::zenoh::*;
+
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RawConfig {
@@ -27,6 +30,7 @@ pub struct RawConfig {
     pub safety: RawSafety,
     pub connections: RawConnections,
     pub auth: RawAuth,
+    pub zenoh: RawZenoh,
 }
 
 /// `[connections]`: how many clients are served at once and how long a connection may
@@ -138,6 +142,7 @@ impl Default for RawConfig {
             safety: RawSafety::default(),
             connections: RawConnections::default(),
             auth: RawAuth::default(),
+            zenoh: RawZenoh::default(),
         }
     }
 }
@@ -502,6 +507,7 @@ pub struct Config {
     pub safety: SafetySection,
     pub connections: ConnectionsSection,
     pub auth: AuthSection,
+    pub zenoh: ZenohSection,
 }
 
 /// Where and how iard serves: `listen`, `insecure`, `tokens`, `[tls]`.
@@ -1109,6 +1115,7 @@ impl RawConfig {
         let connections = ConnectionsSection::try_from(self.connections)?;
         let safety = SafetySection::try_from(self.safety)?;
         let lab = LabSection::validate(self.lab, hardware.is_some())?;
+        let zenoh = ZenohSection::try_from(self.zenoh)?;
         let state_dir = self.state_dir.unwrap_or_else(default_state_dir);
         if state_dir.as_os_str().is_empty() {
             return Err(err("state_dir", "may not be empty"));
@@ -1126,6 +1133,7 @@ impl RawConfig {
             safety,
             connections,
             auth: self.auth,
+            zenoh,
         })
     }
 }

@@ -41,6 +41,11 @@ pub fn run(c: BenchCommand) -> Result<(), Failure> {
             priority,
             cpu,
         } => crate::bench_stream::stream(subscribers, rate, seconds, das.into(), priority, cpu),
+        BenchCommand::Zenoh {
+            subscribers,
+            seconds,
+            rate,
+        } => crate::zenoh_cmd::bench(subscribers, seconds, rate),
         BenchCommand::Table {
             queries,
             timed_queries,

@@ -2,7 +2,9 @@
 //! its own, and the value parsers the flags share (`finite`, `positive`,
 //! `allowed_cpu`). Parsing only; the handlers live in the `*_cmd` modules.
 
-use crate::{allan_cmd, budget_cmd, cert_cmd, client, das_cmd, experiment_run, process_cmd};
+use crate::{
+    allan_cmd, budget_cmd, cert_cmd, client, das_cmd, experiment_run, process_cmd, zenoh_cmd,
+};
 use clap::{Args, Parser, Subcommand};
 use iar::study::output::Format;
 use std::path::PathBuf;
@@ -28,6 +30,9 @@ pub(crate) enum Command {
     /// Throughput figures.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The daemon's Zenoh keys: subscribe, query, watch its liveliness.
+    #[command(subcommand)]
+    Zenoh(zenoh_cmd::ZenohCommand),
     /// Makes a test CA, a server and a client certificate for iard's [tls] (rcgen).
     Cert(cert_cmd::CertArgs),
     /// Live position from the daemon, updating in place.
@@ -369,6 +374,17 @@ pub(crate) enum BenchCommand {
         /// (bare server, hop thread, cyclictest loop) get the same placement.
         #[arg(long, value_parser = allowed_cpu)]
         cpu: Option<usize>,
+    },
+    /// Zenoh fan-out to N subscriber processes against gRPC's to as many: latency,
+    /// loss and the daemon's CPU per subscriber, beside its CPU with none.
+    Zenoh {
+        /// Subscriber counts, e.g. 1,10,100.
+        #[arg(long, value_delimiter = ',', default_value = "1,10,100", value_parser = clap::value_parser!(u32).range(1..=1000))]
+        subscribers: Vec<u32>,
+        #[arg(long, default_value = "10", allow_hyphen_values = true, value_parser = positive)]
+        seconds: f64,
+        #[arg(long, default_value = "5000", allow_hyphen_values = true, value_parser = positive)]
+        rate: f64,
     },
     /// Position queries per second over a pseudo-terminal, with character timing
     /// off (protocol and driver overhead) and on (against the physical 9.17 ms).

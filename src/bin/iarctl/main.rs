@@ -23,6 +23,7 @@ mod process_cmd;
 mod safety_cmd;
 mod study_cmd;
 mod table_cmd;
+mod zenoh_cmd;
 
 /// A failure to report: usage errors exit 2, others 1.
 pub(crate) enum Failure {
@@ -97,6 +98,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Study(c) => study_cmd::run(c)?,
         Command::Bench(c) => bench_cmd::run(c)?,
+        Command::Zenoh(c) => zenoh_cmd::dispatch(conn, c)?,
         Command::Experiment(c) => experiment_cmd::dispatch(conn, c)?,
         Command::Table(args) => table_cmd::dispatch(conn, args)?,
         Command::TableSim {
