@@ -91,7 +91,10 @@ pub async fn run(
     ));
     // The channels published outside gRPC, each sink on its own feed (`feed`), from
     // now on: nothing before the alignment.
-    start_sinks(&core, &conns)?;
+    if let Err(e) = start_sinks(&core, &conns) {
+        core.stop().await;
+        return Err(e);
+    }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
     for f in core.cfg.lab.inject.clone() {

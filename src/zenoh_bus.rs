@@ -28,7 +28,7 @@
 //!   one matters).
 
 use crate::daemon::Core;
-use crate::daemon::config::{ZenohMode, ZenohSection};
+use crate::daemon::config::{ConfigError, ZenohMode, ZenohSection};
 use crate::feed::{Channel, Feed, FeedConfig, Item};
 use crate::grpc::connections::Connections;
 use prost::Message as _;
@@ -88,9 +88,17 @@ pub fn start(core: &Arc<Core>, conns: &Arc<Connections>, z: &ZenohSection) -> an
     };
     // `wait` (not `.await`): start_sinks is synchronous; the daemon's runtime is
     // multi-threaded, where Zenoh's blocking resolve is allowed.
-    let session = zenoh::open(cfg)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh: the session did not open ({}): {e}", named()))?;
+    // The operator's to fix (a port taken, an address not this host's): a
+    // configuration error naming the keys, exit 2 from iard.
+    let session = zenoh::open(cfg).wait().map_err(|e| ConfigError {
+        key: if z.listen.is_empty() {
+            "zenoh.connect"
+        } else {
+            "zenoh.listen"
+        }
+        .into(),
+        message: format!("the Zenoh session did not open ({}): {e}", named()),
+    })?;
     let bus = Bus::declare(session, z, core, conns)
         .map_err(|e| anyhow::anyhow!("zenoh: declaring the keys under {:?}: {e}", z.key_prefix))?;
     tracing::info!(prefix = %z.key_prefix, mode = z.mode.as_str(), listen = ?z.listen, connect = ?z.connect, "publishing on zenoh");
