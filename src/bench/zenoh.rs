@@ -263,16 +263,27 @@ mod tests {
         assert_eq!(bucket_us(-3.0), 0);
     }
 
+    /// The /proc figure against the kernel's own thread CPU clock: 0.3 s of this
+    /// thread's CPU (however long that takes on a shared machine) shows as at least
+    /// 0.3 s less two 10 ms ticks of rounding.
     #[test]
     fn cpu_time_grows_with_work() {
+        fn thread_cpu_s() -> f64 {
+            let mut ts = libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            };
+            // SAFETY: clock_gettime writes one timespec.
+            unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+            ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+        }
         let a = cpu_seconds().unwrap();
-        let t = Instant::now();
+        let t0 = thread_cpu_s();
         let mut x = 0u64;
-        while t.elapsed() < Duration::from_millis(300) {
+        while thread_cpu_s() - t0 < 0.3 {
             x = std::hint::black_box(x.wrapping_add(1));
         }
         let b = cpu_seconds().unwrap();
-        // 300 ms busy at 100 Hz ticks: at least 0.2 s counted.
-        assert!(b - a >= 0.2, "{a} → {b}");
+        assert!(b - a >= 0.3 - 0.02, "{a} → {b}");
     }
 }

@@ -546,3 +546,91 @@ fn iard_refuses_a_bad_or_taken_zenoh_endpoint_naming_the_key() {
     );
     drop(taken);
 }
+
+/// A 1-run live set's events under `<prefix>/experiment/<set id>`: started, the run,
+/// the summary, ended; the run and the summary equal what the gRPC caller got, field
+/// by field, and the ended set is the one GetExperiment returns.
+#[test]
+fn a_sets_events_are_published_under_its_id() {
+    let d = start("");
+    let sub = spawn_subscribed(&[
+        "zenoh",
+        "sub",
+        "--connect",
+        &d.endpoint,
+        "--key-expr",
+        &format!("{PREFIX}/experiment/**"),
+        "--count",
+        "4",
+        "--seconds",
+        "150",
+        "--hex",
+    ]);
+    let ch = rt().block_on(d.channel());
+    let grpc: Vec<pb::ExperimentEvent> = rt().block_on(async {
+        let mut s = pb::experiment_service_client::ExperimentServiceClient::new(ch.clone())
+            .start_experiment(pb::StartExperimentRequest {
+                scheme: 1,
+                runs: 1,
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut v = Vec::new();
+        while let Some(e) = s.message().await.unwrap() {
+            v.push(e);
+        }
+        v
+    });
+    let (lines, status) = sub.finish(Duration::from_secs(160));
+    assert!(status.success());
+    use pb::experiment_event::Event;
+    let set_id = grpc[0].set_id;
+    let z: Vec<pb::ExperimentEvent> = parse_hex(&lines)
+        .into_iter()
+        .map(|(k, s, p)| {
+            assert_eq!(k, format!("{PREFIX}/experiment/{set_id}"));
+            assert_eq!(s, "iar.v1.ExperimentEvent");
+            pb::ExperimentEvent::decode(p.as_slice()).unwrap()
+        })
+        .collect();
+    assert_eq!(z.len(), 4, "{z:?}");
+    assert!(z.iter().all(|e| e.set_id == set_id));
+    assert!(matches!(z[0].event, Some(Event::Started(_))), "{:?}", z[0]);
+    let run = |v: &[pb::ExperimentEvent]| {
+        v.iter()
+            .find_map(|e| match &e.event {
+                Some(Event::Run(r)) => Some(r.clone()),
+                _ => None,
+            })
+            .unwrap()
+    };
+    let summary = |v: &[pb::ExperimentEvent]| {
+        v.iter()
+            .find_map(|e| match &e.event {
+                Some(Event::Summary(r)) => Some(r.clone()),
+                _ => None,
+            })
+            .unwrap()
+    };
+    assert_eq!(run(&z), run(&grpc));
+    assert_eq!(summary(&z), summary(&grpc));
+    let Some(Event::Ended(ended)) = &z[3].event else {
+        panic!("{:?}", z[3]);
+    };
+    let stored = rt().block_on(async {
+        pb::experiment_service_client::ExperimentServiceClient::new(ch.clone())
+            .get_experiment(pb::GetExperimentRequest { id: set_id })
+            .await
+            .unwrap()
+            .into_inner()
+    });
+    assert_eq!(
+        Some(ended),
+        stored.set.as_ref(),
+        "the ended set is the stored one"
+    );
+    drop(ch);
+    d.stop();
+}

@@ -45,7 +45,8 @@ pub fn run(c: BenchCommand) -> Result<(), Failure> {
             subscribers,
             seconds,
             rate,
-        } => crate::zenoh_cmd::bench(subscribers, seconds, rate),
+            router,
+        } => crate::zenoh_cmd::bench(subscribers, seconds, rate, router),
         BenchCommand::Table {
             queries,
             timed_queries,

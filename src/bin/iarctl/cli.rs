@@ -385,6 +385,11 @@ pub(crate) enum BenchCommand {
         seconds: f64,
         #[arg(long, default_value = "5000", allow_hyphen_values = true, value_parser = positive)]
         rate: f64,
+        /// A Zenoh router's endpoint (zenohd): the daemon then runs as its client and
+        /// the subscribers connect to the router, the cell deployment; without it the
+        /// subscribers connect straight to the daemon (peer, listening on loopback).
+        #[arg(long)]
+        router: Option<String>,
     },
     /// Position queries per second over a pseudo-terminal, with character timing
     /// off (protocol and driver overhead) and on (against the physical 9.17 ms).

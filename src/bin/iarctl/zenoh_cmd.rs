@@ -380,16 +380,34 @@ async fn grpc_sub(conn: crate::client::Conn, a: GrpcSubArgs) -> Result<(), Failu
 /// Zenoh (peer, listening on loopback); for each N, N `zenoh sub --latency` processes
 /// and then N gRPC stream processes over one window of `seconds`, beside the daemon's
 /// CPU with no subscriber, measured first in the same run.
-pub(crate) fn bench(subscribers: Vec<u32>, seconds: f64, rate_hz: f64) -> Result<(), Failure> {
+pub(crate) fn bench(
+    subscribers: Vec<u32>,
+    seconds: f64,
+    rate_hz: f64,
+    router: Option<String>,
+) -> Result<(), Failure> {
+    if let Some(r) = &router {
+        iar::daemon::config::check_endpoint("--router", r)
+            .map_err(|e| Failure::Usage(e.to_string()))?;
+    }
     let state = std::env::temp_dir().join(format!("iar-bench-zenoh-{}", std::process::id()));
-    let zport = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map_err(other)?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{zport}");
     let prefix = "iar/bench";
+    let (endpoint, zenoh) = match &router {
+        Some(r) => (
+            r.clone(),
+            format!("mode = \"client\"\nconnect = [\"{r}\"]\n"),
+        ),
+        None => {
+            let zport = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .map_err(other)?
+                .port();
+            let e = format!("tcp/127.0.0.1:{zport}");
+            (e.clone(), format!("listen = [\"{e}\"]\n"))
+        }
+    };
     let text = format!(
-        "listen = \"127.0.0.1:0\"\nstate_dir = {state:?}\n[das]\nprofile = \"modern\"\nrate_hz = {rate_hz}\n[stream]\nbuffer_samples = 65536\n[rt]\npriority = 80\n[zenoh]\nenabled = true\nlisten = [\"{endpoint}\"]\nkey_prefix = \"{prefix}\"\n"
+        "listen = \"127.0.0.1:0\"\nstate_dir = {state:?}\n[das]\nprofile = \"modern\"\nrate_hz = {rate_hz}\n[stream]\nbuffer_samples = 65536\n[rt]\npriority = 80\n[zenoh]\nenabled = true\n{zenoh}key_prefix = \"{prefix}\"\n"
     );
     let (addr, shutdown, daemon) = in_process_daemon(&text)?;
     let url = format!("http://{addr}");
@@ -408,7 +426,13 @@ pub(crate) fn bench(subscribers: Vec<u32>, seconds: f64, rate_hz: f64) -> Result
         std::thread::sleep(Duration::from_secs(1));
         let idle = cpu_over(window)?;
         println!(
-            "zenoh fan-out at {rate_hz} Hz (modern DAS), window {seconds} s per row; the daemon in this process, its CPU from /proc/self/stat"
+            "zenoh fan-out at {rate_hz} Hz (modern DAS), window {seconds} s per row; the daemon in this process, its CPU from /proc/self/stat; {}",
+            match &router {
+                Some(r) => format!("the daemon a client of the router at {r}, the subscribers too"),
+                None => format!(
+                    "the daemon a peer listening on {endpoint}, the subscribers its clients"
+                ),
+            }
         );
         println!(
             "baseline, 0 subscribers: daemon CPU {:.1} % of one core",
