@@ -150,7 +150,8 @@ impl Fleet {
                 for line in BufReader::new(err).lines().map_while(Result::ok) {
                     if line.trim() == SUBSCRIBED {
                         let _ = tx.send(());
-                    } else {
+                    } else if line.starts_with("error") || line.starts_with("warning") {
+                        // (Its summary line is on stdout too: not repeated.)
                         eprintln!("  subscriber: {line}");
                     }
                 }

@@ -386,6 +386,16 @@ pub(crate) fn bench(
     rate_hz: f64,
     router: Option<String>,
 ) -> Result<(), Failure> {
+    // A subscriber process that ends leaves a socket the daemon's next write finds
+    // closed: with SIGPIPE at its default (main sets it, for `| head`) that would kill
+    // the bench. Blocked here, before any thread starts, every thread inherits it.
+    // SAFETY: sigset operations on a local set, then this thread's own mask.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGPIPE);
+        libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+    }
     if let Some(r) = &router {
         iar::daemon::config::check_endpoint("--router", r)
             .map_err(|e| Failure::Usage(e.to_string()))?;
