@@ -36,11 +36,16 @@ fn free_port() -> u16 {
 
 /// The daemon with `[zenoh]` on, listening on a free loopback port, `extra` appended.
 fn start(extra: &str) -> Daemon {
+    start_with(extra, "")
+}
+
+/// As `start`, `zenoh_extra` added to `[zenoh]`.
+fn start_with(extra: &str, zenoh_extra: &str) -> Daemon {
     let state = tempfile::tempdir().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     // SCHED_FIFO where permitted, as tests/daemon.rs does (fewer DAS losses).
     let text = format!(
-        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra}\n[rt]\npriority = 50\n[zenoh]\nenabled = true\nlisten = [\"{endpoint}\"]\nkey_prefix = \"{PREFIX}\"\nbatch_samples = 50\n",
+        "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra}\n[rt]\npriority = 50\n[zenoh]\nenabled = true\nlisten = [\"{endpoint}\"]\nkey_prefix = \"{PREFIX}\"\nbatch_samples = 50\n{zenoh_extra}\n",
         state.path()
     );
     let cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
@@ -298,7 +303,7 @@ fn zenoh_samples_are_grpcs_with_every_sequence_accounted() {
 /// message (the same DAS and rate as gRPC's).
 #[test]
 fn the_latest_and_status_queries_answer_what_grpc_answers() {
-    let d = start("");
+    let d = start_with("", "das = true");
     let key = format!("{PREFIX}/position");
     let p = spawn_subscribed(&[
         "zenoh",
