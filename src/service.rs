@@ -149,6 +149,9 @@ async fn start_sinks(
     conns: &std::sync::Arc<crate::grpc::connections::Connections>,
 ) -> anyhow::Result<()> {
     crate::foxglove_view::start(core, conns).await?;
+    if core.cfg.zenoh.enabled {
+        crate::zenoh_bus::start(core, conns, &core.cfg.zenoh)?;
+    }
     Ok(())
 }
 

@@ -11,6 +11,8 @@ use std::path::PathBuf;
 
 mod foxglove;
 pub use foxglove::*;
+mod zenoh;
+pub use self::zenoh::*;
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -31,6 +33,7 @@ pub struct RawConfig {
     pub connections: RawConnections,
     pub auth: RawAuth,
     pub foxglove: RawFoxglove,
+    pub zenoh: RawZenoh,
 }
 
 /// `[connections]`: how many clients are served at once and how long a connection may
@@ -143,6 +146,7 @@ impl Default for RawConfig {
             connections: RawConnections::default(),
             auth: RawAuth::default(),
             foxglove: RawFoxglove::default(),
+            zenoh: RawZenoh::default(),
         }
     }
 }
@@ -508,6 +512,7 @@ pub struct Config {
     pub connections: ConnectionsSection,
     pub auth: AuthSection,
     pub foxglove: FoxgloveSection,
+    pub zenoh: ZenohSection,
 }
 
 /// Where and how iard serves: `listen`, `insecure`, `tokens`, `[tls]`.
@@ -1116,6 +1121,7 @@ impl RawConfig {
         let safety = SafetySection::try_from(self.safety)?;
         let lab = LabSection::validate(self.lab, hardware.is_some())?;
         let foxglove = FoxgloveSection::try_from(self.foxglove)?;
+        let zenoh = ZenohSection::try_from(self.zenoh)?;
         let state_dir = self.state_dir.unwrap_or_else(default_state_dir);
         if state_dir.as_os_str().is_empty() {
             return Err(err("state_dir", "may not be empty"));
@@ -1134,6 +1140,7 @@ impl RawConfig {
             connections,
             auth: self.auth,
             foxglove,
+            zenoh,
         })
     }
 }
