@@ -639,3 +639,109 @@ fn a_sets_events_are_published_under_its_id() {
     drop(ch);
     d.stop();
 }
+
+/// `python3` with the independent clients' modules (eclipse-zenoh, protobuf, mcap,
+/// mcap-protobuf-support), which `.ci/run` installs; these tests are `#[ignore]`d so
+/// that `cargo test --locked` needs no Python packages, and `.ci/run` runs them.
+pub(crate) fn python_client(script: &str) -> Command {
+    let mut c = Command::new("python3");
+    c.arg(format!(
+        "{}/tests/clients/{script}",
+        env!("CARGO_MANIFEST_DIR")
+    ));
+    c
+}
+
+/// The iar.v1 descriptor set in a file, for a client that decodes against it.
+pub(crate) fn descriptor_file(dir: &std::path::Path) -> std::path::PathBuf {
+    let p = dir.join("iar_v1.fds");
+    std::fs::write(&p, iar::feed::descriptor_set()).unwrap();
+    p
+}
+
+/// A second, independent Zenoh implementation (Python's eclipse-zenoh, a client
+/// session) subscribes to the position and queries the latest sample, decoding each
+/// against the schema its encoding names from the descriptor set alone: every
+/// message is a `PositionBatch` whose sequences rise one at a time within a batch
+/// (the DAS's own losses show between batches, never inside one, as a batch is
+/// consecutive estimates), and the latest reply is a `PositionSample` no older than
+/// the subscription's last.
+#[test]
+#[ignore = "needs Python's eclipse-zenoh and protobuf (.ci/run installs them)"]
+fn a_python_zenoh_client_decodes_the_position_and_the_latest_sample() {
+    let d = start("");
+    let dir = tempfile::tempdir().unwrap();
+    let fds = descriptor_file(dir.path());
+    let out = python_client("zenoh_sub.py")
+        .args([
+            "--connect",
+            &d.endpoint,
+            "--key",
+            &format!("{PREFIX}/position"),
+        ])
+        .args([
+            "--fds",
+            fds.to_str().unwrap(),
+            "--count",
+            "20",
+            "--seconds",
+            "30",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let msgs: Vec<&serde_json::Value> = lines.iter().filter(|v| v.get("msg").is_some()).collect();
+    assert_eq!(msgs.len(), 20, "{lines:?}");
+    let mut last_seq = 0u64;
+    for m in &msgs {
+        assert_eq!(m["schema"], "iar.v1.PositionBatch");
+        assert_eq!(m["key"], format!("{PREFIX}/position"));
+        let samples = m["msg"]["samples"].as_array().unwrap();
+        // proto3 JSON writes uint64 as a string, and leaves 0 out.
+        let seq = |s: &serde_json::Value| -> u64 {
+            s.get("sequence")
+                .map_or(0, |v| v.as_str().unwrap().parse().unwrap())
+        };
+        for w in samples.windows(2) {
+            assert_eq!(seq(&w[1]), seq(&w[0]) + 1, "{m}");
+        }
+        let first = seq(&samples[0]);
+        assert!(
+            first > last_seq || last_seq == 0,
+            "sequences rise across batches: {m}"
+        );
+        last_seq = seq(samples.last().unwrap());
+        for s in samples {
+            assert!(s["position_sigma_in"].as_f64().unwrap() > 0.0, "{s}");
+        }
+    }
+    let out = python_client("zenoh_sub.py")
+        .args([
+            "--connect",
+            &d.endpoint,
+            "--key",
+            &format!("{PREFIX}/position/latest"),
+        ])
+        .args(["--fds", fds.to_str().unwrap(), "--get", "--seconds", "10"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let reply: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert_eq!(reply["schema"], "iar.v1.PositionSample", "{reply}");
+    let latest: u64 = reply["ok"]["sequence"].as_str().unwrap().parse().unwrap();
+    assert!(latest >= last_seq, "latest {latest} older than {last_seq}");
+    d.stop();
+}
