@@ -91,7 +91,7 @@ pub async fn run(
     ));
     // The channels published outside gRPC, each sink on its own feed (`feed`), from
     // now on: nothing before the alignment.
-    start_sinks(&core, &conns)?;
+    let sinks = start_sinks(&core, &conns)?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
     for f in core.cfg.lab.inject.clone() {
@@ -130,6 +130,10 @@ pub async fn run(
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     tracing::info!("shutting down: stopping the table and the sampling thread");
     core.stop().await;
+    // The sinks' last writes (the flight recorder's file summary), bounded.
+    for s in sinks {
+        let _ = tokio::time::timeout(Duration::from_secs(3), s).await;
+    }
     match tokio::time::timeout(Duration::from_millis(700), server).await {
         Ok(Ok(r)) => r,
         Ok(Err(e)) => Err(e.into()),
@@ -138,13 +142,15 @@ pub async fn run(
 }
 
 /// The sinks the configuration turns on (Zenoh, the MCAP flight recorder, Foxglove),
-/// each fed by its own `feed::Feed`.
+/// each fed by its own `feed::Feed`; the handles end once each sink has finished
+/// after the shutdown.
 fn start_sinks(
     core: &std::sync::Arc<Core>,
     conns: &std::sync::Arc<crate::grpc::connections::Connections>,
-) -> anyhow::Result<()> {
-    let _ = (core, conns);
-    Ok(())
+) -> anyhow::Result<Vec<tokio::task::JoinHandle<()>>> {
+    let mut sinks = Vec::new();
+    sinks.extend(crate::mcap_log::recorder::start(core, conns)?);
+    Ok(sinks)
 }
 
 /// Returns once the sampling loop has stopped on an error (a DAS failure, a replay's

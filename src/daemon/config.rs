@@ -9,6 +9,9 @@ use crate::sampler::RtConfig;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
+mod record;
+pub use record::*;
+
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RawConfig {
@@ -27,6 +30,7 @@ pub struct RawConfig {
     pub safety: RawSafety,
     pub connections: RawConnections,
     pub auth: RawAuth,
+    pub record: RawRecord,
 }
 
 /// `[connections]`: how many clients are served at once and how long a connection may
@@ -138,6 +142,7 @@ impl Default for RawConfig {
             safety: RawSafety::default(),
             connections: RawConnections::default(),
             auth: RawAuth::default(),
+            record: RawRecord::default(),
         }
     }
 }
@@ -502,6 +507,7 @@ pub struct Config {
     pub safety: SafetySection,
     pub connections: ConnectionsSection,
     pub auth: AuthSection,
+    pub record: RecordSection,
 }
 
 /// Where and how iard serves: `listen`, `insecure`, `tokens`, `[tls]`.
@@ -1113,6 +1119,7 @@ impl RawConfig {
         if state_dir.as_os_str().is_empty() {
             return Err(err("state_dir", "may not be empty"));
         }
+        let record = RecordSection::validate(self.record, &state_dir)?;
         Ok(Config {
             server,
             state_dir,
@@ -1126,6 +1133,7 @@ impl RawConfig {
             safety,
             connections,
             auth: self.auth,
+            record,
         })
     }
 }

@@ -2,7 +2,9 @@
 //! its own, and the value parsers the flags share (`finite`, `positive`,
 //! `allowed_cpu`). Parsing only; the handlers live in the `*_cmd` modules.
 
-use crate::{allan_cmd, budget_cmd, cert_cmd, client, das_cmd, experiment_run, process_cmd};
+use crate::{
+    allan_cmd, budget_cmd, cert_cmd, client, das_cmd, experiment_run, mcap_cmd, process_cmd,
+};
 use clap::{Args, Parser, Subcommand};
 use iar::study::output::Format;
 use std::path::PathBuf;
@@ -75,6 +77,9 @@ pub(crate) enum Command {
     /// Replays a recording and summarises it; --positions / --compare run it through
     /// the position engine.
     Replay(das_cmd::ReplayArgs),
+    /// MCAP files (the daemon's flight recordings, `record --mcap`): info.
+    #[command(subcommand)]
+    Mcap(mcap_cmd::McapCommand),
     /// MULTTRAP / MULTSIMP / MULTADAM: a set of recorded runs through the engine —
     /// the first sets the scale factor; per run the bias, velocity and position error.
     Process(process_cmd::ProcessArgs),

@@ -11,7 +11,6 @@ use iar::das::ad1170::driver::{Ad1170Config, Ad1170Das, Converter};
 use iar::das::modern::{self, ModernDas};
 use iar::das::port::{DevPort, PortIo};
 use iar::das::record::{self, Format, Writer};
-use iar::das::replay::ReplayDas;
 use iar::das::{Das, DasError, DasErrorKind};
 use iar::dsp::Method;
 use iar::engine::Compensation;
@@ -472,7 +471,7 @@ pub fn replay(args: ReplayArgs) -> Result<(), Failure> {
         };
         return process_cmd::positions(&args.file, setup, args.dump);
     }
-    let mut r = ReplayDas::open(&args.file, args.rate, 5.0)?;
+    let mut r = iar::mcap_log::read::open_recording(&args.file, args.rate, 5.0)?;
     let (mut n, mut sum, mut sum2, mut gsum) = (0u64, 0.0, 0.0, 0.0);
     let end = loop {
         match r.read() {

@@ -19,6 +19,7 @@ mod client;
 mod das_cmd;
 mod experiment_cmd;
 mod experiment_run;
+mod mcap_cmd;
 mod process_cmd;
 mod safety_cmd;
 mod study_cmd;
@@ -107,6 +108,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Cert(args) => cert_cmd::run(args)?,
         Command::Record(args) => das_cmd::record(args)?,
         Command::Replay(args) => das_cmd::replay(args)?,
+        Command::Mcap(c) => mcap_cmd::run(c)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Process(args) => process_cmd::process_runs(args)?,
         Command::Allan(args) => allan_cmd::run(args)?,

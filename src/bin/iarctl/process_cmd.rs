@@ -64,7 +64,7 @@ impl EngineSetup {
 }
 
 fn open(path: &Path) -> Result<ReplayDas, Failure> {
-    ReplayDas::open(path, None, 5.0).map_err(|e| {
+    iar::mcap_log::read::open_recording(path, None, 5.0).map_err(|e| {
         if e.kind == DasErrorKind::InvalidConfiguration {
             // Only a legacy file (no header, so no rate) is refused this way.
             Failure::Other(anyhow::anyhow!(

@@ -1,1 +1,0 @@
-//! MCAP recording and reading of the daemon's channels (`feed`): issue 21, item 2.

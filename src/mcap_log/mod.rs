@@ -1,0 +1,209 @@
+//! MCAP recording and reading of the daemon's channels (`feed`): issue 21, item 2.
+//!
+//! - [`McapSink`]: one MCAP file of the five channels, each under its topic
+//!   (`/iar/position`, `/iar/das`, `/iar/table`, `/iar/status`, `/iar/experiment`),
+//!   one schema record per message type (encoding `protobuf`, the name the channel's
+//!   message has in `iar.v1`, the data the project's FileDescriptorSet — what
+//!   Foxglove's and `mcap-protobuf-support`'s readers expect).
+//! - [`recorder`]: iard's `[record]` flight recorder (rolling files under the state
+//!   directory).
+//! - [`read`]: reading a file back (leniently: a file cut off by a kill -9 is read up
+//!   to its last complete chunk), its raw DAS samples as a replayable recording, and
+//!   `iarctl mcap info`'s summary.
+//!
+//! **Invariants:**
+//! - A message's log time is the feed item's `log_time_unix_ns`; its publish time the
+//!   same.
+//! - Chunks are built in memory and written whole (the writer's buffered chunk mode,
+//!   straight to the file, no `BufWriter` between): on disk a file is a run of
+//!   complete chunks plus at most the one being written, so a kill -9 loses at most
+//!   the open chunk.
+
+pub mod read;
+pub mod recorder;
+
+use crate::daemon::config::RecordCompression;
+use crate::feed::{self, Channel, Item};
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+use std::sync::OnceLock;
+
+/// The topic of a channel in an MCAP file.
+pub fn topic(c: Channel) -> String {
+    format!("/iar/{}", c.topic())
+}
+
+/// The channel a topic names, if it is one of ours.
+pub fn channel_of(topic: &str) -> Option<Channel> {
+    Channel::ALL
+        .into_iter()
+        .find(|c| topic.strip_prefix("/iar/") == Some(c.topic()))
+}
+
+/// The schema data: `feed::descriptor_set()` without its source info (the proto's
+/// comments, two thirds of its bytes), which every schema record and the summary
+/// repeat. The message definitions are the same.
+pub fn schema_data() -> &'static [u8] {
+    static DATA: OnceLock<Vec<u8>> = OnceLock::new();
+    DATA.get_or_init(|| {
+        use prost::Message as _;
+        match prost_types::FileDescriptorSet::decode(feed::descriptor_set()) {
+            Ok(mut fds) => {
+                for f in &mut fds.file {
+                    f.source_code_info = None;
+                }
+                fds.encode_to_vec()
+            }
+            Err(_) => feed::descriptor_set().to_vec(),
+        }
+    })
+}
+
+/// How an MCAP file is written.
+#[derive(Debug, Clone, Copy)]
+pub struct SinkOptions {
+    pub compression: RecordCompression,
+    /// A chunk is written out once its uncompressed contents exceed this.
+    pub chunk_bytes: u64,
+}
+
+impl Default for SinkOptions {
+    fn default() -> Self {
+        Self {
+            compression: RecordCompression::Zstd,
+            chunk_bytes: 1 << 20,
+        }
+    }
+}
+
+/// One MCAP file of the daemon's channels.
+pub struct McapSink<W: Write + Seek> {
+    w: mcap::Writer<W>,
+    /// Channel ids, in `Channel::ALL`'s order.
+    ids: [u16; 5],
+    sequence: [u32; 5],
+    pub messages: u64,
+}
+
+fn index(c: Channel) -> usize {
+    Channel::ALL.iter().position(|&x| x == c).unwrap_or(0)
+}
+
+impl<W: Write + Seek> McapSink<W> {
+    pub fn new(out: W, opts: SinkOptions) -> mcap::McapResult<Self> {
+        let compression = match opts.compression {
+            RecordCompression::Zstd => Some(mcap::Compression::Zstd),
+            RecordCompression::Lz4 => Some(mcap::Compression::Lz4),
+            RecordCompression::None => None,
+        };
+        let mut w = mcap::WriteOptions::new()
+            .profile("")
+            .library(format!("iar {}", env!("CARGO_PKG_VERSION")))
+            .compression(compression)
+            .chunk_size(Some(opts.chunk_bytes))
+            // Buffered chunks: each one written whole when it is finished.
+            .disable_seeking(true)
+            // One compressor thread: the machine's other cores are the sampler's.
+            .compression_threads(0)
+            .create(out)?;
+        let mut ids = [0; 5];
+        for c in Channel::ALL {
+            let schema = w.add_schema(c.schema_name(), feed::SCHEMA_ENCODING, schema_data())?;
+            ids[index(c)] =
+                w.add_channel(schema, &topic(c), feed::MESSAGE_ENCODING, &BTreeMap::new())?;
+        }
+        Ok(Self {
+            w,
+            ids,
+            sequence: [0; 5],
+            messages: 0,
+        })
+    }
+
+    /// Writes a feed item.
+    pub fn write(&mut self, item: &Item) -> mcap::McapResult<()> {
+        self.write_raw(item.channel, item.log_time_unix_ns, &item.payload)
+    }
+
+    /// Writes an encoded message on a channel.
+    pub fn write_raw(
+        &mut self,
+        channel: Channel,
+        log_time_unix_ns: u64,
+        payload: &[u8],
+    ) -> mcap::McapResult<()> {
+        let i = index(channel);
+        self.sequence[i] = self.sequence[i].wrapping_add(1);
+        self.messages += 1;
+        self.w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: self.ids[i],
+                sequence: self.sequence[i],
+                log_time: log_time_unix_ns,
+                publish_time: log_time_unix_ns,
+            },
+            payload,
+        )
+    }
+
+    /// Adds a metadata record (e.g. an experiment set's identity).
+    pub fn metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> mcap::McapResult<()> {
+        self.w.write_metadata(&mcap::records::Metadata {
+            name: name.into(),
+            metadata: entries,
+        })
+    }
+
+    /// Writes out the open chunk (if any).
+    pub fn flush(&mut self) -> mcap::McapResult<()> {
+        self.w.flush()
+    }
+
+    /// Writes the open chunk, the summary and the footer; the file is complete.
+    pub fn finish(mut self) -> mcap::McapResult<W> {
+        self.w.finish()?;
+        Ok(self.w.into_inner())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topics_name_their_channels_back() {
+        for c in Channel::ALL {
+            assert_eq!(channel_of(&topic(c)), Some(c));
+        }
+        assert_eq!(channel_of("/iar/nothing"), None);
+        assert_eq!(channel_of("position"), None);
+    }
+
+    #[test]
+    fn schema_data_keeps_every_channel_message() {
+        use prost::Message as _;
+        let fds = prost_types::FileDescriptorSet::decode(schema_data()).unwrap();
+        let names: Vec<String> = fds
+            .file
+            .iter()
+            .flat_map(|f| {
+                let pkg = f.package().to_string();
+                f.message_type
+                    .iter()
+                    .map(move |m| format!("{pkg}.{}", m.name()))
+            })
+            .collect();
+        for c in Channel::ALL {
+            assert!(
+                names.iter().any(|n| n == c.schema_name()),
+                "{}",
+                c.schema_name()
+            );
+        }
+        assert!(schema_data().len() < feed::descriptor_set().len());
+    }
+}
