@@ -79,7 +79,13 @@ pub fn messages(
     lenient: bool,
     mut f: impl FnMut(Read<'_>) -> Result<(), String>,
 ) -> Result<ReadEnd, ReadError> {
-    let opts = mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs;
+    // Strict: the end magic is required (a file cut at a record boundary would
+    // otherwise read as a shorter complete one).
+    let opts = if lenient {
+        mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs
+    } else {
+        mcap::read::Options::ValidateChunkCrcs.into()
+    };
     let stream = mcap::MessageStream::new_with_options(bytes, opts)
         .map_err(|e| read_err(path, format!("at its start: {e}")))?;
     let mut n = 0u64;
@@ -114,10 +120,10 @@ pub fn messages(
             }
         }
     }
-    Ok(ReadEnd {
-        messages: n,
-        cut: None,
-    })
+    let cut = mcap::read::footer(bytes).err().map(|e| {
+        format!("the file was not finished ({e}): read up to message {n}, the last complete chunk")
+    });
+    Ok(ReadEnd { messages: n, cut })
 }
 
 /// A message's schema: ours, by the name its channel's message has.

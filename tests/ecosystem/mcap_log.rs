@@ -61,6 +61,10 @@ struct Decoded {
     per_topic: BTreeMap<String, u64>,
     position_times: Vec<f64>,
     das: Vec<pb::DasSample>,
+    /// Each DAS sample's message log time.
+    das_log_ns: Vec<u64>,
+    /// (log time, the sampling loop's own lost samples so far) of each status.
+    statuses: Vec<(u64, u64)>,
     das_gaps: u64,
     position_gaps: u64,
 }
@@ -90,6 +94,7 @@ fn decode(m: &mcap::Message<'_>, out: &mut Decoded) {
             let b = pb::DasSampleBatch::decode(&m.data[..]).unwrap();
             assert!(b.setup.is_some(), "every DAS batch carries its set-up");
             out.das_gaps += b.gap_count;
+            out.das_log_ns.extend(b.samples.iter().map(|_| m.log_time));
             out.das.extend(b.samples);
             "/iar/das"
         }
@@ -103,6 +108,8 @@ fn decode(m: &mcap::Message<'_>, out: &mut Decoded) {
                 s.uptime_s > 0.0,
                 "a status decoded as its type has the daemon's uptime"
             );
+            out.statuses
+                .push((m.log_time, s.lost_samples.max(s.gap_samples_total)));
             "/iar/status"
         }
         "iar.v1.ExperimentEvent" => {
@@ -115,20 +122,21 @@ fn decode(m: &mcap::Message<'_>, out: &mut Decoded) {
     *out.per_topic.entry(m.channel.topic.clone()).or_default() += 1;
 }
 
-/// The raw samples: consecutive indices except where a batch's gap_count says
-/// samples were lost (the proto's definition of the index).
+/// The raw samples: indices increase, and they jump (the proto: samples lost) by no
+/// more than the recorder's own lag (the batches' gap_count) and the sampling loop's
+/// losses (the last status's lost samples, up to that status).
 fn check_consecutive(d: &Decoded) {
-    let jumps: u64 = d
-        .das
-        .windows(2)
-        .map(|w| {
-            assert!(w[1].index > w[0].index, "indices increase");
-            w[1].index - w[0].index - 1
-        })
-        .sum();
+    let &(t_last, lost) = d.statuses.last().expect("statuses recorded");
+    let mut jumps = 0;
+    for (w, t) in d.das.windows(2).zip(&d.das_log_ns[1..]) {
+        assert!(w[1].index > w[0].index, "indices increase");
+        if *t <= t_last {
+            jumps += w[1].index - w[0].index - 1;
+        }
+    }
     assert!(
-        jumps <= d.das_gaps,
-        "{jumps} samples missing, {} counted",
+        jumps <= d.das_gaps + lost,
+        "{jumps} samples missing, {} counted by the recorder, {lost} by the loop",
         d.das_gaps
     );
 }
@@ -162,8 +170,10 @@ fn a_kill_9_loses_at_most_the_open_chunk_and_every_message_decodes() {
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
         let files = recordings(&rec_dir);
-        // Fresh files hold the magic and header only (chunks are written whole).
-        if files.len() >= 3 && std::fs::metadata(files.last().unwrap()).unwrap().len() > 1000 {
+        // A file's first chunk holds its schemas and channels (the five schemas'
+        // data exceed a chunk); the second, messages.
+        if files.len() >= 3 && complete_chunks(&std::fs::read(files.last().unwrap()).unwrap()) >= 2
+        {
             break;
         }
         assert!(
@@ -218,25 +228,16 @@ fn a_kill_9_loses_at_most_the_open_chunk_and_every_message_decodes() {
         }
         all.position_times.extend(d.position_times);
         all.das.extend(d.das);
+        all.das_log_ns.extend(d.das_log_ns);
+        all.statuses.extend(d.statuses);
         all.das_gaps += d.das_gaps;
         all.position_gaps += d.position_gaps;
     }
     // The killed file: its complete chunks, found by walking the records (opcode,
     // u64 length) from the end of the magic; the lenient reader reads exactly those.
     let bytes = std::fs::read(&killed[0]).unwrap();
-    let (mut at, mut complete_chunks) = (8usize, 0usize);
-    while at + 9 <= bytes.len() {
-        let op = bytes[at];
-        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
-        if at + 9 + len > bytes.len() {
-            break;
-        }
-        if op == 0x06 {
-            complete_chunks += 1;
-        }
-        at += 9 + len;
-    }
-    assert!(complete_chunks >= 1, "the killed file has a complete chunk");
+    let complete_chunks = complete_chunks(&bytes);
+    assert!(complete_chunks >= 2, "the killed file has complete chunks");
     assert!(
         mcap::Summary::read(&bytes).map_or(true, |s| s.is_none()),
         "no summary: killed"
@@ -264,7 +265,13 @@ fn a_kill_9_loses_at_most_the_open_chunk_and_every_message_decodes() {
     )
     .unwrap()
     {
-        let Ok(rec) = r else { break };
+        let rec = match r {
+            Ok(rec) => rec,
+            Err(e) => {
+                eprintln!("flattener stopped: {e}");
+                break;
+            }
+        };
         match rec {
             mcap::records::Record::Schema { header, data } => {
                 channels.add_schema(header, data).unwrap();
@@ -292,14 +299,14 @@ fn a_kill_9_loses_at_most_the_open_chunk_and_every_message_decodes() {
         !d.das.is_empty(),
         "the killed file's complete chunks hold DAS samples"
     );
-    // Across the roll nothing is lost: the killed file goes on from the finished ones.
+    // The killed file goes on from the finished ones (check_consecutive: nothing lost
+    // across the rolls that the loop did not lose).
     let last = all.das.last().unwrap().index;
     let next = d.das.first().unwrap().index;
-    assert!(
-        next > last && next - last - 1 <= d.das_gaps,
-        "{last} → {next}"
-    );
+    assert!(next > last, "{last} → {next}");
     all.das.extend(d.das);
+    all.das_log_ns.extend(d.das_log_ns);
+    all.statuses.extend(d.statuses);
     all.position_times.extend(d.position_times);
     all.das_gaps += d.das_gaps;
     check_consecutive(&all);
@@ -339,6 +346,24 @@ fn a_kill_9_loses_at_most_the_open_chunk_and_every_message_decodes() {
     );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("no summary"), "{text}");
+}
+
+/// Complete chunk records (opcode 0x06) in a file, walking the records (opcode,
+/// u64 length, body) from the end of the magic as the MCAP spec lays them out.
+fn complete_chunks(bytes: &[u8]) -> usize {
+    let (mut at, mut n) = (8usize, 0usize);
+    while at + 9 <= bytes.len() {
+        let op = bytes[at];
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if at + 9 + len > bytes.len() {
+            break;
+        }
+        if op == 0x06 {
+            n += 1;
+        }
+        at += 9 + len;
+    }
+    n
 }
 
 fn common_iarctl(args: &[&str]) -> std::process::Output {
