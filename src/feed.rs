@@ -127,28 +127,15 @@ fn now_unix_ns() -> u64 {
         .unwrap_or(0)
 }
 
-/// The raw DAS sample inside an estimate, as the wire message.
+/// The raw DAS sample inside an estimate, as the wire message (`grpc::convert`'s,
+/// which `StreamDasSamples` uses too).
 pub fn das_sample(e: &Estimate) -> pb::DasSample {
-    pb::DasSample {
-        index: e.raw.index,
-        time_s: e.raw.time_s,
-        volts: e.raw.volts,
-        accel_g: e.raw.accel_g,
-        saturated: e.raw.saturated,
-    }
+    crate::grpc::convert::das_sample(e)
 }
 
-/// The DAS's set-up as the wire message.
+/// The DAS's set-up as the wire message (`grpc::convert`'s).
 pub fn das_setup(info: &crate::das::DasInfo) -> pb::DasSetup {
-    pb::DasSetup {
-        profile: info.profile.clone(),
-        rate_hz: info.rate_hz,
-        requested_rate_hz: info.requested_rate_hz,
-        range_g: info.range_g,
-        filter_hz: info.filter_hz,
-        gain_v_per_a: info.gain_v_per_a,
-        seed: info.seed,
-    }
+    crate::grpc::convert::das_setup(info)
 }
 
 /// The wire message back to the DAS's set-up.

@@ -153,3 +153,27 @@ mod tests {
         }
     }
 }
+
+/// The raw DAS sample inside an estimate, as the wire message.
+pub fn das_sample(e: &crate::engine::Estimate) -> pb::DasSample {
+    pb::DasSample {
+        index: e.raw.index,
+        time_s: e.raw.time_s,
+        volts: e.raw.volts,
+        accel_g: e.raw.accel_g,
+        saturated: e.raw.saturated,
+    }
+}
+
+/// The DAS's set-up as the wire message.
+pub fn das_setup(info: &crate::das::DasInfo) -> pb::DasSetup {
+    pb::DasSetup {
+        profile: info.profile.clone(),
+        rate_hz: info.rate_hz,
+        requested_rate_hz: info.requested_rate_hz,
+        range_g: info.range_g,
+        filter_hz: info.filter_hz,
+        gain_v_per_a: info.gain_v_per_a,
+        seed: info.seed,
+    }
+}
