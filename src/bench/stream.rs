@@ -193,6 +193,14 @@ impl pb::position_service_server::PositionService for Bare {
     ) -> Result<Response<Batches>, Status> {
         Err(Status::unimplemented("the baseline pushes only"))
     }
+    type StreamDasSamplesStream =
+        Pin<Box<dyn tokio_stream::Stream<Item = Result<pb::DasSampleBatch, Status>> + Send>>;
+    async fn stream_das_samples(
+        &self,
+        _: Request<pb::StreamPositionRequest>,
+    ) -> Result<Response<Self::StreamDasSamplesStream>, Status> {
+        Err(Status::unimplemented("the baseline pushes positions only"))
+    }
     async fn get_position(
         &self,
         _: Request<pb::GetPositionRequest>,

@@ -245,6 +245,16 @@ impl<G> Subscription<G> {
     /// The next batch, built from what is queued now (waiting for samples only if
     /// there are too few); `None` when the daemon shuts down.
     pub async fn next_batch(&mut self) -> Option<pb::PositionBatch> {
+        let (out, gap_count) = self.next_estimates().await?;
+        Some(pb::PositionBatch {
+            samples: out.iter().map(super::convert::sample).collect(),
+            gap_count,
+        })
+    }
+
+    /// As [`next_batch`](Self::next_batch), the estimates themselves and the gaps
+    /// before them.
+    pub async fn next_estimates(&mut self) -> Option<(Vec<Estimate>, u64)> {
         use broadcast::error::RecvError;
         let batch = self.batcher.policy().batch;
         let mut out: Vec<Estimate> = Vec::with_capacity(batch);
@@ -270,10 +280,7 @@ impl<G> Subscription<G> {
                 break;
             }
         }
-        Some(pb::PositionBatch {
-            samples: out.iter().map(super::convert::sample).collect(),
-            gap_count: self.batcher.take_gap(),
-        })
+        Some((out, self.batcher.take_gap()))
     }
 }
 
@@ -408,11 +415,11 @@ impl<S> StallLimit<S> {
     }
 }
 
-impl<S> tokio_stream::Stream for StallLimit<S>
+impl<S, T> tokio_stream::Stream for StallLimit<S>
 where
-    S: tokio_stream::Stream<Item = Result<pb::PositionBatch, Status>> + Unpin,
+    S: tokio_stream::Stream<Item = Result<T, Status>> + Unpin,
 {
-    type Item = Result<pb::PositionBatch, Status>;
+    type Item = Result<T, Status>;
 
     fn poll_next(
         mut self: std::pin::Pin<&mut Self>,

@@ -117,6 +117,35 @@ impl pb::position_service_server::PositionService for Api {
         )))
     }
 
+    type StreamDasSamplesStream = BoxStream<pb::DasSampleBatch>;
+
+    /// As `stream_position`, each batch's raw samples with the DAS's set-up.
+    async fn stream_das_samples(
+        &self,
+        req: Request<pb::StreamPositionRequest>,
+    ) -> Result<Response<Self::StreamDasSamplesStream>, Status> {
+        let policy = policy(&req.into_inner(), StreamKind::Push)?;
+        let sub = self.subscription(policy);
+        let core = self.0.clone();
+        let stream = Box::pin(futures_util::stream::unfold(
+            (sub, core),
+            |(mut sub, core)| async move {
+                let (out, gap_count) = sub.next_estimates().await?;
+                let b = pb::DasSampleBatch {
+                    setup: Some(crate::grpc::convert::das_setup(&core.das_info())),
+                    samples: out.iter().map(crate::grpc::convert::das_sample).collect(),
+                    gap_count,
+                };
+                Some((Ok(b), (sub, core)))
+            },
+        ));
+        let stall = std::time::Duration::from_secs_f64(self.0.cfg.stream.stall_s);
+        let stream = crate::grpc::subscriber::StallLimit::new(stream, stall);
+        Ok(Response::new(Box::pin(
+            futures_util::StreamExt::take_until(stream, self.0.shutdown.clone().cancelled_owned()),
+        )))
+    }
+
     type SubscribePositionStream = BoxStream<pb::PositionBatch>;
 
     async fn subscribe_position(
