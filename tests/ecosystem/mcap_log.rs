@@ -595,3 +595,92 @@ fn cut_garbage_and_rate_changing_mcap_files_are_refused_by_name() {
     drop(w);
     refused(&empty, "no raw DAS samples");
 }
+
+/// `iarctl record --mcap` through a running iard's streams: every message decodes as
+/// its schema's type, the raw DAS samples are those the position samples were made
+/// from (the same sample times where the two pushed streams overlap), and the file
+/// replays as a recording of its DAS samples.
+#[test]
+fn iarctl_record_mcap_through_the_daemon_streams_replays() {
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("iard.toml");
+    std::fs::write(&cfg, "[rt]\npriority = 0\n").unwrap();
+    let port = free_port();
+    let addr = format!("http://127.0.0.1:{port}");
+    let _child = Reap(
+        std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--config", cfg.to_str().unwrap()])
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .args(["--state-dir", state.path().to_str().unwrap()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !common_iarctl(&["--addr", &addr, "status"]).status.success() {
+        assert!(Instant::now() < deadline, "iard did not come up");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let file = state.path().join("rec.mcap");
+    let out = common_iarctl(&[
+        "--addr",
+        &addr,
+        "record",
+        "--mcap",
+        file.to_str().unwrap(),
+        "--seconds",
+        "2",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&file).unwrap();
+    assert!(
+        mcap::Summary::read(&bytes).unwrap().is_some(),
+        "a finished file"
+    );
+    let mut d = Decoded::default();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        decode(&m.unwrap(), &mut d);
+    }
+    for t in ["/iar/position", "/iar/das", "/iar/status", "/iar/table"] {
+        assert!(d.per_topic.contains_key(t), "{t}: {:?}", d.per_topic);
+    }
+    assert_eq!(
+        (d.das_gaps, d.position_gaps),
+        (0, 0),
+        "a client that keeps up misses nothing"
+    );
+    let das_t: Vec<f64> = d.das.iter().map(|s| s.time_s).collect();
+    let (lo, hi) = (
+        das_t[0].max(d.position_times[0]),
+        das_t.last().unwrap().min(*d.position_times.last().unwrap()),
+    );
+    let a: Vec<f64> = das_t
+        .iter()
+        .copied()
+        .filter(|t| (lo..=hi).contains(t))
+        .collect();
+    let b: Vec<f64> = d
+        .position_times
+        .iter()
+        .copied()
+        .filter(|t| (lo..=hi).contains(t))
+        .collect();
+    assert!(a.len() > 100, "{} overlapping samples", a.len());
+    assert_eq!(a, b);
+    let out = common_iarctl(&["replay", file.to_str().unwrap(), "--positions"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains(&format!("samples: {}\n", d.das.len())),
+        "{text}"
+    );
+}

@@ -57,12 +57,20 @@ pub struct RecordArgs {
     #[arg(long, value_enum, default_value = "sim")]
     das: DasKind,
     /// Sampling rate (AD1170: 30.6–493.8 Hz after counter quantisation; modern: ≤ 5000 Hz out).
-    #[arg(long, value_name = "HZ", allow_hyphen_values = true, value_parser = positive)]
-    rate: f64,
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=100_000_000))]
-    samples: u64,
-    #[arg(long, value_name = "FILE")]
-    out: PathBuf,
+    #[arg(long, value_name = "HZ", allow_hyphen_values = true, value_parser = positive, required_unless_present = "mcap")]
+    rate: Option<f64>,
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=100_000_000), required_unless_present = "mcap")]
+    samples: Option<u64>,
+    #[arg(long, value_name = "FILE", required_unless_present = "mcap")]
+    out: Option<PathBuf>,
+    /// Instead of a local DAS: the daemon's channels through its streams (positions
+    /// and raw DAS samples pushed losslessly, GetStatus each second, GetTableStatus
+    /// every 100 ms on change) into this MCAP file, until --seconds or Ctrl-C.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["rate", "samples", "out", "motion", "ideal_sensor", "table_positions", "move", "move_delay"])]
+    pub(crate) mcap: Option<PathBuf>,
+    /// With --mcap: stop after this long.
+    #[arg(long, value_name = "S", requires = "mcap", allow_hyphen_values = true, value_parser = positive)]
+    pub(crate) seconds: Option<f64>,
     #[arg(long, value_enum, default_value = "csv")]
     format: Format,
     /// Seed of the simulated sensor and converters.
@@ -98,6 +106,20 @@ pub struct RecordArgs {
     /// I/O base of the real card.
     #[arg(long, default_value = "0x380", value_parser = parse_base)]
     base: u16,
+}
+
+impl RecordArgs {
+    // Present unless --mcap (clap's required_unless_present), which returns before
+    // any of them is read.
+    fn rate(&self) -> f64 {
+        self.rate.unwrap_or_default()
+    }
+    fn samples(&self) -> u64 {
+        self.samples.unwrap_or_default()
+    }
+    fn out(&self) -> &std::path::Path {
+        self.out.as_deref().unwrap_or(std::path::Path::new(""))
+    }
 }
 
 fn board_analog(filter_hz: f64, range_g: f64) -> Result<AnalogParams, Failure> {
@@ -214,17 +236,17 @@ pub fn record(args: RecordArgs) -> Result<(), Failure> {
         ));
     }
     let mut das = open_das(&args)?;
-    let actual = das.configure(args.rate)?;
+    let actual = das.configure(args.rate())?;
     // A legacy file has no header to say so.
     let extra = match args.format {
         Format::Csv => sensor_header(&args),
         Format::Legacy => Vec::new(),
     };
-    let mut w =
-        Writer::create_with(&args.out, args.format, &das.info(), &extra).map_err(header_refused)?;
+    let mut w = Writer::create_with(args.out(), args.format, &das.info(), &extra)
+        .map_err(header_refused)?;
     das.start()?;
     let mut result = Ok(());
-    for _ in 0..args.samples {
+    for _ in 0..args.samples() {
         match das.read() {
             Ok(s) => w.write(&s)?,
             Err(e) => {
@@ -238,7 +260,7 @@ pub fn record(args: RecordArgs) -> Result<(), Failure> {
     let n = w.finish()?;
     eprintln!(
         "recorded {n} samples at {actual:.6} Hz to {}",
-        args.out.display()
+        args.out().display()
     );
     result.map_err(Failure::from)
 }
@@ -316,7 +338,7 @@ fn record_with_table(args: &RecordArgs) -> Result<(), Failure> {
     let mut lab = VirtualLab::new(&VirtualLabConfig {
         das: profile,
         seed: args.seed,
-        rate_hz: args.rate,
+        rate_hz: args.rate(),
         filter_hz,
         gain_v_per_a,
         sensor: sensor(args),
@@ -332,10 +354,10 @@ fn record_with_table(args: &RecordArgs) -> Result<(), Failure> {
     // The move goes out before sample `move_sample` is read.
     let move_delay_s = args.move_delay.unwrap_or(1.0);
     let move_sample = (move_delay_s * actual).round() as u64;
-    if commands.is_some() && move_sample >= args.samples {
+    if commands.is_some() && move_sample >= args.samples() {
         return Err(Failure::Usage(format!(
             "invalid value '{move_delay_s}' for '--move-delay': {move_sample} samples at {actual} Hz, but only {} are recorded",
-            args.samples
+            args.samples()
         )));
     }
     let start_in = lab
@@ -350,11 +372,11 @@ fn record_with_table(args: &RecordArgs) -> Result<(), Failure> {
     extra.extend(sensor_header(args));
     let info = lab.das_info().clone();
     let mut w =
-        Writer::create_with(&args.out, args.format, &info, &extra).map_err(header_refused)?;
+        Writer::create_with(args.out(), args.format, &info, &extra).map_err(header_refused)?;
     // The lab's set-up (homing) has read samples already: number the recording's from 0.
     let mut first = None;
     let mut result = Ok(());
-    for k in 0..args.samples {
+    for k in 0..args.samples() {
         if k == move_sample {
             if let Some(c) = &commands {
                 if let Err(e) = lab.table().send(c) {
@@ -384,11 +406,11 @@ fn record_with_table(args: &RecordArgs) -> Result<(), Failure> {
         .status()
         .map(|s| s.moving() || !s.ready() || s.has(Status::QUEUE_NONEMPTY));
     if let Ok(end_in) = &end {
-        record::insert_header(&args.out, &[("table_end_in", end_in.to_string())])?;
+        record::insert_header(args.out(), &[("table_end_in", end_in.to_string())])?;
     }
     eprintln!(
         "recorded {n} samples at {actual:.6} Hz to {} (table {start_in} in → {})",
-        args.out.display(),
+        args.out().display(),
         end.as_ref().map_or("?".to_string(), |e| format!("{e} in"))
     );
     if let Ok(true) = moving {

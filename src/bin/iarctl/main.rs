@@ -106,7 +106,10 @@ fn run(cli: Cli) -> Result<(), Failure> {
             travel_max_in,
         } => table_cmd::serve_pty(char_timing, start_in, travel_max_in)?,
         Command::Cert(args) => cert_cmd::run(args)?,
-        Command::Record(args) => das_cmd::record(args)?,
+        Command::Record(args) => match args.mcap.clone() {
+            Some(file) => mcap_cmd::record(conn, &file, args.seconds)?,
+            None => das_cmd::record(args)?,
+        },
         Command::Replay(args) => das_cmd::replay(args)?,
         Command::Mcap(c) => mcap_cmd::run(c)?,
         Command::Adc(args) => das_cmd::adc(args)?,
