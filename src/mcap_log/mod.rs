@@ -7,6 +7,8 @@
 //!   Foxglove's and `mcap-protobuf-support`'s readers expect).
 //! - [`recorder`]: iard's `[record]` flight recorder (rolling files under the state
 //!   directory).
+//! - [`experiment`]: a stored experiment set, its runs and traces as one file
+//!   (`iarctl experiment export ID --format mcap`).
 //! - [`read`]: reading a file back (leniently: a file cut off by a kill -9 is read up
 //!   to its last complete chunk), its raw DAS samples as a replayable recording, and
 //!   `iarctl mcap info`'s summary.
@@ -19,6 +21,7 @@
 //!   complete chunks plus at most the one being written, so a kill -9 loses at most
 //!   the open chunk.
 
+pub mod experiment;
 pub mod read;
 pub mod recorder;
 
@@ -139,6 +142,36 @@ impl<W: Write + Seek> McapSink<W> {
             &mcap::records::MessageHeader {
                 channel_id: self.ids[i],
                 sequence: self.sequence[i],
+                log_time: log_time_unix_ns,
+                publish_time: log_time_unix_ns,
+            },
+            payload,
+        )
+    }
+
+    /// A channel of its own (an experiment run's trace): `schema_name` a message of
+    /// `iar.v1`; its id for [`write_on`](Self::write_on).
+    pub fn add_channel(&mut self, topic: &str, schema_name: &str) -> mcap::McapResult<u16> {
+        let schema = self
+            .w
+            .add_schema(schema_name, feed::SCHEMA_ENCODING, schema_data())?;
+        self.w
+            .add_channel(schema, topic, feed::MESSAGE_ENCODING, &BTreeMap::new())
+    }
+
+    /// Writes on a channel from [`add_channel`](Self::add_channel).
+    pub fn write_on(
+        &mut self,
+        channel_id: u16,
+        sequence: u32,
+        log_time_unix_ns: u64,
+        payload: &[u8],
+    ) -> mcap::McapResult<()> {
+        self.messages += 1;
+        self.w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence,
                 log_time: log_time_unix_ns,
                 publish_time: log_time_unix_ns,
             },

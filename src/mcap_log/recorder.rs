@@ -27,6 +27,15 @@ use std::time::Instant;
 /// Items queued between the feed's task and the writer thread.
 const QUEUE_ITEMS: usize = 4096;
 
+/// After each sample batch the feed's task waits this long, so that the next batch
+/// holds what queued meanwhile (≈100 samples at 5 kHz) instead of one sample: fewer,
+/// larger messages (a file is not read live, so the wait costs nothing). The
+/// broadcast ring (`stream.buffer_samples`, 8192 by default) holds far more.
+const BATCH_WAIT: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// At most this many samples a batch.
+const BATCH_SAMPLES: usize = 1000;
+
 /// Starts the recorder when `[record] enabled`; the handle ends once the last file
 /// is finished (after the daemon's shutdown). An unusable `record.dir` is an error.
 pub fn start(
@@ -40,11 +49,26 @@ pub fn start(
     std::fs::create_dir_all(&cfg.dir)
         .map_err(|e| anyhow::anyhow!("record.dir = {}: {e}", crate::shown_path(&cfg.dir)))?;
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Item>(QUEUE_ITEMS);
-    let mut feed = Feed::new(core.clone(), conns.clone(), FeedConfig::default());
+    let mut feed = Feed::new(
+        core.clone(),
+        conns.clone(),
+        FeedConfig {
+            batch_samples: BATCH_SAMPLES,
+            ..FeedConfig::default()
+        },
+    );
     tokio::spawn(async move {
         while let Some(item) = feed.next().await {
+            // A DAS batch follows its position batch: the pair is out.
+            let paced = item.channel == crate::feed::Channel::Das;
             if tx.send(item).await.is_err() {
                 break;
+            }
+            if paced {
+                tokio::select! {
+                    _ = tokio::time::sleep(BATCH_WAIT) => {}
+                    _ = tx.closed() => break,
+                }
             }
         }
         if feed.lagged_samples > 0 {

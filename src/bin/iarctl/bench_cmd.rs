@@ -33,6 +33,13 @@ pub fn run(c: BenchCommand) -> Result<(), Failure> {
             card_ppm,
             pacing == PacingArg::Counter,
         ),
+        BenchCommand::Record {
+            seconds,
+            rate,
+            priority,
+            compression,
+            chunk_bytes,
+        } => crate::bench_record::record(seconds, rate, priority, &compression, chunk_bytes),
         BenchCommand::Stream {
             subscribers,
             rate,

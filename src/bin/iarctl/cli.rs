@@ -355,6 +355,21 @@ pub(crate) enum BenchCommand {
         #[arg(long, value_enum, default_value = "counter")]
         pacing: PacingArg,
     },
+    /// The MCAP flight recorder's cost on the sampler (period error, lost samples
+    /// with it off, on, off) and its bytes per hour, on an in-process daemon.
+    Record {
+        #[arg(long, default_value = "10", allow_hyphen_values = true, value_parser = positive)]
+        seconds: f64,
+        #[arg(long, default_value = "5000", allow_hyphen_values = true, value_parser = positive)]
+        rate: f64,
+        /// SCHED_FIFO priority (0: none).
+        #[arg(long, default_value = "0", value_parser = clap::value_parser!(i32).range(0..=99))]
+        priority: i32,
+        #[arg(long, default_value = "zstd", value_parser = ["zstd", "lz4", "none"])]
+        compression: String,
+        #[arg(long, default_value = "1048576", value_parser = clap::value_parser!(u64).range(4096..))]
+        chunk_bytes: u64,
+    },
     /// Sample-to-client latency and loss with N subscribers on an in-process daemon,
     /// and the idle RSS of a separate iard.
     Stream {

@@ -214,6 +214,9 @@ fn show_to(
 
 /// `iarctl experiment export ID`: one set to a file (or standard output).
 pub fn export(db: &Path, id: i64, format: &str, out: Option<&Path>) -> anyhow::Result<()> {
+    if format == "mcap" {
+        return export_mcap(db, id, out);
+    }
     let format = parse_format(format)?;
     let store = open(db)?;
     let (set, runs) = get(&store, db, id)?;
@@ -225,6 +228,34 @@ pub fn export(db: &Path, id: i64, format: &str, out: Option<&Path>) -> anyhow::R
         }
         None => std::io::stdout().lock().write_all(text.as_bytes())?,
     }
+    Ok(())
+}
+
+/// `iarctl experiment export ID --format mcap --out FILE`: the set's events and its
+/// runs' traces (`mcap_log::experiment`).
+fn export_mcap(db: &Path, id: i64, out: Option<&Path>) -> anyhow::Result<()> {
+    let Some(p) = out else {
+        bail!("--format mcap writes a binary file: give it (--out FILE.mcap)");
+    };
+    let store = open(db)?;
+    let (set, runs) = get(&store, db, id)?;
+    let mut traces = Vec::new();
+    for r in &runs {
+        match store.trace(id, r.run) {
+            Ok(points) if !points.is_empty() => traces.push((r.run, points)),
+            Ok(_) | Err(StoreError::NotFound { .. }) => {}
+            Err(e) => return Err(e).context(db.display().to_string()),
+        }
+    }
+    let f = std::fs::File::create(p).with_context(|| format!("writing {}", p.display()))?;
+    iar::mcap_log::experiment::write_set(f, &set, &runs, &traces)
+        .with_context(|| format!("writing {}", p.display()))?;
+    eprintln!(
+        "wrote {} ({} runs, {} traces)",
+        p.display(),
+        runs.len(),
+        traces.len()
+    );
     Ok(())
 }
 

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 mod allan_cmd;
 mod bench_cmd;
+mod bench_record;
 mod bench_rt;
 mod bench_safety;
 mod bench_stream;
