@@ -684,3 +684,120 @@ fn iarctl_record_mcap_through_the_daemon_streams_replays() {
         "{text}"
     );
 }
+
+/// `iarctl experiment export ID --format mcap`: a virtual set of two runs with traces.
+/// The events are started, run 1, run 2, summary, ended (the proto's order), the runs
+/// are the store's (read with the store's own API), and each trace channel holds the
+/// stored trace's points.
+#[test]
+fn an_experiment_set_exports_as_mcap_with_its_runs_and_traces() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("e.sqlite");
+    let out = common_iarctl(&[
+        "experiment",
+        "run",
+        "--virtual",
+        "--scheme",
+        "1",
+        "--runs",
+        "2",
+        "--format",
+        "json",
+        "--db",
+        db.to_str().unwrap(),
+        "--trace",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let store = iar::experiment::store::Store::open(&db).unwrap();
+    let set = store.list_sets().unwrap().remove(0);
+    let (_, runs) = store.get_set(set.id).unwrap();
+    assert_eq!(runs.len(), 2);
+    let file = dir.path().join("set.mcap");
+    let id = set.id.to_string();
+    let out = common_iarctl(&[
+        "experiment",
+        "export",
+        &id,
+        "--db",
+        db.to_str().unwrap(),
+        "--format",
+        "mcap",
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&file).unwrap();
+    let mut kinds = Vec::new();
+    let mut traces: BTreeMap<String, Vec<pb::PositionSample>> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        assert!(defined_messages(&schema.data).contains(&schema.name));
+        if m.channel.topic == "/iar/experiment" {
+            assert_eq!(schema.name, "iar.v1.ExperimentEvent");
+            let e = pb::ExperimentEvent::decode(&m.data[..]).unwrap();
+            assert_eq!(e.set_id, set.id);
+            use pb::experiment_event::Event;
+            kinds.push(match e.event.unwrap() {
+                Event::Started(s) => format!("started {}", s.id),
+                Event::Run(r) => {
+                    let stored = &runs[r.run as usize - 1];
+                    assert_eq!((r.calc_in, r.err_in), (stored.calc_in, stored.err_in));
+                    format!("run {}", r.run)
+                }
+                Event::Summary(s) => format!("summary {}", s.runs),
+                Event::Ended(s) => format!("ended {}", s.id),
+            });
+        } else {
+            assert_eq!(schema.name, "iar.v1.PositionBatch");
+            let b = pb::PositionBatch::decode(&m.data[..]).unwrap();
+            traces
+                .entry(m.channel.topic.clone())
+                .or_default()
+                .extend(b.samples);
+        }
+    }
+    assert_eq!(
+        kinds,
+        [
+            format!("started {id}"),
+            "run 1".into(),
+            "run 2".into(),
+            "summary 2".into(),
+            format!("ended {id}")
+        ]
+    );
+    for r in &runs {
+        let stored = store.trace(set.id, r.run).unwrap();
+        assert!(!stored.is_empty());
+        let got = &traces[&format!("/iar/experiment/trace/run_{}", r.run)];
+        assert_eq!(got.len(), stored.len());
+        for (g, s) in got.iter().zip(&stored) {
+            assert_eq!((g.sample_time_s, g.position_in), (s.t_s, s.position_in));
+            assert_eq!(
+                g.encoder_in,
+                s.encoder_in.is_finite().then_some(s.encoder_in)
+            );
+        }
+    }
+    // No --out: refused, naming the flag.
+    let out = common_iarctl(&[
+        "experiment",
+        "export",
+        &id,
+        "--db",
+        db.to_str().unwrap(),
+        "--format",
+        "mcap",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--out"));
+}
