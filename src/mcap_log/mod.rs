@@ -43,23 +43,72 @@ pub fn channel_of(topic: &str) -> Option<Channel> {
         .find(|c| topic.strip_prefix("/iar/") == Some(c.topic()))
 }
 
-/// The schema data: `feed::descriptor_set()` without its source info (the proto's
-/// comments, two thirds of its bytes), which every schema record and the summary
-/// repeat. The message definitions are the same.
-pub fn schema_data() -> &'static [u8] {
-    static DATA: OnceLock<Vec<u8>> = OnceLock::new();
-    DATA.get_or_init(|| {
-        use prost::Message as _;
-        match prost_types::FileDescriptorSet::decode(feed::descriptor_set()) {
-            Ok(mut fds) => {
-                for f in &mut fds.file {
-                    f.source_code_info = None;
-                }
-                fds.encode_to_vec()
+/// A channel's schema data: `feed::descriptor_set()` cut to what its message needs —
+/// the message and every message and enum its fields reach (top-level definitions of
+/// `iar.v1`; a nested one comes with its parent), without services or source info
+/// (the proto's comments). The whole set is ~46 KB and each file repeats a schema per
+/// channel in its data and its summary; what a message needs is a few KB. The
+/// definitions kept are the descriptor's own, byte for byte in meaning.
+pub fn schema_data(c: Channel) -> &'static [u8] {
+    static DATA: OnceLock<Vec<Vec<u8>>> = OnceLock::new();
+    let all = DATA.get_or_init(|| {
+        Channel::ALL
+            .iter()
+            .map(|c| schema_for(c.schema_name()))
+            .collect()
+    });
+    &all[index(c)]
+}
+
+/// The FileDescriptorSet for one message (full name, `iar.v1.X`) of ours.
+pub fn schema_for(full_name: &str) -> Vec<u8> {
+    use prost::Message as _;
+    let Ok(mut fds) = prost_types::FileDescriptorSet::decode(feed::descriptor_set()) else {
+        return feed::descriptor_set().to_vec();
+    };
+    // Top-level names (".pkg.Name") reachable from the root through field types.
+    let top = |type_name: &str, pkg: &str| -> Option<String> {
+        let rest = type_name
+            .strip_prefix('.')?
+            .strip_prefix(pkg)?
+            .strip_prefix('.')?;
+        Some(rest.split('.').next()?.to_string())
+    };
+    fn field_types(m: &prost_types::DescriptorProto, out: &mut Vec<String>) {
+        for f in &m.field {
+            if !f.type_name().is_empty() {
+                out.push(f.type_name().to_string());
             }
-            Err(_) => feed::descriptor_set().to_vec(),
         }
-    })
+        for n in &m.nested_type {
+            field_types(n, out);
+        }
+    }
+    for f in &mut fds.file {
+        let pkg = f.package().to_string();
+        let Some(root) = top(&format!(".{full_name}"), &pkg) else {
+            continue;
+        };
+        let mut keep = std::collections::BTreeSet::new();
+        let mut todo = vec![root];
+        while let Some(n) = todo.pop() {
+            if !keep.insert(n.clone()) {
+                continue;
+            }
+            if let Some(m) = f.message_type.iter().find(|m| m.name() == n) {
+                let mut types = Vec::new();
+                field_types(m, &mut types);
+                todo.extend(types.iter().filter_map(|t| top(t, &pkg)));
+            }
+        }
+        f.message_type.retain(|m| keep.contains(m.name()));
+        f.enum_type.retain(|e| keep.contains(e.name()));
+        f.service.clear();
+        f.source_code_info = None;
+    }
+    // Files that define nothing of it (none today: iar.v1 is one file) stay, as
+    // dependencies name them.
+    fds.encode_to_vec()
 }
 
 /// How an MCAP file is written.
@@ -111,7 +160,7 @@ impl<W: Write + Seek> McapSink<W> {
             .create(out)?;
         let mut ids = [0; 5];
         for c in Channel::ALL {
-            let schema = w.add_schema(c.schema_name(), feed::SCHEMA_ENCODING, schema_data())?;
+            let schema = w.add_schema(c.schema_name(), feed::SCHEMA_ENCODING, schema_data(c))?;
             ids[index(c)] =
                 w.add_channel(schema, &topic(c), feed::MESSAGE_ENCODING, &BTreeMap::new())?;
         }
@@ -152,9 +201,9 @@ impl<W: Write + Seek> McapSink<W> {
     /// A channel of its own (an experiment run's trace): `schema_name` a message of
     /// `iar.v1`; its id for [`write_on`](Self::write_on).
     pub fn add_channel(&mut self, topic: &str, schema_name: &str) -> mcap::McapResult<u16> {
-        let schema = self
-            .w
-            .add_schema(schema_name, feed::SCHEMA_ENCODING, schema_data())?;
+        let schema =
+            self.w
+                .add_schema(schema_name, feed::SCHEMA_ENCODING, &schema_for(schema_name))?;
         self.w
             .add_channel(schema, topic, feed::MESSAGE_ENCODING, &BTreeMap::new())
     }
@@ -216,27 +265,60 @@ mod tests {
         assert_eq!(channel_of("position"), None);
     }
 
+    /// Every message and enum a channel's message reaches through its fields is in
+    /// its schema (so a reader can decode it), and nothing else top-level is.
     #[test]
-    fn schema_data_keeps_every_channel_message() {
+    fn schema_data_holds_each_message_and_what_it_reaches() {
         use prost::Message as _;
-        let fds = prost_types::FileDescriptorSet::decode(schema_data()).unwrap();
-        let names: Vec<String> = fds
-            .file
-            .iter()
-            .flat_map(|f| {
-                let pkg = f.package().to_string();
-                f.message_type
-                    .iter()
-                    .map(move |m| format!("{pkg}.{}", m.name()))
-            })
-            .collect();
+        let full = prost_types::FileDescriptorSet::decode(feed::descriptor_set()).unwrap();
         for c in Channel::ALL {
+            let fds = prost_types::FileDescriptorSet::decode(schema_data(c)).unwrap();
+            let defined: std::collections::BTreeSet<String> = fds
+                .file
+                .iter()
+                .flat_map(|f| {
+                    let pkg = f.package().to_string();
+                    f.message_type
+                        .iter()
+                        .map(|m| m.name().to_string())
+                        .chain(f.enum_type.iter().map(|e| e.name().to_string()))
+                        .map(move |n| format!(".{pkg}.{n}"))
+                })
+                .collect();
+            assert!(defined.contains(&format!(".{}", c.schema_name())), "{c:?}");
+            // Every field type of every kept message resolves to a kept definition
+            // (or one nested in it).
+            for f in &fds.file {
+                for m in &f.message_type {
+                    for fl in &m.field {
+                        let t = fl.type_name();
+                        if !t.is_empty() {
+                            assert!(
+                                defined
+                                    .iter()
+                                    .any(|d| t == d || t.starts_with(&format!("{d}."))),
+                                "{c:?}: {}.{} has type {t}, not in its schema",
+                                m.name(),
+                                fl.name()
+                            );
+                        }
+                    }
+                }
+            }
             assert!(
-                names.iter().any(|n| n == c.schema_name()),
-                "{}",
-                c.schema_name()
+                schema_data(c).len() * 4 < full.encoded_len(),
+                "{c:?}: {} bytes",
+                schema_data(c).len()
             );
         }
-        assert!(schema_data().len() < feed::descriptor_set().len());
+        // A message no channel reaches (a request type) is left out.
+        let pos = prost_types::FileDescriptorSet::decode(schema_data(Channel::Position)).unwrap();
+        assert!(
+            !pos.file[0]
+                .message_type
+                .iter()
+                .any(|m| m.name() == "GetStatusRequest")
+        );
+        assert!(pos.file[0].service.is_empty());
     }
 }

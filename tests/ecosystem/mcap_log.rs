@@ -801,3 +801,86 @@ fn an_experiment_set_exports_as_mcap_with_its_runs_and_traces() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--out"));
 }
+
+/// A reader of another implementation: Python's `mcap` + `mcap-protobuf-support`
+/// decode every message of a flight recording (SIGTERM: finished) with the schema
+/// data alone, each as the type its schema names. Skipped (said so) when the Python
+/// packages are not installed; `IAR_MCAP_PYTHON` names the interpreter.
+#[test]
+fn python_mcap_protobuf_reads_a_flight_recording() {
+    let python = std::env::var("IAR_MCAP_PYTHON").unwrap_or_else(|_| "python3".into());
+    let have = std::process::Command::new(&python)
+        .args(["-c", "import mcap, mcap_protobuf"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have {
+        eprintln!(
+            "skipped: {python} lacks mcap / mcap-protobuf-support (pip install mcap mcap-protobuf-support, or set IAR_MCAP_PYTHON)"
+        );
+        return;
+    }
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("iard.toml");
+    std::fs::write(&cfg, "[rt]\npriority = 0\n[record]\nenabled = true\n").unwrap();
+    let port = free_port();
+    let addr = format!("http://127.0.0.1:{port}");
+    let mut child = Reap(
+        std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--config", cfg.to_str().unwrap()])
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .args(["--state-dir", state.path().to_str().unwrap()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !common_iarctl(&["--addr", &addr, "status"]).status.success() {
+        assert!(Instant::now() < deadline, "iard did not come up");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    // SAFETY: a signal to the child this test started.
+    unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) };
+    assert!(child.0.wait().unwrap().success());
+    let files = recordings(&state.path().join("recordings"));
+    assert_eq!(files.len(), 1);
+    // Our own reading: the counts the Python reader must give.
+    let bytes = std::fs::read(&files[0]).unwrap();
+    assert!(
+        mcap::Summary::read(&bytes).unwrap().is_some(),
+        "SIGTERM finishes the file"
+    );
+    let mut d = Decoded::default();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        decode(&m.unwrap(), &mut d);
+    }
+    let script = r#"
+import sys
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+counts = {}
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f, decoder_factories=[DecoderFactory()])
+    for schema, channel, message, decoded in r.iter_decoded_messages():
+        assert type(decoded).DESCRIPTOR.full_name == schema.name
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+for t in sorted(counts):
+    print(t, counts[t])
+"#;
+    let out = std::process::Command::new(&python)
+        .args(["-c", script, files[0].to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want: String = d
+        .per_topic
+        .iter()
+        .map(|(t, n)| format!("{t} {n}\n"))
+        .collect();
+    assert_eq!(String::from_utf8_lossy(&out.stdout), want);
+}
