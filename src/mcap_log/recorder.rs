@@ -184,22 +184,20 @@ impl Roller {
     }
 
     fn open_next(&mut self) -> Result<(), RecordError> {
-        let base = file_name(std::time::SystemTime::now());
-        let mut path = self.cfg.dir.join(&base);
-        let mut n = 1;
-        let f = loop {
+        // A name taken (two files in one millisecond): the next millisecond's, so
+        // that names keep sorting by time.
+        let mut tries = 0;
+        let (f, path) = loop {
+            let path = self.cfg.dir.join(file_name(std::time::SystemTime::now()));
             match std::fs::OpenOptions::new()
                 .write(true)
                 .create_new(true)
                 .open(&path)
             {
-                Ok(f) => break f,
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && n < 1000 => {
-                    path = self
-                        .cfg
-                        .dir
-                        .join(format!("{}-{n}.mcap", base.trim_end_matches(".mcap")));
-                    n += 1;
+                Ok(f) => break (f, path),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && tries < 100 => {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(1));
                 }
                 Err(e) => return Err(io_err(&path)(e)),
             }
@@ -294,5 +292,103 @@ impl Roller {
                 Err(e) => tracing::warn!("record: {}: {e}", crate::shown_path(&path)),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::config::RecordCompression;
+    use crate::feed::Channel;
+
+    /// Incompressible payloads (a xorshift stream), `n` bytes each.
+    fn items(count: usize, n: usize) -> Vec<Item> {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        (0..count)
+            .map(|k| Item {
+                channel: Channel::Status,
+                log_time_unix_ns: 1_000_000 * k as u64,
+                set_id: None,
+                serving: true,
+                payload: (0..n)
+                    .map(|_| {
+                        x ^= x << 13;
+                        x ^= x >> 7;
+                        x ^= x << 17;
+                        x as u8
+                    })
+                    .collect::<Vec<u8>>()
+                    .into(),
+            })
+            .collect()
+    }
+
+    /// 1000 messages of 1000 bytes, uncompressed, into 64 KiB files, 8 KiB chunks,
+    /// 200 KiB in all: every file is rolled below max_file_bytes plus a chunk and its
+    /// summary (the roll comes once the finished chunks reach max − chunk), at least
+    /// 1 MB / 64 KiB of them, and only the newest stay within max_total_bytes.
+    #[test]
+    fn files_roll_by_size_and_the_oldest_are_deleted() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = RecordSection {
+            enabled: true,
+            dir: dir.path().to_path_buf(),
+            max_file_bytes: 64 << 10,
+            max_file_age_s: 3600.0,
+            max_total_bytes: 200 << 10,
+            chunk_bytes: 8 << 10,
+            compression: RecordCompression::None,
+        };
+        let mut r = Roller::new(cfg.clone());
+        for i in items(1000, 1000) {
+            r.write(&i).unwrap();
+        }
+        r.close().unwrap();
+        assert!(
+            r.finished.len() >= 1_000_000 / (64 << 10),
+            "{}",
+            r.finished.len()
+        );
+        let schemas: u64 = Channel::ALL
+            .iter()
+            .map(|&c| 2 * crate::mcap_log::schema_data(c).len() as u64)
+            .sum();
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        let total: u64 = names
+            .iter()
+            .map(|n| std::fs::metadata(dir.path().join(n)).unwrap().len())
+            .sum();
+        assert!(total <= cfg.max_total_bytes, "{total}");
+        // The ones kept are the newest finished, in order.
+        let newest: Vec<String> = r.finished[r.finished.len() - names.len()..]
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, newest);
+        for n in &names {
+            let bytes = std::fs::read(dir.path().join(n)).unwrap();
+            assert!(
+                bytes.len() as u64 <= cfg.max_file_bytes + 1100 + schemas + 4096,
+                "{n}: {} bytes",
+                bytes.len()
+            );
+            // Finished: its summary reads.
+            assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "{n}");
+        }
+    }
+
+    #[test]
+    fn file_names_sort_by_time() {
+        let t = std::time::UNIX_EPOCH + std::time::Duration::from_millis(1_766_080_962_123);
+        let a = file_name(t);
+        let b = file_name(t + std::time::Duration::from_millis(1));
+        assert_eq!(a, "iar-2025-12-18T18-02-42.123Z.mcap");
+        assert!(a < b && is_recording(&a));
+        assert!(!is_recording("notes.txt"));
     }
 }
