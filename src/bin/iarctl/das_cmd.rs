@@ -66,7 +66,7 @@ pub struct RecordArgs {
     /// Instead of a local DAS: the daemon's channels through its streams (positions
     /// and raw DAS samples pushed losslessly, GetStatus each second, GetTableStatus
     /// every 100 ms on change) into this MCAP file, until --seconds or Ctrl-C.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["rate", "samples", "out", "motion", "ideal_sensor", "table_positions", "move", "move_delay"])]
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["rate", "samples", "out", "das", "format", "seed", "motion", "ideal_sensor", "table_positions", "move", "move_delay", "filter_hz", "range_g", "base"])]
     pub(crate) mcap: Option<PathBuf>,
     /// With --mcap: stop after this long.
     #[arg(long, value_name = "S", requires = "mcap", allow_hyphen_values = true, value_parser = positive)]
