@@ -91,12 +91,15 @@ pub async fn run(
     ));
     // The channels published outside gRPC, each sink on its own feed (`feed`), from
     // now on: nothing before the alignment.
-    if let Err(e) = start_sinks(&core, &conns).await {
-        // A sink that cannot start (a port in use) stops the daemon, as a gRPC
-        // listen in use does: the table stopped first.
-        core.stop().await;
-        return Err(e);
-    }
+    let sinks = match start_sinks(&core, &conns).await {
+        Ok(sinks) => sinks,
+        Err(e) => {
+            // A sink that cannot start (a port in use) stops the daemon, as a gRPC
+            // listen in use does: the table stopped first.
+            core.stop().await;
+            return Err(e);
+        }
+    };
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     // Faults scheduled in the configuration, timed from now.
     for f in core.cfg.lab.inject.clone() {
@@ -135,6 +138,10 @@ pub async fn run(
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     tracing::info!("shutting down: stopping the table and the sampling thread");
     core.stop().await;
+    // The sinks' last writes (the flight recorder's file summary), bounded.
+    for s in sinks {
+        let _ = tokio::time::timeout(Duration::from_secs(3), s).await;
+    }
     match tokio::time::timeout(Duration::from_millis(700), server).await {
         Ok(Ok(r)) => r,
         Ok(Err(e)) => Err(e.into()),
@@ -143,16 +150,19 @@ pub async fn run(
 }
 
 /// The sinks the configuration turns on (Zenoh, the MCAP flight recorder, Foxglove),
-/// each fed by its own `feed::Feed`.
+/// each fed by its own `feed::Feed`; the handles end once each sink has finished
+/// after the shutdown.
 async fn start_sinks(
     core: &std::sync::Arc<Core>,
     conns: &std::sync::Arc<crate::grpc::connections::Connections>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Vec<tokio::task::JoinHandle<()>>> {
+    let mut sinks = Vec::new();
     crate::foxglove_view::start(core, conns).await?;
     if core.cfg.zenoh.enabled {
         crate::zenoh_bus::start(core, conns, &core.cfg.zenoh)?;
     }
-    Ok(())
+    sinks.extend(crate::mcap_log::recorder::start(core, conns)?);
+    Ok(sinks)
 }
 
 /// Returns once the sampling loop has stopped on an error (a DAS failure, a replay's

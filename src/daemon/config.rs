@@ -13,6 +13,8 @@ mod foxglove;
 pub use foxglove::*;
 mod zenoh;
 pub use self::zenoh::*;
+mod record;
+pub use record::*;
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -34,6 +36,7 @@ pub struct RawConfig {
     pub auth: RawAuth,
     pub foxglove: RawFoxglove,
     pub zenoh: RawZenoh,
+    pub record: RawRecord,
 }
 
 /// `[connections]`: how many clients are served at once and how long a connection may
@@ -147,6 +150,7 @@ impl Default for RawConfig {
             auth: RawAuth::default(),
             foxglove: RawFoxglove::default(),
             zenoh: RawZenoh::default(),
+            record: RawRecord::default(),
         }
     }
 }
@@ -513,6 +517,7 @@ pub struct Config {
     pub auth: AuthSection,
     pub foxglove: FoxgloveSection,
     pub zenoh: ZenohSection,
+    pub record: RecordSection,
 }
 
 /// Where and how iard serves: `listen`, `insecure`, `tokens`, `[tls]`.
@@ -1126,6 +1131,7 @@ impl RawConfig {
         if state_dir.as_os_str().is_empty() {
             return Err(err("state_dir", "may not be empty"));
         }
+        let record = RecordSection::validate(self.record, &state_dir)?;
         Ok(Config {
             server,
             state_dir,
@@ -1141,6 +1147,7 @@ impl RawConfig {
             auth: self.auth,
             foxglove,
             zenoh,
+            record,
         })
     }
 }

@@ -3,7 +3,8 @@
 //! `allowed_cpu`). Parsing only; the handlers live in the `*_cmd` modules.
 
 use crate::{
-    allan_cmd, budget_cmd, cert_cmd, client, das_cmd, experiment_run, process_cmd, zenoh_cmd,
+    allan_cmd, budget_cmd, cert_cmd, client, das_cmd, experiment_run, mcap_cmd, process_cmd,
+    zenoh_cmd,
 };
 use clap::{Args, Parser, Subcommand};
 use iar::study::output::Format;
@@ -80,6 +81,9 @@ pub(crate) enum Command {
     /// Replays a recording and summarises it; --positions / --compare run it through
     /// the position engine.
     Replay(das_cmd::ReplayArgs),
+    /// MCAP files (the daemon's flight recordings, `record --mcap`): info.
+    #[command(subcommand)]
+    Mcap(mcap_cmd::McapCommand),
     /// MULTTRAP / MULTSIMP / MULTADAM: a set of recorded runs through the engine —
     /// the first sets the scale factor; per run the bias, velocity and position error.
     Process(process_cmd::ProcessArgs),
@@ -354,6 +358,21 @@ pub(crate) enum BenchCommand {
         /// host's clock from the first sample (the earlier loop, a baseline).
         #[arg(long, value_enum, default_value = "counter")]
         pacing: PacingArg,
+    },
+    /// The MCAP flight recorder's cost on the sampler (period error, lost samples
+    /// with it off, on, off) and its bytes per hour, on an in-process daemon.
+    Record {
+        #[arg(long, default_value = "10", allow_hyphen_values = true, value_parser = positive)]
+        seconds: f64,
+        #[arg(long, default_value = "5000", allow_hyphen_values = true, value_parser = positive)]
+        rate: f64,
+        /// SCHED_FIFO priority (0: none).
+        #[arg(long, default_value = "0", value_parser = clap::value_parser!(i32).range(0..=99))]
+        priority: i32,
+        #[arg(long, default_value = "zstd", value_parser = ["zstd", "lz4", "none"])]
+        compression: String,
+        #[arg(long, default_value = "1048576", value_parser = clap::value_parser!(u64).range(4096..))]
+        chunk_bytes: u64,
     },
     /// Sample-to-client latency and loss with N subscribers on an in-process daemon,
     /// and the idle RSS of a separate iard.

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 mod allan_cmd;
 mod bench_cmd;
+mod bench_record;
 mod bench_rt;
 mod bench_safety;
 mod bench_stream;
@@ -19,6 +20,7 @@ mod client;
 mod das_cmd;
 mod experiment_cmd;
 mod experiment_run;
+mod mcap_cmd;
 mod process_cmd;
 mod safety_cmd;
 mod study_cmd;
@@ -107,8 +109,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
             travel_max_in,
         } => table_cmd::serve_pty(char_timing, start_in, travel_max_in)?,
         Command::Cert(args) => cert_cmd::run(args)?,
-        Command::Record(args) => das_cmd::record(args)?,
+        Command::Record(args) => match args.mcap.clone() {
+            Some(file) => mcap_cmd::record(conn, &file, args.seconds)?,
+            None => das_cmd::record(args)?,
+        },
         Command::Replay(args) => das_cmd::replay(args)?,
+        Command::Mcap(c) => mcap_cmd::run(c)?,
         Command::Adc(args) => das_cmd::adc(args)?,
         Command::Process(args) => process_cmd::process_runs(args)?,
         Command::Allan(args) => allan_cmd::run(args)?,
