@@ -804,21 +804,21 @@ fn an_experiment_set_exports_as_mcap_with_its_runs_and_traces() {
 
 /// A reader of another implementation: Python's `mcap` + `mcap-protobuf-support`
 /// decode every message of a flight recording (SIGTERM: finished) with the schema
-/// data alone, each as the type its schema names. Skipped (said so) when the Python
-/// packages are not installed; `IAR_MCAP_PYTHON` names the interpreter.
+/// data alone, each as the type its schema names. Ignored so that `cargo test --locked`
+/// needs no Python packages; `.ci/run` installs them (tests/clients/requirements.txt)
+/// and runs it. `IAR_MCAP_PYTHON` names the interpreter.
 #[test]
+#[ignore = "needs Python's mcap and mcap-protobuf-support (.ci/run installs them)"]
 fn python_mcap_protobuf_reads_a_flight_recording() {
     let python = std::env::var("IAR_MCAP_PYTHON").unwrap_or_else(|_| "python3".into());
     let have = std::process::Command::new(&python)
         .args(["-c", "import mcap, mcap_protobuf"])
         .output()
         .is_ok_and(|o| o.status.success());
-    if !have {
-        eprintln!(
-            "skipped: {python} lacks mcap / mcap-protobuf-support (pip install mcap mcap-protobuf-support, or set IAR_MCAP_PYTHON)"
-        );
-        return;
-    }
+    assert!(
+        have,
+        "{python} lacks mcap / mcap-protobuf-support: pip install -r tests/clients/requirements.txt, or set IAR_MCAP_PYTHON"
+    );
     let state = tempfile::tempdir().unwrap();
     let cfg = state.path().join("iard.toml");
     std::fs::write(&cfg, "[rt]\npriority = 0\n[record]\nenabled = true\n").unwrap();
