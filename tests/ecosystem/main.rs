@@ -2,7 +2,6 @@
 //! MCAP files and on Foxglove's WebSocket server, each read back by a real client.
 //! (Module names differ from the crates' so that `zenoh::…` names the crate.)
 
-#[allow(dead_code)]
 #[path = "../common/mod.rs"]
 mod common;
 
