@@ -127,30 +127,6 @@ fn now_unix_ns() -> u64 {
         .unwrap_or(0)
 }
 
-/// The raw DAS sample inside an estimate, as the wire message (`grpc::convert`'s,
-/// which `StreamDasSamples` uses too).
-pub fn das_sample(e: &Estimate) -> pb::DasSample {
-    crate::grpc::convert::das_sample(e)
-}
-
-/// The DAS's set-up as the wire message (`grpc::convert`'s).
-pub fn das_setup(info: &crate::das::DasInfo) -> pb::DasSetup {
-    crate::grpc::convert::das_setup(info)
-}
-
-/// The wire message back to the DAS's set-up.
-pub fn das_info(s: &pb::DasSetup) -> crate::das::DasInfo {
-    crate::das::DasInfo {
-        profile: s.profile.clone(),
-        rate_hz: s.rate_hz,
-        requested_rate_hz: s.requested_rate_hz,
-        range_g: s.range_g,
-        filter_hz: s.filter_hz,
-        gain_v_per_a: s.gain_v_per_a,
-        seed: s.seed,
-    }
-}
-
 /// The status fields that change with every read (clocks, counts, latency
 /// percentiles) cleared, so that what is left changes only when something happened.
 fn status_key(s: &pb::SystemStatus) -> pb::SystemStatus {
@@ -326,8 +302,8 @@ impl Feed {
         }
         if self.cfg.channels.contains(&Channel::Das) {
             let b = pb::DasSampleBatch {
-                setup: Some(das_setup(&self.core.das_info())),
-                samples: out.iter().map(das_sample).collect(),
+                setup: Some(crate::grpc::convert::das_setup(&self.core.das_info())),
+                samples: out.iter().map(crate::grpc::convert::das_sample).collect(),
                 gap_count,
             };
             self.pending.push_back(Item {

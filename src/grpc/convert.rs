@@ -177,3 +177,16 @@ pub fn das_setup(info: &crate::das::DasInfo) -> pb::DasSetup {
         seed: info.seed,
     }
 }
+
+/// The wire message back to the DAS's set-up (the inverse of [`das_setup`]).
+pub fn das_info(s: &pb::DasSetup) -> crate::das::DasInfo {
+    crate::das::DasInfo {
+        profile: s.profile.clone(),
+        rate_hz: s.rate_hz,
+        requested_rate_hz: s.requested_rate_hz,
+        range_g: s.range_g,
+        filter_hz: s.filter_hz,
+        gain_v_per_a: s.gain_v_per_a,
+        seed: s.seed,
+    }
+}

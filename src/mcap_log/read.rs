@@ -208,7 +208,7 @@ pub fn das_recording(path: &Path) -> Result<ReplayDas, DasError> {
             ),
         ));
     };
-    let info = feed::das_info(&setup);
+    let info = crate::grpc::convert::das_info(&setup);
     let io = |e: std::io::Error| {
         DasError::new(
             DasErrorKind::Corrupt,

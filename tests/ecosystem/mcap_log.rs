@@ -500,7 +500,7 @@ fn csv_and_mcap_of_the_same_samples_replay_bit_identically() {
     let mut w = iar::das::record::Writer::create(
         &csv_gap,
         iar::das::record::Format::Csv,
-        &iar::feed::das_info(&setup_from(&r, rate)),
+        &iar::grpc::convert::das_info(&setup_from(&r, rate)),
     )
     .unwrap();
     for s in &gappy {
