@@ -1,0 +1,1 @@
+//! `iarctl console` under tmux (helper h22-tui).
