@@ -40,10 +40,68 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
              pub const SINGLE_REQUEST_PATHS: &[&str] = &{single_request_paths:?};\n"
         ),
     )?;
+    // Every enum's numbers and names, for the web console's JSON (`/api/enums`).
+    let mut enums = serde_json_lite::Object::default();
+    for file in &fds.file {
+        let package = file.package();
+        let mut add = |prefix: &str, e: &prost_types::EnumDescriptorProto| {
+            let values = e
+                .value
+                .iter()
+                .map(|v| (v.number().to_string(), v.name().to_string()))
+                .collect();
+            enums.push(format!("{prefix}.{}", e.name()), values);
+        };
+        for e in &file.enum_type {
+            add(package, e);
+        }
+        for m in &file.message_type {
+            for e in &m.enum_type {
+                add(&format!("{package}.{}", m.name()), e);
+            }
+        }
+    }
+    std::fs::write(out.join("iar_enums.json"), enums.render())?;
     tonic_prost_build::configure()
+        // The web console carries the API's messages as JSON: field names as in the
+        // proto, enums as their numbers, missing fields their defaults.
+        .message_attribute(
+            ".iar.v1",
+            "#[derive(serde::Serialize, serde::Deserialize)] #[serde(default)]",
+        )
+        .enum_attribute(".iar.v1", "#[derive(serde::Serialize, serde::Deserialize)]")
         .codec_path("crate::grpc::codec::IarCodec")
         .build_server(true)
         .build_client(true)
         .compile_fds(fds)?;
     Ok(())
+}
+
+/// Enough JSON for a map of maps of strings (build scripts have no serde_json here).
+mod serde_json_lite {
+    #[derive(Default)]
+    pub struct Object(Vec<(String, Vec<(String, String)>)>);
+
+    impl Object {
+        pub fn push(&mut self, name: String, values: Vec<(String, String)>) {
+            self.0.push((name, values));
+        }
+
+        pub fn render(&self) -> String {
+            // Names and values are proto identifiers and integers: nothing to escape.
+            let inner = |v: &[(String, String)]| {
+                v.iter()
+                    .map(|(k, n)| format!("\"{k}\":\"{n}\""))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            };
+            let body = self
+                .0
+                .iter()
+                .map(|(name, v)| format!("\"{name}\":{{{}}}", inner(v)))
+                .collect::<Vec<_>>()
+                .join(",");
+            format!("{{{body}}}")
+        }
+    }
 }

@@ -42,6 +42,7 @@ pub mod characterise;
 pub mod compensation;
 pub mod daemon;
 pub mod das;
+pub mod display;
 pub mod dsp;
 pub mod engine;
 pub mod estimate;
@@ -62,6 +63,7 @@ pub mod service;
 pub mod study;
 pub mod table;
 pub mod units;
+pub mod web_console;
 pub mod zenoh_bus;
 
 /// A path as an error shows it: whole up to 160 characters, else its last 64 (the

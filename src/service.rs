@@ -158,6 +158,7 @@ async fn start_sinks(
 ) -> anyhow::Result<Vec<tokio::task::JoinHandle<()>>> {
     let mut sinks = Vec::new();
     crate::foxglove_view::start(core, conns).await?;
+    crate::web_console::start(core, conns).await?;
     if core.cfg.zenoh.enabled {
         crate::zenoh_bus::start(core, conns, &core.cfg.zenoh)?;
     }

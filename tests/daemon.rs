@@ -33,7 +33,12 @@ fn start(extra_toml: &str, state: Option<tempfile::TempDir>) -> Daemon {
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n[rt]\npriority = 50\n",
         state.path()
     );
-    let cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    let mut cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    // The web console (on by default) only where a test asks for it: parallel
+    // daemons would all want 127.0.0.1:8080.
+    if !text.contains("[web]") {
+        cfg.web.listen = None;
+    }
     let shutdown = CancellationToken::new();
     let (addr_tx, addr_rx) = std::sync::mpsc::channel();
     let (done_tx, done) = std::sync::mpsc::channel();
@@ -1117,6 +1122,7 @@ fn iard_answering(config: &str) -> (std::process::Child, tempfile::TempDir, Stri
     std::fs::write(&cfg, config).unwrap();
     let port = free_port();
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--web-listen", ""])
         .args(["--config", cfg.to_str().unwrap()])
         .args(["--listen", &format!("127.0.0.1:{port}")])
         .args(["--state-dir", state.path().to_str().unwrap()])
@@ -1304,6 +1310,7 @@ fn a_bad_config_key_fails_with_its_name() {
         let p = dir.path().join("bad.toml");
         std::fs::write(&p, text).unwrap();
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--web-listen", ""])
             .args(["--config", p.to_str().unwrap()])
             .output()
             .unwrap();
@@ -1330,6 +1337,7 @@ fn spawn_iard_on(
     std::fs::write(&cfg, format!("{config}\n[rt]\npriority = 0\n")).unwrap();
     let log = std::fs::File::create(stderr_log(state, port)).unwrap();
     std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--web-listen", ""])
         .args(["--config", cfg.to_str().unwrap()])
         .args(["--listen", listen])
         .args(["--state-dir", state.to_str().unwrap()])
@@ -1555,7 +1563,8 @@ fn iard_limited(
     std::fs::write(&cfg, format!("{config}\n[rt]\npriority = 0\n")).unwrap();
     let port = free_port();
     let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_iard"));
-    cmd.args(["--config", cfg.to_str().unwrap()])
+    cmd.args(["--web-listen", ""])
+        .args(["--config", cfg.to_str().unwrap()])
         .args(["--listen", &format!("127.0.0.1:{port}")])
         .args(["--state-dir", state.to_str().unwrap()])
         .stdout(std::process::Stdio::null())
@@ -3586,6 +3595,7 @@ fn long_values_in_the_configuration_and_a_recording_are_quoted_bounded() {
     // long: exit 2 naming it bounded (the path was shown whole, in two places).
     let state = format!("/proc/{}", vec!["a".repeat(199); 5].join("/"));
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--web-listen", ""])
         .args(["--listen", "127.0.0.1:0", "--state-dir", &state])
         .output()
         .unwrap();

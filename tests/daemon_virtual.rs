@@ -44,6 +44,9 @@ where
     );
     let mut raw = RawConfig::from_toml(&text).unwrap();
     raw.lab.clock = iar::daemon::config::LabClock::Virtual;
+    if !text.contains("[web]") {
+        raw.web.listen = String::new();
+    }
     let cfg = raw.validate().unwrap();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

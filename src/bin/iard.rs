@@ -24,6 +24,9 @@ struct Cli {
     /// Overrides `listen`.
     #[arg(long, value_name = "ADDR:PORT")]
     listen: Option<String>,
+    /// Overrides `[web] listen` (the web console; "" turns it off).
+    #[arg(long, value_name = "ADDR:PORT")]
+    web_listen: Option<String>,
     /// Overrides `state_dir`.
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
@@ -62,6 +65,9 @@ fn main() -> ExitCode {
     raw.insecure |= cli.insecure;
     if let Some(l) = cli.listen {
         raw.listen = l;
+    }
+    if let Some(l) = cli.web_listen {
+        raw.web.listen = l;
     }
     if let Some(d) = cli.state_dir {
         raw.state_dir = Some(d);

@@ -11,6 +11,8 @@ use std::path::PathBuf;
 
 mod foxglove;
 pub use foxglove::*;
+mod web;
+pub use web::*;
 mod zenoh;
 pub use self::zenoh::*;
 mod record;
@@ -37,6 +39,7 @@ pub struct RawConfig {
     pub foxglove: RawFoxglove,
     pub zenoh: RawZenoh,
     pub record: RawRecord,
+    pub web: RawWeb,
 }
 
 /// `[connections]`: how many clients are served at once and how long a connection may
@@ -151,6 +154,7 @@ impl Default for RawConfig {
             foxglove: RawFoxglove::default(),
             zenoh: RawZenoh::default(),
             record: RawRecord::default(),
+            web: RawWeb::default(),
         }
     }
 }
@@ -518,6 +522,7 @@ pub struct Config {
     pub foxglove: FoxgloveSection,
     pub zenoh: ZenohSection,
     pub record: RecordSection,
+    pub web: WebSection,
 }
 
 /// Where and how iard serves: `listen`, `insecure`, `tokens`, `[tls]`.
@@ -1132,6 +1137,7 @@ impl RawConfig {
             return Err(err("state_dir", "may not be empty"));
         }
         let record = RecordSection::validate(self.record, &state_dir)?;
+        let web = WebSection::validate(self.web, server.tls.is_some())?;
         Ok(Config {
             server,
             state_dir,
@@ -1148,6 +1154,7 @@ impl RawConfig {
             foxglove,
             zenoh,
             record,
+            web,
         })
     }
 }

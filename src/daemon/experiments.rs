@@ -328,4 +328,13 @@ impl Core {
     pub fn get_experiment(&self, id: i64) -> Result<(SetRecord, Vec<RunRecord>), CoreError> {
         self.run_store()?.get_set(id).map_err(store_error)
     }
+
+    /// One run's stored trace (empty or NOT_FOUND where the set kept none).
+    pub fn experiment_trace(
+        &self,
+        id: i64,
+        run: u32,
+    ) -> Result<Vec<crate::experiment::record::TracePoint>, CoreError> {
+        self.run_store()?.trace(id, run).map_err(store_error)
+    }
 }

@@ -192,6 +192,8 @@ pub struct Core {
     /// Foxglove's WebSocket server as bound ("ws://host:port"), once it serves
     /// (`foxglove_view`); GetStatus reports it.
     pub foxglove_url: std::sync::OnceLock<String>,
+    /// The web console's URL as bound (`web_console`), once it listens.
+    pub web_url: std::sync::OnceLock<String>,
 }
 
 /// Aborts the table if dropped armed: a waiting motion RPC's future is dropped when
@@ -879,6 +881,7 @@ pub async fn start_until(cfg: Config, stop: CancellationToken) -> anyhow::Result
         started: Instant::now(),
         shutdown: CancellationToken::new(),
         foxglove_url: Default::default(),
+        web_url: Default::default(),
         cfg,
     });
     // The stopper: confirms the stops of callers that cannot await.

@@ -151,6 +151,7 @@ pub struct Status {
     pub stops: StopFigures,
     /// Foxglove's WebSocket server as bound; empty when it is off.
     pub foxglove_url: String,
+    pub web_url: String,
 }
 
 impl Core {
@@ -222,6 +223,7 @@ impl Core {
         let (confirmed, unconfirmed, last) = self.stop_stats();
         Status {
             foxglove_url: self.foxglove_url.get().cloned().unwrap_or_default(),
+            web_url: self.web_url.get().cloned().unwrap_or_default(),
             health: self.health_of(stopped.as_ref(), link_up),
             faults,
             fault_records: records,

@@ -120,6 +120,12 @@ impl TlsFiles {
     /// (as tonic does: the client CA's parsable certificates as roots, a verified
     /// client certificate required with one), and says why not.
     fn server_config_check(&self) -> Result<(), String> {
+        self.server_config().map(drop)
+    }
+
+    /// The rustls server config of these files: what tonic builds for gRPC, and what
+    /// the web console serves (the same certificate, the same client-CA rule).
+    pub fn server_config(&self) -> Result<rustls::ServerConfig, String> {
         let certs = |pem: &[u8]| {
             CertificateDer::pem_slice_iter(pem)
                 .collect::<Result<Vec<_>, _>>()
@@ -140,7 +146,6 @@ impl TlsFiles {
         let key = PrivateKeyDer::from_pem_slice(&self.key_pem).map_err(|e| e.to_string())?;
         builder
             .with_single_cert(certs(&self.cert_pem)?, key)
-            .map(drop)
             .map_err(|e| e.to_string())
     }
 

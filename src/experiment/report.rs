@@ -630,3 +630,46 @@ mod tests {
         );
     }
 }
+
+/// The formats a set is shown and exported in (`iarctl experiment show/export`, the
+/// web console's downloads; MCAP is `mcap_log::experiment`'s).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Table,
+    Json,
+    Csv,
+    Log,
+}
+
+impl Format {
+    /// `table`, `json`, `csv` or `log`; the error quotes what was given.
+    pub fn parse(s: &str) -> Result<Format, String> {
+        Ok(match s {
+            "table" => Format::Table,
+            "json" => Format::Json,
+            "csv" => Format::Csv,
+            "log" => Format::Log,
+            other => {
+                return Err(format!(
+                    "{:?}: unknown format (use table, json, csv or log)",
+                    other.chars().take(40).collect::<String>()
+                ));
+            }
+        })
+    }
+}
+
+/// One set as `format` writes it.
+pub fn render_set(set: &SetRecord, runs: &[RunRecord], format: Format) -> std::io::Result<String> {
+    Ok(match format {
+        Format::Table => summary_table(set, runs),
+        Format::Json => serde_json::to_string_pretty(&to_json(set, runs))? + "\n",
+        Format::Csv => {
+            let mut buf = Vec::new();
+            write_csv(runs, &mut buf)?;
+            String::from_utf8(buf).map_err(std::io::Error::other)?
+        }
+        // The log ends without a newline (the next set's starts with three).
+        Format::Log => appendix_e_log(set, runs) + "\n",
+    })
+}

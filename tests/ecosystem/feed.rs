@@ -19,6 +19,9 @@ where
     let text = format!("listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n", state.path());
     let mut raw = RawConfig::from_toml(&text).unwrap();
     raw.lab.clock = LabClock::Virtual;
+    if !text.contains("[web]") {
+        raw.web.listen = String::new();
+    }
     let cfg = raw.validate().unwrap();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -75,7 +75,12 @@ fn start(extra_toml: &str) -> Daemon {
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra_toml}\n[rt]\npriority = 50\n",
         state.path()
     );
-    let cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    let mut cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    // The web console (on by default) only where a test asks for it: parallel
+    // daemons would all want 127.0.0.1:8080.
+    if !text.contains("[web]") {
+        cfg.web.listen = None;
+    }
     let shutdown = CancellationToken::new();
     let (addr_tx, addr_rx) = std::sync::mpsc::channel();
     let (done_tx, done) = std::sync::mpsc::channel();
@@ -624,6 +629,7 @@ fn iard_exits_2_naming_foxglove_listen_when_its_port_is_taken() {
     )
     .unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--web-listen", ""])
         .args(["--config", cfg.to_str().unwrap()])
         .args(["--listen", &format!("127.0.0.1:{grpc_port}")])
         .args(["--state-dir", state.path().to_str().unwrap()])
@@ -682,6 +688,7 @@ fn foxglove_cpu_with_0_to_5_clients() {
     .unwrap();
     let log = std::fs::File::create(state.path().join("iard.log")).unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+        .args(["--web-listen", ""])
         .args(["--config", cfg.to_str().unwrap()])
         .args(["--listen", &format!("127.0.0.1:{grpc_port}")])
         .args(["--state-dir", state.path().to_str().unwrap()])

@@ -159,6 +159,7 @@ fn a_kill_9_loses_at_most_the_open_chunk_and_every_message_decodes() {
     let log = std::fs::File::create(state.path().join("iard.log")).unwrap();
     let mut child = Reap(
         std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--web-listen", ""])
             .args(["--config", cfg.to_str().unwrap()])
             .args(["--listen", &format!("127.0.0.1:{port}")])
             .args(["--state-dir", state.path().to_str().unwrap()])
@@ -609,6 +610,7 @@ fn iarctl_record_mcap_through_the_daemon_streams_replays() {
     let addr = format!("http://127.0.0.1:{port}");
     let _child = Reap(
         std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--web-listen", ""])
             .args(["--config", cfg.to_str().unwrap()])
             .args(["--listen", &format!("127.0.0.1:{port}")])
             .args(["--state-dir", state.path().to_str().unwrap()])
@@ -826,6 +828,7 @@ fn python_mcap_protobuf_reads_a_flight_recording() {
     let addr = format!("http://127.0.0.1:{port}");
     let mut child = Reap(
         std::process::Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--web-listen", ""])
             .args(["--config", cfg.to_str().unwrap()])
             .args(["--listen", &format!("127.0.0.1:{port}")])
             .args(["--state-dir", state.path().to_str().unwrap()])

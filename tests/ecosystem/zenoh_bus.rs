@@ -48,7 +48,12 @@ fn start_with(extra: &str, zenoh_extra: &str) -> Daemon {
         "listen = \"127.0.0.1:0\"\nstate_dir = {:?}\n{extra}\n[rt]\npriority = 50\n[zenoh]\nenabled = true\nlisten = [\"{endpoint}\"]\nkey_prefix = \"{PREFIX}\"\nbatch_samples = 50\n{zenoh_extra}\n",
         state.path()
     );
-    let cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    let mut cfg = RawConfig::from_toml(&text).unwrap().validate().unwrap();
+    // The web console (on by default) only where a test asks for it: parallel
+    // daemons would all want 127.0.0.1:8080.
+    if !text.contains("[web]") {
+        cfg.web.listen = None;
+    }
     let shutdown = CancellationToken::new();
     let (addr_tx, addr_rx) = std::sync::mpsc::channel();
     let (done_tx, done) = std::sync::mpsc::channel();
@@ -525,6 +530,7 @@ fn iard_refuses_a_bad_or_taken_zenoh_endpoint_naming_the_key() {
         )
         .unwrap();
         let out = Command::new(env!("CARGO_BIN_EXE_iard"))
+            .args(["--web-listen", ""])
             .arg("--config")
             .arg(&cfg)
             .env("IARD_LOG", "error")

@@ -318,6 +318,9 @@ pub fn status(c: Conn) -> Result<(), Failure> {
                 ))
                 .unwrap_or_default()
         );
+        if !s.web_url.is_empty() {
+            println!("web console: {} (open it in a browser)", s.web_url);
+        }
         if !s.foxglove_url.is_empty() {
             println!("foxglove: {} (open it in Foxglove's app)", s.foxglove_url);
         }

@@ -11,26 +11,12 @@ use iar::experiment::store::{Store, StoreError};
 use std::io::Write;
 use std::path::Path;
 
-/// The output formats of `list`, `show` and `export`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Format {
-    Table,
-    Json,
-    Csv,
-    Log,
-}
+/// The output formats of `list`, `show` and `export` (the library's, shared with the
+/// web console's downloads).
+pub(crate) use report::Format;
 
 pub(crate) fn parse_format(s: &str) -> anyhow::Result<Format> {
-    Ok(match s {
-        "table" => Format::Table,
-        "json" => Format::Json,
-        "csv" => Format::Csv,
-        "log" => Format::Log,
-        other => bail!(
-            "--format {:?}: unknown format (use table, json, csv or log)",
-            iar::daemon::clip(other)
-        ),
-    })
+    Format::parse(s).map_err(|e| anyhow::anyhow!("--format {e}"))
 }
 
 /// Opens an existing store (reading commands never create one).
@@ -166,17 +152,7 @@ pub(crate) fn render_set(
     runs: &[RunRecord],
     format: Format,
 ) -> anyhow::Result<String> {
-    Ok(match format {
-        Format::Table => report::summary_table(set, runs),
-        Format::Json => serde_json::to_string_pretty(&report::to_json(set, runs))? + "\n",
-        Format::Csv => {
-            let mut buf = Vec::new();
-            report::write_csv(runs, &mut buf)?;
-            String::from_utf8(buf)?
-        }
-        // The log ends without a newline (the next set's starts with three).
-        Format::Log => report::appendix_e_log(set, runs) + "\n",
-    })
+    Ok(report::render_set(set, runs, format)?)
 }
 
 /// `iarctl experiment list`: every set in the store, newest first.

@@ -47,6 +47,7 @@ pub(crate) fn system_status(
     let last_stop = s.stops.last.as_ref();
     pb::SystemStatus {
         foxglove_url: s.foxglove_url,
+        web_url: s.web_url,
         store_writable: s.store.writable,
         store_reason: s.store.reason,
         experiment_store_read_only: s.store.experiments_read_only,
