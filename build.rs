@@ -69,7 +69,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ".iar.v1",
             "#[derive(serde::Serialize, serde::Deserialize)] #[serde(default)]",
         )
-        .enum_attribute(".iar.v1", "#[derive(serde::Serialize, serde::Deserialize)]")
+        // Oneofs externally tagged by the proto's field names (`{"run": {…}}`).
+        .enum_attribute(
+            ".iar.v1",
+            "#[derive(serde::Serialize, serde::Deserialize)] #[serde(rename_all = \"snake_case\")]",
+        )
         .codec_path("crate::grpc::codec::IarCodec")
         .build_server(true)
         .build_client(true)

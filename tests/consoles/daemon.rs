@@ -26,16 +26,17 @@ pub struct Iard {
 }
 
 impl Iard {
-    /// Starts iard with `extra` appended to its configuration (`[rt] priority = 0` and
-    /// the web console on a free port are already there) and waits until GetStatus
-    /// answers and health is SERVING.
+    /// Starts iard with `extra` ahead of the rest of its configuration (`[rt] priority =
+    /// 50`, SCHED_FIFO where permitted as tests/daemon.rs has it, and the web console on
+    /// a free port) and waits until GetStatus answers and health is SERVING.
     pub fn start(extra: &str) -> Iard {
         let state = tempfile::tempdir().unwrap();
         let (grpc_port, web_port) = (free_port(), free_port());
         let cfg = state.path().join("iard.toml");
         std::fs::write(
             &cfg,
-            format!("[rt]\npriority = 0\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n{extra}\n"),
+            // `extra` first: its top-level keys (tokens, …) must precede any section.
+            format!("{extra}\n[rt]\npriority = 50\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n"),
         )
         .unwrap();
         let log = state.path().join("iard.log");

@@ -8,3 +8,4 @@ mod common;
 mod daemon;
 mod terminal;
 mod web;
+mod web_api;
