@@ -36,6 +36,10 @@ pub(crate) enum Command {
     Zenoh(zenoh_cmd::ZenohCommand),
     /// Makes a test CA, a server and a client certificate for iard's [tls] (rcgen).
     Cert(cert_cmd::CertArgs),
+    /// The interactive display in the terminal: position, encoder, error, σ with a
+    /// scrolling chart, keys to jog and move the table, Z for a ZUPT, the experiments
+    /// and calibration; `*` or `q` leaves.
+    Console(crate::console::ConsoleArgs),
     /// Live position from the daemon, updating in place.
     Watch {
         /// Updates per second.

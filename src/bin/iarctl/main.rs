@@ -17,6 +17,7 @@ mod budget_cmd;
 mod cert_cmd;
 mod cli;
 mod client;
+mod console;
 mod das_cmd;
 mod experiment_cmd;
 mod experiment_run;
@@ -121,6 +122,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Faults => safety_cmd::faults(conn)?,
         Command::ClearFaults => safety_cmd::clear_faults(conn)?,
         Command::Estop => safety_cmd::estop(conn)?,
+        Command::Console(args) => console::run(conn, args)?,
         Command::Watch { rate, count } => client::watch(conn, rate, count)?,
         Command::Status => client::status(conn)?,
         Command::Zupt { samples } => client::zupt(conn, samples)?,
