@@ -30,14 +30,24 @@ impl Iard {
     /// the web console on a free port are already there) and waits until GetStatus
     /// answers and health is SERVING.
     pub fn start(extra: &str) -> Iard {
+        Iard::start_with(extra, true)
+    }
+
+    /// As `start`, without the `[web]` section (for a daemon that has none yet).
+    pub fn start_without_web(extra: &str) -> Iard {
+        Iard::start_with(extra, false)
+    }
+
+    fn start_with(extra: &str, web: bool) -> Iard {
         let state = tempfile::tempdir().unwrap();
         let (grpc_port, web_port) = (free_port(), free_port());
         let cfg = state.path().join("iard.toml");
-        std::fs::write(
-            &cfg,
-            format!("[rt]\npriority = 0\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n{extra}\n"),
-        )
-        .unwrap();
+        let web = if web {
+            format!("[web]\nlisten = \"127.0.0.1:{web_port}\"\n")
+        } else {
+            String::new()
+        };
+        std::fs::write(&cfg, format!("[rt]\npriority = 0\n{web}{extra}\n")).unwrap();
         let log = state.path().join("iard.log");
         let child = Command::new(env!("CARGO_BIN_EXE_iard"))
             .args(["--config", cfg.to_str().unwrap()])
