@@ -149,6 +149,9 @@ pub struct Envelope {
     bins: VecDeque<Bin>,
 }
 
+/// A chart's (time_s, value) points.
+pub type Points = Vec<(f64, f64)>;
+
 /// The series an envelope keeps, in this order.
 pub const SERIES: usize = 4;
 pub const S_POSITION: usize = 0;
@@ -173,11 +176,9 @@ impl Bin {
         }
     }
     fn add(&mut self, v: &[f64; SERIES]) {
-        for k in 0..SERIES {
-            if v[k].is_finite() {
-                self.lo[k] = self.lo[k].min(v[k]);
-                self.hi[k] = self.hi[k].max(v[k]);
-            }
+        for (k, x) in v.iter().enumerate().filter(|(_, x)| x.is_finite()) {
+            self.lo[k] = self.lo[k].min(*x);
+            self.hi[k] = self.hi[k].max(*x);
         }
     }
     fn merge(&mut self, o: &Bin) {
@@ -287,7 +288,7 @@ impl Envelope {
 
     /// The chart's points for series `k`: per column its minimum then its maximum, at
     /// the column's start time, so a line through them draws the envelope.
-    pub fn points(&self, k: usize) -> Vec<(f64, f64)> {
+    pub fn points(&self, k: usize) -> Points {
         let bin_s = self.bin_s();
         let mut p = Vec::with_capacity(self.bins.len() * 2);
         for b in self.bins.iter().filter(|b| b.has(k)) {
@@ -300,8 +301,8 @@ impl Envelope {
         p
     }
 
-    /// Series `k`'s ± band from the σ series: per column (t, ±factor·max σ).
-    pub fn sigma_band(&self, factor: f64) -> (Vec<(f64, f64)>, Vec<(f64, f64)>) {
+    /// The ± band from the σ series: per column (t, +factor·max σ) and (t, −factor·max σ).
+    pub fn sigma_band(&self, factor: f64) -> (Points, Points) {
         let bin_s = self.bin_s();
         let (mut up, mut down) = (Vec::new(), Vec::new());
         for b in self.bins.iter().filter(|b| b.has(S_SIGMA)) {
@@ -432,10 +433,10 @@ impl App {
                         }
                     };
                 }
-                KeyCode::Char(c) if c.is_ascii_digit() || "+-.eE".contains(c) => {
-                    if text.len() < 24 {
-                        text.push(c);
-                    }
+                KeyCode::Char(c)
+                    if (c.is_ascii_digit() || "+-.eE".contains(c)) && text.len() < 24 =>
+                {
+                    text.push(c);
                 }
                 _ => {}
             }

@@ -28,7 +28,7 @@ fn state_span(s: i32) -> Span<'static> {
             Style::new().fg(Color::Red).add_modifier(Modifier::BOLD),
         ),
         Ok(pb::MotionState::Degraded) => Span::styled(
-            "DEGRADED (position not trusted until a position fix)",
+            "DEGRADED: needs a position fix",
             Style::new().fg(Color::Red).add_modifier(Modifier::BOLD),
         ),
         _ => Span::raw("?"),
@@ -271,9 +271,11 @@ fn draw_charts(f: &mut Frame, a: &mut App, r: Rect) {
 
     let err = e.points(app::S_ERROR);
     let (up, down) = e.sigma_band(2.0);
+    // The error's extent and the newest ±2σ: an old, wide σ (a degraded spell) runs
+    // off the chart rather than flattening today's error.
     let mut r_err = e.range(&[app::S_ERROR]);
-    if let (Some((lo, hi)), Some((_, s))) = (r_err, e.range(&[app::S_SIGMA])) {
-        r_err = Some((lo.min(-2.0 * s), hi.max(2.0 * s)));
+    if let (Some((lo, hi)), Some(&(_, s2))) = (r_err, up.last()) {
+        r_err = Some((lo.min(-s2), hi.max(s2)));
     }
     let yb = y_bounds(r_err, 0.002);
     let chart = Chart::new(vec![
