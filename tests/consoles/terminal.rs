@@ -129,7 +129,9 @@ struct Grpc {
 
 impl Grpc {
     fn new(d: &Iard) -> Grpc {
-        let rt = tokio::runtime::Builder::new_current_thread()
+        // A worker of its own: a spawned stream reader runs while the test waits.
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
             .enable_all()
             .build()
             .unwrap();
@@ -154,41 +156,62 @@ impl Grpc {
 fn terminal_display_updates_and_shows_the_daemons_position() {
     let d = iard();
     let g = Grpc::new(&d);
+    // Every sample from now on, from a lossless stream of the test's own: the sample the
+    // display shows is found there by its sequence number.
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<pb::PositionSample>::new()));
+    let mut stream = g.rt.block_on(common::lossless_stream(&g.ch));
+    let keep = seen.clone();
+    g.rt.spawn(async move {
+        while let Ok(Some(b)) = stream.message().await {
+            keep.lock().unwrap().extend(b.samples);
+        }
+    });
     let t = Tmux::console(&d, "display");
     let (_, _, t1) = shown(&t.wait_display()).unwrap();
     std::thread::sleep(Duration::from_millis(1500));
-    // GetPosition before and after one capture bracket what it shows.
-    let before = g.position();
     let screen = t.screen();
-    let after = g.position();
     let (pos, enc, t2) = shown(&screen).expect("a sample on the display");
+    let seq: u64 = screen
+        .lines()
+        .find_map(|l| l.split('#').nth(1))
+        .and_then(|x| x.split_whitespace().next())
+        .and_then(|x| x.parse().ok())
+        .expect("the sample's sequence on the display");
     assert!(
         t2 >= t1 + 1.0,
-        "the sample time did not advance: {t1} → {t2}"
+        "the sample time did not advance: {t1} → {t2}\n{screen}"
     );
-    // The display's newest sample is at most a batch and a frame behind (≤ 0.5 s).
+    std::thread::sleep(Duration::from_millis(500));
+    let s = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .find(|s| s.sequence == seq)
+        .cloned()
+        .unwrap_or_else(|| panic!("sample #{seq} not in the daemon's stream"));
+    // The display rounds to 4 decimals.
+    let round = 0.5e-4 + 1e-9;
     assert!(
-        t2 >= before.sample_time_s - 0.5 && t2 <= after.sample_time_s,
-        "shown t {t2} s, GetPosition {} .. {} s",
-        before.sample_time_s,
-        after.sample_time_s
-    );
-    // At rest: within 2σ (and the display's rounding, 0.5e-4 in) of the two reads.
-    let tol = 2.0 * before.position_sigma_in.max(after.position_sigma_in) + 1e-4;
-    let (lo, hi) = (
-        before.position_in.min(after.position_in) - tol,
-        before.position_in.max(after.position_in) + tol,
+        (s.sample_time_s - t2).abs() <= 0.5e-3 + 1e-9,
+        "t {} vs {t2}",
+        s.sample_time_s
     );
     assert!(
-        (lo..=hi).contains(&pos),
-        "shown {pos} in, GetPosition {} / {} in (tol {tol})",
-        before.position_in,
-        after.position_in
+        (s.position_in - pos).abs() <= round,
+        "#{seq}: shown {pos} in, the daemon's {} in",
+        s.position_in
     );
-    let e = after.encoder_in.expect("the simulated lab has an encoder");
+    let e = s.encoder_in.expect("the simulated lab has an encoder");
     assert!(
-        (enc - e).abs() <= 1e-4,
-        "encoder shown {enc}, GetPosition {e}"
+        (enc - e).abs() <= round,
+        "#{seq}: encoder shown {enc}, the daemon's {e}"
+    );
+    // And the newest: GetPosition is at most half a second (a batch and a frame) ahead.
+    let now = g.position();
+    assert!(
+        now.sample_time_s >= t2 && now.sample_time_s - t2 <= 1.0,
+        "shown t {t2} s, GetPosition then {} s",
+        now.sample_time_s
     );
 }
 
