@@ -12,10 +12,9 @@ use tonic::transport::Channel;
 /// One count of the table's encoder (64000 counts per inch).
 const COUNT_IN: f64 = 1.0 / 64000.0;
 
-/// The daemon for these tests. The `[web]` section is left out while main's iard does
-/// not know it yet; `Iard::start("")` once it does.
+/// The daemon for these tests (the shared spawner: its web console on a free port too).
 fn iard() -> Iard {
-    Iard::start_without_web("")
+    Iard::start("")
 }
 
 /// A tmux server of its own (`-L <name>`), one 120×40 session running `iarctl console`
