@@ -30,12 +30,20 @@ impl Iard {
     /// the web console on a free port are already there) and waits until GetStatus
     /// answers and health is SERVING.
     pub fn start(extra: &str) -> Iard {
+        Self::start_with_top_level("", extra)
+    }
+
+    /// As `start`, with `top` (top-level keys such as `tokens = [...]`, which must
+    /// come before any section) at the head of the configuration.
+    pub fn start_with_top_level(top: &str, extra: &str) -> Iard {
         let state = tempfile::tempdir().unwrap();
         let (grpc_port, web_port) = (free_port(), free_port());
         let cfg = state.path().join("iard.toml");
         std::fs::write(
             &cfg,
-            format!("[rt]\npriority = 0\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n{extra}\n"),
+            format!(
+                "{top}\n[rt]\npriority = 0\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n{extra}\n"
+            ),
         )
         .unwrap();
         let log = state.path().join("iard.log");
