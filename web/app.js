@@ -313,10 +313,14 @@ function makePlots() {
       { series: [3, 4], fill: "rgba(255,110,110,0.18)" },
     ],
   }, [[], [], [], [], [], [], []], $("plot-err"));
-  const small = (id, title, xlabel, ylabel, series) => new uPlot({
+  const small = (id, title, xlabel, ylabel, series, zeroY) => new uPlot({
     width: plotWidth(id), height: 200, title, legend: { live: false },
     cursor: { drag: { x: false, y: false } },
-    scales: { x: { time: false } },
+    // Empty (no run yet): unit ranges, so the axes show.
+    scales: {
+      x: { time: false, range: (u, lo, hi) => (lo === null || hi === null ? [0, 1] : uPlot.rangeNum(lo, hi, 0.1, true)) },
+      y: { range: (u, lo, hi) => (lo === null || hi === null ? [0, 1] : uPlot.rangeNum(zeroY ? Math.min(0, lo) : lo, hi, 0.1, true)) },
+    },
     axes: [
       { label: xlabel, stroke: "#ccc", grid: { stroke: "#333" }, values: (u, vals) => vals.map((v) => fmtTick(v)) },
       { label: ylabel, stroke: "#ccc", grid: { stroke: "#333" }, size: 60 },
@@ -326,12 +330,12 @@ function makePlots() {
   plotHist = small("plot-hist", "run errors", "err (in)", "runs", [
     {},
     { label: "runs", stroke: "#f66", fill: "rgba(255,110,110,0.4)", paths: uPlot.paths.bars({ size: [0.9, 80] }), points: { show: false } },
-  ]);
+  ], true);
   plotTrace = small("plot-trace", "run trace (from the live plot)", "t in run (s)", "in", [
     {},
     { label: "position", stroke: "#5af", points: { show: false } },
     { label: "encoder", stroke: "#fb3", dash: [6, 3], points: { show: false } },
-  ]);
+  ], false);
   new ResizeObserver(() => {
     plotPos.setSize({ width: plotWidth("plot-pos"), height: 300 });
     plotErr.setSize({ width: plotWidth("plot-err"), height: 260 });
