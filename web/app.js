@@ -64,11 +64,13 @@ function fmt(x, digits = 4) {
   if (typeof x !== "number") return String(x);
   return x.toFixed(digits);
 }
-// Ticks of small spans (run errors of a few thousandths of an inch) need their digits.
-function fmtTick(v) {
-  if (v === null) return "";
-  const a = Math.abs(v);
-  return a === 0 ? "0" : a < 0.01 ? v.toFixed(4) : a < 1 ? v.toFixed(3) : String(+v.toFixed(2));
+// Tick labels with the digits their spacing needs (errors of a few ten-thousandths of
+// an inch beside positions of inches): uPlot hands the increment it chose.
+function tickValues(u, splits, axisIdx, space, incr) {
+  let d = Math.max(0, Math.ceil(-Math.log10(incr || 1) - 1e-9));
+  if (Math.abs(incr * 10 ** d - Math.round(incr * 10 ** d)) > 1e-6) d++;
+  d = Math.min(7, d);
+  return splits.map((v) => (v === null ? "" : v.toFixed(d)));
 }
 function esc(s) {
   return String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]);
@@ -279,8 +281,8 @@ function plotWidth(id) {
 function makePlots() {
   const xScale = { time: false, range: () => xRange };
   const axes = (ylabel) => [
-    { label: "t (s, sample clock)", stroke: "#ccc", grid: { stroke: "#333" }, ticks: { stroke: "#444" } },
-    { label: ylabel, stroke: "#ccc", grid: { stroke: "#333" }, ticks: { stroke: "#444" }, size: 70 },
+    { label: "t (s, sample clock)", stroke: "#ccc", grid: { stroke: "#333" }, ticks: { stroke: "#444" }, values: tickValues },
+    { label: ylabel, stroke: "#ccc", grid: { stroke: "#333" }, ticks: { stroke: "#444" }, size: 70, values: tickValues },
   ];
   plotPos = new uPlot({
     width: plotWidth("plot-pos"), height: 300, title: "inertial position and encoder",
@@ -322,8 +324,8 @@ function makePlots() {
       y: { range: (u, lo, hi) => (lo === null || hi === null ? [0, 1] : uPlot.rangeNum(zeroY ? Math.min(0, lo) : lo, hi, 0.1, true)) },
     },
     axes: [
-      { label: xlabel, stroke: "#ccc", grid: { stroke: "#333" }, values: (u, vals) => vals.map((v) => fmtTick(v)) },
-      { label: ylabel, stroke: "#ccc", grid: { stroke: "#333" }, size: 60 },
+      { label: xlabel, stroke: "#ccc", grid: { stroke: "#333" }, values: tickValues },
+      { label: ylabel, stroke: "#ccc", grid: { stroke: "#333" }, size: 60, values: tickValues },
     ],
     series,
   }, series.map(() => []), $(id));
