@@ -62,7 +62,8 @@ function motionStateName(v) {
 function fmt(x, digits = 4) {
   if (x === null || x === undefined || Number.isNaN(x)) return "—";
   if (typeof x !== "number") return String(x);
-  return x.toFixed(digits);
+  // No "-0.0000": what rounds to zero shows as zero.
+  return (Math.abs(x) < 0.5 * 10 ** -digits ? 0 : x).toFixed(digits);
 }
 // Tick labels with the digits their spacing needs (errors of a few ten-thousandths of
 // an inch beside positions of inches): uPlot hands the increment it chose.
@@ -308,7 +309,7 @@ function makePlots() {
       { label: "error max", stroke: "rgba(255,110,110,0.3)", width: 1, points: { show: false } },
       { label: "error min", stroke: "rgba(255,110,110,0.3)", width: 1, points: { show: false } },
       { label: "error", stroke: "#f66", width: 1.5, points: { show: false } },
-      { label: "gap", stroke: "#f0f", width: 0, paths: () => null, points: { show: true, size: 7, fill: "#f0f" } },
+      { label: "lost samples", stroke: "#f0f", width: 0, paths: () => null, points: { show: true, size: 4, fill: "#f0f" } },
     ],
     bands: [
       { series: [1, 2], fill: "rgba(120,220,120,0.10)" },
@@ -387,7 +388,8 @@ function windowData() {
     const s = last[I.s];
     sp.push(s === null ? null : 2 * s); sm.push(s === null ? null : -2 * s);
     emax.push(bemax); emin.push(bemin); err.push(last[I.err]);
-    gap.push(g > 0 ? 0 : null);
+    // A bin with lost samples: a mark on the band's lower edge, not over the error.
+    gap.push(g > 0 ? (s === null ? 0 : -2 * s) : null);
   }
   stats.plot_points = t.length;
   return { pos: [t, pmax, pmin, p, e], err: [t, sp, sm, emax, emin, err, gap], windowGaps };
@@ -561,9 +563,11 @@ function bindControls() {
 // ---- experiments --------------------------------------------------------------------------------
 function oneofOf(ev) {
   // {"set_id":7,"event":{"run":{…}}}: the oneof, externally tagged.
+  // iard's serde names the variants as prost's enum does ("Run"); PROTOCOL.md
+  // writes them as the proto's field names ("run"): either is taken.
   const inner = ev.event || {};
-  const kind = Object.keys(inner)[0];
-  return [kind, inner[kind]];
+  const key = Object.keys(inner)[0];
+  return key === undefined ? [undefined, undefined] : [key.toLowerCase(), inner[key]];
 }
 
 function showSet(setId, runsAsked, scheme, mode) {

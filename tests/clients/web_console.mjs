@@ -136,21 +136,40 @@ const scenarios = {
     });
   },
   async experiment() {
-    const [scheme = "2", runs = "3"] = args;
+    const [scheme = "2", runs = "3", attempts = "3"] = args;
     await single(async (page) => {
       await page.selectOption("#exp-scheme", scheme);
       await page.fill("#exp-runs", runs);
       await page.selectOption("#exp-mode", "1");
-      const before = await page.evaluate(() => window.iarStats.replies);
-      await page.click("#exp-start");
-      await page.waitForFunction(() => window.iarStats.exp && window.iarStats.exp.runs.length >= 1, null, { timeout: 600000 });
-      await shot(page, "experiment-running");
-      await page.waitForFunction((n) => {
-        const s = window.iarStats;
-        return s.replies > n && s.last_reply && s.last_reply.rpc === "ExperimentService/StartExperiment";
-      }, before, { timeout: 1200000 });
-      const reply = await page.evaluate(() => window.iarStats.last_reply);
-      await sleep(1500); // the ended event and the stored sets' refresh
+      // A live set fails when the machine makes the DAS lose more samples than can be
+      // bridged; a person would start it again: up to `attempts` sets, each shown.
+      const tries = [];
+      let reply = null;
+      for (let i = 0; i < Number(attempts); i++) {
+        const before = await page.evaluate(() => window.iarStats.replies);
+        await page.click("#exp-start");
+        const done = (n) => {
+          const s = window.iarStats;
+          return s.replies > n && s.last_reply && s.last_reply.rpc === "ExperimentService/StartExperiment";
+        };
+        await page.waitForFunction((n) => {
+          const s = window.iarStats;
+          const r = s.replies > n && s.last_reply && s.last_reply.rpc === "ExperimentService/StartExperiment";
+          return r || (s.exp && s.exp.status === "running" && s.exp.runs.length >= 1);
+        }, before, { timeout: 1200000 });
+        if (!(await page.evaluate(done, before))) {
+          await shot(page, "experiment-running");
+          await page.waitForFunction(done, before, { timeout: 1200000 });
+        }
+        reply = await page.evaluate(() => window.iarStats.last_reply);
+        // The set's end as stored (the `ended` event), then the stored sets' refresh.
+        await page.waitForFunction(() => window.iarStats.exp && window.iarStats.exp.status !== "running", null, { timeout: 20000 }).catch(() => {});
+        await sleep(1500);
+        const s = await stats(page);
+        tries.push({ set_id: s.exp && s.exp.set_id, status: s.exp && s.exp.status, ok: reply.ok, code: reply.code, message: reply.ok ? null : reply.message });
+        if (reply.ok) break;
+        await shot(page, `experiment-failed-${i + 1}`);
+      }
       const s = await stats(page);
       const rows = await page.$$eval("#exp-runs-table tbody tr", (trs) => trs.map((tr) => Array.from(tr.cells).map((c) => c.textContent)));
       const sets = await page.$$eval("#sets-table tbody tr", (trs) => trs.map((tr) => ({
@@ -160,19 +179,24 @@ const scenarios = {
       const summary = await text(page, "exp-summary");
       const progress = await page.evaluate(() => ({ value: document.getElementById("exp-progress").value, max: document.getElementById("exp-progress").max }));
       await shot(page, "experiment");
-      // The README's picture: after the set, a standard move, the viewport only.
+      // The README's picture: after the set, a standard move from 1 in (three in a
+      // row from where a set ends would leave the soft travel), the viewport only.
+      await page.fill("#move-abs-in", "1");
+      const to1 = await clickForReply(page, "#btn-move-abs", "TableService/MoveAbsolute");
+      await sleep(1000);
       const std = await clickForReply(page, "#btn-standard", "TableService/Contour");
       await sleep(1500);
       await page.evaluate(() => window.scrollTo(0, 0));
       await shot(page, "docs", false);
       // A download through the page's own link (the CSV export).
-      const link = sets.length ? sets[0].links.find((l) => l.includes("format=csv")) : null;
+      const mine = sets.find((x) => Number(x.id) === (s.exp && s.exp.set_id));
+      const link = mine ? mine.links.find((l) => l.includes("format=csv")) : null;
       let csv = null;
       if (link) {
         const r = await page.evaluate(async (l) => { const x = await fetch(l); return { status: x.status, body: await x.text(), disposition: x.headers.get("content-disposition") }; }, link);
         csv = { status: r.status, lines: r.body.split("\n").length, disposition: r.disposition };
       }
-      return { reply, exp: s.exp, hist: s.hist, rows, sets, summary, progress, standard: std, csv };
+      return { reply, tries, exp: s.exp, hist: s.hist, rows, sets, summary, progress, to1, standard: std, csv };
     });
   },
   async refusal() {

@@ -36,13 +36,23 @@ impl Iard {
     /// As `start`, with `top` (top-level keys such as `tokens = [...]`, which must
     /// come before any section) at the head of the configuration.
     pub fn start_with_top_level(top: &str, extra: &str) -> Iard {
+        Self::spawn(top, 0, extra)
+    }
+
+    /// As `start`, with the sampling thread at SCHED_FIFO `priority` (`[rt]
+    /// priority`): for a live set that must not lose samples on a busy machine.
+    pub fn start_realtime(priority: u8, extra: &str) -> Iard {
+        Self::spawn("", priority, extra)
+    }
+
+    fn spawn(top: &str, priority: u8, extra: &str) -> Iard {
         let state = tempfile::tempdir().unwrap();
         let (grpc_port, web_port) = (free_port(), free_port());
         let cfg = state.path().join("iard.toml");
         std::fs::write(
             &cfg,
             format!(
-                "{top}\n[rt]\npriority = 0\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n{extra}\n"
+                "{top}\n[rt]\npriority = {priority}\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n{extra}\n"
             ),
         )
         .unwrap();

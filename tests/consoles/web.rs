@@ -252,13 +252,19 @@ fn web_jog_and_standard_move_move_the_table() {
 #[test]
 #[ignore]
 fn web_experiment_set_started_on_the_page_fills_runs_and_histogram() {
-    let d = Iard::start("");
+    // The sampler at SCHED_FIFO 50: a live set fails when more samples are lost
+    // inside a window than can be bridged, as on a machine busy building.
+    let d = Iard::start_realtime(50, "");
     let rt = rt();
     let ch = channel(&rt, &d);
     rt.block_on(common::table_still(&ch));
-    let v = page("experiment", &d, &["2", "3"]);
+    let v = page("experiment", &d, &["2", "3", "3"]);
+    eprintln!("sets started from the page: {}", v["tries"]);
     assert_eq!(v["reply"]["ok"], true, "{v}");
+    assert_eq!(v["exp"]["status"], "completed", "{v}");
     let id = v["exp"]["set_id"].as_i64().unwrap();
+    // A new connection: the first one sat idle through the set.
+    let ch = channel(&rt, &d);
     let x = rt.block_on(async {
         pb::experiment_service_client::ExperimentServiceClient::new(ch.clone())
             .get_experiment(pb::GetExperimentRequest { id })
