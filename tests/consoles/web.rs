@@ -419,7 +419,8 @@ fn web_costs_with_five_browsers() {
     const BROWSERS: usize = 5;
     let d = Iard::start("[das]\nprofile = \"modern\"\nrate_hz = 5000.0\n");
     let rt = rt();
-    let ch = channel(&rt, &d);
+    // A connection for each read: iard closes one that sits idle through a window.
+    let status = || rt.block_on(common::system(&channel(&rt, &d)));
     let pid = d.child.id();
     let cpu_ticks = || {
         let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
@@ -448,7 +449,7 @@ fn web_costs_with_five_browsers() {
     }
     let measure = |browsers: usize, s0: &pb::SystemStatus, c0: u64, t0: Instant| {
         let (c1, dt) = (cpu_ticks(), t0.elapsed().as_secs_f64());
-        let s1 = rt.block_on(common::system(&ch));
+        let s1 = status();
         Row {
             browsers,
             cpu_pct: (c1 - c0) as f64 / hz / dt * 100.0,
@@ -459,7 +460,7 @@ fn web_costs_with_five_browsers() {
             load: loadavg(),
         }
     };
-    let s0 = rt.block_on(common::system(&ch));
+    let s0 = status();
     let (c0, t0) = (cpu_ticks(), Instant::now());
     std::thread::sleep(Duration::from_secs(WINDOW_S));
     let base = measure(0, &s0, c0, t0);
@@ -474,7 +475,7 @@ fn web_costs_with_five_browsers() {
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     let ready = lines.next().unwrap().unwrap();
     assert!(ready.contains("\"ready\":true"), "{ready}");
-    let s2 = rt.block_on(common::system(&ch));
+    let s2 = status();
     let (c2, t2) = (cpu_ticks(), Instant::now());
     let result = lines.next().unwrap().unwrap();
     let with = measure(BROWSERS, &s2, c2, t2);
