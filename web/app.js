@@ -652,6 +652,7 @@ function drawHistogram(errs) {
   const edges = Array.from({ length: k + 1 }, (_, i) => lo + i * w);
   const centres = counts.map((_, i) => lo + (i + 0.5) * w);
   plotHist.setData([centres, counts]);
+  plotHist.setScale("x", { min: lo, max: hi }); // whole bars, edge to edge
   stats.hist = { edges, counts };
 }
 

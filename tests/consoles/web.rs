@@ -124,6 +124,7 @@ fn web_page_shows_the_live_position_and_status() {
     let ch = channel(&rt, &d);
     rt.block_on(common::table_still(&ch));
     let v = page("load", &d, &[]);
+    let ch = channel(&rt, &d); // iard closes a connection left idle
     let (p, table, status) = rt.block_on(async {
         (
             common::latest(&ch).await,
@@ -188,6 +189,7 @@ fn web_zupt_clicked_on_the_page_reaches_the_daemon() {
     let before = rt.block_on(common::latest(&ch)).time_since_zupt_s;
     let t0 = Instant::now();
     let v = page("zupt", &d, &[]);
+    let ch = channel(&rt, &d); // iard closes a connection left idle
     let after = rt.block_on(common::latest(&ch));
     let reply = &v["reply"];
     assert_eq!(reply["ok"], true, "{v}");
@@ -222,6 +224,7 @@ fn web_jog_and_standard_move_move_the_table() {
     let ch = channel(&rt, &d);
     let e0 = rt.block_on(common::table_still(&ch)).encoder_in;
     let v = page("jog", &d, &["0.5"]);
+    let ch = channel(&rt, &d); // iard closes a connection left idle
     assert_eq!(v["reply"]["ok"], true, "{v}");
     std::thread::sleep(Duration::from_millis(500));
     let e1 = rt.block_on(common::table_still(&ch)).encoder_in;
@@ -237,6 +240,7 @@ fn web_jog_and_standard_move_move_the_table() {
     let distance_in =
         iar::table::driver::contour_extent(&frames).0 / iar::table::units::COUNTS_PER_INCH;
     let v = page("standard", &d, &[]);
+    let ch = channel(&rt, &d); // iard closes a connection left idle
     assert_eq!(v["reply"]["ok"], true, "{v}");
     std::thread::sleep(Duration::from_millis(500));
     let e2 = rt.block_on(common::table_still(&ch)).encoder_in;
@@ -356,6 +360,7 @@ fn web_a_move_past_the_travel_shows_its_refusal() {
     let e0 = rt.block_on(common::table_still(&ch)).encoder_in;
     let target = format!("{}", cfg.travel_max_in + 1.0);
     let v = page("refusal", &d, &[&target]);
+    let ch = channel(&rt, &d); // iard closes a connection left idle
     let reply = &v["reply"];
     assert_eq!(reply["ok"], false, "{v}");
     assert_eq!(reply["code"], "OUT_OF_RANGE", "{v}");
