@@ -26,17 +26,35 @@ pub struct Iard {
 }
 
 impl Iard {
-    /// Starts iard with `extra` ahead of the rest of its configuration (`[rt] priority =
-    /// 50`, SCHED_FIFO where permitted as tests/daemon.rs has it, and the web console on
-    /// a free port) and waits until GetStatus answers and health is SERVING.
+    /// Starts iard with `extra` appended to its configuration (`[rt] priority = 50`,
+    /// SCHED_FIFO where permitted as tests/daemon.rs has it, and the web console on a
+    /// free port are already there) and waits until GetStatus answers and health is
+    /// SERVING.
     pub fn start(extra: &str) -> Iard {
+        Self::start_with_top_level("", extra)
+    }
+
+    /// As `start`, with `top` (top-level keys such as `tokens = [...]`, which must
+    /// come before any section) at the head of the configuration.
+    pub fn start_with_top_level(top: &str, extra: &str) -> Iard {
+        Self::spawn(top, 50, extra)
+    }
+
+    /// As `start`, with the sampling thread at SCHED_FIFO `priority` (`[rt]
+    /// priority`): for a live set that must not lose samples on a busy machine.
+    pub fn start_realtime(priority: u8, extra: &str) -> Iard {
+        Self::spawn("", priority, extra)
+    }
+
+    fn spawn(top: &str, priority: u8, extra: &str) -> Iard {
         let state = tempfile::tempdir().unwrap();
         let (grpc_port, web_port) = (free_port(), free_port());
         let cfg = state.path().join("iard.toml");
         std::fs::write(
             &cfg,
-            // `extra` first: its top-level keys (tokens, …) must precede any section.
-            format!("{extra}\n[rt]\npriority = 50\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n"),
+            format!(
+                "{top}\n[rt]\npriority = {priority}\n[web]\nlisten = \"127.0.0.1:{web_port}\"\n{extra}\n"
+            ),
         )
         .unwrap();
         let log = state.path().join("iard.log");

@@ -300,7 +300,7 @@ async fn web_api_calls_meet_the_grpc_handlers_answers_and_refusals() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn web_api_with_tokens_a_loopback_page_needs_one() {
-    let d = Iard::start("tokens = [\"s3cret-token\"]");
+    let d = Iard::start_with_top_level("tokens = [\"s3cret-token\"]", "");
     let (mut ws, hello) = open(&d).await;
     assert_eq!(hello["operator"], false);
     assert!(
