@@ -332,3 +332,32 @@ fn terminal_star_q_and_sigterm_leave_cleanly_and_restore_the_terminal() {
         );
     }
 }
+
+#[test]
+fn terminal_a_console_whose_terminal_hangs_up_ends() {
+    // tmux killed outright (no SIGHUP from it): the pty's master closes, and the
+    // console must leave rather than spin on end-of-file (seen: 50 % of a core each,
+    // for as long as nobody killed them).
+    let d = iard();
+    let t = Tmux::console(&d, "hangup");
+    t.wait_display();
+    let pid = console_pid(&t);
+    let server: i32 = t.format("#{pid}").parse().unwrap();
+    // SAFETY: signalling the test's own tmux server.
+    unsafe { libc::kill(server, libc::SIGKILL) };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let state = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        // Gone, or a zombie waiting for its (dead) parent's reaper.
+        let after = state.rfind(')').map(|i| &state[i + 2..]).unwrap_or("");
+        if state.is_empty() || after.starts_with('Z') {
+            break;
+        }
+        if Instant::now() > deadline {
+            // SAFETY: our own test's leftover process.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+            panic!("the console {pid} still runs 10 s after its terminal hung up");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}

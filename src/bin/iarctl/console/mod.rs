@@ -59,6 +59,18 @@ pub fn run(c: Conn, args: ConsoleArgs) -> Result<(), Failure> {
     let mut terminal =
         ratatui::try_init().map_err(|e| Failure::Other(anyhow::anyhow!("the terminal: {e}")))?;
     let _restore = Restore;
+    // A terminal that hangs up (its tmux or ssh gone, no SIGHUP to us) polls readable
+    // for ever, and crossterm's reader spins on its end-of-file inside its own loop
+    // (seen: half a core each, until killed). Nothing can be shown or restored on a
+    // terminal that is gone: leave; a call in flight ends as a vanished client's does.
+    std::thread::spawn(|| {
+        loop {
+            std::thread::sleep(Duration::from_millis(200));
+            if terminal_hung_up() {
+                std::process::exit(0);
+            }
+        }
+    });
     let mut last_draw: Option<Instant> = None;
     let mut dirty = true;
     loop {
@@ -104,4 +116,16 @@ pub fn run(c: Conn, args: ConsoleArgs) -> Result<(), Failure> {
     // Calls still under way (a move waiting for its end) are dropped with the runtime.
     rt.shutdown_background();
     Ok(())
+}
+
+/// Whether standard input's terminal has hung up (poll says POLLHUP or an error).
+fn terminal_hung_up() -> bool {
+    let mut fd = libc::pollfd {
+        fd: 0,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: one valid pollfd, a zero timeout.
+    let n = unsafe { libc::poll(&mut fd, 1, 0) };
+    n > 0 && fd.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0
 }
