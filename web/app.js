@@ -60,8 +60,10 @@ function motionStateName(v) {
 
 // ---- formatting ----------------------------------------------------------------------
 function fmt(x, digits = 4) {
-  if (x === null || x === undefined || Number.isNaN(x)) return "—";
+  if (x === null || x === undefined) return "—";
   if (typeof x !== "number") return String(x);
+  // NaN, and a rate over no time yet (a frozen clock), show as unknown.
+  if (!Number.isFinite(x)) return "—";
   // No "-0.0000": what rounds to zero shows as zero.
   return (Math.abs(x) < 0.5 * 10 ** -digits ? 0 : x).toFixed(digits);
 }
