@@ -130,40 +130,35 @@ async fn accept(
         let shutdown = shutdown.clone();
         tokio::spawn(async move {
             let _slot = slot;
-            let service = hyper_util::service::TowerToHyperService::new(router);
-            let builder = hyper::server::conn::http1::Builder::new();
             match tls {
-                None => {
-                    let conn = builder
-                        .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
-                        .with_upgrades();
-                    tokio::select! {
-                        _ = conn => {}
-                        _ = shutdown.cancelled() => {}
-                    }
-                }
+                None => serve(stream, router, shutdown).await,
                 Some(acceptor) => {
                     let handshake = tokio::time::timeout(
                         crate::grpc::server::HANDSHAKE_TIMEOUT,
                         acceptor.accept(stream),
                     );
-                    let stream = match handshake.await {
-                        Ok(Ok(s)) => s,
-                        Ok(Err(e)) => {
-                            tracing::debug!(%remote, "web console TLS handshake: {e}");
-                            return;
-                        }
-                        Err(_) => return,
-                    };
-                    let conn = builder
-                        .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
-                        .with_upgrades();
-                    tokio::select! {
-                        _ = conn => {}
-                        _ = shutdown.cancelled() => {}
+                    match handshake.await {
+                        Ok(Ok(s)) => serve(s, router, shutdown).await,
+                        Ok(Err(e)) => tracing::debug!(%remote, "web console TLS handshake: {e}"),
+                        Err(_) => {}
                     }
                 }
             }
         });
+    }
+}
+
+/// One connection, HTTP/1.1 with upgrades (the WebSocket), until it ends or shutdown.
+async fn serve<S>(stream: S, router: axum::Router, shutdown: tokio_util::sync::CancellationToken)
+where
+    S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
+    let service = hyper_util::service::TowerToHyperService::new(router);
+    let conn = hyper::server::conn::http1::Builder::new()
+        .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
+        .with_upgrades();
+    tokio::select! {
+        _ = conn => {}
+        _ = shutdown.cancelled() => {}
     }
 }
