@@ -144,7 +144,7 @@ pub async fn call(
         "ExperimentService/CancelExperiment" => unary!(ExperimentService::cancel_experiment),
         other => Err(Status::unimplemented(format!(
             "{:?}: not an RPC the web console calls (see web/PROTOCOL.md)",
-            other.chars().take(80).collect::<String>()
+            crate::daemon::clip(other)
         ))),
     }
 }

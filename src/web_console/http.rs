@@ -68,7 +68,7 @@ fn set_id(id: &str) -> Result<i64, Response> {
             StatusCode::BAD_REQUEST,
             format!(
                 "experiment id {:?}: not an integer",
-                id.chars().take(40).collect::<String>()
+                crate::daemon::clip(id)
             ),
         )
     })
@@ -120,7 +120,7 @@ async fn export(
                         StatusCode::BAD_REQUEST,
                         format!(
                             "format {:?}: use csv, log, json or mcap",
-                            format.chars().take(40).collect::<String>()
+                            crate::daemon::clip(&format)
                         ),
                     ));
                 }
@@ -235,7 +235,7 @@ async fn websocket(
                 StatusCode::FORBIDDEN,
                 format!(
                     "Origin {:?} is not this console ({host:?}): a page from another site may not open its WebSocket",
-                    origin.chars().take(100).collect::<String>()
+                    crate::daemon::clip(origin)
                 ),
             );
         }

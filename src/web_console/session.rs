@@ -303,7 +303,7 @@ fn page_message(
         }
         Some(other) => error(format!(
             "op {:?}: unknown (auth or call)",
-            other.chars().take(40).collect::<String>()
+            crate::daemon::clip(other)
         )),
         None => error("a page message needs an \"op\" (auth or call)".into()),
     }

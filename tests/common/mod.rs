@@ -158,3 +158,15 @@ pub fn check_golden(name: &str, output: &[u8]) {
 }
 
 static GOLDEN_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Seconds of CPU (user + system) process `pid` has used: stat(5) fields 14 and 15
+/// over the clock tick.
+pub fn cpu_seconds(pid: u32) -> f64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let after = &s[s.rfind(')').unwrap() + 2..];
+    let f: Vec<&str> = after.split(' ').collect();
+    // Fields 14 and 15 of stat(5), i.e. 12 and 13 after the state field.
+    let ticks = f[11].parse::<u64>().unwrap() + f[12].parse::<u64>().unwrap();
+    // SAFETY: sysconf has no preconditions.
+    ticks as f64 / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}

@@ -427,15 +427,6 @@ fn web_costs_with_five_browsers() {
     // A connection for each read: iard closes one that sits idle through a window.
     let status = || rt.block_on(common::system(&channel(&rt, &d)));
     let pid = d.child.id();
-    let cpu_ticks = || {
-        let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
-        let after = &s[s.rfind(')').unwrap() + 2..];
-        let f: Vec<&str> = after.split(' ').collect();
-        // Fields 14 and 15 of stat(5), i.e. 12 and 13 after the state field.
-        f[11].parse::<u64>().unwrap() + f[12].parse::<u64>().unwrap()
-    };
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
     let loadavg = || {
         std::fs::read_to_string("/proc/loadavg")
             .unwrap()
@@ -452,12 +443,12 @@ fn web_costs_with_five_browsers() {
         max_us: f64,
         load: String,
     }
-    let measure = |browsers: usize, s0: &pb::SystemStatus, c0: u64, t0: Instant| {
-        let (c1, dt) = (cpu_ticks(), t0.elapsed().as_secs_f64());
+    let measure = |browsers: usize, s0: &pb::SystemStatus, c0: f64, t0: Instant| {
+        let (c1, dt) = (common::cpu_seconds(pid), t0.elapsed().as_secs_f64());
         let s1 = status();
         Row {
             browsers,
-            cpu_pct: (c1 - c0) as f64 / hz / dt * 100.0,
+            cpu_pct: (c1 - c0) / dt * 100.0,
             lost: s1.lost_samples - s0.lost_samples,
             overruns: s1.overruns - s0.overruns,
             p99_us: s1.period_error_p99_us,
@@ -466,7 +457,7 @@ fn web_costs_with_five_browsers() {
         }
     };
     let s0 = status();
-    let (c0, t0) = (cpu_ticks(), Instant::now());
+    let (c0, t0) = (common::cpu_seconds(pid), Instant::now());
     std::thread::sleep(Duration::from_secs(WINDOW_S));
     let base = measure(0, &s0, c0, t0);
 
@@ -481,7 +472,7 @@ fn web_costs_with_five_browsers() {
     let ready = lines.next().unwrap().unwrap();
     assert!(ready.contains("\"ready\":true"), "{ready}");
     let s2 = status();
-    let (c2, t2) = (cpu_ticks(), Instant::now());
+    let (c2, t2) = (common::cpu_seconds(pid), Instant::now());
     let result = lines.next().unwrap().unwrap();
     let with = measure(BROWSERS, &s2, c2, t2);
     let status = child.wait().unwrap();

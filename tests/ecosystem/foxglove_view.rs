@@ -697,15 +697,6 @@ fn foxglove_cpu_with_0_to_5_clients() {
         .spawn()
         .unwrap();
     let pid = child.id();
-    let cpu_ticks = || {
-        let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
-        let after = &s[s.rfind(')').unwrap() + 2..];
-        let f: Vec<&str> = after.split(' ').collect();
-        // Fields 14 and 15 of stat(5), i.e. 12 and 13 after the state field.
-        f[11].parse::<u64>().unwrap() + f[12].parse::<u64>().unwrap()
-    };
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
     rt().block_on(async {
         let url = format!("http://127.0.0.1:{grpc_port}");
         let deadline = Instant::now() + Duration::from_secs(120);
@@ -745,20 +736,20 @@ fn foxglove_cpu_with_0_to_5_clients() {
             tokio::time::sleep(Duration::from_secs(1)).await;
             let s0 = system(&ch).await;
             let (c0, f0, t0) = (
-                cpu_ticks(),
+                crate::common::cpu_seconds(pid),
                 frames.load(std::sync::atomic::Ordering::Relaxed),
                 Instant::now(),
             );
             tokio::time::sleep(Duration::from_secs(FIGURE_WINDOW_S)).await;
             let (c1, f1, dt) = (
-                cpu_ticks(),
+                crate::common::cpu_seconds(pid),
                 frames.load(std::sync::atomic::Ordering::Relaxed),
                 t0.elapsed().as_secs_f64(),
             );
             let s1 = system(&ch).await;
             println!(
                 "{n:7}  {:5.1}  {:8.0}  {:4}  {:8}  {:17.0}  {:.1}",
-                (c1 - c0) as f64 / hz / dt * 100.0,
+                (c1 - c0) / dt * 100.0,
                 (f1 - f0) as f64 / dt,
                 s1.lost_samples - s0.lost_samples,
                 s1.overruns - s0.overruns,
