@@ -427,7 +427,7 @@ pub fn check_runtime_cpus(cpus: &[usize]) -> std::io::Result<()> {
 }
 
 /// Applies priority, affinity and memory locking where permitted; returns warnings.
-fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
+pub(crate) fn make_realtime(rt: &RtConfig, shared: &SamplerShared) -> Vec<String> {
     let mut warnings = Vec::new();
     // SAFETY: plain libc calls on the current thread with valid arguments.
     unsafe {

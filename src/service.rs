@@ -29,6 +29,51 @@ pub fn runtime(cfg: &Config) -> std::io::Result<(tokio::runtime::Runtime, Option
     Ok((rt, warning))
 }
 
+/// The arm daemon (`[lab] kind = "arm"`): the arm lab calibrated at its station, its
+/// real-time thread, the gRPC server; on shutdown the arm stopped (confirmed), then
+/// the thread ended.
+async fn run_arm(
+    cfg: Config,
+    listener: tokio::net::TcpListener,
+    shutdown: CancellationToken,
+) -> anyhow::Result<()> {
+    let start = crate::daemon::arm::ArmCore::start(cfg);
+    let core = tokio::select! {
+        c = start => c?,
+        _ = shutdown.cancelled() => {
+            tracing::info!("shut down during start-up");
+            return Ok(());
+        }
+    };
+    tracing::info!(
+        addr = %listener.local_addr()?,
+        arm = %core.cfg.arm.model,
+        payload_kg = core.cfg.arm.payload_kg,
+        droop_mm = core.droop_m * 1e3,
+        imu = %core.profile,
+        "serving the arm lab"
+    );
+    let conns = crate::grpc::server::connections_for(&core.cfg);
+    let server = tokio::spawn(crate::grpc::server::serve_arm(
+        core.clone(),
+        conns,
+        listener,
+    ));
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    tokio::select! {
+        _ = shutdown.cancelled() => {}
+        _ = core.shutdown.cancelled() => {}
+    }
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    tracing::info!("shutting down: stopping the arm and its real-time thread");
+    core.stop().await;
+    match tokio::time::timeout(Duration::from_millis(700), server).await {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => Err(e.into()),
+        Err(_) => Ok(()),
+    }
+}
+
 /// Runs the daemon on `listener` until `shutdown`: starts the core, serves, tells
 /// systemd when ready, pings the watchdog only while the sampling loop advances,
 /// and on shutdown stops the table, ends every stream and the sampling thread.
@@ -37,6 +82,9 @@ pub async fn run(
     listener: tokio::net::TcpListener,
     shutdown: CancellationToken,
 ) -> anyhow::Result<()> {
+    if cfg.lab.kind == crate::daemon::config::LabKind::Arm {
+        return run_arm(cfg, listener, shutdown).await;
+    }
     // SIGTERM is honoured at every stage: during the set-up (its homing stops the
     // table), during the alignment, and from then on.
     let core = match start_until(cfg, shutdown.clone()).await {

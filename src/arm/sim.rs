@@ -167,7 +167,15 @@ pub struct ArmSim {
     /// The last two command evaluations (RK4 asks for t + h/2 twice, t + h again next step).
     cmd_cache: [(f64, Joints, Joints); 2],
     fault: Option<TrajectoryError>,
+    /// The last trajectory to end (completed or stopped), kept for its owner to take
+    /// ([`ArmSim::take_retired`]): a real-time loop hands it to another thread to
+    /// drop, so a Cartesian line's box is never freed there.
+    retired: [Option<Trajectory>; 2],
 }
+
+/// Trajectories the command queue holds without allocating (`command` beyond it
+/// grows the queue).
+pub const QUEUE_CAPACITY: usize = 4;
 
 impl ArmSim {
     /// An arm at rest with its encoders at `q0_rad`, its links in static equilibrium
@@ -221,11 +229,12 @@ impl ArmSim {
                 thd: [0.0; 6],
             },
             current: None,
-            queue: VecDeque::new(),
+            queue: VecDeque::with_capacity(QUEUE_CAPACITY),
             hold_rad: q0_rad,
             line_seed_rad: q0_rad,
             cmd_cache: [NO_CMD; 2],
             fault: None,
+            retired: [None, None],
         })
     }
 
@@ -253,6 +262,11 @@ impl ArmSim {
     /// solution), if any.
     pub fn fault(&self) -> Option<&TrajectoryError> {
         self.fault.as_ref()
+    }
+
+    /// Forgets the fault (after the arm was stopped for it).
+    pub fn clear_fault(&mut self) {
+        self.fault = None;
     }
 
     /// Where the last queued command ends (or the current hold).
@@ -293,6 +307,38 @@ impl ArmSim {
         }
         self.queue.push_back(traj);
         Ok(())
+    }
+
+    fn retire(&mut self, t: Option<Trajectory>) {
+        if t.is_some() {
+            // An untaken older one is dropped here (outside a real-time loop, which
+            // takes them every step).
+            self.retired[1] = self.retired[0].take();
+            self.retired[0] = t;
+        }
+    }
+
+    /// The trajectories that ended since the last call (completed or stopped), newest
+    /// first.
+    pub fn take_retired(&mut self) -> [Option<Trajectory>; 2] {
+        [self.retired[0].take(), self.retired[1].take()]
+    }
+
+    /// Stops at once: the running and queued trajectories are dropped from the
+    /// command (and retired) and the servo holds the motor position of this instant,
+    /// with zero commanded velocity, so it brakes the joints as hard as its gains
+    /// allow (a stop category 0 of the drives' own loop: each joint comes to rest
+    /// within about its speed / ω_n of where the stop found it). Queued trajectories
+    /// beyond the first are dropped here.
+    pub fn stop(&mut self) {
+        let cur = self.current.take().map(|(t, _)| t);
+        self.retire(cur);
+        let queued = self.queue.pop_front();
+        self.retire(queued);
+        self.queue.clear();
+        self.hold_rad = self.x.qm;
+        self.line_seed_rad = self.x.qm;
+        self.cmd_cache = [NO_CMD; 2];
     }
 
     /// No command running or queued and every joint slower than `settle_rate_rad_s`.
@@ -380,7 +426,8 @@ impl ArmSim {
             && self.t_s - t0 >= traj.duration_s()
         {
             self.hold_rad = traj.end_joints();
-            self.current = None;
+            let done = self.current.take().map(|(t, _)| t);
+            self.retire(done);
         }
         if self.current.is_none()
             && let Some(next) = self.queue.pop_front()

@@ -17,6 +17,8 @@ mod zenoh;
 pub use self::zenoh::*;
 mod record;
 pub use record::*;
+mod arm;
+pub use arm::*;
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -40,6 +42,7 @@ pub struct RawConfig {
     pub zenoh: RawZenoh,
     pub record: RawRecord,
     pub web: RawWeb,
+    pub arm: RawArm,
 }
 
 /// `[connections]`: how many clients are served at once and how long a connection may
@@ -155,6 +158,7 @@ impl Default for RawConfig {
             zenoh: RawZenoh::default(),
             record: RawRecord::default(),
             web: RawWeb::default(),
+            arm: RawArm::default(),
         }
     }
 }
@@ -178,6 +182,28 @@ pub struct RawLab {
     /// 2 MHz crystal is tens of ppm off; the sampling loop locks to the card's
     /// counter either way). Real-time lab only; 0 by default.
     pub das_clock_ppm: f64,
+    /// What the lab is: `table` (the report's single-axis Anorad table, the
+    /// default: PositionService, TableService, …) or `arm` (the six-joint arm with
+    /// its IMU, `[arm]`: PoseService and ArmService).
+    pub kind: LabKind,
+}
+
+/// What the simulated lab is (`lab.kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabKind {
+    #[default]
+    Table,
+    Arm,
+}
+
+impl LabKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            LabKind::Table => "table",
+            LabKind::Arm => "arm",
+        }
+    }
 }
 
 /// How the simulated lab keeps time (`lab.clock`).
@@ -199,6 +225,7 @@ impl Default for RawLab {
             sensor_model: None,
             clock: LabClock::RealTime,
             das_clock_ppm: 0.0,
+            kind: LabKind::Table,
         }
     }
 }
@@ -523,6 +550,8 @@ pub struct Config {
     pub zenoh: ZenohSection,
     pub record: RecordSection,
     pub web: WebSection,
+    /// `[arm]`: used when `lab.kind = "arm"`.
+    pub arm: ArmSection,
 }
 
 /// Where and how iard serves: `listen`, `insecure`, `tokens`, `[tls]`.
@@ -996,6 +1025,8 @@ pub struct LabSection {
     pub clock: LabClock,
     /// The simulated sensor (datasheet defaults, or a noise model file applied).
     pub sensor: crate::sensor::Qa2000Params,
+    /// `lab.kind`.
+    pub kind: LabKind,
 }
 
 impl LabSection {
@@ -1008,6 +1039,26 @@ impl LabSection {
             ));
         }
         check_injections(&l, hardware)?;
+        if l.kind == LabKind::Arm {
+            if hardware {
+                return Err(err(
+                    "lab.kind",
+                    "\"arm\" is a simulated arm: remove [hardware] (the hardware is the table)",
+                ));
+            }
+            if l.clock == LabClock::Virtual {
+                return Err(err(
+                    "lab.kind",
+                    "\"arm\" runs on the wall clock (lab.clock = \"real-time\"); its virtual runs are `iarctl arm iso9283 --virtual`",
+                ));
+            }
+            if !l.inject.is_empty() || l.fault_injection {
+                return Err(err(
+                    "lab.kind",
+                    "\"arm\": faults are injected into the table's lab only (lab.inject, lab.fault_injection)",
+                ));
+            }
+        }
         let ppm = l.das_clock_ppm;
         if !(ppm.is_finite() && ppm.abs() <= 1000.0) {
             return Err(err(
@@ -1037,6 +1088,7 @@ impl LabSection {
             inject: l.inject,
             clock: l.clock,
             sensor,
+            kind: l.kind,
         })
     }
 }
@@ -1138,6 +1190,7 @@ impl RawConfig {
         }
         let record = RecordSection::validate(self.record, &state_dir)?;
         let web = WebSection::validate(self.web, server.tls.is_some())?;
+        let arm = ArmSection::try_from(self.arm)?;
         Ok(Config {
             server,
             state_dir,
@@ -1155,6 +1208,7 @@ impl RawConfig {
             zenoh,
             record,
             web,
+            arm,
         })
     }
 }

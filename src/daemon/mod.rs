@@ -8,6 +8,7 @@
 //! driver's worker thread (`AsyncTable`), the table simulator's thread (simulated lab),
 //! and the tokio runtime.
 
+pub mod arm;
 mod calibration;
 pub mod config;
 mod experiment_host;

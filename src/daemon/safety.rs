@@ -43,6 +43,9 @@ pub enum FaultKind {
     /// The stop path could not confirm standstill (X, X after a resynchronisation,
     /// servo off): the table may still be moving.
     StopUnconfirmed,
+    /// The arm could not follow its move (`[lab] kind = "arm"`: a Cartesian line's IK
+    /// failed on the way): it was stopped where it was.
+    ArmFault,
 }
 
 impl FaultKind {
@@ -60,6 +63,7 @@ impl FaultKind {
             FaultKind::OwnerLost => "owner-lost",
             FaultKind::RecordingEnded => "recording-ended",
             FaultKind::StopUnconfirmed => "stop-unconfirmed",
+            FaultKind::ArmFault => "arm-fault",
         }
     }
 

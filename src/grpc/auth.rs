@@ -15,11 +15,19 @@ use tonic::{Request, Status};
 ///
 /// Everyone else reads (position, status, health) only.
 pub(crate) fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> {
-    if core.cfg.auth.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
+    authorize_by(&core.cfg, req)
+}
+
+/// [`authorize`] by the configuration alone (the arm daemon's services).
+pub(crate) fn authorize_by<T>(
+    cfg: &crate::daemon::config::Config,
+    req: &Request<T>,
+) -> Result<(), Status> {
+    if cfg.auth.certificate_operators && req.peer_certs().is_some_and(|c| !c.is_empty()) {
         return Ok(());
     }
-    if core.cfg.server.tokens.is_empty() {
-        if !core.cfg.auth.local_operators {
+    if cfg.server.tokens.is_empty() {
+        if !cfg.auth.local_operators {
             return Err(Status::permission_denied(
                 "auth.local_operators = false: operator RPCs need an operator token (tokens) or a client certificate ([tls] client_ca), even from loopback",
             ));
@@ -40,7 +48,7 @@ pub(crate) fn authorize<T>(core: &Core, req: &Request<T>) -> Result<(), Status> 
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "));
     match given {
-        Some(t) if core.cfg.server.tokens.iter().any(|k| k == t) => Ok(()),
+        Some(t) if cfg.server.tokens.iter().any(|k| k == t) => Ok(()),
         Some(_) => Err(Status::unauthenticated("operator token not recognised")),
         None => Err(Status::unauthenticated(
             "operator RPC: send 'authorization: Bearer <token>'",

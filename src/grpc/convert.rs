@@ -53,6 +53,17 @@ pub(crate) fn motion_state(s: MotionState) -> i32 {
 /// A gap as the proto lists it: DEGRADED when the estimate was degraded by it,
 /// MOVING when bridged while moving, else AT_REST (bridged at rest; a ZUPT in
 /// progress or a saturated sample's FAULT is the stream's to tell).
+pub(crate) fn fault_record(r: &crate::daemon::safety::FaultRecord) -> pb::FaultRecord {
+    pb::FaultRecord {
+        kind: r.kind.name().into(),
+        cause: r.cause.clone(),
+        count: r.count,
+        first_unix_s: r.first_unix_s,
+        last_unix_s: r.last_unix_s,
+        latched: r.latched,
+    }
+}
+
 pub(crate) fn gap_record(g: &crate::pipeline::GapRecord) -> pb::GapRecord {
     pb::GapRecord {
         sample_time_s: g.sample_time_s,

@@ -57,9 +57,16 @@ pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow
 /// that fits the descriptor limit (raised to its hard limit first). GetStatus and the
 /// published status (`feed`) read the same one.
 pub fn connections(core: &Core) -> Arc<crate::grpc::connections::Connections> {
+    connections_for(&core.cfg)
+}
+
+/// [`connections`] from the configuration alone.
+pub fn connections_for(
+    cfg: &crate::daemon::config::Config,
+) -> Arc<crate::grpc::connections::Connections> {
     let (conns, warning) = crate::grpc::connections::Connections::new(
-        core.cfg.connections.max,
-        core.cfg.connections.handshake_s,
+        cfg.connections.max,
+        cfg.connections.handshake_s,
         crate::grpc::connections::raise_nofile(),
     );
     if let Some(w) = warning {
@@ -174,10 +181,93 @@ pub async fn serve_with(
         .add_service(pb::system_service_server::SystemServiceServer::new(
             api.clone(),
         ))
+        // The arm's services answer UNAVAILABLE naming lab.kind here.
+        .add_service(pb::pose_service_server::PoseServiceServer::new(api.clone()))
+        .add_service(pb::arm_service_server::ArmServiceServer::new(api.clone()))
         .add_optional_service(
             (core.cfg.lab.fault_injection && core.simulated())
                 .then(|| pb::lab_service_server::LabServiceServer::new(api)),
         )
+        .serve_with_incoming_shutdown(
+            conns.incoming(listener, socket_setup),
+            shutdown.cancelled_owned(),
+        )
+        .await?;
+    Ok(())
+}
+
+/// The arm daemon's server (`[lab] kind = "arm"`): PoseService, ArmService and
+/// SystemService over the arm lab, PositionService answering UNAVAILABLE naming
+/// lab.kind, health and reflection; the same connection table, TLS, keep-alive and
+/// request checks as [`serve_with`]. Health: PoseService, SystemService and "" follow
+/// the pose's freshness; ArmService also needs no fault latched.
+pub async fn serve_arm(
+    core: Arc<crate::daemon::arm::ArmCore>,
+    conns: Arc<crate::grpc::connections::Connections>,
+    listener: tokio::net::TcpListener,
+) -> anyhow::Result<()> {
+    let (health, health_svc) = tonic_health::server::health_reporter();
+    const POSE: [&str; 3] = ["iar.v1.PoseService", "iar.v1.SystemService", ""];
+    const MOTION: [&str; 1] = ["iar.v1.ArmService"];
+    let status = |ok: bool| {
+        if ok {
+            tonic_health::ServingStatus::Serving
+        } else {
+            tonic_health::ServingStatus::NotServing
+        }
+    };
+    {
+        let core = core.clone();
+        tokio::spawn(async move {
+            let mut last: Option<(bool, bool)> = None;
+            loop {
+                let h = core.health();
+                let now = (h.position.is_ok(), h.motion.is_ok());
+                if last.is_none_or(|l| l.0 != now.0) {
+                    for n in POSE {
+                        health.set_service_status(n, status(now.0)).await;
+                    }
+                }
+                if last.is_none_or(|l| l.1 != now.1) {
+                    for n in MOTION {
+                        health.set_service_status(n, status(now.1)).await;
+                    }
+                }
+                last = Some(now);
+                tokio::select! {
+                    _ = core.shutdown.cancelled() => break,
+                    _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
+                }
+            }
+        });
+    }
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let api = crate::grpc::service::ArmApi(core.clone(), conns.clone());
+    let shutdown = core.shutdown.clone();
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = &core.cfg.server.tls {
+        builder = builder.tls_config(tls_config(tls))?;
+    }
+    let stall = std::time::Duration::from_secs_f64(core.cfg.stream.stall_s);
+    builder
+        .http2_keepalive_interval(Some(stall))
+        .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
+        .tcp_nodelay(true)
+        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES)
+        .layer(tower::util::MapRequestLayer::new(
+            crate::grpc::codec::checked_request,
+        ))
+        .add_service(health_svc)
+        .add_service(reflection_v1)
+        .add_service(pb::pose_service_server::PoseServiceServer::new(api.clone()))
+        .add_service(pb::arm_service_server::ArmServiceServer::new(api.clone()))
+        .add_service(pb::system_service_server::SystemServiceServer::new(
+            api.clone(),
+        ))
+        .add_service(pb::position_service_server::PositionServiceServer::new(api))
         .serve_with_incoming_shutdown(
             conns.incoming(listener, socket_setup),
             shutdown.cancelled_owned(),

@@ -38,6 +38,19 @@ use tonic::Status;
 /// size, at least one).
 pub const MAX_OWED_SAMPLES: u32 = 512;
 
+/// Pose samples a pull subscriber may be owed at once: a `PoseSample` encodes to at
+/// most `MAX_POSE_SAMPLE_BYTES`, so 96 of them (62 208 bytes) stay under the 65 535-byte
+/// HTTP/2 default window, as `MAX_OWED_SAMPLES` position samples do.
+pub const MAX_OWED_POSE_SAMPLES: u32 = 96;
+
+/// The largest a `PoseSample` can encode to inside a `PoseBatch`: 36 covariance
+/// doubles packed (288, with tag and 2-byte length 291), three poses of 7 doubles
+/// (63 + 2 each: 195), two vectors of 3 (27 + 2 each: 58), six joint angles packed
+/// (48 + 2), three more doubles (27), a u64 and an i64 as 10-byte varints with tags
+/// (22), the state (2), and the repeated field's tag and 2-byte length (3): 648.
+/// Checked against prost in the tests.
+pub const MAX_POSE_SAMPLE_BYTES: usize = 648;
+
 /// The largest a `PositionSample` can encode to inside a `PositionBatch`: 10 doubles
 /// with their 1-byte tags (90), a u64 and an i64 as 10-byte varints with tags (22),
 /// the state enum (2), and the repeated field's tag and 1-byte length (2). Checked
@@ -204,9 +217,14 @@ pub struct Demand {
 
 impl Demand {
     pub fn new(batch: usize) -> Self {
+        Self::with_max_samples(batch, MAX_OWED_SAMPLES)
+    }
+    /// At most `max_samples` owed (in batches: at least one), for samples larger than
+    /// a `PositionSample` (a `PoseSample`: `MAX_OWED_POSE_SAMPLES`).
+    pub fn with_max_samples(batch: usize, max_samples: u32) -> Self {
         Self {
             owed: 0,
-            cap: (MAX_OWED_SAMPLES / batch.max(1) as u32).max(1),
+            cap: (max_samples / batch.max(1) as u32).max(1),
         }
     }
     pub fn owed(&self) -> u32 {
@@ -223,7 +241,7 @@ impl Demand {
                 Ok(())
             }
             _ => Err(format!(
-                "batches {n}: {} already owed, at most {} at once (max(1, {MAX_OWED_SAMPLES} / batch_size))",
+                "batches {n}: {} already owed, at most {} at once (max(1, samples / batch_size): {MAX_OWED_SAMPLES} position or {MAX_OWED_POSE_SAMPLES} pose samples)",
                 self.owed, self.cap
             )),
         }
@@ -234,42 +252,68 @@ impl Demand {
     }
 }
 
+/// A sample with its sample-clock time (decimation reads it).
+pub trait Stamped: Clone {
+    fn time_s(&self) -> f64;
+}
+
+impl Stamped for Estimate {
+    fn time_s(&self) -> f64 {
+        self.sample_time_s
+    }
+}
+
 /// A subscriber's broadcast receiver and its batcher; `guard` lives as long as it.
-pub struct Subscription<G> {
-    pub rx: broadcast::Receiver<Estimate>,
+pub struct Subscription<G, T = Estimate> {
+    pub rx: broadcast::Receiver<T>,
     pub batcher: Batcher,
     pub guard: G,
 }
 
-impl<G> Subscription<G> {
+/// A batch message made of samples and the gaps before them.
+pub trait Batch<T>: Send + 'static {
+    fn of(samples: &[T], gap_count: u64) -> Self;
+}
+
+impl Batch<Estimate> for pb::PositionBatch {
+    fn of(samples: &[Estimate], gap_count: u64) -> Self {
+        pb::PositionBatch {
+            samples: samples.iter().map(super::convert::sample).collect(),
+            gap_count,
+        }
+    }
+}
+
+impl<G> Subscription<G, Estimate> {
     /// The next batch, built from what is queued now (waiting for samples only if
     /// there are too few); `None` when the daemon shuts down.
     pub async fn next_batch(&mut self) -> Option<pb::PositionBatch> {
+        self.next_message().await
+    }
+}
+
+impl<G, T: Stamped> Subscription<G, T> {
+    /// The next batch as a message `B`, built as [`Subscription::next_batch`].
+    pub async fn next_message<B: Batch<T>>(&mut self) -> Option<B> {
         let (out, gap_count) = self.next_estimates().await?;
-        Some(pb::PositionBatch {
-            samples: out.iter().map(super::convert::sample).collect(),
-            gap_count,
-        })
+        Some(B::of(&out, gap_count))
     }
 
-    /// As [`next_batch`](Self::next_batch), the estimates themselves and the gaps
-    /// before them.
-    pub async fn next_estimates(&mut self) -> Option<(Vec<Estimate>, u64)> {
+    /// As [`next_batch`](Subscription::next_batch), the samples themselves and the
+    /// gaps before them.
+    pub async fn next_estimates(&mut self) -> Option<(Vec<T>, u64)> {
         use broadcast::error::RecvError;
         let batch = self.batcher.policy().batch;
-        let mut out: Vec<Estimate> = Vec::with_capacity(batch);
+        let mut out: Vec<T> = Vec::with_capacity(batch);
         loop {
-            match self
-                .batcher
-                .fill(&mut self.rx, &mut out, |e| e.sample_time_s)
-            {
+            match self.batcher.fill(&mut self.rx, &mut out, |e| e.time_s()) {
                 Fill::Full => break,
                 Fill::Closed => return None,
                 Fill::Dry => {}
             }
             match self.rx.recv().await {
                 Ok(e) => {
-                    if self.batcher.admit(e.sample_time_s) {
+                    if self.batcher.admit(e.time_s()) {
                         out.push(e);
                     }
                 }
@@ -288,14 +332,14 @@ impl<G> Subscription<G> {
 /// sent; ended with DEADLINE_EXCEEDED after `stall` with nothing asked, with
 /// INVALID_ARGUMENT for demand past the cap, and quietly when the client closes its
 /// side with nothing owed.
-pub fn pull<G: Send + 'static>(
-    sub: Subscription<G>,
+pub fn pull<G: Send + 'static, T: Stamped + Send + 'static, B: Batch<T>>(
+    sub: Subscription<G, T>,
     inbound: tonic::Streaming<pb::PositionDemand>,
     demand: Demand,
     stall: std::time::Duration,
-) -> impl tokio_stream::Stream<Item = Result<pb::PositionBatch, Status>> + Send {
-    struct St<G> {
-        sub: Subscription<G>,
+) -> impl tokio_stream::Stream<Item = Result<B, Status>> + Send {
+    struct St<G, T> {
+        sub: Subscription<G, T>,
         inbound: tonic::Streaming<pb::PositionDemand>,
         demand: Demand,
         stall: std::time::Duration,
@@ -341,7 +385,7 @@ pub fn pull<G: Send + 'static>(
                 }
             }
         }
-        let b = st.sub.next_batch().await?;
+        let b = st.sub.next_message::<B>().await?;
         st.demand.sent();
         Some((Ok(b), st))
     })
@@ -636,6 +680,52 @@ mod tests {
         // What a pull subscriber can have unread fits the HTTP/2 default window.
         assert!(MAX_OWED_SAMPLES as usize * MAX_SAMPLE_BYTES <= 65_535);
         assert_eq!(MAX_OWED_SAMPLES as usize * MAX_SAMPLE_BYTES, 59_392);
+    }
+
+    #[test]
+    fn the_largest_pose_sample_encodes_to_the_stated_bound() {
+        use prost::Message;
+        // Every field at its longest encoding: varints at 10 bytes, no zero doubles,
+        // every optional present, the repeated fields at their fixed lengths.
+        let pose = pb::Pose {
+            x_m: 1.0,
+            y_m: 1.0,
+            z_m: 1.0,
+            qw: 1.0,
+            qx: 1.0,
+            qy: 1.0,
+            qz: 1.0,
+        };
+        let v = pb::Vector3 {
+            x: 1.0,
+            y: 1.0,
+            z: 1.0,
+        };
+        let s = pb::PoseSample {
+            sequence: u64::MAX,
+            sample_time_s: 1.0,
+            wall_time_unix_ns: i64::MIN,
+            pose: Some(pose),
+            velocity_m_s: Some(v),
+            angular_rate_rad_s: Some(v),
+            covariance: vec![1.0; 36],
+            state: pb::MotionState::Degraded as i32,
+            time_since_zupt_s: 1.0,
+            time_since_fix_s: 1.0,
+            joints_pose: Some(pose),
+            joints_rad: vec![1.0; 6],
+            true_pose: Some(pose),
+        };
+        let one = pb::PoseBatch {
+            samples: vec![s.clone()],
+            gap_count: 0,
+        };
+        let two = pb::PoseBatch {
+            samples: vec![s.clone(), s],
+            gap_count: 0,
+        };
+        assert_eq!(two.encoded_len() - one.encoded_len(), MAX_POSE_SAMPLE_BYTES);
+        assert!(MAX_OWED_POSE_SAMPLES as usize * MAX_POSE_SAMPLE_BYTES <= 65_535);
     }
 
     mod stall {

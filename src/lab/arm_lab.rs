@@ -116,6 +116,10 @@ pub struct ArmLab {
     station_sigma_rad: f64,
     rng: Gaussian,
     counts: DetectorCounts,
+    /// Where the station was calibrated: the joint sensors' reading there.
+    station_q_rad: Option<Joints>,
+    /// The arm time of the last station fix.
+    last_fix_t_s: Option<f64>,
 }
 
 impl ArmLab {
@@ -167,6 +171,8 @@ impl ArmLab {
             )?,
             rng: Gaussian::new(cfg.seed ^ 0x5A7_10A5),
             counts: DetectorCounts::default(),
+            station_q_rad: None,
+            last_fix_t_s: None,
         })
     }
 
@@ -200,6 +206,37 @@ impl ArmLab {
     /// Queues a trajectory on the arm.
     pub fn command(&mut self, traj: Trajectory) -> Result<(), ArmLabError> {
         Ok(self.sim.command(traj)?)
+    }
+
+    /// Stops the arm at once ([`ArmSim::stop`]).
+    pub fn stop(&mut self) {
+        self.sim.stop();
+    }
+
+    /// Forgets the arm's trajectory fault (after stopping it for the fault), so that
+    /// [`ArmLab::step`] goes on.
+    pub fn clear_fault(&mut self) {
+        self.sim.clear_fault();
+    }
+
+    /// The trajectories that ended since the last call ([`ArmSim::take_retired`]).
+    pub fn take_retired(&mut self) -> [Option<Trajectory>; 2] {
+        self.sim.take_retired()
+    }
+
+    /// No command running or queued, every joint below the settle rate.
+    pub fn is_settled(&self) -> bool {
+        self.sim.is_settled()
+    }
+
+    /// The joint sensors' reading where the station was calibrated.
+    pub fn station_joints_rad(&self) -> Option<Joints> {
+        self.station_q_rad
+    }
+
+    /// The arm time of the last station fix.
+    pub fn last_fix_t_s(&self) -> Option<f64> {
+        self.last_fix_t_s
     }
 
     /// Where the arm's command will rest when its queue is done.
@@ -330,6 +367,7 @@ impl ArmLab {
             UnitQuaternion::from_scaled_axis(rot) * a.pose_true.rotation,
         );
         self.station = Some(measured * a.pose_joints.inverse());
+        self.station_q_rad = Some(a.q_joint_sensor_rad);
         (a.pose_true.translation.vector - a.pose_joints.translation.vector).norm()
     }
 
@@ -340,6 +378,7 @@ impl ArmLab {
         let fix = c * self.prev.pose_joints;
         self.filter
             .pose_fix(&fix.translation.vector, &fix.rotation, &self.repeat_cov)?;
+        self.last_fix_t_s = Some(self.prev.t_s);
         Ok(())
     }
 }

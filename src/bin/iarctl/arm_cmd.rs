@@ -1,5 +1,5 @@
-//! `iarctl arm`: the six-axis arm's ISO 9283 tests on the virtual arm lab, and the
-//! stored runs (`list`, `show`).
+//! `iarctl arm`: the six-axis arm's ISO 9283 tests on the virtual arm lab, the
+//! stored runs (`list`, `show`), and the daemon's live arm lab (`arm_live`).
 
 use crate::Failure;
 use crate::experiment_run::default_db;
@@ -32,11 +32,39 @@ pub enum ArmCommand {
         #[arg(long, value_name = "FILE")]
         db: Option<PathBuf>,
     },
+    /// The daemon's arm ([lab] kind = "arm"): joints, pose, faults, workspace box.
+    Status,
+    /// The daemon's inertial pose, one line a sample: estimate, σ, and its error and
+    /// the joint sensors' against the simulated truth.
+    Pose {
+        /// Samples a second (the newest each time).
+        #[arg(long, default_value_t = 10.0, value_parser = crate::cli::positive)]
+        rate: f64,
+        #[arg(long)]
+        count: Option<u64>,
+    },
+    /// A joint move to JOINTS (six angles, rad, comma-separated), waited for.
+    MoveJoints {
+        #[arg(allow_hyphen_values = true)]
+        joints: String,
+    },
+    /// A straight line of the flange to X,Y,Z (m, base frame), orientation kept.
+    MoveLinear {
+        #[arg(allow_hyphen_values = true)]
+        to: String,
+    },
+    /// A move to the reference station, then a station fix there.
+    Station,
+    /// A station fix (the arm at rest at the station).
+    Fix,
+    /// Stops the arm; answers once its standstill is confirmed.
+    Stop,
 }
 
 #[derive(Args, Debug)]
 pub struct IsoArgs {
-    /// Run on the virtual arm lab (required: the daemon's arm lab is not built yet).
+    /// Run on the virtual arm lab (required: ISO runs on the daemon's live arm lab are
+    /// not built).
     #[arg(long = "virtual")]
     virtual_lab: bool,
     #[arg(long, default_value_t = 1)]
@@ -75,8 +103,21 @@ pub struct IsoArgs {
     db: Option<PathBuf>,
 }
 
-pub fn dispatch(c: ArmCommand) -> Result<(), Failure> {
+pub fn dispatch(conn: crate::client::Conn, c: ArmCommand) -> Result<(), Failure> {
+    use crate::arm_live::{ArmCall, call, numbers};
     match c {
+        ArmCommand::Status => call(conn, ArmCall::Status),
+        ArmCommand::Pose { rate, count } => crate::arm_live::pose(conn, rate, count),
+        ArmCommand::MoveJoints { joints } => {
+            call(conn, ArmCall::MoveJoints(numbers("JOINTS", &joints, 6)?))
+        }
+        ArmCommand::MoveLinear { to } => {
+            let v = numbers("X,Y,Z", &to, 3)?;
+            call(conn, ArmCall::MoveLinear([v[0], v[1], v[2]]))
+        }
+        ArmCommand::Station => call(conn, ArmCall::Station),
+        ArmCommand::Fix => call(conn, ArmCall::Fix),
+        ArmCommand::Stop => call(conn, ArmCall::Stop),
         ArmCommand::Iso9283(a) => iso9283(a),
         ArmCommand::List { db } => {
             let db = db.unwrap_or_else(default_db);
@@ -116,8 +157,10 @@ fn iso9283(a: IsoArgs) -> Result<(), Failure> {
     let format = IsoFormat::from_name(&a.format).map_err(Failure::Usage)?;
     if !a.virtual_lab {
         return Err(Failure::Usage(
-            "iarctl arm iso9283 runs on the virtual arm lab only (--virtual): the daemon's \
-             arm lab ([lab] kind = \"arm\") is not built yet"
+            "iarctl arm iso9283 runs on the virtual arm lab only (--virtual): a run on the \
+             daemon's live arm lab ([lab] kind = \"arm\") is not built (its 30 cycles take \
+             ≈ 9 min of wall time there); the live arm moves with `iarctl arm move-joints`, \
+             `move-linear` and `station`"
                 .into(),
         ));
     }

@@ -223,6 +223,49 @@ pub fn watch(c: Conn, rate_hz: f64, count: Option<u64>) -> Result<(), Failure> {
     })
 }
 
+/// `iarctl status` of an arm daemon (`[lab] kind = "arm"`): its IMU loop, faults and
+/// stops; the arm itself is `iarctl arm status`.
+fn arm_status(s: &pb::SystemStatus) -> Result<(), Failure> {
+    println!(
+        "lab: arm (simulated; `iarctl arm status` for the arm), IMU {} at {:.1} Hz",
+        s.das_profile, s.rate_hz
+    );
+    println!(
+        "uptime_s: {:.1}  samples: {}  overruns: {}  lost_samples: {}  subscribers: {}",
+        s.uptime_s, s.samples, s.overruns, s.lost_samples, s.subscribers
+    );
+    println!(
+        "period error p50 ≤ {:.0}, p99 ≤ {:.0}, p99.9 ≤ {:.0}, max {:.0} µs  realtime priority: {}",
+        s.period_error_p50_us,
+        s.period_error_p99_us,
+        s.period_error_p999_us,
+        s.period_error_max_us,
+        s.realtime_priority
+    );
+    println!(
+        "stops: {} confirmed, {} unconfirmed; last {:?} in {:.3} s",
+        s.stops_confirmed, s.stops_unconfirmed, s.last_stop_cause, s.last_stop_confirmed_s
+    );
+    for r in &s.fault_records {
+        println!(
+            "fault {}: {} ×{}{}",
+            r.kind,
+            r.cause,
+            r.count,
+            if r.latched { " (latched)" } else { "" }
+        );
+    }
+    println!(
+        "health: {}",
+        if s.not_serving.is_empty() && s.motion_not_serving.is_empty() {
+            "SERVING".to_string()
+        } else {
+            format!("NOT_SERVING: {} {}", s.not_serving, s.motion_not_serving)
+        }
+    );
+    Ok(())
+}
+
 pub fn status(c: Conn) -> Result<(), Failure> {
     runtime()?.block_on(async {
         let ch = connect(&c).await?;
@@ -230,6 +273,9 @@ pub fn status(c: Conn) -> Result<(), Failure> {
             .get_status(pb::GetStatusRequest {})
             .await?
             .into_inner();
+        if s.lab_kind == "arm" {
+            return arm_status(&s);
+        }
         let cal = CalibrationServiceClient::new(ch.clone())
             .get_calibration(pb::GetCalibrationRequest {})
             .await?

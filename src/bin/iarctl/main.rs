@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 mod allan_cmd;
 mod arm_cmd;
+mod arm_live;
 mod bench_cmd;
 mod bench_record;
 mod bench_rt;
@@ -101,7 +102,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
     let conn = cli.conn;
     match cli.command {
         Command::Study(c) => study_cmd::run(c)?,
-        Command::Arm(c) => arm_cmd::dispatch(c)?,
+        Command::Arm(c) => arm_cmd::dispatch(conn, c)?,
         Command::Bench(c) => bench_cmd::run(c)?,
         Command::Zenoh(c) => zenoh_cmd::dispatch(conn, c)?,
         Command::Experiment(c) => experiment_cmd::dispatch(conn, c)?,

@@ -55,10 +55,16 @@ pub fn estop(c: Conn) -> Result<(), Failure> {
             .emergency_stop(pb::EmergencyStopRequest {})
             .await?
             .into_inner();
-        println!(
-            "emergency stop: the table was stopped at {:.6} in; motion is refused until `iarctl clear-faults`",
-            s.encoder_in
-        );
+        if s.mode == "arm" {
+            println!(
+                "emergency stop: the arm was stopped (standstill confirmed); motion is refused until `iarctl clear-faults`"
+            );
+        } else {
+            println!(
+                "emergency stop: the table was stopped at {:.6} in; motion is refused until `iarctl clear-faults`",
+                s.encoder_in
+            );
+        }
         Ok(())
     })
 }

@@ -102,7 +102,7 @@ pub fn tool_down() -> UnitQuaternion<f64> {
 }
 
 /// An elbow-up seed for the arm's IK near the cube.
-fn seed_joints(arm: &str) -> Joints {
+pub fn seed_joints(arm: &str) -> Joints {
     match arm {
         "puma560" => [0.0, 0.3, -0.8, 0.0, -0.9, 0.0],
         _ => [0.0, -1.2, 1.5, -1.9, -1.57, 0.0],

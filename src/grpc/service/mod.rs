@@ -5,10 +5,12 @@
 mod calibration;
 mod experiment;
 mod lab;
+mod pose;
 mod position;
 mod system;
 mod table;
 
+pub use pose::ArmApi;
 pub(crate) use system::system_status;
 
 use crate::daemon::Core;

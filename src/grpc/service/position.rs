@@ -13,7 +13,7 @@ use tonic::{Request, Response, Status};
 /// Which position stream a request's options are for: their lag policy means
 /// different things on the two.
 #[derive(Clone, Copy, PartialEq)]
-enum StreamKind {
+pub(crate) enum StreamKind {
     /// `StreamPosition`: the server pushes while the client's HTTP/2 window has room,
     /// so what sits in that window is as old as the client is slow. It cannot keep
     /// "latest only" (a reader of one batch a second read samples 1–4 s old), so it
@@ -24,7 +24,7 @@ enum StreamKind {
 }
 
 /// A stream request's options, checked.
-fn policy(
+pub(crate) fn policy(
     r: &pb::StreamPositionRequest,
     kind: StreamKind,
 ) -> Result<crate::grpc::subscriber::Policy, Status> {

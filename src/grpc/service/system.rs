@@ -46,6 +46,7 @@ pub(crate) fn system_status(
     let ended = |e: &&crate::das::DasError| e.kind == DasErrorKind::EndOfRecording;
     let last_stop = s.stops.last.as_ref();
     pb::SystemStatus {
+        lab_kind: "table".into(),
         foxglove_url: s.foxglove_url,
         web_url: s.web_url,
         store_writable: s.store.writable,
@@ -84,14 +85,7 @@ pub(crate) fn system_status(
         fault_records: s
             .fault_records
             .iter()
-            .map(|r| pb::FaultRecord {
-                kind: r.kind.name().into(),
-                cause: r.cause.clone(),
-                count: r.count,
-                first_unix_s: r.first_unix_s,
-                last_unix_s: r.last_unix_s,
-                latched: r.latched,
-            })
+            .map(crate::grpc::convert::fault_record)
             .collect(),
         table_link_up: s.link.up,
         table_link_resyncs: s.link.resyncs,
