@@ -290,6 +290,31 @@ fn the_standard_move_streamed_ends_at_the_encoder_distance() {
     });
 }
 
+/// Issue 23: a table daemon (the default lab) answers the arm's services UNAVAILABLE
+/// naming lab.kind, and says what it is in GetStatus.
+#[test]
+fn a_table_daemon_answers_the_pose_and_arm_services_unavailable_naming_lab_kind() {
+    let d = shared();
+    rt().block_on(async {
+        let ch = channel(d).await;
+        let e = pb::pose_service_client::PoseServiceClient::new(ch.clone())
+            .get_pose(pb::GetPoseRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unavailable);
+        assert!(e.message().contains("lab.kind"), "{}", e.message());
+        let e = pb::arm_service_client::ArmServiceClient::new(ch.clone())
+            .move_joints(pb::MoveJointsRequest {
+                joints_rad: vec![0.0; 6],
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unavailable);
+        assert!(e.message().contains("lab.kind"), "{}", e.message());
+        assert_eq!(system(&ch).await.lab_kind, "table");
+    });
+}
+
 #[test]
 fn a_push_stream_refuses_latest_only_and_a_fast_subscriber_gets_no_gaps() {
     let d = shared();

@@ -250,3 +250,61 @@ fn arm_bench() {
     let us = t0.elapsed().as_secs_f64() / n as f64 * 1e6;
     println!("ArmSim::step (joint move): {us:.2} µs per step ({acc:.1})");
 }
+
+/// The stop ([`ArmSim::stop`]) holds each motor where the stop found it with zero
+/// commanded velocity, so each joint's servo (q̈ = ω²(q_c − q) + 2ζω(q̇_c − q̇), the
+/// motor side not loaded by its link in this model) rings down from (q₀, v₀) as the
+/// damped oscillator: q(t) − q₀ = v₀/ω_d · e^{−ζωt} · sin(ω_d t), ω_d = ω√(1 − ζ²); its
+/// largest excursion v₀/ω · exp(−ζ·atan(√(1−ζ²)/ζ)/√(1−ζ²)) (0.459 v₀/ω at ζ = 0.7).
+/// The test stops a 1 rad base move at its middle (its fastest) and compares the
+/// motor's angle against that closed form; a stop that let the trajectory run on, or
+/// held the command rather than the motor, is off by the move's own travel.
+#[test]
+fn arm_stop_brakes_each_motor_as_the_servos_closed_form() {
+    let mut s = sim(5.0, Q_WORK);
+    let mut q1 = Q_WORK;
+    q1[0] += 1.0;
+    let m = JointMove::new(Q_WORK, q1, &JointLimits::default()).unwrap();
+    let half = m.duration_s / 2.0;
+    s.command(Trajectory::Joint(m)).unwrap();
+    let mut st = s.step();
+    while st.t_s < half {
+        st = s.step();
+    }
+    let (t0, q0, v0) = (
+        st.t_s,
+        st.q_joint_sensor_rad[0],
+        st.qd_joint_sensor_rad_s[0],
+    );
+    assert!(v0 > 0.5, "the base turns at {v0} rad/s mid-move");
+    s.stop();
+    let sp = s.params().servo;
+    let (w, z) = (sp.omega_n_rad_s, sp.zeta);
+    let wd = w * (1.0 - z * z).sqrt();
+    let mut max_dev: f64 = 0.0;
+    let mut peak: f64 = 0.0;
+    while st.t_s < t0 + 0.3 {
+        st = s.step();
+        let t = st.t_s - t0;
+        let want = v0 / wd * (-z * w * t).exp() * (wd * t).sin();
+        let got = st.q_joint_sensor_rad[0] - q0;
+        max_dev = max_dev.max((got - want).abs());
+        peak = peak.max(got);
+    }
+    let peak_want =
+        v0 / w * (-(z * ((1.0 - z * z).sqrt() / z).atan()) / (1.0 - z * z).sqrt()).exp();
+    // RK4 at 0.5 ms on a 60 rad/s mode: errors of order (ωh)⁴ of the excursion.
+    assert!(
+        max_dev < 1e-6,
+        "motor angle off the closed form by {max_dev:.2e} rad"
+    );
+    assert!(
+        (peak - peak_want).abs() < 1e-5,
+        "peak {peak} vs {peak_want}"
+    );
+    // At rest where the stop left it, not at the move's end.
+    assert!(s.is_settled() || st.qd_joint_sensor_rad_s[0].abs() < 1e-3);
+    assert!((st.q_joint_sensor_rad[0] - q0).abs() < 1e-3);
+    // What ended is handed back, so a real-time loop can free it elsewhere.
+    assert!(s.take_retired()[0].is_some());
+}

@@ -6,4 +6,5 @@ mod arm;
 mod imu;
 mod iso;
 mod lab;
+mod live;
 mod nav;
