@@ -94,8 +94,13 @@ pub enum ArmLabError {
     NoStation,
     #[error("the arm had not settled {limit_s} s after t = {from_s:.3} s")]
     NotSettled { from_s: f64, limit_s: f64 },
+    /// The trajectory's own error, not its message: formatting happens where it is
+    /// shown, never on a real-time thread.
     #[error("the arm's trajectory failed at t = {t_s:.4} s: {why}")]
-    Trajectory { t_s: f64, why: String },
+    Trajectory {
+        t_s: f64,
+        why: crate::arm::trajectory::TrajectoryError,
+    },
 }
 
 pub struct ArmLab {
@@ -268,7 +273,7 @@ impl ArmLab {
                 if let Some(f) = self.sim.fault() {
                     return Err(ArmLabError::Trajectory {
                         t_s: self.prev.t_s,
-                        why: f.to_string(),
+                        why: f.clone(),
                     });
                 }
             }
