@@ -306,6 +306,7 @@ fn a_table_daemon_answers_the_pose_and_arm_services_unavailable_naming_lab_kind(
         let e = pb::arm_service_client::ArmServiceClient::new(ch.clone())
             .move_joints(pb::MoveJointsRequest {
                 joints_rad: vec![0.0; 6],
+                ..Default::default()
             })
             .await
             .unwrap_err();

@@ -78,6 +78,31 @@ pub enum CoreError {
     },
 }
 
+/// A lease's TTL as asked (`LeaseRequest.ttl_s`; 0: the configured one), checked.
+pub(crate) fn lease_ttl(cfg: &Config, ttl_s: f64) -> Result<Duration, CoreError> {
+    let ttl_s = if ttl_s == 0.0 {
+        cfg.safety.lease_ttl_s
+    } else {
+        ttl_s
+    };
+    if !(ttl_s.is_finite() && (0.05..=60.0).contains(&ttl_s)) {
+        return Err(invalid(
+            "ttl_s",
+            ttl_s,
+            "must be 0 (the configured TTL) or in [0.05, 60] s",
+        ));
+    }
+    Ok(Duration::from_secs_f64(ttl_s))
+}
+
+/// Mixed into a lease id: the time and a counter.
+pub(crate) fn lease_salt() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+        ^ LEASE_SALT.fetch_add(1, Ordering::Relaxed).rotate_left(32)
+}
+
 /// How long a ZUPT waits for the signal rest detector to read at rest.
 pub const ZUPT_REST_WAIT_S: f64 = 3.0;
 
@@ -471,23 +496,8 @@ impl Core {
     /// whose TTL passed loses the lease only once its motion is confirmed stopped
     /// (before, `Lease::grant` replaced it and its motion ran on unowned).
     pub async fn lease_grant(&self, ttl_s: f64) -> Result<(String, Duration), CoreError> {
-        let ttl_s = if ttl_s == 0.0 {
-            self.cfg.safety.lease_ttl_s
-        } else {
-            ttl_s
-        };
-        if !(ttl_s.is_finite() && (0.05..=60.0).contains(&ttl_s)) {
-            return Err(invalid(
-                "ttl_s",
-                ttl_s,
-                "must be 0 (the configured TTL) or in [0.05, 60] s",
-            ));
-        }
-        let ttl = Duration::from_secs_f64(ttl_s);
-        let salt = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64)
-            ^ LEASE_SALT.fetch_add(1, Ordering::Relaxed).rotate_left(32);
+        let ttl = lease_ttl(&self.cfg, ttl_s)?;
+        let salt = lease_salt();
         // A stop in progress (a lease just ended by its watch) is confirmed first.
         self.await_stops().await?;
         let lapsed = lock(&self.table.lease).lapsed(Instant::now().into_std());

@@ -251,6 +251,7 @@ fn live_arm_line_move_ends_on_target_and_moves_outside_the_box_are_refused() {
                 x_m: STATION_M[0],
                 y_m: STATION_M[1],
                 z_m: -0.3,
+                ..Default::default()
             })
             .await
             .unwrap_err();
@@ -259,6 +260,7 @@ fn live_arm_line_move_ends_on_target_and_moves_outside_the_box_are_refused() {
         let e = arm
             .move_joints(pb::MoveJointsRequest {
                 joints_rad: vec![0.0; 5],
+                ..Default::default()
             })
             .await
             .unwrap_err();
@@ -269,7 +271,10 @@ fn live_arm_line_move_ends_on_target_and_moves_outside_the_box_are_refused() {
         let mut q = before.joints_rad.clone();
         q[0] -= 1.2;
         let e = arm
-            .move_joints(pb::MoveJointsRequest { joints_rad: q })
+            .move_joints(pb::MoveJointsRequest {
+                joints_rad: q,
+                ..Default::default()
+            })
             .await
             .unwrap_err();
         assert_eq!(e.code(), Code::OutOfRange, "{}", e.message());
@@ -288,6 +293,7 @@ fn live_arm_line_move_ends_on_target_and_moves_outside_the_box_are_refused() {
                 x_m: target[0],
                 y_m: target[1],
                 z_m: target[2],
+                ..Default::default()
             })
             .await
             .unwrap()
@@ -344,7 +350,10 @@ fn live_arm_emergency_stop_halts_a_move_and_latches_until_cleared() {
             let target = target.clone();
             tokio::spawn(async move {
                 ArmServiceClient::new(ch)
-                    .move_joints(pb::MoveJointsRequest { joints_rad: target })
+                    .move_joints(pb::MoveJointsRequest {
+                        joints_rad: target,
+                        ..Default::default()
+                    })
                     .await
             })
         };
@@ -375,6 +384,7 @@ fn live_arm_emergency_stop_halts_a_move_and_latches_until_cleared() {
         let e = ArmServiceClient::new(ch.clone())
             .move_joints(pb::MoveJointsRequest {
                 joints_rad: start.joints_rad.clone(),
+                ..Default::default()
             })
             .await
             .unwrap_err();
@@ -412,6 +422,7 @@ fn live_arm_move_whose_caller_leaves_is_stopped_and_sigterm_stops_the_arm() {
         target[0] += 0.6;
         let mut req = tonic::Request::new(pb::MoveJointsRequest {
             joints_rad: target.clone(),
+            ..Default::default()
         });
         req.set_timeout(Duration::from_millis(500));
         let e = ArmServiceClient::new(ch.clone())
@@ -444,7 +455,10 @@ fn live_arm_move_whose_caller_leaves_is_stopped_and_sigterm_stops_the_arm() {
             let ch = ch.clone();
             tokio::spawn(async move {
                 ArmServiceClient::new(ch)
-                    .move_joints(pb::MoveJointsRequest { joints_rad: back })
+                    .move_joints(pb::MoveJointsRequest {
+                        joints_rad: back,
+                        ..Default::default()
+                    })
                     .await
             })
         };
@@ -497,4 +511,100 @@ fn live_arm_config_errors_name_the_key() {
         assert_eq!(out.status.code(), Some(2), "{toml}: {err}");
         assert!(err.contains(key), "{toml}: {err}");
     }
+}
+
+/// The arm's lease, as the table's: a move that outlives its call (no_wait) needs
+/// it; while it is held, a move that does not name it and a second lease are
+/// FAILED_PRECONDITION; a no_wait move under it answers while the arm moves and goes
+/// on; heartbeats that stop for longer than the TTL end the lease (its stream says
+/// DEADLINE_EXCEEDED), stop the arm short of its target and record owner-lost.
+#[test]
+fn live_arm_no_wait_moves_need_the_lease_and_a_lapsed_lease_stops_the_arm() {
+    let d = ArmDaemon::start("");
+    rt().block_on(async {
+        let ch = d.channel().await;
+        let mut arm = ArmServiceClient::new(ch.clone());
+        let start = pose(&ch).await;
+        let mut target = start.joints_rad.clone();
+        target[0] += 0.6;
+        let e = arm
+            .move_joints(pb::MoveJointsRequest {
+                joints_rad: target.clone(),
+                no_wait: true,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::FailedPrecondition);
+        assert!(e.message().contains("ArmService/Lease"), "{}", e.message());
+        // The lease, heartbeats held back after the grant.
+        let (beat, beats) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(4);
+        beat.send(pb::LeaseRequest {
+            ttl_s: 0.4,
+            release: false,
+        })
+        .await
+        .unwrap();
+        let mut lease = arm
+            .lease(tokio_stream::wrappers::ReceiverStream::new(beats))
+            .await
+            .unwrap()
+            .into_inner();
+        let granted = lease.message().await.unwrap().unwrap();
+        assert!((granted.ttl_s - 0.4).abs() < 1e-12);
+        // Another lease and an anonymous move are refused while it is held.
+        let (b2, beats2) = tokio::sync::mpsc::channel::<pb::LeaseRequest>(1);
+        b2.send(pb::LeaseRequest::default()).await.unwrap();
+        let refused = match arm
+            .lease(tokio_stream::wrappers::ReceiverStream::new(beats2))
+            .await
+        {
+            Err(e) => e,
+            Ok(r) => r.into_inner().message().await.unwrap_err(),
+        };
+        assert_eq!(refused.code(), Code::FailedPrecondition, "{refused:?}");
+        let e = arm
+            .move_joints(pb::MoveJointsRequest {
+                joints_rad: target.clone(),
+                no_wait: false,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::FailedPrecondition);
+        assert!(
+            e.message().contains("leased by another client"),
+            "{}",
+            e.message()
+        );
+        // Under the lease: answered while moving.
+        let mut req = tonic::Request::new(pb::MoveJointsRequest {
+            joints_rad: target.clone(),
+            no_wait: true,
+        });
+        req.metadata_mut()
+            .insert("iar-lease", granted.lease_id.parse().unwrap());
+        let t = Instant::now();
+        let st = arm.move_joints(req).await.unwrap().into_inner();
+        assert!(st.moving);
+        assert!(t.elapsed() < Duration::from_millis(400), "answered at once");
+        // No heartbeat: the lease lapses 0.4 s after the grant and the arm stops.
+        let end = lease.message().await.unwrap_err();
+        assert_eq!(end.code(), Code::DeadlineExceeded, "{end:?}");
+        drop(beat);
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        let p = pose(&ch).await;
+        assert_eq!(p.state, pb::MotionState::AtRest as i32);
+        assert!(
+            (p.joints_rad[0] - target[0]).abs() > 0.15,
+            "stopped short: {}",
+            p.joints_rad[0]
+        );
+        let s = status(&ch).await;
+        let r = s
+            .fault_records
+            .iter()
+            .find(|r| r.kind == "owner-lost")
+            .unwrap();
+        assert!(r.cause.contains("heartbeat"), "{}", r.cause);
+        assert!(s.stops_confirmed >= 1);
+    });
 }

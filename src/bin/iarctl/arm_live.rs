@@ -75,8 +75,14 @@ pub fn call(c: Conn, what: ArmCall) -> Result<(), Failure> {
         let s = match what {
             ArmCall::Status => a.get_arm_status(pb::GetArmStatusRequest {}).await?,
             ArmCall::MoveJoints(q) => {
-                a.move_joints(req(&c, pb::MoveJointsRequest { joints_rad: q })?)
-                    .await?
+                a.move_joints(req(
+                    &c,
+                    pb::MoveJointsRequest {
+                        joints_rad: q,
+                        no_wait: false,
+                    },
+                )?)
+                .await?
             }
             ArmCall::MoveLinear([x, y, z]) => {
                 a.move_linear(req(
@@ -85,6 +91,7 @@ pub fn call(c: Conn, what: ArmCall) -> Result<(), Failure> {
                         x_m: x,
                         y_m: y,
                         z_m: z,
+                        no_wait: false,
                     },
                 )?)
                 .await?

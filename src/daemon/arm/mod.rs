@@ -12,7 +12,9 @@
 //!   while no fault is latched, one move at a time, the arm settled before it.
 //! - A move is owned by its call: when the call ends before the arm has settled
 //!   (cancelled, deadline, client gone) the arm is stopped (`StopOnDrop`), and
-//!   `owner-lost` is recorded.
+//!   `owner-lost` is recorded. A `no_wait` move is owned by the lease it names
+//!   (`safety::Lease`, the table's): the lease's end stops the arm. While a lease is
+//!   held, every move names it.
 //! - Every stop (Stop, EmergencyStop, an owner gone, shutdown) is one path,
 //!   `stop_arm`, which answers only once a pose from after the stop shows the arm
 //!   settled (every joint below the settle rate), or gives up after `STOP_CONFIRM_S`
@@ -27,7 +29,7 @@ pub use plan::{JOINT_PATH_CHECKS, Planner};
 use rt::{ArmCmd, ArmRtParts};
 
 use super::config::Config;
-use super::safety::{FaultKind, FaultRecord, Faults};
+use super::safety::{FaultKind, FaultRecord, Faults, Lease};
 use super::{CoreError, Health};
 use crate::arm::{CartesianLimits, JointLimits, Joints, Trajectory, Workspace};
 use crate::experiment::iso9283::run::{IsoParams, calibrated_lab};
@@ -134,6 +136,7 @@ pub struct ArmCore {
     ids: AtomicU64,
     faults: Mutex<Faults>,
     motion: tokio::sync::Mutex<()>,
+    lease: Mutex<Lease>,
     stops: Mutex<StopRecord>,
     rt_stop: Arc<AtomicBool>,
     rt_thread: Mutex<Option<std::thread::JoinHandle<(ArmRtParts, Option<String>)>>>,
@@ -238,6 +241,7 @@ impl ArmCore {
             ids: AtomicU64::new(0),
             faults: Mutex::new(Faults::default()),
             motion: tokio::sync::Mutex::new(()),
+            lease: Mutex::new(Lease::default()),
             stops: Mutex::new(StopRecord::default()),
             rt_stop,
             rt_thread: Mutex::new(Some(thread)),
@@ -351,30 +355,96 @@ impl ArmCore {
         })
     }
 
-    /// A quintic joint move to `to` (6 angles, rad), waited for.
-    pub async fn move_joints(self: &Arc<Self>, to: Vec<f64>) -> Result<PoseEstimate, CoreError> {
-        self.run_move(move |p, from| p.joints(from, &to)).await
+    /// A quintic joint move to `to` (6 angles, rad): waited for, or (`wait` false)
+    /// under the lease `lease` names, answered once the arm has taken it.
+    pub async fn move_joints(
+        self: &Arc<Self>,
+        to: Vec<f64>,
+        wait: bool,
+        lease: Option<&str>,
+    ) -> Result<PoseEstimate, CoreError> {
+        self.run_move(move |p, from| p.joints(from, &to), wait, lease)
+            .await
     }
 
-    /// A straight line of the flange to `to_m`, waited for.
+    /// A straight line of the flange to `to_m`, as [`ArmCore::move_joints`].
     pub async fn move_linear(
         self: &Arc<Self>,
         to_m: Vector3<f64>,
+        wait: bool,
+        lease: Option<&str>,
     ) -> Result<PoseEstimate, CoreError> {
-        self.run_move(move |p, from| p.line(from, &to_m)).await
+        self.run_move(move |p, from| p.line(from, &to_m), wait, lease)
+            .await
     }
 
     /// A joint move to the station, then a station fix there.
-    pub async fn move_to_station(self: &Arc<Self>) -> Result<PoseEstimate, CoreError> {
+    pub async fn move_to_station(
+        self: &Arc<Self>,
+        lease: Option<&str>,
+    ) -> Result<PoseEstimate, CoreError> {
         let q = self.station_q_rad.to_vec();
-        self.move_joints(q).await?;
+        self.move_joints(q, true, lease).await?;
         self.station_fix().await
+    }
+
+    /// Grants the arm's lease (`ttl_s` 0: `safety.lease_ttl_s`).
+    pub fn lease_grant(self: &Arc<Self>, ttl_s: f64) -> Result<(String, Duration), CoreError> {
+        let ttl = super::lease_ttl(&self.cfg, ttl_s)?;
+        let now = std::time::Instant::now();
+        let lapsed = lock(&self.lease).lapsed(now);
+        if let Some(old) = lapsed {
+            // Its watch ends it (and stops the arm) at its deadline; a grant that
+            // finds it first ends it here, the stop commanded before the handover.
+            self.lease_end(&old, Some("the lease lapsed (no heartbeat within its TTL)"));
+        }
+        let id = lock(&self.lease).grant(ttl, now, super::lease_salt())?;
+        Ok((id, ttl))
+    }
+
+    pub fn lease_beat(&self, id: &str) -> bool {
+        lock(&self.lease).beat(id, std::time::Instant::now())
+    }
+
+    pub fn lease_deadline(&self, id: &str) -> Option<Instant> {
+        lock(&self.lease).deadline(id).map(Instant::from_std)
+    }
+
+    /// Ends `id`'s lease and stops the arm (a move that outlived its call has no owner
+    /// any more); `lost`: why, when the holder did not release it.
+    pub fn lease_end(self: &Arc<Self>, id: &str, lost: Option<&str>) {
+        if lock(&self.lease).holder() != Some(id) {
+            return;
+        }
+        let cause = match lost {
+            Some(why) => {
+                lock(&self.faults).raise(FaultKind::OwnerLost, why, unix_s());
+                "owner-lost"
+            }
+            None => "the lease was released",
+        };
+        // Commanded before the lease is free, so the next holder finds it stopping.
+        let begun = self.begin_stop(cause);
+        lock(&self.lease).release(id);
+        let core = self.clone();
+        tokio::spawn(async move {
+            let _ = core.confirm_stop(begun, cause).await;
+        });
     }
 
     async fn run_move(
         self: &Arc<Self>,
         plan: impl FnOnce(&Planner, &Joints) -> Result<Trajectory, CoreError>,
+        wait: bool,
+        lease: Option<&str>,
     ) -> Result<PoseEstimate, CoreError> {
+        lock(&self.lease).check(lease, !wait).map_err(|e| match e {
+            CoreError::FailedPrecondition(m) => CoreError::FailedPrecondition(
+                m.replace("the table", "the arm")
+                    .replace("TableService/Lease", "ArmService/Lease"),
+            ),
+            e => e,
+        })?;
         lock(&self.faults).check_motion()?;
         let _motion = self.motion.try_lock().map_err(|_| {
             CoreError::FailedPrecondition(
@@ -396,6 +466,25 @@ impl ArmCore {
         };
         self.send(ArmCmd::Move { id, traj })?;
         let (stops0, faults0) = (now.last_stop, now.faults);
+        if !wait {
+            // Taken (or refused) by the loop, then the lease owns it.
+            let p = tokio::time::timeout(
+                Duration::from_secs(2),
+                rx.wait_for(|p| p.is_some_and(|p| p.last_cmd >= id)),
+            )
+            .await
+            .map_err(|_| CoreError::Unavailable("the arm's loop took no move within 2 s".into()))?
+            .map_err(|_| CoreError::Unavailable("the arm's bridge ended".into()))?;
+            let p = (*p).expect("a pose");
+            guard.core = None;
+            if p.move_refused == id {
+                return Err(CoreError::FailedPrecondition(
+                    "the arm refused the move: its command had moved on since it was planned"
+                        .into(),
+                ));
+            }
+            return Ok(p);
+        }
         let done = tokio::time::timeout(
             limit,
             rx.wait_for(|p| {

@@ -6,9 +6,9 @@ mod calibration;
 mod experiment;
 mod lab;
 mod pose;
-mod position;
+pub(crate) mod position;
 mod system;
-mod table;
+pub(crate) mod table;
 
 pub use pose::ArmApi;
 pub(crate) use system::system_status;

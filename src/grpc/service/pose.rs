@@ -4,7 +4,7 @@
 //! `ArmApi`, the table's `PositionService` UNAVAILABLE the other way round.
 
 use crate::daemon::arm::{ArmCore, PoseEstimate, PoseMotion};
-use crate::grpc::auth::authorize_by;
+use crate::grpc::auth::{authorize_by, lease_of};
 use crate::grpc::pb;
 use crate::grpc::service::position::{StreamKind, policy};
 use crate::grpc::service::{Api, BoxStream};
@@ -195,7 +195,12 @@ impl pb::arm_service_server::ArmService for ArmApi {
         req: Request<pb::MoveJointsRequest>,
     ) -> Result<Response<pb::ArmStatus>, Status> {
         authorize_by(&self.0.cfg, &req)?;
-        let e = self.0.move_joints(req.into_inner().joints_rad).await?;
+        let lease = lease_of(&req)?;
+        let r = req.into_inner();
+        let e = self
+            .0
+            .move_joints(r.joints_rad, !r.no_wait, lease.as_deref())
+            .await?;
         Ok(Response::new(arm_status(&self.0, &e)))
     }
 
@@ -204,10 +209,15 @@ impl pb::arm_service_server::ArmService for ArmApi {
         req: Request<pb::MoveLinearRequest>,
     ) -> Result<Response<pb::ArmStatus>, Status> {
         authorize_by(&self.0.cfg, &req)?;
+        let lease = lease_of(&req)?;
         let r = req.into_inner();
         let e = self
             .0
-            .move_linear(Vector3::new(r.x_m, r.y_m, r.z_m))
+            .move_linear(
+                Vector3::new(r.x_m, r.y_m, r.z_m),
+                !r.no_wait,
+                lease.as_deref(),
+            )
             .await?;
         Ok(Response::new(arm_status(&self.0, &e)))
     }
@@ -217,7 +227,8 @@ impl pb::arm_service_server::ArmService for ArmApi {
         req: Request<pb::MoveToStationRequest>,
     ) -> Result<Response<pb::ArmStatus>, Status> {
         authorize_by(&self.0.cfg, &req)?;
-        let e = self.0.move_to_station().await?;
+        let lease = lease_of(&req)?;
+        let e = self.0.move_to_station(lease.as_deref()).await?;
         Ok(Response::new(arm_status(&self.0, &e)))
     }
 
@@ -245,6 +256,42 @@ impl pb::arm_service_server::ArmService for ArmApi {
     ) -> Result<Response<pb::ArmStatus>, Status> {
         let e = self.0.latest_fresh()?;
         Ok(Response::new(arm_status(&self.0, &e)))
+    }
+
+    type LeaseStream = BoxStream<pb::LeaseResponse>;
+
+    async fn lease(
+        &self,
+        req: Request<tonic::Streaming<pb::LeaseRequest>>,
+    ) -> Result<Response<Self::LeaseStream>, Status> {
+        authorize_by(&self.0.cfg, &req)?;
+        let mut inbound = req.into_inner();
+        let first = inbound
+            .message()
+            .await?
+            .ok_or_else(|| Status::invalid_argument("send a first LeaseRequest (ttl_s)"))?;
+        let (id, ttl) = self.0.lease_grant(first.ttl_s)?;
+        Ok(Response::new(
+            crate::grpc::service::table::lease_stream(self.0.clone(), id, ttl, inbound).await,
+        ))
+    }
+}
+
+impl crate::grpc::service::table::LeaseHost for ArmCore {
+    fn noun(&self) -> &'static str {
+        "arm"
+    }
+    fn lease_deadline(&self, id: &str) -> Option<tokio::time::Instant> {
+        ArmCore::lease_deadline(self, id)
+    }
+    fn lease_beat(&self, id: &str) -> bool {
+        ArmCore::lease_beat(self, id)
+    }
+    fn lease_end(self: &Arc<Self>, id: &str, lost: Option<&str>) {
+        ArmCore::lease_end(self, id, lost)
+    }
+    fn shutdown(&self) -> &tokio_util::sync::CancellationToken {
+        &self.shutdown
     }
 }
 
@@ -405,6 +452,13 @@ impl pb::arm_service_server::ArmService for Api {
         &self,
         _: Request<pb::GetArmStatusRequest>,
     ) -> Result<Response<pb::ArmStatus>, Status> {
+        Err(table_lab())
+    }
+    type LeaseStream = BoxStream<pb::LeaseResponse>;
+    async fn lease(
+        &self,
+        _: Request<tonic::Streaming<pb::LeaseRequest>>,
+    ) -> Result<Response<Self::LeaseStream>, Status> {
         Err(table_lab())
     }
 }

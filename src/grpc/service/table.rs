@@ -91,59 +91,100 @@ impl pb::table_service_server::TableService for Api {
             .await?
             .ok_or_else(|| Status::invalid_argument("send a first LeaseRequest (ttl_s)"))?;
         let (id, ttl) = self.0.lease_grant(first.ttl_s).await?;
-        let (tx, out) = tokio::sync::mpsc::channel(4);
-        let _ = tx
-            .send(Ok(pb::LeaseResponse {
-                lease_id: id.clone(),
-                ttl_s: ttl.as_secs_f64(),
-            }))
-            .await;
-        let core = self.0.clone();
-        tokio::spawn(async move {
-            loop {
-                let Some(deadline) = core.lease_deadline(&id) else {
-                    break;
-                };
-                tokio::select! {
-                    m = inbound.message() => match m {
-                        Ok(Some(r)) if r.release => {
-                            core.lease_end(&id, None);
-                            break;
-                        }
-                        Ok(Some(_)) => {
-                            core.lease_beat(&id);
-                        }
-                        Ok(None) => {
-                            core.lease_end(&id, Some("the lease's stream ended without a release: the table was stopped"));
-                            break;
-                        }
-                        // A message that did not decode (INVALID_ARGUMENT) or the
-                        // stream broken: the holder is told why, the table stopped.
-                        Err(e) => {
-                            core.lease_end(&id, Some("the lease's stream failed: the table was stopped"));
-                            let _ = tx.send(Err(e)).await;
-                            break;
-                        }
-                    },
-                    _ = tokio::time::sleep_until(deadline.into()) => {
-                        if core.lease_deadline(&id).is_some_and(|d| d <= tokio::time::Instant::now()) {
-                            core.lease_end(&id, Some("no lease heartbeat within its TTL: the table was stopped"));
-                            let _ = tx.send(Err(Status::deadline_exceeded(
-                                "lease expired: no heartbeat within its TTL; the table was stopped",
-                            ))).await;
-                            break;
-                        }
-                    }
-                    _ = tx.closed() => {
-                        core.lease_end(&id, Some("the lease holder went away: the table was stopped"));
+        Ok(Response::new(
+            lease_stream(self.0.clone(), id, ttl, inbound).await,
+        ))
+    }
+}
+
+/// What a motion lease's holder is granted over: the table's core or the arm's.
+pub(crate) trait LeaseHost: Send + Sync + 'static {
+    /// "table" or "arm", for the messages.
+    fn noun(&self) -> &'static str;
+    fn lease_deadline(&self, id: &str) -> Option<tokio::time::Instant>;
+    fn lease_beat(&self, id: &str) -> bool;
+    /// Ends the lease and stops the motion; `lost`: why, when it was not released.
+    fn lease_end(self: &std::sync::Arc<Self>, id: &str, lost: Option<&str>);
+    fn shutdown(&self) -> &tokio_util::sync::CancellationToken;
+}
+
+impl LeaseHost for crate::daemon::Core {
+    fn noun(&self) -> &'static str {
+        "table"
+    }
+    fn lease_deadline(&self, id: &str) -> Option<tokio::time::Instant> {
+        crate::daemon::Core::lease_deadline(self, id)
+    }
+    fn lease_beat(&self, id: &str) -> bool {
+        crate::daemon::Core::lease_beat(self, id)
+    }
+    fn lease_end(self: &std::sync::Arc<Self>, id: &str, lost: Option<&str>) {
+        crate::daemon::Core::lease_end(self, id, lost)
+    }
+    fn shutdown(&self) -> &tokio_util::sync::CancellationToken {
+        &self.shutdown
+    }
+}
+
+/// The lease's stream once granted: the grant first, then heartbeats until a release,
+/// the TTL passing without one, the stream ending or failing, or the holder going
+/// away — each of which but the release stops the motion as lost.
+pub(crate) async fn lease_stream<H: LeaseHost>(
+    core: std::sync::Arc<H>,
+    id: String,
+    ttl: std::time::Duration,
+    mut inbound: tonic::Streaming<pb::LeaseRequest>,
+) -> BoxStream<pb::LeaseResponse> {
+    let (tx, out) = tokio::sync::mpsc::channel(4);
+    let _ = tx
+        .send(Ok(pb::LeaseResponse {
+            lease_id: id.clone(),
+            ttl_s: ttl.as_secs_f64(),
+        }))
+        .await;
+    tokio::spawn(async move {
+        let what = core.noun();
+        loop {
+            let Some(deadline) = core.lease_deadline(&id) else {
+                break;
+            };
+            tokio::select! {
+                m = inbound.message() => match m {
+                    Ok(Some(r)) if r.release => {
+                        core.lease_end(&id, None);
                         break;
                     }
-                    _ = core.shutdown.cancelled() => break,
+                    Ok(Some(_)) => {
+                        core.lease_beat(&id);
+                    }
+                    Ok(None) => {
+                        core.lease_end(&id, Some(&format!("the lease's stream ended without a release: the {what} was stopped")));
+                        break;
+                    }
+                    // A message that did not decode (INVALID_ARGUMENT) or the
+                    // stream broken: the holder is told why, the motion stopped.
+                    Err(e) => {
+                        core.lease_end(&id, Some(&format!("the lease's stream failed: the {what} was stopped")));
+                        let _ = tx.send(Err(e)).await;
+                        break;
+                    }
+                },
+                _ = tokio::time::sleep_until(deadline) => {
+                    if core.lease_deadline(&id).is_some_and(|d| d <= tokio::time::Instant::now()) {
+                        core.lease_end(&id, Some(&format!("no lease heartbeat within its TTL: the {what} was stopped")));
+                        let _ = tx.send(Err(Status::deadline_exceeded(format!(
+                            "lease expired: no heartbeat within its TTL; the {what} was stopped"
+                        )))).await;
+                        break;
+                    }
                 }
+                _ = tx.closed() => {
+                    core.lease_end(&id, Some(&format!("the lease holder went away: the {what} was stopped")));
+                    break;
+                }
+                _ = core.shutdown().cancelled() => break,
             }
-        });
-        Ok(Response::new(Box::pin(
-            tokio_stream::wrappers::ReceiverStream::new(out),
-        )))
-    }
+        }
+    });
+    Box::pin(tokio_stream::wrappers::ReceiverStream::new(out))
 }
