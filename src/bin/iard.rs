@@ -30,6 +30,10 @@ struct Cli {
     /// Overrides `state_dir`.
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
+    /// Overrides `[lab] kind`: `table` (the single-axis table) or `arm` (the simulated
+    /// six-joint arm with its IMU: PoseService, ArmService).
+    #[arg(long, value_name = "KIND", value_parser = ["table", "arm"])]
+    lab: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -71,6 +75,11 @@ fn main() -> ExitCode {
     }
     if let Some(d) = cli.state_dir {
         raw.state_dir = Some(d);
+    }
+    match cli.lab.as_deref() {
+        Some("arm") => raw.lab.kind = iar::daemon::config::LabKind::Arm,
+        Some(_) => raw.lab.kind = iar::daemon::config::LabKind::Table,
+        None => {}
     }
     let cfg = match raw.validate() {
         Ok(c) => c,
