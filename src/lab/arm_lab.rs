@@ -58,6 +58,11 @@ pub struct ArmLabConfig {
     pub station_repeat_sigma_m: f64,
     pub station_repeat_sigma_rad: f64,
     pub seed: u64,
+    /// Report the pose extrapolated over the IMU chain's group delay
+    /// ([`ImuParams::group_delay_s`]): p + v·τ_a + ½a·τ_a², q ⊗ exp(ω·τ_g). Off: the
+    /// filter's state as it is, which lags the motion by τ (≈ 1.1 ms on the economy
+    /// chain: 0.27 mm at 0.25 m/s).
+    pub delay_compensation: bool,
 }
 
 /// One IMU sample's worth of the lab: the sample, the arm at its instant, the filter
@@ -67,6 +72,10 @@ pub struct LabSample {
     pub imu: ImuSample,
     pub arm: ArmState,
     pub nav: NavState,
+    /// The pose reported: `nav`'s, extrapolated over the chain's group delay when
+    /// `delay_compensation` is on (else `nav`'s own).
+    pub p_now_m: Vector3<f64>,
+    pub q_now: UnitQuaternion<f64>,
     /// The (position, attitude) covariance against the truth: the filter's plus the
     /// station calibration's, once calibrated.
     pub pose_cov: Matrix6<f64>,
@@ -125,6 +134,10 @@ pub struct ArmLab {
     station_q_rad: Option<Joints>,
     /// The arm time of the last station fix.
     last_fix_t_s: Option<f64>,
+    /// The chain's group delays (accelerometers, gyros), s; zero without
+    /// compensation.
+    delay_s: (f64, f64),
+    gravity_mps2: f64,
 }
 
 impl ArmLab {
@@ -132,6 +145,12 @@ impl ArmLab {
     /// filter started at the joint sensors' pose with its priors (a station fix
     /// follows, normally).
     pub fn new(cfg: ArmLabConfig, q0_rad: Joints) -> Result<Self, ArmLabError> {
+        let delay_s = if cfg.delay_compensation {
+            cfg.imu.group_delay_s()
+        } else {
+            (0.0, 0.0)
+        };
+        let gravity_mps2 = cfg.arm.gravity_mps2;
         let mut imu = Imu::new(cfg.imu.clone(), cfg.seed)?;
         let h = imu.step_s();
         crate::dsp::positive_finite("arm_step_s", cfg.arm_step_s)?;
@@ -178,6 +197,8 @@ impl ArmLab {
             counts: DetectorCounts::default(),
             station_q_rad: None,
             last_fix_t_s: None,
+            delay_s,
+            gravity_mps2,
         })
     }
 
@@ -304,10 +325,15 @@ impl ArmLab {
             self.since_update = 0;
             updated = true;
         }
+        let nav = *self.filter.state();
+        let (ta, tg) = self.delay_s;
+        let a_n = nav.q_nb * corrected.accel_mps2 + Vector3::new(0.0, 0.0, -self.gravity_mps2);
         Ok(LabSample {
             imu: sample,
             arm: self.prev,
-            nav: *self.filter.state(),
+            nav,
+            p_now_m: nav.p_n_m + nav.v_n_mps * ta + 0.5 * a_n * ta * ta,
+            q_now: nav.q_nb * UnitQuaternion::from_scaled_axis(corrected.gyro_rad_s * tg),
             pose_cov: self.pose_covariance(),
             detector_still: still,
             updated,

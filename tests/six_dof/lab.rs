@@ -126,3 +126,81 @@ fn lab_sigma_at_the_poses_is_neither_optimistic_nor_useless_over_seeds() {
         );
     }
 }
+
+/// The IMU chain's group delay, derived block by block (`ImuParams::group_delay_s`:
+/// the sensor's biquad from its coefficients, the preamp's pole, the 4-pole filter's
+/// Σ sin((2k−1)π/8)/ω_c, the averaging's half step), is the lag the estimate shows:
+/// along a straight line at 0.25 m/s, the uncompensated estimate trails the truth by
+/// v·τ_a (within 25 % over the line's fast middle, where v ≥ 80 % of its peak), and
+/// the compensated one (the default) by less than a quarter of that. The analog figure
+/// alone is checked against a hand computation: 2.6131/(2π·400 Hz) = 1.0397 ms.
+#[test]
+fn lab_delay_compensation_removes_the_imu_chains_lag_along_a_line() {
+    use iar::arm::{CartesianLimits, CartesianLine, IkOptions};
+    use iar::experiment::iso9283::run::tool_down;
+    use nalgebra::{Isometry3, Translation3, Vector3};
+    assert!((iar::sensor::imu::butterworth4_dc_delay_s(400.0) - 1.0397e-3).abs() < 1e-7);
+    let cube = default_cube("ur5e");
+    let start = Vector3::from(cube.centre_m);
+    let mut lag = Vec::new();
+    for comp in [false, true] {
+        let p = IsoParams {
+            seed: 5,
+            delay_compensation: comp,
+            ..IsoParams::default()
+        };
+        let (mut lab, _) = calibrated_lab(&p, &start).unwrap();
+        let to = start + Vector3::new(0.15, 0.15, 0.0);
+        let end = Isometry3::from_parts(Translation3::from(to), tool_down());
+        let line = CartesianLine::new(
+            lab.sim().model(),
+            lab.planned_end_rad(),
+            end,
+            &CartesianLimits::default(),
+            IkOptions::default(),
+        )
+        .unwrap();
+        lab.command(Trajectory::Line(Box::new(line))).unwrap();
+        let mut samples = Vec::new();
+        lab.run_until_settled(0.1, 10.0, |s| samples.push(*s))
+            .unwrap();
+        let vmax = samples
+            .iter()
+            .map(|s| s.arm.velocity_n_mps.norm())
+            .fold(0.0, f64::max);
+        assert!((vmax - 0.25).abs() < 0.01, "peak {vmax} m/s");
+        let fast: Vec<_> = samples
+            .iter()
+            .filter(|s| s.arm.velocity_n_mps.norm() >= 0.8 * vmax)
+            .collect();
+        let along = |s: &&iar::lab::arm_lab::LabSample| {
+            let v = s.arm.velocity_n_mps;
+            (s.p_now_m - s.arm.pose_true.translation.vector).dot(&v) / v.norm()
+        };
+        let mean = fast.iter().map(along).sum::<f64>() / fast.len() as f64;
+        let vbar = fast
+            .iter()
+            .map(|s| s.arm.velocity_n_mps.norm())
+            .sum::<f64>()
+            / fast.len() as f64;
+        let tau_a = iar::experiment::iso9283::run::calibrated_imu(
+            "economy",
+            iar::experiment::iso9283::run::dsp1760(),
+        )
+        .unwrap()
+        .group_delay_s()
+        .0;
+        lag.push((mean, vbar * tau_a));
+    }
+    let (raw, want) = lag[0];
+    assert!(
+        (raw + want).abs() < 0.25 * want,
+        "uncompensated along-track error {raw:.3e} m against −v·τ = {:.3e} m",
+        -want
+    );
+    let (comp, want) = lag[1];
+    assert!(
+        comp.abs() < 0.25 * want,
+        "compensated {comp:.3e} m against v·τ = {want:.3e} m"
+    );
+}

@@ -93,6 +93,10 @@ pub struct IsoArgs {
     /// Cube edge, m (the arm's default cube's centre).
     #[arg(long = "cube-side", value_parser = crate::cli::positive)]
     cube_side_m: Option<f64>,
+    /// Report the filter's pose as it is, lagging the motion by the IMU chain's group
+    /// delay (the default extrapolates over it).
+    #[arg(long)]
+    no_delay_compensation: bool,
     /// table, json or csv.
     #[arg(long, default_value = "table")]
     format: String,
@@ -179,6 +183,7 @@ fn iso9283(a: IsoArgs) -> Result<(), Failure> {
         speed_mps: a.speed_mps,
         chain: a.chain.clone(),
         gyro: a.gyro.clone(),
+        delay_compensation: !a.no_delay_compensation,
         ..IsoParams::default()
     };
     if let Some(side) = a.cube_side_m {

@@ -28,6 +28,10 @@ pub struct IsoConditions {
     pub station_sigma_rad: f64,
     /// The flange's droop under the payload at P1, true against the joints, m.
     pub droop_at_p1_m: f64,
+    /// The inertial pose was extrapolated over the IMU chain's group delay (runs
+    /// stored before it existed were not: false when absent).
+    #[serde(default)]
+    pub delay_compensation: bool,
 }
 
 /// One visit to a pose: the commanded, true, joint-sensor and inertial positions (m)
@@ -175,7 +179,8 @@ fn table(r: &IsoReport) -> String {
     let mut s = format!(
         "ISO 9283 cube test: {arm}, payload {p} kg, {n} cycles (seed {seed}); cube {side} mm \
          at ({cx:.0}, {cy:.0}, {cz:.0}) mm; IMU {prof} at {rate} Hz, gyro {gyro}\n\
-         droop at P1 under the payload: {droop:.3} mm (true flange against the joint sensors)\n\n",
+         droop at P1 under the payload: {droop:.3} mm (true flange against the joint sensors)\n\
+         inertial pose: {comp}\n\n",
         arm = c.arm,
         p = c.payload_kg,
         n = c.cycles,
@@ -188,6 +193,11 @@ fn table(r: &IsoReport) -> String {
         rate = c.imu_rate_hz,
         gyro = c.gyro,
         droop = mm(c.droop_at_p1_m),
+        comp = if c.delay_compensation {
+            "extrapolated over the IMU chain's group delay"
+        } else {
+            "the filter's, uncompensated for the IMU chain's group delay"
+        },
     );
     s.push_str("pose  robot AP   robot RP | joints err AP   RP | inertial err AP   RP   (mm)\n");
     for p in &r.poses {

@@ -52,6 +52,9 @@ pub struct IsoParams {
     /// The gyros' grade: `dsp1760` (a fibre-optic gyro, the default) or `adis16495`
     /// (a tactical MEMS).
     pub gyro: String,
+    /// The inertial pose extrapolated over the IMU chain's group delay (the default);
+    /// off, the filter's state as it is (`--no-delay-compensation`).
+    pub delay_compensation: bool,
 }
 
 impl Default for IsoParams {
@@ -70,6 +73,7 @@ impl Default for IsoParams {
             station_sigma_m: 2.0e-5,
             station_sigma_rad: 5.0e-5,
             gyro: "dsp1760".into(),
+            delay_compensation: true,
         }
     }
 }
@@ -238,10 +242,10 @@ fn visit(cycle: u32, pose: u8, s: &LabSample, commanded: &UnitQuaternion<f64>) -
         t_s: s.arm.t_s,
         true_m: arr(&s.arm.pose_true.translation.vector),
         joints_m: arr(&s.arm.pose_joints.translation.vector),
-        inertial_m: arr(&s.nav.p_n_m),
+        inertial_m: arr(&s.p_now_m),
         true_rad: dev(&s.arm.pose_true.rotation),
         joints_rad: dev(&s.arm.pose_joints.rotation),
-        inertial_rad: dev(&s.nav.q_nb),
+        inertial_rad: dev(&s.q_now),
         inertial_sigma_m: [c[(0, 0)].sqrt(), c[(1, 1)].sqrt(), c[(2, 2)].sqrt()],
         inertial_sigma_rad: [c[(3, 3)].sqrt(), c[(4, 4)].sqrt(), c[(5, 5)].sqrt()],
     }
@@ -316,6 +320,7 @@ pub fn calibrated_lab(p: &IsoParams, start: &Vector3<f64>) -> Result<(ArmLab, f6
         station_repeat_sigma_m: 5.0e-6,
         station_repeat_sigma_rad: 1.0e-5,
         seed: p.seed,
+        delay_compensation: p.delay_compensation,
     };
     let mut lab = ArmLab::new(cfg, q0)?;
     let mut rest = Vec::new();
@@ -386,7 +391,7 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
             lab.command(t)?;
             let s = lab.run_until_settled(p.dwell_s, 30.0, |_| {})?;
             if k == 0 {
-                closures.push((s.nav.p_n_m - s.arm.pose_true.translation.vector).norm());
+                closures.push((s.p_now_m - s.arm.pose_true.translation.vector).norm());
                 lab.station_fix()?;
                 first = lab.step()?;
                 if cycle < p.cycles {
@@ -426,12 +431,12 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
                         t_s: s.arm.t_s,
                         true_m: arr(&s.arm.pose_true.translation.vector),
                         joints_m: arr(&s.arm.pose_joints.translation.vector),
-                        inertial_m: arr(&s.nav.p_n_m),
+                        inertial_m: arr(&s.p_now_m),
                     });
                 }
                 tr.push(s.arm.pose_true.translation.vector);
                 jo.push(s.arm.pose_joints.translation.vector);
-                ine.push(s.nav.p_n_m);
+                ine.push(s.p_now_m);
             })?;
             let mut r = Vec::new();
             let mut j = Vec::new();
@@ -546,6 +551,7 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
             station_sigma_m: p.station_sigma_m,
             station_sigma_rad: p.station_sigma_rad,
             droop_at_p1_m,
+            delay_compensation: p.delay_compensation,
         },
         poses: pose_reports,
         path,

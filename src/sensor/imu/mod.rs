@@ -17,7 +17,9 @@ mod kalibr;
 mod model;
 
 pub use kalibr::{ImuDatasheet, KalibrImu};
-pub use model::{G_MPS2, GyroParams, IDENTITY, Imu, ImuChain, ImuParams, Rows3};
+pub use model::{
+    G_MPS2, GyroParams, IDENTITY, Imu, ImuChain, ImuParams, Rows3, butterworth4_dc_delay_s,
+};
 
 use nalgebra::Vector3;
 

@@ -420,7 +420,42 @@ impl Default for ImuParams {
     }
 }
 
+/// A digital filter's group delay at DC, samples: Σk·b_k/Σb_k − Σk·a_k/Σa_k (a₀ = 1).
+fn biquad_dc_delay_samples(q: &Biquad) -> f64 {
+    (q.b1 + 2.0 * q.b2) / (q.b0 + q.b1 + q.b2) - (q.a1 + 2.0 * q.a2) / (1.0 + q.a1 + q.a2)
+}
+
+/// The 4-pole analog Butterworth's group delay at DC is Σ sin((2k − 1)π/8)/ω_c over its
+/// four poles (each −σ + jω on the unit circle contributes σ/|p|²).
+pub fn butterworth4_dc_delay_s(fc_hz: f64) -> f64 {
+    let s: f64 = (1..=4).map(|k| ((2 * k - 1) as f64 * PI / 8.0).sin()).sum();
+    s / (2.0 * PI * fc_hz)
+}
+
 impl ImuParams {
+    /// Each chain's group delay at DC, s — (accelerometers, gyros) — the lag of the
+    /// samples behind the motion, block by block as the model implements them: the
+    /// sensor's own 2-pole response (a digital biquad at the raw rate: from its
+    /// coefficients), the accelerometer preamp's discrete pole ((1 − α)/α samples),
+    /// the 4-pole anti-alias filter (advanced exactly: the analog figure), less half a
+    /// raw step for the averaging (its D values end at the sample's instant, an
+    /// interval mean's centre is D/2 steps back, theirs (D − 1)/2). The estimate lags
+    /// the truth by as much, so a pose is extrapolated over it
+    /// ([`crate::lab::arm_lab::ArmLabConfig::delay_compensation`]).
+    pub fn group_delay_s(&self) -> (f64, f64) {
+        let h = self.chain.step_s();
+        let fs = 1.0 / h;
+        let accel_bw = self.accel[0].bandwidth_hz;
+        let own = |bw: f64| biquad_dc_delay_samples(&Biquad::lowpass(bw, fs, 1.0 / SQRT_2)) * h;
+        let alpha = 1.0 - (-2.0 * PI * self.chain.preamp_pole_hz * h).exp();
+        let preamp = (1.0 - alpha) / alpha * h;
+        let aa = butterworth4_dc_delay_s(self.chain.filter_hz);
+        (
+            own(accel_bw) + preamp + aa - 0.5 * h,
+            own(self.gyro.bandwidth_hz) + aa - 0.5 * h,
+        )
+    }
+
     /// Table 1's QA2000 as one axis of the three: its single-axis gravity terms off.
     pub fn qa2000_axis() -> Qa2000Params {
         Qa2000Params {
