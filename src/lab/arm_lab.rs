@@ -270,9 +270,13 @@ impl ArmLab {
         self.sim.planned_end_rad()
     }
 
-    /// The true motion at the current tick, interpolated between arm steps.
+    /// The true motion at the end of the current tick (the instant `Imu::step` reads
+    /// its input at: t = k·h after the step), interpolated between arm steps. (It was
+    /// the tick's start: the IMU then saw the motion one raw step, 0.25 ms on the
+    /// economy chain, late — found as lag the chain's derived group delay did not
+    /// account for.)
     fn motion(&self) -> BodyMotion {
-        let f = self.tick_in_arm_step as f64 / self.k as f64;
+        let f = (self.tick_in_arm_step + 1) as f64 / self.k as f64;
         let (a, b) = (&self.prev.body, &self.next.body);
         BodyMotion {
             omega_b_rad_s: a.omega_b_rad_s * (1.0 - f) + b.omega_b_rad_s * f,

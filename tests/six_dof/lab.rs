@@ -131,8 +131,10 @@ fn lab_sigma_at_the_poses_is_neither_optimistic_nor_useless_over_seeds() {
 /// the sensor's biquad from its coefficients, the preamp's pole, the 4-pole filter's
 /// Σ sin((2k−1)π/8)/ω_c, the averaging's half step), is the lag the estimate shows:
 /// along a straight line at 0.25 m/s, the uncompensated estimate trails the truth by
-/// v·τ_a (within 25 % over the line's fast middle, where v ≥ 80 % of its peak), and
-/// the compensated one (the default) by less than a quarter of that. The analog figure
+/// v·τ_a (within 5 % over the line's fast middle, where v ≥ 80 % of its peak), and
+/// the compensated one (the default) by less than 5 % of that. (At 25 % this passed
+/// while the lab fed the IMU each tick's motion one raw step late: 0.312 against
+/// 0.255 mm; at 5 % it did not.) The analog figure
 /// alone is checked against a hand computation: 2.6131/(2π·400 Hz) = 1.0397 ms.
 #[test]
 fn lab_delay_compensation_removes_the_imu_chains_lag_along_a_line() {
