@@ -23,9 +23,9 @@ pub fn numbers(flag: &str, s: &str, n: usize) -> Result<Vec<f64>, Failure> {
 }
 
 fn show_status(s: &pb::ArmStatus) {
-    let p = s.joints_pose.clone().unwrap_or_default();
+    let p = s.joints_pose.unwrap_or_default();
     let v = |v: &Option<pb::Vector3>| {
-        let v = v.clone().unwrap_or_default();
+        let v = v.unwrap_or_default();
         format!("({:.4}, {:.4}, {:.4})", v.x, v.y, v.z)
     };
     println!("arm: {} with {} kg", s.model, s.payload_kg);
@@ -171,7 +171,7 @@ pub fn pose(c: Conn, rate_hz: f64, count: Option<u64>) -> Result<(), Failure> {
                 })
                 .await;
             for p in &b.samples {
-                let e = p.pose.clone().unwrap_or_default();
+                let e = p.pose.unwrap_or_default();
                 println!(
                     "{:8.3} {:10.3} {:10.3} {:10.3} {:6.3} {:16.3} {:14.3}  {}",
                     p.sample_time_s,

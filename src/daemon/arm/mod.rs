@@ -120,6 +120,9 @@ pub struct ArmDaemonStatus {
     pub stops: StopRecord,
 }
 
+/// The real-time thread, handing back what it owned and the error that ended it.
+type RtThread = std::thread::JoinHandle<(ArmRtParts, Option<String>)>;
+
 /// The arm lab, live.
 pub struct ArmCore {
     pub cfg: Config,
@@ -139,7 +142,7 @@ pub struct ArmCore {
     lease: Mutex<Lease>,
     stops: Mutex<StopRecord>,
     rt_stop: Arc<AtomicBool>,
-    rt_thread: Mutex<Option<std::thread::JoinHandle<(ArmRtParts, Option<String>)>>>,
+    rt_thread: Mutex<Option<RtThread>>,
     pub subscribers: AtomicU32,
     started: Instant,
     pub shutdown: CancellationToken,

@@ -144,10 +144,7 @@ pub(crate) async fn lease_stream<H: LeaseHost>(
         .await;
     tokio::spawn(async move {
         let what = core.noun();
-        loop {
-            let Some(deadline) = core.lease_deadline(&id) else {
-                break;
-            };
+        while let Some(deadline) = core.lease_deadline(&id) {
             tokio::select! {
                 m = inbound.message() => match m {
                     Ok(Some(r)) if r.release => {
