@@ -608,3 +608,77 @@ fn live_arm_no_wait_moves_need_the_lease_and_a_lapsed_lease_stops_the_arm() {
         assert!(s.stops_confirmed >= 1);
     });
 }
+
+/// SubscribePose, pulled as SubscribePosition is: a reader that takes one sample a
+/// batch and asks again only every 300 ms gets, each time, a sample a few
+/// milliseconds old (latest-only skips to the newest, 1 kHz × 0.3 s ≈ 300 skipped and
+/// counted as gaps), never one from when it last asked; demand past the pose cap
+/// (96 samples owed) is INVALID_ARGUMENT.
+#[test]
+fn live_arm_subscribe_pose_hands_a_slow_reader_fresh_poses_and_counts_the_rest() {
+    let d = ArmDaemon::start("");
+    rt().block_on(async {
+        let ch = d.channel().await;
+        let (ask, demand) = tokio::sync::mpsc::channel(4);
+        ask.send(pb::PositionDemand {
+            options: Some(pb::StreamPositionRequest {
+                max_rate_hz: 0.0,
+                batch_size: 1,
+                lag_policy: pb::LagPolicy::LatestOnly as i32,
+            }),
+            batches: 1,
+        })
+        .await
+        .unwrap();
+        let mut s = PoseServiceClient::new(ch.clone())
+            .subscribe_pose(tokio_stream::wrappers::ReceiverStream::new(demand))
+            .await
+            .unwrap()
+            .into_inner();
+        let _ = s.message().await.unwrap().unwrap();
+        let now_ns = || {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos() as i64
+        };
+        for _ in 0..4 {
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            ask.send(pb::PositionDemand {
+                options: None,
+                batches: 1,
+            })
+            .await
+            .unwrap();
+            let b = s.message().await.unwrap().unwrap();
+            let age_ms = (now_ns() - b.samples[0].wall_time_unix_ns) as f64 / 1e6;
+            assert!(age_ms < 100.0, "a pose {age_ms:.0} ms old");
+            assert!(
+                b.gap_count > 150,
+                "{} skipped in 300 ms at 1 kHz",
+                b.gap_count
+            );
+        }
+        // Past the cap: 96 pose samples owed at batch_size 1.
+        let (ask2, demand2) = tokio::sync::mpsc::channel(1);
+        ask2.send(pb::PositionDemand {
+            options: Some(pb::StreamPositionRequest {
+                max_rate_hz: 0.0,
+                batch_size: 1,
+                lag_policy: pb::LagPolicy::LatestOnly as i32,
+            }),
+            batches: 97,
+        })
+        .await
+        .unwrap();
+        let e = match PoseServiceClient::new(ch)
+            .subscribe_pose(tokio_stream::wrappers::ReceiverStream::new(demand2))
+            .await
+        {
+            Err(e) => e,
+            Ok(r) => r.into_inner().message().await.unwrap_err(),
+        };
+        assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+        assert!(e.message().contains("96"), "{}", e.message());
+    });
+}
