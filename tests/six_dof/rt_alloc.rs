@@ -70,22 +70,48 @@ fn the_arm_real_time_loop_never_touches_the_heap_after_start() {
     q1[0] += 0.1;
     let m = planner.joints(&q0, &q1).unwrap();
     let dur = m.duration_s();
-    assert!(cmd.push(ArmCmd::Move { id: 1, traj: m }).is_ok());
+    assert!(
+        cmd.push(ArmCmd::Move {
+            id: 1,
+            traj: m,
+            after_stop: 0
+        })
+        .is_ok()
+    );
     drain(soon(dur + 0.6), &mut last);
     let p = last.expect("poses");
     assert!(p.settled, "the joint move settled");
     let to = p.joints_pose.translation.vector + Vector3::new(0.05, 0.0, 0.0);
     let line = planner.line(&p.q_command_rad, &to).unwrap();
-    assert!(cmd.push(ArmCmd::Move { id: 2, traj: line }).is_ok());
+    assert!(
+        cmd.push(ArmCmd::Move {
+            id: 2,
+            traj: line,
+            after_stop: 0
+        })
+        .is_ok()
+    );
     drain(soon(0.3), &mut last);
     assert!(cmd.push(ArmCmd::Stop { id: 3 }).is_ok());
     assert!(cmd.push(ArmCmd::Fix { id: 4 }).is_ok());
     drain(soon(0.8), &mut last);
-    // A move that does not start where the arm rests: refused, handed back.
+    // A move that does not start where the arm rests: refused, handed back; and one
+    // that a stop overtook (issued after stop 0, the loop has applied stop 3).
     assert!(
         cmd.push(ArmCmd::Move {
             id: 5,
-            traj: planner.joints(&q1, &q0).unwrap()
+            traj: planner.joints(&q1, &q0).unwrap(),
+            after_stop: 3
+        })
+        .is_ok()
+    );
+    drain(soon(0.2), &mut last);
+    let back = planner.joints(&last.unwrap().q_command_rad, &q0).unwrap();
+    assert!(
+        cmd.push(ArmCmd::Move {
+            id: 6,
+            traj: back,
+            after_stop: 0
         })
         .is_ok()
     );
@@ -94,9 +120,13 @@ fn the_arm_real_time_loop_never_touches_the_heap_after_start() {
     let (_parts, err) = thread.join().unwrap();
     assert!(err.is_none(), "{err:?}");
     let p = last.unwrap();
-    assert_eq!(p.last_cmd, 5);
+    assert_eq!(p.last_cmd, 6);
     assert_eq!(p.last_stop, 3);
-    assert_eq!(p.move_refused, 5);
+    assert_eq!(
+        p.move_refused, 6,
+        "a move issued before stop 3 is refused after it"
+    );
+    assert!(p.settled, "and the arm did not move for it");
     assert!(p.last_fix == 4 || p.fix_refused == 4);
     assert!(shared.samples.load(Ordering::Relaxed) > 1000);
     let ops = HEAP_OPS.load(Ordering::Relaxed) - before;

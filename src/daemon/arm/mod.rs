@@ -136,7 +136,11 @@ pub struct ArmCore {
     tx: broadcast::Sender<PoseEstimate>,
     latest: watch::Sender<Option<PoseEstimate>>,
     commands: Mutex<rtrb::Producer<ArmCmd>>,
+    /// The last command id pushed, and the last stop's (both under `commands`).
     ids: AtomicU64,
+    last_stop_issued: AtomicU64,
+    /// Set at shutdown before the final stop: no move is taken after it.
+    closing: AtomicBool,
     faults: Mutex<Faults>,
     motion: tokio::sync::Mutex<()>,
     lease: Mutex<Lease>,
@@ -242,6 +246,8 @@ impl ArmCore {
             latest: watch::Sender::new(None),
             commands: Mutex::new(cmd_tx),
             ids: AtomicU64::new(0),
+            last_stop_issued: AtomicU64::new(0),
+            closing: AtomicBool::new(false),
             faults: Mutex::new(Faults::default()),
             motion: tokio::sync::Mutex::new(()),
             lease: Mutex::new(Lease::default()),
@@ -346,16 +352,32 @@ impl ArmCore {
         Health { position, motion }
     }
 
-    fn next_id(&self) -> u64 {
-        self.ids.fetch_add(1, Ordering::Relaxed) + 1
+    /// Pushes the command `make` builds with the next id, under the command lock, so
+    /// ids reach the loop in order (a stop allocated after a move is applied after
+    /// it).
+    fn send(&self, make: impl FnOnce(u64) -> ArmCmd) -> Result<u64, CoreError> {
+        let mut ring = lock(&self.commands);
+        self.push_locked(&mut ring, make)
     }
 
-    fn send(&self, c: ArmCmd) -> Result<(), CoreError> {
-        lock(&self.commands).push(c).map_err(|_| {
+    fn push_locked(
+        &self,
+        ring: &mut rtrb::Producer<ArmCmd>,
+        make: impl FnOnce(u64) -> ArmCmd,
+    ) -> Result<u64, CoreError> {
+        let id = self.ids.load(Ordering::Relaxed) + 1;
+        let c = make(id);
+        let is_stop = matches!(c, ArmCmd::Stop { .. });
+        ring.push(c).map_err(|_| {
             CoreError::Unavailable(
                 "the arm's command ring is full: the real-time loop is not taking commands".into(),
             )
-        })
+        })?;
+        self.ids.store(id, Ordering::Relaxed);
+        if is_stop {
+            self.last_stop_issued.store(id, Ordering::Relaxed);
+        }
+        Ok(id)
     }
 
     /// A quintic joint move to `to` (6 angles, rad): waited for, or (`wait` false)
@@ -401,7 +423,9 @@ impl ArmCore {
             // finds it first ends it here, the stop commanded before the handover.
             self.lease_end(&old, Some("the lease lapsed (no heartbeat within its TTL)"));
         }
-        let id = lock(&self.lease).grant(ttl, now, super::lease_salt())?;
+        let id = lock(&self.lease)
+            .grant(ttl, now, super::lease_salt())
+            .map_err(arm_lease_message)?;
         Ok((id, ttl))
     }
 
@@ -426,9 +450,17 @@ impl ArmCore {
             }
             None => "the lease was released",
         };
-        // Commanded before the lease is free, so the next holder finds it stopping.
-        let begun = self.begin_stop(cause);
-        lock(&self.lease).release(id);
+        // The stop pushed and the lease released under the command lock, so no move
+        // checked against this lease can be pushed after the stop (`run_move` checks
+        // the lease and pushes under the same lock).
+        let begun = {
+            let mut ring = lock(&self.commands);
+            lock(&self.stops).last_cause = cause.to_string();
+            let r = self.push_locked(&mut ring, |id| ArmCmd::Stop { id });
+            lock(&self.lease).release(id);
+            let id = self.ids.load(Ordering::Relaxed);
+            (id, Instant::now(), r.map(|_| ()))
+        };
         let core = self.clone();
         tokio::spawn(async move {
             let _ = core.confirm_stop(begun, cause).await;
@@ -441,13 +473,9 @@ impl ArmCore {
         wait: bool,
         lease: Option<&str>,
     ) -> Result<PoseEstimate, CoreError> {
-        lock(&self.lease).check(lease, !wait).map_err(|e| match e {
-            CoreError::FailedPrecondition(m) => CoreError::FailedPrecondition(
-                m.replace("the table", "the arm")
-                    .replace("TableService/Lease", "ArmService/Lease"),
-            ),
-            e => e,
-        })?;
+        lock(&self.lease)
+            .check(lease, !wait)
+            .map_err(arm_lease_message)?;
         lock(&self.faults).check_motion()?;
         let _motion = self.motion.try_lock().map_err(|_| {
             CoreError::FailedPrecondition(
@@ -462,13 +490,34 @@ impl ArmCore {
         }
         let traj = plan(&self.planner, &now.q_command_rad)?;
         let limit = Duration::from_secs_f64(traj.duration_s() + 10.0);
-        let id = self.next_id();
         let mut rx = self.latest.subscribe();
+        // Planning took time: the faults, the lease and shutdown are checked again
+        // under the command lock, where every stop is pushed, and the move is pushed
+        // there with the last stop issued; the loop refuses a move a later stop
+        // overtook.
+        let (id, stops0) = {
+            let mut ring = lock(&self.commands);
+            if self.closing.load(Ordering::Relaxed) {
+                return Err(CoreError::Unavailable(
+                    "the daemon is shutting down: the arm takes no more moves".into(),
+                ));
+            }
+            lock(&self.faults).check_motion()?;
+            lock(&self.lease)
+                .check(lease, !wait)
+                .map_err(arm_lease_message)?;
+            let after_stop = self.last_stop_issued.load(Ordering::Relaxed);
+            let id = self.push_locked(&mut ring, |id| ArmCmd::Move {
+                id,
+                traj,
+                after_stop,
+            })?;
+            (id, after_stop)
+        };
         let mut guard = StopOnDrop {
             core: Some(self.clone()),
         };
-        self.send(ArmCmd::Move { id, traj })?;
-        let (stops0, faults0) = (now.last_stop, now.faults);
+        let faults0 = now.faults;
         if !wait {
             // Taken (or refused) by the loop, then the lease owns it.
             let p = tokio::time::timeout(
@@ -515,7 +564,7 @@ impl ArmCore {
         guard.core = None;
         if p.move_refused == id {
             return Err(CoreError::FailedPrecondition(
-                "the arm refused the move: its command had moved on since it was planned".into(),
+                "the arm refused the move: a stop came first, or its command had moved on since it was planned".into(),
             ));
         }
         if p.last_stop > stops0 {
@@ -544,9 +593,8 @@ impl ArmCore {
                 if now.settled { "settled" } else { "moving" }
             )));
         }
-        let id = self.next_id();
         let mut rx = self.latest.subscribe();
-        self.send(ArmCmd::Fix { id })?;
+        let id = self.send(|id| ArmCmd::Fix { id })?;
         let p = tokio::time::timeout(
             Duration::from_secs(2),
             rx.wait_for(|p| p.is_some_and(|p| p.last_cmd >= id)),
@@ -573,9 +621,15 @@ impl ArmCore {
 
     /// The stop commanded (synchronous: a ring push), for `confirm_stop`.
     fn begin_stop(&self, cause: &str) -> (u64, Instant, Result<(), CoreError>) {
-        let id = self.next_id();
+        let mut ring = lock(&self.commands);
         lock(&self.stops).last_cause = cause.to_string();
-        (id, Instant::now(), self.send(ArmCmd::Stop { id }))
+        let r = self.push_locked(&mut ring, |id| ArmCmd::Stop { id });
+        // A push that failed leaves the id where it was: wait for a stop after it.
+        let id = match &r {
+            Ok(id) => *id,
+            Err(_) => self.ids.load(Ordering::Relaxed) + 1,
+        };
+        (id, Instant::now(), r.map(|_| ()))
     }
 
     async fn confirm_stop(
@@ -666,6 +720,12 @@ impl ArmCore {
 
     /// Shutdown: the arm stopped (and confirmed), then the real-time thread ended.
     pub async fn stop(&self) {
+        // No move is taken from here on (checked where moves are pushed), so the stop
+        // below is the last command the arm gets.
+        {
+            let _ring = lock(&self.commands);
+            self.closing.store(true, Ordering::Relaxed);
+        }
         match self.stop_arm("shutdown").await {
             Ok(_) => tracing::info!(
                 confirmed_s = lock(&self.stops).last_confirmed_s,
@@ -679,6 +739,17 @@ impl ArmCore {
         if let Some(t) = t {
             let _ = tokio::task::spawn_blocking(move || t.join()).await;
         }
+    }
+}
+
+/// The table's lease messages, for the arm.
+fn arm_lease_message(e: CoreError) -> CoreError {
+    match e {
+        CoreError::FailedPrecondition(m) => CoreError::FailedPrecondition(
+            m.replace("the table", "the arm")
+                .replace("TableService/Lease", "ArmService/Lease"),
+        ),
+        e => e,
     }
 }
 

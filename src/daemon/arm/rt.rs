@@ -24,8 +24,14 @@ use std::time::{Duration, Instant};
 
 /// What the runtime asks of the loop; `id`s are the runtime's, increasing.
 pub enum ArmCmd {
-    /// Start this trajectory (it must start where the arm's command rests).
-    Move { id: u64, traj: Trajectory },
+    /// Start this trajectory (it must start where the arm's command rests), unless a
+    /// stop later than `after_stop` (the last the runtime had issued when it checked
+    /// the move) has been applied: then it is refused.
+    Move {
+        id: u64,
+        traj: Trajectory,
+        after_stop: u64,
+    },
     /// Stop the arm at once ([`ArmLab::stop`]).
     Stop { id: u64 },
     /// A station fix, if the arm is settled ([`ArmLab::station_fix`]).
@@ -145,12 +151,16 @@ pub fn run(
 
 fn apply(parts: &mut ArmRtParts, c: ArmCmd, marks: &mut Marks) {
     match c {
-        ArmCmd::Move { id, traj } => {
-            marks.last_cmd = id;
+        ArmCmd::Move {
+            id,
+            traj,
+            after_stop,
+        } => {
+            marks.last_cmd = marks.last_cmd.max(id);
             let end = parts.lab.planned_end_rad();
             let start = traj.start_joints();
             let continuous = (0..6).all(|i| (start[i] - end[i]).abs() <= 1e-6);
-            if continuous {
+            if continuous && marks.last_stop <= after_stop {
                 // The runtime checked the duration (the only other refusal): the
                 // trajectory is queued and comes back through `take_retired`.
                 if parts.lab.command(traj).is_err() {
@@ -163,11 +173,11 @@ fn apply(parts: &mut ArmRtParts, c: ArmCmd, marks: &mut Marks) {
         }
         ArmCmd::Stop { id } => {
             parts.lab.stop();
-            marks.last_cmd = id;
-            marks.last_stop = id;
+            marks.last_cmd = marks.last_cmd.max(id);
+            marks.last_stop = marks.last_stop.max(id);
         }
         ArmCmd::Fix { id } => {
-            marks.last_cmd = id;
+            marks.last_cmd = marks.last_cmd.max(id);
             if parts.lab.is_settled() && parts.lab.station_fix().is_ok() {
                 marks.last_fix = id;
                 marks.fixes += 1;
