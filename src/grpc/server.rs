@@ -47,6 +47,23 @@ fn socket_setup(s: &tokio::net::TcpStream) {
     }
 }
 
+/// The server as both daemons (table and arm) configure it: TLS from `[tls]`, and a
+/// client that reads nothing at all (a frozen process) answers no PING: after stall_s
+/// without a frame from it, a PING, and stall_s (at least 1 s) later without its
+/// answer the connection is closed and its streams freed. Samples are small and
+/// latency matters: no Nagle coalescing.
+fn builder(cfg: &crate::daemon::config::Config) -> anyhow::Result<tonic::transport::Server> {
+    let mut b = tonic::transport::Server::builder();
+    if let Some(tls) = &cfg.server.tls {
+        b = b.tls_config(tls_config(tls))?;
+    }
+    let stall = std::time::Duration::from_secs_f64(cfg.stream.stall_s);
+    Ok(b.http2_keepalive_interval(Some(stall))
+        .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
+        .tcp_nodelay(true)
+        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES))
+}
+
 /// Serves the API, health and reflection on `listener` until `shutdown`.
 pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
     let conns = connections(&core);
@@ -147,20 +164,7 @@ pub async fn serve_with(
         .build_v1alpha()?;
     let api = Api(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
-    let mut builder = tonic::transport::Server::builder();
-    if let Some(tls) = &core.cfg.server.tls {
-        builder = builder.tls_config(tls_config(tls))?;
-    }
-    // A client that reads nothing at all (a frozen process) answers no PING: after
-    // stall_s without a frame from it, a PING, and stall_s (at least 1 s) later without
-    // its answer the connection is closed and its streams freed.
-    let stall = std::time::Duration::from_secs_f64(core.cfg.stream.stall_s);
-    builder
-        .http2_keepalive_interval(Some(stall))
-        .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
-        // Samples are small and latency matters: no Nagle coalescing.
-        .tcp_nodelay(true)
-        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES)
+    builder(&core.cfg)?
         // Each request's gRPC framing checked as it arrives (INVALID_ARGUMENT).
         .layer(tower::util::MapRequestLayer::new(
             crate::grpc::codec::checked_request,
@@ -247,16 +251,7 @@ pub async fn serve_arm(
         .build_v1()?;
     let api = crate::grpc::service::ArmApi(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
-    let mut builder = tonic::transport::Server::builder();
-    if let Some(tls) = &core.cfg.server.tls {
-        builder = builder.tls_config(tls_config(tls))?;
-    }
-    let stall = std::time::Duration::from_secs_f64(core.cfg.stream.stall_s);
-    builder
-        .http2_keepalive_interval(Some(stall))
-        .http2_keepalive_timeout(Some(stall.max(std::time::Duration::from_secs(1))))
-        .tcp_nodelay(true)
-        .http2_max_header_list_size(MAX_HEADER_LIST_BYTES)
+    builder(&core.cfg)?
         .layer(tower::util::MapRequestLayer::new(
             crate::grpc::codec::checked_request,
         ))
