@@ -64,6 +64,54 @@ fn builder(cfg: &crate::daemon::config::Config) -> anyhow::Result<tonic::transpo
         .http2_max_header_list_size(MAX_HEADER_LIST_BYTES))
 }
 
+/// Sets grpc.health.v1 from `health()` now and then every 50 ms until `shutdown`:
+/// `position` (and "") SERVING while `health().position` is, `motion` while
+/// `health().motion` is. One mechanism for both daemons (the table's `Core` and the
+/// arm's `ArmCore`), so GetStatus's reasons and health's answer are the same.
+async fn follow_health(
+    reporter: tonic_health::server::HealthReporter,
+    shutdown: tokio_util::sync::CancellationToken,
+    position: &'static [&'static str],
+    motion: &'static [&'static str],
+    health: impl Fn() -> crate::daemon::Health + Send + 'static,
+) {
+    let status = |ok: bool| {
+        if ok {
+            tonic_health::ServingStatus::Serving
+        } else {
+            tonic_health::ServingStatus::NotServing
+        }
+    };
+    let set = move |r: tonic_health::server::HealthReporter,
+                    names: &'static [&'static str],
+                    ok: bool| async move {
+        for name in names {
+            r.set_service_status(*name, status(ok)).await;
+        }
+    };
+    let h = health();
+    let mut last = (h.position.is_ok(), h.motion.is_ok());
+    set(reporter.clone(), position, last.0).await;
+    set(reporter.clone(), motion, last.1).await;
+    tokio::spawn(async move {
+        loop {
+            tokio::select! {
+                _ = shutdown.cancelled() => break,
+                _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
+            }
+            let h = health();
+            let now = (h.position.is_ok(), h.motion.is_ok());
+            if now.0 != last.0 {
+                set(reporter.clone(), position, now.0).await;
+            }
+            if now.1 != last.1 {
+                set(reporter.clone(), motion, now.1).await;
+            }
+            last = now;
+        }
+    });
+}
+
 /// Serves the API, health and reflection on `listener` until `shutdown`.
 pub async fn serve(core: Arc<Core>, listener: tokio::net::TcpListener) -> anyhow::Result<()> {
     let conns = connections(&core);
@@ -112,47 +160,16 @@ pub async fn serve_with(
     // sampling loop stopped (a rate change, an ADC calibration, a DAS failure, a
     // replay's end) or the table silent turns everything NOT_SERVING; a latched fault
     // turns the motion services NOT_SERVING.
-    let status = |ok: bool| {
-        if ok {
-            tonic_health::ServingStatus::Serving
-        } else {
-            tonic_health::ServingStatus::NotServing
-        }
-    };
-    let set = {
-        let health = health.clone();
-        move |names: &'static [&'static str], ok: bool| {
-            let health = health.clone();
-            async move {
-                for name in names {
-                    health.set_service_status(*name, status(ok)).await;
-                }
-            }
-        }
-    };
-    let h = core.health();
-    let mut last = (h.position.is_ok(), h.motion.is_ok());
-    set(&POSITION, last.0).await;
-    set(&MOTION, last.1).await;
     {
         let core = core.clone();
-        tokio::spawn(async move {
-            loop {
-                tokio::select! {
-                    _ = core.shutdown.cancelled() => break,
-                    _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
-                }
-                let h = core.health();
-                let now = (h.position.is_ok(), h.motion.is_ok());
-                if now.0 != last.0 {
-                    set(&POSITION, now.0).await;
-                }
-                if now.1 != last.1 {
-                    set(&MOTION, now.1).await;
-                }
-                last = now;
-            }
-        });
+        follow_health(
+            health,
+            core.shutdown.clone(),
+            &POSITION,
+            &MOTION,
+            move || core.health(),
+        )
+        .await;
     }
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
@@ -213,42 +230,21 @@ pub async fn serve_arm(
     let (health, health_svc) = tonic_health::server::health_reporter();
     const POSE: [&str; 3] = ["iar.v1.PoseService", "iar.v1.SystemService", ""];
     const MOTION: [&str; 1] = ["iar.v1.ArmService"];
-    let status = |ok: bool| {
-        if ok {
-            tonic_health::ServingStatus::Serving
-        } else {
-            tonic_health::ServingStatus::NotServing
-        }
-    };
     {
         let core = core.clone();
-        tokio::spawn(async move {
-            let mut last: Option<(bool, bool)> = None;
-            loop {
-                let h = core.health();
-                let now = (h.position.is_ok(), h.motion.is_ok());
-                if last.is_none_or(|l| l.0 != now.0) {
-                    for n in POSE {
-                        health.set_service_status(n, status(now.0)).await;
-                    }
-                }
-                if last.is_none_or(|l| l.1 != now.1) {
-                    for n in MOTION {
-                        health.set_service_status(n, status(now.1)).await;
-                    }
-                }
-                last = Some(now);
-                tokio::select! {
-                    _ = core.shutdown.cancelled() => break,
-                    _ = tokio::time::sleep(std::time::Duration::from_millis(50)) => {}
-                }
-            }
-        });
+        follow_health(health, core.shutdown.clone(), &POSE, &MOTION, move || {
+            core.health()
+        })
+        .await;
     }
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
     let api = crate::grpc::service::ArmApi(core.clone(), conns.clone());
     let shutdown = core.shutdown.clone();
     builder(&core.cfg)?
@@ -257,6 +253,7 @@ pub async fn serve_arm(
         ))
         .add_service(health_svc)
         .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
         .add_service(pb::pose_service_server::PoseServiceServer::new(api.clone()))
         .add_service(pb::arm_service_server::ArmServiceServer::new(api.clone()))
         .add_service(pb::system_service_server::SystemServiceServer::new(

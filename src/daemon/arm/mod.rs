@@ -553,8 +553,15 @@ impl ArmCore {
         let p = match done {
             Ok(Ok(p)) => (*p).expect("the predicate saw a pose"),
             Ok(Err(_)) => return Err(CoreError::Unavailable("the arm's bridge ended".into())),
-            // The guard stops the arm.
+            // Stopped here, as the move's own failure (the guard would call it a lost
+            // owner).
             Err(_) => {
+                guard.core = None;
+                let begun = self.begin_stop("move-timeout");
+                let core = self.clone();
+                tokio::spawn(async move {
+                    let _ = core.confirm_stop(begun, "move-timeout").await;
+                });
                 return Err(CoreError::DeadlineExceeded(format!(
                     "the arm had not settled {:.1} s after its move began: stopped",
                     limit.as_secs_f64()

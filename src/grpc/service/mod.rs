@@ -7,7 +7,7 @@ mod experiment;
 mod lab;
 mod pose;
 pub(crate) mod position;
-mod system;
+pub(crate) mod system;
 pub(crate) mod table;
 
 pub use pose::ArmApi;

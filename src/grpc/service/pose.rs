@@ -302,8 +302,7 @@ impl pb::system_service_server::SystemService for ArmApi {
         _: Request<pb::GetStatusRequest>,
     ) -> Result<Response<pb::SystemStatus>, Status> {
         let s = self.0.status();
-        let cs = &self.1.stats;
-        Ok(Response::new(pb::SystemStatus {
+        let status = pb::SystemStatus {
             lab_kind: "arm".into(),
             das_profile: s.profile,
             rate_hz: s.rate_hz,
@@ -340,15 +339,12 @@ impl pb::system_service_server::SystemService for ArmApi {
             } else {
                 String::new()
             },
-            connections_open: cs.open.load(Ordering::Relaxed),
-            connections_max: self.1.max,
-            connections_handshake_timeouts: cs.handshake_timeouts.load(Ordering::Relaxed),
-            connections_evicted: cs.evicted.load(Ordering::Relaxed),
-            connections_refused: cs.refused.load(Ordering::Relaxed),
-            connections_accept_errors: cs.accept_errors.load(Ordering::Relaxed),
             store_writable: true,
             ..Default::default()
-        }))
+        };
+        Ok(Response::new(
+            crate::grpc::service::system::with_connections(status, &self.1),
+        ))
     }
 
     async fn clear_faults(

@@ -41,11 +41,10 @@ pub(crate) fn system_status(
     s: crate::daemon::status::Status,
     conns: &crate::grpc::connections::Connections,
 ) -> pb::SystemStatus {
-    let cs = &conns.stats;
     let p = &s.sampler;
     let ended = |e: &&crate::das::DasError| e.kind == DasErrorKind::EndOfRecording;
     let last_stop = s.stops.last.as_ref();
-    pb::SystemStatus {
+    let status = pb::SystemStatus {
         lab_kind: "table".into(),
         foxglove_url: s.foxglove_url,
         web_url: s.web_url,
@@ -53,12 +52,6 @@ pub(crate) fn system_status(
         store_reason: s.store.reason,
         experiment_store_read_only: s.store.experiments_read_only,
         experiment_sets_interrupted_at_start: s.store.sets_interrupted_at_start,
-        connections_open: cs.open.load(Ordering::Relaxed),
-        connections_max: conns.max,
-        connections_handshake_timeouts: cs.handshake_timeouts.load(Ordering::Relaxed),
-        connections_evicted: cs.evicted.load(Ordering::Relaxed),
-        connections_refused: cs.refused.load(Ordering::Relaxed),
-        connections_accept_errors: cs.accept_errors.load(Ordering::Relaxed),
         das_profile: s.das.profile,
         rate_hz: s.das.rate_hz,
         uptime_s: s.uptime_s,
@@ -114,5 +107,23 @@ pub(crate) fn system_status(
         last_stop_escalation: last_stop
             .map(|r| r.escalation.name().into())
             .unwrap_or_default(),
-    }
+        // with_connections fills them.
+        ..Default::default()
+    };
+    with_connections(status, conns)
+}
+
+/// The server's connection counts into a status (both daemons' GetStatus).
+pub(crate) fn with_connections(
+    mut s: pb::SystemStatus,
+    conns: &crate::grpc::connections::Connections,
+) -> pb::SystemStatus {
+    let cs = &conns.stats;
+    s.connections_open = cs.open.load(Ordering::Relaxed);
+    s.connections_max = conns.max;
+    s.connections_handshake_timeouts = cs.handshake_timeouts.load(Ordering::Relaxed);
+    s.connections_evicted = cs.evicted.load(Ordering::Relaxed);
+    s.connections_refused = cs.refused.load(Ordering::Relaxed);
+    s.connections_accept_errors = cs.accept_errors.load(Ordering::Relaxed);
+    s
 }
