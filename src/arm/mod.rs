@@ -24,7 +24,7 @@ pub mod trajectory;
 pub mod workspace;
 
 pub use dh::{ArmModel, DhLink, IkError, IkOptions, Joints};
-pub use sim::{ArmSim, ArmSimParams, ArmState};
+pub use sim::{ArmSim, ArmSimParams, ArmState, ThermalGrowth};
 pub use trajectory::{
     CartesianLimits, CartesianLine, JointLimits, JointMove, JointRamp, Trajectory,
 };

@@ -42,6 +42,61 @@ pub struct ArmSimParams {
     /// Below this on every joint (motor and link) with no command running, the arm is
     /// settled, rad/s.
     pub settle_rate_rad_s: f64,
+    /// The links' thermal growth, which the joint sensors' forward kinematics (the
+    /// nominal DH lengths) cannot see. None by default (the ideal arm the closed
+    /// forms describe).
+    pub thermal: ThermalGrowth,
+}
+
+/// The arm's structure warming as its joints work: every DH length (`a_i`, `d_i`)
+/// of the true chain scales by `1 + α·ΔT(t)`, `ΔT(t) = rise_k·(1 − e^(−t/τ))` from
+/// the start of the simulation, while the joint sensors' FK and every planner keep
+/// the nominal lengths. The growth's own velocity (≈ α·rise·L/τ, 1e-7 m/s for the
+/// defaults of [`ThermalGrowth::aluminium_warm_up`]) is left out of the flange's
+/// motion: over the ≈ 15 s between two station fixes it is under a micrometre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThermalGrowth {
+    pub rise_k: f64,
+    pub time_constant_s: f64,
+    /// Linear expansion coefficient, 1/K.
+    pub expansion_per_k: f64,
+}
+
+impl ThermalGrowth {
+    /// No growth: the true chain is the nominal one.
+    pub const NONE: Self = Self {
+        rise_k: 0.0,
+        time_constant_s: 1.0,
+        expansion_per_k: 0.0,
+    };
+
+    /// Aluminium links (6061-T6: α = 23.6e-6 /K) warming by `rise_k` with a
+    /// 10-minute time constant.
+    pub fn aluminium_warm_up(rise_k: f64) -> Self {
+        Self {
+            rise_k,
+            time_constant_s: 600.0,
+            expansion_per_k: 23.6e-6,
+        }
+    }
+
+    /// The length scale at `t_s`: `1 + α·ΔT(t)`.
+    pub fn scale(&self, t_s: f64) -> f64 {
+        1.0 + self.expansion_per_k * self.rise_k * (1.0 - (-t_s / self.time_constant_s).exp())
+    }
+
+    fn validate(&self) -> Result<(), ParamError> {
+        for (name, v) in [
+            ("thermal.rise_k", self.rise_k),
+            ("thermal.expansion_per_k", self.expansion_per_k),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ParamError::new(name, v, "must be a finite number ≥ 0"));
+            }
+        }
+        positive_finite("thermal.time_constant_s", self.time_constant_s)?;
+        Ok(())
+    }
 }
 
 impl Default for ArmSimParams {
@@ -56,6 +111,7 @@ impl Default for ArmSimParams {
             link_inertia_floor_kg_m2: 0.05,
             servo: ServoParams::default(),
             settle_rate_rad_s: 1e-4,
+            thermal: ThermalGrowth::NONE,
         }
     }
 }
@@ -150,7 +206,11 @@ const NO_CMD: (f64, Joints, Joints) = (f64::NAN, [0.0; 6], [0.0; 6]);
 /// The six-joint arm, simulated.
 #[derive(Debug, Clone)]
 pub struct ArmSim {
+    /// The nominal chain: what the joint sensors' FK and the planners use.
     model: ArmModel,
+    /// The true chain (the nominal one grown by [`ThermalGrowth`]): where the links
+    /// really are.
+    true_model: ArmModel,
     masses: MassModel,
     compliance: Compliance,
     params: ArmSimParams,
@@ -185,6 +245,7 @@ impl ArmSim {
         positive_finite("gravity_mps2", params.gravity_mps2)?;
         positive_finite("settle_rate_rad_s", params.settle_rate_rad_s)?;
         params.servo.validate()?;
+        params.thermal.validate()?;
         if !q0_rad.iter().all(|x| x.is_finite()) {
             return Err(ParamError::new(
                 "q0_rad",
@@ -216,6 +277,7 @@ impl ArmSim {
         }
         let th = compliance.static_link_angles(&model, &masses, &q0_rad, params.gravity_mps2);
         Ok(Self {
+            true_model: model.clone(),
             model,
             masses,
             compliance,
@@ -395,7 +457,7 @@ impl ArmSim {
     /// The state's derivative at time t, and the link frames it used.
     fn deriv(&mut self, t: f64, s: &State) -> (State, Frames) {
         let (qc, qdc) = self.command_at(t);
-        let frames = self.model.frames(&s.th);
+        let frames = self.true_model.frames(&s.th);
         let tau = self
             .masses
             .gravity_torque_nm(&frames, self.params.gravity_mps2);
@@ -487,6 +549,13 @@ impl ArmSim {
         self.steps += 1;
         // t = steps·h, not a running sum, so the grid does not drift.
         self.t_s = self.steps as f64 * h;
+        if self.params.thermal.rise_k > 0.0 {
+            let k = self.params.thermal.scale(self.t_s);
+            for (t, l) in self.true_model.links.iter_mut().zip(&self.model.links) {
+                t.a_m = l.a_m * k;
+                t.d_m = l.d_m * k;
+            }
+        }
         let (d, frames) = self.deriv(self.t_s, &n);
         self.make_state(&n, &d, &frames)
     }

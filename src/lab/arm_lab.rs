@@ -14,17 +14,21 @@
 //!   is not moving, every `zupt_every` samples the filter takes a zero-velocity and a
 //!   zero-angular-rate update. Disagreements are counted both ways (as the table's
 //!   detector is cross-checked against the table's moving state).
-//! - **The reference station.** [`ArmLab::calibrate_station`] measures, once, at rest
-//!   at a station, how the true flange pose differs from the joint sensors' forward
-//!   kinematics there (the droop under the payload) with an external instrument of the
-//!   stated σ (a laser tracker at commissioning: its error is drawn once per seed and
-//!   stays). [`ArmLab::station_fix`] then gives the filter the joint sensors' pose
-//!   corrected by that calibration: a pose fix from the arm's forward kinematics at a
-//!   known station. The calibration's error is one draw shared by every fix, so the
-//!   fixes are taken with the station's *repeatability* σ (the filter then estimates
-//!   the pose in the calibrated station's frame) and the calibration's covariance is
-//!   added to the filter's in every [`LabSample::pose_cov`]: repeated fixes cannot
-//!   shrink the σ below what the instrument knew.
+//! - **The reference station.** A fixture at a known place (the report's reference
+//!   stations, in six axes): when the flange rests in it, its gauges read the
+//!   flange's pose. [`ArmLab::calibrate_station`] commissions it once, at rest there:
+//!   the gauges' calibration against an external instrument of the stated σ (a laser
+//!   tracker: its error is drawn once per seed and stays, a bias every later reading
+//!   shares), and the joint sensors' reading there is kept (so a caller can check the
+//!   arm is at the station). [`ArmLab::station_fix`] then gives the filter the
+//!   gauges' reading of the true flange pose now: that bias plus a fresh draw of the
+//!   gauges' *repeatability* σ. The fix sees where the flange really is, whatever
+//!   the arm's thermal growth ([`crate::arm::ThermalGrowth`], which the joint
+//!   sensors cannot see) has done to it since. The filter takes the fixes with the repeatability
+//!   σ (it then estimates the pose in the calibrated station's frame) and the
+//!   calibration's covariance is added to the filter's in every
+//!   [`LabSample::pose_cov`]: repeated fixes cannot shrink the σ below what the
+//!   instrument knew.
 
 use crate::arm::{ArmModel, ArmSim, ArmSimParams, ArmState, Joints, Trajectory};
 use crate::dsp::ParamError;
@@ -33,7 +37,7 @@ use crate::nav::eskf::{Eskf, EskfParams};
 use crate::nav::strapdown::NavState;
 use crate::sensor::Gaussian;
 use crate::sensor::imu::{BodyMotion, Imu, ImuParams, ImuSample};
-use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3};
+use nalgebra::{Matrix6, UnitQuaternion, Vector3};
 
 /// The GLRT's window, samples.
 pub const GLRT_WINDOW: usize = 32;
@@ -53,8 +57,8 @@ pub struct ArmLabConfig {
     /// The station calibration's σ (the external instrument's), m and rad.
     pub station_sigma_m: f64,
     pub station_sigma_rad: f64,
-    /// How repeatably the joint sensors' FK returns to the station, m and rad: the
-    /// σ of each fix against the calibrated station.
+    /// The station gauges' repeatability, m and rad: the σ of each fix against the
+    /// calibrated station.
     pub station_repeat_sigma_m: f64,
     pub station_repeat_sigma_rad: f64,
     pub seed: u64,
@@ -82,6 +86,16 @@ pub struct LabSample {
     pub detector_still: bool,
     /// A stand-still update was applied at this sample.
     pub updated: bool,
+}
+
+/// What the smoother changes at a marked sample: the smoothed pose is
+/// `p + dp_m`, `dq · q` of the forward one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmoothedCorrection {
+    pub dp_m: Vector3<f64>,
+    pub dq: UnitQuaternion<f64>,
+    /// The smoothed (position, attitude) covariance against the truth.
+    pub pose_cov: Matrix6<f64>,
 }
 
 /// How the detector agreed with the arm's controller, sample by sample.
@@ -123,7 +137,10 @@ pub struct ArmLab {
     next: ArmState,
     since_update: u32,
     zupt_every: u32,
-    station: Option<Isometry3<f64>>,
+    /// The station gauges' calibration error (position, rotation vector), drawn
+    /// once at commissioning.
+    station: Option<(Vector3<f64>, Vector3<f64>)>,
+    repeat_sigma: (f64, f64),
     station_cov: Matrix6<f64>,
     repeat_cov: Matrix6<f64>,
     station_sigma_m: f64,
@@ -186,6 +203,7 @@ impl ArmLab {
             since_update: 0,
             zupt_every: cfg.zupt_every,
             station: None,
+            repeat_sigma: (cfg.station_repeat_sigma_m, cfg.station_repeat_sigma_rad),
             station_cov: Matrix6::from_diagonal(&nalgebra::Vector6::new(sp, sp, sp, sr, sr, sr)),
             repeat_cov: Matrix6::from_diagonal(&nalgebra::Vector6::new(rp, rp, rp, rr, rr, rr)),
             station_sigma_m: crate::dsp::positive_finite("station_sigma_m", cfg.station_sigma_m)?,
@@ -344,6 +362,59 @@ impl ArmLab {
         })
     }
 
+    /// Records the filter's forward pass from here for [`ArmLab::smoothed`] (the
+    /// store of `capacity` nodes allocated once and reused: a recording that outgrows
+    /// it stops, and `mark` then says so). Offline use: never on a real-time thread.
+    pub fn start_recording(&mut self, capacity: usize) {
+        self.filter.restart_recording(capacity);
+    }
+
+    /// The recording's node for the sample just returned by [`ArmLab::step`] (its
+    /// open covariance block closed here); `None` when not recording or the store
+    /// ran out.
+    pub fn mark(&mut self) -> Option<usize> {
+        self.filter.flush();
+        if self.filter.is_recording() {
+            self.filter.nodes().len().checked_sub(1)
+        } else {
+            None
+        }
+    }
+
+    /// The RTS smoother over the recording so far ([`crate::nav::smoother`]), read at
+    /// the `marks` given by [`ArmLab::mark`]: for each, the correction the smoother
+    /// makes to the forward estimate there and the smoothed pose covariance against
+    /// the truth (the station calibration's added, as in [`LabSample::pose_cov`]).
+    /// `None` when the recording ran out or a mark is not in it.
+    pub fn smoothed(&self, marks: &[usize]) -> Option<Vec<SmoothedCorrection>> {
+        if !self.filter.is_recording() {
+            return None;
+        }
+        let nodes = self.filter.nodes();
+        if marks.iter().any(|&m| m >= nodes.len()) {
+            return None;
+        }
+        let sm = crate::nav::smoother::smooth(nodes);
+        let station = if self.station.is_some() {
+            self.station_cov
+        } else {
+            Matrix6::zeros()
+        };
+        Some(
+            marks
+                .iter()
+                .map(|&m| {
+                    let (f, s) = (&nodes[m].nav, &sm[m].nav);
+                    SmoothedCorrection {
+                        dp_m: s.p_n_m - f.p_n_m,
+                        dq: s.q_nb * f.q_nb.inverse(),
+                        pose_cov: sm[m].pose_covariance() + station,
+                    }
+                })
+                .collect(),
+        )
+    }
+
     /// The pose covariance against the truth (see [`LabSample::pose_cov`]).
     pub fn pose_covariance(&self) -> Matrix6<f64> {
         match self.station {
@@ -383,36 +454,36 @@ impl ArmLab {
         }
     }
 
-    /// Measures the station's correction once, here and now (at rest): the true flange
-    /// pose against the joint sensors' FK, plus the instrument's error drawn with its
-    /// σ. Returns the droop it measured (m, the true one, without the instrument's
-    /// error).
+    /// Commissions the station here and now (at rest): the gauges' calibration
+    /// error drawn with the instrument's σ, the joint sensors' reading kept. Returns
+    /// the droop there (m: the true flange against the joint sensors' FK).
     pub fn calibrate_station(&mut self) -> f64 {
         let a = &self.prev;
-        let mut noise = Vector3::zeros();
+        let mut bias = Vector3::zeros();
         let mut rot = Vector3::zeros();
         for k in 0..3 {
-            noise[k] = self.rng.next() * self.station_sigma_m;
+            bias[k] = self.rng.next() * self.station_sigma_m;
             rot[k] = self.rng.next() * self.station_sigma_rad;
         }
-        // measured true pose = truth with the instrument's error; correction maps the
-        // joints' pose to it: measured = correction · joints.
-        let measured = Isometry3::from_parts(
-            (a.pose_true.translation.vector + noise).into(),
-            UnitQuaternion::from_scaled_axis(rot) * a.pose_true.rotation,
-        );
-        self.station = Some(measured * a.pose_joints.inverse());
+        self.station = Some((bias, rot));
         self.station_q_rad = Some(a.q_joint_sensor_rad);
         (a.pose_true.translation.vector - a.pose_joints.translation.vector).norm()
     }
 
-    /// A pose fix from the joint sensors' FK corrected by the station's calibration,
-    /// with the station's repeatability σ.
+    /// A pose fix from the station's gauges: the true flange pose with the
+    /// calibration's bias and a fresh repeatability draw, taken with the
+    /// repeatability σ. The caller checks the flange is at the station.
     pub fn station_fix(&mut self) -> Result<(), ArmLabError> {
-        let c = self.station.ok_or(ArmLabError::NoStation)?;
-        let fix = c * self.prev.pose_joints;
-        self.filter
-            .pose_fix(&fix.translation.vector, &fix.rotation, &self.repeat_cov)?;
+        let (bias, rot) = self.station.ok_or(ArmLabError::NoStation)?;
+        let (sp, sr) = self.repeat_sigma;
+        let mut p = self.prev.pose_true.translation.vector + bias;
+        let mut r = rot;
+        for k in 0..3 {
+            p[k] += self.rng.next() * sp;
+            r[k] += self.rng.next() * sr;
+        }
+        let q = UnitQuaternion::from_scaled_axis(r) * self.prev.pose_true.rotation;
+        self.filter.pose_fix(&p, &q, &self.repeat_cov)?;
         self.last_fix_t_s = Some(self.prev.t_s);
         Ok(())
     }

@@ -251,6 +251,27 @@ impl Eskf {
         self
     }
 
+    /// Starts the recording again here (or starts it): the store is emptied, its
+    /// allocation kept and grown to `capacity` if smaller, and its first node is the
+    /// state now (the open covariance block flushed first, so the node's covariance
+    /// is the state's). For smoothing a forward pass piece by piece, e.g. between two
+    /// pose fixes.
+    pub fn restart_recording(&mut self, capacity: usize) {
+        self.record = false;
+        self.flush();
+        self.nodes.clear();
+        self.nodes.reserve(capacity.max(1));
+        self.record = true;
+        self.overflowed = false;
+        let n = self.node(Cov15::identity());
+        self.push(n);
+    }
+
+    /// Recording, and nothing lost to a full store.
+    pub fn is_recording(&self) -> bool {
+        self.record && !self.overflowed
+    }
+
     fn node(&self, phi: Cov15) -> Node {
         Node {
             t_s: self.last_t_s,

@@ -53,6 +53,18 @@ fn pinv(p: &Cov15) -> Cov15 {
     }
     let dm = Cov15::from_diagonal(&d);
     let scaled = dm * p * dm;
+    // Where no eigenvalue would be cut below, the plain inverse (by Cholesky, ≈ 10×
+    // cheaper than the eigendecomposition) is the same matrix. The unit diagonal
+    // bounds λ_max ≤ 15, and λ_min ≥ 1/‖A⁻¹‖₂ ≥ 1/(15·max|A⁻¹_ij|); so
+    // max|A⁻¹_ij| < 1/(225·1e-13) guarantees λ_min > 1e-13·λ_max.
+    if d.iter().all(|&x| x > 0.0)
+        && let Some(ch) = scaled.cholesky()
+    {
+        let inv = ch.inverse();
+        if inv.amax() < 1.0 / (225.0 * 1e-13) {
+            return dm * inv * dm;
+        }
+    }
     let eig = SymmetricEigen::new(scaled);
     let max = eig.eigenvalues.max();
     let mut inv = Cov15::zeros();

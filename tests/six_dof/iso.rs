@@ -85,6 +85,7 @@ fn iso9283_figures_recompute_from_the_visits_and_the_run_is_stored() {
             ("robot", rel("true_m", &|_| commanded)),
             ("joints_error", rel("joints_m", &|v| v3(&v["true_m"]))),
             ("inertial_error", rel("inertial_m", &|v| v3(&v["true_m"]))),
+            ("smoothed_error", rel("smoothed_m", &|v| v3(&v["true_m"]))),
         ] {
             let (ap, rp) = ap_rp(&dev);
             let got_ap = p[figure]["ap_m"].as_f64().unwrap();
@@ -186,6 +187,104 @@ fn iso9283_inertial_estimate_beats_the_joint_sensors_under_payload() {
 }
 
 #[test]
+fn iso9283_smoother_shrinks_the_estimate_between_fixes_as_the_bridge_predicts() {
+    // Between two station fixes the estimate's position error is, to first order, a
+    // random walk that grows during each segment's motion by w_i ∝ T_i³ (white
+    // accelerometer noise integrated twice, the stops' zero-velocity updates at both
+    // ends of each segment) and stands still at the stops. The forward filter at the
+    // k-th stop after a fix has Σ_{i≤k} w_i; the RTS smoother, which also knows the
+    // next fix, has the Brownian bridge's Σ_{i≤k} w_i · Σ_{i>k} w_i / W. So at P5 (the
+    // fourth stop, one segment before the fix at P1) σ_forward / σ_smoothed =
+    // √(W / w_5), ≈ √5 for five alike segments. Checked on the filter's own σ at P5
+    // against the ratio from the visits' segment times, within 35 % (the walk is not
+    // exactly white, and the settling adds time the T_i carry roughly).
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("runs.sqlite");
+    let r = run_json(&db, &["--cycles", "3", "--path-cycles", "0", "--seed", "5"]);
+    let dwell = r["conditions"]["dwell_s"].as_f64().unwrap();
+    let visits = r["visits"].as_array().unwrap();
+    // Cycle 2: its P1 visit (just after the fix), P2…P5, then the next cycle's P1.
+    let cyc: Vec<&Value> = visits
+        .iter()
+        .filter(|v| v["cycle"].as_u64() == Some(2))
+        .collect();
+    let next_p1 = visits
+        .iter()
+        .find(|v| v["cycle"].as_u64() == Some(3) && v["pose"].as_u64() == Some(1))
+        .unwrap();
+    let mut t: Vec<f64> = cyc.iter().map(|v| v["t_s"].as_f64().unwrap()).collect();
+    t.push(next_p1["t_s"].as_f64().unwrap());
+    let w: Vec<f64> = t
+        .windows(2)
+        .map(|p| (p[1] - p[0] - dwell).powi(3))
+        .collect();
+    let total: f64 = w.iter().sum();
+    let want = (total / w[4]).sqrt();
+    let p5 = cyc.iter().find(|v| v["pose"].as_u64() == Some(5)).unwrap();
+    let sf = v3(&p5["inertial_sigma_m"]);
+    let ss = v3(&p5["smoothed_sigma_m"]);
+    let norm = |a: [f64; 3]| dist(a, [0.0; 3]);
+    let got = norm(sf) / norm(ss);
+    eprintln!("σ at P5: forward {sf:?}, smoothed {ss:?}: ratio {got:.3}, bridge {want:.3}");
+    assert!(
+        (got / want - 1.0).abs() < 0.35,
+        "σ_forward/σ_smoothed at P5 {got:.3}, the bridge's {want:.3}"
+    );
+    // And the smoothed σ is never above the forward one at any stop.
+    for v in &cyc {
+        assert!(norm(v3(&v["smoothed_sigma_m"])) <= norm(v3(&v["inertial_sigma_m"])) * 1.0001);
+    }
+}
+
+#[test]
+fn iso9283_thermal_growth_moves_the_true_flange_where_the_joints_do_not_look() {
+    // Every DH length grows by s(t) = 1 + α·ΔT·(1 − e^(−t/τ)) (arm::ThermalGrowth);
+    // at the same joint angles the flange's position then scales by s (every
+    // translation of the chain does, its rotations do not), up to the droop's change
+    // (its share, ≈ α·ΔT·droop, is a micrometre's thousandths here). So between two
+    // visits to a pose the true position moves by (s_j − s_i)·p while the joint
+    // sensors, reading the same encoders, stay put.
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("runs.sqlite");
+    let rise_k = 50.0;
+    let r = run_json(
+        &db,
+        &[
+            "--cycles",
+            "3",
+            "--path-cycles",
+            "0",
+            "--seed",
+            "6",
+            "--thermal-rise",
+            "50",
+        ],
+    );
+    assert_eq!(r["conditions"]["thermal_rise_k"].as_f64(), Some(rise_k));
+    let s = |t: f64| 1.0 + 23.6e-6 * rise_k * (1.0 - (-t / 600.0).exp());
+    let visits = r["visits"].as_array().unwrap();
+    for pose in 2..=5u64 {
+        let vs: Vec<&Value> = visits
+            .iter()
+            .filter(|v| v["pose"].as_u64() == Some(pose))
+            .collect();
+        let (a, b) = (vs[0], vs[vs.len() - 1]);
+        let (ta, tb) = (a["t_s"].as_f64().unwrap(), b["t_s"].as_f64().unwrap());
+        let pa = v3(&a["true_m"]);
+        let want: Vec<f64> = pa.iter().map(|x| x / s(ta) * (s(tb) - s(ta))).collect();
+        let pb = v3(&b["true_m"]);
+        let moved = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+        let err = dist(moved, [want[0], want[1], want[2]]);
+        let size = dist([want[0], want[1], want[2]], [0.0; 3]);
+        eprintln!("P{pose}: moved {moved:?}, closed form {want:?}");
+        assert!(size > 1e-5, "the growth is visible: {size} m");
+        assert!(err < 0.02 * size, "P{pose}: {err} m off {size} m");
+        let joints = dist(v3(&b["joints_m"]), v3(&a["joints_m"]));
+        assert!(joints < 0.01 * size, "P{pose}: the joints moved {joints} m");
+    }
+}
+
+#[test]
 fn iso9283_bad_flags_are_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("runs.sqlite");
@@ -218,6 +317,10 @@ fn iso9283_bad_flags_are_refused_by_name() {
         (
             vec!["arm", "iso9283", "--virtual", "--gyro", "hrg"],
             "--gyro",
+        ),
+        (
+            vec!["arm", "iso9283", "--virtual", "--thermal-rise=-1"],
+            "--thermal-rise",
         ),
         (
             vec!["arm", "show", "7", "--format", "json"],

@@ -97,6 +97,13 @@ pub struct IsoArgs {
     /// delay (the default extrapolates over it).
     #[arg(long)]
     no_delay_compensation: bool,
+    /// The arm's structure warms by this much over the run, K (aluminium links, a
+    /// 10-minute time constant): the non-repeatability the joint sensors cannot see.
+    /// 0: the ideal, exactly repeatable arm.
+    #[arg(long = "thermal-rise", value_name = "K",
+          default_value_t = iar::experiment::iso9283::run::DEFAULT_THERMAL_RISE_K,
+          value_parser = crate::cli::finite)]
+    thermal_rise_k: f64,
     /// table, json or csv.
     #[arg(long, default_value = "table")]
     format: String,
@@ -174,7 +181,14 @@ fn iso9283(a: IsoArgs) -> Result<(), Failure> {
             a.payload_kg
         )));
     }
+    if a.thermal_rise_k < 0.0 {
+        return Err(Failure::Usage(format!(
+            "invalid value '{}' for '--thermal-rise': must be >= 0 K",
+            a.thermal_rise_k
+        )));
+    }
     let mut p = IsoParams {
+        thermal_rise_k: a.thermal_rise_k,
         arm: a.arm.clone(),
         payload_kg: a.payload_kg,
         cycles: a.cycles,

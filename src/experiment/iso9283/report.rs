@@ -32,6 +32,10 @@ pub struct IsoConditions {
     /// stored before it existed were not: false when absent).
     #[serde(default)]
     pub delay_compensation: bool,
+    /// The arm's warm-up over the run, K (runs stored before it existed were of the
+    /// ideal arm: 0 when absent).
+    #[serde(default)]
+    pub thermal_rise_k: f64,
 }
 
 /// One visit to a pose: the commanded, true, joint-sensor and inertial positions (m)
@@ -51,6 +55,16 @@ pub struct Visit {
     pub inertial_rad: [f64; 3],
     pub inertial_sigma_m: [f64; 3],
     pub inertial_sigma_rad: [f64; 3],
+    /// The inertial estimate after the RTS smoother over the cycle, the station
+    /// fixes at both of its ends (runs stored before it existed: absent).
+    #[serde(default)]
+    pub smoothed_m: Option<[f64; 3]>,
+    #[serde(default)]
+    pub smoothed_rad: Option<[f64; 3]>,
+    #[serde(default)]
+    pub smoothed_sigma_m: Option<[f64; 3]>,
+    #[serde(default)]
+    pub smoothed_sigma_rad: Option<[f64; 3]>,
 }
 
 /// One point of the path cycles' trace, m and s.
@@ -75,6 +89,9 @@ pub struct PoseReport {
     /// Each measuring system's error against the truth, as AP/RP.
     pub joints_error: PoseFigures,
     pub inertial_error: PoseFigures,
+    /// The smoothed inertial estimate's error (absent in runs stored before it).
+    #[serde(default)]
+    pub smoothed_error: Option<PoseFigures>,
 }
 
 /// The straight path's figures.
@@ -123,6 +140,11 @@ pub struct IsoReport {
     pub path: Option<PathReport>,
     pub joints_error: ErrorStats,
     pub inertial_error: ErrorStats,
+    /// The smoothed estimate's, and its σ's honesty (absent in older runs).
+    #[serde(default)]
+    pub smoothed_error: Option<ErrorStats>,
+    #[serde(default)]
+    pub smoothed_sigma: Option<SigmaHonesty>,
     /// |position error| of the estimate arriving at P1, before its station fix:
     /// dead-reckoned through four stops since the last one.
     pub closure: ErrorStats,
@@ -179,7 +201,8 @@ fn table(r: &IsoReport) -> String {
     let mut s = format!(
         "ISO 9283 cube test: {arm}, payload {p} kg, {n} cycles (seed {seed}); cube {side} mm \
          at ({cx:.0}, {cy:.0}, {cz:.0}) mm; IMU {prof} at {rate} Hz, gyro {gyro}\n\
-         droop at P1 under the payload: {droop:.3} mm (true flange against the joint sensors)\n\
+         droop at P1 under the payload: {droop:.3} mm (true flange against the joint sensors); \
+         the arm warming by {rise} K (thermal growth the joint sensors cannot see)\n\
          inertial pose: {comp}\n\n",
         arm = c.arm,
         p = c.payload_kg,
@@ -193,16 +216,26 @@ fn table(r: &IsoReport) -> String {
         rate = c.imu_rate_hz,
         gyro = c.gyro,
         droop = mm(c.droop_at_p1_m),
+        rise = c.thermal_rise_k,
         comp = if c.delay_compensation {
             "extrapolated over the IMU chain's group delay"
         } else {
             "the filter's, uncompensated for the IMU chain's group delay"
         },
     );
-    s.push_str("pose  robot AP   robot RP | joints err AP   RP | inertial err AP   RP   (mm)\n");
+    s.push_str(
+        "pose  robot AP   robot RP | joints err AP   RP | inertial err AP   RP | smoothed err AP   RP   (mm)\n",
+    );
     for p in &r.poses {
+        let (sa, sr) = match &p.smoothed_error {
+            Some(f) => (
+                format!("{:15.4}", mm(f.ap_m)),
+                format!("{:6.4}", mm(f.rp_m)),
+            ),
+            None => (format!("{:>15}", "-"), format!("{:>6}", "-")),
+        };
         s.push_str(&format!(
-            "P{}    {:8.4} {:9.4} | {:13.4} {:6.4} | {:15.4} {:6.4}\n",
+            "P{}    {:8.4} {:9.4} | {:13.4} {:6.4} | {:15.4} {:6.4} | {sa} {sr}\n",
             p.pose,
             mm(p.robot.ap_m),
             mm(p.robot.rp_m),
@@ -238,6 +271,14 @@ fn table(r: &IsoReport) -> String {
         mm(r.inertial_error.sd_m),
         mm(r.inertial_error.max_m),
     ));
+    if let Some(e) = &r.smoothed_error {
+        s.push_str(&format!(
+            "smoothed  mean {:.4}  σ {:.4}  max {:.4}\n",
+            mm(e.mean_m),
+            mm(e.sd_m),
+            mm(e.max_m),
+        ));
+    }
     s.push_str(&format!(
         "inertial at P1 before its station fix (closure): mean {:.4}  σ {:.4}  max {:.4}\n",
         mm(r.closure.mean_m),
@@ -260,6 +301,18 @@ fn table(r: &IsoReport) -> String {
         w[5] * 100.0,
         r.inertial_max_attitude_error_rad * 1e3,
     ));
+    if let Some(h) = &r.smoothed_sigma {
+        let w = &h.within_2sigma;
+        s.push_str(&format!(
+            "smoothed within 2σ: position x {:.0} % y {:.0} % z {:.0} %, attitude x {:.0} % y {:.0} % z {:.0} %\n",
+            w[0] * 100.0,
+            w[1] * 100.0,
+            w[2] * 100.0,
+            w[3] * 100.0,
+            w[4] * 100.0,
+            w[5] * 100.0,
+        ));
+    }
     s.push_str(&format!(
         "{:.1} s simulated in {:.2} s wall\n",
         r.simulated_s, r.wall_s
@@ -274,7 +327,8 @@ fn csv(r: &IsoReport) -> String {
         "cycle,pose,t_s,true_x_m,true_y_m,true_z_m,joints_x_m,joints_y_m,joints_z_m,\
          inertial_x_m,inertial_y_m,inertial_z_m,sigma_x_m,sigma_y_m,sigma_z_m,\
          true_a_rad,true_b_rad,true_c_rad,joints_a_rad,joints_b_rad,joints_c_rad,\
-         inertial_a_rad,inertial_b_rad,inertial_c_rad\n",
+         inertial_a_rad,inertial_b_rad,inertial_c_rad,\
+         smoothed_x_m,smoothed_y_m,smoothed_z_m,smoothed_sigma_x_m,smoothed_sigma_y_m,smoothed_sigma_z_m\n",
     );
     for v in &r.visits {
         let mut row = vec![
@@ -292,6 +346,12 @@ fn csv(r: &IsoReport) -> String {
             v.inertial_rad,
         ] {
             row.extend(a.iter().map(|x| format!("{x:e}")));
+        }
+        for a in [v.smoothed_m, v.smoothed_sigma_m] {
+            match a {
+                Some(a) => row.extend(a.iter().map(|x| format!("{x:e}"))),
+                None => row.extend(std::iter::repeat_n(String::new(), 3)),
+            }
         }
         s.push_str(&row.join(","));
         s.push('\n');

@@ -55,7 +55,15 @@ pub struct IsoParams {
     /// The inertial pose extrapolated over the IMU chain's group delay (the default);
     /// off, the filter's state as it is (`--no-delay-compensation`).
     pub delay_compensation: bool,
+    /// The arm's structure warms by this much over the run (aluminium links, a
+    /// 10-minute time constant: [`crate::arm::ThermalGrowth::aluminium_warm_up`]),
+    /// K: the non-repeatability the joint sensors cannot see. 0: the ideal, exactly
+    /// repeatable arm.
+    pub thermal_rise_k: f64,
 }
+
+/// The default warm-up (see [`IsoParams::thermal_rise_k`]), K.
+pub const DEFAULT_THERMAL_RISE_K: f64 = 2.0;
 
 impl Default for IsoParams {
     fn default() -> Self {
@@ -74,6 +82,7 @@ impl Default for IsoParams {
             station_sigma_rad: 5.0e-5,
             gyro: "dsp1760".into(),
             delay_compensation: true,
+            thermal_rise_k: DEFAULT_THERMAL_RISE_K,
         }
     }
 }
@@ -248,7 +257,40 @@ fn visit(cycle: u32, pose: u8, s: &LabSample, commanded: &UnitQuaternion<f64>) -
         inertial_rad: dev(&s.q_now),
         inertial_sigma_m: [c[(0, 0)].sqrt(), c[(1, 1)].sqrt(), c[(2, 2)].sqrt()],
         inertial_sigma_rad: [c[(3, 3)].sqrt(), c[(4, 4)].sqrt(), c[(5, 5)].sqrt()],
+        smoothed_m: None,
+        smoothed_rad: None,
+        smoothed_sigma_m: None,
+        smoothed_sigma_rad: None,
     }
+}
+
+/// Nodes the recording of one cube cycle may hold (a cycle of the default cube is
+/// ≈ 15 s: ≈ 1 500 covariance blocks and as many stand-still updates).
+const CYCLE_NODES: usize = 16_384;
+
+/// Smooths the cycle just closed by a station fix and writes the smoothed estimate
+/// into its visits (`pending`: visit index, recording mark).
+fn smooth_cycle(
+    lab: &ArmLab,
+    visits: &mut [Visit],
+    pending: &mut Vec<(usize, usize)>,
+    commanded: &UnitQuaternion<f64>,
+) {
+    let marks: Vec<usize> = pending.iter().map(|p| p.1).collect();
+    if let Some(corr) = lab.smoothed(&marks) {
+        for (&(vi, _), c) in pending.iter().zip(corr) {
+            let v = &mut visits[vi];
+            let p = Vector3::from(v.inertial_m) + c.dp_m;
+            let q =
+                c.dq * UnitQuaternion::from_scaled_axis(Vector3::from(v.inertial_rad)) * commanded;
+            let k = &c.pose_cov;
+            v.smoothed_m = Some(arr(&p));
+            v.smoothed_rad = Some(arr(&metrics::orientation_deviation_rad(&q, commanded)));
+            v.smoothed_sigma_m = Some([k[(0, 0)].sqrt(), k[(1, 1)].sqrt(), k[(2, 2)].sqrt()]);
+            v.smoothed_sigma_rad = Some([k[(3, 3)].sqrt(), k[(4, 4)].sqrt(), k[(5, 5)].sqrt()]);
+        }
+    }
+    pending.clear();
 }
 
 /// The per-sample σ of the IMU's accelerometer and gyro means at rest, measured.
@@ -283,9 +325,18 @@ pub fn calibrated_lab(p: &IsoParams, start: &Vector3<f64>) -> Result<(ArmLab, f6
     let down = tool_down();
     let (gyro, _) = gyro_grade(&p.gyro)?;
     let imu = calibrated_imu(&p.chain, gyro)?;
+    if !(p.thermal_rise_k.is_finite() && p.thermal_rise_k >= 0.0) {
+        return Err(ParamError::new(
+            "thermal_rise_k",
+            p.thermal_rise_k,
+            "must be finite and >= 0",
+        )
+        .into());
+    }
     let arm = crate::arm::ArmSimParams {
         payload_kg: p.payload_kg,
         payload_offset_m: Vector3::zeros(),
+        thermal: crate::arm::ThermalGrowth::aluminium_warm_up(p.thermal_rise_k),
         ..Default::default()
     };
     let gravity = arm.gravity_mps2;
@@ -376,10 +427,17 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
     };
 
     // 2. The cube's cycles.
+    // Each cycle's forward pass is recorded from just after one station fix to the
+    // next and smoothed there (`pending`: the cycle's visits and their marks).
     let mut visits: Vec<Visit> = Vec::new();
     let mut closures: Vec<f64> = Vec::new();
+    let mut pending: Vec<(usize, usize)> = Vec::new();
+    lab.start_recording(CYCLE_NODES);
     let mut first = lab.step()?;
     visits.push(visit(1, 1, &first, &down));
+    if let Some(m) = lab.mark() {
+        pending.push((visits.len() - 1, m));
+    }
     for cycle in 1..=p.cycles {
         for (k, target) in poses
             .iter()
@@ -393,12 +451,22 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
             if k == 0 {
                 closures.push((s.p_now_m - s.arm.pose_true.translation.vector).norm());
                 lab.station_fix()?;
+                smooth_cycle(&lab, &mut visits, &mut pending, &down);
+                if cycle < p.cycles {
+                    lab.start_recording(CYCLE_NODES);
+                }
                 first = lab.step()?;
                 if cycle < p.cycles {
                     visits.push(visit(cycle + 1, 1, &first, &down));
+                    if let Some(m) = lab.mark() {
+                        pending.push((visits.len() - 1, m));
+                    }
                 }
             } else {
                 visits.push(visit(cycle, k as u8 + 1, &s, &down));
+                if let Some(m) = lab.mark() {
+                    pending.push((visits.len() - 1, m));
+                }
             }
         }
     }
@@ -495,6 +563,17 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
             robot_by_inertial: metrics::pose(commanded, &down, &im, &iq)?,
             joints_error: metrics::error_pose(&jm, &tm, &jq, &tq)?,
             inertial_error: metrics::error_pose(&im, &tm, &iq, &tq)?,
+            smoothed_error: match (
+                vs.iter()
+                    .map(|v| v.smoothed_m.map(|m| v3(&m)))
+                    .collect::<Option<Vec<_>>>(),
+                vs.iter()
+                    .map(|v| v.smoothed_rad.map(|r| q_of(&r)))
+                    .collect::<Option<Vec<_>>>(),
+            ) {
+                (Some(sm), Some(sq)) => Some(metrics::error_pose(&sm, &tm, &sq, &tq)?),
+                _ => None,
+            },
         });
     }
     let path = if p.path_cycles >= 2 {
@@ -533,6 +612,47 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
     for w in within.iter_mut() {
         *w /= visits.len() as f64;
     }
+    // The smoothed estimate's figures, when every visit has one.
+    type Smoothed = (([f64; 3], [f64; 3]), ([f64; 3], [f64; 3]));
+    let smoothed: Option<Vec<Smoothed>> = visits
+        .iter()
+        .map(|v| {
+            Some((
+                v.smoothed_m.zip(v.smoothed_sigma_m)?,
+                v.smoothed_rad.zip(v.smoothed_sigma_rad)?,
+            ))
+        })
+        .collect();
+    let (smoothed_error, smoothed_sigma) = match smoothed {
+        Some(sm) => {
+            let mut w = [0.0; 6];
+            let n = visits.len() as f64;
+            for (v, ((m, sd), (r, sr))) in visits.iter().zip(&sm) {
+                let ea = metrics::orientation_deviation_rad(&q_of(r), &q_of(&v.true_rad));
+                for k in 0..3 {
+                    if (m[k] - v.true_m[k]).abs() <= 2.0 * sd[k] {
+                        w[k] += 1.0 / n;
+                    }
+                    if ea[k].abs() <= 2.0 * sr[k] {
+                        w[3 + k] += 1.0 / n;
+                    }
+                }
+            }
+            (
+                Some(ErrorStats::of(
+                    visits
+                        .iter()
+                        .zip(&sm)
+                        .map(|(v, ((m, _), _))| (v3(m) - v3(&v.true_m)).norm()),
+                )),
+                Some(SigmaHonesty {
+                    within_2sigma: w,
+                    visits: visits.len(),
+                }),
+            )
+        }
+        None => (None, None),
+    };
     let counts: DetectorCounts = lab.counts();
     let simulated_s = lab.arm().t_s;
     Ok(IsoReport {
@@ -552,11 +672,14 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
             station_sigma_rad: p.station_sigma_rad,
             droop_at_p1_m,
             delay_compensation: p.delay_compensation,
+            thermal_rise_k: p.thermal_rise_k,
         },
         poses: pose_reports,
         path,
         joints_error: ErrorStats::of(ej.iter().copied()),
         inertial_error: ErrorStats::of(ei.iter().copied()),
+        smoothed_error,
+        smoothed_sigma,
         closure: ErrorStats::of(closures.iter().copied()),
         detector: counts,
         sigma: SigmaHonesty {
