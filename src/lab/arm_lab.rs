@@ -67,6 +67,11 @@ pub struct ArmLabConfig {
     /// filter's state as it is, which lags the motion by τ (≈ 1.1 ms on the economy
     /// chain: 0.27 mm at 0.25 m/s).
     pub delay_compensation: bool,
+    /// While the detector and the controller agree the arm is still, the filter
+    /// holds the position ([`Eskf::predict_held`], the zero-displacement model), so
+    /// neither the estimate nor its σ walks at rest. Off: every sample is
+    /// dead-reckoned, the stops' only aid their zero-velocity updates.
+    pub zero_displacement: bool,
 }
 
 /// One IMU sample's worth of the lab: the sample, the arm at its instant, the filter
@@ -155,6 +160,9 @@ pub struct ArmLab {
     /// compensation.
     delay_s: (f64, f64),
     gravity_mps2: f64,
+    zero_displacement: bool,
+    /// The last sample was still by the detector and the controller both.
+    still_before: bool,
 }
 
 impl ArmLab {
@@ -217,6 +225,8 @@ impl ArmLab {
             last_fix_t_s: None,
             delay_s,
             gravity_mps2,
+            zero_displacement: cfg.zero_displacement,
+            still_before: false,
         })
     }
 
@@ -324,7 +334,13 @@ impl ArmLab {
                 break s;
             }
         };
-        self.filter.predict(&sample)?;
+        // The rest decision is the last sample's (this one's needs it first): a
+        // motion's first sample is held at most, ½·a·h² ≤ 1 µm at the lab's rates.
+        if self.zero_displacement && self.still_before {
+            self.filter.predict_held(&sample)?;
+        } else {
+            self.filter.predict(&sample)?;
+        }
         // The detector sees the sample with the filter's bias estimates removed: a
         // turn-on accelerometer bias along gravity would otherwise read as motion.
         let corrected = ImuSample {
@@ -339,6 +355,7 @@ impl ArmLab {
             (true, false) => self.counts.false_rest += 1,
             (false, true) => self.counts.missed_rest += 1,
         }
+        self.still_before = still && arm_still;
         self.since_update += 1;
         let mut updated = false;
         if still && arm_still && self.since_update >= self.zupt_every {

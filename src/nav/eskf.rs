@@ -175,6 +175,9 @@ pub struct Eskf {
     acc_c_dt: Matrix3<f64>,
     acc_t_s: f64,
     acc_n: u32,
+    /// The open block's samples were all of a body held still
+    /// ([`Eskf::predict_held`]).
+    acc_held: bool,
     last_gyro: Vector3<f64>,
     last_t_s: f64,
     nodes: Vec<Node>,
@@ -232,6 +235,7 @@ impl Eskf {
             acc_c_dt: Matrix3::zeros(),
             acc_t_s: 0.0,
             acc_n: 0,
+            acc_held: false,
             last_gyro: Vector3::zeros(),
             last_t_s: 0.0,
             nodes: Vec::new(),
@@ -337,7 +341,27 @@ impl Eskf {
     /// removed; the covariance at the end of each block of `covariance_every`
     /// samples. Errors (state untouched) for a bad sample.
     pub fn predict(&mut self, s: &ImuSample) -> Result<(), ParamError> {
+        self.predict_mode(s, false)
+    }
+
+    /// One sample of a body the caller knows is still (its stand-still detector and
+    /// its controller agree): the zero-displacement model. A still body's position
+    /// does not change, so the nominal position is not integrated (whatever the
+    /// velocity estimate's residual) and its error does not evolve: in the block's Φ
+    /// the position rows are the identity's, and no process noise enters them. The
+    /// velocity, attitude and biases propagate as in [`Eskf::predict`]. A block is
+    /// of one kind: a change of kind closes the open block first.
+    pub fn predict_held(&mut self, s: &ImuSample) -> Result<(), ParamError> {
+        self.predict_mode(s, true)
+    }
+
+    fn predict_mode(&mut self, s: &ImuSample, held: bool) -> Result<(), ParamError> {
         check_sample(s)?;
+        if self.acc_n > 0 && self.acc_held != held {
+            self.flush();
+        }
+        self.acc_held = held;
+        let p_before = self.nav.state().p_n_m;
         let c0 = *self.nav.state().q_nb.to_rotation_matrix().matrix();
         let f_hat = s.accel_mps2 - self.b_a;
         let corrected = ImuSample {
@@ -346,6 +370,11 @@ impl Eskf {
             ..*s
         };
         self.nav.step(&corrected)?;
+        if held {
+            let mut st = *self.nav.state();
+            st.p_n_m = p_before;
+            self.nav.set_state(st);
+        }
         self.acc_cf_dt += c0 * f_hat * s.dt_s;
         self.acc_c_dt += c0 * s.dt_s;
         self.acc_t_s += s.dt_s;
@@ -381,15 +410,22 @@ impl Eskf {
         phi.fixed_view_mut::<3, 3>(IV, IBG)
             .copy_from(&(ab * (0.5 * t * t)));
         phi.fixed_view_mut::<3, 3>(ITH, IBG).copy_from(&(b * t));
+        if self.acc_held {
+            // Zero displacement: δp_{k+1} = δp_k.
+            for off in [IV, ITH, IBA, IBG] {
+                phi.fixed_view_mut::<3, 3>(IP, off).fill(0.0);
+            }
+        }
         let qa = self.prm.accel_noise_mps2_rt_hz.powi(2);
         let qg = self.prm.gyro_arw_rad_s_rt_hz.powi(2);
         let qba = self.prm.accel_bias_rw_mps2_rt_s.powi(2);
         let qbg = self.prm.gyro_bias_rw_rad_s_rt_s.powi(2);
         let mut q = Cov15::zeros();
+        let qp = if self.acc_held { 0.0 } else { qa };
         for j in 0..3 {
-            q[(IP + j, IP + j)] = qa * t * t * t / 3.0;
-            q[(IP + j, IV + j)] = qa * t * t / 2.0;
-            q[(IV + j, IP + j)] = qa * t * t / 2.0;
+            q[(IP + j, IP + j)] = qp * t * t * t / 3.0;
+            q[(IP + j, IV + j)] = qp * t * t / 2.0;
+            q[(IV + j, IP + j)] = qp * t * t / 2.0;
             q[(IV + j, IV + j)] = qa * t;
             q[(ITH + j, ITH + j)] = qg * t;
             q[(IBA + j, IBA + j)] = qba * t;

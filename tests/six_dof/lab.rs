@@ -206,3 +206,62 @@ fn lab_delay_compensation_removes_the_imu_chains_lag_along_a_line() {
         "compensated {comp:.3e} m against v·τ = {want:.3e} m"
     );
 }
+
+/// At rest, the zero-displacement model holds the position: with every block's
+/// position rows of Φ the identity's and no process noise on them, the filter's
+/// position variance can only shrink (its updates never add), so σ never grows,
+/// sample after sample, and the estimate's error does not walk. Without it (the
+/// report's behaviour: zero-velocity updates only), the same 30 s at rest let the
+/// σ grow, as the live daemon's minute at rest showed (0.036 → 0.076 mm).
+#[test]
+fn lab_at_rest_the_position_and_its_sigma_hold_still() {
+    let cube = default_cube("ur5e");
+    let start = nalgebra::Vector3::from(cube.centre_m);
+    let mut growth = Vec::new();
+    for zero_displacement in [true, false] {
+        // No thermal growth here: its 1.6 µm in these 30 s is truth moving slower
+        // than any IMU can sense (arm::ThermalGrowth), not the filter's walk.
+        let p = IsoParams {
+            seed: 8,
+            zero_displacement,
+            thermal_rise_k: 0.0,
+            ..IsoParams::default()
+        };
+        let (mut lab, _) = calibrated_lab(&p, &start).unwrap();
+        let first = lab.step().unwrap();
+        let err = |s: &iar::lab::arm_lab::LabSample| s.p_now_m - s.arm.pose_true.translation.vector;
+        let (e0, mut last) = (err(&first), first.pose_cov);
+        let sigma0 = first.pose_cov[(0, 0)].sqrt();
+        let mut s = first;
+        while s.arm.t_s < first.arm.t_s + 30.0 {
+            s = lab.step().unwrap();
+            if zero_displacement {
+                for k in 0..3 {
+                    assert!(
+                        s.pose_cov[(k, k)] <= last[(k, k)] * (1.0 + 1e-9),
+                        "σ² of axis {k} grew at rest, t = {:.3} s: {} → {}",
+                        s.arm.t_s,
+                        last[(k, k)],
+                        s.pose_cov[(k, k)]
+                    );
+                }
+            }
+            last = s.pose_cov;
+        }
+        let walked = (err(&s) - e0).norm();
+        let sigma = s.pose_cov[(0, 0)].sqrt();
+        eprintln!(
+            "zero displacement {zero_displacement}: σx {sigma0:.3e} → {sigma:.3e} m, error walked {walked:.3e} m"
+        );
+        if zero_displacement {
+            assert!(walked < 1e-6, "the estimate walked {walked} m at rest");
+        }
+        growth.push(sigma / sigma0);
+    }
+    assert!(growth[0] <= 1.0 + 1e-9, "held: σ grew by {}", growth[0]);
+    assert!(
+        growth[1] > 1.1,
+        "dead-reckoned: σ grew by only {}",
+        growth[1]
+    );
+}

@@ -97,6 +97,10 @@ pub struct IsoArgs {
     /// delay (the default extrapolates over it).
     #[arg(long)]
     no_delay_compensation: bool,
+    /// Dead-reckon at rest too, the stops aided by zero-velocity updates only (the
+    /// default holds the position while the arm is still).
+    #[arg(long)]
+    no_zero_displacement: bool,
     /// The arm's structure warms by this much over the run, K (aluminium links, a
     /// 10-minute time constant): the non-repeatability the joint sensors cannot see.
     /// 0: the ideal, exactly repeatable arm.
@@ -189,6 +193,7 @@ fn iso9283(a: IsoArgs) -> Result<(), Failure> {
     }
     let mut p = IsoParams {
         thermal_rise_k: a.thermal_rise_k,
+        zero_displacement: !a.no_zero_displacement,
         arm: a.arm.clone(),
         payload_kg: a.payload_kg,
         cycles: a.cycles,

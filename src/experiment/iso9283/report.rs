@@ -36,6 +36,9 @@ pub struct IsoConditions {
     /// ideal arm: 0 when absent).
     #[serde(default)]
     pub thermal_rise_k: f64,
+    /// The filter held the position at rest (older runs did not: false when absent).
+    #[serde(default)]
+    pub zero_displacement: bool,
 }
 
 /// One visit to a pose: the commanded, true, joint-sensor and inertial positions (m)
@@ -203,7 +206,7 @@ fn table(r: &IsoReport) -> String {
          at ({cx:.0}, {cy:.0}, {cz:.0}) mm; IMU {prof} at {rate} Hz, gyro {gyro}\n\
          droop at P1 under the payload: {droop:.3} mm (true flange against the joint sensors); \
          the arm warming by {rise} K (thermal growth the joint sensors cannot see)\n\
-         inertial pose: {comp}\n\n",
+         inertial pose: {comp}; {zd}\n\n",
         arm = c.arm,
         p = c.payload_kg,
         n = c.cycles,
@@ -217,6 +220,11 @@ fn table(r: &IsoReport) -> String {
         gyro = c.gyro,
         droop = mm(c.droop_at_p1_m),
         rise = c.thermal_rise_k,
+        zd = if c.zero_displacement {
+            "the position held while the arm is still"
+        } else {
+            "dead-reckoned at rest too (zero-velocity updates only)"
+        },
         comp = if c.delay_compensation {
             "extrapolated over the IMU chain's group delay"
         } else {

@@ -60,6 +60,10 @@ pub struct IsoParams {
     /// K: the non-repeatability the joint sensors cannot see. 0: the ideal, exactly
     /// repeatable arm.
     pub thermal_rise_k: f64,
+    /// The filter holds the position while the arm is still (the default; see
+    /// [`crate::lab::arm_lab::ArmLabConfig::zero_displacement`]); off
+    /// (`--no-zero-displacement`), only the stops' zero-velocity updates.
+    pub zero_displacement: bool,
 }
 
 /// The default warm-up (see [`IsoParams::thermal_rise_k`]), K.
@@ -83,6 +87,7 @@ impl Default for IsoParams {
             gyro: "dsp1760".into(),
             delay_compensation: true,
             thermal_rise_k: DEFAULT_THERMAL_RISE_K,
+            zero_displacement: true,
         }
     }
 }
@@ -372,6 +377,7 @@ pub fn calibrated_lab(p: &IsoParams, start: &Vector3<f64>) -> Result<(ArmLab, f6
         station_repeat_sigma_rad: 1.0e-5,
         seed: p.seed,
         delay_compensation: p.delay_compensation,
+        zero_displacement: p.zero_displacement,
     };
     let mut lab = ArmLab::new(cfg, q0)?;
     let mut rest = Vec::new();
@@ -673,6 +679,7 @@ pub fn run(p: &IsoParams, wall: &dyn Fn() -> f64) -> Result<IsoReport, IsoError>
             droop_at_p1_m,
             delay_compensation: p.delay_compensation,
             thermal_rise_k: p.thermal_rise_k,
+            zero_displacement: p.zero_displacement,
         },
         poses: pose_reports,
         path,
