@@ -29,9 +29,19 @@ impl DhLink {
     /// `Rz(θ) Tz(d) Tx(a) Rx(α)` as an isometry.
     pub fn transform(&self, q_rad: f64) -> Isometry3<f64> {
         let th = q_rad + self.theta_offset_rad;
-        let (s, c) = th.sin_cos();
-        let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), th)
-            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), self.alpha_rad);
+        // Two half-angle sin/cos pairs give all of it (the arm's hottest function:
+        // every RK4 stage evaluates the chain): Rz(θ)·Rx(α) as quaternions,
+        // (c_z + s_z k)(c_x + s_x i) = c_z c_x + c_z s_x i + s_z s_x j + s_z c_x k,
+        // and sin θ = 2 s_z c_z, cos θ = c_z² − s_z².
+        let (sz, cz) = (0.5 * th).sin_cos();
+        let (sx, cx) = (0.5 * self.alpha_rad).sin_cos();
+        let rot = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
+            cz * cx,
+            cz * sx,
+            sz * sx,
+            sz * cx,
+        ));
+        let (s, c) = (2.0 * sz * cz, cz * cz - sz * sz);
         Isometry3::from_parts(Translation3::new(self.a_m * c, self.a_m * s, self.d_m), rot)
     }
 }
