@@ -297,28 +297,26 @@ fn table(r: &IsoReport) -> String {
         "detector against the controller: {} agree, {} false rest, {} missed rest\n",
         r.detector.agree, r.detector.false_rest, r.detector.missed_rest
     ));
-    let w = &r.sigma.within_2sigma;
-    s.push_str(&format!(
-        "inertial within 2σ: position x {:.0} % y {:.0} % z {:.0} %, attitude x {:.0} % y {:.0} % z {:.0} %; \
-         largest attitude error {:.3} mrad\n",
-        w[0] * 100.0,
-        w[1] * 100.0,
-        w[2] * 100.0,
-        w[3] * 100.0,
-        w[4] * 100.0,
-        w[5] * 100.0,
-        r.inertial_max_attitude_error_rad * 1e3,
-    ));
-    if let Some(h) = &r.smoothed_sigma {
-        let w = &h.within_2sigma;
-        s.push_str(&format!(
-            "smoothed within 2σ: position x {:.0} % y {:.0} % z {:.0} %, attitude x {:.0} % y {:.0} % z {:.0} %\n",
+    let within = |w: &[f64; 6]| {
+        format!(
+            "position x {:.0} % y {:.0} % z {:.0} %, attitude x {:.0} % y {:.0} % z {:.0} %",
             w[0] * 100.0,
             w[1] * 100.0,
             w[2] * 100.0,
             w[3] * 100.0,
             w[4] * 100.0,
             w[5] * 100.0,
+        )
+    };
+    s.push_str(&format!(
+        "inertial within 2σ: {}; largest attitude error {:.3} mrad\n",
+        within(&r.sigma.within_2sigma),
+        r.inertial_max_attitude_error_rad * 1e3,
+    ));
+    if let Some(h) = &r.smoothed_sigma {
+        s.push_str(&format!(
+            "smoothed within 2σ: {}\n",
+            within(&h.within_2sigma)
         ));
     }
     s.push_str(&format!(
