@@ -14,7 +14,9 @@
 //!    then read from the truth, the joint sensors and the filter. At P1 the estimate
 //!    is read first (the *closure*: dead-reckoned through four stops since the last
 //!    fix) and the station fix is taken before the visit is recorded, so P1's
-//!    inertial figure is the station's calibration accuracy.
+//!    inertial figure is the station's calibration accuracy. Each cycle's forward
+//!    pass, from one station fix to the next, is recorded and smoothed (RTS) at the
+//!    second fix: the visits carry the smoothed estimate beside the forward one.
 //! 3. `path_cycles` times: P2 → P4 (the plane's diagonal through P1) and back, the
 //!    outbound line measured at 21 calculated points between 10 % and 90 % of its
 //!    length, each at the instant the true flange crosses that point's normal plane;
