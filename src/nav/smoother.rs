@@ -115,3 +115,51 @@ pub fn smooth(nodes: &[Node]) -> Vec<SmoothedNode> {
     out.reverse();
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A random covariance: `A·Aᵀ` plus a diagonal, with variances spread over ten
+    /// decades as the filter's are (m², rad², (m/s²)² …).
+    fn spd(seed: u64, floor: f64) -> Cov15 {
+        let mut g = crate::sensor::Gaussian::new(seed);
+        let a = Cov15::from_fn(|_, _| g.next());
+        let d = ErrState::from_fn(|i, _| 10f64.powf(-(i as f64) * 10.0 / 14.0));
+        let dm = Cov15::from_diagonal(&d);
+        dm * (a * a.transpose() + Cov15::identity() * floor) * dm
+    }
+
+    #[test]
+    fn pinv_is_the_inverse_where_the_covariance_is_well_conditioned() {
+        // The Cholesky path's answer is checked against the definition, A·A⁻¹ = I,
+        // not against the eigendecomposition it replaces; in the unit-diagonal
+        // scaling, where the ten decades do not amplify the rounding.
+        for seed in 0..20 {
+            let p = spd(seed, 1.0);
+            let d = Cov15::from_diagonal(&ErrState::from_fn(|i, _| p[(i, i)].sqrt()));
+            let di = d.try_inverse().unwrap();
+            let r = ((di * p * di) * (d * pinv(&p) * d) - Cov15::identity()).amax();
+            assert!(r < 1e-8, "seed {seed}: |A·pinv(A) − I| = {r:e}");
+        }
+    }
+
+    #[test]
+    fn pinv_of_a_state_with_no_variance_leaves_it_out() {
+        // A state with zero variance (no prior, no process noise) makes the matrix
+        // singular: the generalised inverse is the inverse of the rest, zero there.
+        let mut p = spd(7, 1.0);
+        for k in 0..15 {
+            p[(3, k)] = 0.0;
+            p[(k, 3)] = 0.0;
+        }
+        let inv = pinv(&p);
+        assert!((0..15).all(|k| inv[(3, k)] == 0.0 && inv[(k, 3)] == 0.0));
+        let mut want = p;
+        want[(3, 3)] = 1.0;
+        let mut want = want.try_inverse().unwrap();
+        want[(3, 3)] = 0.0;
+        let r = (inv - want).amax() / want.amax();
+        assert!(r < 1e-8, "relative difference {r:e}");
+    }
+}
