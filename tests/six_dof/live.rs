@@ -620,16 +620,7 @@ fn live_arm_subscribe_pose_hands_a_slow_reader_fresh_poses_and_counts_the_rest()
     rt().block_on(async {
         let ch = d.channel().await;
         let (ask, demand) = tokio::sync::mpsc::channel(4);
-        ask.send(pb::PositionDemand {
-            options: Some(pb::StreamPositionRequest {
-                max_rate_hz: 0.0,
-                batch_size: 1,
-                lag_policy: pb::LagPolicy::LatestOnly as i32,
-            }),
-            batches: 1,
-        })
-        .await
-        .unwrap();
+        ask.send(latest_only_demand(1)).await.unwrap();
         let mut s = PoseServiceClient::new(ch.clone())
             .subscribe_pose(tokio_stream::wrappers::ReceiverStream::new(demand))
             .await
@@ -661,16 +652,7 @@ fn live_arm_subscribe_pose_hands_a_slow_reader_fresh_poses_and_counts_the_rest()
         }
         // Past the cap: 96 pose samples owed at batch_size 1.
         let (ask2, demand2) = tokio::sync::mpsc::channel(1);
-        ask2.send(pb::PositionDemand {
-            options: Some(pb::StreamPositionRequest {
-                max_rate_hz: 0.0,
-                batch_size: 1,
-                lag_policy: pb::LagPolicy::LatestOnly as i32,
-            }),
-            batches: 97,
-        })
-        .await
-        .unwrap();
+        ask2.send(latest_only_demand(97)).await.unwrap();
         let e = match PoseServiceClient::new(ch)
             .subscribe_pose(tokio_stream::wrappers::ReceiverStream::new(demand2))
             .await
@@ -681,4 +663,17 @@ fn live_arm_subscribe_pose_hands_a_slow_reader_fresh_poses_and_counts_the_rest()
         assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
         assert!(e.message().contains("96"), "{}", e.message());
     });
+}
+
+/// A SubscribePose demand's first message: one sample a batch, latest only, and
+/// `batches` of them owed.
+fn latest_only_demand(batches: u32) -> pb::PositionDemand {
+    pb::PositionDemand {
+        options: Some(pb::StreamPositionRequest {
+            max_rate_hz: 0.0,
+            batch_size: 1,
+            lag_policy: pb::LagPolicy::LatestOnly as i32,
+        }),
+        batches,
+    }
 }

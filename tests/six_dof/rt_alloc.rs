@@ -70,51 +70,23 @@ fn the_arm_real_time_loop_never_touches_the_heap_after_start() {
     q1[0] += 0.1;
     let m = planner.joints(&q0, &q1).unwrap();
     let dur = m.duration_s();
-    assert!(
-        cmd.push(ArmCmd::Move {
-            id: 1,
-            traj: m,
-            after_stop: 0
-        })
-        .is_ok()
-    );
+    push_move(&mut cmd, 1, m, 0);
     drain(soon(dur + 0.6), &mut last);
     let p = last.expect("poses");
     assert!(p.settled, "the joint move settled");
     let to = p.joints_pose.translation.vector + Vector3::new(0.05, 0.0, 0.0);
     let line = planner.line(&p.q_command_rad, &to).unwrap();
-    assert!(
-        cmd.push(ArmCmd::Move {
-            id: 2,
-            traj: line,
-            after_stop: 0
-        })
-        .is_ok()
-    );
+    push_move(&mut cmd, 2, line, 0);
     drain(soon(0.3), &mut last);
     assert!(cmd.push(ArmCmd::Stop { id: 3 }).is_ok());
     assert!(cmd.push(ArmCmd::Fix { id: 4 }).is_ok());
     drain(soon(0.8), &mut last);
     // A move that does not start where the arm rests: refused, handed back; and one
     // that a stop overtook (issued after stop 0, the loop has applied stop 3).
-    assert!(
-        cmd.push(ArmCmd::Move {
-            id: 5,
-            traj: planner.joints(&q1, &q0).unwrap(),
-            after_stop: 3
-        })
-        .is_ok()
-    );
+    push_move(&mut cmd, 5, planner.joints(&q1, &q0).unwrap(), 3);
     drain(soon(0.2), &mut last);
     let back = planner.joints(&last.unwrap().q_command_rad, &q0).unwrap();
-    assert!(
-        cmd.push(ArmCmd::Move {
-            id: 6,
-            traj: back,
-            after_stop: 0
-        })
-        .is_ok()
-    );
+    push_move(&mut cmd, 6, back, 0);
     drain(soon(0.2), &mut last);
     stop.store(true, Ordering::Relaxed);
     let (_parts, err) = thread.join().unwrap();
@@ -131,4 +103,22 @@ fn the_arm_real_time_loop_never_touches_the_heap_after_start() {
     assert!(shared.samples.load(Ordering::Relaxed) > 1000);
     let ops = HEAP_OPS.load(Ordering::Relaxed) - before;
     assert_eq!(ops, 0, "the real-time loop touched the heap {ops} times");
+}
+
+/// Queues a move for the loop (the ring has room: the test pushes a few at a time).
+fn push_move(
+    cmd: &mut rtrb::Producer<ArmCmd>,
+    id: u64,
+    traj: iar::arm::Trajectory,
+    after_stop: u64,
+) {
+    assert!(
+        cmd.push(ArmCmd::Move {
+            id,
+            traj,
+            after_stop
+        })
+        .is_ok(),
+        "the command ring took move {id}"
+    );
 }
